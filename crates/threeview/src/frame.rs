@@ -1,0 +1,68 @@
+//! Conversions between the boundary convention (OpenCV pixels) and the paper's frame.
+//!
+//! Boundary: pixel coordinates with x right, y down, pixel centres at integers (OpenCV
+//! keypoints); fundamental matrices as `cv2.findFundamentalMat(pts_i, pts_j)` returns them,
+//! `x_j^T F_ij x_i = 0`, any sign and scale. Paper (Eq. 1): `(x_i, F_ij x_j) = 0` with
+//! `x = ((u - cx)/f0, (v - cy)/f0, 1)`, F of unit Frobenius norm. With `A = [[f0,0,cx],[0,f0,cy],
+//! [0,0,1]]` (pixel = A x), the paper's matrix is `A_i^T F_ij^T A_j`, normalised.
+
+use crate::error::{Error, Result};
+use nalgebra::{Matrix3, Vector2, Vector3};
+
+/// Pixel-from-paper matrix `A` of one image.
+pub fn pixel_from_paper(pp: &Vector2<f64>, f0: f64) -> Matrix3<f64> {
+    Matrix3::new(f0, 0.0, pp.x, 0.0, f0, pp.y, 0.0, 0.0, 1.0)
+}
+
+/// Largest allowed ratio sigma3 / sigma2 of a fundamental matrix; above it F is not rank 2.
+pub const MAX_RANK_DEFECT: f64 = 0.1;
+
+/// Checks an OpenCV-convention F and returns its paper-frame, rank-2, unit-norm counterpart.
+///
+/// F must be finite and non-zero, of rank 2 up to `sigma3 <= 0.1 sigma2` (a matrix from a
+/// linear estimator without rank enforcement passes; a matrix of rank 3 or <= 1 does not); it
+/// is projected to rank 2 by zeroing its smallest singular value.
+pub fn paper_fundamental(f: &Matrix3<f64>, pp_i: &Vector2<f64>, pp_j: &Vector2<f64>, f0: f64, name: &str) -> Result<Matrix3<f64>> {
+    if !f.iter().all(|v| v.is_finite()) {
+        return Err(Error::invalid(name, "contains NaN or infinity"));
+    }
+    let norm = f.norm();
+    if !(norm > 0.0) {
+        return Err(Error::invalid(name, "is the zero matrix"));
+    }
+    let m = pixel_from_paper(pp_i, f0).transpose() * (f / norm).transpose() * pixel_from_paper(pp_j, f0);
+    let svd = m.svd_unordered(true, true);
+    let (Some(u), Some(vt)) = (svd.u, svd.v_t) else {
+        return Err(Error::invalid(name, "singular value decomposition failed"));
+    };
+    let s = svd.singular_values;
+    let mut idx = [0usize, 1, 2];
+    idx.sort_by(|&a, &b| s[b].total_cmp(&s[a]));
+    let (s1, s2, s3) = (s[idx[0]], s[idx[1]], s[idx[2]]);
+    if !(s2 > 1e-10 * s1) {
+        return Err(Error::invalid(name, format!("has rank <= 1 (singular values {s1:.3e}, {s2:.3e}, {s3:.3e})")));
+    }
+    if s3 > MAX_RANK_DEFECT * s2 {
+        return Err(Error::invalid(
+            name,
+            format!("is far from rank 2 (sigma3/sigma2 = {:.3} > {MAX_RANK_DEFECT})", s3 / s2),
+        ));
+    }
+    // Subtract the smallest singular component instead of rebuilding U S V^T: the change is
+    // then of the size of sigma3, and the SVD's own rounding (~1e-12 here) stays out of F.
+    let r2 = m - u.column(idx[2]) * vt.row(idx[2]) * s3;
+    Ok(r2 / r2.norm())
+}
+
+/// Paper-frame vector `((u - cx)/scale, (v - cy)/scale, 1)` of a pixel.
+pub fn paper_point(p: &[f64; 2], pp: &Vector2<f64>, scale: f64) -> Vector3<f64> {
+    Vector3::new((p[0] - pp.x) / scale, (p[1] - pp.y) / scale, 1.0)
+}
+
+/// Validates a pixel point list.
+pub fn check_points(points: &[[f64; 2]], name: &str) -> Result<()> {
+    if let Some(i) = points.iter().position(|p| !(p[0].is_finite() && p[1].is_finite())) {
+        return Err(Error::invalid(name, format!("point {i} is NaN or infinite")));
+    }
+    Ok(())
+}

@@ -1,0 +1,95 @@
+//! Small linear-algebra helpers shared by the stages of the paper.
+
+use nalgebra::{Matrix3, SymmetricEigen, Vector3};
+
+/// The matrix `[v]x` with `[v]x a = v x a`; `v x A` of the paper (column-wise cross product)
+/// is `cross_matrix(v) * A`.
+pub fn cross_matrix(v: &Vector3<f64>) -> Matrix3<f64> {
+    Matrix3::new(0.0, -v.z, v.y, v.z, 0.0, -v.x, -v.y, v.x, 0.0)
+}
+
+/// The rotation R maximising tr(K^T R) (the Proposition of Sec. 5, Eq. 18):
+/// with K = V diag(s) U^T, R = V diag(1, 1, det(V U^T)) U^T.
+///
+/// nalgebra's 3x3 SVD is accurate to only ~1e-12 on the rank-2 K of Eq. (17), so the result is
+/// polished by Newton steps of tr(K^T R exp([w]x)): w = (tr(M) I - sym(M))^-1 vee(M - M^T),
+/// M = R^T K, which restores full precision (quadratic convergence).
+pub fn rotation_maximising_trace(k: &Matrix3<f64>) -> Matrix3<f64> {
+    // `svd_unordered`: the ordered variant panics on NaN; callers check finiteness.
+    let svd = k.svd_unordered(true, true);
+    let (Some(v), Some(ut)) = (svd.u, svd.v_t) else { return Matrix3::repeat(f64::NAN) };
+    let d = (v * ut).determinant().signum();
+    let mut r = v * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * ut;
+    for _ in 0..4 {
+        let m = r.transpose() * k;
+        let grad = Vector3::new(m[(2, 1)] - m[(1, 2)], m[(0, 2)] - m[(2, 0)], m[(1, 0)] - m[(0, 1)]);
+        let hess = Matrix3::identity() * m.trace() - (m + m.transpose()) * 0.5;
+        let Some(ch) = hess.cholesky() else { break };
+        let w = ch.solve(&grad);
+        let polished = r * rotation_exp(&w);
+        if !polished.iter().all(|x| x.is_finite()) {
+            break;
+        }
+        r = polished;
+        if w.amax() < 1e-15 {
+            break;
+        }
+    }
+    r
+}
+
+/// Rodrigues' formula: the rotation by |w| about w.
+pub fn rotation_exp(w: &Vector3<f64>) -> Matrix3<f64> {
+    let th = w.norm();
+    let wx = cross_matrix(w);
+    if th < 1e-8 {
+        return Matrix3::identity() + wx + wx * wx * 0.5;
+    }
+    Matrix3::identity() + wx * (th.sin() / th) + wx * wx * ((1.0 - th.cos()) / (th * th))
+}
+
+/// Unit eigenvector of a symmetric 3x3 matrix for its smallest eigenvalue, with that eigenvalue.
+pub fn smallest_eigenvector(m: &Matrix3<f64>) -> (Vector3<f64>, f64) {
+    let eig = SymmetricEigen::new(*m);
+    let i = eig.eigenvalues.imin();
+    (eig.eigenvectors.column(i).into_owned(), eig.eigenvalues[i])
+}
+
+/// Rotation vector (axis times angle) of R, robust near 0 and pi and for matrices that are
+/// orthogonal only to rounding (nalgebra's `acos` form returns NaN there).
+pub fn rotation_log(r: &Matrix3<f64>) -> Vector3<f64> {
+    let w = Vector3::new(r[(2, 1)] - r[(1, 2)], r[(0, 2)] - r[(2, 0)], r[(1, 0)] - r[(0, 1)]) * 0.5;
+    let s = w.norm();
+    let c = 0.5 * (r.trace() - 1.0);
+    let angle = s.atan2(c);
+    if s > 1e-6 || c > 0.0 {
+        // sin(angle)/angle is well conditioned away from pi.
+        if s < 1e-300 {
+            return w;
+        }
+        return w * (angle / s);
+    }
+    // Near pi: the axis is the dominant column of (R + I) / 2 = a a^T (approximately).
+    let b = (r + Matrix3::identity()) * 0.5;
+    let k = b.diagonal().imax();
+    let axis = b.column(k) / b[(k, k)].max(1e-300).sqrt();
+    let axis = axis.normalize();
+    let sign = if axis.dot(&w) < 0.0 { -1.0 } else { 1.0 };
+    axis * (sign * angle)
+}
+
+/// Rotation angle of R (radians), robust near 0 and pi.
+pub fn rotation_angle(r: &Matrix3<f64>) -> f64 {
+    rotation_log(r).norm()
+}
+
+/// Angle between two vectors in radians (0 when either is zero).
+pub fn angle_between(a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
+    let c = a.cross(b).norm();
+    let d = a.dot(b);
+    if c == 0.0 && d == 0.0 {
+        0.0
+    } else {
+        c.atan2(d)
+    }
+}

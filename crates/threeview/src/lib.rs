@@ -1,0 +1,30 @@
+//! threeview: initialising 3-D reconstruction from three uncalibrated views.
+//!
+//! Implements Y. Kanazawa, Y. Sugaya, K. Kanatani, "Decomposing Three Fundamental Matrices for
+//! Initializing 3-D Reconstruction from Three Views", IPSJ TCVA 6 (2014). One module per stage
+//! of the paper:
+//!
+//! - [`focal`]: focal lengths from the three fundamental matrices (Sec. 3, Eqs. 3-8)
+//! - [`twoview`]: the two-view baseline (Bougnoux's formula) and per-pair motion
+//! - [`motion`]: translations and rotations, sign selection (Secs. 4-7, Eqs. 9-20)
+//! - [`frame`]: OpenCV pixel convention <-> the paper's frame (Eq. 1)
+//! - [`three_view`]: the public entry points in pixels
+//! - [`simulate`]: synthetic scenes with known truth
+//!
+//! Misprints of the paper and their corrections are listed in `docs/errata.md`.
+
+pub mod error;
+pub mod focal;
+pub mod frame;
+pub mod geometry;
+pub mod motion;
+pub mod simulate;
+pub mod three_view;
+pub mod twoview;
+
+pub use error::{Error, Result};
+pub use motion::SignRule;
+pub use three_view::{
+    decompose, two_view, two_view_focal_lengths, Camera, Diagnostics, FocalMode, ImageGeometry, Options, PairMatches,
+    ThreeViewCameras, TwoViewCameras, PAIRS,
+};

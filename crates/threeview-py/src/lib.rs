@@ -1,0 +1,246 @@
+//! Python bindings of threeview: numpy arrays in, dicts of numpy arrays out, Rust errors mapped
+//! to the exception classes of `threeview.errors`, panics caught. No math here.
+
+use std::panic::{catch_unwind, AssertUnwindSafe};
+
+use nalgebra::{Matrix3, Vector2};
+use numpy::ndarray::{Array1, Array2, Array3};
+use numpy::{IntoPyArray, PyReadonlyArray2};
+use pyo3::prelude::*;
+use pyo3::IntoPyObjectExt;
+use pyo3::types::PyDict;
+use threeview::motion::SignRule;
+use threeview::{Error, FocalMode, ImageGeometry, Options, PairMatches};
+
+/// An exception of `threeview.errors` built as `cls(message, **kwargs)`.
+fn py_error(py: Python<'_>, class: &str, message: &str, kwargs: &[(&str, PyObject)]) -> PyErr {
+    let built = (|| -> PyResult<Bound<'_, PyAny>> {
+        let cls = py.import("threeview.errors")?.getattr(class)?;
+        let kw = PyDict::new(py);
+        for (k, v) in kwargs {
+            kw.set_item(*k, v)?;
+        }
+        cls.call((message,), Some(&kw))
+    })();
+    match built {
+        Ok(exc) => PyErr::from_value(exc),
+        Err(e) => e,
+    }
+}
+
+fn obj<'py, T: IntoPyObjectExt<'py>>(py: Python<'py>, v: T) -> PyObject {
+    v.into_py_any(py).unwrap_or_else(|_| py.None())
+}
+
+fn to_py_err(py: Python<'_>, err: Error) -> PyErr {
+    let msg = err.to_string();
+    match err {
+        Error::InvalidInput { argument, .. } => py_error(py, "InvalidInputError", &msg, &[("argument", obj(py, argument))]),
+        Error::TooFewMatches { pair, got, needed } => py_error(
+            py,
+            "TooFewMatchesError",
+            &msg,
+            &[("pair", obj(py, pair)), ("got", obj(py, got)), ("needed", obj(py, needed))],
+        ),
+        Error::ImaginaryFocalLength { camera, .. } => {
+            py_error(py, "ImaginaryFocalLengthError", &msg, &[("camera", obj(py, camera))])
+        }
+        Error::DegenerateConfiguration { .. } => py_error(py, "DegenerateConfigurationError", &msg, &[]),
+        Error::NotConverged { .. } => py_error(py, "ConvergenceError", &msg, &[]),
+    }
+}
+
+fn invalid(py: Python<'_>, argument: &str, problem: &str) -> PyErr {
+    to_py_err(py, Error::InvalidInput { argument: argument.into(), problem: problem.into() })
+}
+
+/// Runs `f` without the GIL, turning a panic into `threeview.errors.InternalError`.
+fn run<T: Send>(py: Python<'_>, f: impl FnOnce() -> threeview::Result<T> + Send) -> PyResult<T> {
+    match py.allow_threads(|| catch_unwind(AssertUnwindSafe(f))) {
+        Ok(Ok(v)) => Ok(v),
+        Ok(Err(e)) => Err(to_py_err(py, e)),
+        Err(_) => Err(py_error(py, "InternalError", "internal error in the threeview core (a bug: please report it)", &[])),
+    }
+}
+
+fn matrix3(py: Python<'_>, a: &PyReadonlyArray2<'_, f64>, name: &str) -> PyResult<Matrix3<f64>> {
+    let v = a.as_array();
+    if v.shape() != [3, 3] {
+        return Err(invalid(py, name, &format!("must have shape (3, 3), got {:?}", v.shape())));
+    }
+    Ok(Matrix3::from_fn(|i, j| v[[i, j]]))
+}
+
+fn points(py: Python<'_>, a: &PyReadonlyArray2<'_, f64>, name: &str) -> PyResult<Vec<[f64; 2]>> {
+    let v = a.as_array();
+    if v.ncols() != 2 {
+        return Err(invalid(py, name, &format!("must have shape (N, 2), got {:?}", v.shape())));
+    }
+    Ok(v.rows().into_iter().map(|r| [r[0], r[1]]).collect())
+}
+
+fn vec2(py: Python<'_>, a: &PyReadonlyArray2<'_, f64>, name: &str) -> PyResult<Vec<Vector2<f64>>> {
+    Ok(points(py, a, name)?.into_iter().map(|p| Vector2::new(p[0], p[1])).collect())
+}
+
+fn mat_to_py<'py>(py: Python<'py>, m: &Matrix3<f64>) -> PyObject {
+    obj(py, Array2::from_shape_fn((3, 3), |(i, j)| m[(i, j)]).into_pyarray(py))
+}
+
+fn vec_to_py<'py>(py: Python<'py>, v: &[f64]) -> PyObject {
+    obj(py, Array1::from_vec(v.to_vec()).into_pyarray(py))
+}
+
+fn parse_focal_mode(py: Python<'_>, s: &str) -> PyResult<FocalMode> {
+    match s {
+        "free" => Ok(FocalMode::Free),
+        "equal" | "equal-minimise" => Ok(FocalMode::EqualMinimise),
+        "equal-project" => Ok(FocalMode::EqualProject),
+        _ => Err(invalid(py, "focal_mode", &format!("'{s}' is not one of 'free', 'equal', 'equal-project'"))),
+    }
+}
+
+fn parse_sign_rule(py: Python<'_>, s: &str) -> PyResult<SignRule> {
+    match s {
+        "cheirality" => Ok(SignRule::Cheirality),
+        "paper" => Ok(SignRule::Paper),
+        _ => Err(invalid(py, "sign_rule", &format!("'{s}' is not one of 'cheirality', 'paper'"))),
+    }
+}
+
+/// Three-view decomposition; see `threeview.decompose` for the documented interface.
+#[pyfunction]
+#[pyo3(signature = (f01, f02, f12, m01_i, m01_j, m02_i, m02_j, m12_i, m12_j, principal_points, f0,
+                    focal_mode = "free", sign_rule = "cheirality", accelerate = true,
+                    multi_start = true, max_iterations = 200))]
+#[allow(clippy::too_many_arguments)]
+fn decompose<'py>(
+    py: Python<'py>,
+    f01: PyReadonlyArray2<'py, f64>,
+    f02: PyReadonlyArray2<'py, f64>,
+    f12: PyReadonlyArray2<'py, f64>,
+    m01_i: PyReadonlyArray2<'py, f64>,
+    m01_j: PyReadonlyArray2<'py, f64>,
+    m02_i: PyReadonlyArray2<'py, f64>,
+    m02_j: PyReadonlyArray2<'py, f64>,
+    m12_i: PyReadonlyArray2<'py, f64>,
+    m12_j: PyReadonlyArray2<'py, f64>,
+    principal_points: PyReadonlyArray2<'py, f64>,
+    f0: f64,
+    focal_mode: &str,
+    sign_rule: &str,
+    accelerate: bool,
+    multi_start: bool,
+    max_iterations: usize,
+) -> PyResult<Bound<'py, PyDict>> {
+    let f = [matrix3(py, &f01, "F01")?, matrix3(py, &f02, "F02")?, matrix3(py, &f12, "F12")?];
+    let m = [
+        (points(py, &m01_i, "matches01")?, points(py, &m01_j, "matches01")?),
+        (points(py, &m02_i, "matches02")?, points(py, &m02_j, "matches02")?),
+        (points(py, &m12_i, "matches12")?, points(py, &m12_j, "matches12")?),
+    ];
+    let pps = vec2(py, &principal_points, "principal_points")?;
+    if pps.len() != 3 {
+        return Err(invalid(py, "principal_points", "must have shape (3, 2)"));
+    }
+    let geometry = ImageGeometry { principal_points: [pps[0], pps[1], pps[2]], f0 };
+    let mut opts = Options { focal_mode: parse_focal_mode(py, focal_mode)?, ..Options::default() };
+    opts.motion.sign_rule = parse_sign_rule(py, sign_rule)?;
+    opts.motion.accelerate = accelerate;
+    opts.motion.max_iterations = max_iterations;
+    opts.focal.multi_start = multi_start;
+    let res = run(py, || {
+        let pm = |k: usize| PairMatches { points_i: &m[k].0, points_j: &m[k].1 };
+        threeview::decompose([&f[0], &f[1], &f[2]], [pm(0), pm(1), pm(2)], &geometry, &opts)
+    })?;
+
+    let out = PyDict::new(py);
+    let cams = &res.cameras;
+    out.set_item("focal_lengths", vec_to_py(py, &cams.map(|c| c.focal_length)))?;
+    let pp = Array2::from_shape_fn((3, 2), |(i, j)| cams[i].principal_point[j]);
+    out.set_item("principal_points", pp.into_pyarray(py))?;
+    let rot = Array3::from_shape_fn((3, 3, 3), |(k, i, j)| cams[k].rotation[(i, j)]);
+    out.set_item("rotations", rot.into_pyarray(py))?;
+    let tr = Array2::from_shape_fn((3, 3), |(k, i)| cams[k].translation[i]);
+    out.set_item("translations", tr.into_pyarray(py))?;
+    let d = &res.diagnostics;
+    out.set_item("f0", d.f0)?;
+    out.set_item("min_centre_angle_deg", d.min_centre_angle_deg)?;
+    let fd = PyDict::new(py);
+    fd.set_item("x", vec_to_py(py, d.focal.x.as_slice()))?;
+    fd.set_item("cost", d.focal.cost)?;
+    fd.set_item("hessian_eigenvalues", vec_to_py(py, d.focal.hessian_eigenvalues.as_slice()))?;
+    fd.set_item("condition", d.focal.condition)?;
+    fd.set_item("weakest_camera", d.focal.weakest_camera)?;
+    fd.set_item("iterations", d.focal.iterations)?;
+    out.set_item("focal", fd)?;
+    let md = PyDict::new(py);
+    let mo = &d.motion;
+    md.set_item("R1", mat_to_py(py, &mo.r1))?;
+    md.set_item("R2", mat_to_py(py, &mo.r2))?;
+    md.set_item("t1", vec_to_py(py, mo.t1.as_slice()))?;
+    md.set_item("t2", vec_to_py(py, mo.t2.as_slice()))?;
+    md.set_item("iterations", mo.iterations)?;
+    md.set_item("converged", mo.converged)?;
+    md.set_item("g_eigenvalues", vec_to_py(py, &mo.g_eigenvalues))?;
+    md.set_item("sign_margins", vec_to_py(py, &mo.sign_margins))?;
+    md.set_item("baseline_conflict", mo.baseline_conflict)?;
+    out.set_item("motion", md)?;
+    Ok(out)
+}
+
+/// Two-view focal lengths of one pair by Bougnoux's formula; see `threeview.two_view_focal_lengths`.
+#[pyfunction]
+fn two_view_focal_lengths<'py>(
+    py: Python<'py>,
+    f: PyReadonlyArray2<'py, f64>,
+    principal_points: PyReadonlyArray2<'py, f64>,
+    f0: f64,
+) -> PyResult<(f64, f64)> {
+    let fm = matrix3(py, &f, "F")?;
+    let pps = vec2(py, &principal_points, "principal_points")?;
+    if pps.len() != 2 {
+        return Err(invalid(py, "principal_points", "must have shape (2, 2)"));
+    }
+    let r = run(py, || threeview::two_view_focal_lengths(&fm, &pps[0], &pps[1], f0))?;
+    Ok((r[0], r[1]))
+}
+
+/// Two-view self-calibration and relative pose; see `threeview.two_view`.
+#[pyfunction]
+fn two_view<'py>(
+    py: Python<'py>,
+    f: PyReadonlyArray2<'py, f64>,
+    points_i: PyReadonlyArray2<'py, f64>,
+    points_j: PyReadonlyArray2<'py, f64>,
+    principal_points: PyReadonlyArray2<'py, f64>,
+    f0: f64,
+    cameras: (usize, usize),
+) -> PyResult<Bound<'py, PyDict>> {
+    let fm = matrix3(py, &f, "F")?;
+    let pi = points(py, &points_i, "points_i")?;
+    let pj = points(py, &points_j, "points_j")?;
+    let pps = vec2(py, &principal_points, "principal_points")?;
+    if pps.len() != 2 {
+        return Err(invalid(py, "principal_points", "must have shape (2, 2)"));
+    }
+    let res = run(py, || {
+        threeview::two_view(&fm, PairMatches { points_i: &pi, points_j: &pj }, [pps[0], pps[1]], f0, cameras)
+    })?;
+    let out = PyDict::new(py);
+    out.set_item("focal_lengths", vec_to_py(py, &res.focal_lengths))?;
+    out.set_item("rotation", mat_to_py(py, &res.rotation))?;
+    out.set_item("translation", vec_to_py(py, res.translation.as_slice()))?;
+    out.set_item("sign_margin", res.sign_margin)?;
+    out.set_item("in_front", res.in_front)?;
+    Ok(out)
+}
+
+#[pymodule]
+fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(decompose, m)?)?;
+    m.add_function(wrap_pyfunction!(two_view, m)?)?;
+    m.add_function(wrap_pyfunction!(two_view_focal_lengths, m)?)?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}

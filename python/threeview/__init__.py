@@ -1,0 +1,49 @@
+"""threeview: initialise 3-D reconstruction from three uncalibrated views.
+
+Implements Kanazawa, Sugaya & Kanatani, "Decomposing Three Fundamental Matrices for
+Initializing 3-D Reconstruction from Three Views", IPSJ TCVA 6 (2014).
+
+    >>> import threeview
+    >>> res = threeview.decompose(F01, F02, F12, (p0, p1), (q0, q2), (r1, r2), image_size=(w, h))
+    >>> res.cameras[1].R, res.cameras[1].t, res.focal_lengths
+"""
+
+from ._core import __version__
+from .cameras import (
+    Camera,
+    FocalDiagnostics,
+    MotionDiagnostics,
+    ThreeViewResult,
+    TwoViewResult,
+    decompose,
+    two_view,
+    two_view_focal_lengths,
+)
+from .errors import (
+    ConvergenceError,
+    DegenerateConfigurationError,
+    ImaginaryFocalLengthError,
+    InternalError,
+    InvalidInputError,
+    ThreeViewError,
+    TooFewMatchesError,
+)
+
+__all__ = [
+    "__version__",
+    "Camera",
+    "FocalDiagnostics",
+    "MotionDiagnostics",
+    "ThreeViewResult",
+    "TwoViewResult",
+    "decompose",
+    "two_view",
+    "two_view_focal_lengths",
+    "ThreeViewError",
+    "InvalidInputError",
+    "TooFewMatchesError",
+    "ImaginaryFocalLengthError",
+    "DegenerateConfigurationError",
+    "ConvergenceError",
+    "InternalError",
+]

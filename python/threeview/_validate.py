@@ -1,0 +1,93 @@
+"""Shared argument checks: every public function converts its inputs here, so bad input is
+rejected the same way everywhere with an error naming the argument."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .errors import InvalidInputError
+
+
+def as_float_array(a, name: str) -> np.ndarray:
+    try:
+        arr = np.asarray(a)
+    except Exception as exc:  # noqa: BLE001 - any conversion failure is the caller's input
+        raise InvalidInputError(f"invalid {name}: cannot be converted to an array ({exc})", name) from None
+    if arr.dtype == object or not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool):
+        raise InvalidInputError(f"invalid {name}: must be numeric, got dtype {arr.dtype}", name)
+    if np.iscomplexobj(arr):
+        raise InvalidInputError(f"invalid {name}: must be real, got dtype {arr.dtype}", name)
+    arr = np.ascontiguousarray(arr, dtype=np.float64)
+    if not np.all(np.isfinite(arr)):
+        raise InvalidInputError(f"invalid {name}: contains NaN or infinity", name)
+    return arr
+
+
+def as_matrix3(a, name: str) -> np.ndarray:
+    arr = as_float_array(a, name)
+    if arr.shape != (3, 3):
+        raise InvalidInputError(f"invalid {name}: must have shape (3, 3), got {arr.shape}", name)
+    return arr
+
+
+def as_points(a, name: str) -> np.ndarray:
+    """(N, 2) pixel points; OpenCV's (N, 1, 2) is accepted too."""
+    arr = as_float_array(a, name)
+    if arr.ndim == 3 and arr.shape[1] == 1:
+        arr = arr.reshape(-1, arr.shape[2])
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise InvalidInputError(f"invalid {name}: must have shape (N, 2), got {arr.shape}", name)
+    return np.ascontiguousarray(arr)
+
+
+def as_match_pair(m, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """A pair's matches as ``(points_i, points_j)`` or one (N, 4) array."""
+    if isinstance(m, (tuple, list)) and len(m) == 2:
+        a, b = as_points(m[0], name), as_points(m[1], name)
+    else:
+        arr = as_float_array(m, name)
+        if arr.ndim != 2 or arr.shape[1] != 4:
+            raise InvalidInputError(f"invalid {name}: give (points_i, points_j) or an (N, 4) array", name)
+        a, b = np.ascontiguousarray(arr[:, :2]), np.ascontiguousarray(arr[:, 2:])
+    if len(a) != len(b):
+        raise InvalidInputError(f"invalid {name}: {len(a)} points in the first image, {len(b)} in the second", name)
+    return a, b
+
+
+def image_geometry(n_images: int, image_size, principal_points, f0) -> tuple[np.ndarray, float]:
+    """Principal points (n, 2) and f0. Defaults: image centres ((w-1)/2, (h-1)/2) in OpenCV's
+    pixel convention, and f0 = mean over the images of max(w, h)."""
+    sizes = None
+    if image_size is not None:
+        s = as_float_array(image_size, "image_size")
+        if s.shape == (2,):
+            s = np.tile(s, (n_images, 1))
+        if s.shape != (n_images, 2):
+            raise InvalidInputError(f"invalid image_size: give (width, height) or {n_images} of them, got shape {s.shape}", "image_size")
+        if np.any(s < 2):
+            raise InvalidInputError(f"invalid image_size: sizes must be at least 2 pixels, got {s.tolist()}", "image_size")
+        sizes = s
+    if principal_points is None:
+        if sizes is None:
+            raise InvalidInputError("invalid image_size: give image_size or principal_points", "image_size")
+        pp = (sizes - 1.0) / 2.0
+    else:
+        pp = as_float_array(principal_points, "principal_points")
+        if pp.shape == (2,):
+            pp = np.tile(pp, (n_images, 1))
+        if pp.shape != (n_images, 2):
+            raise InvalidInputError(f"invalid principal_points: give (cx, cy) or {n_images} of them, got shape {pp.shape}", "principal_points")
+        if sizes is not None and np.any((pp < 0) | (pp > sizes - 1)):
+            raise InvalidInputError(f"invalid principal_points: {pp.tolist()} lie outside the images {sizes.tolist()}", "principal_points")
+    if f0 is None:
+        if sizes is None:
+            raise InvalidInputError("invalid f0: give f0 when image_size is not given", "f0")
+        f0 = float(np.mean(sizes.max(axis=1)))
+    else:
+        try:
+            f0 = float(f0)
+        except (TypeError, ValueError):
+            raise InvalidInputError(f"invalid f0: {f0!r} is not a number", "f0") from None
+        if not (np.isfinite(f0) and f0 > 0):
+            raise InvalidInputError(f"invalid f0: {f0} is not a positive finite number", "f0")
+    return np.ascontiguousarray(pp), f0

@@ -1,0 +1,252 @@
+"""Cameras of three views from three fundamental matrices (paper Secs. 2-7) and the two-view
+baseline, over numpy arrays with OpenCV's conventions.
+
+Conventions (docs/conventions.md): pixels with x right, y down, pixel centres at integers;
+``F_ij`` as ``cv2.findFundamentalMat(pts_i, pts_j)`` returns it (``x_j^T F_ij x_i = 0``), any
+sign and scale; poses ``cam_from_world`` (``X_cam = R X_world + t``) as pycolmap uses them,
+camera 0 is the world frame and ``|C1 - C0| = 1``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import _core
+from ._validate import as_match_pair, as_matrix3, as_points, image_geometry
+
+# Thresholds of the plain-word warnings of ThreeViewResult (see docs/conventions.md).
+FOCAL_CONDITION_WARNING = 1e6
+COLLINEAR_ANGLE_WARNING_DEG = 5.0
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A pinhole camera (square pixels, no skew) and its pose ``X_cam = R X_world + t``."""
+
+    focal_length: float
+    principal_point: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+
+    @property
+    def K(self) -> np.ndarray:
+        f, (cx, cy) = self.focal_length, self.principal_point
+        return np.array([[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def cam_from_world(self) -> np.ndarray:
+        """3x4 matrix ``[R | t]``."""
+        return np.hstack([self.R, self.t[:, None]])
+
+    @property
+    def P(self) -> np.ndarray:
+        """3x4 projection matrix ``K [R | t]`` (pixels)."""
+        return self.K @ self.cam_from_world
+
+    @property
+    def centre(self) -> np.ndarray:
+        return -self.R.T @ self.t
+
+    def __repr__(self) -> str:
+        c = self.centre
+        return (
+            f"Camera(f={self.focal_length:.2f}, pp=({self.principal_point[0]:.1f}, {self.principal_point[1]:.1f}), "
+            f"centre=({c[0]:+.4f}, {c[1]:+.4f}, {c[2]:+.4f}))"
+        )
+
+
+@dataclass(frozen=True)
+class FocalDiagnostics:
+    """The minimum of Eq. (5): ``x = (f0/f)^2 - 1`` per camera, the cost there and the Hessian's
+    eigenvalues (ascending). A large ``condition`` means the focal lengths are poorly
+    determined (singular when the three cameras fixate simultaneously); ``weakest_camera``
+    dominates the weakest direction."""
+
+    x: np.ndarray
+    cost: float
+    hessian_eigenvalues: np.ndarray
+    condition: float
+    weakest_camera: int
+    iterations: int
+
+
+@dataclass(frozen=True)
+class MotionDiagnostics:
+    """The alternation of Sec. 7. ``R1, R2, t1, t2`` are in the paper's frame (axes and centres
+    of cameras 1 and 2 in camera 0's frame, ``|t1|^2 + |t2|^2 = 1``). ``g_eigenvalues`` are the
+    two smallest eigenvalues of G (Eq. 14): their ratio near 1 means the baselines are not
+    separated (collinear centres). ``sign_margins`` is the agreement of the matches on the sign
+    test of Eq. (12) per pair (1 = unanimous)."""
+
+    iterations: int
+    converged: bool
+    g_eigenvalues: np.ndarray
+    sign_margins: np.ndarray
+    baseline_conflict: bool
+    R1: np.ndarray
+    R2: np.ndarray
+    t1: np.ndarray
+    t2: np.ndarray
+
+
+@dataclass(frozen=True)
+class ThreeViewResult:
+    cameras: tuple[Camera, Camera, Camera]
+    f0: float
+    focal: FocalDiagnostics
+    motion: MotionDiagnostics
+    min_centre_angle_deg: float
+    warnings: tuple[str, ...] = field(default=())
+
+    @property
+    def focal_lengths(self) -> np.ndarray:
+        return np.array([c.focal_length for c in self.cameras])
+
+    @property
+    def baseline_ratio(self) -> float:
+        """``|C2 - C0| / |C1 - C0|``."""
+        return float(np.linalg.norm(self.cameras[2].centre))
+
+    def __repr__(self) -> str:
+        lines = [f"ThreeViewResult(f0={self.f0:g}, min centre angle {self.min_centre_angle_deg:.1f} deg,"]
+        for i, c in enumerate(self.cameras):
+            lines.append(f"  camera {i}: {c!r}")
+        lines.append(
+            f"  focal: Hessian condition {self.focal.condition:.3g}, {self.focal.iterations} Newton iterations;"
+            f" motion: {self.motion.iterations} sweeps, converged={self.motion.converged}"
+        )
+        lines += [f"  warning: {w}" for w in self.warnings]
+        return "\n".join(lines) + ")"
+
+
+@dataclass(frozen=True)
+class TwoViewResult:
+    """Two-view self-calibration of pair (i, j): both focal lengths, and the pose of camera j
+    relative to camera i (``X_j = R X_i + t``, ``|t| = 1``)."""
+
+    cameras: tuple[int, int]
+    focal_lengths: np.ndarray
+    R: np.ndarray
+    t: np.ndarray
+    sign_margin: float
+    in_front: float
+
+    def __repr__(self) -> str:
+        i, j = self.cameras
+        f = self.focal_lengths
+        return f"TwoViewResult(pair ({i}, {j}): f{i}={f[0]:.2f}, f{j}={f[1]:.2f}, t={np.round(self.t, 4).tolist()})"
+
+
+def _warnings(d: dict) -> tuple[str, ...]:
+    out = []
+    fd, md = d["focal"], d["motion"]
+    if not fd["condition"] < FOCAL_CONDITION_WARNING:
+        out.append(
+            f"focal lengths poorly determined: Hessian of Eq. (5) has condition {fd['condition']:.3g} "
+            f"(weakest camera {fd['weakest_camera']}); near-simultaneous fixation"
+        )
+    if d["min_centre_angle_deg"] < COLLINEAR_ANGLE_WARNING_DEG:
+        out.append(
+            f"camera centres nearly collinear (smallest triangle angle {d['min_centre_angle_deg']:.2f} deg): "
+            "the ratio of the baselines is poorly determined by fundamental matrices"
+        )
+    if md["baseline_conflict"]:
+        out.append("the translation eigenvector of G contradicted a pairwise baseline sign during the iterations")
+    return tuple(out)
+
+
+def decompose(
+    F01,
+    F02,
+    F12,
+    matches01,
+    matches02,
+    matches12,
+    *,
+    image_size=None,
+    principal_points=None,
+    f0: float | None = None,
+    focal_mode: str = "free",
+    sign_rule: str = "cheirality",
+    accelerate: bool = True,
+    multi_start: bool = True,
+    max_iterations: int = 200,
+) -> ThreeViewResult:
+    """Focal lengths and poses of three cameras from the three pairwise fundamental matrices.
+
+    Args:
+        F01, F02, F12: fundamental matrices of the pairs (0, 1), (0, 2), (1, 2) in OpenCV's
+            convention (``cv2.findFundamentalMat(pts_i, pts_j)``: ``x_j^T F_ij x_i = 0``), any
+            sign and scale.
+        matches01, matches02, matches12: each pair's own inlier matches as
+            ``(points_i, points_j)`` of shape (N, 2) (or (N, 1, 2)), or one (N, 4) array, in
+            pixels. Used only for the sign tests (Eq. 12): no three-view matches are needed;
+            at least 5 per pair.
+        image_size: ``(width, height)``, or one per image; gives the default principal points
+            (image centres) and f0.
+        principal_points: ``(cx, cy)`` or one per image, overriding the image centres.
+        f0: the scaling constant of Eq. (1); default: mean of ``max(width, height)``.
+        focal_mode: ``"free"`` (three focal lengths, Eq. 5), ``"equal"`` (one focal length
+            minimising Eq. 7) or ``"equal-project"`` (Eq. 8).
+        sign_rule: ``"cheirality"`` (each pair's sign from its points being in front; works
+            for collinear centres) or ``"paper"`` (Eq. 12 with Rules 1 and 2 of Sec. 6).
+        accelerate: Anderson-accelerate the alternation of Sec. 7 (same fixed point).
+        multi_start: also start the focal minimiser at the pairwise closed-form values
+            (``False`` = the paper's single start at f = f0).
+
+    Returns:
+        ThreeViewResult: ``cameras`` (``cam_from_world``, camera 0 = world, ``|C1| = 1``),
+        diagnostics and plain-word ``warnings``.
+
+    Raises:
+        InvalidInputError, TooFewMatchesError, ImaginaryFocalLengthError,
+        DegenerateConfigurationError, ConvergenceError.
+    """
+    Fs = [as_matrix3(F, n) for F, n in ((F01, "F01"), (F02, "F02"), (F12, "F12"))]
+    ms = [as_match_pair(m, n) for m, n in ((matches01, "matches01"), (matches02, "matches02"), (matches12, "matches12"))]
+    pp, f0v = image_geometry(3, image_size, principal_points, f0)
+    d = _core.decompose(
+        *Fs, *ms[0], *ms[1], *ms[2], pp, f0v,
+        focal_mode=focal_mode, sign_rule=sign_rule, accelerate=bool(accelerate),
+        multi_start=bool(multi_start), max_iterations=int(max_iterations),
+    )
+    cams = tuple(
+        Camera(float(d["focal_lengths"][i]), d["principal_points"][i].copy(), d["rotations"][i].copy(), d["translations"][i].copy())
+        for i in range(3)
+    )
+    fd, md = d["focal"], d["motion"]
+    return ThreeViewResult(
+        cameras=cams,  # type: ignore[arg-type]
+        f0=d["f0"],
+        focal=FocalDiagnostics(fd["x"], fd["cost"], fd["hessian_eigenvalues"], fd["condition"], fd["weakest_camera"], fd["iterations"]),
+        motion=MotionDiagnostics(
+            md["iterations"], md["converged"], md["g_eigenvalues"], md["sign_margins"], md["baseline_conflict"],
+            md["R1"], md["R2"], md["t1"], md["t2"],
+        ),
+        min_centre_angle_deg=d["min_centre_angle_deg"],
+        warnings=_warnings(d),
+    )
+
+
+def two_view_focal_lengths(F, *, image_size=None, principal_points=None, f0: float | None = None) -> tuple[float, float]:
+    """Both focal lengths of a pair from its F alone (Bougnoux's closed form, the minimum of
+    Kanatani's K_ij of Eq. 4 is 0). ``F`` in OpenCV's convention ``x_j^T F x_i = 0``.
+
+    Raises ImaginaryFocalLengthError (``camera`` 0 or 1 of the pair) or
+    DegenerateConfigurationError (fixating pair: the optical axes meet)."""
+    pp, f0v = image_geometry(2, image_size, principal_points, f0)
+    return _core.two_view_focal_lengths(as_matrix3(F, "F"), pp, f0v)
+
+
+def two_view(
+    F, points_i, points_j, *, image_size=None, principal_points=None, f0: float | None = None, cameras: tuple[int, int] = (0, 1)
+) -> TwoViewResult:
+    """Two-view self-calibration and relative pose of one pair (the paper's "2view" baseline).
+
+    ``cameras`` names the two images in errors and in the result."""
+    pp, f0v = image_geometry(2, image_size, principal_points, f0)
+    a, b = as_points(points_i, "points_i"), as_points(points_j, "points_j")
+    d = _core.two_view(as_matrix3(F, "F"), a, b, pp, f0v, (int(cameras[0]), int(cameras[1])))
+    return TwoViewResult((int(cameras[0]), int(cameras[1])), d["focal_lengths"], d["rotation"], d["translation"], d["sign_margin"], d["in_front"])

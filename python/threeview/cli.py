@@ -1,0 +1,99 @@
+"""Command-line interface: ``threeview demo`` (built-in synthetic example)."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+from . import __version__
+from .cameras import decompose, two_view
+from .errors import ThreeViewError
+from .synthetic import random_scene, rotation_angle_deg
+
+PAIRS = ((0, 1), (0, 2), (1, 2))
+
+
+def _demo(args: argparse.Namespace) -> int:
+    rng = np.random.default_rng(args.seed)
+    # Cameras 0 and 2 aim at the same point: a fixating pair, the paper's motivating case.
+    scene = random_scene(rng, image_size=(1024, 768), focal_lengths=args.focal, n_points=args.points, fixate=(0, 2))
+    w, h = scene.image_size
+    matches = [scene.matches(i, j, args.noise, rng) for i, j in PAIRS]
+    # Fundamental matrices from noisy points would come from cv2.findFundamentalMat; here the
+    # exact ones are perturbed by re-fitting to the noisy matches with the linear 8-point method.
+    Fs = [_eight_point(a, b) if args.noise > 0 else scene.fundamental(i, j) for (i, j), (a, b) in zip(PAIRS, matches)]
+    rots, centres, focals = scene.relative_truth()
+    print(f"threeview {__version__} demo: synthetic scene, {w}x{h} px, {args.points} points, noise {args.noise} px, seed {args.seed}")
+    print("cameras 0 and 2 fixate the same point (two-view self-calibration is degenerate for that pair)\n")
+    try:
+        res = decompose(*Fs, *matches, image_size=(w, h), focal_mode=args.focal_mode)
+    except ThreeViewError as exc:
+        print(f"three-view: failed: {exc}")
+        return 1
+    print("three-view (Kanazawa-Sugaya-Kanatani 2014)")
+    print(f"{'camera':>8} {'f true':>10} {'f est':>10} {'rot err':>10} {'centre err':>11}")
+    for i, c in enumerate(res.cameras):
+        print(
+            f"{i:>8} {focals[i]:>10.2f} {c.focal_length:>10.2f} {rotation_angle_deg(c.R, rots[i]):>9.4f}d"
+            f" {np.linalg.norm(c.centre - centres[i]):>11.2e}"
+        )
+    print(f"focal Hessian condition {res.focal.condition:.3g}, motion sweeps {res.motion.iterations}, "
+          f"min centre angle {res.min_centre_angle_deg:.1f} deg")
+    for wmsg in res.warnings:
+        print(f"warning: {wmsg}")
+    print("\ntwo-view baseline (Bougnoux + essential matrix), per pair")
+    print(f"{'pair':>8} {'f_i true':>10} {'f_i est':>10} {'f_j true':>10} {'f_j est':>10} {'rot err':>10}")
+    for (i, j), F, (a, b) in zip(PAIRS, Fs, matches):
+        try:
+            tv = two_view(F, a, b, image_size=(w, h), cameras=(i, j))
+        except ThreeViewError as exc:
+            print(f"{str(i) + str(j):>8}  failed: {exc}")
+            continue
+        rel = rots[j] @ rots[i].T
+        print(f"{str(i) + str(j):>8} {focals[i]:>10.2f} {tv.focal_lengths[0]:>10.2f} {focals[j]:>10.2f} {tv.focal_lengths[1]:>10.2f}"
+              f" {rotation_angle_deg(tv.R, rel):>9.4f}d")
+    return 0
+
+
+def _eight_point(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hartley-normalised 8-point F with x_b^T F x_a = 0 (demo only; the robust optimal
+    estimator is threeview's fundamental-matrix module)."""
+    def norm(p):
+        c = p.mean(axis=0)
+        s = np.sqrt(2) / np.mean(np.linalg.norm(p - c, axis=1))
+        T = np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1]])
+        return (np.c_[p, np.ones(len(p))] @ T.T), T
+    pa, Ta = norm(a)
+    pb, Tb = norm(b)
+    A = np.einsum("ni,nj->nij", pb, pa).reshape(len(a), 9)
+    F = np.linalg.svd(A)[2][-1].reshape(3, 3)
+    U, s, Vt = np.linalg.svd(F)
+    F = U @ np.diag([s[0], s[1], 0]) @ Vt
+    F = Tb.T @ F @ Ta
+    return F / np.linalg.norm(F)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="threeview", description="3-D reconstruction from three uncalibrated views")
+    parser.add_argument("--version", action="version", version=f"threeview {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+    demo = sub.add_parser("demo", help="decompose a built-in synthetic three-view scene and compare with the truth")
+    demo.add_argument("--noise", type=float, default=0.5, help="image noise, pixels (default 0.5)")
+    demo.add_argument("--seed", type=int, default=3)
+    demo.add_argument("--points", type=int, default=100)
+    demo.add_argument("--focal", type=float, nargs=3, default=[800.0, 1100.0, 950.0], metavar=("F0", "F1", "F2"))
+    demo.add_argument("--focal-mode", choices=["free", "equal", "equal-project"], default="free")
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "demo":
+            return _demo(args)
+    except ThreeViewError as exc:
+        print(f"threeview: error: {exc}", file=sys.stderr)
+        return 2
+    return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

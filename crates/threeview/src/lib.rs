@@ -7,6 +7,7 @@
 //! - [`focal`]: focal lengths from the three fundamental matrices (Sec. 3, Eqs. 3-8)
 //! - [`twoview`]: the two-view baseline (Bougnoux's formula) and per-pair motion
 //! - [`motion`]: translations and rotations, sign selection (Secs. 4-7, Eqs. 9-20)
+//! - [`fundamental`]: fundamental matrices from matches (normalised 8-point so far)
 //! - [`frame`]: OpenCV pixel convention <-> the paper's frame (Eq. 1)
 //! - [`three_view`]: the public entry points in pixels
 //! - [`simulate`]: synthetic scenes with known truth
@@ -16,6 +17,7 @@
 pub mod error;
 pub mod focal;
 pub mod frame;
+pub mod fundamental;
 pub mod geometry;
 pub mod motion;
 pub mod simulate;

@@ -97,6 +97,8 @@ struct Problem {
     ee: [Matrix3<f64>; 3],
     /// Sign applied to K12 (Rule 2).
     k12_sign: f64,
+    /// Baseline directions whose signs the pairs' matches fixed (cheirality rule only).
+    pair_directions: Option<[Vector3<f64>; 2]>,
 }
 
 impl Problem {
@@ -115,16 +117,36 @@ impl Problem {
         -cross_matrix(t) * e
     }
 
-    /// One sweep: t from G(R1) (Eq. 14), t12 by Eq. (11), R2 then R1 by Eqs. (19), (20).
-    fn sweep(&self, r1: &Matrix3<f64>, t_prev: &Vector6<f64>) -> (Matrix3<f64>, Matrix3<f64>, Vector6<f64>, bool) {
+    /// Translations for R1 (Eq. 14), the eigenvector's sign aligned with `t_prev`; returns
+    /// whether a baseline sign had to be defended against G (see the module documentation).
+    fn translations(&self, r1: &Matrix3<f64>, t_prev: &Vector6<f64>) -> (Vector6<f64>, bool) {
         let g = self.g_matrix(r1);
         let mut t = smallest_eigenvector6(&g, t_prev);
-        let (t1p, t2p) = split(t_prev);
         if t.dot(t_prev) < 0.0 {
             t = -t;
         }
+        let (t1p, t2p) = split(t_prev);
         let (t1, t2) = split(&t);
-        let conflict = t1.dot(&t1p) < 0.0 || t2.dot(&t2p) < 0.0;
+        let mut conflict = t1.dot(&t1p) < 0.0 || t2.dot(&t2p) < 0.0;
+        if let Some([d1, d2]) = self.pair_directions {
+            if t1.dot(&d1) < 0.0 || t2.dot(&d2) < 0.0 {
+                // G's eigenvector reversed a baseline whose sign the pair's own matches fixed
+                // (G cannot separate the baselines: near-collinear centres). Keep the previous
+                // directions and refit only the two lengths.
+                conflict = true;
+                let (u1, u2) = (t1p.normalize(), t2p.normalize());
+                let (a, b) = constrained_lengths(&g, &u1, &u2).unwrap_or((t1p.norm(), t2p.norm()));
+                let (t1, t2) = (u1 * a, u2 * b);
+                t = Vector6::new(t1.x, t1.y, t1.z, t2.x, t2.y, t2.z);
+            }
+        }
+        (t, conflict)
+    }
+
+    /// One sweep: t from G(R1) (Eq. 14), t12 by Eq. (11), R2 then R1 by Eqs. (19), (20).
+    fn sweep(&self, r1: &Matrix3<f64>, t_prev: &Vector6<f64>) -> (Matrix3<f64>, Matrix3<f64>, Vector6<f64>, bool) {
+        let (t, conflict) = self.translations(r1, t_prev);
+        let (t1, t2) = split(&t);
         let t12 = r1.transpose() * (t2 - t1);
         let k01 = Self::k(&t1, &self.e[0]);
         let k02 = Self::k(&t2, &self.e[1]);
@@ -133,6 +155,19 @@ impl Problem {
         let r1n = rotation_maximising_trace(&(k01 + r2 * k12.transpose()));
         (r1n, r2, t, conflict)
     }
+}
+
+/// Lengths (a, b) > 0 with `a^2 + b^2 = 1` minimising the G form of Eq. (13) over
+/// `t1 = a u1, t2 = b u2`; `None` when the minimum has a, b of opposite signs.
+fn constrained_lengths(g: &Matrix6<f64>, u1: &Vector3<f64>, u2: &Vector3<f64>) -> Option<(f64, f64)> {
+    let g11 = g.fixed_view::<3, 3>(0, 0);
+    let g12 = g.fixed_view::<3, 3>(0, 3);
+    let g22 = g.fixed_view::<3, 3>(3, 3);
+    let m = nalgebra::Matrix2::new(u1.dot(&(g11 * u1)), u1.dot(&(g12 * u2)), u1.dot(&(g12 * u2)), u2.dot(&(g22 * u2)));
+    let eig = m.symmetric_eigen();
+    let v = eig.eigenvectors.column(eig.eigenvalues.imin());
+    let (a, b) = if v[0] < 0.0 { (-v[0], -v[1]) } else { (v[0], v[1]) };
+    (a > 0.0 && b > 0.0).then_some((a, b))
 }
 
 fn split(t: &Vector6<f64>) -> (Vector3<f64>, Vector3<f64>) {
@@ -219,7 +254,8 @@ pub fn solve_motion(e: [Matrix3<f64>; 3], points: [PairPoints<'_>; 3], opts: &Mo
         }
     }
     let ee = [e[0] * e[0].transpose(), e[1] * e[1].transpose(), e[2] * e[2].transpose()];
-    let mut problem = Problem { e, ee, k12_sign: 1.0 };
+    let pair_directions = (opts.sign_rule == SignRule::Cheirality).then_some([t[0], t[1]]);
+    let mut problem = Problem { e, ee, k12_sign: 1.0, pair_directions };
 
     // Initial rotations (procedure "rotations", steps 1-5).
     let r1 = rotation_maximising_trace(&Problem::k(&t[0], &problem.e[0]));
@@ -231,14 +267,10 @@ pub fn solve_motion(e: [Matrix3<f64>; 3], points: [PairPoints<'_>; 3], opts: &Mo
             t[1] = -t[1];
             problem.e[1] = -problem.e[1];
         }
-        // Rule 2: ||E12 - t12 x R1^T R2|| > ||E12 + t12 x R1^T R2|| => reverse K12.
-        let m = cross_matrix(&t[2]) * r1.transpose() * r2;
-        if (problem.e[2] - m).norm() > (problem.e[2] + m).norm() {
-            problem.k12_sign = -1.0;
-        }
     }
-    // The rotations' alternation with the pairwise t12, then the joint loop from that start.
-    let k12 = Problem::k(&t[2], &problem.e[2]) * problem.k12_sign;
+    // The rotations' alternation with the pairwise t12: K12 = -t12 x E12 does not depend on
+    // the common sign of t12 and E12, so no rule is needed yet.
+    let k12 = Problem::k(&t[2], &problem.e[2]);
     let mut r1 = r1;
     for _ in 0..100 {
         let r2n = rotation_maximising_trace(&(Problem::k(&t[1], &problem.e[1]) + r1 * k12));
@@ -248,6 +280,15 @@ pub fn solve_motion(e: [Matrix3<f64>; 3], points: [PairPoints<'_>; 3], opts: &Mo
         r2 = r2n;
         if step < 1e-12 {
             break;
+        }
+    }
+    if opts.sign_rule == SignRule::Paper {
+        // Rule 2, for the triangle's t12 = R1^T (t2 - t1) that K12 uses from now on:
+        // ||E12 - t12 x R1^T R2|| > ||E12 + t12 x R1^T R2|| => reverse K12.
+        let t12 = r1.transpose() * (t[1] - t[0]);
+        let m = cross_matrix(&t12) * r1.transpose() * r2;
+        if (problem.e[2] - m).norm() > (problem.e[2] + m).norm() {
+            problem.k12_sign = -1.0;
         }
     }
 
@@ -260,7 +301,10 @@ pub fn solve_motion(e: [Matrix3<f64>; 3], points: [PairPoints<'_>; 3], opts: &Mo
     let mut converged = false;
     let mut conflict = false;
     let mut iterations = 0;
-    let mut best_res = f64::INFINITY;
+    // The plain iterate and residual at the previous point, to fall back on when an Anderson
+    // step does not reduce the residual (safeguarded Anderson: it never leaves the basin that
+    // the plain alternation would converge in).
+    let mut fallback: Option<(Vector3<f64>, f64)> = None;
     while iterations < opts.max_iterations {
         iterations += 1;
         let r1_cur = r_ref * rot_exp(&x);
@@ -280,13 +324,16 @@ pub fn solve_motion(e: [Matrix3<f64>; 3], points: [PairPoints<'_>; 3], opts: &Mo
             x = fx;
             continue;
         }
-        // Anderson mixing (type II, depth 3) with a restart whenever the residual grows.
-        if res > 2.0 * best_res {
-            hist_dx.clear();
-            hist_dg.clear();
-            prev = None;
+        if let Some((plain, prev_res)) = fallback {
+            if res >= prev_res {
+                hist_dx.clear();
+                hist_dg.clear();
+                prev = None;
+                fallback = None;
+                x = plain;
+                continue;
+            }
         }
-        best_res = best_res.min(res);
         if let Some((px, pg)) = prev {
             hist_dx.push(x - px);
             hist_dg.push(gres - pg);
@@ -296,15 +343,14 @@ pub fn solve_motion(e: [Matrix3<f64>; 3], points: [PairPoints<'_>; 3], opts: &Mo
             }
         }
         prev = Some((x, gres));
+        fallback = Some((fx, res));
         x = anderson_step(&x, &gres, &hist_dx, &hist_dg).unwrap_or(fx);
     }
     let r1 = r_ref * rot_exp(&x);
     // Translations consistent with the final R1.
+    let (tfin, c) = problem.translations(&r1, &tv);
+    conflict |= c;
     let g = problem.g_matrix(&r1);
-    let mut tfin = smallest_eigenvector6(&g, &tv);
-    if tfin.dot(&tv) < 0.0 {
-        tfin = -tfin;
-    }
     let (mut t1, mut t2) = split(&tfin);
     if opts.sign_rule == SignRule::Paper {
         // The mirror left by Sec. 6: the sign of E01, chosen by the depths of the pair-01 matches.

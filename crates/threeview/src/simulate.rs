@@ -91,9 +91,11 @@ pub struct RandomSceneParams {
     /// Largest angle (radians) between a camera's direction from the scene centre and the
     /// mean direction.
     pub spread: f64,
-    /// Optical axes aim at the scene centre plus a random offset of this size (scene radius 1);
-    /// 0 makes all three cameras fixate the same point.
+    /// Optical axes aim at the scene centre plus a random offset of this size (scene radius 1).
     pub aim_offset: f64,
+    /// Cameras that aim exactly at the scene centre: two of them form a fixating pair, three a
+    /// simultaneous fixation.
+    pub fixate: [bool; 3],
 }
 
 impl Default for RandomSceneParams {
@@ -104,6 +106,7 @@ impl Default for RandomSceneParams {
             n_points: 60,
             spread: 0.6,
             aim_offset: 0.35,
+            fixate: [false; 3],
         }
     }
 }
@@ -136,13 +139,13 @@ pub fn random_scene<R: Rng>(rng: &mut R, p: &RandomSceneParams) -> Scene {
     let pp = Vector2::new((w - 1.0) / 2.0, (h - 1.0) / 2.0);
     let size = w.max(h);
     let axis = Vector3::new(0.0, 0.0, -1.0);
-    let cameras = [0, 1, 2].map(|_| {
+    let cameras = [0, 1, 2].map(|i| {
         let f = size * rng.random_range(p.focal_range.0..=p.focal_range.1);
         let dist = rng.random_range(3.0..5.0) * (f / size).max(0.7);
         let centre = unit_in_cone(rng, &axis, p.spread) * dist;
         let offset: Vector3<f64> =
             Vector3::new(rng.sample(StandardNormal), rng.sample(StandardNormal), rng.sample(StandardNormal));
-        let target = offset * (p.aim_offset / 3f64.sqrt());
+        let target = if p.fixate[i] { Vector3::zeros() } else { offset * (p.aim_offset / 3f64.sqrt()) };
         camera_looking_at(f, pp, centre, target, rng.random_range(-0.3..0.3))
     });
     let points = (0..p.n_points)

@@ -26,6 +26,13 @@ pub fn observe(scene: &Scene, sigma: f64, rng: &mut StdRng) -> Observed {
     Observed { f, m }
 }
 
+/// Matches with noise `sigma` and fundamental matrices fitted to them (8-point).
+pub fn observe_noisy(scene: &Scene, sigma: f64, rng: &mut StdRng) -> Observed {
+    let m: Vec<_> = PAIRS.iter().map(|&(i, j)| scene.matches(i, j, sigma, rng)).collect();
+    let f = [0, 1, 2].map(|k| threeview::fundamental::eight_point(&m[k].0, &m[k].1).expect("8-point"));
+    Observed { f, m }
+}
+
 pub fn run(scene: &Scene, obs: &Observed, opts: &Options) -> threeview::Result<ThreeViewCameras> {
     run_with(scene, &obs.f, obs, opts)
 }

@@ -197,7 +197,7 @@ pub fn minimise_free(cost: &FocalCost, opts: &FocalOptions) -> Result<FocalSolut
     if opts.multi_start {
         starts.extend(pairwise_starts(cost));
     }
-    let mut best: Option<FocalSolution> = None;
+    let mut best: Option<Minimum> = None;
     let mut first_err = None;
     for start in starts {
         match newton(cost, start, opts) {
@@ -212,7 +212,7 @@ pub fn minimise_free(cost: &FocalCost, opts: &FocalOptions) -> Result<FocalSolut
         }
     }
     match (best, first_err) {
-        (Some(b), _) => Ok(b),
+        (Some(b), _) => solution(b.x, b.cost, b.hessian, b.iterations),
         (None, Some(e)) => Err(e),
         (None, None) => Err(Error::NotConverged { stage: "focal-length minimisation (Eq. 5)", iterations: 0 }),
     }
@@ -247,7 +247,7 @@ fn pairwise_starts(cost: &FocalCost) -> Vec<Vector3<f64>> {
 }
 
 /// Trust-region Newton from `start`.
-fn newton(cost: &FocalCost, start: Vector3<f64>, opts: &FocalOptions) -> Result<FocalSolution> {
+fn newton(cost: &FocalCost, start: Vector3<f64>, opts: &FocalOptions) -> Result<Minimum> {
     let mut x = start;
     let (mut val, mut g, mut h) = cost.eval(&x);
     let scale = cost.scale();
@@ -261,20 +261,25 @@ fn newton(cost: &FocalCost, start: Vector3<f64>, opts: &FocalOptions) -> Result<
             converged = true;
             break;
         }
-        let eig = SymmetricEigen::new(h);
-        let lmin = eig.eigenvalues.min();
         let mut accepted = None;
         for _ in 0..60 {
-            let shift = if lmin + mu <= 1e-12 * scale { -lmin + mu.max(1e-12 * scale) } else { mu };
-            let mut step = Vector3::zeros();
-            for i in 0..3 {
-                let v = eig.eigenvectors.column(i);
-                step -= v * (v.dot(&g) / (eig.eigenvalues[i] + shift));
-            }
+            // Levenberg damping: the smallest shift >= mu that makes H + shift I positive definite.
+            let mut shift = mu;
+            let factor = loop {
+                if let Some(ch) = (h + Matrix3::identity() * shift).cholesky() {
+                    break Some(ch);
+                }
+                shift = if shift == 0.0 { 1e-12 * scale } else { shift * 4.0 };
+                if shift > 1e12 * scale {
+                    break None;
+                }
+            };
+            let Some(factor) = factor else { break };
+            let step = -factor.solve(&g);
             let cand = x + step;
             if let Some(cam) = (0..3).find(|&i| cand[i] <= -1.0 + BOUNDARY_MARGIN) {
                 blocked_by_boundary = Some(cam);
-                mu = (mu * 4.0).max(1e-6 * scale);
+                mu = (shift * 4.0).max(1e-6 * scale);
                 continue;
             }
             let predicted = -(g.dot(&step) + 0.5 * step.dot(&(h * step)));
@@ -288,7 +293,7 @@ fn newton(cost: &FocalCost, start: Vector3<f64>, opts: &FocalOptions) -> Result<
                 accepted = Some((cand, cv, cg, ch, step, shift));
                 break;
             }
-            mu = (mu * 4.0).max(1e-8 * scale);
+            mu = (shift * 4.0).max(1e-8 * scale);
         }
         let Some((cand, cv, cg, ch, step, shift)) = accepted else { break };
         blocked_by_boundary = None;
@@ -313,7 +318,16 @@ fn newton(cost: &FocalCost, start: Vector3<f64>, opts: &FocalOptions) -> Result<
         }
         return Err(Error::NotConverged { stage: "focal-length minimisation (Eq. 5)", iterations });
     }
-    solution(x, val, h, iterations)
+    focal_over_f0(&x)?;
+    Ok(Minimum { x, cost: val, hessian: h, iterations })
+}
+
+/// A converged interior minimum, before its diagnostics are computed.
+struct Minimum {
+    x: Vector3<f64>,
+    cost: f64,
+    hessian: Matrix3<f64>,
+    iterations: usize,
 }
 
 /// Builds the solution and its diagnostics; fails if any x lies at or below -1 (Eq. 6).

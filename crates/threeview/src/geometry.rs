@@ -48,8 +48,40 @@ pub fn rotation_exp(w: &Vector3<f64>) -> Matrix3<f64> {
     Matrix3::identity() + wx * (th.sin() / th) + wx * wx * ((1.0 - th.cos()) / (th * th))
 }
 
-/// Unit eigenvector of a symmetric 3x3 matrix for its smallest eigenvalue, with that eigenvalue.
+/// Unit eigenvector of a symmetric positive semi-definite 3x3 matrix for its smallest
+/// eigenvalue, with that eigenvalue (its Rayleigh quotient).
+///
+/// The largest cross product of two rows is the exact null vector of a rank-2 matrix; a few
+/// steps of shifted inverse iteration then converge to the smallest eigenvector of a
+/// full-rank one (the matrices here are E E^T and F F^T, near rank 2). A full
+/// eigendecomposition is ~5x slower and is kept as the fallback.
 pub fn smallest_eigenvector(m: &Matrix3<f64>) -> (Vector3<f64>, f64) {
+    let rows = [m.row(0).transpose(), m.row(1).transpose(), m.row(2).transpose()];
+    let cands = [rows[0].cross(&rows[1]), rows[0].cross(&rows[2]), rows[1].cross(&rows[2])];
+    let best = cands.iter().max_by(|a, b| a.norm_squared().total_cmp(&b.norm_squared())).copied().unwrap_or_default();
+    let n = best.norm();
+    let scale = m.norm();
+    if n > 0.0 && n.is_finite() && scale.is_finite() {
+        let mut v = best / n;
+        if let Some(ch) = (m + Matrix3::identity() * (1e-14 * scale)).cholesky() {
+            for _ in 0..8 {
+                let w = ch.solve(&v);
+                let wn = w.norm();
+                if !(wn.is_finite() && wn > 0.0) {
+                    break;
+                }
+                let w = if w.dot(&v) < 0.0 { -w / wn } else { w / wn };
+                let change = (w - v).amax();
+                v = w;
+                if change < 1e-15 {
+                    break;
+                }
+            }
+        }
+        if v.iter().all(|x| x.is_finite()) {
+            return (v, v.dot(&(m * v)));
+        }
+    }
     let eig = SymmetricEigen::new(*m);
     let i = eig.eigenvalues.imin();
     (eig.eigenvectors.column(i).into_owned(), eig.eigenvalues[i])

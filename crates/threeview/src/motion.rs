@@ -204,7 +204,7 @@ fn smallest_eigenvector6(g: &Matrix6<f64>, start: &Vector6<f64>) -> Vector6<f64>
 }
 
 fn two_smallest(g: &Matrix6<f64>) -> [f64; 2] {
-    let mut ev: Vec<f64> = SymmetricEigen::new(*g).eigenvalues.iter().copied().collect();
+    let mut ev: Vec<f64> = g.symmetric_eigenvalues().iter().copied().collect();
     ev.sort_by(f64::total_cmp);
     [ev[0].max(0.0), ev[1].max(0.0)]
 }
@@ -257,7 +257,8 @@ pub fn solve_motion(e: [Matrix3<f64>; 3], points: [PairPoints<'_>; 3], opts: &Mo
     let pair_directions = (opts.sign_rule == SignRule::Cheirality).then_some([t[0], t[1]]);
     let mut problem = Problem { e, ee, k12_sign: 1.0, pair_directions };
 
-    // Initial rotations (procedure "rotations", steps 1-5).
+    // Initial rotations (procedure "rotations", steps 1-5). Its inner alternation (step 6) is
+    // not run here: the joint sweeps below include it and reach the same fixed point.
     let r1 = rotation_maximising_trace(&Problem::k(&t[0], &problem.e[0]));
     let mut r2 = rotation_maximising_trace(&Problem::k(&t[1], &problem.e[1]));
     if opts.sign_rule == SignRule::Paper {
@@ -266,20 +267,6 @@ pub fn solve_motion(e: [Matrix3<f64>; 3], points: [PairPoints<'_>; 3], opts: &Mo
         if (a * (t[1] - t[0])).norm() > (a * (t[1] + t[0])).norm() {
             t[1] = -t[1];
             problem.e[1] = -problem.e[1];
-        }
-    }
-    // The rotations' alternation with the pairwise t12: K12 = -t12 x E12 does not depend on
-    // the common sign of t12 and E12, so no rule is needed yet.
-    let k12 = Problem::k(&t[2], &problem.e[2]);
-    let mut r1 = r1;
-    for _ in 0..100 {
-        let r2n = rotation_maximising_trace(&(Problem::k(&t[1], &problem.e[1]) + r1 * k12));
-        let r1n = rotation_maximising_trace(&(Problem::k(&t[0], &problem.e[0]) + r2n * k12.transpose()));
-        let step = (r1n - r1).amax() + (r2n - r2).amax();
-        r1 = r1n;
-        r2 = r2n;
-        if step < 1e-12 {
-            break;
         }
     }
     if opts.sign_rule == SignRule::Paper {

@@ -94,21 +94,27 @@ pub fn triple_product_sign(
 /// -1 for each point behind both, 0 otherwise; returns (sum of votes, fraction in front).
 /// Depths from `Z_i x_i - Z_j R x_j = t`.
 pub fn depth_votes(r: &Matrix3<f64>, t: &Vector3<f64>, xi: &[Vector3<f64>], xj: &[Vector3<f64>]) -> (f64, f64) {
-    let (mut votes, mut front) = (0.0, 0usize);
+    let (front, behind) = depth_counts(r, t, xi, xj);
+    let frac = if xi.is_empty() { 0.0 } else { front as f64 / xi.len() as f64 };
+    (front as f64 - behind as f64, frac)
+}
+
+/// Matches in front of both cameras and behind both, for `(R, t)`; for `(R, -t)` the two
+/// counts swap.
+fn depth_counts(r: &Matrix3<f64>, t: &Vector3<f64>, xi: &[Vector3<f64>], xj: &[Vector3<f64>]) -> (usize, usize) {
+    let (mut front, mut behind) = (0usize, 0usize);
     for (a, b) in xi.iter().zip(xj) {
         let rb = r * b;
         let n = a.cross(&rb);
         let zi = t.cross(&rb).dot(&n);
         let zj = t.cross(a).dot(&n);
         if zi > 0.0 && zj > 0.0 {
-            votes += 1.0;
             front += 1;
         } else if zi < 0.0 && zj < 0.0 {
-            votes -= 1.0;
+            behind += 1;
         }
     }
-    let frac = if xi.is_empty() { 0.0 } else { front as f64 / xi.len() as f64 };
-    (votes, frac)
+    (front, behind)
 }
 
 /// Relative motion of one pair from its essential matrix (Secs. 4-6 restricted to one pair):
@@ -129,12 +135,9 @@ pub fn pair_motion(e: &Matrix3<f64>, xi: &[Vector3<f64>], xj: &[Vector3<f64>], p
     }
     t *= sign;
     let rotation = rotation_maximising_trace(&(-cross_matrix(&t) * e));
-    let (votes, in_front) = depth_votes(&rotation, &t, xi, xj);
-    let (translation, essential_sign, in_front) = if votes >= 0.0 {
-        (t, 1.0, in_front)
-    } else {
-        let (_, f) = depth_votes(&rotation, &-t, xi, xj);
-        (-t, -1.0, f)
-    };
+    let (front, behind) = depth_counts(&rotation, &t, xi, xj);
+    let n = xi.len() as f64;
+    let (translation, essential_sign, in_front) =
+        if front >= behind { (t, 1.0, front as f64 / n) } else { (-t, -1.0, behind as f64 / n) };
     Ok(PairMotion { rotation, translation, essential_sign, sign_margin, in_front })
 }

@@ -7,6 +7,7 @@
 //! [0,0,1]]` (pixel = A x), the paper's matrix is `A_i^T F_ij^T A_j`, normalised.
 
 use crate::error::{Error, Result};
+use crate::geometry::smallest_eigenvector;
 use nalgebra::{Matrix3, Vector2, Vector3};
 
 /// Pixel-from-paper matrix `A` of one image.
@@ -31,14 +32,22 @@ pub fn paper_fundamental(f: &Matrix3<f64>, pp_i: &Vector2<f64>, pp_j: &Vector2<f
         return Err(Error::invalid(name, "is the zero matrix"));
     }
     let m = pixel_from_paper(pp_i, f0).transpose() * (f / norm).transpose() * pixel_from_paper(pp_j, f0);
-    let svd = m.svd_unordered(true, true);
-    let (Some(u), Some(vt)) = (svd.u, svd.v_t) else {
-        return Err(Error::invalid(name, "singular value decomposition failed"));
-    };
-    let s = svd.singular_values;
-    let mut idx = [0usize, 1, 2];
-    idx.sort_by(|&a, &b| s[b].total_cmp(&s[a]));
-    let (s1, s2, s3) = (s[idx[0]], s[idx[1]], s[idx[2]]);
+    let m = m / m.norm();
+    // Singular vectors of sigma3 as null vectors of M M^T and M^T M (no full SVD needed);
+    // sigma1^2, sigma2^2 from the invariants of M^T M once sigma3 is known.
+    let (u3, _) = smallest_eigenvector(&(m * m.transpose()));
+    let (v3, _) = smallest_eigenvector(&(m.transpose() * m));
+    let s3 = u3.dot(&(m * v3));
+    let a = m.transpose() * m;
+    let sum12 = (1.0 - s3 * s3).max(0.0);
+    let second_invariant = 0.5 * (a.trace().powi(2) - (a * a).trace());
+    let prod12 = (second_invariant - s3 * s3 * sum12).max(0.0);
+    let s2 = (0.5 * (sum12 - (sum12 * sum12 - 4.0 * prod12).max(0.0).sqrt())).max(0.0).sqrt();
+    let s1 = (sum12 - s2 * s2).max(0.0).sqrt();
+    let s3 = s3.abs();
+    if !(s1.is_finite() && s2.is_finite() && s3.is_finite()) {
+        return Err(Error::invalid(name, "its singular values could not be computed"));
+    }
     if !(s2 > 1e-10 * s1) {
         return Err(Error::invalid(name, format!("has rank <= 1 (singular values {s1:.3e}, {s2:.3e}, {s3:.3e})")));
     }
@@ -49,8 +58,8 @@ pub fn paper_fundamental(f: &Matrix3<f64>, pp_i: &Vector2<f64>, pp_j: &Vector2<f
         ));
     }
     // Subtract the smallest singular component instead of rebuilding U S V^T: the change is
-    // then of the size of sigma3, and the SVD's own rounding (~1e-12 here) stays out of F.
-    let r2 = m - u.column(idx[2]) * vt.row(idx[2]) * s3;
+    // of the size of sigma3 and no rounding of a full decomposition enters F.
+    let r2 = m - u3 * v3.transpose() * u3.dot(&(m * v3));
     Ok(r2 / r2.norm())
 }
 

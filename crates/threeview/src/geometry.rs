@@ -12,30 +12,48 @@ pub fn cross_matrix(v: &Vector3<f64>) -> Matrix3<f64> {
 /// with K = V diag(s) U^T, R = V diag(1, 1, det(V U^T)) U^T.
 ///
 /// nalgebra's 3x3 SVD is accurate to only ~1e-12 on the rank-2 K of Eq. (17), so the result is
-/// polished by Newton steps of tr(K^T R exp([w]x)): w = (tr(M) I - sym(M))^-1 vee(M - M^T),
-/// M = R^T K, which restores full precision (quadratic convergence).
+/// polished by Newton steps of tr(K^T R exp([w]x)) (see [`newton_trace_rotation`]).
 pub fn rotation_maximising_trace(k: &Matrix3<f64>) -> Matrix3<f64> {
     // `svd_unordered`: the ordered variant panics on NaN; callers check finiteness.
     let svd = k.svd_unordered(true, true);
     let (Some(v), Some(ut)) = (svd.u, svd.v_t) else { return Matrix3::repeat(f64::NAN) };
     let d = (v * ut).determinant().signum();
-    let mut r = v * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * ut;
-    for _ in 0..4 {
+    let r = v * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * ut;
+    newton_trace_rotation(k, r).map_or(r, |(polished, _)| polished)
+}
+
+/// The same maximiser from a nearby rotation `warm` (the previous sweep's), by Newton steps
+/// alone; falls back to the SVD when `warm` is not in the quadratic basin. In the alternation
+/// of Sec. 7 this replaces most SVDs.
+pub fn rotation_maximising_trace_from(k: &Matrix3<f64>, warm: &Matrix3<f64>) -> Matrix3<f64> {
+    match newton_trace_rotation(k, *warm) {
+        Some((r, true)) => r,
+        _ => rotation_maximising_trace(k),
+    }
+}
+
+/// Newton's method for max tr(K^T R exp([w]x)) from `r`: with M = R^T K,
+/// w = (tr(M) I - sym(M))^-1 vee(M - M^T). Returns the rotation and whether the last step was
+/// below 1e-15 (quadratic convergence reached); `None` if the Hessian is not positive
+/// definite at `r` (not near a maximum).
+fn newton_trace_rotation(k: &Matrix3<f64>, mut r: Matrix3<f64>) -> Option<(Matrix3<f64>, bool)> {
+    for _ in 0..5 {
         let m = r.transpose() * k;
         let grad = Vector3::new(m[(2, 1)] - m[(1, 2)], m[(0, 2)] - m[(2, 0)], m[(1, 0)] - m[(0, 1)]);
         let hess = Matrix3::identity() * m.trace() - (m + m.transpose()) * 0.5;
-        let Some(ch) = hess.cholesky() else { break };
-        let w = ch.solve(&grad);
-        let polished = r * rotation_exp(&w);
-        if !polished.iter().all(|x| x.is_finite()) {
-            break;
+        let w = hess.cholesky()?.solve(&grad);
+        if !(w.amax() < 0.5) {
+            return None;
         }
-        r = polished;
+        r *= rotation_exp(&w);
+        if !r.iter().all(|x| x.is_finite()) {
+            return None;
+        }
         if w.amax() < 1e-15 {
-            break;
+            return Some((r, true));
         }
     }
-    r
+    Some((r, false))
 }
 
 /// Rodrigues' formula: the rotation by |w| about w.

@@ -34,7 +34,7 @@
 //! [`Motion::g_eigenvalues`]); pure rotation (t = 0) leaves no translation at all.
 
 use crate::error::{Error, Result};
-use crate::geometry::{cross_matrix, rotation_maximising_trace, smallest_eigenvector};
+use crate::geometry::{cross_matrix, rotation_maximising_trace, rotation_maximising_trace_from, smallest_eigenvector};
 use crate::twoview::{pair_motion, triple_product_sign, MIN_SIGN_MARGIN, MIN_SIGN_MATCHES};
 use nalgebra::{Cholesky, Matrix3, Matrix6, SymmetricEigen, Vector3, Vector6};
 
@@ -144,15 +144,15 @@ impl Problem {
     }
 
     /// One sweep: t from G(R1) (Eq. 14), t12 by Eq. (11), R2 then R1 by Eqs. (19), (20).
-    fn sweep(&self, r1: &Matrix3<f64>, t_prev: &Vector6<f64>) -> (Matrix3<f64>, Matrix3<f64>, Vector6<f64>, bool) {
+    fn sweep(&self, r1: &Matrix3<f64>, r2_prev: &Matrix3<f64>, t_prev: &Vector6<f64>) -> (Matrix3<f64>, Matrix3<f64>, Vector6<f64>, bool) {
         let (t, conflict) = self.translations(r1, t_prev);
         let (t1, t2) = split(&t);
         let t12 = r1.transpose() * (t2 - t1);
         let k01 = Self::k(&t1, &self.e[0]);
         let k02 = Self::k(&t2, &self.e[1]);
         let k12 = Self::k(&t12, &self.e[2]) * self.k12_sign;
-        let r2 = rotation_maximising_trace(&(k02 + r1 * k12));
-        let r1n = rotation_maximising_trace(&(k01 + r2 * k12.transpose()));
+        let r2 = rotation_maximising_trace_from(&(k02 + r1 * k12), r2_prev);
+        let r1n = rotation_maximising_trace_from(&(k01 + r2 * k12.transpose()), r1);
         (r1n, r2, t, conflict)
     }
 }
@@ -295,7 +295,7 @@ pub fn solve_motion(e: [Matrix3<f64>; 3], points: [PairPoints<'_>; 3], opts: &Mo
     while iterations < opts.max_iterations {
         iterations += 1;
         let r1_cur = r_ref * rot_exp(&x);
-        let (r1n, r2n, tn, c) = problem.sweep(&r1_cur, &tv);
+        let (r1n, r2n, tn, c) = problem.sweep(&r1_cur, &r2, &tv);
         conflict |= c;
         tv = tn;
         r2 = r2n;

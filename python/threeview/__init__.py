@@ -16,6 +16,7 @@ from .cameras import (
     ThreeViewResult,
     TwoViewResult,
     decompose,
+    fundamental_8point,
     two_view,
     two_view_focal_lengths,
 )
@@ -37,6 +38,7 @@ __all__ = [
     "ThreeViewResult",
     "TwoViewResult",
     "decompose",
+    "fundamental_8point",
     "two_view",
     "two_view_focal_lengths",
     "ThreeViewError",

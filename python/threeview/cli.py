@@ -8,7 +8,7 @@ import sys
 import numpy as np
 
 from . import __version__
-from .cameras import decompose, two_view
+from .cameras import decompose, fundamental_8point, two_view
 from .errors import ThreeViewError
 from .synthetic import random_scene, rotation_angle_deg
 
@@ -21,9 +21,8 @@ def _demo(args: argparse.Namespace) -> int:
     scene = random_scene(rng, image_size=(1024, 768), focal_lengths=args.focal, n_points=args.points, fixate=(0, 2))
     w, h = scene.image_size
     matches = [scene.matches(i, j, args.noise, rng) for i, j in PAIRS]
-    # Fundamental matrices from noisy points would come from cv2.findFundamentalMat; here the
-    # exact ones are perturbed by re-fitting to the noisy matches with the linear 8-point method.
-    Fs = [_eight_point(a, b) if args.noise > 0 else scene.fundamental(i, j) for (i, j), (a, b) in zip(PAIRS, matches)]
+    # F from the noisy matches (8-point); exact F when there is no noise.
+    Fs = [fundamental_8point(a, b) if args.noise > 0 else scene.fundamental(i, j) for (i, j), (a, b) in zip(PAIRS, matches)]
     rots, centres, focals = scene.relative_truth()
     print(f"threeview {__version__} demo: synthetic scene, {w}x{h} px, {args.points} points, noise {args.noise} px, seed {args.seed}")
     print("cameras 0 and 2 fixate the same point (two-view self-calibration is degenerate for that pair)\n")
@@ -55,24 +54,6 @@ def _demo(args: argparse.Namespace) -> int:
         print(f"{str(i) + str(j):>8} {focals[i]:>10.2f} {tv.focal_lengths[0]:>10.2f} {focals[j]:>10.2f} {tv.focal_lengths[1]:>10.2f}"
               f" {rotation_angle_deg(tv.R, rel):>9.4f}d")
     return 0
-
-
-def _eight_point(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hartley-normalised 8-point F with x_b^T F x_a = 0 (demo only; the robust optimal
-    estimator is threeview's fundamental-matrix module)."""
-    def norm(p):
-        c = p.mean(axis=0)
-        s = np.sqrt(2) / np.mean(np.linalg.norm(p - c, axis=1))
-        T = np.array([[s, 0, -s * c[0]], [0, s, -s * c[1]], [0, 0, 1]])
-        return (np.c_[p, np.ones(len(p))] @ T.T), T
-    pa, Ta = norm(a)
-    pb, Tb = norm(b)
-    A = np.einsum("ni,nj->nij", pb, pa).reshape(len(a), 9)
-    F = np.linalg.svd(A)[2][-1].reshape(3, 3)
-    U, s, Vt = np.linalg.svd(F)
-    F = U @ np.diag([s[0], s[1], 0]) @ Vt
-    F = Tb.T @ F @ Ta
-    return F / np.linalg.norm(F)
 
 
 def main(argv: list[str] | None = None) -> int:

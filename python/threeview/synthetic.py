@@ -115,5 +115,8 @@ def random_scene(
 
 
 def rotation_angle_deg(A: np.ndarray, B: np.ndarray) -> float:
-    c = (np.trace(A @ B.T) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+    """Angle of A B^T in degrees, by atan2 (arccos of the trace loses half the digits near 0)."""
+    M = A @ B.T
+    s = 0.5 * np.linalg.norm([M[2, 1] - M[1, 2], M[0, 2] - M[2, 0], M[1, 0] - M[0, 1]])
+    c = 0.5 * (np.trace(M) - 1.0)
+    return float(np.degrees(np.arctan2(s, c)))

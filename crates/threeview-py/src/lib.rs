@@ -236,11 +236,25 @@ fn two_view<'py>(
     Ok(out)
 }
 
+/// Normalised 8-point fundamental matrix; see `threeview.fundamental_8point`.
+#[pyfunction]
+fn fundamental_8point<'py>(
+    py: Python<'py>,
+    points_i: PyReadonlyArray2<'py, f64>,
+    points_j: PyReadonlyArray2<'py, f64>,
+) -> PyResult<PyObject> {
+    let pi = points(py, &points_i, "points_i")?;
+    let pj = points(py, &points_j, "points_j")?;
+    let f = run(py, || threeview::fundamental::eight_point(&pi, &pj))?;
+    Ok(mat_to_py(py, &f))
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(decompose, m)?)?;
     m.add_function(wrap_pyfunction!(two_view, m)?)?;
     m.add_function(wrap_pyfunction!(two_view_focal_lengths, m)?)?;
+    m.add_function(wrap_pyfunction!(fundamental_8point, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -1,0 +1,40 @@
+"""Shared helpers of the Python tests: observed data and error measures."""
+
+from __future__ import annotations
+
+import numpy as np
+
+import threeview
+from threeview.synthetic import Scene, random_scene, rotation_angle_deg
+
+PAIRS = ((0, 1), (0, 2), (1, 2))
+
+
+def observe(scene: Scene, rng: np.random.Generator, sigma: float = 0.0):
+    """F per pair with random sign and scale (8-point fit when noisy) and the pair's matches."""
+    matches = [scene.matches(i, j, sigma, rng) for i, j in PAIRS]
+    if sigma > 0:
+        Fs = [threeview.fundamental_8point(a, b) for a, b in matches]
+    else:
+        Fs = [scene.fundamental(i, j) for i, j in PAIRS]
+    Fs = [F * rng.choice([-1.0, 1.0]) * 10.0 ** rng.uniform(-3, 3) for F in Fs]
+    return Fs, matches
+
+
+def errors(res: threeview.ThreeViewResult, scene: Scene):
+    """Largest relative focal error, rotation error (deg) and centre error (|C1| = 1)."""
+    rots, centres, focals = scene.relative_truth()
+    ef = max(abs(c.focal_length - f) / f for c, f in zip(res.cameras, focals))
+    er = max(rotation_angle_deg(c.R, R) for c, R in zip(res.cameras, rots))
+    et = max(np.linalg.norm(c.centre - C) for c, C in zip(res.cameras, centres))
+    return ef, er, et
+
+
+def solve(scene: Scene, Fs, matches, **kw):
+    return threeview.decompose(*Fs, *matches, image_size=scene.image_size, **kw)
+
+
+def scenes(seed: int, n: int, **kw):
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        yield random_scene(rng, **kw), rng

@@ -1,0 +1,125 @@
+"""The three-view decomposition through the Python API, against an independent numpy
+implementation of the conventions (threeview.synthetic)."""
+
+import numpy as np
+import pytest
+
+import threeview
+from helpers import errors, observe, scenes, solve
+
+
+def test_exact_data_recovers_three_different_focal_lengths_and_poses():
+    worst = np.zeros(3)
+    for scene, rng in scenes(1, 300):
+        Fs, m = observe(scene, rng)
+        res = solve(scene, Fs, m)
+        worst = np.maximum(worst, errors(res, scene))
+    # focal relative, rotation in degrees, centres relative to |C1| = 1
+    assert worst[0] < 1e-8 and worst[1] < 1e-7 and worst[2] < 1e-8, worst
+
+
+def test_result_is_a_consistent_pycolmap_style_reconstruction():
+    (scene, rng), = list(scenes(2, 1))
+    Fs, m = observe(scene, rng)
+    res = solve(scene, Fs, m)
+    c0 = res.cameras[0]
+    assert np.allclose(c0.R, np.eye(3)) and np.allclose(c0.t, 0)
+    assert np.isclose(np.linalg.norm(res.cameras[1].centre), 1.0)
+    for c in res.cameras:
+        assert np.allclose(c.R @ c.R.T, np.eye(3), atol=1e-12) and np.isclose(np.linalg.det(c.R), 1.0)
+        assert c.P.shape == (3, 4) and np.allclose(c.P, c.K @ c.cam_from_world)
+    # The recovered cameras reproduce the input epipolar geometry: x_j^T F x_i = 0.
+    for (i, j), (a, b) in zip(((0, 1), (0, 2), (1, 2)), m):
+        ci, cj = res.cameras[i], res.cameras[j]
+        R = cj.R @ ci.R.T
+        t = cj.t - R @ ci.t
+        tx = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+        F = np.linalg.inv(cj.K).T @ tx @ R @ np.linalg.inv(ci.K)
+        res_ep = np.abs(np.einsum("ni,ij,nj->n", np.c_[b, np.ones(len(b))], F, np.c_[a, np.ones(len(a))]))
+        assert res_ep.max() < 1e-9 * np.linalg.norm(F) * 1e6
+
+
+def test_opencv_shapes_and_dtypes_are_accepted():
+    (scene, rng), = list(scenes(3, 1))
+    Fs, m = observe(scene, rng)
+    ref = solve(scene, Fs, m)
+    m_cv = [(a.reshape(-1, 1, 2).astype(np.float32), b.reshape(-1, 1, 2).astype(np.float32)) for a, b in m]
+    m_n4 = [np.hstack([a, b]) for a, b in m]
+    for mm in (m_cv, m_n4):
+        res = solve(scene, [F.astype(np.float32).astype(np.float64) for F in Fs], mm)
+        assert np.allclose(res.focal_lengths, ref.focal_lengths, rtol=1e-6)
+
+
+def test_exactly_fixating_pair_two_view_fails_three_view_exact():
+    for scene, rng in scenes(4, 50, fixate=(0, 2)):
+        Fs, m = observe(scene, rng)
+        res = solve(scene, Fs, m)
+        assert max(errors(res, scene)) < 1e-6
+        with pytest.raises(threeview.DegenerateConfigurationError, match="fixating"):
+            threeview.two_view(Fs[1], *m[1], image_size=scene.image_size, cameras=(0, 2))
+
+
+def test_nearly_fixating_pair_with_noise_three_view_beats_two_view():
+    e3, e2 = [], []
+    for scene, rng in scenes(5, 120, fixate=(0, 2)):
+        Fs, m = observe(scene, rng, sigma=0.3)
+        f_true = scene.cameras[0].focal_length
+        try:
+            res = solve(scene, Fs, m)
+        except threeview.ThreeViewError:
+            continue
+        e3.append(abs(res.cameras[0].focal_length - f_true) / f_true)
+        try:
+            tv = threeview.two_view(Fs[1], *m[1], image_size=scene.image_size, cameras=(0, 2))
+            e2.append(abs(tv.focal_lengths[0] - f_true) / f_true)
+        except threeview.ThreeViewError:
+            e2.append(1.0)  # the paper's convention for a failure: f = 0
+    assert len(e3) >= 90
+    assert np.median(e3) * 3 < np.median(e2), (np.median(e3), np.median(e2))
+
+
+@pytest.mark.parametrize("mode", ["equal", "equal-project"])
+def test_equal_focal_modes_recover_a_shared_focal_length(mode):
+    for scene, rng in scenes(6, 50, focal_lengths=[900.0] * 3):
+        Fs, m = observe(scene, rng)
+        res = solve(scene, Fs, m, focal_mode=mode)
+        assert np.allclose(res.focal_lengths, 900.0, rtol=1e-8)
+        assert max(errors(res, scene)) < 1e-6
+
+
+def test_f0_does_not_change_exact_results_and_little_noisy_ones():
+    changes = []
+    for k, (scene, rng) in enumerate(scenes(7, 60)):
+        Fs, m = observe(scene, rng, sigma=0.0 if k < 20 else 0.5)
+        default = max(scene.image_size)
+        try:
+            results = [solve(scene, Fs, m, f0=s * default) for s in (0.5, 1.0, 2.0)]
+        except threeview.ThreeViewError:
+            continue
+        f = np.array([r.focal_lengths for r in results])
+        rel = np.max(np.abs(f - f[1]) / f[1])
+        if k < 20:
+            assert rel < 1e-8, rel
+        else:
+            changes.append(rel)
+    # With noise the unweighted cost of Eq. (5) depends on f0 (see docs/conventions.md).
+    assert np.median(changes) < 0.05, np.median(changes)
+
+
+def test_repr_and_warnings_are_readable():
+    (scene, rng), = list(scenes(8, 1, fixate=(0, 1, 2)))
+    Fs, m = observe(scene, rng)
+    res = solve(scene, Fs, m)
+    text = repr(res)
+    assert "camera 0" in text and "camera 2" in text
+    assert any("poorly determined" in w for w in res.warnings), res.warnings
+    assert res.focal.condition > 1e6
+
+
+def test_paper_single_start_and_paper_sign_rule_run():
+    (scene, rng), = list(scenes(9, 1))
+    Fs, m = observe(scene, rng)
+    a = solve(scene, Fs, m)
+    b = solve(scene, Fs, m, sign_rule="paper", multi_start=False, accelerate=False)
+    assert np.allclose(a.focal_lengths, b.focal_lengths, rtol=1e-9)
+    assert b.motion.iterations >= a.motion.iterations

@@ -50,7 +50,7 @@ def test_bad_matches(data):
         call(data, matches02=(np.ones((10, 3)), np.ones((10, 3))))
     bad = a.copy()
     bad[5, 0] = np.inf
-    with pytest.raises(threeview.InvalidInputError, match="NaN or infinity") as info:
+    with pytest.raises(threeview.InvalidInputError, match="point 5 is NaN or infinite") as info:
         call(data, matches01=(bad, b))
     assert info.value.argument == "matches01"
     with pytest.raises(threeview.TooFewMatchesError) as info:

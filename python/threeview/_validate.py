@@ -3,24 +3,28 @@ rejected the same way everywhere with an error naming the argument."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .errors import InvalidInputError
 
 
 def as_float_array(a, name: str) -> np.ndarray:
+    """A C-contiguous float64 array. NaN and infinity are rejected here for Python-side
+    arguments; arrays handed to the core are checked there too (naming the point)."""
+    if type(a) is np.ndarray and a.dtype.kind == "f":
+        return np.ascontiguousarray(a, dtype=np.float64)  # fast path: the core checks finiteness
     try:
         arr = np.asarray(a)
     except Exception as exc:  # noqa: BLE001 - any conversion failure is the caller's input
         raise InvalidInputError(f"invalid {name}: cannot be converted to an array ({exc})", name) from None
-    if arr.dtype == object or not (np.issubdtype(arr.dtype, np.number) or arr.dtype == bool):
-        raise InvalidInputError(f"invalid {name}: must be numeric, got dtype {arr.dtype}", name)
-    if np.iscomplexobj(arr):
+    kind = arr.dtype.kind
+    if kind == "c":
         raise InvalidInputError(f"invalid {name}: must be real, got dtype {arr.dtype}", name)
-    arr = np.ascontiguousarray(arr, dtype=np.float64)
-    if not np.all(np.isfinite(arr)):
-        raise InvalidInputError(f"invalid {name}: contains NaN or infinity", name)
-    return arr
+    if kind not in "fiub":
+        raise InvalidInputError(f"invalid {name}: must be numeric, got dtype {arr.dtype}", name)
+    return np.ascontiguousarray(arr, dtype=np.float64)
 
 
 def as_matrix3(a, name: str) -> np.ndarray:
@@ -34,10 +38,10 @@ def as_points(a, name: str) -> np.ndarray:
     """(N, 2) pixel points; OpenCV's (N, 1, 2) is accepted too."""
     arr = as_float_array(a, name)
     if arr.ndim == 3 and arr.shape[1] == 1:
-        arr = arr.reshape(-1, arr.shape[2])
+        arr = np.ascontiguousarray(arr.reshape(-1, arr.shape[2]))
     if arr.ndim != 2 or arr.shape[1] != 2:
         raise InvalidInputError(f"invalid {name}: must have shape (N, 2), got {arr.shape}", name)
-    return np.ascontiguousarray(arr)
+    return arr
 
 
 def as_match_pair(m, name: str) -> tuple[np.ndarray, np.ndarray]:
@@ -54,9 +58,22 @@ def as_match_pair(m, name: str) -> tuple[np.ndarray, np.ndarray]:
     return a, b
 
 
+def _finite_positive(v) -> bool:
+    return isinstance(v, (int, float, np.integer, np.floating)) and math.isfinite(v)
+
+
 def image_geometry(n_images: int, image_size, principal_points, f0) -> tuple[np.ndarray, float]:
     """Principal points (n, 2) and f0. Defaults: image centres ((w-1)/2, (h-1)/2) in OpenCV's
     pixel convention, and f0 = mean over the images of max(w, h)."""
+    if (
+        principal_points is None
+        and f0 is None
+        and isinstance(image_size, tuple)
+        and len(image_size) == 2
+        and all(_finite_positive(v) and v >= 2 for v in image_size)
+    ):
+        w, h = float(image_size[0]), float(image_size[1])  # fast path: one size for all images
+        return np.array([[(w - 1.0) / 2.0, (h - 1.0) / 2.0]] * n_images), max(w, h)
     sizes = None
     if image_size is not None:
         s = as_float_array(image_size, "image_size")
@@ -64,7 +81,7 @@ def image_geometry(n_images: int, image_size, principal_points, f0) -> tuple[np.
             s = np.tile(s, (n_images, 1))
         if s.shape != (n_images, 2):
             raise InvalidInputError(f"invalid image_size: give (width, height) or {n_images} of them, got shape {s.shape}", "image_size")
-        if np.any(s < 2):
+        if not np.all(np.isfinite(s)) or np.any(s < 2):
             raise InvalidInputError(f"invalid image_size: sizes must be at least 2 pixels, got {s.tolist()}", "image_size")
         sizes = s
     if principal_points is None:
@@ -77,6 +94,8 @@ def image_geometry(n_images: int, image_size, principal_points, f0) -> tuple[np.
             pp = np.tile(pp, (n_images, 1))
         if pp.shape != (n_images, 2):
             raise InvalidInputError(f"invalid principal_points: give (cx, cy) or {n_images} of them, got shape {pp.shape}", "principal_points")
+        if not np.all(np.isfinite(pp)):
+            raise InvalidInputError("invalid principal_points: contains NaN or infinity", "principal_points")
         if sizes is not None and np.any((pp < 0) | (pp > sizes - 1)):
             raise InvalidInputError(f"invalid principal_points: {pp.tolist()} lie outside the images {sizes.tolist()}", "principal_points")
     if f0 is None:

@@ -64,9 +64,9 @@ class FocalDiagnostics:
     determined (singular when the three cameras fixate simultaneously); ``weakest_camera``
     dominates the weakest direction."""
 
-    x: np.ndarray
+    x: tuple[float, float, float]
     cost: float
-    hessian_eigenvalues: np.ndarray
+    hessian_eigenvalues: tuple[float, float, float]
     condition: float
     weakest_camera: int
     iterations: int
@@ -82,8 +82,8 @@ class MotionDiagnostics:
 
     iterations: int
     converged: bool
-    g_eigenvalues: np.ndarray
-    sign_margins: np.ndarray
+    g_eigenvalues: tuple[float, float]
+    sign_margins: tuple[float, float, float]
     baseline_conflict: bool
     R1: np.ndarray
     R2: np.ndarray
@@ -212,19 +212,14 @@ def decompose(
         focal_mode=focal_mode, sign_rule=sign_rule, accelerate=bool(accelerate),
         multi_start=bool(multi_start), max_iterations=int(max_iterations),
     )
-    cams = tuple(
-        Camera(float(d["focal_lengths"][i]), d["principal_points"][i].copy(), d["rotations"][i].copy(), d["translations"][i].copy())
-        for i in range(3)
-    )
+    f, pp_out, rot, tr = d["focal_lengths"], d["principal_points"], d["rotations"], d["translations"]
+    cams = tuple(Camera(float(f[i]), pp_out[i], rot[i], tr[i]) for i in range(3))
     fd, md = d["focal"], d["motion"]
     return ThreeViewResult(
         cameras=cams,  # type: ignore[arg-type]
         f0=d["f0"],
-        focal=FocalDiagnostics(fd["x"], fd["cost"], fd["hessian_eigenvalues"], fd["condition"], fd["weakest_camera"], fd["iterations"]),
-        motion=MotionDiagnostics(
-            md["iterations"], md["converged"], md["g_eigenvalues"], md["sign_margins"], md["baseline_conflict"],
-            md["R1"], md["R2"], md["t1"], md["t2"],
-        ),
+        focal=FocalDiagnostics(**fd),
+        motion=MotionDiagnostics(**md),
         min_centre_angle_deg=d["min_centre_angle_deg"],
         warnings=_warnings(d),
     )

@@ -51,7 +51,7 @@ class Scene:
         X = self.points if X is None else X
         c = self.cameras[i]
         p = (c.K @ (c.R @ X.T + c.t[:, None])).T
-        return p[:, :2] / p[:, 2:3]
+        return np.ascontiguousarray(p[:, :2] / p[:, 2:3])
 
     def fundamental(self, i: int, j: int) -> np.ndarray:
         """``F_ij`` with ``x_j^T F_ij x_i = 0`` (OpenCV's ``findFundamentalMat(pts_i, pts_j)``)."""

@@ -156,7 +156,7 @@ fn decompose<'py>(
 
     let out = PyDict::new(py);
     let cams = &res.cameras;
-    out.set_item("focal_lengths", vec_to_py(py, &cams.map(|c| c.focal_length)))?;
+    out.set_item("focal_lengths", (cams[0].focal_length, cams[1].focal_length, cams[2].focal_length))?;
     let pp = Array2::from_shape_fn((3, 2), |(i, j)| cams[i].principal_point[j]);
     out.set_item("principal_points", pp.into_pyarray(py))?;
     let rot = Array3::from_shape_fn((3, 3, 3), |(k, i, j)| cams[k].rotation[(i, j)]);
@@ -167,9 +167,11 @@ fn decompose<'py>(
     out.set_item("f0", d.f0)?;
     out.set_item("min_centre_angle_deg", d.min_centre_angle_deg)?;
     let fd = PyDict::new(py);
-    fd.set_item("x", vec_to_py(py, d.focal.x.as_slice()))?;
+    let x = d.focal.x;
+    fd.set_item("x", (x[0], x[1], x[2]))?;
     fd.set_item("cost", d.focal.cost)?;
-    fd.set_item("hessian_eigenvalues", vec_to_py(py, d.focal.hessian_eigenvalues.as_slice()))?;
+    let ev = d.focal.hessian_eigenvalues;
+    fd.set_item("hessian_eigenvalues", (ev[0], ev[1], ev[2]))?;
     fd.set_item("condition", d.focal.condition)?;
     fd.set_item("weakest_camera", d.focal.weakest_camera)?;
     fd.set_item("iterations", d.focal.iterations)?;
@@ -182,8 +184,8 @@ fn decompose<'py>(
     md.set_item("t2", vec_to_py(py, mo.t2.as_slice()))?;
     md.set_item("iterations", mo.iterations)?;
     md.set_item("converged", mo.converged)?;
-    md.set_item("g_eigenvalues", vec_to_py(py, &mo.g_eigenvalues))?;
-    md.set_item("sign_margins", vec_to_py(py, &mo.sign_margins))?;
+    md.set_item("g_eigenvalues", (mo.g_eigenvalues[0], mo.g_eigenvalues[1]))?;
+    md.set_item("sign_margins", (mo.sign_margins[0], mo.sign_margins[1], mo.sign_margins[2]))?;
     md.set_item("baseline_conflict", mo.baseline_conflict)?;
     out.set_item("motion", md)?;
     Ok(out)

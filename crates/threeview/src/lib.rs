@@ -8,20 +8,27 @@
 //! - [`twoview`]: the two-view baseline (Bougnoux's formula) and per-pair motion
 //! - [`motion`]: translations and rotations, sign selection (Secs. 4-7, Eqs. 9-20)
 //! - [`fundamental`]: fundamental matrices from matches (normalised 8-point so far)
+//! - [`correction`]: optimal correction of matched points (Sec. 8, Eqs. 21-24, corrected)
+//! - [`triangulation`]: 3-D points and the mirror test (Sec. 9, Eqs. 25-28)
+//! - [`tracks`], [`points`]: pairwise matches -> tracks -> reconstructed points
 //! - [`frame`]: OpenCV pixel convention <-> the paper's frame (Eq. 1)
 //! - [`three_view`]: the public entry points in pixels
 //! - [`simulate`]: synthetic scenes with known truth
 //!
 //! Misprints of the paper and their corrections are listed in `docs/errata.md`.
 
+pub mod correction;
 pub mod error;
 pub mod focal;
 pub mod frame;
 pub mod fundamental;
 pub mod geometry;
 pub mod motion;
+pub mod points;
 pub mod simulate;
 pub mod three_view;
+pub mod tracks;
+pub mod triangulation;
 pub mod twoview;
 
 pub use error::{Error, Result};

@@ -3,7 +3,7 @@
 mod common;
 use common::*;
 use threeview::simulate::{random_scene, RandomSceneParams};
-use threeview::{FocalMode, Options};
+use threeview::Options;
 
 #[test]
 fn thousand_random_configurations_are_recovered_exactly() {

@@ -1,0 +1,118 @@
+//! Optimal correction of matched points (paper Sec. 8, Eqs. 21-24, Appendix A.2) and its
+//! two-view special case (Kanatani, Sugaya & Niitsuma, "Triangulation from two views
+//! revisited: Hartley-Sturm vs. optimal correction", BMVC 2008).
+//!
+//! The observed points are moved by the least total squared distance so that they satisfy the
+//! epipolar equations of the estimated cameras exactly; triangulating the corrected points is
+//! then exact, and the correction is the reprojection error of the optimal 3-D point.
+//!
+//! Misprints corrected (see `docs/errata.md`): in Eq. (22) the entries (2,3), (3,1), (3,2) of
+//! the 3x3 matrix must be `(P E02^T x, E12^T x')`, `(P E12 x'', E01^T x)`,
+//! `(P E12^T x', E02^T x)` (the matrix is symmetric, the Gram matrix of the constraint
+//! gradients); in Eq. (23) the last line is `x~'' = l' P E02^T x^ + l'' P E12^T x^'`; in Eq.
+//! (24) `x^' = x' - x~'` and `x^'' = x'' - x~''`.
+//!
+//! Deviation from the paper: the paper writes the vectors with each camera's focal length
+//! (`(x/f, y/f, 1)`), which minimises the sum of `|dx_i|^2 / f_i^2` and so weights the images
+//! unequally when the focal lengths differ. Here every image uses one common scale `s`
+//! (`(x/s, y/s, 1)` from the principal point) and the pixel-frame matrices
+//! `F_ij ~ diag(1,1,f_i/s) E_ij diag(1,1,f_j/s)`, so the quantity minimised is the reprojection
+//! error in pixels, the one users and bundle adjustment measure.
+//!
+//! When does it fail: the three constraint gradients are dependent for a point on the trifocal
+//! plane (the plane of the three camera centres), where three epipolar equations no longer
+//! determine a unique 3-D point; the Gram matrix is then singular and the point is reported as
+//! not converged.
+
+use nalgebra::{Matrix3, Vector3};
+
+/// `P_k = diag(1, 1, 0)` applied to a vector.
+#[inline]
+fn pk(v: Vector3<f64>) -> Vector3<f64> {
+    Vector3::new(v.x, v.y, 0.0)
+}
+
+/// Bound on the correction iterations (the paper iterates until E stops decreasing; in
+/// practice 2-4 iterations reach machine precision).
+pub const MAX_CORRECTION_ITERATIONS: usize = 30;
+
+/// A corrected point: positions in the normalised frame and the iterations used.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Corrected<const N: usize> {
+    pub x: [Vector3<f64>; N],
+    pub iterations: usize,
+    pub converged: bool,
+}
+
+/// Three-view optimal correction (Sec. 8, procedure (1)-(5), corrected). `f` are the
+/// normalised-frame matrices of the pairs (0,1), (0,2), (1,2) with `(x_i, F_ij x_j) = 0`.
+pub fn correct_three_view(f: &[Matrix3<f64>; 3], x: &[Vector3<f64>; 3]) -> Corrected<3> {
+    let [e01, e02, e12] = f;
+    let mut xh = *x;
+    let mut xt = [Vector3::zeros(); 3];
+    let mut e0 = f64::INFINITY;
+    for it in 1..=MAX_CORRECTION_ITERATIONS {
+        let (a1, b1) = (pk(e01 * xh[1]), pk(e01.transpose() * xh[0]));
+        let (a2, b2) = (pk(e02 * xh[2]), pk(e02.transpose() * xh[0]));
+        let (a3, b3) = (pk(e12 * xh[2]), pk(e12.transpose() * xh[1]));
+        let m = Matrix3::new(
+            a1.dot(&a1) + b1.dot(&b1),
+            a1.dot(&a2),
+            b1.dot(&a3),
+            a2.dot(&a1),
+            a2.dot(&a2) + b2.dot(&b2),
+            b2.dot(&b3),
+            a3.dot(&b1),
+            b3.dot(&b2),
+            a3.dot(&a3) + b3.dot(&b3),
+        );
+        let rhs = Vector3::new(
+            xh[0].dot(&(e01 * xh[1])) + xt[0].dot(&(e01 * xh[1])) + xt[1].dot(&(e01.transpose() * xh[0])),
+            xh[0].dot(&(e02 * xh[2])) + xt[0].dot(&(e02 * xh[2])) + xt[2].dot(&(e02.transpose() * xh[0])),
+            xh[1].dot(&(e12 * xh[2])) + xt[1].dot(&(e12 * xh[2])) + xt[2].dot(&(e12.transpose() * xh[1])),
+        );
+        let Some(l) = m.cholesky().map(|c| c.solve(&rhs)) else {
+            return Corrected { x: xh, iterations: it, converged: false };
+        };
+        xt = [a1 * l[0] + a2 * l[1], b1 * l[0] + a3 * l[2], b2 * l[1] + b3 * l[2]];
+        xh = [x[0] - xt[0], x[1] - xt[1], x[2] - xt[2]];
+        let e = xt[0].norm_squared() + xt[1].norm_squared() + xt[2].norm_squared();
+        if !e.is_finite() {
+            return Corrected { x: xh, iterations: it, converged: false };
+        }
+        if (e0 - e).abs() <= 1e-13 * e + 1e-300 {
+            return Corrected { x: xh, iterations: it, converged: true };
+        }
+        e0 = e;
+    }
+    Corrected { x: xh, iterations: MAX_CORRECTION_ITERATIONS, converged: false }
+}
+
+/// Two-view optimal correction (Kanatani-Sugaya-Niitsuma 2008): the one-constraint case of the
+/// procedure above, `(x, F x') = 0`.
+pub fn correct_two_view(f: &Matrix3<f64>, x: &[Vector3<f64>; 2]) -> Corrected<2> {
+    let mut xh = *x;
+    let mut xt = [Vector3::zeros(); 2];
+    let mut e0 = f64::INFINITY;
+    for it in 1..=MAX_CORRECTION_ITERATIONS {
+        let a = pk(f * xh[1]);
+        let b = pk(f.transpose() * xh[0]);
+        let den = a.norm_squared() + b.norm_squared();
+        if !(den > 0.0) {
+            return Corrected { x: xh, iterations: it, converged: false };
+        }
+        let num = xh[0].dot(&(f * xh[1])) + xt[0].dot(&(f * xh[1])) + xt[1].dot(&(f.transpose() * xh[0]));
+        let l = num / den;
+        xt = [a * l, b * l];
+        xh = [x[0] - xt[0], x[1] - xt[1]];
+        let e = xt[0].norm_squared() + xt[1].norm_squared();
+        if !e.is_finite() {
+            return Corrected { x: xh, iterations: it, converged: false };
+        }
+        if (e0 - e).abs() <= 1e-13 * e + 1e-300 {
+            return Corrected { x: xh, iterations: it, converged: true };
+        }
+        e0 = e;
+    }
+    Corrected { x: xh, iterations: MAX_CORRECTION_ITERATIONS, converged: false }
+}

@@ -20,6 +20,7 @@ from .cameras import (
     two_view,
     two_view_focal_lengths,
 )
+from .points import THREE_VIEW, PointCloud, reconstruct_points, sample_colors, triangulate
 from .errors import (
     ConvergenceError,
     DegenerateConfigurationError,
@@ -41,6 +42,11 @@ __all__ = [
     "fundamental_8point",
     "two_view",
     "two_view_focal_lengths",
+    "PointCloud",
+    "THREE_VIEW",
+    "reconstruct_points",
+    "sample_colors",
+    "triangulate",
     "ThreeViewError",
     "InvalidInputError",
     "TooFewMatchesError",

@@ -5,7 +5,7 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 
 use nalgebra::{Matrix3, Vector2};
 use numpy::ndarray::{Array1, Array2, Array3};
-use numpy::{IntoPyArray, PyReadonlyArray2};
+use numpy::{IntoPyArray, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
 use pyo3::prelude::*;
 use pyo3::IntoPyObjectExt;
 use pyo3::types::PyDict;
@@ -251,12 +251,139 @@ fn fundamental_8point<'py>(
     Ok(mat_to_py(py, &f))
 }
 
+fn cameras_from_arrays<'py>(
+    py: Python<'py>,
+    focal: &PyReadonlyArray1<'py, f64>,
+    pp: &PyReadonlyArray2<'py, f64>,
+    rot: &PyReadonlyArray3<'py, f64>,
+    tr: &PyReadonlyArray2<'py, f64>,
+) -> PyResult<[threeview::Camera; 3]> {
+    let (f, p, r, t) = (focal.as_array(), pp.as_array(), rot.as_array(), tr.as_array());
+    if f.shape() != [3] || p.shape() != [3, 2] || r.shape() != [3, 3, 3] || t.shape() != [3, 3] {
+        return Err(invalid(py, "cameras", "need focal (3,), principal points (3, 2), R (3, 3, 3), t (3, 3)"));
+    }
+    Ok([0, 1, 2].map(|k| threeview::Camera {
+        focal_length: f[k],
+        principal_point: Vector2::new(p[[k, 0]], p[[k, 1]]),
+        rotation: Matrix3::from_fn(|i, j| r[[k, i, j]]),
+        translation: nalgebra::Vector3::new(t[[k, 0]], t[[k, 1]], t[[k, 2]]),
+    }))
+}
+
+fn points_to_dict<'py>(py: Python<'py>, pts: &[threeview::points::Point]) -> PyResult<Bound<'py, PyDict>> {
+    let n = pts.len();
+    let out = PyDict::new(py);
+    out.set_item("xyz", Array2::from_shape_fn((n, 3), |(k, i)| pts[k].xyz[i]).into_pyarray(py))?;
+    let corrected = Array3::from_shape_fn((n, 3, 2), |(k, v, c)| pts[k].corrected[v].map_or(f64::NAN, |p| p[c]));
+    out.set_item("corrected", corrected.into_pyarray(py))?;
+    out.set_item("error_px", Array1::from_iter(pts.iter().map(|p| p.error_px)).into_pyarray(py))?;
+    out.set_item("error_uncorrected_px", Array1::from_iter(pts.iter().map(|p| p.error_uncorrected_px)).into_pyarray(py))?;
+    let source = Array1::from_iter(pts.iter().map(|p| match p.source {
+        threeview::tracks::Source::ThreeView => 3i8,
+        threeview::tracks::Source::Pair(k) => k as i8,
+    }));
+    out.set_item("source", source.into_pyarray(py))?;
+    out.set_item("converged", Array1::from_iter(pts.iter().map(|p| p.converged)).into_pyarray(py))?;
+    Ok(out)
+}
+
+/// Optimal correction and triangulation of observations (N, 3, 2), NaN rows = not seen.
+#[pyfunction]
+#[pyo3(signature = (focal, principal_points, rotations, translations, observations, parallel = true))]
+fn correct_and_triangulate<'py>(
+    py: Python<'py>,
+    focal: PyReadonlyArray1<'py, f64>,
+    principal_points: PyReadonlyArray2<'py, f64>,
+    rotations: PyReadonlyArray3<'py, f64>,
+    translations: PyReadonlyArray2<'py, f64>,
+    observations: PyReadonlyArray3<'py, f64>,
+    parallel: bool,
+) -> PyResult<Bound<'py, PyDict>> {
+    let cams = cameras_from_arrays(py, &focal, &principal_points, &rotations, &translations)?;
+    let o = observations.as_array();
+    if o.shape()[1..] != [3, 2] {
+        return Err(invalid(py, "observations", &format!("must have shape (N, 3, 2), got {:?}", o.shape())));
+    }
+    let mut obs = Vec::with_capacity(o.shape()[0]);
+    for k in 0..o.shape()[0] {
+        let mut row: threeview::points::Observation = [None; 3];
+        for v in 0..3 {
+            let (x, y) = (o[[k, v, 0]], o[[k, v, 1]]);
+            match (x.is_nan(), y.is_nan()) {
+                (true, true) => {}
+                (false, false) => row[v] = Some([x, y]),
+                _ => return Err(invalid(py, "observations", &format!("point {k}, view {v}: only one coordinate is NaN"))),
+            }
+        }
+        obs.push(row);
+    }
+    let pts = run(py, || threeview::points::correct_and_triangulate(&cams, &obs, parallel))?;
+    points_to_dict(py, &pts)
+}
+
+fn index_pairs(py: Python<'_>, a: &PyReadonlyArray2<'_, i64>, name: &str) -> PyResult<Vec<[usize; 2]>> {
+    let v = a.as_array();
+    if v.ncols() != 2 {
+        return Err(invalid(py, name, &format!("must have shape (M, 2), got {:?}", v.shape())));
+    }
+    v.rows()
+        .into_iter()
+        .enumerate()
+        .map(|(r, row)| {
+            if row[0] < 0 || row[1] < 0 {
+                Err(invalid(py, name, &format!("row {r} has a negative index")))
+            } else {
+                Ok([row[0] as usize, row[1] as usize])
+            }
+        })
+        .collect()
+}
+
+/// Tracks, correction, triangulation and mirror resolution from keypoints and index matches.
+#[pyfunction]
+#[pyo3(signature = (focal, principal_points, rotations, translations, kp0, kp1, kp2, m01, m02, m12,
+                    parallel = true, resolve_mirror = true))]
+#[allow(clippy::too_many_arguments)]
+fn reconstruct_points<'py>(
+    py: Python<'py>,
+    focal: PyReadonlyArray1<'py, f64>,
+    principal_points: PyReadonlyArray2<'py, f64>,
+    rotations: PyReadonlyArray3<'py, f64>,
+    translations: PyReadonlyArray2<'py, f64>,
+    kp0: PyReadonlyArray2<'py, f64>,
+    kp1: PyReadonlyArray2<'py, f64>,
+    kp2: PyReadonlyArray2<'py, f64>,
+    m01: PyReadonlyArray2<'py, i64>,
+    m02: PyReadonlyArray2<'py, i64>,
+    m12: PyReadonlyArray2<'py, i64>,
+    parallel: bool,
+    resolve_mirror: bool,
+) -> PyResult<Bound<'py, PyDict>> {
+    let cams = cameras_from_arrays(py, &focal, &principal_points, &rotations, &translations)?;
+    let kp = [points(py, &kp0, "keypoints0")?, points(py, &kp1, "keypoints1")?, points(py, &kp2, "keypoints2")?];
+    let m = [index_pairs(py, &m01, "matches01")?, index_pairs(py, &m02, "matches02")?, index_pairs(py, &m12, "matches12")?];
+    let opts = threeview::points::PointOptions { parallel, resolve_mirror };
+    let rec = run(py, || threeview::points::reconstruct_points(&cams, [&kp[0], &kp[1], &kp[2]], [&m[0], &m[1], &m[2]], &opts))?;
+    let out = points_to_dict(py, &rec.points)?;
+    let n = rec.points.len();
+    let ids = Array2::from_shape_fn((n, 3), |(k, v)| rec.tracks.keypoints[k][v].map_or(-1i64, |i| i as i64));
+    out.set_item("keypoint_ids", ids.into_pyarray(py))?;
+    out.set_item("rotations", Array3::from_shape_fn((3, 3, 3), |(k, i, j)| rec.cameras[k].rotation[(i, j)]).into_pyarray(py))?;
+    out.set_item("translations", Array2::from_shape_fn((3, 3), |(k, i)| rec.cameras[k].translation[i]).into_pyarray(py))?;
+    out.set_item("mirrored", rec.mirrored)?;
+    out.set_item("inconsistent_tracks", rec.tracks.inconsistent)?;
+    out.set_item("duplicate_matches", rec.tracks.duplicates)?;
+    Ok(out)
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(decompose, m)?)?;
     m.add_function(wrap_pyfunction!(two_view, m)?)?;
     m.add_function(wrap_pyfunction!(two_view_focal_lengths, m)?)?;
     m.add_function(wrap_pyfunction!(fundamental_8point, m)?)?;
+    m.add_function(wrap_pyfunction!(correct_and_triangulate, m)?)?;
+    m.add_function(wrap_pyfunction!(reconstruct_points, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -36,6 +36,10 @@ fn pk(v: Vector3<f64>) -> Vector3<f64> {
 /// practice 2-4 iterations reach machine precision).
 pub const MAX_CORRECTION_ITERATIONS: usize = 30;
 
+/// Movement of the corrected points (normalised units, ~1e-11 px) below which the iteration
+/// has converged to rounding.
+const STEP_TOLERANCE: f64 = 1e-14;
+
 /// A corrected point: positions in the normalised frame and the iterations used.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Corrected<const N: usize> {
@@ -75,12 +79,16 @@ pub fn correct_three_view(f: &[Matrix3<f64>; 3], x: &[Vector3<f64>; 3]) -> Corre
             return Corrected { x: xh, iterations: it, converged: false };
         };
         xt = [a1 * l[0] + a2 * l[1], b1 * l[0] + a3 * l[2], b2 * l[1] + b3 * l[2]];
-        xh = [x[0] - xt[0], x[1] - xt[1], x[2] - xt[2]];
+        let new = [x[0] - xt[0], x[1] - xt[1], x[2] - xt[2]];
+        let moved = (0..3).map(|i| (new[i] - xh[i]).amax()).fold(0.0, f64::max);
+        xh = new;
         let e = xt[0].norm_squared() + xt[1].norm_squared() + xt[2].norm_squared();
         if !e.is_finite() {
             return Corrected { x: xh, iterations: it, converged: false };
         }
-        if (e0 - e).abs() <= 1e-13 * e + 1e-300 {
+        // E stops changing, or (for tiny corrections, where E carries the rounding of the
+        // epipolar residual) the points stop moving.
+        if (e0 - e).abs() <= 1e-12 * e + 1e-28 || moved <= STEP_TOLERANCE {
             return Corrected { x: xh, iterations: it, converged: true };
         }
         e0 = e;
@@ -104,12 +112,14 @@ pub fn correct_two_view(f: &Matrix3<f64>, x: &[Vector3<f64>; 2]) -> Corrected<2>
         let num = xh[0].dot(&(f * xh[1])) + xt[0].dot(&(f * xh[1])) + xt[1].dot(&(f.transpose() * xh[0]));
         let l = num / den;
         xt = [a * l, b * l];
-        xh = [x[0] - xt[0], x[1] - xt[1]];
+        let new = [x[0] - xt[0], x[1] - xt[1]];
+        let moved = (new[0] - xh[0]).amax().max((new[1] - xh[1]).amax());
+        xh = new;
         let e = xt[0].norm_squared() + xt[1].norm_squared();
         if !e.is_finite() {
             return Corrected { x: xh, iterations: it, converged: false };
         }
-        if (e0 - e).abs() <= 1e-13 * e + 1e-300 {
+        if (e0 - e).abs() <= 1e-12 * e + 1e-28 || moved <= STEP_TOLERANCE {
             return Corrected { x: xh, iterations: it, converged: true };
         }
         e0 = e;

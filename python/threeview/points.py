@@ -1,0 +1,138 @@
+"""3-D points of a three-view reconstruction (paper Secs. 8-9): tracks from pairwise matches,
+optimal correction (three-view, or two-view for pair-only points), triangulation, and the
+mirror test of Eq. (28) with the camera flip it needs. All per-point work is in Rust."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _core
+from ._validate import as_float_array, as_points
+from .cameras import Camera, ThreeViewResult
+from .errors import InvalidInputError
+
+#: ``PointCloud.source`` values: the pair index (0: (0,1), 1: (0,2), 2: (1,2)) or THREE_VIEW.
+THREE_VIEW = 3
+SOURCE_NAMES = {0: "pair 01", 1: "pair 02", 2: "pair 12", THREE_VIEW: "three-view"}
+
+
+@dataclass(frozen=True)
+class PointCloud:
+    """Reconstructed points in the cameras' world frame (camera 0 for ``decompose`` output).
+
+    ``corrected`` (N, 3, 2) holds the optimally corrected pixels, NaN in views that do not see
+    the point; ``error_px`` is the RMS distance observed -> corrected (the reprojection error of
+    ``xyz``), ``error_uncorrected_px`` that of a linear triangulation of the raw observations."""
+
+    xyz: np.ndarray
+    corrected: np.ndarray
+    error_px: np.ndarray
+    error_uncorrected_px: np.ndarray
+    source: np.ndarray
+    converged: np.ndarray
+    cameras: tuple[Camera, Camera, Camera]
+    keypoint_ids: np.ndarray | None = None
+    colors: np.ndarray | None = None
+    mirrored: bool = False
+    inconsistent_tracks: int = 0
+
+    @property
+    def views(self) -> np.ndarray:
+        """(N, 3) bool: which views see each point."""
+        return ~np.isnan(self.corrected[:, :, 0])
+
+    def __len__(self) -> int:
+        return len(self.xyz)
+
+    def __repr__(self) -> str:
+        counts = ", ".join(f"{SOURCE_NAMES[k]}: {int(np.sum(self.source == k))}" for k in (THREE_VIEW, 0, 1, 2))
+        ok = self.converged
+        med = float(np.median(self.error_px[ok])) if ok.any() else float("nan")
+        return f"PointCloud({len(self)} points ({counts}); median error {med:.3f} px; mirrored={self.mirrored})"
+
+
+def _camera_arrays(cameras) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    if isinstance(cameras, ThreeViewResult):
+        cameras = cameras.cameras
+    if len(cameras) != 3:
+        raise InvalidInputError("invalid cameras: give a ThreeViewResult or three Camera objects", "cameras")
+    return (
+        np.array([c.focal_length for c in cameras], dtype=np.float64),
+        np.ascontiguousarray([c.principal_point for c in cameras], dtype=np.float64),
+        np.ascontiguousarray([c.R for c in cameras], dtype=np.float64),
+        np.ascontiguousarray([c.t for c in cameras], dtype=np.float64),
+    )
+
+
+def _cameras_like(cameras, rotations, translations) -> tuple[Camera, Camera, Camera]:
+    cams = cameras.cameras if isinstance(cameras, ThreeViewResult) else cameras
+    return tuple(Camera(c.focal_length, c.principal_point, rotations[i], translations[i]) for i, c in enumerate(cams))  # type: ignore[return-value]
+
+
+def triangulate(cameras, observations, *, parallel: bool = True) -> PointCloud:
+    """Optimal correction and triangulation of points with known observations.
+
+    Args:
+        cameras: a ``ThreeViewResult`` or three ``Camera`` objects.
+        observations: (N, 3, 2) pixels, the row of a view that does not see the point NaN.
+            Each point needs two or three views.
+    """
+    obs = as_float_array(observations, "observations")
+    if obs.ndim != 3 or obs.shape[1:] != (3, 2):
+        raise InvalidInputError(f"invalid observations: must have shape (N, 3, 2), got {obs.shape}", "observations")
+    d = _core.correct_and_triangulate(*_camera_arrays(cameras), obs, parallel=bool(parallel))
+    cams = cameras.cameras if isinstance(cameras, ThreeViewResult) else tuple(cameras)
+    return PointCloud(d["xyz"], d["corrected"], d["error_px"], d["error_uncorrected_px"], d["source"], d["converged"], cams)
+
+
+def _as_index_pairs(m, name: str) -> np.ndarray:
+    arr = np.asarray(m)
+    if arr.size == 0:
+        return np.zeros((0, 2), dtype=np.int64)
+    if arr.dtype.kind not in "iu":
+        raise InvalidInputError(f"invalid {name}: index pairs must be integers, got dtype {arr.dtype}", name)
+    if arr.ndim != 2 or arr.shape[1] != 2:
+        raise InvalidInputError(f"invalid {name}: must have shape (M, 2), got {arr.shape}", name)
+    return np.ascontiguousarray(arr, dtype=np.int64)
+
+
+def sample_colors(images, keypoint_ids: np.ndarray, keypoints) -> np.ndarray:
+    """RGB colour per point: the mean of the pixels at its observations (images as HxWx3 RGB
+    or HxW grey arrays)."""
+    sums = np.zeros((len(keypoint_ids), 3))
+    counts = np.zeros(len(keypoint_ids))
+    for v in range(3):
+        img = np.asarray(images[v])
+        if img.ndim == 2:
+            img = np.repeat(img[:, :, None], 3, axis=2)
+        seen = keypoint_ids[:, v] >= 0
+        p = np.rint(np.asarray(keypoints[v])[keypoint_ids[seen, v]]).astype(int)
+        x = np.clip(p[:, 0], 0, img.shape[1] - 1)
+        y = np.clip(p[:, 1], 0, img.shape[0] - 1)
+        sums[seen] += img[y, x, :3]
+        counts[seen] += 1
+    return (sums / np.maximum(counts, 1)[:, None]).round().astype(np.uint8)
+
+
+def reconstruct_points(cameras, keypoints, matches, *, images=None, parallel: bool = True, resolve_mirror: bool = True) -> PointCloud:
+    """All points of the three pairs in one frame (the paper's Fig. 12(a)).
+
+    Args:
+        cameras: a ``ThreeViewResult`` or three ``Camera`` objects.
+        keypoints: three (N_i, 2) pixel arrays (e.g. ``[k.pt for k in cv2_keypoints]``).
+        matches: three (M, 2) integer arrays of index pairs for the pairs (0,1), (0,2), (1,2)
+            (``[[m.queryIdx, m.trainIdx] for m in cv2_matches]``). Keypoints matched 0-1 and
+            1-2 (and 0-2) become one three-view point; inconsistent tracks are dropped and
+            counted in ``inconsistent_tracks``.
+        images: optional three images to colour the points.
+    """
+    kps = [as_points(k, f"keypoints{i}") for i, k in enumerate(keypoints)]
+    ms = [_as_index_pairs(m, n) for m, n in zip(matches, ("matches01", "matches02", "matches12"))]
+    d = _core.reconstruct_points(*_camera_arrays(cameras), *kps, *ms, parallel=bool(parallel), resolve_mirror=bool(resolve_mirror))
+    colors = sample_colors(images, d["keypoint_ids"], kps) if images is not None else None
+    return PointCloud(
+        d["xyz"], d["corrected"], d["error_px"], d["error_uncorrected_px"], d["source"], d["converged"],
+        _cameras_like(cameras, d["rotations"], d["translations"]), d["keypoint_ids"], colors, d["mirrored"], d["inconsistent_tracks"],
+    )

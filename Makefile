@@ -29,6 +29,7 @@ test-python: $(STAMP)
 bench: $(STAMP)
 	cargo bench -p threeview
 	$(BIN)/python bench/bench_decompose.py
+	$(BIN)/python bench/bench_points.py
 
 clean:
 	rm -rf $(VENV) target

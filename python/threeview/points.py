@@ -71,18 +71,20 @@ def _cameras_like(cameras, rotations, translations) -> tuple[Camera, Camera, Cam
     return tuple(Camera(c.focal_length, c.principal_point, rotations[i], translations[i]) for i, c in enumerate(cams))  # type: ignore[return-value]
 
 
-def triangulate(cameras, observations, *, parallel: bool = True) -> PointCloud:
+def triangulate(cameras, observations, *, parallel: bool = True, uncorrected_error: bool = True) -> PointCloud:
     """Optimal correction and triangulation of points with known observations.
 
     Args:
         cameras: a ``ThreeViewResult`` or three ``Camera`` objects.
         observations: (N, 3, 2) pixels, the row of a view that does not see the point NaN.
             Each point needs two or three views.
+        uncorrected_error: also report the reprojection error of the linear triangulation of
+            the raw observations (``error_uncorrected_px``, NaN otherwise; ~20 % more time).
     """
     obs = as_float_array(observations, "observations")
     if obs.ndim != 3 or obs.shape[1:] != (3, 2):
         raise InvalidInputError(f"invalid observations: must have shape (N, 3, 2), got {obs.shape}", "observations")
-    d = _core.correct_and_triangulate(*_camera_arrays(cameras), obs, parallel=bool(parallel))
+    d = _core.correct_and_triangulate(*_camera_arrays(cameras), obs, parallel=bool(parallel), uncorrected_error=bool(uncorrected_error))
     cams = cameras.cameras if isinstance(cameras, ThreeViewResult) else tuple(cameras)
     return PointCloud(d["xyz"], d["corrected"], d["error_px"], d["error_uncorrected_px"], d["source"], d["converged"], cams)
 

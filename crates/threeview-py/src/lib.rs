@@ -76,7 +76,10 @@ fn points(py: Python<'_>, a: &PyReadonlyArray2<'_, f64>, name: &str) -> PyResult
     if v.ncols() != 2 {
         return Err(invalid(py, name, &format!("must have shape (N, 2), got {:?}", v.shape())));
     }
-    Ok(v.rows().into_iter().map(|r| [r[0], r[1]]).collect())
+    Ok(match v.as_slice() {
+        Some(s) => s.chunks_exact(2).map(|c| [c[0], c[1]]).collect(),
+        None => v.rows().into_iter().map(|r| [r[0], r[1]]).collect(),
+    })
 }
 
 fn vec2(py: Python<'_>, a: &PyReadonlyArray2<'_, f64>, name: &str) -> PyResult<Vec<Vector2<f64>>> {
@@ -272,24 +275,36 @@ fn cameras_from_arrays<'py>(
 
 fn points_to_dict<'py>(py: Python<'py>, pts: &[threeview::points::Point]) -> PyResult<Bound<'py, PyDict>> {
     let n = pts.len();
+    let (mut xyz, mut corrected) = (Vec::with_capacity(3 * n), Vec::with_capacity(6 * n));
+    let (mut err, mut err_raw, mut source, mut converged) =
+        (Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n), Vec::with_capacity(n));
+    for p in pts {
+        xyz.extend_from_slice(p.xyz.as_slice());
+        for c in &p.corrected {
+            corrected.extend_from_slice(&c.unwrap_or([f64::NAN; 2]));
+        }
+        err.push(p.error_px);
+        err_raw.push(p.error_uncorrected_px);
+        source.push(match p.source {
+            threeview::tracks::Source::ThreeView => 3i8,
+            threeview::tracks::Source::Pair(k) => k as i8,
+        });
+        converged.push(p.converged);
+    }
+    let shape_err = |e: numpy::ndarray::ShapeError| invalid(py, "points", &e.to_string());
     let out = PyDict::new(py);
-    out.set_item("xyz", Array2::from_shape_fn((n, 3), |(k, i)| pts[k].xyz[i]).into_pyarray(py))?;
-    let corrected = Array3::from_shape_fn((n, 3, 2), |(k, v, c)| pts[k].corrected[v].map_or(f64::NAN, |p| p[c]));
-    out.set_item("corrected", corrected.into_pyarray(py))?;
-    out.set_item("error_px", Array1::from_iter(pts.iter().map(|p| p.error_px)).into_pyarray(py))?;
-    out.set_item("error_uncorrected_px", Array1::from_iter(pts.iter().map(|p| p.error_uncorrected_px)).into_pyarray(py))?;
-    let source = Array1::from_iter(pts.iter().map(|p| match p.source {
-        threeview::tracks::Source::ThreeView => 3i8,
-        threeview::tracks::Source::Pair(k) => k as i8,
-    }));
-    out.set_item("source", source.into_pyarray(py))?;
-    out.set_item("converged", Array1::from_iter(pts.iter().map(|p| p.converged)).into_pyarray(py))?;
+    out.set_item("xyz", Array2::from_shape_vec((n, 3), xyz).map_err(shape_err)?.into_pyarray(py))?;
+    out.set_item("corrected", Array3::from_shape_vec((n, 3, 2), corrected).map_err(shape_err)?.into_pyarray(py))?;
+    out.set_item("error_px", Array1::from_vec(err).into_pyarray(py))?;
+    out.set_item("error_uncorrected_px", Array1::from_vec(err_raw).into_pyarray(py))?;
+    out.set_item("source", Array1::from_vec(source).into_pyarray(py))?;
+    out.set_item("converged", Array1::from_vec(converged).into_pyarray(py))?;
     Ok(out)
 }
 
 /// Optimal correction and triangulation of observations (N, 3, 2), NaN rows = not seen.
 #[pyfunction]
-#[pyo3(signature = (focal, principal_points, rotations, translations, observations, parallel = true))]
+#[pyo3(signature = (focal, principal_points, rotations, translations, observations, parallel = true, uncorrected_error = true))]
 fn correct_and_triangulate<'py>(
     py: Python<'py>,
     focal: PyReadonlyArray1<'py, f64>,
@@ -298,17 +313,22 @@ fn correct_and_triangulate<'py>(
     translations: PyReadonlyArray2<'py, f64>,
     observations: PyReadonlyArray3<'py, f64>,
     parallel: bool,
+    uncorrected_error: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
     let cams = cameras_from_arrays(py, &focal, &principal_points, &rotations, &translations)?;
     let o = observations.as_array();
     if o.shape()[1..] != [3, 2] {
         return Err(invalid(py, "observations", &format!("must have shape (N, 3, 2), got {:?}", o.shape())));
     }
+    let flat: Vec<f64> = match o.as_slice() {
+        Some(s) => s.to_vec(),
+        None => o.iter().copied().collect(),
+    };
     let mut obs = Vec::with_capacity(o.shape()[0]);
-    for k in 0..o.shape()[0] {
+    for (k, chunk) in flat.chunks_exact(6).enumerate() {
         let mut row: threeview::points::Observation = [None; 3];
         for v in 0..3 {
-            let (x, y) = (o[[k, v, 0]], o[[k, v, 1]]);
+            let (x, y) = (chunk[2 * v], chunk[2 * v + 1]);
             match (x.is_nan(), y.is_nan()) {
                 (true, true) => {}
                 (false, false) => row[v] = Some([x, y]),
@@ -317,7 +337,8 @@ fn correct_and_triangulate<'py>(
         }
         obs.push(row);
     }
-    let pts = run(py, || threeview::points::correct_and_triangulate(&cams, &obs, parallel))?;
+    let opts = threeview::points::PointOptions { parallel, uncorrected_error, ..Default::default() };
+    let pts = run(py, || threeview::points::correct_and_triangulate(&cams, &obs, &opts))?;
     points_to_dict(py, &pts)
 }
 
@@ -362,7 +383,7 @@ fn reconstruct_points<'py>(
     let cams = cameras_from_arrays(py, &focal, &principal_points, &rotations, &translations)?;
     let kp = [points(py, &kp0, "keypoints0")?, points(py, &kp1, "keypoints1")?, points(py, &kp2, "keypoints2")?];
     let m = [index_pairs(py, &m01, "matches01")?, index_pairs(py, &m02, "matches02")?, index_pairs(py, &m12, "matches12")?];
-    let opts = threeview::points::PointOptions { parallel, resolve_mirror };
+    let opts = threeview::points::PointOptions { parallel, resolve_mirror, uncorrected_error: true };
     let rec = run(py, || threeview::points::reconstruct_points(&cams, [&kp[0], &kp[1], &kp[2]], [&m[0], &m[1], &m[2]], &opts))?;
     let out = points_to_dict(py, &rec.points)?;
     let n = rec.points.len();

@@ -38,7 +38,7 @@ pub const MAX_CORRECTION_ITERATIONS: usize = 30;
 
 /// Movement of the corrected points (normalised units, ~1e-11 px) below which the iteration
 /// has converged to rounding.
-const STEP_TOLERANCE: f64 = 1e-14;
+const STEP_TOLERANCE: f64 = 1e-9;
 
 /// A corrected point: positions in the normalised frame and the iterations used.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -52,30 +52,24 @@ pub struct Corrected<const N: usize> {
 /// normalised-frame matrices of the pairs (0,1), (0,2), (1,2) with `(x_i, F_ij x_j) = 0`.
 pub fn correct_three_view(f: &[Matrix3<f64>; 3], x: &[Vector3<f64>; 3]) -> Corrected<3> {
     let [e01, e02, e12] = f;
+    let (e01t, e02t, e12t) = (e01.transpose(), e02.transpose(), e12.transpose());
     let mut xh = *x;
     let mut xt = [Vector3::zeros(); 3];
     let mut e0 = f64::INFINITY;
     for it in 1..=MAX_CORRECTION_ITERATIONS {
-        let (a1, b1) = (pk(e01 * xh[1]), pk(e01.transpose() * xh[0]));
-        let (a2, b2) = (pk(e02 * xh[2]), pk(e02.transpose() * xh[0]));
-        let (a3, b3) = (pk(e12 * xh[2]), pk(e12.transpose() * xh[1]));
-        let m = Matrix3::new(
-            a1.dot(&a1) + b1.dot(&b1),
-            a1.dot(&a2),
-            b1.dot(&a3),
-            a2.dot(&a1),
-            a2.dot(&a2) + b2.dot(&b2),
-            b2.dot(&b3),
-            a3.dot(&b1),
-            b3.dot(&b2),
-            a3.dot(&a3) + b3.dot(&b3),
-        );
-        let rhs = Vector3::new(
-            xh[0].dot(&(e01 * xh[1])) + xt[0].dot(&(e01 * xh[1])) + xt[1].dot(&(e01.transpose() * xh[0])),
-            xh[0].dot(&(e02 * xh[2])) + xt[0].dot(&(e02 * xh[2])) + xt[2].dot(&(e02.transpose() * xh[0])),
-            xh[1].dot(&(e12 * xh[2])) + xt[1].dot(&(e12 * xh[2])) + xt[2].dot(&(e12.transpose() * xh[1])),
-        );
-        let Some(l) = m.cholesky().map(|c| c.solve(&rhs)) else {
+        // u = E x^ products, each used by the matrix (through P_k) and by the right side.
+        let (u1, v1) = (e01 * xh[1], e01t * xh[0]);
+        let (u2, v2) = (e02 * xh[2], e02t * xh[0]);
+        let (u3, v3) = (e12 * xh[2], e12t * xh[1]);
+        let (a1, b1, a2, b2, a3, b3) = (pk(u1), pk(v1), pk(u2), pk(v2), pk(u3), pk(v3));
+        let m = [
+            [a1.dot(&a1) + b1.dot(&b1), a1.dot(&a2), b1.dot(&a3)],
+            [0.0, a2.dot(&a2) + b2.dot(&b2), b2.dot(&b3)],
+            [0.0, 0.0, a3.dot(&a3) + b3.dot(&b3)],
+        ];
+        // Right side of Eq. (22); x^ + x~ = x, so (x^, E x^') + (x~, E x^') = (x, E x^').
+        let rhs = [x[0].dot(&u1) + xt[1].dot(&v1), x[0].dot(&u2) + xt[2].dot(&v2), x[1].dot(&u3) + xt[2].dot(&v3)];
+        let Some(l) = solve_symmetric3(&m, &rhs) else {
             return Corrected { x: xh, iterations: it, converged: false };
         };
         xt = [a1 * l[0] + a2 * l[1], b1 * l[0] + a3 * l[2], b2 * l[1] + b3 * l[2]];
@@ -96,6 +90,29 @@ pub fn correct_three_view(f: &[Matrix3<f64>; 3], x: &[Vector3<f64>; 3]) -> Corre
     Corrected { x: xh, iterations: MAX_CORRECTION_ITERATIONS, converged: false }
 }
 
+/// Solves a symmetric positive-definite 3x3 system given by its upper triangle (Cramer's rule;
+/// `None` when it is singular to working precision).
+fn solve_symmetric3(m: &[[f64; 3]; 3], b: &[f64; 3]) -> Option<[f64; 3]> {
+    let (a, bb, c, d, e, f) = (m[0][0], m[0][1], m[0][2], m[1][1], m[1][2], m[2][2]);
+    let c00 = d * f - e * e;
+    let c01 = c * e - bb * f;
+    let c02 = bb * e - c * d;
+    let det = a * c00 + bb * c01 + c * c02;
+    let scale = a.abs().max(d.abs()).max(f.abs());
+    if !(det.abs() > 1e-14 * scale * scale * scale) {
+        return None;
+    }
+    let c11 = a * f - c * c;
+    let c12 = bb * c - a * e;
+    let c22 = a * d - bb * bb;
+    let inv = 1.0 / det;
+    Some([
+        (c00 * b[0] + c01 * b[1] + c02 * b[2]) * inv,
+        (c01 * b[0] + c11 * b[1] + c12 * b[2]) * inv,
+        (c02 * b[0] + c12 * b[1] + c22 * b[2]) * inv,
+    ])
+}
+
 /// Two-view optimal correction (Kanatani-Sugaya-Niitsuma 2008): the one-constraint case of the
 /// procedure above, `(x, F x') = 0`.
 pub fn correct_two_view(f: &Matrix3<f64>, x: &[Vector3<f64>; 2]) -> Corrected<2> {
@@ -103,13 +120,13 @@ pub fn correct_two_view(f: &Matrix3<f64>, x: &[Vector3<f64>; 2]) -> Corrected<2>
     let mut xt = [Vector3::zeros(); 2];
     let mut e0 = f64::INFINITY;
     for it in 1..=MAX_CORRECTION_ITERATIONS {
-        let a = pk(f * xh[1]);
-        let b = pk(f.transpose() * xh[0]);
+        let (u, v) = (f * xh[1], f.transpose() * xh[0]);
+        let (a, b) = (pk(u), pk(v));
         let den = a.norm_squared() + b.norm_squared();
         if !(den > 0.0) {
             return Corrected { x: xh, iterations: it, converged: false };
         }
-        let num = xh[0].dot(&(f * xh[1])) + xt[0].dot(&(f * xh[1])) + xt[1].dot(&(f.transpose() * xh[0]));
+        let num = x[0].dot(&u) + xt[1].dot(&v);
         let l = num / den;
         xt = [a * l, b * l];
         let new = [x[0] - xt[0], x[1] - xt[1]];

@@ -20,7 +20,8 @@ pub struct Point {
     pub corrected: [Option<[f64; 2]>; 3],
     /// RMS over the point's views of |observed - corrected| = the reprojection error of `xyz`.
     pub error_px: f64,
-    /// RMS reprojection error of the linear triangulation of the uncorrected observations.
+    /// RMS reprojection error of the linear triangulation of the uncorrected observations
+    /// (NaN unless [`PointOptions::uncorrected_error`] is set).
     pub error_uncorrected_px: f64,
     pub source: Source,
     /// The correction converged (false on the trifocal plane or for non-finite data).
@@ -31,8 +32,7 @@ pub struct Point {
 pub type Observation = [Option<[f64; 2]>; 3];
 
 /// Corrects and triangulates a batch of observations (each seen in two or three views).
-/// `parallel` spreads the points over rayon's threads.
-pub fn correct_and_triangulate(cameras: &[Camera; 3], observations: &[Observation], parallel: bool) -> Result<Vec<Point>> {
+pub fn correct_and_triangulate(cameras: &[Camera; 3], observations: &[Observation], opts: &PointOptions) -> Result<Vec<Point>> {
     check_cameras(cameras)?;
     for (i, o) in observations.iter().enumerate() {
         let views = o.iter().filter(|v| v.is_some()).count();
@@ -44,8 +44,8 @@ pub fn correct_and_triangulate(cameras: &[Camera; 3], observations: &[Observatio
         }
     }
     let frame = Frame::new(cameras);
-    let run = |o: &Observation| frame.point(o);
-    Ok(if parallel { observations.par_iter().map(run).collect() } else { observations.iter().map(run).collect() })
+    let run = |o: &Observation| frame.point(o, opts.uncorrected_error);
+    Ok(if opts.parallel { observations.par_iter().map(run).collect() } else { observations.iter().map(run).collect() })
 }
 
 fn check_cameras(cameras: &[Camera; 3]) -> Result<()> {
@@ -100,7 +100,7 @@ impl Frame {
         [pp.x + self.scale * x.x / x.z, pp.y + self.scale * x.y / x.z]
     }
 
-    fn point(&self, o: &Observation) -> Point {
+    fn point(&self, o: &Observation, uncorrected_error: bool) -> Point {
         let v: [Option<Vector3<f64>>; 3] =
             [0, 1, 2].map(|i| o[i].map(|p| paper_point(&p, &self.cameras[i].principal_point, self.scale)));
         let (corrected, converged, source) = match v {
@@ -124,7 +124,7 @@ impl Frame {
             }
         };
         let rms = |pts: &[Option<[f64; 2]>; 3], x: Option<Vector3<f64>>| -> f64 {
-            let Some(x) = x else { return f64::INFINITY };
+            let Some(x) = x else { return f64::NAN };
             let (mut s, mut n) = (0.0, 0.0);
             for i in 0..3 {
                 if let (Some(p), Some(_)) = (o[i], pts[i]) {
@@ -136,29 +136,35 @@ impl Frame {
             (s / n).sqrt()
         };
         let xyz = triangulate(&self.projections, &corrected);
-        let raw = triangulate(&self.projections, o);
+        let error_uncorrected_px =
+            if uncorrected_error { rms(o, triangulate(&self.projections, o)) } else { f64::NAN };
         Point {
             xyz: xyz.unwrap_or_else(|| Vector3::repeat(f64::NAN)),
             corrected,
             error_px: rms(&corrected, xyz),
-            error_uncorrected_px: rms(o, raw),
+            error_uncorrected_px,
             source,
             converged: converged && xyz.is_some(),
         }
     }
 }
 
-/// Options of [`reconstruct_points`].
+/// Options of [`correct_and_triangulate`] and [`reconstruct_points`].
 #[derive(Debug, Clone, Copy)]
 pub struct PointOptions {
+    /// Spread the points over rayon's threads.
     pub parallel: bool,
-    /// Apply Eq. (28) (with the camera flip it needs) when most points are behind camera 0.
+    /// Apply Eq. (28) (with the camera flip it needs) when most points are behind camera 0
+    /// ([`reconstruct_points`] only).
     pub resolve_mirror: bool,
+    /// Also triangulate the uncorrected observations and report their reprojection error
+    /// (about 20 % more time).
+    pub uncorrected_error: bool,
 }
 
 impl Default for PointOptions {
     fn default() -> Self {
-        PointOptions { parallel: true, resolve_mirror: true }
+        PointOptions { parallel: true, resolve_mirror: true, uncorrected_error: true }
     }
 }
 
@@ -186,7 +192,7 @@ pub fn reconstruct_points(
     let tracks = link([keypoints[0].len(), keypoints[1].len(), keypoints[2].len()], matches)?;
     let obs: Vec<Observation> =
         tracks.keypoints.iter().map(|kp| [0, 1, 2].map(|i| kp[i].map(|k| keypoints[i][k]))).collect();
-    let mut points = correct_and_triangulate(cameras, &obs, opts.parallel)?;
+    let mut points = correct_and_triangulate(cameras, &obs, opts)?;
     let mut cams = *cameras;
     let mut mirrored = false;
     if opts.resolve_mirror {

@@ -20,28 +20,41 @@ use nalgebra::{Matrix3, Matrix3x4, Vector3};
 /// Least-squares point from the views where `points[k]` is `Some`, or `None` when the
 /// normal equations are singular (rays parallel or fewer than two views).
 pub fn triangulate(projections: &[Matrix3x4<f64>; 3], points: &[Option<[f64; 2]>; 3]) -> Option<Vector3<f64>> {
-    let mut ata = Matrix3::<f64>::zeros();
-    let mut atb = Vector3::<f64>::zeros();
+    // Upper triangle of A^T A and A^T b for the unit-normalised rows of Eq. (27).
+    let (mut s00, mut s01, mut s02, mut s11, mut s12, mut s22) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    let (mut r0, mut r1, mut r2) = (0.0, 0.0, 0.0);
     let mut views = 0;
     for (p, x) in projections.iter().zip(points) {
         let Some([u, v]) = *x else { continue };
         views += 1;
         for (coord, row) in [(u, 0), (v, 1)] {
-            let r = p.row(2) * coord - p.row(row);
-            let n = r.norm();
-            if !(n > 0.0) {
+            let a = [
+                coord * p[(2, 0)] - p[(row, 0)],
+                coord * p[(2, 1)] - p[(row, 1)],
+                coord * p[(2, 2)] - p[(row, 2)],
+                coord * p[(2, 3)] - p[(row, 3)],
+            ];
+            let n2 = a[0] * a[0] + a[1] * a[1] + a[2] * a[2];
+            if !(n2 > 0.0) {
                 continue;
             }
-            let r = r / n;
-            let a = Vector3::new(r[0], r[1], r[2]);
-            ata += a * a.transpose();
-            atb -= a * r[3];
+            let w = 1.0 / n2;
+            s00 += w * a[0] * a[0];
+            s01 += w * a[0] * a[1];
+            s02 += w * a[0] * a[2];
+            s11 += w * a[1] * a[1];
+            s12 += w * a[1] * a[2];
+            s22 += w * a[2] * a[2];
+            r0 -= w * a[0] * a[3];
+            r1 -= w * a[1] * a[3];
+            r2 -= w * a[2] * a[3];
         }
     }
     if views < 2 {
         return None;
     }
-    let x = ata.cholesky()?.solve(&atb);
+    let ata = Matrix3::new(s00, s01, s02, s01, s11, s12, s02, s12, s22);
+    let x = ata.cholesky()?.solve(&Vector3::new(r0, r1, r2));
     x.iter().all(|v| v.is_finite()).then_some(x)
 }
 

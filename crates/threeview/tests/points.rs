@@ -45,7 +45,7 @@ fn exact_points_are_unchanged_and_triangulated_exactly() {
     for seed in 0..50 {
         let (cams, truth_pts, scene) = exact_setup(seed);
         let obs = observations(&scene, 0.0, &mut rng(seed));
-        let pts = correct_and_triangulate(&cams, &obs, false).unwrap();
+        let pts = correct_and_triangulate(&cams, &obs, &PointOptions { parallel: false, ..PointOptions::default() }).unwrap();
         for ((p, o), x) in pts.iter().zip(&obs).zip(&truth_pts) {
             assert!(p.converged);
             for i in 0..3 {
@@ -66,7 +66,7 @@ fn noisy_corrections_satisfy_every_epipolar_equation() {
     for seed in 0..30 {
         let (cams, _, scene) = exact_setup(seed);
         let obs = observations(&scene, 1.0, &mut r);
-        let pts = correct_and_triangulate(&cams, &obs, true).unwrap();
+        let pts = correct_and_triangulate(&cams, &obs, &PointOptions::default()).unwrap();
         for (p, o) in pts.iter().zip(&obs) {
             assert!(p.converged, "not converged: {p:?} {o:?}");
             // Each corrected pixel is the projection of the triangulated point: all epipolar
@@ -91,7 +91,7 @@ fn optimal_correction_reaches_the_minimum_reprojection_error() {
     let mut r = rng(42);
     let (cams, _, scene) = exact_setup(3);
     let obs = observations(&scene, 1.0, &mut r);
-    let pts = correct_and_triangulate(&cams, &obs, false).unwrap();
+    let pts = correct_and_triangulate(&cams, &obs, &PointOptions { parallel: false, ..PointOptions::default() }).unwrap();
     for (p, o) in pts.iter().zip(&obs) {
         let cost = |x: &Vector3<f64>| -> f64 {
             (0..3).filter_map(|i| o[i].map(|m| (m, project(&cams[i], x)))).map(|(m, q)| (m[0] - q[0]).powi(2) + (m[1] - q[1]).powi(2)).sum()

@@ -27,7 +27,14 @@ def as_float_array(a, name: str) -> np.ndarray:
     return np.ascontiguousarray(arr, dtype=np.float64)
 
 
+def _ready(a, shape1: int) -> bool:
+    """Already a C-contiguous float64 (N, shape1) array: nothing to convert."""
+    return type(a) is np.ndarray and a.dtype == np.float64 and a.ndim == 2 and a.shape[1] == shape1 and a.flags.c_contiguous
+
+
 def as_matrix3(a, name: str) -> np.ndarray:
+    if _ready(a, 3) and a.shape[0] == 3:
+        return a
     arr = as_float_array(a, name)
     if arr.shape != (3, 3):
         raise InvalidInputError(f"invalid {name}: must have shape (3, 3), got {arr.shape}", name)
@@ -36,6 +43,8 @@ def as_matrix3(a, name: str) -> np.ndarray:
 
 def as_points(a, name: str) -> np.ndarray:
     """(N, 2) pixel points; OpenCV's (N, 1, 2) is accepted too."""
+    if _ready(a, 2):
+        return a
     arr = as_float_array(a, name)
     if arr.ndim == 3 and arr.shape[1] == 1:
         arr = np.ascontiguousarray(arr.reshape(-1, arr.shape[2]))
@@ -48,6 +57,8 @@ def as_match_pair(m, name: str) -> tuple[np.ndarray, np.ndarray]:
     """A pair's matches as ``(points_i, points_j)`` or one (N, 4) array."""
     if isinstance(m, (tuple, list)) and len(m) == 2:
         a, b = as_points(m[0], name), as_points(m[1], name)
+        if len(a) == len(b):
+            return a, b
     else:
         arr = as_float_array(m, name)
         if arr.ndim != 2 or arr.shape[1] != 4:

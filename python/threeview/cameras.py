@@ -9,7 +9,7 @@ camera 0 is the world frame and ``|C1 - C0| = 1``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -21,8 +21,11 @@ FOCAL_CONDITION_WARNING = 1e6
 COLLINEAR_ANGLE_WARNING_DEG = 5.0
 
 
-@dataclass(frozen=True)
-class Camera:
+# Result types are NamedTuples: immutable, named fields, and cheap to build (a frozen
+# dataclass costs ~2 us per object, which dominated the call overhead).
+
+
+class Camera(NamedTuple):
     """A pinhole camera (square pixels, no skew) and its pose ``X_cam = R X_world + t``."""
 
     focal_length: float
@@ -57,8 +60,7 @@ class Camera:
         )
 
 
-@dataclass(frozen=True)
-class FocalDiagnostics:
+class FocalDiagnostics(NamedTuple):
     """The minimum of Eq. (5): ``x = (f0/f)^2 - 1`` per camera, the cost there and the Hessian's
     eigenvalues (ascending). A large ``condition`` means the focal lengths are poorly
     determined (singular when the three cameras fixate simultaneously); ``weakest_camera``
@@ -72,10 +74,8 @@ class FocalDiagnostics:
     iterations: int
 
 
-@dataclass(frozen=True)
-class MotionDiagnostics:
-    """The alternation of Sec. 7. ``R1, R2, t1, t2`` are in the paper's frame (axes and centres
-    of cameras 1 and 2 in camera 0's frame, ``|t1|^2 + |t2|^2 = 1``). ``g_eigenvalues`` are the
+class MotionDiagnostics(NamedTuple):
+    """The alternation of Sec. 7. ``g_eigenvalues`` are the
     two smallest eigenvalues of G (Eq. 14): their ratio near 1 means the baselines are not
     separated (collinear centres). ``sign_margins`` is the agreement of the matches on the sign
     test of Eq. (12) per pair (1 = unanimous)."""
@@ -85,24 +85,29 @@ class MotionDiagnostics:
     g_eigenvalues: tuple[float, float]
     sign_margins: tuple[float, float, float]
     baseline_conflict: bool
-    R1: np.ndarray
-    R2: np.ndarray
-    t1: np.ndarray
-    t2: np.ndarray
 
 
-@dataclass(frozen=True)
-class ThreeViewResult:
+class ThreeViewResult(NamedTuple):
+    """Cameras (``cam_from_world``, camera 0 = world, ``|C1| = 1``), diagnostics and
+    plain-word warnings."""
+
     cameras: tuple[Camera, Camera, Camera]
     f0: float
     focal: FocalDiagnostics
     motion: MotionDiagnostics
     min_centre_angle_deg: float
-    warnings: tuple[str, ...] = field(default=())
+    warnings: tuple[str, ...] = ()
 
     @property
     def focal_lengths(self) -> np.ndarray:
         return np.array([c.focal_length for c in self.cameras])
+
+    def paper_motion(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(R1, R2, t1, t2)`` in the paper's frame: the axes (columns) and centres of cameras
+        1 and 2 in camera 0's frame, scaled so that ``|t1|^2 + |t2|^2 = 1`` (Sec. 4)."""
+        c1, c2 = self.cameras[1].centre, self.cameras[2].centre
+        s = 1.0 / np.sqrt(c1 @ c1 + c2 @ c2)
+        return self.cameras[1].R.T, self.cameras[2].R.T, c1 * s, c2 * s
 
     @property
     def baseline_ratio(self) -> float:
@@ -121,8 +126,7 @@ class ThreeViewResult:
         return "\n".join(lines) + ")"
 
 
-@dataclass(frozen=True)
-class TwoViewResult:
+class TwoViewResult(NamedTuple):
     """Two-view self-calibration of pair (i, j): both focal lengths, and the pose of camera j
     relative to camera i (``X_j = R X_i + t``, ``|t| = 1``)."""
 
@@ -205,15 +209,15 @@ def decompose(
         DegenerateConfigurationError, ConvergenceError.
     """
     Fs = [as_matrix3(F, n) for F, n in ((F01, "F01"), (F02, "F02"), (F12, "F12"))]
-    ms = [as_match_pair(m, n) for m, n in ((matches01, "matches01"), (matches02, "matches02"), (matches12, "matches12"))]
+    m01, m02, m12 = (as_match_pair(m, n) for m, n in ((matches01, "matches01"), (matches02, "matches02"), (matches12, "matches12")))
     pp, f0v = image_geometry(3, image_size, principal_points, f0)
     d = _core.decompose(
-        *Fs, *ms[0], *ms[1], *ms[2], pp, f0v,
+        *Fs, *m01, *m02, *m12, pp, f0v,
         focal_mode=focal_mode, sign_rule=sign_rule, accelerate=bool(accelerate),
         multi_start=bool(multi_start), max_iterations=int(max_iterations),
     )
-    f, pp_out, rot, tr = d["focal_lengths"], d["principal_points"], d["rotations"], d["translations"]
-    cams = tuple(Camera(float(f[i]), pp_out[i], rot[i], tr[i]) for i in range(3))
+    f, rot, tr = d["focal_lengths"], d["rotations"], d["translations"]
+    cams = tuple(Camera(f[i], pp[i], rot[i], tr[i]) for i in range(3))
     fd, md = d["focal"], d["motion"]
     return ThreeViewResult(
         cameras=cams,  # type: ignore[arg-type]

@@ -160,8 +160,6 @@ fn decompose<'py>(
     let out = PyDict::new(py);
     let cams = &res.cameras;
     out.set_item("focal_lengths", (cams[0].focal_length, cams[1].focal_length, cams[2].focal_length))?;
-    let pp = Array2::from_shape_fn((3, 2), |(i, j)| cams[i].principal_point[j]);
-    out.set_item("principal_points", pp.into_pyarray(py))?;
     let rot = Array3::from_shape_fn((3, 3, 3), |(k, i, j)| cams[k].rotation[(i, j)]);
     out.set_item("rotations", rot.into_pyarray(py))?;
     let tr = Array2::from_shape_fn((3, 3), |(k, i)| cams[k].translation[i]);
@@ -181,10 +179,6 @@ fn decompose<'py>(
     out.set_item("focal", fd)?;
     let md = PyDict::new(py);
     let mo = &d.motion;
-    md.set_item("R1", mat_to_py(py, &mo.r1))?;
-    md.set_item("R2", mat_to_py(py, &mo.r2))?;
-    md.set_item("t1", vec_to_py(py, mo.t1.as_slice()))?;
-    md.set_item("t2", vec_to_py(py, mo.t2.as_slice()))?;
     md.set_item("iterations", mo.iterations)?;
     md.set_item("converged", mo.converged)?;
     md.set_item("g_eigenvalues", (mo.g_eigenvalues[0], mo.g_eigenvalues[1]))?;

@@ -193,17 +193,23 @@ const BOUNDARY_MARGIN: f64 = 1e-8;
 /// the lowest interior minimum: from f = f0 the descent can run into the boundary x = -1 (a
 /// valley of the cost) although a real minimum exists elsewhere.
 pub fn minimise_free(cost: &FocalCost, opts: &FocalOptions) -> Result<FocalSolution> {
-    let mut starts = vec![Vector3::zeros()];
-    if opts.multi_start {
-        starts.extend(pairwise_starts(cost));
-    }
+    let zero = std::iter::once(Vector3::zeros());
+    // Computed only if the zero start is not already the global minimum.
+    let others = std::iter::once_with(|| if opts.multi_start { pairwise_starts(cost) } else { Vec::new() }).flatten();
+    let starts = zero.chain(others);
     let mut best: Option<Minimum> = None;
     let mut first_err = None;
+    let scale = cost.scale();
     for start in starts {
         match newton(cost, start, opts) {
             Ok(sol) => {
+                // F >= 0 inside the box, so a zero (to rounding) is the global minimum.
+                let global = sol.cost.abs() <= 1e-14 * scale;
                 if best.as_ref().is_none_or(|b| sol.cost < b.cost) {
                     best = Some(sol);
+                }
+                if global {
+                    break;
                 }
             }
             Err(e) => {

@@ -9,6 +9,7 @@ import numpy as np
 
 from . import __version__
 from .cameras import decompose, fundamental_8point, two_view
+from .points import reconstruct_points
 from .errors import ThreeViewError
 from .synthetic import random_scene, rotation_angle_deg
 
@@ -42,6 +43,18 @@ def _demo(args: argparse.Namespace) -> int:
           f"min centre angle {res.min_centre_angle_deg:.1f} deg")
     for wmsg in res.warnings:
         print(f"warning: {wmsg}")
+    # 3-D points of all three pairs in one frame (Secs. 8-9): every scene point is a keypoint
+    # of every image; a third of them matched in all pairs, the rest in one pair each.
+    n = len(scene.points)
+    kps = [scene.project(i) + rng.normal(scale=args.noise, size=(n, 2)) for i in range(3)]
+    ids = np.arange(n)
+    links = [np.c_[ids, ids][(ids % 4 == 0) | (ids % 4 == k + 1)] for k in range(3)]
+    cloud = reconstruct_points(res, kps, links)
+    X = truth_points(scene)
+    order = np.max(cloud.keypoint_ids, axis=1)
+    err = np.linalg.norm(cloud.xyz - X[order], axis=1) / np.linalg.norm(X[order], axis=1)
+    print(f"\npoints: {cloud!r}")
+    print(f"        3-D error relative to the truth (scale |C1| = 1): median {np.median(err):.2e}")
     print("\ntwo-view baseline (Bougnoux + essential matrix), per pair")
     print(f"{'pair':>8} {'f_i true':>10} {'f_i est':>10} {'f_j true':>10} {'f_j est':>10} {'rot err':>10}")
     for (i, j), F, (a, b) in zip(PAIRS, Fs, matches):
@@ -54,6 +67,12 @@ def _demo(args: argparse.Namespace) -> int:
         print(f"{str(i) + str(j):>8} {focals[i]:>10.2f} {tv.focal_lengths[0]:>10.2f} {focals[j]:>10.2f} {tv.focal_lengths[1]:>10.2f}"
               f" {rotation_angle_deg(tv.R, rel):>9.4f}d")
     return 0
+
+
+def truth_points(scene) -> np.ndarray:
+    """True points in the output frame: camera 0's, scaled so that |C1 - C0| = 1."""
+    c0, c1 = scene.cameras[0], scene.cameras[1]
+    return (c0.R @ (scene.points - c0.centre).T).T / np.linalg.norm(c1.centre - c0.centre)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -64,3 +64,231 @@ pub fn eight_point(points_i: &[[f64; 2]], points_j: &[[f64; 2]]) -> Result<Matri
     }
     Ok(f / norm)
 }
+
+/// Options of [`optimal_fundamental`].
+#[derive(Debug, Clone, Copy)]
+pub struct OptimalOptions {
+    /// Bound on the EFNS iterations per outer (correction) iteration.
+    pub max_efns_iterations: usize,
+    /// Bound on the outer iterations that replace the data by their optimal corrections
+    /// (Sampson error -> reprojection error).
+    pub max_outer_iterations: usize,
+}
+
+impl Default for OptimalOptions {
+    fn default() -> Self {
+        OptimalOptions { max_efns_iterations: 100, max_outer_iterations: 30 }
+    }
+}
+
+/// The maximum-likelihood F and how it was reached.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OptimalFundamental {
+    /// `x_j^T F x_i = 0`, unit Frobenius norm, rank 2.
+    pub f: Matrix3<f64>,
+    /// RMS over the matches of the reprojection error per image point (pixels): the distance of
+    /// each observation to its optimally corrected position, `sqrt(E / (2N))`.
+    pub rms_px: f64,
+    /// EFNS iterations summed over the outer iterations.
+    pub efns_iterations: usize,
+    pub outer_iterations: usize,
+    pub converged: bool,
+}
+
+type V9 = SMatrix<f64, 9, 1>;
+type M9 = SMatrix<f64, 9, 9>;
+
+/// `vec(F)` row-major <-> F.
+fn vec9(f: &Matrix3<f64>) -> V9 {
+    V9::from_fn(|k, _| f[(k / 3, k % 3)])
+}
+fn mat9(t: &V9) -> Matrix3<f64> {
+    Matrix3::from_fn(|r, c| t[3 * r + c])
+}
+
+/// Gradient of det F with respect to vec(F): the cofactor matrix (rank constraint of EFNS).
+fn cofactor9(f: &Matrix3<f64>) -> V9 {
+    let c = |r0: usize, r1: usize, c0: usize, c1: usize| f[(r0, c0)] * f[(r1, c1)] - f[(r0, c1)] * f[(r1, c0)];
+    V9::from_column_slice(&[
+        c(1, 2, 1, 2),
+        -c(1, 2, 0, 2),
+        c(1, 2, 0, 1),
+        -c(0, 2, 1, 2),
+        c(0, 2, 0, 2),
+        -c(0, 2, 0, 1),
+        c(0, 1, 1, 2),
+        -c(0, 1, 0, 2),
+        c(0, 1, 0, 1),
+    ])
+}
+
+/// One datum of Kanatani's formulation: `xi = x (x) x'` (so `(xi, theta) = x^T F x'`) and the
+/// four columns `g_k = d xi / d(u, v, u', v')` whose outer products sum to `V0[xi]`.
+struct Datum {
+    xi: V9,
+    g: [V9; 4],
+}
+
+fn datum(x: &Vector3<f64>, xp: &Vector3<f64>, xi_override: Option<V9>) -> Datum {
+    let kron = |a: &Vector3<f64>, b: &Vector3<f64>| V9::from_fn(|k, _| a[k / 3] * b[k % 3]);
+    let (e1, e2) = (Vector3::x(), Vector3::y());
+    Datum { xi: xi_override.unwrap_or_else(|| kron(x, xp)), g: [kron(&e1, xp), kron(&e2, xp), kron(x, &e1), kron(x, &e2)] }
+}
+
+/// Extended FNS (Kanatani & Sugaya, "Extended FNS for constrained parameter estimation",
+/// 2007; "Compact fundamental matrix computation", IPSJ TCVA 2, 2010): minimises
+/// `J = sum (xi, theta)^2 / (theta, V0[xi] theta)` subject to `det F = 0`, |theta| = 1, from a
+/// rank-2 start. Returns theta and the iterations, or `None` if it did not converge.
+fn efns(data: &[Datum], start: &V9, max_iterations: usize) -> Option<(V9, usize)> {
+    let mut theta = start.normalize();
+    for it in 1..=max_iterations {
+        let mut x = M9::zeros();
+        for d in data {
+            let gt = [d.g[0].dot(&theta), d.g[1].dot(&theta), d.g[2].dot(&theta), d.g[3].dot(&theta)];
+            let v = gt.iter().map(|a| a * a).sum::<f64>();
+            if !(v > 0.0) {
+                continue;
+            }
+            let w = 1.0 / v;
+            let e = d.xi.dot(&theta);
+            // X = M - L: M = sum w xi xi^T, L = sum w^2 e^2 V0[xi].
+            x.syger(w, &d.xi, &d.xi, 1.0);
+            let c = w * w * e * e;
+            for g in &d.g {
+                x.syger(-c, g, g, 1.0);
+            }
+        }
+        fill_upper(&mut x);
+        let tdag = cofactor9(&mat9(&theta));
+        let p = if tdag.norm() > 0.0 {
+            let u = tdag.normalize();
+            M9::identity() - u * u.transpose()
+        } else {
+            M9::identity()
+        };
+        let y = p * x * p;
+        let eig = y.symmetric_eigen();
+        let mut order: [usize; 9] = std::array::from_fn(|i| i);
+        order.sort_by(|&a, &b| eig.eigenvalues[a].abs().total_cmp(&eig.eigenvalues[b].abs()));
+        let (v1, v2) = (eig.eigenvectors.column(order[0]), eig.eigenvectors.column(order[1]));
+        let hat = v1 * v1.dot(&theta) + v2 * v2.dot(&theta);
+        let new = p * hat;
+        let n = new.norm();
+        if !(n > 0.0 && n.is_finite()) {
+            return None;
+        }
+        let mut new = new / n;
+        if new.dot(&theta) < 0.0 {
+            new = -new;
+        }
+        if (new - theta).norm() < 1e-12 {
+            // Enforce the rank exactly (the iteration keeps it only to first order).
+            return Some((enforce_rank2(&new), it));
+        }
+        theta = (theta + new).normalize();
+    }
+    None
+}
+
+/// Copies the lower triangle (the part `syger` writes) into the upper one.
+fn fill_upper(m: &mut M9) {
+    for r in 0..9 {
+        for c in 0..r {
+            m[(c, r)] = m[(r, c)];
+        }
+    }
+}
+
+fn enforce_rank2(theta: &V9) -> V9 {
+    let f = mat9(theta);
+    let svd = f.svd_unordered(true, true);
+    let (Some(u), Some(vt)) = (svd.u, svd.v_t) else { return *theta };
+    let k = svd.singular_values.imin();
+    let f = f - u.column(k) * vt.row(k) * svd.singular_values[k];
+    vec9(&f).normalize()
+}
+
+/// Maximum-likelihood fundamental matrix of inlier matches (minimum reprojection error under
+/// the rank constraint, isotropic Gaussian noise): EFNS on the Sampson error, then the data are
+/// replaced by their optimal corrections (first-order extrapolated) and EFNS repeated until the
+/// reprojection error stops decreasing (Kanatani & Sugaya 2010, Sec. "maximum likelihood").
+/// Started from the normalised 8-point solution. OpenCV convention in and out.
+///
+/// Both images are translated to their centroids and scaled by one common factor, which
+/// preserves the ML criterion (the noise stays isotropic and equal in both images).
+pub fn optimal_fundamental(points_i: &[[f64; 2]], points_j: &[[f64; 2]], opts: &OptimalOptions) -> Result<OptimalFundamental> {
+    let initial = eight_point(points_i, points_j)?;
+    let n = points_i.len();
+    let centroid = |p: &[[f64; 2]]| p.iter().fold((0.0, 0.0), |(a, b), q| (a + q[0] / n as f64, b + q[1] / n as f64));
+    let (ci, cj) = (centroid(points_i), centroid(points_j));
+    let spread = points_i
+        .iter()
+        .map(|p| (p[0] - ci.0).powi(2) + (p[1] - ci.1).powi(2))
+        .chain(points_j.iter().map(|p| (p[0] - cj.0).powi(2) + (p[1] - cj.1).powi(2)))
+        .sum::<f64>()
+        / (2 * n) as f64;
+    let s = spread.sqrt().max(f64::MIN_POSITIVE);
+    let ti = Matrix3::new(1.0 / s, 0.0, -ci.0 / s, 0.0, 1.0 / s, -ci.1 / s, 0.0, 0.0, 1.0);
+    let tj = Matrix3::new(1.0 / s, 0.0, -cj.0 / s, 0.0, 1.0 / s, -cj.1 / s, 0.0, 0.0, 1.0);
+    let xs: Vec<Vector3<f64>> = points_i.iter().map(|p| ti * Vector3::new(p[0], p[1], 1.0)).collect();
+    let xps: Vec<Vector3<f64>> = points_j.iter().map(|p| tj * Vector3::new(p[0], p[1], 1.0)).collect();
+    // Paper orientation: (x_i, F x_j) = 0, i.e. F_paper = F_cv^T in the normalised frame.
+    let ti_inv = ti.try_inverse().unwrap_or_else(Matrix3::identity);
+    let tj_inv = tj.try_inverse().unwrap_or_else(Matrix3::identity);
+    let mut theta = vec9(&(ti_inv.transpose() * initial.transpose() * tj_inv)).normalize();
+
+    let mut xh = xs.clone();
+    let mut xph = xps.clone();
+    let (mut efns_total, mut outer, mut converged) = (0, 0, false);
+    while outer < opts.max_outer_iterations {
+        outer += 1;
+        // xi* = xi(x^) + the first-order term in x~ = x - x^ (the observed data at the start).
+        let data: Vec<Datum> = (0..n)
+            .map(|a| {
+                let (xt, xpt) = (xs[a] - xh[a], xps[a] - xph[a]);
+                let kron = |u: &Vector3<f64>, v: &Vector3<f64>| V9::from_fn(|k, _| u[k / 3] * v[k % 3]);
+                let star = kron(&xh[a], &xph[a]) + kron(&xt, &xph[a]) + kron(&xh[a], &xpt);
+                datum(&xh[a], &xph[a], Some(star))
+            })
+            .collect();
+        let Some((t, its)) = efns(&data, &theta, opts.max_efns_iterations) else { break };
+        efns_total += its;
+        let moved = (t - theta).norm().min((t + theta).norm());
+        theta = t;
+        // Correction of every match for the new F: one first-order step from x^, whose fixed
+        // point is the optimal correction (the Lagrange conditions of the exact problem).
+        for (a, d) in data.iter().enumerate() {
+            let gt = [d.g[0].dot(&theta), d.g[1].dot(&theta), d.g[2].dot(&theta), d.g[3].dot(&theta)];
+            let v = gt.iter().map(|q| q * q).sum::<f64>();
+            let lam = if v > 0.0 { d.xi.dot(&theta) / v } else { 0.0 };
+            xh[a] = xs[a] - Vector3::new(lam * gt[0], lam * gt[1], 0.0);
+            xph[a] = xps[a] - Vector3::new(lam * gt[2], lam * gt[3], 0.0);
+        }
+        // The reprojection error is stationary at the optimum, so convergence is judged on F.
+        if moved < 1e-10 {
+            converged = true;
+            break;
+        }
+    }
+    if efns_total == 0 {
+        return Err(Error::NotConverged { stage: "EFNS fundamental matrix", iterations: 0 });
+    }
+    // Reprojection error of the final F by the iterated optimal correction.
+    let fp = mat9(&theta);
+    let mut e = 0.0;
+    for (x, xp) in xs.iter().zip(&xps) {
+        let c = crate::correction::correct_two_view(&fp, &[*x, *xp]);
+        e += (c.x[0] - x).norm_squared() + (c.x[1] - xp).norm_squared();
+    }
+    let best = (theta, e);
+    let fp = mat9(&best.0);
+    let f = tj.transpose() * fp.transpose() * ti;
+    let f = f / f.norm();
+    Ok(OptimalFundamental {
+        f,
+        rms_px: (best.1 / (2 * n) as f64).sqrt() * s,
+        efns_iterations: efns_total,
+        outer_iterations: outer,
+        converged,
+    })
+}

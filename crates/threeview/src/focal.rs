@@ -419,7 +419,7 @@ pub fn project_equal(cost: &FocalCost, free: &FocalSolution) -> Result<FocalSolu
 }
 
 /// Real roots of `c0 + c1 x + c2 x^2 + c3 x^3` (degrees may vanish).
-fn real_cubic_roots(c: &[f64; 4]) -> Vec<f64> {
+pub(crate) fn real_cubic_roots(c: &[f64; 4]) -> Vec<f64> {
     let scale = c.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
     if scale == 0.0 {
         return vec![];

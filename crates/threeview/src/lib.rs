@@ -7,7 +7,8 @@
 //! - [`focal`]: focal lengths from the three fundamental matrices (Sec. 3, Eqs. 3-8)
 //! - [`twoview`]: the two-view baseline (Bougnoux's formula) and per-pair motion
 //! - [`motion`]: translations and rotations, sign selection (Secs. 4-7, Eqs. 9-20)
-//! - [`fundamental`]: fundamental matrices from matches (normalised 8-point so far)
+//! - [`fundamental`]: fundamental matrices from inlier matches (8-point, EFNS maximum likelihood)
+//! - [`robust`]: LO-RANSAC for F with DEGENSAC and the real-focal check
 //! - [`correction`]: optimal correction of matched points (Sec. 8, Eqs. 21-24, corrected)
 //! - [`triangulation`]: 3-D points and the mirror test (Sec. 9, Eqs. 25-28)
 //! - [`tracks`], [`points`]: pairwise matches -> tracks -> reconstructed points
@@ -25,6 +26,7 @@ pub mod fundamental;
 pub mod geometry;
 pub mod motion;
 pub mod points;
+pub mod robust;
 pub mod simulate;
 pub mod three_view;
 pub mod tracks;

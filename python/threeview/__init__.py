@@ -16,10 +16,10 @@ from .cameras import (
     ThreeViewResult,
     TwoViewResult,
     decompose,
-    fundamental_8point,
     two_view,
     two_view_focal_lengths,
 )
+from .fundamental import FundamentalResult, find_fundamental, fundamental_8point, fundamental_optimal
 from .points import THREE_VIEW, PointCloud, reconstruct_points, sample_colors, triangulate
 from .errors import (
     ConvergenceError,
@@ -40,6 +40,9 @@ __all__ = [
     "TwoViewResult",
     "decompose",
     "fundamental_8point",
+    "fundamental_optimal",
+    "find_fundamental",
+    "FundamentalResult",
     "two_view",
     "two_view_focal_lengths",
     "PointCloud",

@@ -250,9 +250,3 @@ def two_view(
     d = _core.two_view(as_matrix3(F, "F"), a, b, pp, f0v, (int(cameras[0]), int(cameras[1])))
     return TwoViewResult((int(cameras[0]), int(cameras[1])), d["focal_lengths"], d["rotation"], d["translation"], d["sign_margin"], d["in_front"])
 
-
-def fundamental_8point(points_i, points_j) -> np.ndarray:
-    """Hartley-normalised linear 8-point fundamental matrix (rank 2, unit norm) with OpenCV's
-    convention ``x_j^T F x_i = 0``. Not optimal and not robust: it is the initial value of the
-    optimal estimator, and good enough for exact or lightly noisy inlier matches."""
-    return _core.fundamental_8point(as_points(points_i, "points_i"), as_points(points_j, "points_j"))

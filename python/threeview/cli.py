@@ -8,7 +8,8 @@ import sys
 import numpy as np
 
 from . import __version__
-from .cameras import decompose, fundamental_8point, two_view
+from .cameras import decompose, two_view
+from .fundamental import fundamental_8point
 from .points import reconstruct_points
 from .errors import ThreeViewError
 from .synthetic import random_scene, rotation_angle_deg

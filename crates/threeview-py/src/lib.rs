@@ -391,12 +391,76 @@ fn reconstruct_points<'py>(
     Ok(out)
 }
 
+/// Maximum-likelihood F of inlier matches (EFNS); see `threeview.fundamental_optimal`.
+#[pyfunction]
+fn fundamental_optimal<'py>(
+    py: Python<'py>,
+    points_i: PyReadonlyArray2<'py, f64>,
+    points_j: PyReadonlyArray2<'py, f64>,
+) -> PyResult<Bound<'py, PyDict>> {
+    let pi = points(py, &points_i, "points_i")?;
+    let pj = points(py, &points_j, "points_j")?;
+    let r = run(py, || threeview::fundamental::optimal_fundamental(&pi, &pj, &Default::default()))?;
+    let out = PyDict::new(py);
+    out.set_item("F", mat_to_py(py, &r.f))?;
+    out.set_item("rms_px", r.rms_px)?;
+    out.set_item("efns_iterations", r.efns_iterations)?;
+    out.set_item("outer_iterations", r.outer_iterations)?;
+    out.set_item("converged", r.converged)?;
+    Ok(out)
+}
+
+/// Robust F (LO-RANSAC + EFNS); see `threeview.find_fundamental`.
+#[pyfunction]
+#[pyo3(signature = (points_i, points_j, threshold, confidence, max_iterations, seed, refine, real_focal_pp = None, f0 = 0.0))]
+#[allow(clippy::too_many_arguments)]
+fn find_fundamental<'py>(
+    py: Python<'py>,
+    points_i: PyReadonlyArray2<'py, f64>,
+    points_j: PyReadonlyArray2<'py, f64>,
+    threshold: f64,
+    confidence: f64,
+    max_iterations: usize,
+    seed: u64,
+    refine: bool,
+    real_focal_pp: Option<PyReadonlyArray2<'py, f64>>,
+    f0: f64,
+) -> PyResult<Bound<'py, PyDict>> {
+    let pi = points(py, &points_i, "points1")?;
+    let pj = points(py, &points_j, "points2")?;
+    let check = match real_focal_pp {
+        Some(pp) => {
+            let pps = vec2(py, &pp, "principal_points")?;
+            if pps.len() != 2 {
+                return Err(invalid(py, "principal_points", "must have shape (2, 2)"));
+            }
+            Some(threeview::robust::RealFocalCheck { principal_points: [pps[0], pps[1]], f0 })
+        }
+        None => None,
+    };
+    let opts = threeview::robust::RansacOptions { threshold, confidence, max_iterations, seed, real_focal_check: check, refine };
+    let r = run(py, || threeview::robust::find_fundamental(&pi, &pj, &opts))?;
+    let out = PyDict::new(py);
+    out.set_item("F", mat_to_py(py, &r.f))?;
+    out.set_item("mask", Array1::from_vec(r.inliers.clone()).into_pyarray(py))?;
+    out.set_item("num_inliers", r.num_inliers)?;
+    out.set_item("mean_sampson_px", r.mean_sampson_px)?;
+    out.set_item("iterations", r.iterations)?;
+    out.set_item("degenerate_samples", r.degenerate_samples)?;
+    out.set_item("imaginary_rejected", r.imaginary_rejected)?;
+    out.set_item("local_optimisations", r.local_optimisations)?;
+    out.set_item("refined", r.refined)?;
+    Ok(out)
+}
+
 #[pymodule]
 fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(decompose, m)?)?;
     m.add_function(wrap_pyfunction!(two_view, m)?)?;
     m.add_function(wrap_pyfunction!(two_view_focal_lengths, m)?)?;
     m.add_function(wrap_pyfunction!(fundamental_8point, m)?)?;
+    m.add_function(wrap_pyfunction!(fundamental_optimal, m)?)?;
+    m.add_function(wrap_pyfunction!(find_fundamental, m)?)?;
     m.add_function(wrap_pyfunction!(correct_and_triangulate, m)?)?;
     m.add_function(wrap_pyfunction!(reconstruct_points, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

@@ -124,49 +124,66 @@ fn cofactor9(f: &Matrix3<f64>) -> V9 {
 
 /// One datum of Kanatani's formulation: `xi = x (x) x'` (so `(xi, theta) = x^T F x'`) and the
 /// four columns `g_k = d xi / d(u, v, u', v')` whose outer products sum to `V0[xi]`.
+/// `V0[xi]` is `sum_k g_k g_k^T` with `g_1 = e1 (x) x'`, `g_2 = e2 (x) x'`, `g_3 = x (x) e1`,
+/// `g_4 = x (x) e2`; it is kept implicitly through x and x'.
 struct Datum {
     xi: V9,
-    g: [V9; 4],
-}
-
-fn datum(x: &Vector3<f64>, xp: &Vector3<f64>, xi_override: Option<V9>) -> Datum {
-    let kron = |a: &Vector3<f64>, b: &Vector3<f64>| V9::from_fn(|k, _| a[k / 3] * b[k % 3]);
-    let (e1, e2) = (Vector3::x(), Vector3::y());
-    Datum { xi: xi_override.unwrap_or_else(|| kron(x, xp)), g: [kron(&e1, xp), kron(&e2, xp), kron(x, &e1), kron(x, &e2)] }
+    x: Vector3<f64>,
+    xp: Vector3<f64>,
 }
 
 /// Extended FNS (Kanatani & Sugaya, "Extended FNS for constrained parameter estimation",
 /// 2007; "Compact fundamental matrix computation", IPSJ TCVA 2, 2010): minimises
 /// `J = sum (xi, theta)^2 / (theta, V0[xi] theta)` subject to `det F = 0`, |theta| = 1, from a
-/// rank-2 start. Returns theta and the iterations, or `None` if it did not converge.
-fn efns(data: &[Datum], start: &V9, max_iterations: usize) -> Option<(V9, usize)> {
+/// rank-2 start, until theta moves by less than `tolerance`. Returns theta and the
+/// iterations, or `None` if it did not converge.
+fn efns(data: &[Datum], start: &V9, max_iterations: usize, tolerance: f64) -> Option<(V9, usize)> {
     let mut theta = start.normalize();
     for it in 1..=max_iterations {
-        let mut x = M9::zeros();
+        // X = M - L with M = sum w xi xi^T and L = sum w^2 e^2 V0[xi]. V0's four columns are
+        // sparse (x' in the first two row-blocks, x strided), so L is assembled from two 3x3
+        // sums: A = sum c x' x'^T on the blocks (0,0) and (1,1), and B = sum c x x^T as
+        // B (x) diag(1, 1, 0).
+        let mut m = M9::zeros();
+        let (mut la, mut lb) = (Matrix3::<f64>::zeros(), Matrix3::<f64>::zeros());
+        let f = mat9(&theta);
         for d in data {
-            let gt = [d.g[0].dot(&theta), d.g[1].dot(&theta), d.g[2].dot(&theta), d.g[3].dot(&theta)];
-            let v = gt.iter().map(|a| a * a).sum::<f64>();
+            let (x, xp) = (&d.x, &d.xp);
+            let fxp = f * xp;
+            let ftx = f.transpose() * x;
+            let v = fxp.x * fxp.x + fxp.y * fxp.y + ftx.x * ftx.x + ftx.y * ftx.y;
             if !(v > 0.0) {
                 continue;
             }
             let w = 1.0 / v;
             let e = d.xi.dot(&theta);
-            // X = M - L: M = sum w xi xi^T, L = sum w^2 e^2 V0[xi].
-            x.syger(w, &d.xi, &d.xi, 1.0);
+            m.syger(w, &d.xi, &d.xi, 1.0);
             let c = w * w * e * e;
-            for g in &d.g {
-                x.syger(-c, g, g, 1.0);
+            la += xp * xp.transpose() * c;
+            lb += x * x.transpose() * c;
+        }
+        fill_upper(&mut m);
+        for r in 0..9 {
+            for col in 0..9 {
+                let (br, bc, ir, ic) = (r / 3, col / 3, r % 3, col % 3);
+                let mut l = 0.0;
+                if br == bc && br < 2 {
+                    l += la[(ir, ic)];
+                }
+                if ir == ic && ir < 2 {
+                    l += lb[(br, bc)];
+                }
+                m[(r, col)] -= l;
             }
         }
-        fill_upper(&mut x);
-        let tdag = cofactor9(&mat9(&theta));
+        let tdag = cofactor9(&f);
         let p = if tdag.norm() > 0.0 {
             let u = tdag.normalize();
             M9::identity() - u * u.transpose()
         } else {
             M9::identity()
         };
-        let y = p * x * p;
+        let y = p * m * p;
         let eig = y.symmetric_eigen();
         let mut order: [usize; 9] = std::array::from_fn(|i| i);
         order.sort_by(|&a, &b| eig.eigenvalues[a].abs().total_cmp(&eig.eigenvalues[b].abs()));
@@ -181,10 +198,12 @@ fn efns(data: &[Datum], start: &V9, max_iterations: usize) -> Option<(V9, usize)
         if new.dot(&theta) < 0.0 {
             new = -new;
         }
-        if (new - theta).norm() < 1e-12 {
+        let step = (new - theta).norm();
+        if step < tolerance {
             // Enforce the rank exactly (the iteration keeps it only to first order).
             return Some((enforce_rank2(&new), it));
         }
+        // The paper's averaged step N[theta + theta'] (the full step can oscillate).
         theta = (theta + new).normalize();
     }
     None
@@ -240,6 +259,9 @@ pub fn optimal_fundamental(points_i: &[[f64; 2]], points_j: &[[f64; 2]], opts: &
     let mut xh = xs.clone();
     let mut xph = xps.clone();
     let (mut efns_total, mut outer, mut converged) = (0, 0, false);
+    // The data change between outer iterations, so EFNS is solved only as finely as the last
+    // outer step moved F (down to 1e-12 at the end).
+    let mut tolerance = 1e-6;
     while outer < opts.max_outer_iterations {
         outer += 1;
         // xi* = xi(x^) + the first-order term in x~ = x - x^ (the observed data at the start).
@@ -248,24 +270,27 @@ pub fn optimal_fundamental(points_i: &[[f64; 2]], points_j: &[[f64; 2]], opts: &
                 let (xt, xpt) = (xs[a] - xh[a], xps[a] - xph[a]);
                 let kron = |u: &Vector3<f64>, v: &Vector3<f64>| V9::from_fn(|k, _| u[k / 3] * v[k % 3]);
                 let star = kron(&xh[a], &xph[a]) + kron(&xt, &xph[a]) + kron(&xh[a], &xpt);
-                datum(&xh[a], &xph[a], Some(star))
+                Datum { xi: star, x: xh[a], xp: xph[a] }
             })
             .collect();
-        let Some((t, its)) = efns(&data, &theta, opts.max_efns_iterations) else { break };
+        let Some((t, its)) = efns(&data, &theta, opts.max_efns_iterations, tolerance) else { break };
         efns_total += its;
         let moved = (t - theta).norm().min((t + theta).norm());
         theta = t;
+        tolerance = (moved * 1e-3).clamp(1e-12, 1e-6);
         // Correction of every match for the new F: one first-order step from x^, whose fixed
         // point is the optimal correction (the Lagrange conditions of the exact problem).
+        let fm = mat9(&theta);
         for (a, d) in data.iter().enumerate() {
-            let gt = [d.g[0].dot(&theta), d.g[1].dot(&theta), d.g[2].dot(&theta), d.g[3].dot(&theta)];
+            let (fxp, ftx) = (fm * d.xp, fm.transpose() * d.x);
+            let gt = [fxp.x, fxp.y, ftx.x, ftx.y];
             let v = gt.iter().map(|q| q * q).sum::<f64>();
             let lam = if v > 0.0 { d.xi.dot(&theta) / v } else { 0.0 };
             xh[a] = xs[a] - Vector3::new(lam * gt[0], lam * gt[1], 0.0);
             xph[a] = xps[a] - Vector3::new(lam * gt[2], lam * gt[3], 0.0);
         }
         // The reprojection error is stationary at the optimum, so convergence is judged on F.
-        if moved < 1e-10 {
+        if moved < 1e-10 && tolerance <= 1e-12 {
             converged = true;
             break;
         }

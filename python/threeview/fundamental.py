@@ -37,11 +37,15 @@ class FundamentalResult(NamedTuple):
 
 
 class OptimalFundamental(NamedTuple):
+    """``rms_px``: RMS reprojection error per image point; ``fallback``: EFNS did not converge
+    and F is the Levenberg-Marquardt minimum of the Sampson error (rank 2)."""
+
     F: np.ndarray
     rms_px: float
     efns_iterations: int
     outer_iterations: int
     converged: bool
+    fallback: bool
 
 
 def _pair(points1, points2) -> tuple[np.ndarray, np.ndarray]:
@@ -91,7 +95,7 @@ def fundamental_optimal(points1, points2) -> OptimalFundamental:
     """Maximum-likelihood F of inlier matches (minimum reprojection error under the rank
     constraint): EFNS inside Kanatani and Sugaya's correction loop, from the 8-point start."""
     d = _core.fundamental_optimal(*_pair(points1, points2))
-    return OptimalFundamental(d["F"], d["rms_px"], d["efns_iterations"], d["outer_iterations"], d["converged"])
+    return OptimalFundamental(d["F"], d["rms_px"], d["efns_iterations"], d["outer_iterations"], d["converged"], d["fallback"])
 
 
 def fundamental_8point(points1, points2) -> np.ndarray:

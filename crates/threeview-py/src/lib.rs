@@ -407,6 +407,7 @@ fn fundamental_optimal<'py>(
     out.set_item("efns_iterations", r.efns_iterations)?;
     out.set_item("outer_iterations", r.outer_iterations)?;
     out.set_item("converged", r.converged)?;
+    out.set_item("fallback", r.fallback)?;
     Ok(out)
 }
 

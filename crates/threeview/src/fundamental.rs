@@ -93,6 +93,9 @@ pub struct OptimalFundamental {
     pub efns_iterations: usize,
     pub outer_iterations: usize,
     pub converged: bool,
+    /// EFNS did not converge and the result is the Levenberg-Marquardt minimum of the Sampson
+    /// error over a rank-2 parametrisation, started from the best iterate so far.
+    pub fallback: bool,
 }
 
 type V9 = SMatrix<f64, 9, 1>;
@@ -295,8 +298,13 @@ pub fn optimal_fundamental(points_i: &[[f64; 2]], points_j: &[[f64; 2]], opts: &
             break;
         }
     }
-    if efns_total == 0 {
-        return Err(Error::NotConverged { stage: "EFNS fundamental matrix", iterations: 0 });
+    let mut fallback = false;
+    if !converged {
+        theta = sampson_lm(&xs, &xps, &theta).ok_or(Error::NotConverged {
+            stage: "EFNS fundamental matrix and its Levenberg-Marquardt fallback",
+            iterations: efns_total,
+        })?;
+        fallback = true;
     }
     // Reprojection error of the final F by the iterated optimal correction.
     let fp = mat9(&theta);
@@ -314,6 +322,103 @@ pub fn optimal_fundamental(points_i: &[[f64; 2]], points_j: &[[f64; 2]], opts: &
         rms_px: (best.1 / (2 * n) as f64).sqrt() * s,
         efns_iterations: efns_total,
         outer_iterations: outer,
-        converged,
+        converged: converged || fallback,
+        fallback,
     })
+}
+
+/// Levenberg-Marquardt on the Sampson residuals `x^T F x' / |grad|` over `F = U diag(1, s, 0)
+/// V^T` (U, V rotations updated by exp, 7 parameters, rank 2 by construction), numeric
+/// Jacobian. The fallback of [`optimal_fundamental`].
+fn sampson_lm(xs: &[Vector3<f64>], xps: &[Vector3<f64>], start: &V9) -> Option<V9> {
+    use crate::geometry::rotation_exp;
+    let svd = mat9(start).svd(true, true);
+    let (mut u, mut vt) = (svd.u?, svd.v_t?);
+    let sv = svd.singular_values;
+    if !(sv[0] > 0.0) {
+        return None;
+    }
+    let mut s2 = sv[1] / sv[0];
+    // Proper rotations (F's sign is free).
+    if u.determinant() < 0.0 {
+        u = -u;
+    }
+    if vt.determinant() < 0.0 {
+        vt = -vt;
+    }
+    let build = |u: &Matrix3<f64>, vt: &Matrix3<f64>, s2: f64| u * Matrix3::from_diagonal(&Vector3::new(1.0, s2, 0.0)) * vt;
+    let residuals = |f: &Matrix3<f64>| -> Vec<f64> {
+        xs.iter()
+            .zip(xps)
+            .map(|(x, xp)| {
+                let (a, b) = (f * xp, f.transpose() * x);
+                let v = (a.x * a.x + a.y * a.y + b.x * b.x + b.y * b.y).sqrt();
+                if v > 0.0 {
+                    x.dot(&a) / v
+                } else {
+                    0.0
+                }
+            })
+            .collect()
+    };
+    let perturbed = |u: &Matrix3<f64>, vt: &Matrix3<f64>, s2: f64, d: &[f64; 7]| {
+        let nu = u * rotation_exp(&Vector3::new(d[0], d[1], d[2]));
+        let nvt = rotation_exp(&Vector3::new(d[3], d[4], d[5])) * vt;
+        (nu, nvt, s2 + d[6])
+    };
+    let cost = |r: &[f64]| r.iter().map(|v| v * v).sum::<f64>();
+    let mut r = residuals(&build(&u, &vt, s2));
+    let mut c = cost(&r);
+    let mut mu = 1e-3;
+    for _ in 0..200 {
+        let h = 1e-7;
+        let mut jtj = SMatrix::<f64, 7, 7>::zeros();
+        let mut jtr = SMatrix::<f64, 7, 1>::zeros();
+        let cols: Vec<Vec<f64>> = (0..7)
+            .map(|k| {
+                let mut d = [0.0; 7];
+                d[k] = h;
+                let (a, b, c2) = perturbed(&u, &vt, s2, &d);
+                residuals(&build(&a, &b, c2)).iter().zip(&r).map(|(p, q)| (p - q) / h).collect()
+            })
+            .collect();
+        for a in 0..7 {
+            jtr[a] = cols[a].iter().zip(&r).map(|(j, q)| j * q).sum();
+            for b in 0..=a {
+                let v: f64 = cols[a].iter().zip(&cols[b]).map(|(p, q)| p * q).sum();
+                jtj[(a, b)] = v;
+                jtj[(b, a)] = v;
+            }
+        }
+        let mut improved = false;
+        for _ in 0..20 {
+            let mut damped = jtj;
+            for k in 0..7 {
+                damped[(k, k)] *= 1.0 + mu;
+                damped[(k, k)] += 1e-15;
+            }
+            let Some(ch) = damped.cholesky() else {
+                mu *= 10.0;
+                continue;
+            };
+            let step = -ch.solve(&jtr);
+            let d: [f64; 7] = std::array::from_fn(|k| step[k]);
+            let (nu, nvt, ns) = perturbed(&u, &vt, s2, &d);
+            let nr = residuals(&build(&nu, &nvt, ns));
+            let nc = cost(&nr);
+            if nc < c {
+                let rel = (c - nc) / c.max(1e-300);
+                (u, vt, s2, r, c) = (nu, nvt, ns, nr, nc);
+                mu = (mu * 0.3).max(1e-12);
+                improved = rel > 1e-12;
+                break;
+            }
+            mu *= 10.0;
+        }
+        if !improved {
+            break;
+        }
+    }
+    let f = build(&u, &vt, s2);
+    f.iter().all(|v| v.is_finite()).then(|| vec9(&f).normalize())
 }

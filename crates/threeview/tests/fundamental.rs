@@ -66,3 +66,19 @@ fn noisy_matches_the_ml_estimate_beats_the_eight_point() {
     );
     assert!(truth_dist_ml[50] <= truth_dist_8[50]);
 }
+
+#[test]
+fn the_levenberg_marquardt_fallback_takes_over_when_efns_is_cut_short() {
+    let mut r = rng(53);
+    for seed in 0..20 {
+        let scene = default_scene(seed);
+        let (a, b) = scene.matches(0, 1, 0.5, &mut r);
+        let full = optimal_fundamental(&a, &b, &OptimalOptions::default()).unwrap();
+        assert!(!full.fallback);
+        let cut = optimal_fundamental(&a, &b, &OptimalOptions { max_efns_iterations: 1, max_outer_iterations: 1 }).unwrap();
+        assert!(cut.fallback && cut.converged);
+        assert!(cut.f.determinant().abs() < 1e-12);
+        // Sampson minimum vs reprojection minimum: equal to first order.
+        assert!(cut.rms_px <= full.rms_px * 1.001, "fallback {} vs EFNS {}", cut.rms_px, full.rms_px);
+    }
+}

@@ -15,7 +15,8 @@ cv2 = pytest.importorskip("cv2")
 poselib = pytest.importorskip("poselib")
 optimize = pytest.importorskip("scipy.optimize")
 
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
+# The data sets live beside the repository (../shared/data); THREEVIEW_DATA overrides.
+DATA = Path(os.environ.get("THREEVIEW_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
 
 
 def geometric_error(F, a, b):

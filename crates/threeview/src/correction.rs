@@ -73,21 +73,35 @@ pub fn correct_three_view(f: &[Matrix3<f64>; 3], x: &[Vector3<f64>; 3]) -> Corre
             return Corrected { x: xh, iterations: it, converged: false };
         };
         xt = [a1 * l[0] + a2 * l[1], b1 * l[0] + a3 * l[2], b2 * l[1] + b3 * l[2]];
-        let new = [x[0] - xt[0], x[1] - xt[1], x[2] - xt[2]];
-        let moved = (0..3).map(|i| (new[i] - xh[i]).amax()).fold(0.0, f64::max);
-        xh = new;
-        let e = xt[0].norm_squared() + xt[1].norm_squared() + xt[2].norm_squared();
-        if !e.is_finite() {
-            return Corrected { x: xh, iterations: it, converged: false };
+        match step(x, &mut xh, &xt, &mut e0) {
+            Step::Continue => {}
+            Step::Done(converged) => return Corrected { x: xh, iterations: it, converged },
         }
-        // E stops changing, or (for tiny corrections, where E carries the rounding of the
-        // epipolar residual) the points stop moving.
-        if (e0 - e).abs() <= 1e-12 * e + 1e-28 || moved <= STEP_TOLERANCE {
-            return Corrected { x: xh, iterations: it, converged: true };
-        }
-        e0 = e;
     }
     Corrected { x: xh, iterations: MAX_CORRECTION_ITERATIONS, converged: false }
+}
+
+enum Step {
+    Continue,
+    Done(bool),
+}
+
+/// Steps (4)-(5) of Sec. 8: `x^ = x - x~`, E = sum |x~|^2, and the stopping rule: E stops
+/// changing, or (for tiny corrections, where E carries the rounding of the epipolar residual)
+/// the points stop moving; non-finite E stops unconverged.
+fn step<const N: usize>(x: &[Vector3<f64>; N], xh: &mut [Vector3<f64>; N], xt: &[Vector3<f64>; N], e0: &mut f64) -> Step {
+    let new: [Vector3<f64>; N] = std::array::from_fn(|i| x[i] - xt[i]);
+    let moved = (0..N).map(|i| (new[i] - xh[i]).amax()).fold(0.0, f64::max);
+    *xh = new;
+    let e: f64 = xt.iter().map(|v| v.norm_squared()).sum();
+    if !e.is_finite() {
+        return Step::Done(false);
+    }
+    if (*e0 - e).abs() <= 1e-12 * e + 1e-28 || moved <= STEP_TOLERANCE {
+        return Step::Done(true);
+    }
+    *e0 = e;
+    Step::Continue
 }
 
 /// Solves a symmetric positive-definite 3x3 system given by its upper triangle (Cramer's rule;
@@ -129,17 +143,10 @@ pub fn correct_two_view(f: &Matrix3<f64>, x: &[Vector3<f64>; 2]) -> Corrected<2>
         let num = x[0].dot(&u) + xt[1].dot(&v);
         let l = num / den;
         xt = [a * l, b * l];
-        let new = [x[0] - xt[0], x[1] - xt[1]];
-        let moved = (new[0] - xh[0]).amax().max((new[1] - xh[1]).amax());
-        xh = new;
-        let e = xt[0].norm_squared() + xt[1].norm_squared();
-        if !e.is_finite() {
-            return Corrected { x: xh, iterations: it, converged: false };
+        match step(x, &mut xh, &xt, &mut e0) {
+            Step::Continue => {}
+            Step::Done(converged) => return Corrected { x: xh, iterations: it, converged },
         }
-        if (e0 - e).abs() <= 1e-12 * e + 1e-28 || moved <= STEP_TOLERANCE {
-            return Corrected { x: xh, iterations: it, converged: true };
-        }
-        e0 = e;
     }
     Corrected { x: xh, iterations: MAX_CORRECTION_ITERATIONS, converged: false }
 }

@@ -14,7 +14,8 @@
 //! - [`tracks`], [`points`]: pairwise matches -> tracks -> reconstructed points
 //! - [`frame`]: OpenCV pixel convention <-> the paper's frame (Eq. 1)
 //! - [`three_view`]: the public entry points in pixels
-//! - [`simulate`]: synthetic scenes with known truth
+//! - [`simulate`]: synthetic scenes with known truth, the paper's scene (Sec. 10, Fig. 7)
+//! - [`monte_carlo`]: the paper's experiment (Sec. 10, Eq. 29)
 //!
 //! Misprints of the paper and their corrections are listed in `docs/errata.md`.
 
@@ -24,6 +25,7 @@ pub mod focal;
 pub mod frame;
 pub mod fundamental;
 pub mod geometry;
+pub mod monte_carlo;
 pub mod motion;
 pub mod points;
 pub mod robust;

@@ -156,3 +156,75 @@ pub fn random_scene<R: Rng>(rng: &mut R, p: &RandomSceneParams) -> Scene {
         .collect();
     Scene { cameras, image_size: p.image_size, points }
 }
+
+/// The simulation of the paper (Sec. 10, Fig. 7): a curved grid surface seen by three
+/// cameras, the 0th and 2nd nearly fixating. Every parameter is exposed; the defaults are the
+/// paper's frame size and focal length with a geometry like its Fig. 7 (the paper does not
+/// give its camera positions).
+#[derive(Debug, Clone, Copy)]
+pub struct PaperSceneParams {
+    /// Frame size (the paper: 800 x 800).
+    pub image_size: (f64, f64),
+    /// Focal lengths of the three cameras (the paper: 600 each).
+    pub focal_lengths: [f64; 3],
+    /// Grid points per side (the surface spans [-1, 1]^2 before bending).
+    pub grid: usize,
+    /// Depth of the bend: `z = curvature * x^2` (a cylinder-like surface).
+    pub curvature: f64,
+    /// Distance of the cameras from the centre of the surface.
+    pub distance: f64,
+    /// Angle (radians) between the viewing directions of cameras 0 and 2 (about the y axis).
+    pub baseline_angle: f64,
+    /// Elevation (radians) of camera 1 above the plane of cameras 0 and 2.
+    pub elevation: f64,
+    /// Where camera 2's optical axis passes, as an offset from the point camera 0 fixates:
+    /// 0 = exact fixation of the pair 0-2; small = "nearly fixating".
+    pub fixation_offset: f64,
+    /// Offset of camera 1's aim from the centre (keeps pairs 0-1 and 1-2 non-fixating).
+    pub camera1_aim_offset: f64,
+}
+
+impl Default for PaperSceneParams {
+    fn default() -> Self {
+        PaperSceneParams {
+            image_size: (800.0, 800.0),
+            focal_lengths: [600.0; 3],
+            grid: 10,
+            curvature: 0.5,
+            distance: 5.0,
+            baseline_angle: 0.5,
+            elevation: 0.35,
+            fixation_offset: 0.05,
+            camera1_aim_offset: 0.4,
+        }
+    }
+}
+
+/// The scene of [`PaperSceneParams`].
+pub fn paper_scene(p: &PaperSceneParams) -> Scene {
+    let (w, h) = p.image_size;
+    let pp = Vector2::new((w - 1.0) / 2.0, (h - 1.0) / 2.0);
+    let n = p.grid.max(2);
+    let mut points = Vec::with_capacity(n * n);
+    for i in 0..n {
+        for j in 0..n {
+            let x = -1.0 + 2.0 * i as f64 / (n - 1) as f64;
+            let y = -1.0 + 2.0 * j as f64 / (n - 1) as f64;
+            points.push(Vector3::new(x, y, p.curvature * x * x));
+        }
+    }
+    let half = p.baseline_angle / 2.0;
+    let at = |azimuth: f64, elevation: f64| {
+        Vector3::new(azimuth.sin() * elevation.cos(), -elevation.sin(), -azimuth.cos() * elevation.cos()) * p.distance
+    };
+    let c0 = at(-half, 0.0);
+    let c2 = at(half, 0.0);
+    let c1 = at(0.0, p.elevation);
+    let centre = Vector3::new(0.0, 0.0, p.curvature / 3.0);
+    let cameras = [
+        camera_looking_at(p.focal_lengths[0], pp, c0, centre, 0.0),
+        camera_looking_at(p.focal_lengths[1], pp, c1, centre + Vector3::new(p.camera1_aim_offset, p.camera1_aim_offset, 0.0), 0.0),
+        camera_looking_at(p.focal_lengths[2], pp, c2, centre + Vector3::new(0.0, p.fixation_offset, 0.0), 0.0),
+    ];
+    Scene { cameras, image_size: p.image_size, points }
+}

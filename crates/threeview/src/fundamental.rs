@@ -299,6 +299,13 @@ pub fn optimal_fundamental(points_i: &[[f64; 2]], points_j: &[[f64; 2]], opts: &
         }
     }
     let mut fallback = false;
+    // A rank-1 iterate (seen on nearly planar scenes) is no fundamental matrix either.
+    let sv = mat9(&theta).singular_values();
+    let rank_deficient = !(sv.max() > 0.0) || sv.iter().filter(|&&v| v > 1e-8 * sv.max()).count() < 2;
+    if rank_deficient {
+        converged = false;
+        theta = vec9(&(ti_inv.transpose() * initial.transpose() * tj_inv)).normalize();
+    }
     if !converged {
         theta = sampson_lm(&xs, &xps, &theta).ok_or(Error::NotConverged {
             stage: "EFNS fundamental matrix and its Levenberg-Marquardt fallback",

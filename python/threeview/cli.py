@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -11,7 +12,7 @@ from . import __version__
 from .cameras import decompose, two_view
 from .fundamental import fundamental_8point
 from .points import reconstruct_points
-from .errors import ThreeViewError
+from .errors import InvalidInputError, ThreeViewError
 from .synthetic import random_scene, rotation_angle_deg
 
 PAIRS = ((0, 1), (0, 2), (1, 2))
@@ -70,6 +71,22 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _simulate(args: argparse.Namespace) -> int:
+    from . import simulation
+
+    scene = simulation.SceneParams()
+    if args.fixation_offset is not None:
+        scene.fixation_offset = args.fixation_offset
+    sigmas = args.sigmas or simulation.DEFAULT_SIGMAS
+    if args.trials < 1 or any(s < 0 for s in sigmas):
+        raise InvalidInputError("invalid trials or sigmas: need trials >= 1 and sigmas >= 0", "trials")
+    res = simulation.run(sigmas, args.trials, scene=scene, seed=args.seed, peers=not args.no_peers, peer_trials=args.peer_trials)
+    files = simulation.write_outputs(res, args.out)
+    print((args.out / "summary.md").read_text())
+    print("wrote " + ", ".join(str(f) for f in files))
+    return 0
+
+
 def truth_points(scene) -> np.ndarray:
     """True points in the output frame: camera 0's, scaled so that |C1 - C0| = 1."""
     c0, c1 = scene.cameras[0], scene.cameras[1]
@@ -86,10 +103,20 @@ def main(argv: list[str] | None = None) -> int:
     demo.add_argument("--points", type=int, default=100)
     demo.add_argument("--focal", type=float, nargs=3, default=[800.0, 1100.0, 950.0], metavar=("F0", "F1", "F2"))
     demo.add_argument("--focal-mode", choices=["free", "equal", "equal-project"], default="free")
+    sim = sub.add_parser("simulate", help="reproduce the paper's simulation (Sec. 10, Figs. 7-10)")
+    sim.add_argument("-o", "--out", type=Path, default=Path("simulation"), help="output folder (CSV, PNG, summary.md)")
+    sim.add_argument("--trials", type=int, default=10_000, help="trials per noise level (the paper: 10,000)")
+    sim.add_argument("--sigmas", type=float, nargs="+", default=None, help="noise levels in pixels (default 0.25 ... 2)")
+    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("--no-peers", action="store_true", help="skip the PoseLib peers")
+    sim.add_argument("--peer-trials", type=int, default=1000, help="trials per noise level for the PoseLib peers")
+    sim.add_argument("--fixation-offset", type=float, default=None, help="aim offset of camera 2 (0 = exact fixation)")
     args = parser.parse_args(argv)
     try:
         if args.command == "demo":
             return _demo(args)
+        if args.command == "simulate":
+            return _simulate(args)
     except ThreeViewError as exc:
         print(f"threeview: error: {exc}", file=sys.stderr)
         return 2

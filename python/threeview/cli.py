@@ -109,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     sim.add_argument("--sigmas", type=float, nargs="+", default=None, help="noise levels in pixels (default 0.25 ... 2)")
     sim.add_argument("--seed", type=int, default=0)
     sim.add_argument("--no-peers", action="store_true", help="skip the PoseLib peers")
-    sim.add_argument("--peer-trials", type=int, default=1000, help="trials per noise level for the PoseLib peers")
+    sim.add_argument("--peer-trials", type=int, default=500, help="trials per noise level for the PoseLib peers")
     sim.add_argument("--fixation-offset", type=float, default=None, help="aim offset of camera 2 (0 = exact fixation)")
     args = parser.parse_args(argv)
     try:

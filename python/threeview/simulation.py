@@ -124,7 +124,7 @@ def run(
     scene: SceneParams | None = None,
     seed: int = 0,
     peers: bool = True,
-    peer_trials: int = 1000,
+    peer_trials: int = 500,
     f0: float = 600.0,
     progress: bool = True,
 ) -> SimulationResult:

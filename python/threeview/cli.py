@@ -75,8 +75,16 @@ def _simulate(args: argparse.Namespace) -> int:
     from . import simulation
 
     scene = simulation.SceneParams()
-    if args.fixation_offset is not None:
-        scene.fixation_offset = args.fixation_offset
+    for item in args.scene:
+        key, _, value = item.partition("=")
+        if not hasattr(scene, key) or not value:
+            raise InvalidInputError(f"invalid --scene {item!r}: known keys are {', '.join(scene.__dict__)}", "scene")
+        current = getattr(scene, key)
+        try:
+            parsed = tuple(float(v) for v in value.split(",")) if isinstance(current, tuple) else type(current)(value)
+        except ValueError:
+            raise InvalidInputError(f"invalid --scene {item!r}: {value!r} is not a number", "scene") from None
+        setattr(scene, key, parsed)
     sigmas = args.sigmas or simulation.DEFAULT_SIGMAS
     if args.trials < 1 or any(s < 0 for s in sigmas):
         raise InvalidInputError("invalid trials or sigmas: need trials >= 1 and sigmas >= 0", "trials")
@@ -110,7 +118,8 @@ def main(argv: list[str] | None = None) -> int:
     sim.add_argument("--seed", type=int, default=0)
     sim.add_argument("--no-peers", action="store_true", help="skip the PoseLib peers")
     sim.add_argument("--peer-trials", type=int, default=500, help="trials per noise level for the PoseLib peers")
-    sim.add_argument("--fixation-offset", type=float, default=None, help="aim offset of camera 2 (0 = exact fixation)")
+    sim.add_argument("--scene", nargs="*", default=[], metavar="KEY=VALUE",
+                     help="scene parameters, e.g. fixation_offset=0 curvature=1 (see threeview.simulation.SceneParams)")
     args = parser.parse_args(argv)
     try:
         if args.command == "demo":

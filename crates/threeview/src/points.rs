@@ -123,11 +123,12 @@ impl Frame {
                 (c, r.converged, Source::Pair(k))
             }
         };
-        let rms = |pts: &[Option<[f64; 2]>; 3], x: Option<Vector3<f64>>| -> f64 {
+        // Reprojection error of the linear triangulation of the raw observations.
+        let raw_rms = |x: Option<Vector3<f64>>| -> f64 {
             let Some(x) = x else { return f64::NAN };
             let (mut s, mut n) = (0.0, 0.0);
-            for i in 0..3 {
-                if let (Some(p), Some(_)) = (o[i], pts[i]) {
+            for (i, p) in o.iter().enumerate() {
+                if let Some(p) = p {
                     let q = project(&self.cameras[i], &x);
                     s += (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2);
                     n += 1.0;
@@ -137,16 +138,30 @@ impl Frame {
         };
         let xyz = triangulate(&self.projections, &corrected);
         let error_uncorrected_px =
-            if uncorrected_error { rms(o, triangulate(&self.projections, o)) } else { f64::NAN };
+            if uncorrected_error { raw_rms(triangulate(&self.projections, o)) } else { f64::NAN };
         Point {
             xyz: xyz.unwrap_or_else(|| Vector3::repeat(f64::NAN)),
             corrected,
-            error_px: rms(&corrected, xyz),
+            // The corrected pixels are the projections of xyz (to ~1e-11 px, tested), so the
+            // correction length is its reprojection error without projecting again.
+            error_px: if xyz.is_some() { correction_rms(o, &corrected) } else { f64::NAN },
             error_uncorrected_px,
             source,
             converged: converged && xyz.is_some(),
         }
     }
+}
+
+/// RMS over the views of |observed - corrected|.
+fn correction_rms(o: &Observation, corrected: &[Option<[f64; 2]>; 3]) -> f64 {
+    let (mut s, mut n) = (0.0, 0.0);
+    for (p, c) in o.iter().zip(corrected) {
+        if let (Some(p), Some(c)) = (p, c) {
+            s += (p[0] - c[0]).powi(2) + (p[1] - c[1]).powi(2);
+            n += 1.0;
+        }
+    }
+    (s / n).sqrt()
 }
 
 /// Options of [`correct_and_triangulate`] and [`reconstruct_points`].

@@ -30,3 +30,27 @@ def test_user_error_gives_a_message_not_a_traceback():
     out = run("demo", "--points", "2")
     assert out.returncode != 0
     assert "Traceback" not in out.stderr and "error" in out.stderr
+
+
+def test_reconstruct_a_strecha_triplet(tmp_path):
+    import json
+    import os
+    from pathlib import Path
+
+    import pytest
+
+    data = Path(os.environ.get("THREEVIEW_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
+    scene = data / "strecha" / "fountain-P11" / "images"
+    if not scene.exists():
+        if os.environ.get("CI"):
+            pytest.fail(f"test data missing in CI: {scene}")
+        pytest.skip(f"Strecha data not found at {scene}")
+    out = run("reconstruct", *(str(scene / f"{k:04d}.jpg") for k in (7, 8, 9)), "-o", str(tmp_path), "--max-size", "1024")
+    assert out.returncode == 0, out.stderr
+    rec = json.loads((tmp_path / "reconstruction.json").read_text())
+    focal = [c["focal_length"] for c in rec["cameras"]]
+    # Ground truth 2759.5 px (full resolution); the first version has no bundle adjustment.
+    assert all(abs(f - 2759.48) / 2759.48 < 0.05 for f in focal), focal
+    assert (tmp_path / "points.ply").read_text().startswith("ply")
+    bad = run("reconstruct", "nope.jpg", "nope.jpg", "nope.jpg", "-o", str(tmp_path))
+    assert bad.returncode != 0 and "nope.jpg" in bad.stderr and "Traceback" not in bad.stderr

@@ -71,6 +71,30 @@ def _demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _reconstruct(args: argparse.Namespace) -> int:
+    import cv2
+
+    from . import pipeline
+
+    images = []
+    for path in args.images:
+        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if img is None:
+            raise InvalidInputError(f"invalid image {path}: not found or not an image file", str(path))
+        images.append(img)
+    print(f"threeview {__version__} reconstruct: {', '.join(str(p) for p in args.images)}", file=sys.stderr)
+    rec = pipeline.reconstruct(images, principal_point=args.principal_point, same_camera=args.same_camera,
+                               threshold=args.threshold, max_size=args.max_size, clahe=args.clahe)
+    files = pipeline.write_outputs(rec, args.out)
+    print(f"{'pair':>6} {'matches':>8} {'inliers':>8} {'sampson px':>11}  two-view")
+    for r in rec.pairs:
+        print(f"{r.pair[0]}{r.pair[1]:>5} {r.matches:>8} {r.inliers:>8} {r.mean_sampson_px:>11.3f}  {r.two_view}")
+    print(repr(rec.cameras))
+    print(repr(rec.points))
+    print("wrote " + ", ".join(str(f) for f in files))
+    return 0
+
+
 def _simulate(args: argparse.Namespace) -> int:
     from . import simulation
 
@@ -120,8 +144,18 @@ def main(argv: list[str] | None = None) -> int:
     sim.add_argument("--peer-trials", type=int, default=500, help="trials per noise level for the PoseLib peers")
     sim.add_argument("--scene", nargs="*", default=[], metavar="KEY=VALUE",
                      help="scene parameters, e.g. fixation_offset=0 curvature=1 (see threeview.simulation.SceneParams)")
+    rec = sub.add_parser("reconstruct", help="three images -> cameras and points (first version: no bundle adjustment)")
+    rec.add_argument("images", type=Path, nargs=3, metavar="IMAGE")
+    rec.add_argument("-o", "--out", type=Path, required=True, help="output folder (reconstruction.json, points.ply)")
+    rec.add_argument("--principal-point", type=float, nargs=2, metavar=("CX", "CY"), help="default: the image centres")
+    rec.add_argument("--same-camera", action="store_true", help="one focal length for the three images (Eq. 8)")
+    rec.add_argument("--max-size", type=int, default=1536, help="features on images downscaled to this size (default 1536)")
+    rec.add_argument("--threshold", type=float, default=1.0, help="RANSAC threshold, pixels of the full image")
+    rec.add_argument("--clahe", action="store_true", help="CLAHE on the green channel (endoscopy)")
     args = parser.parse_args(argv)
     try:
+        if args.command == "reconstruct":
+            return _reconstruct(args)
         if args.command == "demo":
             return _demo(args)
         if args.command == "simulate":

@@ -69,7 +69,7 @@ def as_match_pair(m, name: str) -> tuple[np.ndarray, np.ndarray]:
     return a, b
 
 
-def _finite_positive(v) -> bool:
+def _finite_number(v) -> bool:
     return isinstance(v, (int, float, np.integer, np.floating)) and math.isfinite(v)
 
 
@@ -81,7 +81,7 @@ def image_geometry(n_images: int, image_size, principal_points, f0) -> tuple[np.
         and f0 is None
         and isinstance(image_size, tuple)
         and len(image_size) == 2
-        and all(_finite_positive(v) and v >= 2 for v in image_size)
+        and all(_finite_number(v) and v >= 2 for v in image_size)
     ):
         w, h = float(image_size[0]), float(image_size[1])  # fast path: one size for all images
         return np.array([[(w - 1.0) / 2.0, (h - 1.0) / 2.0]] * n_images), max(w, h)

@@ -104,8 +104,6 @@ def reconstruct(
     if len(images) != 3:
         raise InvalidInputError(f"invalid images: need three, got {len(images)}", "images")
     sizes = [(int(np.asarray(im).shape[1]), int(np.asarray(im).shape[0])) for im in images]
-    if len(set(sizes)) != 1 and principal_point is None:
-        pass  # each image gets its own centre below
     feats = [detect(im, n_features=n_features, max_size=max_size, mask=None if masks is None else masks[k], clahe=clahe)
              for k, im in enumerate(images)]
     pp = np.array([[(w - 1) / 2.0, (h - 1) / 2.0] for w, h in sizes]) if principal_point is None else np.tile(np.asarray(principal_point, float), (3, 1))

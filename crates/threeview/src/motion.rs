@@ -99,6 +99,8 @@ struct Problem {
     k12_sign: f64,
     /// Baseline directions whose signs the pairs' matches fixed (cheirality rule only).
     pair_directions: Option<[Vector3<f64>; 2]>,
+    /// Set once G has contradicted those signs: only the lengths are fitted afterwards.
+    directions_frozen: std::cell::Cell<bool>,
 }
 
 impl Problem {
@@ -129,14 +131,17 @@ impl Problem {
         let (t1, t2) = split(&t);
         let mut conflict = t1.dot(&t1p) < 0.0 || t2.dot(&t2p) < 0.0;
         if let Some([d1, d2]) = self.pair_directions {
-            if t1.dot(&d1) < 0.0 || t2.dot(&d2) < 0.0 {
-                // G's eigenvector reversed a baseline whose sign the pair's own matches fixed
-                // (G cannot separate the baselines: near-collinear centres). Keep the previous
-                // directions and refit only the two lengths.
+            if self.directions_frozen.get() || t1.dot(&d1) < 0.0 || t2.dot(&d2) < 0.0 {
+                // G's eigenvector reversed a baseline whose sign the pair's own matches fixed:
+                // G cannot separate the baselines (near-collinear centres). From then on the
+                // directions are those of the pairs (the null vectors of E01^T and E02^T,
+                // which do not depend on R1) and G only fits the two lengths; switching back
+                // and forth between the two rules would make the sweep discontinuous and
+                // cycle instead of converging.
                 conflict = true;
-                let (u1, u2) = (t1p.normalize(), t2p.normalize());
-                let (a, b) = constrained_lengths(&g, &u1, &u2).unwrap_or((t1p.norm(), t2p.norm()));
-                let (t1, t2) = (u1 * a, u2 * b);
+                self.directions_frozen.set(true);
+                let (a, b) = constrained_lengths(&g, &d1, &d2).unwrap_or((t1p.norm(), t2p.norm()));
+                let (t1, t2) = (d1 * a, d2 * b);
                 t = Vector6::new(t1.x, t1.y, t1.z, t2.x, t2.y, t2.z);
             }
         }
@@ -255,7 +260,7 @@ pub fn solve_motion(e: [Matrix3<f64>; 3], points: [PairPoints<'_>; 3], opts: &Mo
     }
     let ee = [e[0] * e[0].transpose(), e[1] * e[1].transpose(), e[2] * e[2].transpose()];
     let pair_directions = (opts.sign_rule == SignRule::Cheirality).then_some([t[0], t[1]]);
-    let mut problem = Problem { e, ee, k12_sign: 1.0, pair_directions };
+    let mut problem = Problem { e, ee, k12_sign: 1.0, pair_directions, directions_frozen: std::cell::Cell::new(false) };
 
     // Initial rotations (procedure "rotations", steps 1-5). Its inner alternation (step 6) is
     // not run here: the joint sweeps below include it and reach the same fixed point.

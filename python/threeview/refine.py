@@ -1,0 +1,273 @@
+"""Bundle adjustment of a three-view initialisation with pycolmap's adjuster (Ceres).
+
+threeview builds a ``pycolmap.Reconstruction`` (one SIMPLE_PINHOLE camera per image, or one
+shared camera), with the poses, the points and their tracks over the observed keypoints, and
+refines it in two passes: a robust pass, then, after the observations whose reprojection
+error exceeds ``outlier_px`` are deleted, a second pass on the rest. The result is brought
+back to threeview's gauge (camera 0 the world frame, ``|C1 - C0| = 1``).
+
+Principal points are not refined by default: with three views they are weakly observable
+and trade off against rotation and focal length. When asked to refine them, a principal
+point that moves further than ``principal_point_max_shift`` (fraction of the image's larger
+side) from where it started is taken as unobservable: the adjustment is repeated with the
+principal points held and a warning says so.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .cameras import Camera
+from .errors import InvalidInputError, ConvergenceError
+from .points import PointCloud
+
+LOSSES = ("trivial", "soft_l1", "cauchy", "huber")
+
+
+@dataclass(frozen=True)
+class RefineOptions:
+    """What the bundle adjustment refines and how.
+
+    ``loss`` and ``loss_scale_px`` set Ceres's robust loss on the reprojection residuals
+    (pixels); ``outlier_px`` is the reprojection error above which observations are deleted
+    after the first pass (``None``: one pass, nothing deleted)."""
+
+    refine_focal_length: bool = True
+    refine_principal_point: bool = False
+    shared_camera: bool = False
+    loss: str = "cauchy"
+    loss_scale_px: float = 1.0
+    outlier_px: float | None = 4.0
+    max_iterations: int = 100
+    principal_point_max_shift: float = 0.1
+
+    def validate(self) -> None:
+        if self.loss not in LOSSES:
+            raise InvalidInputError(f"invalid loss: {self.loss!r}, expected one of {', '.join(LOSSES)}", "loss")
+        if not (np.isfinite(self.loss_scale_px) and self.loss_scale_px > 0):
+            raise InvalidInputError(f"invalid loss_scale_px: must be positive, got {self.loss_scale_px}", "loss_scale_px")
+        if self.outlier_px is not None and not (np.isfinite(self.outlier_px) and self.outlier_px > 0):
+            raise InvalidInputError(f"invalid outlier_px: must be positive or None, got {self.outlier_px}", "outlier_px")
+        if self.max_iterations < 1:
+            raise InvalidInputError(f"invalid max_iterations: must be >= 1, got {self.max_iterations}", "max_iterations")
+
+
+@dataclass(frozen=True)
+class Refinement:
+    """The refined cameras and points and what the adjustment did.
+
+    ``xyz`` has one row per point of the input cloud, NaN where the point was not adjusted
+    (not converged, or deleted as an outlier: ``kept`` is False). Reprojection errors are per
+    observation, in pixels, over the observations of the kept points (``errors_before_px``
+    with the initial cameras and points)."""
+
+    cameras: tuple[Camera, Camera, Camera]
+    xyz: np.ndarray
+    kept: np.ndarray
+    errors_before_px: np.ndarray
+    errors_after_px: np.ndarray
+    initial_rms_px: float
+    final_rms_px: float
+    iterations: int
+    termination: str
+    outliers_removed: int
+    seconds: float
+    warnings: tuple[str, ...] = ()
+    reconstruction: object = field(default=None, repr=False)  # the refined pycolmap.Reconstruction
+
+    @property
+    def focal_lengths(self) -> np.ndarray:
+        return np.array([c.focal_length for c in self.cameras])
+
+    def __repr__(self) -> str:
+        lines = [
+            f"Refinement(rms {self.initial_rms_px:.3f} -> {self.final_rms_px:.3f} px, {self.iterations} iterations, "
+            f"{self.termination}, {int(self.kept.sum())} points, {self.outliers_removed} outlier observations removed, "
+            f"{self.seconds:.2f} s)"
+        ]
+        lines += [f"  camera {k}: {c!r}" for k, c in enumerate(self.cameras)]
+        lines += [f"  warning: {w}" for w in self.warnings]
+        return "\n".join(lines)
+
+
+def _observations(cloud: PointCloud, keypoints) -> list[tuple[int, int, int]]:
+    """(point, view, keypoint) for every observation of a converged point."""
+    ids = cloud.keypoint_ids
+    obs = []
+    for n in np.flatnonzero(cloud.converged):
+        for v in range(3):
+            if ids[n, v] >= 0:
+                obs.append((int(n), v, int(ids[n, v])))
+    return obs
+
+
+def reprojection_errors(cameras, xyz: np.ndarray, keypoints, observations) -> np.ndarray:
+    """Pixel distance of each observation (point, view, keypoint) to the projection of its point."""
+    out = np.empty(len(observations))
+    if not observations:
+        return out
+    o = np.asarray(observations)
+    for v in range(3):
+        sel = o[:, 1] == v
+        c = cameras[v]
+        X = xyz[o[sel, 0]] @ c.R.T + c.t
+        proj = X[:, :2] / X[:, 2:3] * c.focal_length + c.principal_point
+        out[sel] = np.linalg.norm(proj - np.asarray(keypoints[v])[o[sel, 2]], axis=1)
+    return out
+
+
+def to_pycolmap(cloud: PointCloud, keypoints, image_sizes, *, shared_camera: bool = False, colors=None, names=None):
+    """A ``pycolmap.Reconstruction`` of the cloud's cameras and converged points: image ids 1-3,
+    camera ids 1-3 (or 1 when shared), each image holding all of its keypoints as points2D.
+    Returns the reconstruction and a dict point3D_id -> index in the cloud."""
+    import pycolmap
+
+    rec = pycolmap.Reconstruction()
+    cams = cloud.cameras
+    names = names or [f"image{v}" for v in range(3)]
+    for v in range(1 if shared_camera else 3):
+        w, h = image_sizes[v]
+        f = float(np.mean([c.focal_length for c in cams])) if shared_camera else cams[v].focal_length
+        cx, cy = np.mean([c.principal_point for c in cams], axis=0) if shared_camera else cams[v].principal_point
+        camera = pycolmap.Camera(model="SIMPLE_PINHOLE", width=int(w), height=int(h), params=[f, cx, cy], camera_id=v + 1)
+        rec.add_camera_with_trivial_rig(camera)
+    for v in range(3):
+        image = pycolmap.Image(name=str(names[v]), keypoints=np.asarray(keypoints[v], np.float64),
+                               camera_id=1 if shared_camera else v + 1, image_id=v + 1)
+        rec.add_image_with_trivial_frame(image, pycolmap.Rigid3d(cams[v].cam_from_world))
+    colors = cloud.colors if colors is None else colors
+    point_ids = {}
+    for n in np.flatnonzero(cloud.converged):
+        elems = [pycolmap.TrackElement(v + 1, int(cloud.keypoint_ids[n, v])) for v in range(3) if cloud.keypoint_ids[n, v] >= 0]
+        colour = colors[n] if colors is not None else np.zeros(3, np.uint8)
+        point_ids[rec.add_point3D(cloud.xyz[n], pycolmap.Track(elems), colour)] = int(n)
+    return rec, point_ids
+
+
+def _delete_outliers(rec, threshold_px: float) -> None:
+    """Delete every observation whose reprojection error exceeds the threshold (a point left
+    with fewer than two observations goes with it, as COLMAP does)."""
+    for pid in list(rec.point3D_ids()):
+        for el in list(rec.point3D(pid).track.elements):
+            if not rec.exists_point3D(pid):
+                break
+            image = rec.image(el.image_id)
+            proj = rec.camera(image.camera_id).img_from_cam(image.cam_from_world() * rec.point3D(pid).xyz)
+            if proj is None or np.linalg.norm(proj - image.points2D[el.point2D_idx].xy) > threshold_px:
+                rec.delete_observation(el.image_id, el.point2D_idx)
+
+
+def _normalise_gauge(rec) -> None:
+    """Similarity that makes camera 0 the world frame and |C1 - C0| = 1."""
+    import pycolmap
+
+    M0 = rec.image(1).cam_from_world().matrix()
+    c0, c1 = rec.image(1).projection_center(), rec.image(2).projection_center()
+    scale = 1.0 / np.linalg.norm(c1 - c0)
+    rec.transform(pycolmap.Sim3d(scale, pycolmap.Rotation3d(M0[:, :3]), scale * M0[:, 3]))
+
+
+def _adjust(rec, options: RefineOptions, refine_pp: bool):
+    import pycolmap
+
+    ba = pycolmap.BundleAdjustmentOptions()
+    ba.refine_focal_length = options.refine_focal_length
+    ba.refine_principal_point = refine_pp
+    ba.refine_extra_params = False
+    ba.print_summary = False
+    ba.ceres.loss_function_type = getattr(pycolmap.LossFunctionType, options.loss.upper())
+    ba.ceres.loss_function_scale = float(options.loss_scale_px)
+    solver = ba.ceres.solver_options
+    solver.max_num_iterations = int(options.max_iterations)
+    # COLMAP's defaults stop on the gradient alone (function tolerance 0), which three free
+    # focal lengths rarely reach within 100 iterations; a relative cost change of 1e-10 is
+    # far below what moves a camera.
+    solver.function_tolerance = 1e-10
+    solver.parameter_tolerance = 1e-10
+    config = pycolmap.BundleAdjustmentConfig()
+    for image_id in rec.reg_image_ids():
+        config.add_image(image_id)
+    config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
+    summary = pycolmap.create_default_bundle_adjuster(ba, config, rec).solve()
+    if not summary.is_solution_usable():
+        raise ConvergenceError(f"bundle adjustment failed: {summary.brief_report()}")
+    return summary
+
+
+def _camera_from(rec, v: int) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+    image = rec.image(v + 1)
+    cam = rec.camera(image.camera_id)
+    M = image.cam_from_world().matrix()
+    return float(cam.params[0]), np.array(cam.params[1:3], float), M[:, :3].copy(), M[:, 3].copy()
+
+
+def bundle_adjust(cloud: PointCloud, keypoints, image_sizes, options: RefineOptions = RefineOptions(), *, colors=None, names=None) -> Refinement:
+    """Refine the cameras and points of ``cloud`` (from ``reconstruct_points``) on the raw
+    keypoints, with pycolmap's bundle adjuster.
+
+    Args:
+        cloud: the initial points; its ``cameras`` and ``keypoint_ids`` are used.
+        keypoints: the three (N_i, 2) keypoint arrays the cloud's ``keypoint_ids`` index.
+        image_sizes: three (width, height).
+        colors, names: optional point colours and image names for the pycolmap model.
+    Raises ``InvalidInputError`` for a cloud without keypoint ids or too few points, and
+    ``ConvergenceError`` when Ceres reports an unusable solution."""
+    options.validate()
+    if cloud.keypoint_ids is None:
+        raise InvalidInputError("invalid cloud: needs keypoint_ids (use reconstruct_points)", "cloud")
+    if len(keypoints) != 3 or len(image_sizes) != 3:
+        raise InvalidInputError("invalid keypoints or image_sizes: need three of each", "keypoints")
+    if options.shared_camera and len({tuple(s) for s in image_sizes}) != 1:
+        raise InvalidInputError(f"invalid shared_camera: the images differ in size {list(image_sizes)}", "shared_camera")
+    observations = _observations(cloud, keypoints)
+    n_points = int(cloud.converged.sum())
+    if n_points < 10:
+        raise InvalidInputError(f"invalid cloud: {n_points} converged points, bundle adjustment needs at least 10", "cloud")
+    start = time.perf_counter()
+    errors_before = reprojection_errors(cloud.cameras, cloud.xyz, keypoints, observations)
+    warnings: list[str] = []
+
+    def run(refine_pp: bool):
+        rec, point_ids = to_pycolmap(cloud, keypoints, image_sizes, shared_camera=options.shared_camera, colors=colors, names=names)
+        summary = _adjust(rec, options, refine_pp)
+        iterations = summary.ceres_summary.num_successful_steps + summary.ceres_summary.num_unsuccessful_steps
+        removed = 0
+        if options.outlier_px is not None:
+            before = rec.compute_num_observations()
+            _delete_outliers(rec, options.outlier_px)
+            removed = before - rec.compute_num_observations()
+            summary = _adjust(rec, options, refine_pp)
+            iterations += summary.ceres_summary.num_successful_steps + summary.ceres_summary.num_unsuccessful_steps
+        _normalise_gauge(rec)
+        return rec, point_ids, summary, iterations, removed
+
+    rec, point_ids, summary, iterations, removed = run(options.refine_principal_point)
+    if options.refine_principal_point:
+        limit = options.principal_point_max_shift
+        shifts = [np.linalg.norm(_camera_from(rec, v)[1] - cloud.cameras[v].principal_point) / max(image_sizes[v]) for v in range(3)]
+        if max(shifts) > limit:
+            warnings.append(f"principal points moved by up to {max(shifts):.0%} of the image size (limit {limit:.0%}): "
+                            "not observable from these views, refined again with the principal points held")
+            rec, point_ids, summary, iterations, removed = run(False)
+
+    cameras = tuple(Camera(*_camera_from(rec, v)) for v in range(3))
+    xyz = np.full((len(cloud), 3), np.nan)
+    kept = np.zeros(len(cloud), bool)
+    for pid, n in point_ids.items():
+        if rec.exists_point3D(pid):
+            xyz[n] = rec.point3D(pid).xyz
+            kept[n] = True
+    kept_obs = [o for o in observations if kept[o[0]]]
+    errors_after = reprojection_errors(cameras, xyz, keypoints, kept_obs)
+    before_kept = errors_before[np.array([kept[o[0]] for o in observations], bool)]
+    termination = str(summary.termination_type).rsplit(".", 1)[-1]
+    if termination != "CONVERGENCE":
+        warnings.append(f"bundle adjustment stopped without converging ({termination}) after {iterations} iterations")
+    return Refinement(
+        cameras, xyz, kept, before_kept, errors_after,
+        float(np.sqrt(np.mean(before_kept**2))), float(np.sqrt(np.mean(errors_after**2))),
+        iterations, termination, removed, time.perf_counter() - start, tuple(warnings), rec,
+    )

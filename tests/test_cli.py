@@ -1,56 +1,105 @@
-"""The README's main command: `threeview demo`."""
+"""The command line: `threeview demo` (the README's main command) and `threeview reconstruct`."""
 
+import json
+import os
+import re
 import subprocess
 import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+DATA = Path(os.environ.get("THREEVIEW_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
 
 
-def run(*args):
-    return subprocess.run([sys.executable, "-m", "threeview.cli", *args], capture_output=True, text=True, timeout=120)
+def run(*args, timeout=600):
+    return subprocess.run([sys.executable, "-m", "threeview.cli", *args], capture_output=True, text=True, timeout=timeout)
 
 
-def test_demo_runs_and_compares_with_truth():
-    out = run("demo")
-    assert out.returncode == 0, out.stderr
-    assert "three-view" in out.stdout and "two-view baseline" in out.stdout
-    assert "failed" in out.stdout or "f_i est" in out.stdout
+def camera_rows(text: str, title: str):
+    """Rows (camera, f_true, f_est, f_err%, rot_err_deg, centre_err) of the table after ``title``."""
+    block = text.split(title, 1)[1].split("\n\n", 1)[0]
+    rows = re.findall(r"^\s+(\d)\s+([\d.]+)\s+([\d.]+)\s+([+-][\d.]+)%\s+([\d.]+)d\s+([\d.]+)$", block, re.M)
+    return [tuple(map(float, r)) for r in rows]
 
 
-def test_demo_exact_recovers_the_truth():
-    out = run("demo", "--noise", "0")
-    assert out.returncode == 0, out.stderr
-    rows = [line.split() for line in out.stdout.splitlines() if line.strip()[:1] in "012" and len(line.split()) == 5]
-    assert len(rows) == 3
-    for cam, f_true, f_est, _, _ in rows:
-        assert abs(float(f_true) - float(f_est)) < 1e-6 * float(f_true)
-    # The fixating pair 02 has no two-view solution on exact data.
-    assert "degenerate configuration" in out.stdout
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo")
+    return run("demo", "-o", str(out)), out
 
 
-def test_user_error_gives_a_message_not_a_traceback():
-    out = run("demo", "--points", "2")
-    assert out.returncode != 0
-    assert "Traceback" not in out.stderr and "error" in out.stderr
+def test_demo_recovers_the_rendered_cameras(demo):
+    proc, out = demo
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    refined = camera_rows(proc.stdout, "refined cameras")
+    assert len(refined) == 3
+    for _, f_true, f_est, _, rot, _ in refined:
+        assert abs(f_est / f_true - 1) < 0.01 and rot < 0.2
+    initial = camera_rows(proc.stdout, "initial cameras")
+    assert len(initial) == 3
+    # The fixating pair 0-2 is reported; the per-stage progress goes to stderr.
+    assert "0-2" in proc.stdout and "bundle adjustment ..." in proc.stderr
+
+
+def test_demo_writes_every_output_and_the_colmap_model_loads(demo):
+    pycolmap = pytest.importorskip("pycolmap")
+    proc, out = demo
+    assert proc.returncode == 0
+    for name in ("reconstruction.json", "points.ply", "points_initial.ply", "matches.png", "points_initial.png",
+                 "refinement.png", "reconstruction.html", "image0.png"):
+        assert (out / name).stat().st_size > 0, name
+    rec = json.loads((out / "reconstruction.json").read_text())
+    assert rec["refined"]["reprojection_rms_px"]["after"] < rec["refined"]["reprojection_rms_px"]["before"]
+    for name in ("initial", "refined", "initial-text", "refined-text"):
+        model = pycolmap.Reconstruction(str(out / "colmap" / name))
+        assert model.num_reg_images() == 3
+        want = rec["refined"]["points"] if name.startswith("refined") else sum(rec["initial"]["points"][k] for k in ("three-view", "pair 01", "pair 02", "pair 12"))
+        assert model.num_points3D() == want
+    assert not list(out.rglob("*partial*"))
+    assert "plotly" in (out / "reconstruction.html").read_text()[:200000]
+
+
+def test_user_errors_are_one_line_without_traceback(tmp_path):
+    text = tmp_path / "not-an-image.jpg"
+    text.write_text("hello")
+    cases = [
+        (("nope.jpg", "nope.jpg", "nope.jpg"), "nope.jpg: no such file"),
+        ((str(text),) * 3, "not an image file"),
+    ]
+    tiny = tmp_path / "tiny.png"
+    import cv2
+
+    cv2.imwrite(str(tiny), np.zeros((8, 8, 3), np.uint8))
+    cases.append(((str(tiny),) * 3, "too small"))
+    blank = tmp_path / "blank.png"
+    cv2.imwrite(str(blank), np.full((200, 300, 3), 128, np.uint8))
+    cases.append(((str(blank),) * 3, "matches"))
+    for images, message in cases:
+        proc = run("reconstruct", *images, "-o", str(tmp_path / "out"))
+        assert proc.returncode == 2, proc.stderr
+        assert message in proc.stderr and "Traceback" not in proc.stderr
+        assert len([l for l in proc.stderr.splitlines() if l.startswith("threeview: error")]) == 1
+    assert not (tmp_path / "out" / "reconstruction.json").exists()
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    proc = run("reconstruct", str(blank), str(blank), str(blank), "-o", str(blocker / "sub"))
+    assert proc.returncode == 2 and "cannot write" in proc.stderr and "Traceback" not in proc.stderr
 
 
 def test_reconstruct_a_strecha_triplet(tmp_path):
-    import json
-    import os
-    from pathlib import Path
-
-    import pytest
-
-    data = Path(os.environ.get("THREEVIEW_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
-    scene = data / "strecha" / "fountain-P11" / "images"
+    scene = DATA / "strecha" / "fountain-P11" / "images"
     if not scene.exists():
         if os.environ.get("CI"):
             pytest.fail(f"test data missing in CI: {scene}")
         pytest.skip(f"Strecha data not found at {scene}")
-    out = run("reconstruct", *(str(scene / f"{k:04d}.jpg") for k in (7, 8, 9)), "-o", str(tmp_path), "--max-size", "1024")
-    assert out.returncode == 0, out.stderr
+    proc = run("reconstruct", *(str(scene / f"{k:04d}.jpg") for k in (7, 8, 9)), "-o", str(tmp_path), "--max-size", "1024",
+               "--compare-two-view")
+    assert proc.returncode == 0, proc.stderr
     rec = json.loads((tmp_path / "reconstruction.json").read_text())
-    focal = [c["focal_length"] for c in rec["cameras"]]
-    # Ground truth 2759.5 px (full resolution); the first version has no bundle adjustment.
-    assert all(abs(f - 2759.48) / 2759.48 < 0.05 for f in focal), focal
-    assert (tmp_path / "points.ply").read_text().startswith("ply")
-    bad = run("reconstruct", "nope.jpg", "nope.jpg", "nope.jpg", "-o", str(tmp_path))
-    assert bad.returncode != 0 and "nope.jpg" in bad.stderr and "Traceback" not in bad.stderr
+    truth = 2759.48  # ground-truth focal length, full resolution
+    assert all(abs(c["focal_length"] - truth) / truth < 0.05 for c in rec["initial"]["cameras"])
+    assert all(abs(c["focal_length"] - truth) / truth < 0.01 for c in rec["refined"]["cameras"]), rec["refined"]["cameras"]
+    assert (tmp_path / "two_view.png").stat().st_size > 0
+    assert (tmp_path / "points.ply").read_bytes().startswith(b"ply")

@@ -1,4 +1,5 @@
-"""Command-line interface: ``threeview demo`` (built-in synthetic example)."""
+"""Command-line interface: ``threeview demo | reconstruct | simulate``. User errors end with a
+one-line message and exit status 2, never a traceback."""
 
 from __future__ import annotations
 
@@ -9,90 +10,186 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .cameras import decompose, two_view
-from .fundamental import fundamental_8point
-from .points import reconstruct_points
+from .cameras import two_view
 from .errors import InvalidInputError, ThreeViewError
-from .synthetic import random_scene, rotation_angle_deg
+from .synthetic import rotation_angle_deg
 
 PAIRS = ((0, 1), (0, 2), (1, 2))
 
 
+def _print_cameras(title: str, cameras, truth=None) -> None:
+    print(title)
+    if truth is None:
+        print(f"{'camera':>8} {'f':>10} {'cx':>8} {'cy':>8}   centre")
+        for k, c in enumerate(cameras):
+            C = c.centre
+            print(f"{k:>8} {c.focal_length:>10.2f} {c.principal_point[0]:>8.1f} {c.principal_point[1]:>8.1f}   ({C[0]:+.4f}, {C[1]:+.4f}, {C[2]:+.4f})")
+        return
+    rots, centres, focals = truth
+    print(f"{'camera':>8} {'f true':>10} {'f est':>10} {'f err':>8} {'rot err':>9} {'centre err':>11}")
+    for k, c in enumerate(cameras):
+        print(f"{k:>8} {focals[k]:>10.2f} {c.focal_length:>10.2f} {100 * (c.focal_length / focals[k] - 1):>+7.2f}% "
+              f"{rotation_angle_deg(c.R, rots[k]):>8.3f}d {np.linalg.norm(c.centre - centres[k]):>11.4f}")
+
+
+def _errors(cameras, truth) -> tuple[float, float]:
+    rots, _, focals = truth
+    return (max(abs(c.focal_length / f - 1) for c, f in zip(cameras, focals)),
+            max(rotation_angle_deg(c.R, R) for c, R in zip(cameras, rots)))
+
+
+def _report(rec, args) -> None:
+    """The end-of-run summary: pairs, cameras, points per source, refinement."""
+    print(f"\n{'pair':>6} {'matches':>8} {'inliers':>8} {'sampson px':>11}  two-view self-calibration")
+    for r in rec.pairs:
+        print(f"{r.pair[0]}-{r.pair[1]:<4} {r.matches:>8} {r.inliers:>8} {r.mean_sampson_px:>11.3f}  {r.two_view}")
+    res = rec.cameras
+    print(f"\nthree-view: focal Hessian condition {res.focal.condition:.3g} (weakest camera {res.focal.weakest_camera}), "
+          f"smallest angle of the centres' triangle {res.min_centre_angle_deg:.1f} deg, {res.motion.iterations} motion sweeps")
+    for w in res.warnings:
+        print(f"warning: {w}")
+    for n in rec.notes:
+        print(f"note: {n}")
+    print(repr(rec.points))
+
+
+def _render_demo_images(args):
+    from .render import corner_scene
+
+    return corner_scene(seed=args.seed, noise=args.noise)
+
+
 def _demo(args: argparse.Namespace) -> int:
-    rng = np.random.default_rng(args.seed)
-    # Cameras 0 and 2 aim at the same point: a fixating pair, the paper's motivating case.
-    scene = random_scene(rng, image_size=(1024, 768), focal_lengths=args.focal, n_points=args.points, fixate=(0, 2))
-    w, h = scene.image_size
-    matches = [scene.matches(i, j, args.noise, rng) for i, j in PAIRS]
-    # F from the noisy matches (8-point); exact F when there is no noise.
-    Fs = [fundamental_8point(a, b) if args.noise > 0 else scene.fundamental(i, j) for (i, j), (a, b) in zip(PAIRS, matches)]
-    rots, centres, focals = scene.relative_truth()
-    print(f"threeview {__version__} demo: synthetic scene, {w}x{h} px, {args.points} points, noise {args.noise} px, seed {args.seed}")
-    print("cameras 0 and 2 fixate the same point (two-view self-calibration is degenerate for that pair)\n")
-    try:
-        res = decompose(*Fs, *matches, image_size=(w, h), focal_mode=args.focal_mode)
-    except ThreeViewError as exc:
-        print(f"three-view: failed: {exc}")
-        return 1
-    print("three-view (Kanazawa-Sugaya-Kanatani 2014)")
-    print(f"{'camera':>8} {'f true':>10} {'f est':>10} {'rot err':>10} {'centre err':>11}")
-    for i, c in enumerate(res.cameras):
-        print(
-            f"{i:>8} {focals[i]:>10.2f} {c.focal_length:>10.2f} {rotation_angle_deg(c.R, rots[i]):>9.4f}d"
-            f" {np.linalg.norm(c.centre - centres[i]):>11.2e}"
-        )
-    print(f"focal Hessian condition {res.focal.condition:.3g}, motion sweeps {res.motion.iterations}, "
-          f"min centre angle {res.min_centre_angle_deg:.1f} deg")
-    for wmsg in res.warnings:
-        print(f"warning: {wmsg}")
-    # 3-D points of all three pairs in one frame (Secs. 8-9): every scene point is a keypoint
-    # of every image; a third of them matched in all pairs, the rest in one pair each.
-    n = len(scene.points)
-    kps = [scene.project(i) + rng.normal(scale=args.noise, size=(n, 2)) for i in range(3)]
-    ids = np.arange(n)
-    links = [np.c_[ids, ids][(ids % 4 == 0) | (ids % 4 == k + 1)] for k in range(3)]
-    cloud = reconstruct_points(res, kps, links)
-    X = truth_points(scene)
-    order = np.max(cloud.keypoint_ids, axis=1)
-    err = np.linalg.norm(cloud.xyz - X[order], axis=1) / np.linalg.norm(X[order], axis=1)
-    print(f"\npoints: {cloud!r}")
-    print(f"        3-D error relative to the truth (scale |C1| = 1): median {np.median(err):.2e}")
-    print("\ntwo-view baseline (Bougnoux + essential matrix), per pair")
-    print(f"{'pair':>8} {'f_i true':>10} {'f_i est':>10} {'f_j true':>10} {'f_j est':>10} {'rot err':>10}")
-    for (i, j), F, (a, b) in zip(PAIRS, Fs, matches):
-        try:
-            tv = two_view(F, a, b, image_size=(w, h), cameras=(i, j))
-        except ThreeViewError as exc:
-            print(f"{str(i) + str(j):>8}  failed: {exc}")
-            continue
-        rel = rots[j] @ rots[i].T
-        print(f"{str(i) + str(j):>8} {focals[i]:>10.2f} {tv.focal_lengths[0]:>10.2f} {focals[j]:>10.2f} {tv.focal_lengths[1]:>10.2f}"
-              f" {rotation_angle_deg(tv.R, rel):>9.4f}d")
-    return 0
-
-
-def _reconstruct(args: argparse.Namespace) -> int:
     import cv2
 
     from . import pipeline
 
+    print(f"threeview {__version__} demo: rendering three views of a textured room corner (cameras 0 and 2 fixate one point)",
+          file=sys.stderr)
+    scene = _render_demo_images(args)
+    truth = scene.relative_truth()
+    args.out.mkdir(parents=True, exist_ok=True)
+    names = []
+    for k, img in enumerate(scene.images):
+        path = args.out / f"image{k}.png"
+        if not cv2.imwrite(str(path), img):
+            raise OSError(f"cannot write {path}")
+        names.append(path.name)
+    rec = pipeline.reconstruct(list(scene.images), max_size=None, names=names, verbose=True)
+    rec = pipeline.refine(rec, verbose=True)
+    _report(rec, args)
+    print()
+    _print_cameras("initial cameras (three-view decomposition) against the truth", rec.cameras.cameras, truth)
+    print()
+    _print_cameras("refined cameras (bundle adjustment) against the truth", rec.refinement.cameras, truth)
+    print(f"\n{rec.refinement!r}".splitlines()[1])
+    files = _write(rec, list(scene.images), args)
+    ef, er = _errors(rec.refinement.cameras, truth)
+    ok = ef < 0.01 and er < 0.2
+    print(f"\nrefined: largest focal error {100 * ef:.2f} %, largest rotation error {er:.3f} deg: "
+          f"{'within' if ok else 'NOT within'} the 1 % / 0.2 deg target")
+    print(f"wrote {len(files)} outputs to {args.out}/ (open reconstruction.html in a browser)")
+    return 0 if ok else 1
+
+
+def _write(rec, images, args) -> list[Path]:
+    from . import pipeline, plots
+
+    files = pipeline.write_outputs(rec, args.out)
+    files.append(plots.plot_matches(images, rec, args.out / "matches.png"))
+    files.append(plots.plot_points(rec.points, rec.points.cameras, args.out / "points_initial.png"))
+    if rec.refinement is not None:
+        files.append(plots.plot_refinement(rec, args.out / "refinement.png"))
+        files.append(plots.write_html(args.out / "reconstruction.html", rec.refinement.xyz, rec.points.colors,
+                                      rec.refinement.cameras, rec.image_sizes))
+    else:
+        ok = rec.points.converged
+        files.append(plots.write_html(args.out / "reconstruction.html", np.where(ok[:, None], rec.points.xyz, np.nan),
+                                      rec.points.colors, rec.points.cameras, rec.image_sizes))
+    return files
+
+
+def _read_images(paths):
+    import cv2
+
     images = []
-    for path in args.images:
+    for path in paths:
+        if not path.is_file():
+            raise InvalidInputError(f"invalid image {path}: no such file", str(path))
         img = cv2.imread(str(path), cv2.IMREAD_COLOR)
         if img is None:
-            raise InvalidInputError(f"invalid image {path}: not found or not an image file", str(path))
+            raise InvalidInputError(f"invalid image {path}: not an image file OpenCV can read", str(path))
+        if min(img.shape[:2]) < 32:
+            raise InvalidInputError(f"invalid image {path}: {img.shape[1]}x{img.shape[0]} pixels is too small", str(path))
         images.append(img)
+    return images
+
+
+def _check_writable(out: Path) -> None:
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".threeview-write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as exc:
+        raise InvalidInputError(f"invalid output folder {out}: cannot write there ({exc.strerror or exc})", "out") from None
+
+
+def _reconstruct(args: argparse.Namespace) -> int:
+    from . import pipeline
+    from .refine import RefineOptions
+
+    _check_writable(args.out)
+    images = _read_images(args.images)
     print(f"threeview {__version__} reconstruct: {', '.join(str(p) for p in args.images)}", file=sys.stderr)
     rec = pipeline.reconstruct(images, principal_point=args.principal_point, same_camera=args.same_camera,
-                               threshold=args.threshold, max_size=args.max_size, clahe=args.clahe)
-    files = pipeline.write_outputs(rec, args.out)
-    print(f"{'pair':>6} {'matches':>8} {'inliers':>8} {'sampson px':>11}  two-view")
-    for r in rec.pairs:
-        print(f"{r.pair[0]}{r.pair[1]:>5} {r.matches:>8} {r.inliers:>8} {r.mean_sampson_px:>11.3f}  {r.two_view}")
-    print(repr(rec.cameras))
-    print(repr(rec.points))
-    print("wrote " + ", ".join(str(f) for f in files))
+                               threshold=args.threshold, max_size=args.max_size or None, clahe=args.clahe,
+                               names=[p.name for p in args.images], verbose=True)
+    if not args.no_refine:
+        options = RefineOptions(refine_principal_point=args.refine_principal_point, shared_camera=args.same_camera,
+                                loss=args.loss, loss_scale_px=args.loss_scale, max_iterations=args.iterations,
+                                outlier_px=None if args.outlier_px <= 0 else args.outlier_px)
+        rec = pipeline.refine(rec, options, verbose=True)
+    _report(rec, args)
+    print()
+    _print_cameras("initial cameras (three-view decomposition; camera 0 = world, |C1| = 1)", rec.cameras.cameras)
+    if rec.refinement is not None:
+        print()
+        _print_cameras("refined cameras (bundle adjustment)", rec.refinement.cameras)
+        print(f"{rec.refinement!r}".splitlines()[0])
+        for w in rec.refinement.warnings:
+            print(f"warning: {w}")
+    files = _write(rec, images, args)
+    if args.compare_two_view:
+        files.append(_compare_two_view(rec, args.out / "two_view.png"))
+    print(f"\nwrote {len(files)} outputs to {args.out}/")
     return 0
+
+
+def _compare_two_view(rec, path: Path) -> Path:
+    """Each pair reconstructed alone (two-view self-calibration), as in the paper's Fig. 12(b)-(d)."""
+    from . import plots
+    from .cameras import Camera
+    from .points import triangulate
+
+    panels = []
+    pp = [c.principal_point for c in rec.cameras.cameras]
+    for r in rec.pairs:
+        i, j = r.pair
+        p, q = rec.keypoints[i][r.inlier_matches[:, 0]], rec.keypoints[j][r.inlier_matches[:, 1]]
+        try:
+            tv = two_view(r.F, p, q, principal_points=[pp[i], pp[j]], f0=rec.cameras.f0, cameras=(i, j))
+        except ThreeViewError as exc:
+            panels.append(((i, j), None, None, f"two-view fails: {exc}"))
+            continue
+        ci = Camera(tv.focal_lengths[0], pp[i], np.eye(3), np.zeros(3))
+        cj = Camera(tv.focal_lengths[1], pp[j], tv.R, tv.t)
+        obs = np.full((len(p), 3, 2), np.nan)
+        obs[:, 0], obs[:, 1] = p, q
+        cloud = triangulate((ci, cj, ci), obs)
+        panels.append(((i, j), cloud.xyz[cloud.converged], (ci, cj), f"f{i}={tv.focal_lengths[0]:.0f}, f{j}={tv.focal_lengths[1]:.0f}, "
+                       f"{int(cloud.converged.sum())} points"))
+    return plots.plot_two_view(panels, path)
 
 
 def _simulate(args: argparse.Namespace) -> int:
@@ -129,12 +226,10 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="threeview", description="3-D reconstruction from three uncalibrated views")
     parser.add_argument("--version", action="version", version=f"threeview {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
-    demo = sub.add_parser("demo", help="decompose a built-in synthetic three-view scene and compare with the truth")
-    demo.add_argument("--noise", type=float, default=0.5, help="image noise, pixels (default 0.5)")
-    demo.add_argument("--seed", type=int, default=3)
-    demo.add_argument("--points", type=int, default=100)
-    demo.add_argument("--focal", type=float, nargs=3, default=[800.0, 1100.0, 950.0], metavar=("F0", "F1", "F2"))
-    demo.add_argument("--focal-mode", choices=["free", "equal", "equal-project"], default="free")
+    demo = sub.add_parser("demo", help="render three views of a textured synthetic scene, reconstruct them, compare with the truth")
+    demo.add_argument("-o", "--out", type=Path, default=Path("threeview-demo"), help="output folder (default threeview-demo)")
+    demo.add_argument("--seed", type=int, default=0, help="texture seed")
+    demo.add_argument("--noise", type=float, default=1.5, help="grey-level noise added to the images (default 1.5)")
     sim = sub.add_parser("simulate", help="reproduce the paper's simulation (Sec. 10, Figs. 7-10)")
     sim.add_argument("-o", "--out", type=Path, default=Path("simulation"), help="output folder (CSV, PNG, summary.md)")
     sim.add_argument("--trials", type=int, default=10_000, help="trials per noise level (the paper: 10,000)")
@@ -144,14 +239,21 @@ def main(argv: list[str] | None = None) -> int:
     sim.add_argument("--peer-trials", type=int, default=500, help="trials per noise level for the PoseLib peers")
     sim.add_argument("--scene", nargs="*", default=[], metavar="KEY=VALUE",
                      help="scene parameters, e.g. fixation_offset=0 curvature=1 (see threeview.simulation.SceneParams)")
-    rec = sub.add_parser("reconstruct", help="three images -> cameras and points (first version: no bundle adjustment)")
+    rec = sub.add_parser("reconstruct", help="three images -> cameras, points, bundle adjustment, COLMAP model and plots")
     rec.add_argument("images", type=Path, nargs=3, metavar="IMAGE")
-    rec.add_argument("-o", "--out", type=Path, required=True, help="output folder (reconstruction.json, points.ply)")
+    rec.add_argument("-o", "--out", type=Path, required=True, help="output folder")
     rec.add_argument("--principal-point", type=float, nargs=2, metavar=("CX", "CY"), help="default: the image centres")
-    rec.add_argument("--same-camera", action="store_true", help="one focal length for the three images (Eq. 8)")
-    rec.add_argument("--max-size", type=int, default=1536, help="features on images downscaled to this size (default 1536)")
+    rec.add_argument("--same-camera", action="store_true", help="one camera for the three images: one focal length (Eq. 8), shared in bundle adjustment")
+    rec.add_argument("--max-size", type=int, default=1536, help="features on images downscaled to this size (default 1536; 0: full size)")
     rec.add_argument("--threshold", type=float, default=1.0, help="RANSAC threshold, pixels of the full image")
     rec.add_argument("--clahe", action="store_true", help="CLAHE on the green channel (endoscopy)")
+    rec.add_argument("--no-refine", action="store_true", help="skip bundle adjustment")
+    rec.add_argument("--refine-principal-point", action="store_true", help="also refine the principal points (held if they drift)")
+    rec.add_argument("--loss", choices=["trivial", "soft_l1", "cauchy", "huber"], default="cauchy", help="robust loss (default cauchy)")
+    rec.add_argument("--loss-scale", type=float, default=1.0, help="robust loss scale, pixels (default 1)")
+    rec.add_argument("--outlier-px", type=float, default=4.0, help="delete observations above this error after the first pass (0: keep all)")
+    rec.add_argument("--iterations", type=int, default=100, help="bundle adjustment iterations per pass (default 100)")
+    rec.add_argument("--compare-two-view", action="store_true", help="also plot each pair's own two-view reconstruction (two_view.png)")
     args = parser.parse_args(argv)
     try:
         if args.command == "reconstruct":
@@ -163,6 +265,12 @@ def main(argv: list[str] | None = None) -> int:
     except ThreeViewError as exc:
         print(f"threeview: error: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:
+        print(f"threeview: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("threeview: interrupted", file=sys.stderr)
+        return 130
     return 1
 
 

@@ -1,14 +1,14 @@
-"""From three images to a three-view initialisation: SIFT features (OpenCV), mutual ratio-test
-matching with keypoint indices kept, robust optimal F per pair, the three-view decomposition,
-and the points of all three pairs in one frame.
-
-First version of the image pipeline (issue 6): no bundle adjustment, no plots yet.
+"""From three images to a reconstruction: SIFT features (OpenCV), mutual ratio-test matching
+with keypoint indices kept, robust optimal F per pair, the three-view decomposition, the
+points of all three pairs in one frame, and bundle adjustment (pycolmap).
 """
 
 from __future__ import annotations
 
-import json
-from dataclasses import dataclass
+import sys
+import time
+from contextlib import contextmanager
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +16,9 @@ import numpy as np
 from .cameras import ThreeViewResult, decompose, two_view
 from .errors import InvalidInputError, ThreeViewError, TooFewMatchesError
 from .fundamental import find_fundamental
+from .export import write_colmap, write_json, write_ply
 from .points import SOURCE_NAMES, PointCloud, reconstruct_points
+from .refine import Refinement, RefineOptions, bundle_adjust, to_pycolmap
 
 PAIRS = ((0, 1), (0, 2), (1, 2))
 
@@ -45,6 +47,35 @@ class Reconstruction:
     cameras: ThreeViewResult
     points: PointCloud
     features: list[Features]
+    names: list[str] = field(default_factory=lambda: ["image0", "image1", "image2"])
+    refinement: Refinement | None = None
+    stage_seconds: dict[str, float] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def keypoints(self) -> list[np.ndarray]:
+        return [f.keypoints for f in self.features]
+
+
+class Stages:
+    """Wall time per pipeline stage, with a one-line progress message per stage on stderr."""
+
+    def __init__(self, verbose: bool = True):
+        self.seconds: dict[str, float] = {}
+        self.verbose = verbose
+
+    @contextmanager
+    def __call__(self, name: str):
+        if self.verbose:
+            print(f"  {name} ...", end="", file=sys.stderr, flush=True)
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            dt = time.perf_counter() - start
+            self.seconds[name] = self.seconds.get(name, 0.0) + dt
+            if self.verbose:
+                print(f" {dt:.2f} s", file=sys.stderr, flush=True)
 
 
 def detect(image: np.ndarray, *, n_features: int = 8000, max_size: int | None = 1536, mask=None, clahe: bool = False) -> Features:
@@ -96,76 +127,120 @@ def reconstruct(
     masks=None,
     clahe: bool = False,
     seed: int = 0,
+    names=None,
+    verbose: bool = False,
 ) -> Reconstruction:
-    """Three images (numpy arrays, BGR or grey) -> cameras and points (no bundle adjustment).
+    """Three images (numpy arrays, BGR or grey) -> the three-view initialisation (no bundle
+    adjustment: see :func:`refine`).
 
     Raises ``TooFewMatchesError`` naming the pair when a pair has fewer than 8 inliers, and the
     core's typed errors when the cameras cannot be determined."""
     if len(images) != 3:
         raise InvalidInputError(f"invalid images: need three, got {len(images)}", "images")
+    stage = Stages(verbose)
     sizes = [(int(np.asarray(im).shape[1]), int(np.asarray(im).shape[0])) for im in images]
-    feats = [detect(im, n_features=n_features, max_size=max_size, mask=None if masks is None else masks[k], clahe=clahe)
-             for k, im in enumerate(images)]
+    if same_camera and len(set(sizes)) != 1:
+        raise InvalidInputError(f"invalid same_camera: the images differ in size {sizes}", "same_camera")
+    with stage("features (SIFT)"):
+        feats = [detect(im, n_features=n_features, max_size=max_size, mask=None if masks is None else masks[k], clahe=clahe)
+                 for k, im in enumerate(images)]
     pp = np.array([[(w - 1) / 2.0, (h - 1) / 2.0] for w, h in sizes]) if principal_point is None else np.tile(np.asarray(principal_point, float), (3, 1))
+    f0 = float(np.mean([max(s) for s in sizes]))
     reports = []
     for i, j in PAIRS:
-        m = match(feats[i], feats[j])
+        with stage(f"matching {i}-{j}"):
+            m = match(feats[i], feats[j])
         if len(m) < 8:
             raise TooFewMatchesError(f"pair ({i}, {j}) has {len(m)} matches, at least 8 are needed", pair=(i, j), got=len(m), needed=8)
         a, b = feats[i].keypoints[m[:, 0]], feats[j].keypoints[m[:, 1]]
-        F, mask, info = find_fundamental(a, b, threshold, 0.999, 10_000, seed=seed)
+        with stage(f"fundamental matrix {i}-{j}"):
+            F, mask, info = find_fundamental(a, b, threshold, 0.999, 10_000, seed=seed)
         try:
-            tv = two_view(F, a[mask], b[mask], principal_points=pp[[i, j]], f0=float(np.mean([max(s) for s in sizes])), cameras=(i, j))
+            tv = two_view(F, a[mask], b[mask], principal_points=pp[[i, j]], f0=f0, cameras=(i, j))
             tv_text = f"f{i}={tv.focal_lengths[0]:.1f}, f{j}={tv.focal_lengths[1]:.1f}"
         except ThreeViewError as exc:
             tv_text = f"fails: {exc}"
         reports.append(PairReport((i, j), len(m), int(info.num_inliers), info.mean_sampson_px, F, m[mask], tv_text))
     kp = [f.keypoints for f in feats]
     pairs_pts = [(kp[i][r.inlier_matches[:, 0]], kp[j][r.inlier_matches[:, 1]]) for r, (i, j) in zip(reports, PAIRS)]
-    cams = decompose(*[r.F for r in reports], *pairs_pts, image_size=sizes, principal_points=pp,
-                     focal_mode="equal-project" if same_camera else "free")
+    with stage("three-view decomposition"):
+        cams = decompose(*[r.F for r in reports], *pairs_pts, image_size=sizes, principal_points=pp,
+                         focal_mode="equal-project" if same_camera else "free")
     colour_images = [np.asarray(im)[:, :, ::-1] if np.asarray(im).ndim == 3 else np.asarray(im) for im in images]
-    cloud = reconstruct_points(cams, kp, [r.inlier_matches for r in reports], images=colour_images)
-    return Reconstruction(sizes, reports, cams, cloud, feats)
+    with stage("points (correction, triangulation)"):
+        cloud = reconstruct_points(cams, kp, [r.inlier_matches for r in reports], images=colour_images)
+    return Reconstruction(sizes, reports, cams, cloud, feats, list(names) if names else ["image0", "image1", "image2"],
+                          stage_seconds=stage.seconds)
 
 
-def write_ply(path: Path, cloud: PointCloud) -> None:
-    """Coloured ASCII PLY of the converged points, written atomically."""
-    ok = cloud.converged
-    xyz = cloud.xyz[ok]
-    rgb = cloud.colors[ok] if cloud.colors is not None else np.full((len(xyz), 3), 200, np.uint8)
-    lines = ["ply", "format ascii 1.0", f"element vertex {len(xyz)}", "property float x", "property float y", "property float z",
-             "property uchar red", "property uchar green", "property uchar blue", "end_header"]
-    lines += [f"{p[0]:.6f} {p[1]:.6f} {p[2]:.6f} {c[0]} {c[1]} {c[2]}" for p, c in zip(xyz, rgb)]
-    _atomic_write(path, "\n".join(lines) + "\n")
+def refine(rec: Reconstruction, options: RefineOptions = RefineOptions(), *, verbose: bool = False) -> Reconstruction:
+    """Bundle-adjust the initialisation (pycolmap); the result is in ``rec.refinement``."""
+    stage = Stages(verbose)
+    with stage("bundle adjustment"):
+        rec.refinement = bundle_adjust(rec.points, rec.keypoints, rec.image_sizes, options, names=rec.names)
+    rec.stage_seconds.update(stage.seconds)
+    return rec
+
+
+def _cameras_json(cameras, sizes) -> list[dict]:
+    return [{"focal_length": float(c.focal_length), "principal_point": [float(v) for v in c.principal_point],
+             "cam_from_world_R": c.R.tolist(), "cam_from_world_t": c.t.tolist(), "centre": c.centre.tolist(),
+             "image_size": list(sizes[k])} for k, c in enumerate(cameras)]
+
+
+def _finite_or_none(x: float):
+    return float(x) if np.isfinite(x) else None
 
 
 def to_json(rec: Reconstruction) -> dict:
     cams = rec.cameras
-    return {
-        "cameras": [{"focal_length": c.focal_length, "principal_point": list(map(float, c.principal_point)),
-                     "cam_from_world_R": c.R.tolist(), "cam_from_world_t": c.t.tolist(), "image_size": list(rec.image_sizes[k])}
-                    for k, c in enumerate(cams.cameras)],
+    ok = rec.points.converged
+    out = {
+        "images": rec.names,
+        "convention": "cam_from_world: X_cam = R X_world + t; camera 0 is the world frame, |C1 - C0| = 1; pixel centres at integers",
+        "initial": {
+            "cameras": _cameras_json(cams.cameras, rec.image_sizes),
+            "points": {SOURCE_NAMES[k]: int(np.sum(rec.points.source[ok] == k)) for k in SOURCE_NAMES}
+            | {"median_error_px": _finite_or_none(np.median(rec.points.error_px[ok])) if ok.any() else None,
+               "mirrored": bool(rec.points.mirrored), "inconsistent_tracks": int(rec.points.inconsistent_tracks)},
+        },
         "pairs": [{"pair": list(r.pair), "matches": r.matches, "inliers": r.inliers, "mean_sampson_px": r.mean_sampson_px,
                    "F": r.F.tolist(), "two_view": r.two_view} for r in rec.pairs],
-        "diagnostics": {"focal_condition": cams.focal.condition, "hessian_eigenvalues": list(cams.focal.hessian_eigenvalues),
-                        "min_centre_angle_deg": cams.min_centre_angle_deg, "motion_sweeps": cams.motion.iterations,
-                        "warnings": list(cams.warnings)},
-        "points": {SOURCE_NAMES[k]: int(np.sum(rec.points.source == k)) for k in SOURCE_NAMES}
-        | {"median_error_px": float(np.median(rec.points.error_px[rec.points.converged])) if rec.points.converged.any() else None},
+        "diagnostics": {"focal_condition": _finite_or_none(cams.focal.condition),
+                        "hessian_eigenvalues": [float(v) for v in cams.focal.hessian_eigenvalues],
+                        "weakest_camera": int(cams.focal.weakest_camera),
+                        "min_centre_angle_deg": float(cams.min_centre_angle_deg), "motion_sweeps": int(cams.motion.iterations),
+                        "warnings": list(cams.warnings), "notes": list(rec.notes)},
+        "stage_seconds": rec.stage_seconds,
     }
+    r = rec.refinement
+    if r is not None:
+        out["refined"] = {
+            "cameras": _cameras_json(r.cameras, rec.image_sizes),
+            "points": int(r.kept.sum()),
+            "reprojection_rms_px": {"before": r.initial_rms_px, "after": r.final_rms_px},
+            "median_error_px": {"before": float(np.median(r.errors_before_px)), "after": float(np.median(r.errors_after_px))},
+            "iterations": r.iterations, "termination": r.termination, "outlier_observations_removed": r.outliers_removed,
+            "seconds": r.seconds, "warnings": list(r.warnings),
+        }
+    return out
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".partial")
-    tmp.write_text(text)
-    tmp.replace(path)
-
-
-def write_outputs(rec: Reconstruction, out: Path) -> list[Path]:
+def write_outputs(rec: Reconstruction, out: Path, *, colmap: bool = True) -> list[Path]:
+    """reconstruction.json; points_initial.ply and (after refinement) points.ply; the COLMAP
+    models colmap/initial and colmap/refined (binary) and their text twins (``*-text``)."""
+    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    js = out / "reconstruction.json"
-    _atomic_write(js, json.dumps(to_json(rec), indent=2))
-    ply = out / "points.ply"
-    write_ply(ply, rec.points)
-    return [js, ply]
+    files = [write_json(out / "reconstruction.json", to_json(rec))]
+    cloud = rec.points
+    ok = cloud.converged
+    files.append(write_ply(out / "points_initial.ply", np.where(ok[:, None], cloud.xyz, np.nan), cloud.colors))
+    if rec.refinement is not None:
+        files.append(write_ply(out / "points.ply", rec.refinement.xyz, cloud.colors))
+    if colmap:
+        initial, _ = to_pycolmap(cloud, rec.keypoints, rec.image_sizes, names=rec.names)
+        models = [("initial", initial)] + ([("refined", rec.refinement.reconstruction)] if rec.refinement is not None else [])
+        for name, model in models:
+            files.append(write_colmap(model, out / "colmap" / name))
+            files.append(write_colmap(model, out / "colmap" / f"{name}-text", text=True))
+    return files

@@ -61,8 +61,8 @@ class Refinement:
 
     ``xyz`` has one row per point of the input cloud, NaN where the point was not adjusted
     (not converged, or deleted as an outlier: ``kept`` is False). Reprojection errors are per
-    observation, in pixels, over the observations of the kept points (``errors_before_px``
-    with the initial cameras and points)."""
+    observation, in pixels: ``errors_before_px`` over all observations of the initial converged
+    points, ``errors_after_px`` over those left after outlier deletion."""
 
     cameras: tuple[Camera, Camera, Camera]
     xyz: np.ndarray
@@ -256,18 +256,19 @@ def bundle_adjust(cloud: PointCloud, keypoints, image_sizes, options: RefineOpti
     cameras = tuple(Camera(*_camera_from(rec, v)) for v in range(3))
     xyz = np.full((len(cloud), 3), np.nan)
     kept = np.zeros(len(cloud), bool)
+    remaining = []
     for pid, n in point_ids.items():
         if rec.exists_point3D(pid):
-            xyz[n] = rec.point3D(pid).xyz
+            point = rec.point3D(pid)
+            xyz[n] = point.xyz
             kept[n] = True
-    kept_obs = [o for o in observations if kept[o[0]]]
-    errors_after = reprojection_errors(cameras, xyz, keypoints, kept_obs)
-    before_kept = errors_before[np.array([kept[o[0]] for o in observations], bool)]
+            remaining += [(n, el.image_id - 1, el.point2D_idx) for el in point.track.elements]
+    errors_after = reprojection_errors(cameras, xyz, keypoints, remaining)
     termination = str(summary.termination_type).rsplit(".", 1)[-1]
     if termination != "CONVERGENCE":
         warnings.append(f"bundle adjustment stopped without converging ({termination}) after {iterations} iterations")
     return Refinement(
-        cameras, xyz, kept, before_kept, errors_after,
-        float(np.sqrt(np.mean(before_kept**2))), float(np.sqrt(np.mean(errors_after**2))),
+        cameras, xyz, kept, errors_before, errors_after,
+        float(np.sqrt(np.mean(errors_before**2))), float(np.sqrt(np.mean(errors_after**2))),
         iterations, termination, removed, time.perf_counter() - start, tuple(warnings), rec,
     )

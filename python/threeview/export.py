@@ -1,0 +1,99 @@
+"""Writing reconstructions: COLMAP models (binary and text, written by pycolmap), coloured PLY
+point clouds and JSON. Every file and folder is written under a temporary name and renamed
+into place, so an interrupted run never leaves an output that looks complete."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import uuid
+from pathlib import Path
+
+import numpy as np
+
+from .errors import InvalidInputError
+
+
+def _partial(path: Path) -> Path:
+    return path.with_name(f".{path.name}.{uuid.uuid4().hex[:8]}.partial")
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    tmp = _partial(path)
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def atomic_write_dir(path: Path, fill) -> None:
+    """Create the folder ``path`` by calling ``fill(tmp_folder)`` and renaming the result into
+    place (an existing folder of that name is replaced only once the new one is complete)."""
+    tmp = _partial(path)
+    tmp.mkdir(parents=True)
+    try:
+        fill(tmp)
+        if path.exists():
+            old = _partial(path)
+            os.replace(path, old)
+            os.replace(tmp, path)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, path)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def write_colmap(reconstruction, folder: Path, *, text: bool = False) -> Path:
+    """A pycolmap.Reconstruction as a COLMAP model folder (``*.bin``, or ``*.txt`` with
+    ``text``), readable by ``pycolmap.Reconstruction(folder)`` and the COLMAP GUI."""
+    folder = Path(folder)
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_dir(folder, lambda tmp: reconstruction.write_text(str(tmp)) if text else reconstruction.write_binary(str(tmp)))
+    return folder
+
+
+def write_ply(path: Path, xyz: np.ndarray, colors: np.ndarray | None = None) -> Path:
+    """Binary little-endian PLY of the finite points (x, y, z float32, red, green, blue uint8),
+    which Open3D, MeshLab and CloudCompare read."""
+    xyz = np.asarray(xyz, np.float64)
+    if xyz.ndim != 2 or xyz.shape[1] != 3:
+        raise InvalidInputError(f"invalid xyz: must have shape (N, 3), got {xyz.shape}", "xyz")
+    ok = np.isfinite(xyz).all(axis=1)
+    rgb = np.full((len(xyz), 3), 200, np.uint8) if colors is None else np.asarray(colors, np.uint8)
+    rows = np.empty(int(ok.sum()), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+    for k, name in enumerate(("x", "y", "z")):
+        rows[name] = xyz[ok, k]
+    for k, name in enumerate(("red", "green", "blue")):
+        rows[name] = rgb[ok, k]
+    header = "\n".join([
+        "ply", "format binary_little_endian 1.0", f"element vertex {len(rows)}",
+        "property float x", "property float y", "property float z",
+        "property uchar red", "property uchar green", "property uchar blue", "end_header",
+    ]) + "\n"
+    path = Path(path)
+    tmp = _partial(path)
+    try:
+        with open(tmp, "wb") as fh:
+            fh.write(header.encode("ascii"))
+            fh.write(rows.tobytes())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def read_ply(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Read back a PLY written by :func:`write_ply`: (xyz float64, rgb uint8)."""
+    data = Path(path).read_bytes()
+    end = data.index(b"end_header\n") + len(b"end_header\n")
+    n = next(int(line.split()[-1]) for line in data[:end].decode("ascii").splitlines() if line.startswith("element vertex"))
+    rows = np.frombuffer(data[end:], dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")], count=n)
+    return np.c_[rows["x"], rows["y"], rows["z"]].astype(np.float64), np.c_[rows["red"], rows["green"], rows["blue"]]
+
+
+def write_json(path: Path, payload: dict) -> Path:
+    atomic_write_text(Path(path), json.dumps(payload, indent=2, allow_nan=False))
+    return Path(path)

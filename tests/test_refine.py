@@ -1,0 +1,117 @@
+"""Bundle adjustment (pycolmap) of the three-view initialisation, and the exported models."""
+
+import numpy as np
+import pytest
+
+import threeview
+from threeview.export import read_ply, write_colmap, write_ply
+from threeview.refine import RefineOptions, bundle_adjust, reprojection_errors, to_pycolmap
+from threeview.synthetic import random_scene
+
+from helpers import errors
+
+pycolmap = pytest.importorskip("pycolmap")
+PAIRS = ((0, 1), (0, 2), (1, 2))
+
+
+def noisy_initialisation(rng, sigma, n=200, **kw):
+    scene = random_scene(rng, n_points=n, **kw)
+    kps = [scene.project(i) + rng.normal(scale=sigma, size=(n, 2)) for i in range(3)]
+    ids = np.arange(n)
+    # Half the points in all three views, the rest in one pair each.
+    links = [np.c_[ids, ids][(ids % 2 == 0) | (ids % 6 == 2 * k + 1)] for k in range(3)]
+    Fs = [threeview.fundamental_8point(kps[i][links[k][:, 0]], kps[j][links[k][:, 1]]) for k, (i, j) in enumerate(PAIRS)]
+    res = threeview.decompose(*Fs, *[(kps[i][l[:, 0]], kps[j][l[:, 1]]) for l, (i, j) in zip(links, PAIRS)], image_size=scene.image_size)
+    cloud = threeview.reconstruct_points(res, kps, links)
+    return scene, kps, res, cloud
+
+
+class _Cams:
+    def __init__(self, cameras):
+        self.cameras = cameras
+
+
+def test_bundle_adjustment_reaches_the_noise_level_and_moves_towards_the_truth():
+    rng = np.random.default_rng(5)
+    sigma = 1.0
+    before, after, rms = [], [], []
+    for _ in range(8):
+        scene, kps, res, cloud = noisy_initialisation(rng, sigma)
+        ref = bundle_adjust(cloud, kps, [scene.image_size] * 3, RefineOptions(loss="trivial", outlier_px=None))
+        assert ref.termination == "CONVERGENCE"
+        assert ref.final_rms_px < ref.initial_rms_px
+        before.append(errors(res, scene))
+        after.append(errors(_Cams(ref.cameras), scene))
+        rms.append(ref.final_rms_px)
+        # The result is in threeview's gauge: camera 0 the world frame, |C1| = 1.
+        assert np.allclose(ref.cameras[0].R, np.eye(3), atol=1e-9) and np.allclose(ref.cameras[0].t, 0, atol=1e-9)
+        assert abs(np.linalg.norm(ref.cameras[1].centre) - 1) < 1e-9
+        # Its own error measure agrees with the refined model's.
+        assert np.isfinite(ref.xyz[ref.kept]).all() and np.isnan(ref.xyz[~ref.kept]).all()
+    before, after = np.array(before), np.array(after)
+    # Per observation, the 2-D error of Gaussian pixel noise has RMS sqrt(2) sigma minus what
+    # the fit absorbs: between sigma and sqrt(2) sigma.
+    assert 0.8 * sigma < np.median(rms) < 1.45 * sigma, rms
+    for k, what in enumerate(("focal", "rotation", "centre")):
+        assert np.median(after[:, k]) < np.median(before[:, k]), (what, before[:, k], after[:, k])
+
+
+def test_outliers_are_deleted_after_the_first_pass():
+    rng = np.random.default_rng(2)
+    scene, kps, res, cloud = noisy_initialisation(rng, 0.5)
+    kps = [k.copy() for k in kps]
+    bad = rng.choice(len(kps[1]), 15, replace=False)
+    kps[1][bad] += rng.normal(scale=30, size=(15, 2))
+    ref = bundle_adjust(cloud, kps, [scene.image_size] * 3, RefineOptions(outlier_px=3.0))
+    assert ref.outliers_removed >= 10
+    assert ref.final_rms_px < 1.0
+    ids = cloud.keypoint_ids
+    clean = [(n, 1, ids[n, 1]) for n in range(len(ids)) if ref.kept[n] and ids[n, 1] >= 0 and ids[n, 1] not in set(bad)]
+    assert np.median(reprojection_errors(ref.cameras, ref.xyz, kps, clean)) < 1.0
+
+
+def test_shared_camera_and_principal_point_guard():
+    rng = np.random.default_rng(3)
+    scene, kps, res, cloud = noisy_initialisation(rng, 0.5, focal_lengths=[900.0] * 3)
+    ref = bundle_adjust(cloud, kps, [scene.image_size] * 3, RefineOptions(shared_camera=True))
+    f = ref.focal_lengths
+    assert np.ptp(f) == 0 and abs(f[0] / 900 - 1) < 0.05
+    assert ref.reconstruction.num_cameras() == 1
+    # A shift limit of zero makes any principal-point motion "unobservable": held and said.
+    ref = bundle_adjust(cloud, kps, [scene.image_size] * 3, RefineOptions(refine_principal_point=True, principal_point_max_shift=0.0))
+    assert any("principal points" in w for w in ref.warnings)
+    assert all(np.allclose(c.principal_point, d.principal_point) for c, d in zip(ref.cameras, cloud.cameras))
+
+
+def test_bad_options_and_input_are_typed_errors():
+    rng = np.random.default_rng(4)
+    scene, kps, res, cloud = noisy_initialisation(rng, 0.5)
+    sizes = [scene.image_size] * 3
+    for opts, arg in ((RefineOptions(loss="l2"), "loss"), (RefineOptions(loss_scale_px=-1), "loss_scale_px"),
+                      (RefineOptions(max_iterations=0), "max_iterations"), (RefineOptions(outlier_px=float("nan")), "outlier_px")):
+        with pytest.raises(threeview.InvalidInputError) as e:
+            bundle_adjust(cloud, kps, sizes, opts)
+        assert e.value.argument == arg
+    with pytest.raises(threeview.InvalidInputError, match="shared_camera"):
+        bundle_adjust(cloud, kps, [(100, 100), (100, 100), (200, 100)], RefineOptions(shared_camera=True))
+    few = threeview.reconstruct_points(res, kps, [np.c_[np.arange(5), np.arange(5)]] * 3)
+    with pytest.raises(threeview.InvalidInputError, match="at least 10"):
+        bundle_adjust(few, kps, sizes)
+
+
+def test_colmap_model_and_ply_round_trip(tmp_path):
+    rng = np.random.default_rng(6)
+    scene, kps, res, cloud = noisy_initialisation(rng, 0.5)
+    ref = bundle_adjust(cloud, kps, [scene.image_size] * 3)
+    for text in (False, True):
+        folder = write_colmap(ref.reconstruction, tmp_path / ("text" if text else "bin"), text=text)
+        model = pycolmap.Reconstruction(str(folder))
+        assert model.num_reg_images() == 3 and model.num_points3D() == int(ref.kept.sum())
+        got = sorted(model.images[k].cam_from_world().matrix()[:, 3].tolist() for k in model.images)
+        want = sorted(c.t.tolist() for c in ref.cameras)
+        assert np.allclose(got, want, atol=1e-6)
+    assert not list(tmp_path.glob(".*partial*"))
+    initial, ids = to_pycolmap(cloud, kps, [scene.image_size] * 3)
+    assert initial.num_points3D() == int(cloud.converged.sum()) == len(ids)
+    xyz, rgb = read_ply(write_ply(tmp_path / "p.ply", ref.xyz))
+    assert np.allclose(xyz, ref.xyz[ref.kept], atol=1e-5) and rgb.shape == (len(xyz), 3)

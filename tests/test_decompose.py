@@ -123,3 +123,34 @@ def test_paper_single_start_and_paper_sign_rule_run():
     b = solve(scene, Fs, m, sign_rule="paper", multi_start=False, accelerate=False)
     assert np.allclose(a.focal_lengths, b.focal_lengths, rtol=1e-9)
     assert b.motion.iterations >= a.motion.iterations
+
+
+def test_pair_weights_leave_a_pair_out_and_stay_exact():
+    from helpers import errors, observe, scenes
+
+    for scene, rng in scenes(11, 20):
+        Fs, matches = observe(scene, rng)
+        for k in range(3):
+            w = [1.0, 1.0, 1.0]
+            w[k] = 0.0
+            mw = [1.0, 1.0, 1.0]
+            mw[k] = 1e-3
+            try:
+                res = threeview.decompose(*Fs, *matches, image_size=scene.image_size, pair_weights=w, motion_pair_weights=mw)
+            except threeview.DegenerateConfigurationError:
+                continue  # the two remaining pairs may fixate
+            ef, er, et = errors(res, scene)
+            assert ef < 1e-7 and er < 1e-6 and et < 1e-6, (k, ef, er, et)
+
+
+def test_bad_pair_weights_are_typed_errors():
+    from helpers import observe, scenes
+
+    scene, rng = next(scenes(12, 1))
+    Fs, matches = observe(scene, rng)
+    for kw, arg in (({"pair_weights": (0, 0, 1)}, "pair_weights"), ({"pair_weights": (1, -1, 1)}, "pair_weights"),
+                    ({"pair_weights": (1, 1)}, "pair_weights"), ({"motion_pair_weights": (1, 0, 1)}, "motion_pair_weights"),
+                    ({"motion_pair_weights": (1, float("nan"), 1)}, "motion_pair_weights")):
+        with pytest.raises(threeview.InvalidInputError) as e:
+            threeview.decompose(*Fs, *matches, image_size=scene.image_size, **kw)
+        assert e.value.argument == arg

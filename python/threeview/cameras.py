@@ -14,6 +14,7 @@ from typing import NamedTuple
 import numpy as np
 
 from . import _core
+from .errors import InvalidInputError
 from ._validate import as_match_pair, as_matrix3, as_points, image_geometry
 
 # Thresholds of the plain-word warnings of ThreeViewResult (see docs/conventions.md).
@@ -177,6 +178,8 @@ def decompose(
     accelerate: bool = True,
     multi_start: bool = True,
     max_iterations: int = 200,
+    pair_weights=(1.0, 1.0, 1.0),
+    motion_pair_weights=(1.0, 1.0, 1.0),
 ) -> ThreeViewResult:
     """Focal lengths and poses of three cameras from the three pairwise fundamental matrices.
 
@@ -199,6 +202,10 @@ def decompose(
         accelerate: Anderson-accelerate the alternation of Sec. 7 (same fixed point).
         multi_start: also start the focal minimiser at the pairwise closed-form values
             (``False`` = the paper's single start at f = f0).
+        pair_weights: weights of the pairs (01, 02, 12) in Eqs. (5) and (7) (the paper: all
+            1); 0 leaves a pair's F out of the focal lengths (at least two must be positive).
+        motion_pair_weights: weights of the pairs in Eqs. (14) and (16), all positive (without
+            a pair the ratio |t2|/|t1| is undetermined).
 
     Returns:
         ThreeViewResult: ``cameras`` (``cam_from_world``, camera 0 = world, ``|C1| = 1``),
@@ -211,10 +218,15 @@ def decompose(
     Fs = [as_matrix3(F, n) for F, n in ((F01, "F01"), (F02, "F02"), (F12, "F12"))]
     m01, m02, m12 = (as_match_pair(m, n) for m, n in ((matches01, "matches01"), (matches02, "matches02"), (matches12, "matches12")))
     pp, f0v = image_geometry(3, image_size, principal_points, f0)
+    for name, w in (("pair_weights", pair_weights), ("motion_pair_weights", motion_pair_weights)):
+        if np.shape(w) != (3,):
+            raise InvalidInputError(f"invalid {name}: need three weights (pairs 01, 02, 12), got {w!r}", name)
     d = _core.decompose(
         *Fs, *m01, *m02, *m12, pp, f0v,
         focal_mode=focal_mode, sign_rule=sign_rule, accelerate=bool(accelerate),
         multi_start=bool(multi_start), max_iterations=int(max_iterations),
+        pair_weights=tuple(float(w) for w in pair_weights),
+        motion_pair_weights=tuple(float(w) for w in motion_pair_weights),
     )
     f, rot, tr = d["focal_lengths"], d["rotations"], d["translations"]
     cams = tuple(Camera(f[i], pp[i], rot[i], tr[i]) for i in range(3))

@@ -51,6 +51,7 @@ class Reconstruction:
     refinement: Refinement | None = None
     stage_seconds: dict[str, float] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
+    candidates: list = field(default_factory=list)
 
     @property
     def keypoints(self) -> list[np.ndarray]:
@@ -116,6 +117,62 @@ def match(a: Features, b: Features, ratio: float = 0.8) -> np.ndarray:
     return np.array(out, dtype=np.int64).reshape(-1, 2)
 
 
+#: Candidate weights of the pair terms (01, 02, 12) tried by the robust initialiser: the paper's
+#: equal weights, and each pair left out of the focal lengths and nearly out of the motion (one
+#: inconsistent F, typically of a near-fixating pair whose epipoles are ill-determined, pulls
+#: all three focal lengths of Eq. 5 and both rotations). The motion keeps a small weight,
+#: since without the third pair |t2|/|t1| is undetermined.
+DROPPED_MOTION_WEIGHT = 1e-3
+CANDIDATE_WEIGHTS = ((1.0, 1.0, 1.0), (0.0, 1.0, 1.0), (1.0, 0.0, 1.0), (1.0, 1.0, 0.0))
+#: Truncation of the candidates' score (pixels): a point counts min(e, tau)^2.
+SCORE_TRUNCATION_PX = 4.0
+
+
+@dataclass(frozen=True)
+class Candidate:
+    label: str
+    score: float  # mean truncated squared error per point (px^2), inf when the candidate failed
+    focal_lengths: tuple[float, ...] | None
+    failure: str | None = None
+
+
+def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points, focal_mode="free", mode="robust", images=None):
+    """Cameras and points from the three F's and the pairs' inlier matches.
+
+    ``mode="paper"``: the paper's method (Eq. 5 with equal weights, sign Rules 1-2).
+    ``mode="robust"``: every candidate of ``CANDIDATE_WEIGHTS`` (cheirality signs), each scored
+    by the mean truncated squared reprojection error of all points after optimal correction
+    and triangulation (an unconverged point counts tau^2); the lowest wins.
+    Returns (ThreeViewResult, PointCloud, [Candidate])."""
+    kp = keypoints
+    pairs_pts = [(kp[i][m[:, 0]], kp[j][m[:, 1]]) for m, (i, j) in zip(inlier_matches, PAIRS)]
+    common = dict(image_size=image_sizes, principal_points=principal_points, focal_mode=focal_mode)
+    if mode == "paper":
+        cams = decompose(*Fs, *pairs_pts, sign_rule="paper", **common)
+        return cams, reconstruct_points(cams, kp, inlier_matches, images=images), []
+    if mode != "robust":
+        raise InvalidInputError(f"invalid mode: {mode!r}, expected 'robust' or 'paper'", "mode")
+    best, candidates, first_error = None, [], None
+    for weights in CANDIDATE_WEIGHTS:
+        label = "all pairs" if min(weights) > 0 else f"without pair {''.join(map(str, PAIRS[weights.index(0.0)]))}"
+        try:
+            motion_weights = tuple(w if w > 0 else DROPPED_MOTION_WEIGHT for w in weights)
+            cams = decompose(*Fs, *pairs_pts, pair_weights=weights, motion_pair_weights=motion_weights, **common)
+            cloud = reconstruct_points(cams, kp, inlier_matches, images=images)
+        except ThreeViewError as exc:
+            first_error = first_error or exc
+            candidates.append(Candidate(label, float("inf"), None, str(exc)))
+            continue
+        err = np.where(cloud.converged, np.minimum(cloud.error_px, SCORE_TRUNCATION_PX), SCORE_TRUNCATION_PX)
+        score = float(np.mean(err**2)) if len(err) else float("inf")
+        candidates.append(Candidate(label, score, tuple(float(f) for f in cams.focal_lengths)))
+        if best is None or score < best[0]:
+            best = (score, cams, cloud)
+    if best is None:
+        raise first_error
+    return best[1], best[2], candidates
+
+
 def reconstruct(
     images,
     *,
@@ -128,10 +185,12 @@ def reconstruct(
     clahe: bool = False,
     seed: int = 0,
     names=None,
+    mode: str = "robust",
     verbose: bool = False,
 ) -> Reconstruction:
     """Three images (numpy arrays, BGR or grey) -> the three-view initialisation (no bundle
-    adjustment: see :func:`refine`).
+    adjustment: see :func:`refine`). ``mode``: the initialiser, "robust" or "paper" (see
+    :func:`initialise`).
 
     Raises ``TooFewMatchesError`` naming the pair when a pair has fewer than 8 inliers, and the
     core's typed errors when the cameras cannot be determined."""
@@ -161,16 +220,19 @@ def reconstruct(
         except ThreeViewError as exc:
             tv_text = f"fails: {exc}"
         reports.append(PairReport((i, j), len(m), int(info.num_inliers), info.mean_sampson_px, F, m[mask], tv_text))
-    kp = [f.keypoints for f in feats]
-    pairs_pts = [(kp[i][r.inlier_matches[:, 0]], kp[j][r.inlier_matches[:, 1]]) for r, (i, j) in zip(reports, PAIRS)]
-    with stage("three-view decomposition"):
-        cams = decompose(*[r.F for r in reports], *pairs_pts, image_size=sizes, principal_points=pp,
-                         focal_mode="equal-project" if same_camera else "free")
     colour_images = [np.asarray(im)[:, :, ::-1] if np.asarray(im).ndim == 3 else np.asarray(im) for im in images]
-    with stage("points (correction, triangulation)"):
-        cloud = reconstruct_points(cams, kp, [r.inlier_matches for r in reports], images=colour_images)
+    with stage(f"three-view initialisation ({mode}) and points"):
+        cams, cloud, candidates = initialise([r.F for r in reports], [f.keypoints for f in feats], [r.inlier_matches for r in reports],
+                                             image_sizes=sizes, principal_points=pp, mode=mode,
+                                             focal_mode="equal-project" if same_camera else "free", images=colour_images)
+    notes = []
+    if candidates:
+        chosen = min(candidates, key=lambda c: c.score)
+        notes.append("initialisation candidates (mean truncated squared reprojection error, px^2): " + "; ".join(
+            f"{c.label}: {c.score:.3g}" + (f" f=({', '.join(f'{f:.0f}' for f in c.focal_lengths)})" if c.focal_lengths else f" failed ({c.failure})")
+            for c in candidates) + f"; chosen: {chosen.label}")
     return Reconstruction(sizes, reports, cams, cloud, feats, list(names) if names else ["image0", "image1", "image2"],
-                          stage_seconds=stage.seconds)
+                          stage_seconds=stage.seconds, notes=notes, candidates=candidates)
 
 
 def refine(rec: Reconstruction, options: RefineOptions = RefineOptions(), *, verbose: bool = False) -> Reconstruction:

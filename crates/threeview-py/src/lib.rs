@@ -115,7 +115,7 @@ fn parse_sign_rule(py: Python<'_>, s: &str) -> PyResult<SignRule> {
 #[pyfunction]
 #[pyo3(signature = (f01, f02, f12, m01_i, m01_j, m02_i, m02_j, m12_i, m12_j, principal_points, f0,
                     focal_mode = "free", sign_rule = "cheirality", accelerate = true,
-                    multi_start = true, max_iterations = 200))]
+                    multi_start = true, max_iterations = 200, pair_weights = (1.0, 1.0, 1.0), motion_pair_weights = (1.0, 1.0, 1.0)))]
 #[allow(clippy::too_many_arguments)]
 fn decompose<'py>(
     py: Python<'py>,
@@ -135,6 +135,8 @@ fn decompose<'py>(
     accelerate: bool,
     multi_start: bool,
     max_iterations: usize,
+    pair_weights: (f64, f64, f64),
+    motion_pair_weights: (f64, f64, f64),
 ) -> PyResult<Bound<'py, PyDict>> {
     let f = [matrix3(py, &f01, "F01")?, matrix3(py, &f02, "F02")?, matrix3(py, &f12, "F12")?];
     let m = [
@@ -152,6 +154,8 @@ fn decompose<'py>(
     opts.motion.accelerate = accelerate;
     opts.motion.max_iterations = max_iterations;
     opts.focal.multi_start = multi_start;
+    opts.pair_weights = [pair_weights.0, pair_weights.1, pair_weights.2];
+    opts.motion.pair_weights = [motion_pair_weights.0, motion_pair_weights.1, motion_pair_weights.2];
     let res = run(py, || {
         let pm = |k: usize| PairMatches { points_i: &m[k].0, points_j: &m[k].1 };
         threeview::decompose([&f[0], &f[1], &f[2]], [pm(0), pm(1), pm(2)], &geometry, &opts)

@@ -108,6 +108,19 @@ impl FocalCost {
         }
     }
 
+    /// The cost with the pair terms scaled by `weights` (pairs 01, 02, 12). Eq. (5) weighs the
+    /// three equally; a zero weight leaves a pair out, which still determines the three focal
+    /// lengths when the other two pairs do (each pair's term vanishes at an isolated point).
+    pub fn weighted(mut self, weights: [f64; 3]) -> Result<Self> {
+        if weights.iter().any(|w| !(w.is_finite() && *w >= 0.0)) || weights.iter().filter(|w| **w > 0.0).count() < 2 {
+            return Err(Error::invalid("pair_weights", format!("must be finite, non-negative, two of them positive, got {weights:?}")));
+        }
+        for (poly, w) in self.k.iter_mut().zip(weights) {
+            poly.c.iter_mut().flatten().for_each(|c| *c *= w);
+        }
+        Ok(self)
+    }
+
     /// Value, gradient and Hessian of `F(x, y, z)` (Eq. 5).
     pub fn eval(&self, v: &Vector3<f64>) -> (f64, Vector3<f64>, Matrix3<f64>) {
         let mut val = 0.0;

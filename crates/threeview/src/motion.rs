@@ -56,11 +56,14 @@ pub struct MotionOptions {
     pub max_iterations: usize,
     /// Stop when R1 moves by less than this angle (radians) in one sweep.
     pub tolerance: f64,
+    /// Weights of the pairs (01, 02, 12) in G (Eq. 14) and J (Eq. 16); the paper's are all 1.
+    /// Each must be positive: without a pair the ratio |t2|/|t1| is not determined.
+    pub pair_weights: [f64; 3],
 }
 
 impl Default for MotionOptions {
     fn default() -> Self {
-        MotionOptions { sign_rule: SignRule::Cheirality, accelerate: true, max_iterations: 200, tolerance: 1e-13 }
+        MotionOptions { sign_rule: SignRule::Cheirality, accelerate: true, max_iterations: 200, tolerance: 1e-13, pair_weights: [1.0; 3] }
     }
 }
 
@@ -257,6 +260,13 @@ pub fn solve_motion(e: [Matrix3<f64>; 3], points: [PairPoints<'_>; 3], opts: &Mo
                 margins[i] = m;
             }
         }
+    }
+    if opts.pair_weights.iter().any(|w| !(w.is_finite() && *w > 0.0)) {
+        return Err(Error::invalid("motion_pair_weights", format!("must be finite and positive, got {:?}", opts.pair_weights)));
+    }
+    // E enters G quadratically and J linearly: scaling E_ij by sqrt(w) weighs the pair by w in G.
+    for (ek, w) in e.iter_mut().zip(opts.pair_weights) {
+        *ek *= w.sqrt();
     }
     let ee = [e[0] * e[0].transpose(), e[1] * e[1].transpose(), e[2] * e[2].transpose()];
     let pair_directions = (opts.sign_rule == SignRule::Cheirality).then_some([t[0], t[1]]);

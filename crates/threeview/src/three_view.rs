@@ -70,11 +70,19 @@ pub enum FocalMode {
     EqualProject,
 }
 
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy)]
 pub struct Options {
     pub focal_mode: FocalMode,
     pub focal: FocalOptions,
     pub motion: MotionOptions,
+    /// Weights of the pair terms (01, 02, 12) of Eqs. (5) and (7); the paper's are all 1.
+    pub pair_weights: [f64; 3],
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options { focal_mode: FocalMode::default(), focal: FocalOptions::default(), motion: MotionOptions::default(), pair_weights: [1.0; 3] }
+    }
 }
 
 /// One pinhole camera (square pixels, no skew) with its pose `X_cam = R X_world + t`.
@@ -162,7 +170,7 @@ pub fn decompose(
         fp[k] = paper_fundamental(fundamentals[k], &pp[i], &pp[j], f0, &format!("F{i}{j}"))?;
         check_matches(&matches[k], (i, j))?;
     }
-    let cost = FocalCost::new(&fp[0], &fp[1], &fp[2]);
+    let cost = FocalCost::new(&fp[0], &fp[1], &fp[2]).weighted(opts.pair_weights)?;
     let focal = match opts.focal_mode {
         FocalMode::Free => minimise_free(&cost, &opts.focal)?,
         FocalMode::EqualMinimise => minimise_equal(&cost)?,

@@ -1,0 +1,50 @@
+"""The image pipeline on the rendered scene: robust initialisation against the paper's."""
+
+import numpy as np
+import pytest
+
+pytest.importorskip("cv2")
+
+from threeview import pipeline  # noqa: E402
+from threeview.render import corner_scene  # noqa: E402
+from threeview.synthetic import rotation_angle_deg  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return corner_scene()
+
+
+def focal_error(cameras, scene) -> float:
+    _, _, focals = scene.relative_truth()
+    return max(abs(c.focal_length / f - 1) for c, f in zip(cameras, focals))
+
+
+def test_rendered_images_match_their_cameras(scene):
+    # The pipeline's pair 1-2 (well conditioned) self-calibrates to the rendered focal lengths.
+    rec = pipeline.reconstruct(list(scene.images), max_size=None, mode="paper")
+    _, _, focals = scene.relative_truth()
+    text = rec.pairs[2].two_view
+    f1, f2 = (float(part.split("=")[1]) for part in text.split(", "))
+    assert abs(f1 / focals[1] - 1) < 0.01 and abs(f2 / focals[2] - 1) < 0.01, text
+    assert all(r.mean_sampson_px < 0.5 for r in rec.pairs)
+
+
+def test_robust_initialisation_beats_the_inconsistent_pair(scene):
+    paper = pipeline.reconstruct(list(scene.images), max_size=None, mode="paper")
+    robust = pipeline.reconstruct(list(scene.images), max_size=None)
+    # The near-fixating pair 0-2 has an ill-determined F that pulls Eq. (5): the paper's
+    # equal weights land > 5 % off, leaving that pair out is within 1 %.
+    assert focal_error(paper.cameras.cameras, scene) > 0.05
+    assert focal_error(robust.cameras.cameras, scene) < 0.01
+    scores = [c.score for c in robust.candidates]
+    assert len(scores) == 4 and np.isfinite(scores).all()
+    chosen = int(np.argmin(scores))
+    assert robust.candidates[chosen].label == "without pair 02"
+    assert robust.notes and "chosen: without pair 02" in robust.notes[0]
+    # Refinement reaches the truth from either start.
+    rots, _, _ = scene.relative_truth()
+    for rec in (paper, robust):
+        pipeline.refine(rec)
+        assert focal_error(rec.refinement.cameras, scene) < 0.005
+        assert max(rotation_angle_deg(c.R, R) for c, R in zip(rec.refinement.cameras, rots)) < 0.1

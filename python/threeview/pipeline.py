@@ -17,7 +17,7 @@ from .cameras import ThreeViewResult, decompose, two_view
 from .errors import InvalidInputError, ThreeViewError, TooFewMatchesError
 from .fundamental import find_fundamental
 from .export import write_colmap, write_json, write_ply
-from .points import SOURCE_NAMES, PointCloud, reconstruct_points
+from .points import SOURCE_NAMES, PointCloud, reconstruct_points, rescale_from_tracks
 from .refine import Refinement, RefineOptions, bundle_adjust, to_pycolmap
 
 PAIRS = ((0, 1), (0, 2), (1, 2))
@@ -124,6 +124,9 @@ def match(a: Features, b: Features, ratio: float = 0.8) -> np.ndarray:
 #: since without the third pair |t2|/|t1| is undetermined.
 DROPPED_MOTION_WEIGHT = 1e-3
 CANDIDATE_WEIGHTS = ((1.0, 1.0, 1.0), (0.0, 1.0, 1.0), (1.0, 0.0, 1.0), (1.0, 1.0, 0.0))
+#: (free, anchor) camera whose distance the three-view tracks refit for each candidate: the
+#: camera the left-out pair would have placed, along the baseline of the pair that is kept.
+RESCALED_CAMERA = ((2, 1), (1, 2), (2, 1), (2, 0))
 #: Truncation of the candidates' score (pixels): a point counts min(e, tau)^2.
 SCORE_TRUNCATION_PX = 4.0
 
@@ -140,9 +143,10 @@ def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points, 
     """Cameras and points from the three F's and the pairs' inlier matches.
 
     ``mode="paper"``: the paper's method (Eq. 5 with equal weights, sign Rules 1-2).
-    ``mode="robust"``: every candidate of ``CANDIDATE_WEIGHTS`` (cheirality signs), each scored
-    by the mean truncated squared reprojection error of all points after optimal correction
-    and triangulation (an unconverged point counts tau^2); the lowest wins.
+    ``mode="robust"``: every candidate of ``CANDIDATE_WEIGHTS`` (cheirality signs), as it is
+    and with one camera's distance refitted on the three-view tracks (``RESCALED_CAMERA``),
+    each scored by the mean truncated squared reprojection error of all points after optimal
+    correction and triangulation (an unconverged point counts tau^2); the lowest wins.
     Returns (ThreeViewResult, PointCloud, [Candidate])."""
     kp = keypoints
     pairs_pts = [(kp[i][m[:, 0]], kp[j][m[:, 1]]) for m, (i, j) in zip(inlier_matches, PAIRS)]
@@ -153,7 +157,16 @@ def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points, 
     if mode != "robust":
         raise InvalidInputError(f"invalid mode: {mode!r}, expected 'robust' or 'paper'", "mode")
     best, candidates, first_error = None, [], None
-    for weights in CANDIDATE_WEIGHTS:
+
+    def consider(label, cams, cloud):
+        nonlocal best
+        err = np.where(cloud.converged, np.minimum(cloud.error_px, SCORE_TRUNCATION_PX), SCORE_TRUNCATION_PX)
+        score = float(np.mean(err**2)) if len(err) else float("inf")
+        candidates.append(Candidate(label, score, tuple(float(c.focal_length) for c in cloud.cameras)))
+        if best is None or score < best[0]:
+            best = (score, cams, cloud)
+
+    for weights, (free, anchor) in zip(CANDIDATE_WEIGHTS, RESCALED_CAMERA):
         label = "all pairs" if min(weights) > 0 else f"without pair {''.join(map(str, PAIRS[weights.index(0.0)]))}"
         try:
             motion_weights = tuple(w if w > 0 else DROPPED_MOTION_WEIGHT for w in weights)
@@ -163,11 +176,16 @@ def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points, 
             first_error = first_error or exc
             candidates.append(Candidate(label, float("inf"), None, str(exc)))
             continue
-        err = np.where(cloud.converged, np.minimum(cloud.error_px, SCORE_TRUNCATION_PX), SCORE_TRUNCATION_PX)
-        score = float(np.mean(err**2)) if len(err) else float("inf")
-        candidates.append(Candidate(label, score, tuple(float(f) for f in cams.focal_lengths)))
-        if best is None or score < best[0]:
-            best = (score, cams, cloud)
+        consider(label, cams, cloud)
+        # The same cameras with the free camera's distance refitted on the three-view tracks.
+        seen = np.flatnonzero((cloud.keypoint_ids >= 0).all(axis=1) & cloud.converged)
+        tracks = np.stack([kp[v][cloud.keypoint_ids[seen, v]] for v in range(3)], axis=1)
+        try:
+            rescaled, _ = rescale_from_tracks(cloud.cameras, tracks, free=free, anchor=anchor, inlier_px=SCORE_TRUNCATION_PX)
+            cams2 = cams._replace(cameras=rescaled)
+            consider(f"{label}, scale from tracks", cams2, reconstruct_points(cams2, kp, inlier_matches, images=images))
+        except ThreeViewError as exc:
+            candidates.append(Candidate(f"{label}, scale from tracks", float("inf"), None, str(exc)))
     if best is None:
         raise first_error
     return best[1], best[2], candidates

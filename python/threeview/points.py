@@ -138,3 +138,19 @@ def reconstruct_points(cameras, keypoints, matches, *, images=None, parallel: bo
         d["xyz"], d["corrected"], d["error_px"], d["error_uncorrected_px"], d["source"], d["converged"],
         _cameras_like(cameras, d["rotations"], d["translations"]), d["keypoint_ids"], colors, d["mirrored"], d["inconsistent_tracks"],
     )
+
+
+def rescale_from_tracks(cameras, tracks, *, free: int, anchor: int, inlier_px: float = 4.0):
+    """Refit the distance of camera ``free`` from camera ``anchor`` along their baseline so that
+    three-view ``tracks`` ((N, 3, 2) pixels), triangulated from the other two views, reproject
+    in view ``free`` (the relative scale the fundamental matrices leave undetermined when a pair
+    is left out, or ill-determined for nearly collinear centres).
+
+    Returns (three Camera objects renormalised to camera 0 = world and |C1| = 1, dict with
+    ``distance``, ``previous_distance``, ``inliers`` and ``rms_px``)."""
+    t = as_float_array(tracks, "tracks")
+    if t.ndim != 3 or t.shape[1:] != (3, 2):
+        raise InvalidInputError(f"invalid tracks: must have shape (N, 3, 2), got {t.shape}", "tracks")
+    d = _core.rescale_from_tracks(*_camera_arrays(cameras), t, int(free), int(anchor), inlier_px=float(inlier_px))
+    fit = {k: d[k] for k in ("distance", "previous_distance", "inliers", "rms_px")}
+    return _cameras_like(cameras, d["rotations"], d["translations"]), fit

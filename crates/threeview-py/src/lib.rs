@@ -340,6 +340,44 @@ fn correct_and_triangulate<'py>(
     points_to_dict(py, &pts)
 }
 
+/// The distance of camera `free` from camera `anchor` refitted on three-view tracks (N, 3, 2).
+#[pyfunction]
+#[pyo3(signature = (focal, principal_points, rotations, translations, tracks, free, anchor, inlier_px = 4.0))]
+#[allow(clippy::too_many_arguments)]
+fn rescale_from_tracks<'py>(
+    py: Python<'py>,
+    focal: PyReadonlyArray1<'py, f64>,
+    principal_points: PyReadonlyArray2<'py, f64>,
+    rotations: PyReadonlyArray3<'py, f64>,
+    translations: PyReadonlyArray2<'py, f64>,
+    tracks: PyReadonlyArray3<'py, f64>,
+    free: usize,
+    anchor: usize,
+    inlier_px: f64,
+) -> PyResult<Bound<'py, PyDict>> {
+    let cams = cameras_from_arrays(py, &focal, &principal_points, &rotations, &translations)?;
+    let t = tracks.as_array();
+    if t.shape()[1..] != [3, 2] {
+        return Err(invalid(py, "tracks", &format!("must have shape (N, 3, 2), got {:?}", t.shape())));
+    }
+    if t.iter().any(|v| !v.is_finite()) {
+        return Err(invalid(py, "tracks", "must be finite (every track is seen in all three views)"));
+    }
+    let rows: Vec<[Vector2<f64>; 3]> =
+        (0..t.shape()[0]).map(|k| [0, 1, 2].map(|v| Vector2::new(t[[k, v, 0]], t[[k, v, 1]]))).collect();
+    let (out_cams, fit) = run(py, || threeview::scale::rescale_from_tracks(&cams, free, anchor, &rows, inlier_px))?;
+    let out = PyDict::new(py);
+    let rot = Array3::from_shape_fn((3, 3, 3), |(k, i, j)| out_cams[k].rotation[(i, j)]);
+    out.set_item("rotations", rot.into_pyarray(py))?;
+    let tr = Array2::from_shape_fn((3, 3), |(k, i)| out_cams[k].translation[i]);
+    out.set_item("translations", tr.into_pyarray(py))?;
+    out.set_item("distance", fit.distance)?;
+    out.set_item("previous_distance", fit.previous_distance)?;
+    out.set_item("inliers", fit.inliers)?;
+    out.set_item("rms_px", fit.rms_px)?;
+    Ok(out)
+}
+
 fn index_pairs(py: Python<'_>, a: &PyReadonlyArray2<'_, i64>, name: &str) -> PyResult<Vec<[usize; 2]>> {
     let v = a.as_array();
     if v.ncols() != 2 {
@@ -558,6 +596,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(paper_trials, m)?)?;
     m.add_function(wrap_pyfunction!(correct_and_triangulate, m)?)?;
     m.add_function(wrap_pyfunction!(reconstruct_points, m)?)?;
+    m.add_function(wrap_pyfunction!(rescale_from_tracks, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

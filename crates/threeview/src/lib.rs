@@ -12,6 +12,7 @@
 //! - [`correction`]: optimal correction of matched points (Sec. 8, Eqs. 21-24, corrected)
 //! - [`triangulation`]: 3-D points and the mirror test (Sec. 9, Eqs. 25-28)
 //! - [`tracks`], [`points`]: pairwise matches -> tracks -> reconstructed points
+//! - [`scale`]: the baselines' relative scale from three-view tracks (robust initialiser)
 //! - [`frame`]: OpenCV pixel convention <-> the paper's frame (Eq. 1)
 //! - [`three_view`]: the public entry points in pixels
 //! - [`simulate`]: synthetic scenes with known truth, the paper's scene (Sec. 10, Fig. 7)
@@ -29,6 +30,7 @@ pub mod monte_carlo;
 pub mod motion;
 pub mod points;
 pub mod robust;
+pub mod scale;
 pub mod simulate;
 pub mod three_view;
 pub mod tracks;

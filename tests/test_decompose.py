@@ -154,3 +154,21 @@ def test_bad_pair_weights_are_typed_errors():
         with pytest.raises(threeview.InvalidInputError) as e:
             threeview.decompose(*Fs, *matches, image_size=scene.image_size, **kw)
         assert e.value.argument == arg
+
+
+def test_known_focal_lengths_give_the_motion_and_a_consistency_cost():
+    from helpers import errors, observe, scenes
+
+    for scene, rng in scenes(13, 10):
+        Fs, matches = observe(scene, rng)
+        _, _, focals = scene.relative_truth()
+        res = threeview.decompose(*Fs, *matches, image_size=scene.image_size, focal_lengths=focals)
+        ef, er, et = errors(res, scene)
+        assert ef < 1e-12 and er < 1e-7 and et < 1e-7
+        assert res.focal.cost < 1e-12
+        wrong = threeview.decompose(*Fs, *matches, image_size=scene.image_size, focal_lengths=focals * 1.3)
+        assert wrong.focal.cost > 1e3 * max(res.focal.cost, 1e-15)
+        assert np.allclose(wrong.focal_lengths, focals * 1.3)
+    for bad in (0.0, -5.0, (1.0, 2.0), float("nan")):
+        with pytest.raises(threeview.InvalidInputError, match="focal_lengths"):
+            threeview.decompose(*Fs, *matches, image_size=scene.image_size, focal_lengths=bad)

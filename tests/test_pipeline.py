@@ -51,3 +51,15 @@ def test_robust_initialisation_beats_the_inconsistent_pair(scene):
         pipeline.refine(rec)
         assert focal_error(rec.refinement.cameras, scene) < 0.005
         assert max(rotation_angle_deg(c.R, R) for c, R in zip(rec.refinement.cameras, rots)) < 0.1
+
+
+def test_focal_prior_is_a_candidate_and_reported(scene):
+    _, _, focals = scene.relative_truth()
+    rec = pipeline.reconstruct(list(scene.images), max_size=None, focal_prior=focals * 1.2)
+    labels = [c.label for c in rec.candidates]
+    assert "focal prior" in labels and "focal prior, scale from tracks" in labels
+    prior = rec.candidates[labels.index("focal prior")]
+    assert np.allclose(prior.focal_lengths, focals * 1.2)
+    # A 20 % wrong prior explains the matches worse than the data's own focal lengths.
+    assert not rec.candidates[int(np.argmin([c.score for c in rec.candidates]))].label.startswith("focal prior")
+    assert focal_error(rec.cameras.cameras, scene) < 0.01

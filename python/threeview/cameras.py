@@ -162,6 +162,14 @@ def _warnings(d: dict) -> tuple[str, ...]:
     return tuple(out)
 
 
+def _three_focal_lengths(f) -> tuple[float, float, float]:
+    arr = np.atleast_1d(np.asarray(f, dtype=np.float64)) if np.ndim(f) <= 1 else np.asarray(f)
+    if arr.shape not in ((1,), (3,)) or not np.all(np.isfinite(arr)) or not np.all(arr > 0):
+        raise InvalidInputError(f"invalid focal_lengths: need one or three positive finite values, got {f!r}", "focal_lengths")
+    a = np.broadcast_to(arr, (3,))
+    return float(a[0]), float(a[1]), float(a[2])
+
+
 def decompose(
     F01,
     F02,
@@ -180,6 +188,7 @@ def decompose(
     max_iterations: int = 200,
     pair_weights=(1.0, 1.0, 1.0),
     motion_pair_weights=(1.0, 1.0, 1.0),
+    focal_lengths=None,
 ) -> ThreeViewResult:
     """Focal lengths and poses of three cameras from the three pairwise fundamental matrices.
 
@@ -206,6 +215,8 @@ def decompose(
             1); 0 leaves a pair's F out of the focal lengths (at least two must be positive).
         motion_pair_weights: weights of the pairs in Eqs. (14) and (16), all positive (without
             a pair the ratio |t2|/|t1| is undetermined).
+        focal_lengths: known focal lengths in pixels (one, or one per camera): Sec. 3 is
+            skipped and only the motion is computed; ``focal.cost`` says how well the F's agree.
 
     Returns:
         ThreeViewResult: ``cameras`` (``cam_from_world``, camera 0 = world, ``|C1| = 1``),
@@ -227,6 +238,7 @@ def decompose(
         multi_start=bool(multi_start), max_iterations=int(max_iterations),
         pair_weights=tuple(float(w) for w in pair_weights),
         motion_pair_weights=tuple(float(w) for w in motion_pair_weights),
+        focal_lengths=None if focal_lengths is None else _three_focal_lengths(focal_lengths),
     )
     f, rot, tr = d["focal_lengths"], d["rotations"], d["translations"]
     cams = tuple(Camera(f[i], pp[i], rot[i], tr[i]) for i in range(3))

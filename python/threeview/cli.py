@@ -139,12 +139,15 @@ def _reconstruct(args: argparse.Namespace) -> int:
     from . import pipeline
     from .refine import RefineOptions
 
+    if args.focal_prior is not None and len(args.focal_prior) not in (1, 3):
+        raise InvalidInputError(f"invalid --focal-prior: give one or three focal lengths, got {len(args.focal_prior)}", "focal_prior")
     _check_writable(args.out)
     images = _read_images(args.images)
     print(f"threeview {__version__} reconstruct: {', '.join(str(p) for p in args.images)}", file=sys.stderr)
     rec = pipeline.reconstruct(images, principal_point=args.principal_point, same_camera=args.same_camera,
                                threshold=args.threshold, max_size=args.max_size or None, clahe=args.clahe,
-                               names=[p.name for p in args.images], verbose=True)
+                               names=[p.name for p in args.images], mode=args.initialiser,
+                               focal_prior=args.focal_prior, verbose=True)
     if not args.no_refine:
         options = RefineOptions(refine_principal_point=args.refine_principal_point, shared_camera=args.same_camera,
                                 loss=args.loss, loss_scale_px=args.loss_scale, max_iterations=args.iterations,
@@ -247,6 +250,11 @@ def main(argv: list[str] | None = None) -> int:
     rec.add_argument("--max-size", type=int, default=1536, help="features on images downscaled to this size (default 1536; 0: full size)")
     rec.add_argument("--threshold", type=float, default=1.0, help="RANSAC threshold, pixels of the full image")
     rec.add_argument("--clahe", action="store_true", help="CLAHE on the green channel (endoscopy)")
+    rec.add_argument("--focal-prior", type=float, nargs="+", metavar="F",
+                     help="approximate focal length(s) in pixels (one or three): an extra initialisation candidate, "
+                          "used when it explains the matches better (and when the F's give imaginary focal lengths)")
+    rec.add_argument("--initialiser", choices=["robust", "paper"], default="robust",
+                     help="robust (default: candidates scored by reprojection error) or the paper's method exactly")
     rec.add_argument("--no-refine", action="store_true", help="skip bundle adjustment")
     rec.add_argument("--refine-principal-point", action="store_true", help="also refine the principal points (held if they drift)")
     rec.add_argument("--loss", choices=["trivial", "soft_l1", "cauchy", "huber"], default="cauchy", help="robust loss (default cauchy)")

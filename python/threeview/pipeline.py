@@ -139,7 +139,8 @@ class Candidate:
     failure: str | None = None
 
 
-def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points, focal_mode="free", mode="robust", images=None):
+def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points, focal_mode="free", mode="robust", images=None,
+               focal_prior=None):
     """Cameras and points from the three F's and the pairs' inlier matches.
 
     ``mode="paper"``: the paper's method (Eq. 5 with equal weights, sign Rules 1-2).
@@ -147,6 +148,8 @@ def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points, 
     and with one camera's distance refitted on the three-view tracks (``RESCALED_CAMERA``),
     each scored by the mean truncated squared reprojection error of all points after optimal
     correction and triangulation (an unconverged point counts tau^2); the lowest wins.
+    ``focal_prior`` (pixels, one or three values) adds the candidates with those focal lengths
+    (only the motion from the F's), which also work when the focal lengths are imaginary.
     Returns (ThreeViewResult, PointCloud, [Candidate])."""
     kp = keypoints
     pairs_pts = [(kp[i][m[:, 0]], kp[j][m[:, 1]]) for m, (i, j) in zip(inlier_matches, PAIRS)]
@@ -166,11 +169,14 @@ def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points, 
         if best is None or score < best[0]:
             best = (score, cams, cloud)
 
-    for weights, (free, anchor) in zip(CANDIDATE_WEIGHTS, RESCALED_CAMERA):
-        label = "all pairs" if min(weights) > 0 else f"without pair {''.join(map(str, PAIRS[weights.index(0.0)]))}"
+    runs = [("all pairs" if min(w) > 0 else f"without pair {''.join(map(str, PAIRS[w.index(0.0)]))}", w, fa, None)
+            for w, fa in zip(CANDIDATE_WEIGHTS, RESCALED_CAMERA)]
+    if focal_prior is not None:
+        runs.append(("focal prior", CANDIDATE_WEIGHTS[0], RESCALED_CAMERA[0], focal_prior))
+    for label, weights, (free, anchor), prior in runs:
         try:
             motion_weights = tuple(w if w > 0 else DROPPED_MOTION_WEIGHT for w in weights)
-            cams = decompose(*Fs, *pairs_pts, pair_weights=weights, motion_pair_weights=motion_weights, **common)
+            cams = decompose(*Fs, *pairs_pts, pair_weights=weights, motion_pair_weights=motion_weights, focal_lengths=prior, **common)
             cloud = reconstruct_points(cams, kp, inlier_matches, images=images)
         except ThreeViewError as exc:
             first_error = first_error or exc
@@ -204,11 +210,12 @@ def reconstruct(
     seed: int = 0,
     names=None,
     mode: str = "robust",
+    focal_prior=None,
     verbose: bool = False,
 ) -> Reconstruction:
     """Three images (numpy arrays, BGR or grey) -> the three-view initialisation (no bundle
     adjustment: see :func:`refine`). ``mode``: the initialiser, "robust" or "paper" (see
-    :func:`initialise`).
+    :func:`initialise`); ``focal_prior`` adds candidates with known focal lengths (pixels).
 
     Raises ``TooFewMatchesError`` naming the pair when a pair has fewer than 8 inliers, and the
     core's typed errors when the cameras cannot be determined."""
@@ -241,7 +248,7 @@ def reconstruct(
     colour_images = [np.asarray(im)[:, :, ::-1] if np.asarray(im).ndim == 3 else np.asarray(im) for im in images]
     with stage(f"three-view initialisation ({mode}) and points"):
         cams, cloud, candidates = initialise([r.F for r in reports], [f.keypoints for f in feats], [r.inlier_matches for r in reports],
-                                             image_sizes=sizes, principal_points=pp, mode=mode,
+                                             image_sizes=sizes, principal_points=pp, mode=mode, focal_prior=focal_prior,
                                              focal_mode="equal-project" if same_camera else "free", images=colour_images)
     notes = []
     if candidates:
@@ -249,6 +256,8 @@ def reconstruct(
         notes.append("initialisation candidates (mean truncated squared reprojection error, px^2): " + "; ".join(
             f"{c.label}: {c.score:.3g}" + (f" f=({', '.join(f'{f:.0f}' for f in c.focal_lengths)})" if c.focal_lengths else f" failed ({c.failure})")
             for c in candidates) + f"; chosen: {chosen.label}")
+        if chosen.label.startswith("focal prior"):
+            notes.append("the focal prior was used: it explains the matches better than the focal lengths from the F's")
     return Reconstruction(sizes, reports, cams, cloud, feats, list(names) if names else ["image0", "image1", "image2"],
                           stage_seconds=stage.seconds, notes=notes, candidates=candidates)
 

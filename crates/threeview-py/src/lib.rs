@@ -115,7 +115,7 @@ fn parse_sign_rule(py: Python<'_>, s: &str) -> PyResult<SignRule> {
 #[pyfunction]
 #[pyo3(signature = (f01, f02, f12, m01_i, m01_j, m02_i, m02_j, m12_i, m12_j, principal_points, f0,
                     focal_mode = "free", sign_rule = "cheirality", accelerate = true,
-                    multi_start = true, max_iterations = 200, pair_weights = (1.0, 1.0, 1.0), motion_pair_weights = (1.0, 1.0, 1.0)))]
+                    multi_start = true, max_iterations = 200, pair_weights = (1.0, 1.0, 1.0), motion_pair_weights = (1.0, 1.0, 1.0), focal_lengths = None))]
 #[allow(clippy::too_many_arguments)]
 fn decompose<'py>(
     py: Python<'py>,
@@ -137,6 +137,7 @@ fn decompose<'py>(
     max_iterations: usize,
     pair_weights: (f64, f64, f64),
     motion_pair_weights: (f64, f64, f64),
+    focal_lengths: Option<(f64, f64, f64)>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let f = [matrix3(py, &f01, "F01")?, matrix3(py, &f02, "F02")?, matrix3(py, &f12, "F12")?];
     let m = [
@@ -149,7 +150,11 @@ fn decompose<'py>(
         return Err(invalid(py, "principal_points", "must have shape (3, 2)"));
     }
     let geometry = ImageGeometry { principal_points: [pps[0], pps[1], pps[2]], f0 };
-    let mut opts = Options { focal_mode: parse_focal_mode(py, focal_mode)?, ..Options::default() };
+    let mode = match focal_lengths {
+        Some((a, b, c)) => FocalMode::Known([a, b, c]),
+        None => parse_focal_mode(py, focal_mode)?,
+    };
+    let mut opts = Options { focal_mode: mode, ..Options::default() };
     opts.motion.sign_rule = parse_sign_rule(py, sign_rule)?;
     opts.motion.accelerate = accelerate;
     opts.motion.max_iterations = max_iterations;

@@ -383,6 +383,17 @@ pub fn focal_over_f0(x: &Vector3<f64>) -> Result<Vector3<f64>> {
     Ok(out)
 }
 
+/// Known focal lengths (`f / f0` per camera, e.g. from a calibration): no minimisation; the cost
+/// of Eq. (5) and its Hessian there are the diagnostics of how well the F's agree with them.
+pub fn known(cost: &FocalCost, focal_over_f0: &Vector3<f64>) -> Result<FocalSolution> {
+    if focal_over_f0.iter().any(|f| !(f.is_finite() && *f > 0.0)) {
+        return Err(Error::invalid("focal_lengths", format!("must be finite and positive, got {:?}", focal_over_f0.as_slice())));
+    }
+    let x = focal_over_f0.map(|f| 1.0 / (f * f) - 1.0);
+    let (val, _, h) = cost.eval(&x);
+    solution(x, val, h, 0)
+}
+
 /// Equal focal lengths by minimising `F(x, x, x)` of Eq. (7) in one variable.
 ///
 /// `F(x, x, x)` is a quartic, so its minimum over x > -1 is found exactly among the real roots

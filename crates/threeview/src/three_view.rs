@@ -6,7 +6,7 @@
 //! camera 0 is the world frame, and the scale is fixed by `|C1 - C0| = 1`.
 
 use crate::error::{Error, Result};
-use crate::focal::{focal_over_f0, minimise_equal, minimise_free, project_equal, FocalCost, FocalOptions, FocalSolution};
+use crate::focal::{focal_over_f0, known as known_focal, minimise_equal, minimise_free, project_equal, FocalCost, FocalOptions, FocalSolution};
 use crate::frame::{check_points, paper_fundamental, paper_point};
 use crate::geometry::angle_between;
 use crate::motion::{solve_motion, Motion, MotionOptions, PairPoints};
@@ -59,7 +59,7 @@ impl ImageGeometry {
 }
 
 /// How the focal lengths are constrained (Sec. 3).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub enum FocalMode {
     /// Three independent focal lengths minimising Eq. (5).
     #[default]
@@ -68,6 +68,8 @@ pub enum FocalMode {
     EqualMinimise,
     /// The free solution projected onto equal focal lengths by Eq. (8).
     EqualProject,
+    /// Focal lengths known in advance (pixels): only the motion is computed.
+    Known([f64; 3]),
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -175,6 +177,7 @@ pub fn decompose(
         FocalMode::Free => minimise_free(&cost, &opts.focal)?,
         FocalMode::EqualMinimise => minimise_equal(&cost)?,
         FocalMode::EqualProject => project_equal(&cost, &minimise_free(&cost, &opts.focal)?)?,
+        FocalMode::Known(f) => known_focal(&cost, &(Vector3::from(f) / f0))?,
     };
     let fr = focal.focal_over_f0; // f / f0
     // Eq. (9): E_ij = diag(1,1,f0/f_i) F_ij diag(1,1,f0/f_j).

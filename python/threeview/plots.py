@@ -159,22 +159,24 @@ def write_html(path: Path, xyz: np.ndarray, colors, cameras, image_sizes, title:
     import plotly.graph_objects as go
 
     ok = np.isfinite(xyz).all(axis=1)
+    centres = np.array([c.centre for c in cameras])
+    lim = _limits(np.vstack([xyz[ok], centres]))
+    # Points far outside the bulk (2-98 % box) are left out so that they do not shrink the view.
+    ok &= np.all((xyz >= lim[:, 0]) & (xyz <= lim[:, 1]), axis=1) if ok.any() else ok
     pts = xyz[ok]
     rgb = np.full((len(pts), 3), 120) if colors is None else np.asarray(colors)[ok]
-    centres = np.array([c.centre for c in cameras])
-    lim = _limits(np.vstack([pts, centres]))
-    lim = np.c_[np.minimum(lim[:, 0], centres.min(axis=0)), np.maximum(lim[:, 1], centres.max(axis=0))]
-    depth = 0.08 * float(np.max(lim[:, 1] - lim[:, 0]))
+    extent = np.ptp(np.vstack([pts, centres]), axis=0).max() if len(pts) else 1.0
+    depth = 0.08 * float(extent)
     traces = [go.Scatter3d(x=pts[:, 0], y=pts[:, 1], z=pts[:, 2], mode="markers", name=f"points ({len(pts)})",
                            marker=dict(size=2, color=[f"rgb({r},{g},{b})" for r, g, b in rgb]))]
     for k, (c, size) in enumerate(zip(cameras, image_sizes)):
         f = _frustum(c, size, depth)
         traces.append(go.Scatter3d(x=f[:, 0], y=f[:, 1], z=f[:, 2], mode="lines", name=f"camera {k} (f={c.focal_length:.1f})",
-                                   line=dict(width=4)))
+                                   line=dict(width=5)))
     fig = go.Figure(traces)
-    fig.update_layout(title=title, scene=dict(aspectmode="data", xaxis=dict(range=lim[0]), yaxis=dict(range=lim[1][::-1]),
-                                              zaxis=dict(range=lim[2]),
-                                              camera=dict(up=dict(x=0, y=-1, z=0), eye=dict(x=0.3, y=-0.6, z=-2.0))),
+    # Camera 0's frame has y down: look from behind camera 0 with -y up.
+    fig.update_layout(title=title, scene=dict(aspectmode="data",
+                                              camera=dict(up=dict(x=0, y=-1, z=0), eye=dict(x=0.4, y=-0.8, z=-1.8))),
                       margin=dict(l=0, r=0, t=40, b=0))
     atomic_write_text(Path(path), fig.to_html(include_plotlyjs=True, full_html=True))
     return Path(path)

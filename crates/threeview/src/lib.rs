@@ -14,6 +14,7 @@
 //! - [`tracks`], [`points`]: pairwise matches -> tracks -> reconstructed points
 //! - [`frame`]: OpenCV pixel convention <-> the paper's frame (Eq. 1)
 //! - [`three_view`]: the public entry points in pixels
+//! - [`reliability`]: degeneracy diagnostics and the reasons a result is not reliable
 //! - [`simulate`]: synthetic scenes with known truth, the paper's scene (Sec. 10, Fig. 7)
 //! - [`monte_carlo`]: the paper's experiment (Sec. 10, Eq. 29)
 //!
@@ -28,6 +29,7 @@ pub mod geometry;
 pub mod monte_carlo;
 pub mod motion;
 pub mod points;
+pub mod reliability;
 pub mod robust;
 pub mod simulate;
 pub mod three_view;
@@ -37,6 +39,7 @@ pub mod twoview;
 
 pub use error::{Error, Result};
 pub use motion::SignRule;
+pub use reliability::{PairDiagnostics, Warning};
 pub use three_view::{
     decompose, two_view, two_view_focal_lengths, Camera, Diagnostics, FocalMode, ImageGeometry, Options, PairMatches,
     ThreeViewCameras, TwoViewCameras, PAIRS,

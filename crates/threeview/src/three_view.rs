@@ -8,8 +8,9 @@
 use crate::error::{Error, Result};
 use crate::focal::{focal_over_f0, minimise_equal, minimise_free, project_equal, FocalCost, FocalOptions, FocalSolution};
 use crate::frame::{check_points, paper_fundamental, paper_point};
-use crate::geometry::angle_between;
 use crate::motion::{solve_motion, Motion, MotionOptions, PairPoints};
+use crate::reliability::{min_triangle_angle, pair_diagnostics, warnings, PairDiagnostics, Warning};
+use crate::twoview::MIN_SIGN_MATCHES;
 use crate::twoview::{bougnoux_x, pair_motion};
 use nalgebra::{Matrix3, Matrix3x4, Vector2, Vector3};
 
@@ -106,7 +107,7 @@ impl Camera {
     }
 }
 
-/// Everything a caller needs to judge the result.
+/// Everything a caller needs to judge the result (thresholds in [`crate::reliability`]).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Diagnostics {
     pub f0: f64,
@@ -117,12 +118,18 @@ pub struct Diagnostics {
     /// Smallest angle (degrees) of the triangle of the camera centres: near 0 the centres are
     /// nearly collinear and |t2|/|t1| is poorly determined by the fundamental matrices.
     pub min_centre_angle_deg: f64,
+    /// Fixation, rotation and parallax of the pairs (0,1), (0,2), (1,2).
+    pub pairs: [PairDiagnostics; 3],
 }
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct ThreeViewCameras {
     pub cameras: [Camera; 3],
     pub diagnostics: Diagnostics,
+    /// No [`Warning`] applies: the configuration determines the cameras.
+    pub reliable: bool,
+    /// The reasons not to trust the result (empty when `reliable`).
+    pub warnings: Vec<Warning>,
 }
 
 /// Converts matches to paper vectors with the given per-image scales (f0 or the focal lengths).
@@ -142,7 +149,12 @@ fn check_matches(m: &PairMatches<'_>, pair: (usize, usize)) -> Result<()> {
         ));
     }
     check_points(m.points_i, &name)?;
-    check_points(m.points_j, &name)
+    check_points(m.points_j, &name)?;
+    // The sign tests need them; checked here so that no work is done first.
+    if m.points_i.len() < MIN_SIGN_MATCHES {
+        return Err(Error::TooFewMatches { pair, got: m.points_i.len(), needed: MIN_SIGN_MATCHES });
+    }
+    Ok(())
 }
 
 /// Cameras of three views from the fundamental matrices of the pairs (0,1), (0,2), (1,2)
@@ -170,8 +182,8 @@ pub fn decompose(
     };
     let fr = focal.focal_over_f0; // f / f0
     // Eq. (9): E_ij = diag(1,1,f0/f_i) F_ij diag(1,1,f0/f_j).
-    let e = PAIRS.map(|(i, j)| {
-        let k = PAIRS.iter().position(|&p| p == (i, j)).unwrap_or(0);
+    let e = [0, 1, 2].map(|k| {
+        let (i, j) = PAIRS[k];
         Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, 1.0 / fr[i]))
             * fp[k]
             * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, 1.0 / fr[j]))
@@ -196,14 +208,10 @@ pub fn decompose(
         translation: -(axes[i].transpose() * centres[i]),
     });
     let min_centre_angle_deg = min_triangle_angle(&centres).to_degrees();
-    Ok(ThreeViewCameras { cameras, diagnostics: Diagnostics { f0, focal, motion, min_centre_angle_deg } })
-}
-
-/// Smallest interior angle of the triangle of three points (0 if any side vanishes).
-fn min_triangle_angle(c: &[Vector3<f64>; 3]) -> f64 {
-    (0..3)
-        .map(|i| angle_between(&(c[(i + 1) % 3] - c[i]), &(c[(i + 2) % 3] - c[i])))
-        .fold(f64::INFINITY, f64::min)
+    let pairs = [0, 1, 2].map(|k| pair_diagnostics(&cameras, k, fundamentals[k], &matches[k]));
+    let diagnostics = Diagnostics { f0, focal, motion, min_centre_angle_deg, pairs };
+    let warnings = warnings(&diagnostics);
+    Ok(ThreeViewCameras { cameras, diagnostics, reliable: warnings.is_empty(), warnings })
 }
 
 /// The two-view baseline of one pair (i, j).

@@ -69,6 +69,22 @@ def as_match_pair(m, name: str) -> tuple[np.ndarray, np.ndarray]:
     return a, b
 
 
+def as_count(v, name: str) -> int:
+    """A non-negative integer option (iteration bounds, indices); bool and float are refused."""
+    if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)):
+        raise InvalidInputError(f"invalid {name}: {v!r} is not an integer", name)
+    if v < 0:
+        raise InvalidInputError(f"invalid {name}: {v} is negative", name)
+    return int(v)
+
+
+def as_choice(v, name: str) -> str:
+    """A string option; its allowed values are checked by the core, which names them."""
+    if not isinstance(v, str):
+        raise InvalidInputError(f"invalid {name}: {v!r} is not a string", name)
+    return v
+
+
 def _finite_number(v) -> bool:
     return isinstance(v, (int, float, np.integer, np.floating)) and math.isfinite(v)
 

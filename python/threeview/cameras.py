@@ -14,11 +14,11 @@ from typing import NamedTuple
 import numpy as np
 
 from . import _core
-from ._validate import as_match_pair, as_matrix3, as_points, image_geometry
+from .errors import InvalidInputError
+from ._validate import as_choice, as_count, as_match_pair, as_matrix3, as_points, image_geometry
 
-# Thresholds of the plain-word warnings of ThreeViewResult (see docs/conventions.md).
-FOCAL_CONDITION_WARNING = 1e6
-COLLINEAR_ANGLE_WARNING_DEG = 5.0
+# The warnings and their thresholds live in the Rust core (crates/threeview/src/reliability.rs,
+# documented in docs/reliability.md), so that Rust and Python callers get the same verdict.
 
 
 # Result types are NamedTuples: immutable, named fields, and cheap to build (a frozen
@@ -72,6 +72,7 @@ class FocalDiagnostics(NamedTuple):
     condition: float
     weakest_camera: int
     iterations: int
+    converged: bool = True
 
 
 class MotionDiagnostics(NamedTuple):
@@ -87,9 +88,26 @@ class MotionDiagnostics(NamedTuple):
     baseline_conflict: bool
 
 
+class PairDiagnostics(NamedTuple):
+    """One pair (i, j) of the result (docs/reliability.md). ``axis_coplanarity`` is
+    ``|det[a_i, a_j, b]|`` of the unit optical axes and baseline: 0 when the axes meet or are
+    parallel (``fixating``, below 0.01); ``isosceles_asymmetry`` near 0 with a fixating pair is
+    the paper's isosceles configuration (Fig. 5). ``homography_rms_px`` (None if undetermined)
+    against ``epipolar_rms_px``: a homography fitting the matches about as well as F means no
+    parallax (pure rotation or a planar scene)."""
+
+    axis_coplanarity: float
+    fixating: bool
+    isosceles_asymmetry: float
+    rotation_deg: float
+    homography_rms_px: float | None
+    epipolar_rms_px: float
+
+
 class ThreeViewResult(NamedTuple):
     """Cameras (``cam_from_world``, camera 0 = world, ``|C1| = 1``), diagnostics and
-    plain-word warnings."""
+    plain-word warnings. ``reliable`` is False exactly when ``warnings`` is not empty: the
+    configuration does not determine the cameras (see docs/reliability.md)."""
 
     cameras: tuple[Camera, Camera, Camera]
     f0: float
@@ -97,6 +115,8 @@ class ThreeViewResult(NamedTuple):
     motion: MotionDiagnostics
     min_centre_angle_deg: float
     warnings: tuple[str, ...] = ()
+    reliable: bool = True
+    pairs: tuple[PairDiagnostics, ...] = ()
 
     @property
     def focal_lengths(self) -> np.ndarray:
@@ -115,7 +135,7 @@ class ThreeViewResult(NamedTuple):
         return float(np.linalg.norm(self.cameras[2].centre))
 
     def __repr__(self) -> str:
-        lines = [f"ThreeViewResult(f0={self.f0:g}, min centre angle {self.min_centre_angle_deg:.1f} deg,"]
+        lines = [f"ThreeViewResult(f0={self.f0:g}, min centre angle {self.min_centre_angle_deg:.1f} deg, reliable={self.reliable},"]
         for i, c in enumerate(self.cameras):
             lines.append(f"  camera {i}: {c!r}")
         lines.append(
@@ -141,24 +161,6 @@ class TwoViewResult(NamedTuple):
         i, j = self.cameras
         f = self.focal_lengths
         return f"TwoViewResult(pair ({i}, {j}): f{i}={f[0]:.2f}, f{j}={f[1]:.2f}, t={np.round(self.t, 4).tolist()})"
-
-
-def _warnings(d: dict) -> tuple[str, ...]:
-    out = []
-    fd, md = d["focal"], d["motion"]
-    if not fd["condition"] < FOCAL_CONDITION_WARNING:
-        out.append(
-            f"focal lengths poorly determined: Hessian of Eq. (5) has condition {fd['condition']:.3g} "
-            f"(weakest camera {fd['weakest_camera']}); near-simultaneous fixation"
-        )
-    if d["min_centre_angle_deg"] < COLLINEAR_ANGLE_WARNING_DEG:
-        out.append(
-            f"camera centres nearly collinear (smallest triangle angle {d['min_centre_angle_deg']:.2f} deg): "
-            "the ratio of the baselines is poorly determined by fundamental matrices"
-        )
-    if md["baseline_conflict"]:
-        out.append("the translation eigenvector of G contradicted a pairwise baseline sign during the iterations")
-    return tuple(out)
 
 
 def decompose(
@@ -202,7 +204,8 @@ def decompose(
 
     Returns:
         ThreeViewResult: ``cameras`` (``cam_from_world``, camera 0 = world, ``|C1| = 1``),
-        diagnostics and plain-word ``warnings``.
+        diagnostics (``focal``, ``motion``, ``pairs``, ``min_centre_angle_deg``), ``reliable``
+        and the plain-word ``warnings`` that say why not.
 
     Raises:
         InvalidInputError, TooFewMatchesError, ImaginaryFocalLengthError,
@@ -213,8 +216,8 @@ def decompose(
     pp, f0v = image_geometry(3, image_size, principal_points, f0)
     d = _core.decompose(
         *Fs, *m01, *m02, *m12, pp, f0v,
-        focal_mode=focal_mode, sign_rule=sign_rule, accelerate=bool(accelerate),
-        multi_start=bool(multi_start), max_iterations=int(max_iterations),
+        focal_mode=as_choice(focal_mode, "focal_mode"), sign_rule=as_choice(sign_rule, "sign_rule"),
+        accelerate=bool(accelerate), multi_start=bool(multi_start), max_iterations=as_count(max_iterations, "max_iterations"),
     )
     f, rot, tr = d["focal_lengths"], d["rotations"], d["translations"]
     cams = tuple(Camera(f[i], pp[i], rot[i], tr[i]) for i in range(3))
@@ -225,7 +228,9 @@ def decompose(
         focal=FocalDiagnostics(**fd),
         motion=MotionDiagnostics(**md),
         min_centre_angle_deg=d["min_centre_angle_deg"],
-        warnings=_warnings(d),
+        warnings=tuple(d["warnings"]),
+        reliable=d["reliable"],
+        pairs=tuple(PairDiagnostics(**p) for p in d["pairs"]),
     )
 
 
@@ -247,6 +252,12 @@ def two_view(
     ``cameras`` names the two images in errors and in the result."""
     pp, f0v = image_geometry(2, image_size, principal_points, f0)
     a, b = as_points(points_i, "points_i"), as_points(points_j, "points_j")
-    d = _core.two_view(as_matrix3(F, "F"), a, b, pp, f0v, (int(cameras[0]), int(cameras[1])))
-    return TwoViewResult((int(cameras[0]), int(cameras[1])), d["focal_lengths"], d["rotation"], d["translation"], d["sign_margin"], d["in_front"])
+    if len(a) != len(b):
+        raise InvalidInputError(f"invalid points_j: {len(a)} points in points_i but {len(b)} in points_j", "points_j")
+    try:
+        pair = (as_count(cameras[0], "cameras"), as_count(cameras[1], "cameras"))
+    except (TypeError, IndexError, KeyError):
+        raise InvalidInputError(f"invalid cameras: {cameras!r} is not a pair of image indices", "cameras") from None
+    d = _core.two_view(as_matrix3(F, "F"), a, b, pp, f0v, pair)
+    return TwoViewResult(pair, d["focal_lengths"], d["rotation"], d["translation"], d["sign_margin"], d["in_front"])
 

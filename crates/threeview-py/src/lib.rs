@@ -54,6 +54,11 @@ fn invalid(py: Python<'_>, argument: &str, problem: &str) -> PyErr {
     to_py_err(py, Error::InvalidInput { argument: argument.into(), problem: problem.into() })
 }
 
+/// A count or index from Python: a negative value is an InvalidInputError, not an OverflowError.
+fn non_negative(py: Python<'_>, v: i64, name: &str) -> PyResult<usize> {
+    usize::try_from(v).map_err(|_| invalid(py, name, &format!("{v} is negative")))
+}
+
 /// Runs `f` without the GIL, turning a panic into `threeview.errors.InternalError`.
 fn run<T: Send>(py: Python<'_>, f: impl FnOnce() -> threeview::Result<T> + Send) -> PyResult<T> {
     match py.allow_threads(|| catch_unwind(AssertUnwindSafe(f))) {
@@ -134,8 +139,9 @@ fn decompose<'py>(
     sign_rule: &str,
     accelerate: bool,
     multi_start: bool,
-    max_iterations: usize,
+    max_iterations: i64,
 ) -> PyResult<Bound<'py, PyDict>> {
+    let max_iterations = non_negative(py, max_iterations, "max_iterations")?;
     let f = [matrix3(py, &f01, "F01")?, matrix3(py, &f02, "F02")?, matrix3(py, &f12, "F12")?];
     let m = [
         (points(py, &m01_i, "matches01")?, points(py, &m01_j, "matches01")?),
@@ -176,6 +182,7 @@ fn decompose<'py>(
     fd.set_item("condition", d.focal.condition)?;
     fd.set_item("weakest_camera", d.focal.weakest_camera)?;
     fd.set_item("iterations", d.focal.iterations)?;
+    fd.set_item("converged", d.focal.converged)?;
     out.set_item("focal", fd)?;
     let md = PyDict::new(py);
     let mo = &d.motion;
@@ -185,6 +192,21 @@ fn decompose<'py>(
     md.set_item("sign_margins", (mo.sign_margins[0], mo.sign_margins[1], mo.sign_margins[2]))?;
     md.set_item("baseline_conflict", mo.baseline_conflict)?;
     out.set_item("motion", md)?;
+    let pairs = pyo3::types::PyList::empty(py);
+    for p in &d.pairs {
+        let pd = PyDict::new(py);
+        pd.set_item("axis_coplanarity", p.axis_coplanarity)?;
+        pd.set_item("fixating", p.fixating())?;
+        pd.set_item("isosceles_asymmetry", p.isosceles_asymmetry)?;
+        pd.set_item("rotation_deg", p.rotation_deg)?;
+        pd.set_item("homography_rms_px", p.homography_rms_px)?;
+        pd.set_item("epipolar_rms_px", p.epipolar_rms_px)?;
+        pairs.append(pd)?;
+    }
+    out.set_item("pairs", pairs)?;
+    out.set_item("reliable", res.reliable)?;
+    let warnings: Vec<String> = res.warnings.iter().map(|w| w.to_string()).collect();
+    out.set_item("warnings", warnings)?;
     Ok(out)
 }
 
@@ -214,8 +236,9 @@ fn two_view<'py>(
     points_j: PyReadonlyArray2<'py, f64>,
     principal_points: PyReadonlyArray2<'py, f64>,
     f0: f64,
-    cameras: (usize, usize),
+    cameras: (i64, i64),
 ) -> PyResult<Bound<'py, PyDict>> {
+    let cameras = (non_negative(py, cameras.0, "cameras")?, non_negative(py, cameras.1, "cameras")?);
     let fm = matrix3(py, &f, "F")?;
     let pi = points(py, &points_i, "points_i")?;
     let pj = points(py, &points_j, "points_j")?;
@@ -421,12 +444,14 @@ fn find_fundamental<'py>(
     points_j: PyReadonlyArray2<'py, f64>,
     threshold: f64,
     confidence: f64,
-    max_iterations: usize,
-    seed: u64,
+    max_iterations: i64,
+    seed: i64,
     refine: bool,
     real_focal_pp: Option<PyReadonlyArray2<'py, f64>>,
     f0: f64,
 ) -> PyResult<Bound<'py, PyDict>> {
+    let max_iterations = non_negative(py, max_iterations, "max_iterations")?;
+    let seed = non_negative(py, seed, "seed")? as u64;
     let pi = points(py, &points_i, "points1")?;
     let pj = points(py, &points_j, "points2")?;
     let check = match real_focal_pp {

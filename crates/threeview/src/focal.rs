@@ -394,7 +394,6 @@ pub fn minimise_equal(cost: &FocalCost) -> Result<FocalSolution> {
         Some((r, v)) if v <= boundary => {
             let x = Vector3::new(r, r, r);
             let (val, _, h) = cost.eval(&x);
-            debug_assert!((val - v).abs() <= 1e-9 * (1.0 + v.abs()));
             solution(x, val, h, 1)
         }
         _ => Err(Error::ImaginaryFocalLength { camera: 0, x: f64::NEG_INFINITY }),

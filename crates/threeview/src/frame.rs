@@ -68,10 +68,26 @@ pub fn paper_point(p: &[f64; 2], pp: &Vector2<f64>, scale: f64) -> Vector3<f64> 
     Vector3::new((p[0] - pp.x) / scale, (p[1] - pp.y) / scale, 1.0)
 }
 
+/// Largest pixel coordinate accepted: no sensor is near 1e8 px, and beyond it the squared
+/// distances of the correction and the residuals overflow or lose all precision (a point at
+/// 1e180 px was returned as converged before this bound; found by fuzzing).
+pub const MAX_PIXEL: f64 = 1e8;
+
+/// Validates one pixel position: finite and within [`MAX_PIXEL`].
+pub fn check_pixel(p: &[f64; 2]) -> std::result::Result<(), &'static str> {
+    if !(p[0].is_finite() && p[1].is_finite()) {
+        Err("is NaN or infinite")
+    } else if !(p[0].abs() <= MAX_PIXEL && p[1].abs() <= MAX_PIXEL) {
+        Err("is farther than 1e8 px from the image origin")
+    } else {
+        Ok(())
+    }
+}
+
 /// Validates a pixel point list.
 pub fn check_points(points: &[[f64; 2]], name: &str) -> Result<()> {
-    if let Some(i) = points.iter().position(|p| !(p[0].is_finite() && p[1].is_finite())) {
-        return Err(Error::invalid(name, format!("point {i} is NaN or infinite")));
+    for (i, p) in points.iter().enumerate() {
+        check_pixel(p).map_err(|problem| Error::invalid(name, format!("point {i} {problem}")))?;
     }
     Ok(())
 }

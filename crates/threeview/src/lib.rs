@@ -19,6 +19,10 @@
 //! - [`monte_carlo`]: the paper's experiment (Sec. 10, Eq. 29)
 //!
 //! Misprints of the paper and their corrections are listed in `docs/errata.md`.
+//!
+//! No library code panics on user data (`docs/reliability.md`): unwrap, expect and panic are
+//! denied outside tests, and the Python binding still catches any panic as an InternalError.
+#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
 
 pub mod correction;
 pub mod error;

@@ -3,7 +3,7 @@
 
 use crate::correction::{correct_three_view, correct_two_view};
 use crate::error::{Error, Result};
-use crate::frame::{paper_point, pixel_from_paper};
+use crate::frame::{check_pixel, paper_point, pixel_from_paper};
 use crate::geometry::cross_matrix;
 use crate::three_view::{Camera, PAIRS};
 use crate::tracks::{link, Source, Tracks};
@@ -39,8 +39,8 @@ pub fn correct_and_triangulate(cameras: &[Camera; 3], observations: &[Observatio
         if views < 2 {
             return Err(Error::invalid("observations", format!("point {i} is seen in {views} view(s), at least 2 are needed")));
         }
-        if o.iter().flatten().any(|p| !(p[0].is_finite() && p[1].is_finite())) {
-            return Err(Error::invalid("observations", format!("point {i} has a NaN or infinite coordinate")));
+        if let Some(problem) = o.iter().flatten().find_map(|p| check_pixel(p).err()) {
+            return Err(Error::invalid("observations", format!("point {i}: a view {problem}")));
         }
     }
     let frame = Frame::new(cameras);
@@ -139,15 +139,18 @@ impl Frame {
         let xyz = triangulate(&self.projections, &corrected);
         let error_uncorrected_px =
             if uncorrected_error { raw_rms(triangulate(&self.projections, o)) } else { f64::NAN };
+        // The corrected pixels are the projections of xyz (to ~1e-11 px, tested), so the
+        // correction length is its reprojection error without projecting again.
+        let error_px = if xyz.is_some() { correction_rms(o, &corrected) } else { f64::NAN };
         Point {
             xyz: xyz.unwrap_or_else(|| Vector3::repeat(f64::NAN)),
             corrected,
-            // The corrected pixels are the projections of xyz (to ~1e-11 px, tested), so the
-            // correction length is its reprojection error without projecting again.
-            error_px: if xyz.is_some() { correction_rms(o, &corrected) } else { f64::NAN },
+            error_px,
             error_uncorrected_px,
             source,
-            converged: converged && xyz.is_some(),
+            // An overflowing error is no success (observations are bounded by MAX_PIXEL, so
+            // this only guards the invariant that converged points are finite).
+            converged: converged && xyz.is_some() && error_px.is_finite(),
         }
     }
 }

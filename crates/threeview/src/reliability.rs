@@ -34,6 +34,10 @@ pub const PURE_TRANSLATION_DEG: f64 = 5.0;
 /// two coordinates against one epipolar distance), generic scenes give 10-1000.
 pub const PARALLAX_RATIO: f64 = 3.0;
 
+/// RMS epipolar distance, in units of f0, above which a pair's matches are not explained by
+/// its F (1 % of the image size: ~10 px, far above matching noise).
+pub const MISMATCH_RMS: f64 = 0.01;
+
 /// Residual floor in units of f0, so that exact data (both residuals ~1e-12 px) are judged by
 /// the homography residual alone.
 const RESIDUAL_FLOOR: f64 = 1e-9;
@@ -78,6 +82,8 @@ pub enum Warning {
     /// A homography explains the pair's matches: no parallax, so neither F nor the focal
     /// lengths are determined by them (pure rotation, all centres equal, or a planar scene).
     NoParallax { pair: (usize, usize), homography_rms_px: f64, epipolar_rms_px: f64 },
+    /// The pair's matches do not satisfy its F (they are not its inliers, or F is wrong).
+    FundamentalMismatch { pair: (usize, usize), epipolar_rms_px: f64 },
     /// The camera centres are nearly collinear.
     CollinearCentres { min_angle_deg: f64 },
     /// G's eigenvector contradicted a baseline sign fixed by the pair's matches.
@@ -102,6 +108,12 @@ impl fmt::Display for Warning {
                 "pair ({}, {}) shows no parallax: a homography explains its matches to {homography_rms_px:.3} px \
                  (F: {epipolar_rms_px:.3} px); pure rotation or a planar scene, F and the focal lengths are \
                  not determined",
+                pair.0, pair.1
+            ),
+            Warning::FundamentalMismatch { pair, epipolar_rms_px } => write!(
+                f,
+                "the matches of pair ({}, {}) do not fit its fundamental matrix ({epipolar_rms_px:.3} px RMS \
+                 from their epipolar lines): the sign tests and diagnostics of that pair are meaningless",
                 pair.0, pair.1
             ),
             Warning::CollinearCentres { min_angle_deg } => write!(
@@ -163,7 +175,9 @@ pub fn warnings(d: &crate::three_view::Diagnostics) -> Vec<Warning> {
         out.push(Warning::PureTranslation { max_rotation_deg });
     }
     for (p, &pair) in d.pairs.iter().zip(PAIRS.iter()) {
-        if let (true, Some(h)) = (p.no_parallax(d.f0), p.homography_rms_px) {
+        if p.epipolar_rms_px > MISMATCH_RMS * d.f0 {
+            out.push(Warning::FundamentalMismatch { pair, epipolar_rms_px: p.epipolar_rms_px });
+        } else if let (true, Some(h)) = (p.no_parallax(d.f0), p.homography_rms_px) {
             out.push(Warning::NoParallax { pair, homography_rms_px: h, epipolar_rms_px: p.epipolar_rms_px });
         }
     }

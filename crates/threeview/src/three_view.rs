@@ -51,9 +51,7 @@ impl ImageGeometry {
             return Err(Error::invalid("f0", format!("{} is not a positive finite number", self.f0)));
         }
         for (i, pp) in self.principal_points.iter().enumerate() {
-            if !(pp.x.is_finite() && pp.y.is_finite()) {
-                return Err(Error::invalid(format!("principal_points[{i}]"), "is NaN or infinite"));
-            }
+            crate::frame::check_pixel(&[pp.x, pp.y]).map_err(|problem| Error::invalid(format!("principal_points[{i}]"), problem))?;
         }
         Ok(())
     }
@@ -255,9 +253,7 @@ pub fn two_view(
 ) -> Result<TwoViewCameras> {
     check_matches(&matches, cameras)?;
     for (k, p) in pp.iter().enumerate() {
-        if !(p.x.is_finite() && p.y.is_finite()) {
-            return Err(Error::invalid(format!("principal_points[{k}]"), "is NaN or infinite"));
-        }
+        crate::frame::check_pixel(&[p.x, p.y]).map_err(|problem| Error::invalid(format!("principal_points[{k}]"), problem))?;
     }
     let focal = two_view_focal_lengths(f, &pp[0], &pp[1], f0).map_err(|err| match err {
         Error::ImaginaryFocalLength { camera, x } => {

@@ -23,6 +23,8 @@
 //! No library code panics on user data (`docs/reliability.md`): unwrap, expect and panic are
 //! denied outside tests, and the Python binding still catches any panic as an InternalError.
 #![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
+// `!(x > 0.0)` is deliberate throughout: unlike `x <= 0.0` it is also true for NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod correction;
 pub mod error;

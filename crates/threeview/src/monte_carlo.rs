@@ -27,6 +27,9 @@ pub struct MethodErrors {
     pub failed: bool,
 }
 
+/// Pixel matches of one pair: (points in image i, points in image j).
+pub type PairPixels = (Vec<[f64; 2]>, Vec<[f64; 2]>);
+
 /// One trial: the errors of every method, the fundamental matrices, and (optionally) the noisy
 /// matches they came from.
 #[derive(Debug, Clone)]
@@ -34,7 +37,7 @@ pub struct Trial {
     pub methods: [MethodErrors; 6],
     /// F of each pair (`x_j^T F x_i = 0`), or None when the estimator failed.
     pub fundamentals: [Option<Matrix3<f64>>; 3],
-    pub matches: Option<Vec<(Vec<[f64; 2]>, Vec<[f64; 2]>)>>,
+    pub matches: Option<Vec<PairPixels>>,
 }
 
 /// Relative pose of camera j in camera i's frame: (rotation, translation direction).
@@ -77,7 +80,7 @@ fn errors_of(truth: &Scene, est: &[Camera; 3], cams: &[usize]) -> MethodErrors {
 /// Runs one trial with noise `sigma` (pixels) and seed `seed`.
 pub fn trial(scene: &Scene, sigma: f64, f0: f64, seed: u64, keep_matches: bool) -> Trial {
     let mut rng = StdRng::seed_from_u64(seed);
-    let m: Vec<(Vec<[f64; 2]>, Vec<[f64; 2]>)> = PAIRS.iter().map(|&(i, j)| scene.matches(i, j, sigma, &mut rng)).collect();
+    let m: Vec<PairPixels> = PAIRS.iter().map(|&(i, j)| scene.matches(i, j, sigma, &mut rng)).collect();
     let fundamentals = [0, 1, 2].map(|k| optimal_fundamental(&m[k].0, &m[k].1, &OptimalOptions::default()).ok().map(|r| r.f));
     let (w, h) = scene.image_size;
     let mut geometry = ImageGeometry::from_sizes([(w, h); 3]).unwrap_or(ImageGeometry {

@@ -67,11 +67,9 @@ pub fn link(n_keypoints: [usize; 3], matches: [&[[usize; 2]]; 3]) -> Result<Trac
     }
     // Gather the members of each component.
     let mut members: std::collections::HashMap<usize, Vec<usize>> = std::collections::HashMap::new();
-    for node in 0..total {
-        if used[node] {
-            let r = find(&mut parent, node);
-            members.entry(r).or_default().push(node);
-        }
+    for (node, _) in used.iter().enumerate().filter(|(_, &u)| u) {
+        let r = find(&mut parent, node);
+        members.entry(r).or_default().push(node);
     }
     let image_of = |node: usize| if node < offset[1] { 0 } else if node < offset[2] { 1 } else { 2 };
     let mut roots: Vec<usize> = members.keys().copied().collect();

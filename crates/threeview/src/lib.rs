@@ -15,10 +15,17 @@
 //! - [`scale`]: the baselines' relative scale from three-view tracks (robust initialiser)
 //! - [`frame`]: OpenCV pixel convention <-> the paper's frame (Eq. 1)
 //! - [`three_view`]: the public entry points in pixels
+//! - [`reliability`]: degeneracy diagnostics and the reasons a result is not reliable
 //! - [`simulate`]: synthetic scenes with known truth, the paper's scene (Sec. 10, Fig. 7)
 //! - [`monte_carlo`]: the paper's experiment (Sec. 10, Eq. 29)
 //!
 //! Misprints of the paper and their corrections are listed in `docs/errata.md`.
+//!
+//! No library code panics on user data (`docs/reliability.md`): unwrap, expect and panic are
+//! denied outside tests, and the Python binding still catches any panic as an InternalError.
+#![cfg_attr(not(test), deny(clippy::unwrap_used, clippy::expect_used, clippy::panic))]
+// `!(x > 0.0)` is deliberate throughout: unlike `x <= 0.0` it is also true for NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod correction;
 pub mod error;
@@ -29,6 +36,7 @@ pub mod geometry;
 pub mod monte_carlo;
 pub mod motion;
 pub mod points;
+pub mod reliability;
 pub mod robust;
 pub mod scale;
 pub mod simulate;
@@ -39,6 +47,7 @@ pub mod twoview;
 
 pub use error::{Error, Result};
 pub use motion::SignRule;
+pub use reliability::{PairDiagnostics, Warning};
 pub use three_view::{
     decompose, two_view, two_view_focal_lengths, Camera, Diagnostics, FocalMode, ImageGeometry, Options, PairMatches,
     ThreeViewCameras, TwoViewCameras, PAIRS,

@@ -1,0 +1,373 @@
+"""All Strecha triplets (i, i+1, i+2) and (i, i+2, i+4) of fountain-P11, Herz-Jesus-P8 and
+castle-P19 at 1536 x 1024, five methods in one run, errors against the ground-truth cameras:
+
+  three-view        threeview.decompose, default (sign_rule="cheirality")
+  three-view paper  threeview.decompose(..., sign_rule="paper")
+  two-view          threeview.two_view (Bougnoux) on each pair's F
+  poselib           poselib.estimate_shared_focal_relative_pose on each pair's raw matches
+  pycolmap          pycolmap.incremental_mapping of the three images (per-image SIMPLE_PINHOLE
+                    cameras, no focal prior, COLMAP's own SIFT + matching + BA)
+
+plus a check of which triplets the ground-truth intrinsics can solve (essential matrix with the
+true K on the same SIFT matches, RANSAC 1 px: every pair's rotation error < 2 deg).
+
+The threeview methods and poselib share one set of OpenCV SIFT matches per pair (the pipeline's
+detect/match on the image downscaled by 2 with INTER_AREA) and threeview's robust F
+(find_fundamental, 1 px, seed 0); principal point at the image centre for every method.
+pycolmap runs on the same downscaled grey images (PNG), SIFT extracted once per image and pairs
+matched once per scene, then one incremental reconstruction per triplet.
+
+Errors: focal |f - f_true| / f_true; rotation: angle of R_j R_i^T against the truth for the pairs
+(0,1), (0,2), (1,2) of the triplet; translation: angle of the direction of camera j's centre in
+camera i's frame against the truth, same pairs.
+FAILED = the method raised / did not register all three images, or any focal error > 5 %, or
+any pair rotation error > 2 deg.
+
+Run: .venv/bin/python bench/eval_strecha_all.py [DATA_DIR] [--no-colmap] [--scenes a,b]
+     [--csv /tmp/threeview_strecha_all.csv]
+Caches features under /tmp/threeview-eval-cache.
+"""
+
+from __future__ import annotations
+
+import csv
+import os
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import threeview
+from threeview.datasets import read_strecha_camera
+from threeview.pipeline import PAIRS, Features, detect, match
+from threeview.synthetic import rotation_angle_deg
+
+SCALE = 0.5
+SCENES = ("fountain-P11", "Herz-Jesus-P8", "castle-P19")
+CACHE = Path("/tmp/threeview-eval-cache")
+METHODS = ("three-view", "three-view paper", "two-view", "poselib", "pycolmap", "GT intrinsics (E)")
+F_FAIL_PCT = 5.0
+R_FAIL_DEG = 2.0
+
+
+def angle(a, b) -> float:
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return float(np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b)), a @ b)))
+
+
+def rel_errors(R, t, truth, tri_pairs=PAIRS):
+    """R[k], t[k]: cam_from_world of the triplet's three cameras (any common world frame).
+    Returns the rotation and translation-direction errors of the three pairs."""
+    Rerr, terr = [], []
+    for i, j in tri_pairs:
+        Rij = R[j] @ R[i].T
+        cij = R[i] @ (-R[j].T @ t[j] + R[i].T @ t[i])  # centre of j in camera i's frame
+        Tij = truth[j].R @ truth[i].R.T
+        Cj, Ci = -truth[j].R.T @ truth[j].t, -truth[i].R.T @ truth[i].t
+        Rerr.append(rotation_angle_deg(Rij, Tij))
+        terr.append(angle(cij, truth[i].R @ (Cj - Ci)))
+    return Rerr, terr
+
+
+def pair_errors(Rij, tij, a, b):
+    """Relative pose X_b = Rij X_a + tij against the truth of cameras a, b."""
+    Tij = b.R @ a.R.T
+    ttrue = b.t - Tij @ a.t
+    return rotation_angle_deg(Rij, Tij), angle(tij, ttrue)
+
+
+class Scene:
+    def __init__(self, root: Path, name: str):
+        import cv2
+
+        self.name = name
+        self.dir = root / "strecha" / name
+        self.names = sorted(p.name for p in (self.dir / "images").glob("*.jpg"))
+        self.cams = [read_strecha_camera(self.dir / "cameras" / f"{n}.camera", SCALE) for n in self.names]
+        self.size = self.cams[0].size
+        self.cache = CACHE / name
+        self.png_dir = self.cache / "images"
+        self.png_dir.mkdir(parents=True, exist_ok=True)
+        self._feats: dict[int, Features] = {}
+        self._pairs: dict[tuple[int, int], dict] = {}
+        self.cv2 = cv2
+
+    def png(self, k: int) -> str:
+        return Path(self.names[k]).stem + ".png"
+
+    def features(self, k: int) -> Features:
+        if k not in self._feats:
+            npz = self.cache / f"{self.names[k]}.sift.npz"
+            if npz.exists():
+                d = np.load(npz)
+                self._feats[k] = Features(d["kp"], d["desc"])
+            else:
+                img = self.cv2.imread(str(self.dir / "images" / self.names[k]), self.cv2.IMREAD_GRAYSCALE)
+                img = self.cv2.resize(img, None, fx=SCALE, fy=SCALE, interpolation=self.cv2.INTER_AREA)
+                if not (self.png_dir / self.png(k)).exists():
+                    self.cv2.imwrite(str(self.png_dir / self.png(k)), img)
+                f = detect(img, max_size=None)
+                np.savez(npz, kp=f.keypoints, desc=f.descriptors)
+                self._feats[k] = f
+        return self._feats[k]
+
+    def pair(self, i: int, j: int) -> dict:
+        """Matches, robust F and the per-pair methods of images i < j (cached: pairs recur)."""
+        if (i, j) in self._pairs:
+            return self._pairs[(i, j)]
+        import poselib
+
+        cv2 = self.cv2
+        fi, fj = self.features(i), self.features(j)
+        m = match(fi, fj)
+        a, b = fi.keypoints[m[:, 0]], fj.keypoints[m[:, 1]]
+        F, mask, info = threeview.find_fundamental(a, b, 1.0, 0.999, 10000)
+        d = {"matches": len(m), "inliers": int(info.num_inliers), "F": F, "a": a[mask], "b": b[mask]}
+        ci, cj = self.cams[i], self.cams[j]
+        pp = np.array([(self.size[0] - 1) / 2.0, (self.size[1] - 1) / 2.0])
+        # Bougnoux two-view on the same F.
+        try:
+            r = threeview.two_view(F, a[mask], b[mask], image_size=self.size, cameras=(i, j))
+            Re, te = pair_errors(r.R, r.t, ci, cj)
+            d["two-view"] = {"f": list(r.focal_lengths), "R": Re, "t": te}
+        except threeview.ThreeViewError as exc:
+            d["two-view"] = {"error": f"{type(exc).__name__}: {exc}"}
+        # PoseLib shared focal on the raw matches (its own RANSAC, 1 px).
+        try:
+            ip, pinfo = poselib.estimate_shared_focal_relative_pose(a, b, pp, {"max_epipolar_error": 1.0}, {})
+            f = float(ip.camera1.focal())
+            if not np.isfinite(f) or f <= 0 or pinfo["num_inliers"] < 8:
+                raise RuntimeError(f"no model (f={f}, inliers {pinfo['num_inliers']})")
+            Re, te = pair_errors(ip.pose.R, ip.pose.t, ci, cj)
+            d["poselib"] = {"f": [f, f], "R": Re, "t": te}
+        except Exception as exc:  # noqa: BLE001 - a peer failing is a result
+            d["poselib"] = {"error": f"{type(exc).__name__}: {exc}"}
+        # Ground-truth intrinsics: essential matrix from the same raw matches.
+        K = ci.K
+        E, emask = cv2.findEssentialMat(a, b, K, cv2.RANSAC, 0.999, 1.0)
+        if E is None or E.shape != (3, 3):
+            d["gt"] = {"error": "findEssentialMat: no model"}
+        else:
+            _, Rg, tg, _ = cv2.recoverPose(E, a, b, K, mask=emask)
+            Re, te = pair_errors(Rg, tg.ravel(), ci, cj)
+            d["gt"] = {"R": Re, "t": te}
+        self._pairs[(i, j)] = d
+        return d
+
+
+def three_view_row(sc: Scene, tri, Fs, ms, sign_rule: str):
+    truth = [sc.cams[k] for k in tri]
+    f_true = np.array([c.K[0, 0] for c in truth])
+    try:
+        res = threeview.decompose(*Fs, *ms, image_size=sc.size, sign_rule=sign_rule)
+    except threeview.ThreeViewError as exc:
+        return {"error": f"{type(exc).__name__}: {exc}"}
+    R = [c.R for c in res.cameras]
+    t = [c.t for c in res.cameras]
+    Re, te = rel_errors(R, t, truth)
+    return {"f": list(res.focal_lengths), "ferr": list(np.abs(res.focal_lengths - f_true) / f_true * 100), "R": Re, "t": te,
+            "cond": res.focal.condition, "warn": "; ".join(res.warnings)}
+
+
+def pairwise_row(sc: Scene, tri, key: str):
+    """Per-pair method on the triplet: six focal estimates (f_i, f_j per pair), three R/t errors."""
+    out = {"f": [], "ferr": [], "R": [], "t": [], "error": []}
+    for i, j in PAIRS:
+        a, b = tri[i], tri[j]
+        r = sc.pair(a, b)[key]
+        if "error" in r:
+            out["error"].append(f"pair ({a},{b}) {r['error']}")
+            continue
+        if "f" in r:
+            for k, f in zip((a, b), r["f"]):
+                ft = sc.cams[k].K[0, 0]
+                out["f"].append(f)
+                out["ferr"].append(abs(f - ft) / ft * 100)
+        out["R"].append(r["R"])
+        out["t"].append(r["t"])
+    out["error"] = "; ".join(out["error"])
+    if not out["error"]:
+        del out["error"]
+    return out
+
+
+# ---------------------------------------------------------------- pycolmap
+
+def colmap_prepare(sc: Scene, pairs: set[tuple[int, int]]) -> dict:
+    """SIFT once per image and matching of the needed pairs once per scene (database cached)."""
+    import pycolmap
+
+    for k in range(len(sc.names)):
+        sc.features(k)  # writes the PNGs
+    db = sc.cache / "colmap.db"
+    times = {}
+    if not db.exists():
+        part = sc.cache / "colmap.db.partial"
+        part.unlink(missing_ok=True)
+        reader = pycolmap.ImageReaderOptions()
+        reader.camera_model = "SIMPLE_PINHOLE"
+        t0 = time.perf_counter()
+        pycolmap.extract_features(part, sc.png_dir, image_names=[sc.png(k) for k in range(len(sc.names))],
+                                  camera_mode=pycolmap.CameraMode.PER_IMAGE, reader_options=reader,
+                                  device=pycolmap.Device.cpu)
+        times["extract_s"] = time.perf_counter() - t0
+        lst = sc.cache / "pairs.txt"
+        lst.write_text("".join(f"{sc.png(i)} {sc.png(j)}\n" for i, j in sorted(pairs)))
+        po = pycolmap.ImportedPairingOptions()
+        po.match_list_path = str(lst)
+        t0 = time.perf_counter()
+        pycolmap.match_image_pairs(part, pairing_options=po, device=pycolmap.Device.cpu)
+        times["match_s"] = time.perf_counter() - t0
+        part.rename(db)
+        print(f"{sc.name}: pycolmap extract {times['extract_s']:.1f} s ({len(sc.names)} images), "
+              f"match {times['match_s']:.1f} s ({len(pairs)} pairs)", flush=True)
+    return times
+
+
+def colmap_row(sc: Scene, tri):
+    import pycolmap
+
+    truth = [sc.cams[k] for k in tri]
+    out = sc.cache / "colmap-out" / "-".join(map(str, tri))
+    shutil.rmtree(out, ignore_errors=True)
+    out.mkdir(parents=True)
+    opts = pycolmap.IncrementalPipelineOptions()
+    opts.image_names = [sc.png(k) for k in tri]
+    opts.min_model_size = 3
+    opts.multiple_models = False
+    opts.random_seed = 0
+    opts.extract_colors = False
+    t0 = time.perf_counter()
+    try:
+        recs = pycolmap.incremental_mapping(sc.cache / "colmap.db", sc.png_dir, out, opts)
+    except Exception as exc:  # noqa: BLE001
+        return {"error": f"{type(exc).__name__}: {exc}", "time_s": time.perf_counter() - t0}
+    dt = time.perf_counter() - t0
+    shutil.rmtree(out, ignore_errors=True)
+    if not recs:
+        return {"error": "no reconstruction", "time_s": dt}
+    rec = max(recs.values(), key=lambda r: r.num_reg_images())
+    by_name = {im.name: im for im in rec.images.values() if im.has_pose}
+    missing = [k for k in tri if sc.png(k) not in by_name]
+    if missing:
+        return {"error": f"registered {3 - len(missing)}/3 images (missing {missing})", "time_s": dt}
+    R, t, f = [], [], []
+    for k in tri:
+        im = by_name[sc.png(k)]
+        p = im.cam_from_world()
+        R.append(p.rotation.matrix())
+        t.append(np.asarray(p.translation))
+        f.append(float(rec.cameras[im.camera_id].params[0]))
+    f = np.array(f)
+    f_true = np.array([c.K[0, 0] for c in truth])
+    Re, te = rel_errors(R, t, truth)
+    return {"f": list(f), "ferr": list(np.abs(f - f_true) / f_true * 100), "R": Re, "t": te, "time_s": dt}
+
+
+# ---------------------------------------------------------------- driver
+
+def failed(r) -> bool:
+    if "error" in r:
+        return True
+    return (len(r.get("ferr", [])) > 0 and max(r["ferr"]) > F_FAIL_PCT) or max(r["R"]) > R_FAIL_DEG
+
+
+def evaluate(root: Path, scenes, with_colmap: bool, csv_path: Path):
+    rows = []
+    t_start = time.perf_counter()
+    for name in scenes:
+        sc = Scene(root, name)
+        n = len(sc.names)
+        triplets = [(i, i + 1, i + 2) for i in range(n - 2)] + [(i, i + 2, i + 4) for i in range(n - 4)]
+        if with_colmap:
+            colmap_prepare(sc, {(t[a], t[b]) for t in triplets for a, b in PAIRS})
+        for tri in triplets:
+            pr = [sc.pair(tri[i], tri[j]) for i, j in PAIRS]
+            Fs, ms = [p["F"] for p in pr], [(p["a"], p["b"]) for p in pr]
+            res = {
+                "three-view": three_view_row(sc, tri, Fs, ms, "cheirality"),
+                "three-view paper": three_view_row(sc, tri, Fs, ms, "paper"),
+                "two-view": pairwise_row(sc, tri, "two-view"),
+                "poselib": pairwise_row(sc, tri, "poselib"),
+                "GT intrinsics (E)": pairwise_row(sc, tri, "gt"),
+            }
+            if with_colmap:
+                res["pycolmap"] = colmap_row(sc, tri)
+            info = {"matches": "/".join(str(p["matches"]) for p in pr), "inliers": "/".join(str(p["inliers"]) for p in pr)}
+            for m, r in res.items():
+                rows.append({"scene": name, "triplet": "-".join(map(str, tri)), "method": m, **info, **r, "failed": failed(r)})
+            print(_fmt(name, tri, info, res), flush=True)
+    _write_csv(rows, csv_path)
+    print(f"\ntotal {time.perf_counter() - t_start:.0f} s; raw rows in {csv_path}")
+    return rows
+
+
+def _fmt(scene, tri, info, res) -> str:
+    parts = [f"{scene:<13} {'-'.join(map(str, tri)):<8} inl {info['inliers']:<14}"]
+    for m in METHODS:
+        if m not in res:
+            continue
+        r = res[m]
+        short = {"three-view": "3v", "three-view paper": "3vP", "two-view": "2v", "poselib": "PL", "pycolmap": "CM", "GT intrinsics (E)": "GT"}[m]
+        if "error" in r:
+            parts.append(f"{short}: ERR")
+        else:
+            fe = f"f{max(r['ferr']):.1f}%" if r.get("ferr") else ""
+            parts.append(f"{short}: {fe} R{max(r['R']):.2f} t{max(r['t']):.1f}{' FAIL' if failed(r) else ''}")
+    return " | ".join(parts)
+
+
+def _write_csv(rows, path: Path):
+    keys = ["scene", "triplet", "method", "matches", "inliers", "failed", "error", "f", "ferr", "R", "t", "cond", "warn", "time_s"]
+    with open(path, "w", newline="") as fh:
+        w = csv.DictWriter(fh, keys, extrasaction="ignore")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: (";".join(f"{x:.4g}" for x in r[k]) if isinstance(r.get(k), list) else r.get(k, "")) for k in keys})
+
+
+def summary(rows) -> str:
+    lines = ["| scene (triplets) | method | median focal error | median R err | median t err | failed triplets | of which raised | failed on GT-solvable triplets |",
+             "|---|---|---|---|---|---|---|---|"]
+    solvable = {(r["scene"], r["triplet"]) for r in rows if r["method"] == "GT intrinsics (E)" and not failed(r)}
+    scenes = list(dict.fromkeys(r["scene"] for r in rows)) + ["all"]
+    for scene in scenes:
+        sel_s = [r for r in rows if scene in ("all", r["scene"])]
+        ntri = len({(r["scene"], r["triplet"]) for r in sel_s})
+        for m in METHODS:
+            sel = [r for r in sel_s if r["method"] == m]
+            if not sel:
+                continue
+            ok = [r for r in sel if "error" not in r]
+            fe = [x for r in ok for x in r.get("ferr", [])]
+            Re = [x for r in ok for x in r["R"]]
+            te = [x for r in ok for x in r["t"]]
+            med = lambda v, u: f"{np.median(v):.2f} {u}" if v else "-"  # noqa: E731
+            lines.append(f"| {scene} ({ntri}) | {m} | {med(fe, '%') if m != 'GT intrinsics (E)' else '(given)'} | {med(Re, 'deg')} | "
+                         f"{med(te, 'deg')} | {sum(failed(r) for r in sel)} | {len(sel) - len(ok)} | "
+                         f"{sum(failed(r) for r in sel if (r['scene'], r['triplet']) in solvable)} / {sum((r['scene'], r['triplet']) in solvable for r in sel)} |")
+    lines.append("")
+    lines.append("Errors raised (method, scene, triplet: message):")
+    lines += [f"- {r['method']}, {r['scene']} {r['triplet']}: {r['error']}" for r in rows if "error" in r]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    default = os.environ.get("THREEVIEW_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")
+    argv = sys.argv[1:]
+    scenes = SCENES
+    csv_path = Path("/tmp/threeview_strecha_all.csv")
+    args = []
+    it = iter(argv)
+    for a in it:
+        if a == "--scenes":
+            scenes = tuple(next(it).split(","))
+        elif a == "--csv":
+            csv_path = Path(next(it))
+        elif not a.startswith("--"):
+            args.append(a)
+    rows = evaluate(Path(args[0]) if args else Path(default), scenes, "--no-colmap" not in argv, csv_path)
+    print()
+    print(summary(rows))

@@ -292,6 +292,27 @@ def summary(rows):
               f"with a warning: {sum(bool(r['warn']) for r in ok)} / {len(ok)}")
 
 
+def by_spacing(csv_path: Path):
+    """Per spacing s: three-view results, distinct pairs with real two-view focal lengths, median
+    focal lengths of the peers, median translation error of the true-K essential matrix."""
+    rows = list(csv.DictReader(open(csv_path)))
+    print("\n| principal point | s | triplets | three-view results | distinct pairs with real two-view f | median two-view f (real pairs) "
+          "| median PoseLib f | median t err, true-K essential |")
+    print("|---|---|---|---|---|---|---|---|")
+    for pp in ("true pp", "image centre"):
+        for s in sorted({int(r["s"]) for r in rows}):
+            sel = [r for r in rows if r["pp"] == pp and int(r["s"]) == s]
+            tv = [r for r in sel if r["method"] == "three-view"]
+            tw = {r["method"]: r for r in sel if r["method"].startswith("two-view")}
+            real = [r for r in tw.values() if not r["error"]]
+            fs = [float(x) for r in real for x in r["f"].split(";")]
+            pl = [float(r["f"].split(";")[0]) for r in {r["method"]: r for r in sel if r["method"].startswith("poselib")}.values() if not r["error"]]
+            gt = [float(r["t"]) for r in {r["method"]: r for r in sel if r["method"].startswith("true-K")}.values() if not r["error"]]
+            med = lambda v: f"{np.median(v):.0f}" if v else "-"  # noqa: E731
+            print(f"| {pp} | {s} | {len(tv)} | {sum(not r['error'] for r in tv)} | {len(real)} / {len(tw)} | {med(fs)} | {med(pl)} | "
+                  f"{np.median(gt):.1f} deg |")
+
+
 if __name__ == "__main__":
     default = os.environ.get("THREEVIEW_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")
     argv = sys.argv[1:]
@@ -304,4 +325,5 @@ if __name__ == "__main__":
     if "--compare-features" in argv:
         compare_features(root)
     summary(evaluate(root, csv_path, None if "--full-res" in argv else 1536))
+    by_spacing(csv_path)
     print(f"\ntotal {time.perf_counter() - t0:.0f} s; raw rows in {csv_path}")

@@ -3,13 +3,16 @@ castle-P19 at 1536 x 1024, five methods in one run, errors against the ground-tr
 
   three-view        threeview.decompose, default (sign_rule="cheirality")
   three-view paper  threeview.decompose(..., sign_rule="paper")
+  three-view, real-focal F   default decompose on F from find_fundamental(real_focal_check=True)
   two-view          threeview.two_view (Bougnoux) on each pair's F
   poselib           poselib.estimate_shared_focal_relative_pose on each pair's raw matches
   pycolmap          pycolmap.incremental_mapping of the three images (per-image SIMPLE_PINHOLE
                     cameras, no focal prior, COLMAP's own SIFT + matching + BA)
 
-plus a check of which triplets the ground-truth intrinsics can solve (essential matrix with the
-true K on the same SIFT matches, RANSAC 1 px: every pair's rotation error < 2 deg).
+plus two diagnostics that use the ground truth: which triplets the ground-truth intrinsics can
+solve (essential matrix with the true K on the same SIFT matches, RANSAC 1 px: every pair's
+rotation error < 2 deg), and three-view on the exact F of the true cameras (same inlier matches
+for the sign tests): whether a failure is the data's (noisy F) or the method's.
 
 The threeview methods and poselib share one set of OpenCV SIFT matches per pair (the pipeline's
 detect/match on the image downscaled by 2 with INTER_AREA) and threeview's robust F
@@ -40,14 +43,17 @@ from pathlib import Path
 import numpy as np
 
 import threeview
-from threeview.datasets import read_strecha_camera
+from threeview.datasets import fundamental_from_cameras, read_strecha_camera
 from threeview.pipeline import PAIRS, Features, detect, match
 from threeview.synthetic import rotation_angle_deg
 
 SCALE = 0.5
 SCENES = ("fountain-P11", "Herz-Jesus-P8", "castle-P19")
 CACHE = Path("/tmp/threeview-eval-cache")
-METHODS = ("three-view", "three-view paper", "two-view", "poselib", "pycolmap", "GT intrinsics (E)")
+METHODS = ("three-view", "three-view paper", "three-view, real-focal F", "two-view", "poselib", "pycolmap", "GT intrinsics (E)",
+           "three-view on true F")
+# Diagnostics, not methods: they use the ground truth.
+DIAGNOSTICS = ("GT intrinsics (E)", "three-view on true F")
 F_FAIL_PCT = 5.0
 R_FAIL_DEG = 2.0
 
@@ -125,6 +131,11 @@ class Scene:
         a, b = fi.keypoints[m[:, 0]], fj.keypoints[m[:, 1]]
         F, mask, info = threeview.find_fundamental(a, b, 1.0, 0.999, 10000)
         d = {"matches": len(m), "inliers": int(info.num_inliers), "F": F, "a": a[mask], "b": b[mask]}
+        # The same with RANSAC's real-focal check (hypotheses with imaginary focal lengths rejected).
+        Fr, maskr, _ = threeview.find_fundamental(a, b, 1.0, 0.999, 10000, real_focal_check=True, image_size=self.size)
+        d["F_real"], d["ab_real"] = Fr, (a[maskr], b[maskr])
+        # Exact F of the true cameras (diagnostic: is the failure the data's or the method's?).
+        d["F_true"] = fundamental_from_cameras(self.cams[i], self.cams[j])
         ci, cj = self.cams[i], self.cams[j]
         pp = np.array([(self.size[0] - 1) / 2.0, (self.size[1] - 1) / 2.0])
         # Bougnoux two-view on the same F.
@@ -155,6 +166,12 @@ class Scene:
             d["gt"] = {"R": Re, "t": te}
         self._pairs[(i, j)] = d
         return d
+
+
+def true_angle(sc: Scene, tri) -> float:
+    """Smallest angle of the triangle of the true camera centres (deg)."""
+    C = [-sc.cams[k].R.T @ sc.cams[k].t for k in tri]
+    return min(angle(C[(a + 1) % 3] - C[a], C[(a + 2) % 3] - C[a]) for a in range(3))
 
 
 def three_view_row(sc: Scene, tri, Fs, ms, sign_rule: str):
@@ -289,13 +306,16 @@ def evaluate(root: Path, scenes, with_colmap: bool, csv_path: Path):
             res = {
                 "three-view": three_view_row(sc, tri, Fs, ms, "cheirality"),
                 "three-view paper": three_view_row(sc, tri, Fs, ms, "paper"),
+                "three-view, real-focal F": three_view_row(sc, tri, [p["F_real"] for p in pr], [p["ab_real"] for p in pr], "cheirality"),
+                "three-view on true F": three_view_row(sc, tri, [p["F_true"] for p in pr], ms, "cheirality"),
                 "two-view": pairwise_row(sc, tri, "two-view"),
                 "poselib": pairwise_row(sc, tri, "poselib"),
                 "GT intrinsics (E)": pairwise_row(sc, tri, "gt"),
             }
             if with_colmap:
                 res["pycolmap"] = colmap_row(sc, tri)
-            info = {"matches": "/".join(str(p["matches"]) for p in pr), "inliers": "/".join(str(p["inliers"]) for p in pr)}
+            info = {"matches": "/".join(str(p["matches"]) for p in pr), "inliers": "/".join(str(p["inliers"]) for p in pr),
+                    "true_min_angle_deg": round(true_angle(sc, tri), 2)}
             for m, r in res.items():
                 rows.append({"scene": name, "triplet": "-".join(map(str, tri)), "method": m, **info, **r, "failed": failed(r)})
             print(_fmt(name, tri, info, res), flush=True)
@@ -305,12 +325,13 @@ def evaluate(root: Path, scenes, with_colmap: bool, csv_path: Path):
 
 
 def _fmt(scene, tri, info, res) -> str:
-    parts = [f"{scene:<13} {'-'.join(map(str, tri)):<8} inl {info['inliers']:<14}"]
+    parts = [f"{scene:<13} {'-'.join(map(str, tri)):<8} inl {info['inliers']:<14} ang {info['true_min_angle_deg']:4.1f}"]
     for m in METHODS:
         if m not in res:
             continue
         r = res[m]
-        short = {"three-view": "3v", "three-view paper": "3vP", "two-view": "2v", "poselib": "PL", "pycolmap": "CM", "GT intrinsics (E)": "GT"}[m]
+        short = {"three-view": "3v", "three-view paper": "3vP", "two-view": "2v", "poselib": "PL", "pycolmap": "CM", "GT intrinsics (E)": "GT",
+                 "three-view, real-focal F": "3vRF", "three-view on true F": "3vTF"}[m]
         if "error" in r:
             parts.append(f"{short}: ERR")
         else:
@@ -320,7 +341,7 @@ def _fmt(scene, tri, info, res) -> str:
 
 
 def _write_csv(rows, path: Path):
-    keys = ["scene", "triplet", "method", "matches", "inliers", "failed", "error", "f", "ferr", "R", "t", "cond", "warn", "time_s"]
+    keys = ["scene", "triplet", "method", "matches", "inliers", "true_min_angle_deg", "failed", "error", "f", "ferr", "R", "t", "cond", "warn", "time_s"]
     with open(path, "w", newline="") as fh:
         w = csv.DictWriter(fh, keys, extrasaction="ignore")
         w.writeheader()

@@ -4,6 +4,9 @@ castle-P19 at 1536 x 1024, five methods in one run, errors against the ground-tr
   three-view        threeview.decompose, default (sign_rule="cheirality")
   three-view paper  threeview.decompose(..., sign_rule="paper")
   three-view, real-focal F   default decompose on F from find_fundamental(real_focal_check=True)
+  robust            threeview.pipeline.initialise (the robust initialiser: candidates leaving
+                    each pair out, scale from three-view tracks, scored by reprojection error)
+  robust + BA       the same, then threeview.refine.bundle_adjust (pycolmap's Ceres adjuster)
   two-view          threeview.two_view (Bougnoux) on each pair's F
   poselib           poselib.estimate_shared_focal_relative_pose on each pair's raw matches
   pycolmap          pycolmap.incremental_mapping of the three images (per-image SIMPLE_PINHOLE
@@ -50,8 +53,8 @@ from threeview.synthetic import rotation_angle_deg
 SCALE = 0.5
 SCENES = ("fountain-P11", "Herz-Jesus-P8", "castle-P19")
 CACHE = Path("/tmp/threeview-eval-cache")
-METHODS = ("three-view", "three-view paper", "three-view, real-focal F", "two-view", "poselib", "pycolmap", "GT intrinsics (E)",
-           "three-view on true F")
+METHODS = ("robust", "robust + BA", "three-view", "three-view paper", "three-view, real-focal F", "two-view", "poselib", "pycolmap",
+           "GT intrinsics (E)", "three-view on true F")
 # Diagnostics, not methods: they use the ground truth.
 DIAGNOSTICS = ("GT intrinsics (E)", "three-view on true F")
 F_FAIL_PCT = 5.0
@@ -130,7 +133,7 @@ class Scene:
         m = match(fi, fj)
         a, b = fi.keypoints[m[:, 0]], fj.keypoints[m[:, 1]]
         F, mask, info = threeview.find_fundamental(a, b, 1.0, 0.999, 10000)
-        d = {"matches": len(m), "inliers": int(info.num_inliers), "F": F, "a": a[mask], "b": b[mask]}
+        d = {"matches": len(m), "inliers": int(info.num_inliers), "F": F, "a": a[mask], "b": b[mask], "idx": m[mask]}
         # The same with RANSAC's real-focal check (hypotheses with imaginary focal lengths rejected).
         Fr, maskr, _ = threeview.find_fundamental(a, b, 1.0, 0.999, 10000, real_focal_check=True, image_size=self.size)
         d["F_real"], d["ab_real"] = Fr, (a[maskr], b[maskr])
@@ -186,6 +189,39 @@ def three_view_row(sc: Scene, tri, Fs, ms, sign_rule: str):
     Re, te = rel_errors(R, t, truth)
     return {"f": list(res.focal_lengths), "ferr": list(np.abs(res.focal_lengths - f_true) / f_true * 100), "R": Re, "t": te,
             "cond": res.focal.condition, "warn": "; ".join(res.warnings)}
+
+
+def robust_rows(sc: Scene, tri, Fs, pr):
+    """The robust initialiser, and bundle adjustment from it (with wall times)."""
+    from threeview.pipeline import initialise
+    from threeview.refine import bundle_adjust
+
+    truth = [sc.cams[k] for k in tri]
+    f_true = np.array([c.K[0, 0] for c in truth])
+    kps = [sc.features(k).keypoints for k in tri]
+    pp = [((sc.size[0] - 1) / 2.0, (sc.size[1] - 1) / 2.0)] * 3
+
+    def row(cameras, extra):
+        f = np.array([c.focal_length for c in cameras])
+        Re, te = rel_errors([c.R for c in cameras], [c.t for c in cameras], truth)
+        return {"f": list(f), "ferr": list(np.abs(f - f_true) / f_true * 100), "R": Re, "t": te, **extra}
+
+    t0 = time.perf_counter()
+    try:
+        cams, cloud, cands = initialise(Fs, kps, [p["idx"] for p in pr], image_sizes=[sc.size] * 3, principal_points=pp)
+    except threeview.ThreeViewError as exc:
+        err = {"error": f"{type(exc).__name__}: {exc}", "time_s": time.perf_counter() - t0}
+        return err, dict(err)
+    t_init = time.perf_counter() - t0
+    chosen = min(cands, key=lambda c: c.score)
+    init = row(cloud.cameras, {"time_s": t_init, "reliable": bool(cams.reliable), "chosen": chosen.label,
+                               "warn": "; ".join(cams.warnings)})
+    t1 = time.perf_counter()
+    try:
+        ref = bundle_adjust(cloud, kps, [sc.size] * 3)
+    except threeview.ThreeViewError as exc:
+        return init, {"error": f"{type(exc).__name__}: {exc}", "time_s": t_init + time.perf_counter() - t1}
+    return init, row(ref.cameras, {"time_s": t_init + time.perf_counter() - t1, "rms_px": ref.final_rms_px})
 
 
 def pairwise_row(sc: Scene, tri, key: str):
@@ -303,7 +339,10 @@ def evaluate(root: Path, scenes, with_colmap: bool, csv_path: Path):
         for tri in triplets:
             pr = [sc.pair(tri[i], tri[j]) for i, j in PAIRS]
             Fs, ms = [p["F"] for p in pr], [(p["a"], p["b"]) for p in pr]
+            robust, robust_ba = robust_rows(sc, tri, Fs, pr)
             res = {
+                "robust": robust,
+                "robust + BA": robust_ba,
                 "three-view": three_view_row(sc, tri, Fs, ms, "cheirality"),
                 "three-view paper": three_view_row(sc, tri, Fs, ms, "paper"),
                 "three-view, real-focal F": three_view_row(sc, tri, [p["F_real"] for p in pr], [p["ab_real"] for p in pr], "cheirality"),
@@ -330,7 +369,7 @@ def _fmt(scene, tri, info, res) -> str:
         if m not in res:
             continue
         r = res[m]
-        short = {"three-view": "3v", "three-view paper": "3vP", "two-view": "2v", "poselib": "PL", "pycolmap": "CM", "GT intrinsics (E)": "GT",
+        short = {"robust": "RB", "robust + BA": "RB+BA", "three-view": "3v", "three-view paper": "3vP", "two-view": "2v", "poselib": "PL", "pycolmap": "CM", "GT intrinsics (E)": "GT",
                  "three-view, real-focal F": "3vRF", "three-view on true F": "3vTF"}[m]
         if "error" in r:
             parts.append(f"{short}: ERR")
@@ -369,6 +408,19 @@ def summary(rows) -> str:
             lines.append(f"| {scene} ({ntri}) | {m} | {med(fe, '%') if m != 'GT intrinsics (E)' else '(given)'} | {med(Re, 'deg')} | "
                          f"{med(te, 'deg')} | {sum(failed(r) for r in sel)} | {len(sel) - len(ok)} | "
                          f"{sum(failed(r) for r in sel if (r['scene'], r['triplet']) in solvable)} / {sum((r['scene'], r['triplet']) in solvable for r in sel)} |")
+    lines.append("")
+    times = {m: [r["time_s"] for r in rows if r["method"] == m and "time_s" in r] for m in ("robust", "robust + BA", "pycolmap")}
+    lines.append("Median wall time per triplet (matches given; pycolmap: incremental mapping on its own matches): "
+                 + ", ".join(f"{m} {np.median(v):.2f} s" for m, v in times.items() if v))
+    rb = [r for r in rows if r["method"] == "robust" and "error" not in r]
+    flagged = [r for r in rb if r.get("reliable")]
+    wrong = [r for r in flagged if failed(r)]
+    lines.append(f"Robust initialiser flagged reliable on {len(flagged)} of {len(rb)} results; of those, wrong (> {F_FAIL_PCT:g} % "
+                 f"or > {R_FAIL_DEG:g} deg): {len(wrong)} ({', '.join(r['scene'] + ' ' + r['triplet'] for r in wrong) or 'none'})")
+    chosen = {}
+    for r in rb:
+        chosen[r["chosen"]] = chosen.get(r["chosen"], 0) + 1
+    lines.append("Robust initialiser, candidate chosen: " + ", ".join(f"{k}: {v}" for k, v in sorted(chosen.items(), key=lambda kv: -kv[1])))
     lines.append("")
     lines.append("Errors raised (method, scene, triplet: message):")
     lines += [f"- {r['method']}, {r['scene']} {r['triplet']}: {r['error']}" for r in rows if "error" in r]

@@ -133,10 +133,8 @@ fn axis(c: &Camera) -> Vector3<f64> {
     c.rotation.row(2).transpose()
 }
 
-/// Geometric diagnostics of pair (i, j) from the cameras and its matches and F (pixels).
-pub fn pair_diagnostics(cameras: &[Camera; 3], k: usize, f: &Matrix3<f64>, m: &PairMatches<'_>) -> PairDiagnostics {
-    let (i, j) = PAIRS.get(k).copied().unwrap_or((0, 1));
-    let (ci, cj) = (&cameras[i], &cameras[j]);
+/// Diagnostics of the pair of cameras i, j from its matches and F (pixels, `x_j^T F x_i = 0`).
+pub fn pair_diagnostics(ci: &Camera, cj: &Camera, f: &Matrix3<f64>, m: &PairMatches<'_>) -> PairDiagnostics {
     let (ai, aj) = (axis(ci), axis(cj));
     let b = cj.centre() - ci.centre();
     let bn = b.norm();

@@ -206,7 +206,10 @@ pub fn decompose(
         translation: -(axes[i].transpose() * centres[i]),
     });
     let min_centre_angle_deg = min_triangle_angle(&centres).to_degrees();
-    let pairs = [0, 1, 2].map(|k| pair_diagnostics(&cameras, k, fundamentals[k], &matches[k]));
+    let pairs = [0, 1, 2].map(|k| {
+        let (i, j) = PAIRS[k];
+        pair_diagnostics(&cameras[i], &cameras[j], fundamentals[k], &matches[k])
+    });
     let diagnostics = Diagnostics { f0, focal, motion, min_centre_angle_deg, pairs };
     let warnings = warnings(&diagnostics);
     Ok(ThreeViewCameras { cameras, diagnostics, reliable: warnings.is_empty(), warnings })

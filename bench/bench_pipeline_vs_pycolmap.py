@@ -2,11 +2,12 @@
 stage by stage, beside pycolmap's own pipeline on the same three images in the same run, and the
 accuracy of both against the ground truth.
 
-threeview: the stages of threeview.pipeline.reconstruct called one by one (image read, SIFT
-detect, match, robust F, the two-view reports the pipeline prints, decompose, points), once with
+threeview: the stages of threeview.pipeline.reconstruct and refine called one by one (image read,
+SIFT detect, match, robust F, the two-view reports the pipeline prints, the robust initialiser
+with its points, bundle adjustment with pycolmap's adjuster), once with
 the default max_size=1536 (features on the image downscaled to 1536 x 1024, keypoints mapped
 back to full resolution) and once with max_size=None (features at 3072 x 2048); principal point
-at the image centre, focal lengths free. Then one end-to-end reconstruct() call as a check.
+at the image centre, focal lengths free. Then one end-to-end reconstruct() + refine() call as a check.
 
 pycolmap: extract_features (CPU SIFT, default options, and once with max_image_size=1536 for
 features at the same resolution as threeview's default; SIMPLE_PINHOLE, one camera per image,
@@ -29,6 +30,7 @@ import numpy as np
 
 import threeview
 from threeview import pipeline
+from threeview.refine import bundle_adjust
 from threeview.datasets import read_strecha_camera
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -75,16 +77,21 @@ def run_threeview(paths, truth, max_size):
         inl.append(m[mask])
         ms.append((a[mask], b[mask]))
         counts.append((len(m), int(info.num_inliers)))
-    res = T("decompose", threeview.decompose, *Fs, *ms, image_size=sizes, principal_points=pp)
     colour = [im[:, :, ::-1] for im in imgs]
-    cloud = T("points", threeview.reconstruct_points, res, [f.keypoints for f in feats], inl, images=colour)
-    acc = accuracy(res.focal_lengths, [c.R for c in res.cameras], [c.t for c in res.cameras], truth)
+    kps = [f.keypoints for f in feats]
+    res, cloud, _ = T("robust initialisation (incl. points)", pipeline.initialise, Fs, kps, inl, image_sizes=sizes,
+                      principal_points=pp, images=colour)
+    cams = cloud.cameras
+    acc_init = accuracy([c.focal_length for c in cams], [c.R for c in cams], [c.t for c in cams], truth)
+    ref = T("bundle adjustment", bundle_adjust, cloud, kps, sizes)
+    acc = accuracy([c.focal_length for c in ref.cameras], [c.R for c in ref.cameras], [c.t for c in ref.cameras], truth)
     extra = {"keypoints": [len(f.keypoints) for f in feats], "matches/inliers": counts, "points": int(cloud.converged.sum()),
-             "warnings": res.warnings}
-    # End-to-end check of the public entry point on the already-read images.
+             "warnings": res.warnings, "accuracy before bundle adjustment": fmt_acc(acc_init),
+             "reprojection RMS before / after BA (px)": (round(ref.initial_rms_px, 3), round(ref.final_rms_px, 3))}
+    # End-to-end check of the public entry points on the already-read images.
     t0 = time.perf_counter()
-    pipeline.reconstruct(imgs, max_size=max_size)
-    extra["reconstruct() end-to-end, excl. read"] = time.perf_counter() - t0
+    pipeline.refine(pipeline.reconstruct(imgs, max_size=max_size))
+    extra["reconstruct() + refine() end-to-end, excl. read"] = time.perf_counter() - t0
     return T.t, acc, extra
 
 

@@ -193,7 +193,7 @@ def three_view_row(sc: Scene, tri, Fs, ms, sign_rule: str):
 
 def robust_rows(sc: Scene, tri, Fs, pr):
     """The robust initialiser, and bundle adjustment from it (with wall times)."""
-    from threeview.pipeline import initialise
+    from threeview.pipeline import initialisation_reliability, initialise
     from threeview.refine import bundle_adjust
 
     truth = [sc.cams[k] for k in tri]
@@ -214,7 +214,8 @@ def robust_rows(sc: Scene, tri, Fs, pr):
         return err, dict(err)
     t_init = time.perf_counter() - t0
     chosen = min(cands, key=lambda c: c.score)
-    init = row(cloud.cameras, {"time_s": t_init, "reliable": bool(cams.reliable), "chosen": chosen.label,
+    reliable, _ = initialisation_reliability(cams, cands)
+    init = row(cloud.cameras, {"time_s": t_init, "reliable": reliable, "chosen": chosen.label, "score": chosen.score,
                                "warn": "; ".join(cams.warnings)})
     t1 = time.perf_counter()
     try:
@@ -380,7 +381,7 @@ def _fmt(scene, tri, info, res) -> str:
 
 
 def _write_csv(rows, path: Path):
-    keys = ["scene", "triplet", "method", "matches", "inliers", "true_min_angle_deg", "failed", "error", "f", "ferr", "R", "t", "cond", "warn", "time_s"]
+    keys = ["scene", "triplet", "method", "matches", "inliers", "true_min_angle_deg", "failed", "error", "f", "ferr", "R", "t", "cond", "warn", "time_s", "reliable", "chosen", "score", "rms_px"]
     with open(path, "w", newline="") as fh:
         w = csv.DictWriter(fh, keys, extrasaction="ignore")
         w.writeheader()
@@ -419,7 +420,8 @@ def summary(rows) -> str:
                  f"or > {R_FAIL_DEG:g} deg): {len(wrong)} ({', '.join(r['scene'] + ' ' + r['triplet'] for r in wrong) or 'none'})")
     chosen = {}
     for r in rb:
-        chosen[r["chosen"]] = chosen.get(r["chosen"], 0) + 1
+        kind = r["chosen"].split(", f=")[0].split(" f=")[0]
+        chosen[kind] = chosen.get(kind, 0) + 1
     lines.append("Robust initialiser, candidate chosen: " + ", ".join(f"{k}: {v}" for k, v in sorted(chosen.items(), key=lambda kv: -kv[1])))
     lines.append("")
     lines.append("Errors raised (method, scene, triplet: message):")

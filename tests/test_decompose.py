@@ -172,3 +172,20 @@ def test_known_focal_lengths_give_the_motion_and_a_consistency_cost():
     for bad in (0.0, -5.0, (1.0, 2.0), float("nan")):
         with pytest.raises(threeview.InvalidInputError, match="focal_lengths"):
             threeview.decompose(*Fs, *matches, image_size=scene.image_size, focal_lengths=bad)
+
+
+def test_two_view_with_known_focal_lengths_gives_the_exact_pose():
+    from helpers import observe, scenes
+    from threeview.synthetic import rotation_angle_deg
+
+    for scene, rng in scenes(14, 10):
+        Fs, matches = observe(scene, rng)
+        for k, (i, j) in enumerate(((0, 1), (0, 2), (1, 2))):
+            ci, cj = scene.cameras[i], scene.cameras[j]
+            tv = threeview.two_view(Fs[k], *matches[k], image_size=scene.image_size, cameras=(i, j),
+                                    focal_lengths=(ci.focal_length, cj.focal_length))
+            rel = cj.R @ ci.R.T
+            t = cj.t - rel @ ci.t
+            assert rotation_angle_deg(tv.R, rel) < 1e-7 and np.linalg.norm(tv.t - t / np.linalg.norm(t)) < 1e-8
+    with pytest.raises(threeview.InvalidInputError, match="focal_lengths"):
+        threeview.two_view(Fs[0], *matches[0], image_size=scene.image_size, focal_lengths=(100.0, -1.0))

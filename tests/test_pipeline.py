@@ -35,17 +35,19 @@ def test_robust_initialisation_beats_the_inconsistent_pair(scene):
     robust = pipeline.reconstruct(list(scene.images), max_size=None)
     # The near-fixating pair 0-2 has an ill-determined F that pulls Eq. (5): the paper's
     # equal weights land > 5 % off, leaving that pair out is within 1 %.
-    # The distance of camera 2 (which F02 would have fixed) then comes from the tracks.
+    # Without F02 in the focal lengths, and camera 2 placed by pair 1-2's own pose with its
+    # distance from the tracks, the initialisation meets the demo's 1 % / 0.2 deg target.
     rots, centres, _ = scene.relative_truth()
     assert focal_error(paper.cameras.cameras, scene) > 0.05
     assert focal_error(robust.cameras.cameras, scene) < 0.01
-    assert max(rotation_angle_deg(c.R, R) for c, R in zip(robust.cameras.cameras, rots)) < 0.5
+    assert max(rotation_angle_deg(c.R, R) for c, R in zip(robust.cameras.cameras, rots)) < 0.2
     assert np.linalg.norm(robust.cameras.cameras[2].centre - centres[2]) < 0.05
-    scores = [c.score for c in robust.candidates]
-    assert len(scores) == 8 and np.isfinite(scores).all()
+    scores = np.array([c.score for c in robust.candidates])
     chosen = robust.candidates[int(np.argmin(scores))]
-    assert chosen.label == "without pair 02, scale from tracks"
+    assert "without pair 02" in [c.label for c in robust.candidates]
+    assert np.isfinite(scores).sum() >= 8 and chosen.score < 0.5 < scores[0]
     assert robust.notes and f"chosen: {chosen.label}" in robust.notes[0]
+    assert robust.initial_reliable, robust.notes
     # Refinement reaches the truth from either start.
     for rec in (paper, robust):
         pipeline.refine(rec)

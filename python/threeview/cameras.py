@@ -268,11 +268,13 @@ def two_view_focal_lengths(F, *, image_size=None, principal_points=None, f0: flo
 
 
 def two_view(
-    F, points_i, points_j, *, image_size=None, principal_points=None, f0: float | None = None, cameras: tuple[int, int] = (0, 1)
+    F, points_i, points_j, *, image_size=None, principal_points=None, f0: float | None = None, cameras: tuple[int, int] = (0, 1),
+    focal_lengths=None,
 ) -> TwoViewResult:
     """Two-view self-calibration and relative pose of one pair (the paper's "2view" baseline).
 
-    ``cameras`` names the two images in errors and in the result."""
+    ``cameras`` names the two images in errors and in the result. With ``focal_lengths``
+    (pixels, one or two values) no self-calibration: the pose from ``E = K_j^T F K_i``."""
     pp, f0v = image_geometry(2, image_size, principal_points, f0)
     a, b = as_points(points_i, "points_i"), as_points(points_j, "points_j")
     if len(a) != len(b):
@@ -281,6 +283,13 @@ def two_view(
         pair = (as_count(cameras[0], "cameras"), as_count(cameras[1], "cameras"))
     except (TypeError, IndexError, KeyError):
         raise InvalidInputError(f"invalid cameras: {cameras!r} is not a pair of image indices", "cameras") from None
-    d = _core.two_view(as_matrix3(F, "F"), a, b, pp, f0v, pair)
+    known = None
+    if focal_lengths is not None:
+        fl = np.atleast_1d(np.asarray(focal_lengths, dtype=np.float64))
+        if fl.shape not in ((1,), (2,)) or not np.all(np.isfinite(fl)) or not np.all(fl > 0):
+            raise InvalidInputError(f"invalid focal_lengths: need one or two positive finite values, got {focal_lengths!r}", "focal_lengths")
+        fl = np.broadcast_to(fl, (2,))
+        known = (float(fl[0]), float(fl[1]))
+    d = _core.two_view(as_matrix3(F, "F"), a, b, pp, f0v, pair, focal_lengths=known)
     return TwoViewResult(pair, d["focal_lengths"], d["rotation"], d["translation"], d["sign_margin"], d["in_front"])
 

@@ -46,6 +46,8 @@ def _report(rec, args) -> None:
     res = rec.cameras
     print(f"\nthree-view: focal Hessian condition {res.focal.condition:.3g} (weakest camera {res.focal.weakest_camera}), "
           f"smallest angle of the centres' triangle {res.min_centre_angle_deg:.1f} deg, {res.motion.iterations} motion sweeps")
+    verdict = "reliable by its diagnostics" if rec.initial_reliable else "UNRELIABLE (see the warnings and notes)"
+    print(f"initialisation: {verdict}")
     for w in res.warnings:
         print(f"warning: {w}")
     for n in rec.notes:

@@ -52,6 +52,8 @@ class Reconstruction:
     stage_seconds: dict[str, float] = field(default_factory=dict)
     notes: list[str] = field(default_factory=list)
     candidates: list = field(default_factory=list)
+    #: False when the three-view diagnostics warn or the initialisation came from the focal sweep.
+    initial_reliable: bool = True
 
     @property
     def keypoints(self) -> list[np.ndarray]:
@@ -129,6 +131,92 @@ CANDIDATE_WEIGHTS = ((1.0, 1.0, 1.0), (0.0, 1.0, 1.0), (1.0, 0.0, 1.0), (1.0, 1.
 RESCALED_CAMERA = ((2, 1), (1, 2), (2, 1), (2, 0))
 #: Truncation of the candidates' score (pixels): a point counts min(e, tau)^2.
 SCORE_TRUNCATION_PX = 4.0
+#: Equal focal lengths f0 * 2^(k/4), k = -4..4 (0.5 to 2 f0), tried as known focal lengths when
+#: no candidate from the fundamental matrices explains the matches (see ``initialise``).
+FOCAL_SWEEP = tuple(2.0 ** (k / 4) for k in range(-4, 5))
+#: A best score above this (px^2, i.e. RMS ~1.4 px within the truncation) triggers the sweep.
+SWEEP_SCORE = 2.0
+
+
+#: How many of the best focal-length sets the chained-pose candidates are tried with.
+CHAINED_FOCAL_SETS = 3
+#: (free, anchor) of each chain: the camera placed by the second pair, along its baseline.
+CHAIN_RESCALED = {"01+12": (2, 1), "01+02": (2, 0), "02+12": (1, 2)}
+
+
+def _chains(Fs, pairs_pts, pp, f0, focal_lengths):
+    """The three ways of placing the cameras from two pairs' own relative poses (known focal
+    lengths, depth test per pair), each second baseline of unit length: (name, thunk -> cameras)."""
+    from .cameras import Camera
+
+    def pose(k):
+        i, j = PAIRS[k]
+        tv = two_view(Fs[k], *pairs_pts[k], principal_points=pp[[i, j]], f0=f0, cameras=(i, j),
+                      focal_lengths=(focal_lengths[i], focal_lengths[j]))
+        return tv.R, tv.t
+
+    def cameras(poses):
+        return tuple(Camera(float(focal_lengths[v]), pp[v], R, t) for v, (R, t) in enumerate(poses))
+
+    def a():  # camera 1 from pair 01, camera 2 from pair 12
+        (R01, t01), (R12, t12) = pose(0), pose(2)
+        return cameras([(np.eye(3), np.zeros(3)), (R01, t01), (R12 @ R01, R12 @ t01 + t12)])
+
+    def b():  # both from camera 0
+        (R01, t01), (R02, t02) = pose(0), pose(1)
+        return cameras([(np.eye(3), np.zeros(3)), (R01, t01), (R02, t02)])
+
+    def c():  # camera 2 from pair 02, camera 1 from pair 12
+        (R02, t02), (R12, t12) = pose(1), pose(2)
+        return cameras([(np.eye(3), np.zeros(3)), (R12.T @ R02, R12.T @ (t02 - t12)), (R02, t02)])
+
+    return (("01+12", a), ("01+02", b), ("02+12", c))
+
+
+#: Candidates scoring within this factor of the best explain the matches "as well" (the score is
+#: a mean squared error over thousands of points: 1.5 is far beyond its sampling noise).
+EQUALLY_GOOD = 1.5
+#: Relative spread of the focal lengths among equally good candidates above which the focal
+#: lengths count as undetermined by the data.
+FOCAL_AMBIGUITY = 0.05
+#: Best score (px^2) above which the initialisation does not explain the matches (RMS ~1 px).
+RELIABLE_SCORE = 1.0
+
+
+def initialisation_reliability(cams: ThreeViewResult, candidates) -> tuple[bool, list[str]]:
+    """Whether the robust initialiser's result can be trusted, and why not: the three-view
+    diagnostics (``cams.warnings``), the best of a focal sweep, a best score above
+    ``RELIABLE_SCORE``, or candidates with focal lengths more than ``FOCAL_AMBIGUITY`` apart
+    explaining the matches equally well."""
+    reasons = list(cams.warnings)
+    found = [c for c in candidates if np.isfinite(c.score)]
+    if found:
+        best = min(found, key=lambda c: c.score)
+        if best.label.startswith("focal sweep"):
+            reasons.append("the focal lengths come from a sweep, not from the fundamental matrices")
+        if best.score > RELIABLE_SCORE:
+            reasons.append(f"the best initialisation leaves a truncated RMS reprojection error of {np.sqrt(best.score):.2f} px")
+        near = np.array([c.focal_lengths for c in found if c.score <= EQUALLY_GOOD * best.score + 1e-12])
+        spread = float(np.max(np.ptp(near, axis=0) / np.median(near, axis=0)))
+        if spread > FOCAL_AMBIGUITY:
+            reasons.append(f"candidates whose focal lengths differ by {spread:.0%} explain the matches equally well "
+                           "(the focal lengths are not determined by these views)")
+    return not reasons, reasons
+
+
+def candidate_score(cloud: PointCloud) -> float:
+    """Mean over points of min(e, tau)^2, where e is the reprojection error after optimal
+    correction; a point that did not converge, or lies behind a camera that sees it (the
+    twisted-pair ambiguity reprojects equally well), counts tau^2."""
+    if len(cloud) == 0:
+        return float("inf")
+    ok = cloud.converged.copy()
+    views = cloud.views
+    for v, cam in enumerate(cloud.cameras):
+        depth = cloud.xyz @ cam.R[2] + cam.t[2]
+        ok &= ~views[:, v] | (depth > 0)
+    err = np.where(ok, np.minimum(cloud.error_px, SCORE_TRUNCATION_PX), SCORE_TRUNCATION_PX)
+    return float(np.mean(err**2))
 
 
 @dataclass(frozen=True)
@@ -150,6 +238,11 @@ def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points, 
     correction and triangulation (an unconverged point counts tau^2); the lowest wins.
     ``focal_prior`` (pixels, one or three values) adds the candidates with those focal lengths
     (only the motion from the F's), which also work when the focal lengths are imaginary.
+    When no candidate scores below ``SWEEP_SCORE``, equal focal lengths over ``FOCAL_SWEEP``
+    are tried as well (an initialisation for bundle adjustment, not a self-calibration). With
+    the focal lengths of the best ``CHAINED_FOCAL_SETS`` candidates, the cameras are also
+    placed by chaining two pairs' own relative poses (``_chains``), the third camera's distance
+    from the tracks: the three-view motion is then not pulled by the third F.
     Returns (ThreeViewResult, PointCloud, [Candidate])."""
     kp = keypoints
     pairs_pts = [(kp[i][m[:, 0]], kp[j][m[:, 1]]) for m, (i, j) in zip(inlier_matches, PAIRS)]
@@ -163,17 +256,13 @@ def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points, 
 
     def consider(label, cams, cloud):
         nonlocal best
-        err = np.where(cloud.converged, np.minimum(cloud.error_px, SCORE_TRUNCATION_PX), SCORE_TRUNCATION_PX)
-        score = float(np.mean(err**2)) if len(err) else float("inf")
+        score = candidate_score(cloud)
         candidates.append(Candidate(label, score, tuple(float(c.focal_length) for c in cloud.cameras)))
         if best is None or score < best[0]:
             best = (score, cams, cloud)
 
-    runs = [("all pairs" if min(w) > 0 else f"without pair {''.join(map(str, PAIRS[w.index(0.0)]))}", w, fa, None)
-            for w, fa in zip(CANDIDATE_WEIGHTS, RESCALED_CAMERA)]
-    if focal_prior is not None:
-        runs.append(("focal prior", CANDIDATE_WEIGHTS[0], RESCALED_CAMERA[0], focal_prior))
-    for label, weights, (free, anchor), prior in runs:
+    def run(label, weights, free, anchor, prior):
+        nonlocal first_error
         try:
             motion_weights = tuple(w if w > 0 else DROPPED_MOTION_WEIGHT for w in weights)
             cams = decompose(*Fs, *pairs_pts, pair_weights=weights, motion_pair_weights=motion_weights, focal_lengths=prior, **common)
@@ -181,7 +270,7 @@ def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points, 
         except ThreeViewError as exc:
             first_error = first_error or exc
             candidates.append(Candidate(label, float("inf"), None, str(exc)))
-            continue
+            return
         consider(label, cams, cloud)
         # The same cameras with the free camera's distance refitted on the three-view tracks.
         seen = np.flatnonzero((cloud.keypoint_ids >= 0).all(axis=1) & cloud.converged)
@@ -192,6 +281,40 @@ def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points, 
             consider(f"{label}, scale from tracks", cams2, reconstruct_points(cams2, kp, inlier_matches, images=images))
         except ThreeViewError as exc:
             candidates.append(Candidate(f"{label}, scale from tracks", float("inf"), None, str(exc)))
+
+    for weights, (free, anchor) in zip(CANDIDATE_WEIGHTS, RESCALED_CAMERA):
+        run("all pairs" if min(weights) > 0 else f"without pair {''.join(map(str, PAIRS[weights.index(0.0)]))}", weights, free, anchor, None)
+    if focal_prior is not None:
+        run("focal prior", CANDIDATE_WEIGHTS[0], *RESCALED_CAMERA[0], focal_prior)
+    f0 = float(np.mean([max(s) for s in image_sizes])) if np.ndim(image_sizes) == 2 else float(max(image_sizes))
+    sweep = best is None or best[0] > SWEEP_SCORE
+    if sweep:
+        # The F's do not give focal lengths that explain the matches (mutually inconsistent F's,
+        # imaginary focal lengths): try equal focal lengths over a grid; only the motion comes
+        # from the F's. Bundle adjustment then frees the three focal lengths.
+        for k in FOCAL_SWEEP:
+            run(f"focal sweep f={k * f0:.0f}", CANDIDATE_WEIGHTS[0], *RESCALED_CAMERA[0], k * f0)
+    if best is not None:
+        # The three-view motion (Eqs. 13-20) can itself be pulled by an inconsistent F: chain
+        # two pairs' own poses instead, the third camera's distance from the tracks.
+        found = sorted((c for c in candidates if np.isfinite(c.score)), key=lambda c: c.score)
+        focal_sets = list(dict.fromkeys(c.focal_lengths for c in found))[:CHAINED_FOCAL_SETS]
+        pp = np.broadcast_to(np.asarray(principal_points, dtype=np.float64), (3, 2))
+        for fl in focal_sets:
+            for chain, cameras_of in _chains(Fs, pairs_pts, pp, f0, fl):
+                label = f"chained {chain}, f=({', '.join(f'{f:.0f}' for f in fl)})"
+                try:
+                    cams0 = cameras_of()
+                    cloud = reconstruct_points(cams0, kp, inlier_matches, images=images)
+                    free, anchor = CHAIN_RESCALED[chain]
+                    seen = np.flatnonzero((cloud.keypoint_ids >= 0).all(axis=1) & cloud.converged)
+                    tracks = np.stack([kp[v][cloud.keypoint_ids[seen, v]] for v in range(3)], axis=1)
+                    rescaled, _ = rescale_from_tracks(cloud.cameras, tracks, free=free, anchor=anchor, inlier_px=SCORE_TRUNCATION_PX)
+                    template = best[1]
+                    cams2 = template._replace(cameras=rescaled)
+                    consider(label, cams2, reconstruct_points(cams2, kp, inlier_matches, images=images))
+                except ThreeViewError as exc:
+                    candidates.append(Candidate(label, float("inf"), None, str(exc)))
     if best is None:
         raise first_error
     return best[1], best[2], candidates
@@ -251,15 +374,20 @@ def reconstruct(
                                              image_sizes=sizes, principal_points=pp, mode=mode, focal_prior=focal_prior,
                                              focal_mode="equal-project" if same_camera else "free", images=colour_images)
     notes = []
+    reliable, reasons = initialisation_reliability(cams, candidates) if candidates else (bool(cams.reliable), [])
+    notes += [r for r in reasons if r not in cams.warnings]
     if candidates:
         chosen = min(candidates, key=lambda c: c.score)
         notes.append("initialisation candidates (mean truncated squared reprojection error, px^2): " + "; ".join(
             f"{c.label}: {c.score:.3g}" + (f" f=({', '.join(f'{f:.0f}' for f in c.focal_lengths)})" if c.focal_lengths else f" failed ({c.failure})")
             for c in candidates) + f"; chosen: {chosen.label}")
+        if chosen.label.startswith("focal sweep"):
+            notes.append("no focal lengths from the fundamental matrices explained the matches: the initialisation is the best "
+                         "of a sweep over equal focal lengths; only bundle adjustment determines the focal lengths")
         if chosen.label.startswith("focal prior"):
             notes.append("the focal prior was used: it explains the matches better than the focal lengths from the F's")
     return Reconstruction(sizes, reports, cams, cloud, feats, list(names) if names else ["image0", "image1", "image2"],
-                          stage_seconds=stage.seconds, notes=notes, candidates=candidates)
+                          stage_seconds=stage.seconds, notes=notes, candidates=candidates, initial_reliable=reliable)
 
 
 def refine(rec: Reconstruction, options: RefineOptions = RefineOptions(), *, verbose: bool = False) -> Reconstruction:
@@ -299,7 +427,7 @@ def to_json(rec: Reconstruction) -> dict:
                         "hessian_eigenvalues": [float(v) for v in cams.focal.hessian_eigenvalues],
                         "weakest_camera": int(cams.focal.weakest_camera),
                         "min_centre_angle_deg": float(cams.min_centre_angle_deg), "motion_sweeps": int(cams.motion.iterations),
-                        "warnings": list(cams.warnings), "notes": list(rec.notes)},
+                        "initial_reliable": bool(rec.initial_reliable), "warnings": list(cams.warnings), "notes": list(rec.notes)},
         "stage_seconds": rec.stage_seconds,
     }
     r = rec.refinement

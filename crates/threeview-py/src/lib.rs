@@ -236,8 +236,10 @@ fn two_view_focal_lengths<'py>(
     Ok((r[0], r[1]))
 }
 
-/// Two-view self-calibration and relative pose; see `threeview.two_view`.
+/// Two-view self-calibration (or known focal lengths) and relative pose; see `threeview.two_view`.
 #[pyfunction]
+#[pyo3(signature = (f, points_i, points_j, principal_points, f0, cameras, focal_lengths = None))]
+#[allow(clippy::too_many_arguments)]
 fn two_view<'py>(
     py: Python<'py>,
     f: PyReadonlyArray2<'py, f64>,
@@ -246,6 +248,7 @@ fn two_view<'py>(
     principal_points: PyReadonlyArray2<'py, f64>,
     f0: f64,
     cameras: (i64, i64),
+    focal_lengths: Option<(f64, f64)>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let cameras = (non_negative(py, cameras.0, "cameras")?, non_negative(py, cameras.1, "cameras")?);
     let fm = matrix3(py, &f, "F")?;
@@ -256,7 +259,11 @@ fn two_view<'py>(
         return Err(invalid(py, "principal_points", "must have shape (2, 2)"));
     }
     let res = run(py, || {
-        threeview::two_view(&fm, PairMatches { points_i: &pi, points_j: &pj }, [pps[0], pps[1]], f0, cameras)
+        let pm = PairMatches { points_i: &pi, points_j: &pj };
+        match focal_lengths {
+            Some((a, b)) => threeview::relative_pose(&fm, pm, [pps[0], pps[1]], [a, b], f0, cameras),
+            None => threeview::two_view(&fm, pm, [pps[0], pps[1]], f0, cameras),
+        }
     })?;
     let out = PyDict::new(py);
     out.set_item("focal_lengths", vec_to_py(py, &res.focal_lengths))?;

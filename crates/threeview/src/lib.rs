@@ -49,6 +49,6 @@ pub use error::{Error, Result};
 pub use motion::SignRule;
 pub use reliability::{PairDiagnostics, Warning};
 pub use three_view::{
-    decompose, two_view, two_view_focal_lengths, Camera, Diagnostics, FocalMode, ImageGeometry, Options, PairMatches,
+    decompose, relative_pose, two_view, two_view_focal_lengths, Camera, Diagnostics, FocalMode, ImageGeometry, Options, PairMatches,
     ThreeViewCameras, TwoViewCameras, PAIRS,
 };

@@ -142,7 +142,7 @@ pub fn rescale_from_tracks(cameras: &[Camera; 3], free: usize, anchor: usize, tr
     let inliers: Vec<f64> = errors(s, &w).into_iter().flatten().map(|e| e.norm_squared()).filter(|e2| *e2 <= inlier_px * inlier_px).collect();
     if inliers.len() < MIN_SCALE_TRACKS || !(s > 0.0) || !s.is_finite() {
         return Err(Error::degenerate(format!(
-            "the three-view tracks do not fix the distance of camera {free} from camera {anchor} ({} agree within {inlier_px} px)",
+            "the three-view tracks do not fix the distance of camera {free} from camera {anchor} ({} agree within {inlier_px} px, fitted distance {s:.3e})",
             inliers.len()
         )));
     }

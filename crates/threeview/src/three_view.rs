@@ -6,7 +6,7 @@
 //! camera 0 is the world frame, and the scale is fixed by `|C1 - C0| = 1`.
 
 use crate::error::{Error, Result};
-use crate::focal::{focal_over_f0, known as known_focal, minimise_equal, minimise_free, project_equal, FocalCost, FocalOptions, FocalSolution};
+use crate::focal::{known as known_focal, minimise_equal, minimise_free, project_equal, FocalCost, FocalOptions, FocalSolution};
 use crate::frame::{check_points, paper_fundamental, paper_point};
 use crate::motion::{solve_motion, Motion, MotionOptions, PairPoints};
 use crate::reliability::{min_triangle_angle, pair_diagnostics, warnings, PairDiagnostics, Warning};
@@ -275,11 +275,28 @@ pub fn two_view(
         }
         other => other,
     })?;
+    let pose = relative_pose(f, matches, pp, focal, f0, cameras)?;
+    Ok(TwoViewCameras { focal_lengths: focal, ..pose })
+}
+
+/// The relative pose of one pair with known focal lengths (pixels): the essential matrix
+/// `E = K_j^T F K_i` decomposed with the depth test (Sec. 6 for one pair). Camera j relative
+/// to camera i, `|t| = 1`.
+pub fn relative_pose(
+    f: &Matrix3<f64>,
+    matches: PairMatches<'_>,
+    pp: [Vector2<f64>; 2],
+    focal: [f64; 2],
+    f0: f64,
+    cameras: (usize, usize),
+) -> Result<TwoViewCameras> {
+    check_matches(&matches, cameras)?;
+    if focal.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
+        return Err(Error::invalid("focal_lengths", format!("must be finite and positive, got {focal:?}")));
+    }
     let fp = paper_fundamental(f, &pp[0], &pp[1], f0, "F")?;
-    let xs = focal_over_f0(&Vector3::new((f0 / focal[0]).powi(2) - 1.0, (f0 / focal[1]).powi(2) - 1.0, 0.0))?;
-    let e = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, 1.0 / xs[0]))
-        * fp
-        * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, 1.0 / xs[1]));
+    // Eq. (9): E = diag(1, 1, f0/f_i) F diag(1, 1, f0/f_j).
+    let e = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, f0 / focal[0])) * fp * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, f0 / focal[1]));
     let [xi, xj] = paper_points(&matches, [&pp[0], &pp[1]], focal);
     let pm = pair_motion(&e, &xi, &xj, cameras)?;
     Ok(TwoViewCameras {

@@ -215,3 +215,23 @@ fn errors_grow_smoothly_with_noise() {
         assert!((1.3..3.0).contains(&ratio), "doubling sigma changed the error by {ratio}");
     }
 }
+
+#[test]
+fn relative_pose_with_known_focal_lengths_is_exact_even_for_a_fixating_pair() {
+    let mut r = rng(23);
+    for _ in 0..100 {
+        let scene = fixating(&mut r, [true, false, true]);
+        let obs = observe(&scene, 0.0, &mut r);
+        let g = ImageGeometry::from_sizes([scene.image_size; 3]).unwrap();
+        for (k, &(i, j)) in threeview::PAIRS.iter().enumerate() {
+            let (ci, cj) = (&scene.cameras[i], &scene.cameras[j]);
+            let m = PairMatches { points_i: &obs.m[k].0, points_j: &obs.m[k].1 };
+            let focal = [ci.focal_length, cj.focal_length];
+            let pose = threeview::relative_pose(&obs.f[k], m, [g.principal_points[i], g.principal_points[j]], focal, g.f0, (i, j))
+                .expect("known focal lengths always give a pose");
+            let rel = cj.rotation * ci.rotation.transpose();
+            let t = (cj.translation - rel * ci.translation).normalize();
+            assert!((pose.rotation - rel).norm() < 1e-8 && (pose.translation - t).norm() < 1e-8, "pair {k}");
+        }
+    }
+}

@@ -145,9 +145,19 @@ def _reconstruct(args: argparse.Namespace) -> int:
         raise InvalidInputError(f"invalid --focal-prior: give one or three focal lengths, got {len(args.focal_prior)}", "focal_prior")
     _check_writable(args.out)
     images = _read_images(args.images)
+    masks = None
+    if args.mask is not None:
+        import cv2
+
+        mask = cv2.imread(str(args.mask), cv2.IMREAD_GRAYSCALE)
+        if mask is None:
+            raise InvalidInputError(f"invalid mask {args.mask}: not found or not an image file", "mask")
+        if any(mask.shape != im.shape[:2] for im in images):
+            raise InvalidInputError(f"invalid mask {args.mask}: {mask.shape[1]}x{mask.shape[0]} does not match the images", "mask")
+        masks = [mask] * 3
     print(f"threeview {__version__} reconstruct: {', '.join(str(p) for p in args.images)}", file=sys.stderr)
     rec = pipeline.reconstruct(images, principal_point=args.principal_point, same_camera=args.same_camera,
-                               threshold=args.threshold, max_size=args.max_size or None, clahe=args.clahe,
+                               threshold=args.threshold, max_size=args.max_size or None, clahe=args.clahe, masks=masks,
                                names=[p.name for p in args.images], mode=args.initialiser,
                                focal_prior=args.focal_prior, verbose=True)
     if not args.no_refine:
@@ -252,6 +262,7 @@ def main(argv: list[str] | None = None) -> int:
     rec.add_argument("--max-size", type=int, default=1536, help="features on images downscaled to this size (default 1536; 0: full size)")
     rec.add_argument("--threshold", type=float, default=1.0, help="RANSAC threshold, pixels of the full image")
     rec.add_argument("--clahe", action="store_true", help="CLAHE on the green channel (endoscopy)")
+    rec.add_argument("--mask", type=Path, help="validity mask image (non-zero = use), e.g. an endoscope's circular field of view")
     rec.add_argument("--focal-prior", type=float, nargs="+", metavar="F",
                      help="approximate focal length(s) in pixels (one or three): an extra initialisation candidate, "
                           "used when it explains the matches better (and when the F's give imaginary focal lengths)")

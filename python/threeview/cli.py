@@ -51,7 +51,14 @@ def _report(rec, args) -> None:
     for w in res.warnings:
         print(f"warning: {w}")
     for n in rec.notes:
-        print(f"note: {n}")
+        if not n.startswith("initialisation candidates"):
+            print(f"note: {n}")
+    if rec.candidates:
+        best = min(range(len(rec.candidates)), key=lambda k: rec.candidates[k].score)
+        print("initialisation candidates (score: mean truncated squared reprojection error, px^2):")
+        for k, c in enumerate(rec.candidates):
+            what = f"f = ({', '.join(f'{f:.1f}' for f in c.focal_lengths)})" if c.focal_lengths else f"failed: {c.failure}"
+            print(f"  {'*' if k == best else ' '} {c.label:<44} {c.score:>9.3g}  {what}")
     print(repr(rec.points))
 
 
@@ -81,7 +88,7 @@ def _demo(args: argparse.Namespace) -> int:
     rec = pipeline.refine(rec, verbose=True)
     _report(rec, args)
     print()
-    _print_cameras("initial cameras (three-view decomposition) against the truth", rec.cameras.cameras, truth)
+    _print_cameras("initial cameras (robust three-view initialiser) against the truth", rec.points.cameras, truth)
     print()
     _print_cameras("refined cameras (bundle adjustment) against the truth", rec.refinement.cameras, truth)
     print(f"\n{rec.refinement!r}".splitlines()[1])
@@ -167,7 +174,7 @@ def _reconstruct(args: argparse.Namespace) -> int:
         rec = pipeline.refine(rec, options, verbose=True)
     _report(rec, args)
     print()
-    _print_cameras("initial cameras (three-view decomposition; camera 0 = world, |C1| = 1)", rec.cameras.cameras)
+    _print_cameras("initial cameras (robust three-view initialiser; camera 0 = world, |C1| = 1)", rec.points.cameras)
     if rec.refinement is not None:
         print()
         _print_cameras("refined cameras (bundle adjustment)", rec.refinement.cameras)

@@ -191,7 +191,14 @@ def _adjust(rec, options: RefineOptions, refine_pp: bool):
     for image_id in rec.reg_image_ids():
         config.add_image(image_id)
     config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
-    summary = pycolmap.create_default_bundle_adjuster(ba, config, rec).solve()
+    # Ceres logs every rejected Levenberg-Marquardt step (a singular trial system) as a warning;
+    # the outcome is in the summary, so only errors are let through while solving.
+    level = pycolmap.logging.minloglevel
+    pycolmap.logging.minloglevel = 2
+    try:
+        summary = pycolmap.create_default_bundle_adjuster(ba, config, rec).solve()
+    finally:
+        pycolmap.logging.minloglevel = level
     if not summary.is_solution_usable():
         raise ConvergenceError(f"bundle adjustment failed: {summary.brief_report()}")
     return summary

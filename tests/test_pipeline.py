@@ -65,3 +65,26 @@ def test_focal_prior_is_a_candidate_and_reported(scene):
     # A 20 % wrong prior explains the matches worse than the data's own focal lengths.
     assert not rec.candidates[int(np.argmin([c.score for c in rec.candidates]))].label.startswith("focal prior")
     assert focal_error(rec.cameras.cameras, scene) < 0.01
+
+
+def test_inconsistent_fundamental_matrices_fall_back_to_the_focal_sweep_and_say_so():
+    import threeview
+    from threeview.synthetic import random_scene
+
+    rng = np.random.default_rng(8)
+    scene = random_scene(rng, n_points=300)
+    n = len(scene.points)
+    kps = [scene.project(i) + rng.normal(scale=0.5, size=(n, 2)) for i in range(3)]
+    links = [np.c_[np.arange(n), np.arange(n)]] * 3
+    Fs = [threeview.fundamental_8point(kps[i], kps[j]) for i, j in pipeline.PAIRS]
+    # Two of the three F's replaced by the F of an unrelated motion: no two pairs agree.
+    for k in (0, 2):
+        other = random_scene(rng, n_points=300)
+        Fs[k] = other.fundamental(*pipeline.PAIRS[k])
+    pp = [((scene.image_size[0] - 1) / 2, (scene.image_size[1] - 1) / 2)] * 3
+    cams, cloud, cands = pipeline.initialise(Fs, kps, links, image_sizes=[scene.image_size] * 3, principal_points=pp)
+    labels = [c.label for c in cands]
+    assert any(label.startswith("focal sweep") for label in labels)
+    reliable, reasons = pipeline.initialisation_reliability(cams, cands)
+    assert not reliable and any("do not fit its fundamental matrix" in r for r in reasons)
+    assert any("RMS reprojection error" in r for r in reasons)

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .synthetic import TrueCamera, look_at
+from .synthetic import TrueCamera, look_at, relative_truth
 
 SUPERSAMPLING = 2
 
@@ -109,11 +109,7 @@ class RenderedScene:
 
     def relative_truth(self):
         """Rotations (cam_from_world with camera 0 the world), centres with |C1| = 1, focal lengths."""
-        c0 = self.cameras[0]
-        centres = np.array([c0.R @ (c.centre - c0.centre) for c in self.cameras])
-        centres /= np.linalg.norm(centres[1])
-        rots = np.array([c.R @ c0.R.T for c in self.cameras])
-        return rots, centres, np.array([c.focal_length for c in self.cameras])
+        return relative_truth(self.cameras)
 
 
 def corner_scene(

@@ -72,11 +72,17 @@ class Scene:
     def relative_truth(self):
         """Truth in threeview's output convention: camera 0 the world frame, ``|C1| = 1``.
         Returns (rotations cam_from_world, centres, focal lengths)."""
-        c0 = self.cameras[0]
-        centres = np.array([c0.R @ (c.centre - c0.centre) for c in self.cameras])
-        centres /= np.linalg.norm(centres[1])
-        rots = np.array([c.R @ c0.R.T for c in self.cameras])
-        return rots, centres, np.array([c.focal_length for c in self.cameras])
+        return relative_truth(self.cameras)
+
+
+def relative_truth(cameras):
+    """Rotations (cam_from_world, camera 0 the world frame), centres scaled to ``|C1| = 1`` and
+    focal lengths of true cameras: what threeview's output is compared with."""
+    c0 = cameras[0]
+    centres = np.array([c0.R @ (c.centre - c0.centre) for c in cameras])
+    centres /= np.linalg.norm(centres[1])
+    rots = np.array([c.R @ c0.R.T for c in cameras])
+    return rots, centres, np.array([c.focal_length for c in cameras])
 
 
 def random_scene(

@@ -7,6 +7,7 @@ castle-P19 at 1536 x 1024, five methods in one run, errors against the ground-tr
   robust            threeview.pipeline.initialise (the robust initialiser: candidates leaving
                     each pair out, scale from three-view tracks, scored by reprojection error)
   robust + BA       the same, then threeview.refine.bundle_adjust (pycolmap's Ceres adjuster)
+  ..., same camera  the same with the user prior "one camera": Eq. (8) and a shared BA camera
   two-view          threeview.two_view (Bougnoux) on each pair's F
   poselib           poselib.estimate_shared_focal_relative_pose on each pair's raw matches
   pycolmap          pycolmap.incremental_mapping of the three images (per-image SIMPLE_PINHOLE
@@ -53,7 +54,7 @@ from threeview.synthetic import rotation_angle_deg
 SCALE = 0.5
 SCENES = ("fountain-P11", "Herz-Jesus-P8", "castle-P19")
 CACHE = Path("/tmp/threeview-eval-cache")
-METHODS = ("robust", "robust + BA", "three-view", "three-view paper", "three-view, real-focal F", "two-view", "poselib", "pycolmap",
+METHODS = ("robust", "robust + BA", "robust, same camera", "robust + BA, same camera", "three-view", "three-view paper", "three-view, real-focal F", "two-view", "poselib", "pycolmap",
            "GT intrinsics (E)", "three-view on true F")
 # Diagnostics, not methods: they use the ground truth.
 DIAGNOSTICS = ("GT intrinsics (E)", "three-view on true F")
@@ -191,10 +192,11 @@ def three_view_row(sc: Scene, tri, Fs, ms, sign_rule: str):
             "cond": res.focal.condition, "warn": "; ".join(res.warnings)}
 
 
-def robust_rows(sc: Scene, tri, Fs, pr):
-    """The robust initialiser, and bundle adjustment from it (with wall times)."""
+def robust_rows(sc: Scene, tri, Fs, pr, same_camera: bool = False):
+    """The robust initialiser, and bundle adjustment from it (with wall times); with
+    ``same_camera`` the user's "one camera" prior: Eq. (8) and one shared camera in BA."""
     from threeview.pipeline import initialisation_reliability, initialise
-    from threeview.refine import bundle_adjust
+    from threeview.refine import RefineOptions, bundle_adjust
 
     truth = [sc.cams[k] for k in tri]
     f_true = np.array([c.K[0, 0] for c in truth])
@@ -208,7 +210,8 @@ def robust_rows(sc: Scene, tri, Fs, pr):
 
     t0 = time.perf_counter()
     try:
-        cams, cloud, cands = initialise(Fs, kps, [p["idx"] for p in pr], image_sizes=[sc.size] * 3, principal_points=pp)
+        cams, cloud, cands = initialise(Fs, kps, [p["idx"] for p in pr], image_sizes=[sc.size] * 3, principal_points=pp,
+                                        focal_mode="equal-project" if same_camera else "free")
     except threeview.ThreeViewError as exc:
         err = {"error": f"{type(exc).__name__}: {exc}", "time_s": time.perf_counter() - t0}
         return err, dict(err)
@@ -219,7 +222,7 @@ def robust_rows(sc: Scene, tri, Fs, pr):
                                "warn": "; ".join(cams.warnings)})
     t1 = time.perf_counter()
     try:
-        ref = bundle_adjust(cloud, kps, [sc.size] * 3)
+        ref = bundle_adjust(cloud, kps, [sc.size] * 3, RefineOptions(shared_camera=same_camera))
     except threeview.ThreeViewError as exc:
         return init, {"error": f"{type(exc).__name__}: {exc}", "time_s": t_init + time.perf_counter() - t1}
     return init, row(ref.cameras, {"time_s": t_init + time.perf_counter() - t1, "rms_px": ref.final_rms_px})
@@ -341,9 +344,12 @@ def evaluate(root: Path, scenes, with_colmap: bool, csv_path: Path):
             pr = [sc.pair(tri[i], tri[j]) for i, j in PAIRS]
             Fs, ms = [p["F"] for p in pr], [(p["a"], p["b"]) for p in pr]
             robust, robust_ba = robust_rows(sc, tri, Fs, pr)
+            robust_sc, robust_sc_ba = robust_rows(sc, tri, Fs, pr, same_camera=True)
             res = {
                 "robust": robust,
                 "robust + BA": robust_ba,
+                "robust, same camera": robust_sc,
+                "robust + BA, same camera": robust_sc_ba,
                 "three-view": three_view_row(sc, tri, Fs, ms, "cheirality"),
                 "three-view paper": three_view_row(sc, tri, Fs, ms, "paper"),
                 "three-view, real-focal F": three_view_row(sc, tri, [p["F_real"] for p in pr], [p["ab_real"] for p in pr], "cheirality"),
@@ -370,7 +376,7 @@ def _fmt(scene, tri, info, res) -> str:
         if m not in res:
             continue
         r = res[m]
-        short = {"robust": "RB", "robust + BA": "RB+BA", "three-view": "3v", "three-view paper": "3vP", "two-view": "2v", "poselib": "PL", "pycolmap": "CM", "GT intrinsics (E)": "GT",
+        short = {"robust": "RB", "robust + BA": "RB+BA", "robust, same camera": "RBsc", "robust + BA, same camera": "RBsc+BA", "three-view": "3v", "three-view paper": "3vP", "two-view": "2v", "poselib": "PL", "pycolmap": "CM", "GT intrinsics (E)": "GT",
                  "three-view, real-focal F": "3vRF", "three-view on true F": "3vTF"}[m]
         if "error" in r:
             parts.append(f"{short}: ERR")

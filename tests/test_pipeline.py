@@ -88,3 +88,17 @@ def test_inconsistent_fundamental_matrices_fall_back_to_the_focal_sweep_and_say_
     reliable, reasons = pipeline.initialisation_reliability(cams, cands)
     assert not reliable and any("do not fit its fundamental matrix" in r for r in reasons)
     assert any("RMS reprojection error" in r for r in reasons)
+
+
+def test_known_focal_lengths_are_used_by_every_candidate_and_held_in_refinement(scene):
+    from threeview.refine import RefineOptions
+
+    _, _, focals = scene.relative_truth()
+    rec = pipeline.reconstruct(list(scene.images), max_size=None, known_focal=focals)
+    found = [c for c in rec.candidates if c.focal_lengths is not None]
+    assert found and all(np.allclose(c.focal_lengths, focals) for c in found)
+    assert not any(c.label.startswith("focal sweep") for c in rec.candidates)
+    rots, _, _ = scene.relative_truth()
+    assert max(rotation_angle_deg(c.R, R) for c, R in zip(rec.points.cameras, rots)) < 0.2
+    pipeline.refine(rec, RefineOptions(refine_focal_length=False))
+    assert np.allclose(rec.refinement.focal_lengths, focals)

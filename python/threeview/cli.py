@@ -148,8 +148,12 @@ def _reconstruct(args: argparse.Namespace) -> int:
     from . import pipeline
     from .refine import RefineOptions
 
-    if args.focal_prior is not None and len(args.focal_prior) not in (1, 3):
-        raise InvalidInputError(f"invalid --focal-prior: give one or three focal lengths, got {len(args.focal_prior)}", "focal_prior")
+    for name in ("focal_prior", "known_focal"):
+        values = getattr(args, name)
+        if values is not None and (len(values) not in (1, 3) or min(values) <= 0):
+            raise InvalidInputError(f"invalid --{name.replace('_', '-')}: give one or three positive focal lengths, got {values}", name)
+    if args.focal_prior is not None and args.known_focal is not None:
+        raise InvalidInputError("invalid --focal-prior: give either --focal-prior or --known-focal, not both", "focal_prior")
     _check_writable(args.out)
     images = _read_images(args.images)
     masks = None
@@ -166,9 +170,10 @@ def _reconstruct(args: argparse.Namespace) -> int:
     rec = pipeline.reconstruct(images, principal_point=args.principal_point, same_camera=args.same_camera,
                                threshold=args.threshold, max_size=args.max_size or None, clahe=args.clahe, masks=masks,
                                names=[p.name for p in args.images], mode=args.initialiser,
-                               focal_prior=args.focal_prior, verbose=True)
+                               focal_prior=args.focal_prior, known_focal=args.known_focal, verbose=True)
     if not args.no_refine:
-        options = RefineOptions(refine_principal_point=args.refine_principal_point, shared_camera=args.same_camera,
+        options = RefineOptions(refine_focal_length=args.known_focal is None,
+                                refine_principal_point=args.refine_principal_point, shared_camera=args.same_camera,
                                 loss=args.loss, loss_scale_px=args.loss_scale, max_iterations=args.iterations,
                                 outlier_px=None if args.outlier_px <= 0 else args.outlier_px)
         rec = pipeline.refine(rec, options, verbose=True)
@@ -273,6 +278,8 @@ def main(argv: list[str] | None = None) -> int:
     rec.add_argument("--focal-prior", type=float, nargs="+", metavar="F",
                      help="approximate focal length(s) in pixels (one or three): an extra initialisation candidate, "
                           "used when it explains the matches better (and when the F's give imaginary focal lengths)")
+    rec.add_argument("--known-focal", type=float, nargs="+", metavar="F",
+                     help="calibrated focal length(s) in pixels (one or three): used by every candidate and held in bundle adjustment")
     rec.add_argument("--initialiser", choices=["robust", "paper"], default="robust",
                      help="robust (default: candidates scored by reprojection error) or the paper's method exactly")
     rec.add_argument("--no-refine", action="store_true", help="skip bundle adjustment")

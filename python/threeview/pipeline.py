@@ -228,7 +228,7 @@ class Candidate:
 
 
 def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points, focal_mode="free", mode="robust", images=None,
-               focal_prior=None):
+               focal_prior=None, known_focal=None):
     """Cameras and points from the three F's and the pairs' inlier matches.
 
     ``mode="paper"``: the paper's method (Eq. 5 with equal weights, sign Rules 1-2).
@@ -238,6 +238,7 @@ def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points, 
     correction and triangulation (an unconverged point counts tau^2); the lowest wins.
     ``focal_prior`` (pixels, one or three values) adds the candidates with those focal lengths
     (only the motion from the F's), which also work when the focal lengths are imaginary.
+    ``known_focal`` (a calibration) makes every candidate use those focal lengths.
     When no candidate scores below ``SWEEP_SCORE``, equal focal lengths over ``FOCAL_SWEEP``
     are tried as well (an initialisation for bundle adjustment, not a self-calibration). With
     the focal lengths of the best ``CHAINED_FOCAL_SETS`` candidates, the cameras are also
@@ -248,7 +249,7 @@ def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points, 
     pairs_pts = [(kp[i][m[:, 0]], kp[j][m[:, 1]]) for m, (i, j) in zip(inlier_matches, PAIRS)]
     common = dict(image_size=image_sizes, principal_points=principal_points, focal_mode=focal_mode)
     if mode == "paper":
-        cams = decompose(*Fs, *pairs_pts, sign_rule="paper", **common)
+        cams = decompose(*Fs, *pairs_pts, sign_rule="paper", focal_lengths=known_focal, **common)
         return cams, reconstruct_points(cams, kp, inlier_matches, images=images), []
     if mode != "robust":
         raise InvalidInputError(f"invalid mode: {mode!r}, expected 'robust' or 'paper'", "mode")
@@ -283,11 +284,13 @@ def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points, 
             candidates.append(Candidate(f"{label}, scale from tracks", float("inf"), None, str(exc)))
 
     for weights, (free, anchor) in zip(CANDIDATE_WEIGHTS, RESCALED_CAMERA):
-        run("all pairs" if min(weights) > 0 else f"without pair {''.join(map(str, PAIRS[weights.index(0.0)]))}", weights, free, anchor, None)
-    if focal_prior is not None:
+        label = "all pairs" if min(weights) > 0 else f"without pair {''.join(map(str, PAIRS[weights.index(0.0)]))}"
+        # With known focal lengths the weights act on the motion only.
+        run(label + (", known focal lengths" if known_focal is not None else ""), weights, free, anchor, known_focal)
+    if focal_prior is not None and known_focal is None:
         run("focal prior", CANDIDATE_WEIGHTS[0], *RESCALED_CAMERA[0], focal_prior)
     f0 = float(np.mean([max(s) for s in image_sizes])) if np.ndim(image_sizes) == 2 else float(max(image_sizes))
-    sweep = best is None or best[0] > SWEEP_SCORE
+    sweep = known_focal is None and (best is None or best[0] > SWEEP_SCORE)
     if sweep:
         # The F's do not give focal lengths that explain the matches (mutually inconsistent F's,
         # imaginary focal lengths): try equal focal lengths over a grid; only the motion comes
@@ -334,11 +337,13 @@ def reconstruct(
     names=None,
     mode: str = "robust",
     focal_prior=None,
+    known_focal=None,
     verbose: bool = False,
 ) -> Reconstruction:
     """Three images (numpy arrays, BGR or grey) -> the three-view initialisation (no bundle
     adjustment: see :func:`refine`). ``mode``: the initialiser, "robust" or "paper" (see
-    :func:`initialise`); ``focal_prior`` adds candidates with known focal lengths (pixels).
+    :func:`initialise`); ``focal_prior`` adds candidates with known focal lengths (pixels);
+    ``known_focal`` (a calibration, pixels) is used by every candidate.
 
     Raises ``TooFewMatchesError`` naming the pair when a pair has fewer than 8 inliers, and the
     core's typed errors when the cameras cannot be determined."""
@@ -372,6 +377,7 @@ def reconstruct(
     with stage(f"three-view initialisation ({mode}) and points"):
         cams, cloud, candidates = initialise([r.F for r in reports], [f.keypoints for f in feats], [r.inlier_matches for r in reports],
                                              image_sizes=sizes, principal_points=pp, mode=mode, focal_prior=focal_prior,
+                                             known_focal=known_focal,
                                              focal_mode="equal-project" if same_camera else "free", images=colour_images)
     notes = []
     reliable, reasons = initialisation_reliability(cams, candidates) if candidates else (bool(cams.reliable), [])

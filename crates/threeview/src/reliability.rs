@@ -161,15 +161,16 @@ pub fn pair_diagnostics(ci: &Camera, cj: &Camera, f: &Matrix3<f64>, m: &PairMatc
     }
 }
 
-/// Reasons not to trust a result, from its diagnostics.
-pub fn warnings(d: &crate::three_view::Diagnostics) -> Vec<Warning> {
+/// Reasons not to trust a result, from its diagnostics. With `focal_known` (the caller gave the
+/// focal lengths) the two warnings about determining them do not apply.
+pub fn warnings(d: &crate::three_view::Diagnostics, focal_known: bool) -> Vec<Warning> {
     let mut out = Vec::new();
     let focal = &d.focal;
-    if !(focal.condition < FOCAL_CONDITION_WARNING) {
+    if !focal_known && !(focal.condition < FOCAL_CONDITION_WARNING) {
         out.push(Warning::FocalIllConditioned { condition: focal.condition, weakest_camera: focal.weakest_camera });
     }
     let max_rotation_deg = d.pairs.iter().map(|p| p.rotation_deg).fold(0.0, f64::max);
-    if max_rotation_deg < PURE_TRANSLATION_DEG {
+    if !focal_known && max_rotation_deg < PURE_TRANSLATION_DEG {
         out.push(Warning::PureTranslation { max_rotation_deg });
     }
     for (p, &pair) in d.pairs.iter().zip(PAIRS.iter()) {

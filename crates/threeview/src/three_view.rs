@@ -222,7 +222,7 @@ pub fn decompose(
         pair_diagnostics(&cameras[i], &cameras[j], fundamentals[k], &matches[k])
     });
     let diagnostics = Diagnostics { f0, focal, motion, min_centre_angle_deg, pairs };
-    let warnings = warnings(&diagnostics);
+    let warnings = warnings(&diagnostics, matches!(opts.focal_mode, FocalMode::Known(_)));
     Ok(ThreeViewCameras { cameras, diagnostics, reliable: warnings.is_empty(), warnings })
 }
 

@@ -174,3 +174,22 @@ fn isosceles_fixating_pair_is_flagged() {
         assert!(matches!(tv, Err(Error::DegenerateConfiguration { .. })), "two-view on the pair: {tv:?}");
     }
 }
+
+#[test]
+fn pure_translation_with_known_focal_lengths_is_solved_and_not_flagged_for_them() {
+    let mut r = rng(44);
+    for _ in 0..50 {
+        let rot = threeview::simulate::look_at(&Vector3::zeros(), &Vector3::z(), r.random_range(-0.3..0.3));
+        let cams = [0, 1, 2].map(|_| {
+            let c = Vector3::new(r.random_range(-1.0..1.0), r.random_range(-1.0..1.0), r.random_range(-5.0..-3.0));
+            threeview::Camera { focal_length: focal(&mut r), principal_point: pp(), rotation: rot, translation: -(rot * c) }
+        });
+        let s = scene(cams, cloud(&mut r, 60));
+        let obs = observe(&s, 0.0, &mut r);
+        let known = threeview::FocalMode::Known(s.cameras.map(|c| c.focal_length));
+        let res = run(&s, &obs, &Options { focal_mode: known, ..Options::default() }).expect("known focal lengths: only the motion");
+        assert!(!res.warnings.iter().any(|w| matches!(w, Warning::PureTranslation { .. } | Warning::FocalIllConditioned { .. })));
+        let (ef, er, et) = max_errors(&res, &truth(&s));
+        assert!(ef < 1e-12 && er < 1e-7 && et < 1e-7, "{ef:e} {er:e} {et:e}");
+    }
+}

@@ -31,6 +31,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/bench_decompose.py
 	$(BIN)/python bench/bench_points.py
 	$(BIN)/python bench/compare_fundamental_real.py
+	$(BIN)/python bench/bench_pipeline_vs_pycolmap.py
 
 clean:
 	rm -rf $(VENV) target

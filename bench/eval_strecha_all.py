@@ -134,7 +134,7 @@ class Scene:
         m = match(fi, fj)
         a, b = fi.keypoints[m[:, 0]], fj.keypoints[m[:, 1]]
         F, mask, info = threeview.find_fundamental(a, b, 1.0, 0.999, 10000)
-        d = {"matches": len(m), "inliers": int(info.num_inliers), "F": F, "a": a[mask], "b": b[mask], "idx": m[mask]}
+        d = {"matches": len(m), "inliers": int(info.num_inliers), "F": F, "a": a[mask], "b": b[mask], "idx": m[mask], "all_idx": m}
         # The same with RANSAC's real-focal check (hypotheses with imaginary focal lengths rejected).
         Fr, maskr, _ = threeview.find_fundamental(a, b, 1.0, 0.999, 10000, real_focal_check=True, image_size=self.size)
         d["F_real"], d["ab_real"] = Fr, (a[maskr], b[maskr])
@@ -192,10 +192,10 @@ def three_view_row(sc: Scene, tri, Fs, ms, sign_rule: str):
             "cond": res.focal.condition, "warn": "; ".join(res.warnings)}
 
 
-def robust_rows(sc: Scene, tri, Fs, pr, same_camera: bool = False):
+def robust_rows(sc: Scene, tri, Fs, pr, same_camera: bool = False, refine_matches: bool = True):
     """The robust initialiser, and bundle adjustment from it (with wall times); with
     ``same_camera`` the user's "one camera" prior: Eq. (8) and one shared camera in BA."""
-    from threeview.pipeline import initialisation_reliability, initialise
+    from threeview.pipeline import chosen_candidate, initialisation_reliability, initialise
     from threeview.refine import RefineOptions, bundle_adjust
 
     truth = [sc.cams[k] for k in tri]
@@ -211,12 +211,13 @@ def robust_rows(sc: Scene, tri, Fs, pr, same_camera: bool = False):
     t0 = time.perf_counter()
     try:
         cams, cloud, cands = initialise(Fs, kps, [p["idx"] for p in pr], image_sizes=[sc.size] * 3, principal_points=pp,
-                                        focal_mode="equal-project" if same_camera else "free")
+                                        focal_mode="equal-project" if same_camera else "free", matches=[p["all_idx"] for p in pr],
+                                        refine_matches=refine_matches)
     except threeview.ThreeViewError as exc:
         err = {"error": f"{type(exc).__name__}: {exc}", "time_s": time.perf_counter() - t0}
         return err, dict(err)
     t_init = time.perf_counter() - t0
-    chosen = min(cands, key=lambda c: c.score)
+    chosen = chosen_candidate(cands)
     reliable, _ = initialisation_reliability(cams, cands)
     init = row(cloud.cameras, {"time_s": t_init, "reliable": reliable, "chosen": chosen.label, "score": chosen.score,
                                "warn": "; ".join(cams.warnings)})

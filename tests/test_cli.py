@@ -51,7 +51,10 @@ def test_demo_writes_every_output_and_the_colmap_model_loads(demo):
                  "refinement.png", "reconstruction.html", "image0.png"):
         assert (out / name).stat().st_size > 0, name
     rec = json.loads((out / "reconstruction.json").read_text())
-    assert rec["refined"]["reprojection_rms_px"]["after"] < rec["refined"]["reprojection_rms_px"]["before"]
+    # The initialiser already fits the matches to ~0.2 px: BA (Cauchy loss) must keep that, not
+    # necessarily lower the plain RMS it does not minimise.
+    rms = rec["refined"]["reprojection_rms_px"]
+    assert rms["after"] < 0.5 and rms["after"] < 1.05 * rms["before"]
     for name in ("initial", "refined", "initial-text", "refined-text"):
         model = pycolmap.Reconstruction(str(out / "colmap" / name))
         assert model.num_reg_images() == 3

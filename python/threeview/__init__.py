@@ -20,7 +20,7 @@ from .cameras import (
     two_view_focal_lengths,
 )
 from .fundamental import FundamentalResult, find_fundamental, fundamental_8point, fundamental_optimal
-from .points import THREE_VIEW, PointCloud, reconstruct_points, sample_colors, triangulate
+from .points import THREE_VIEW, EpipolarFit, PointCloud, reconstruct_points, refine_on_matches, sample_colors, triangulate
 from .errors import (
     ConvergenceError,
     DegenerateConfigurationError,
@@ -48,6 +48,8 @@ __all__ = [
     "PointCloud",
     "THREE_VIEW",
     "reconstruct_points",
+    "refine_on_matches",
+    "EpipolarFit",
     "sample_colors",
     "triangulate",
     "ThreeViewError",

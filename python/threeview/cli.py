@@ -54,11 +54,10 @@ def _report(rec, args) -> None:
         if not n.startswith("initialisation candidates"):
             print(f"note: {n}")
     if rec.candidates:
-        best = min(range(len(rec.candidates)), key=lambda k: rec.candidates[k].score)
         print("initialisation candidates (score: mean truncated squared reprojection error, px^2):")
-        for k, c in enumerate(rec.candidates):
+        for c in rec.candidates:
             what = f"f = ({', '.join(f'{f:.1f}' for f in c.focal_lengths)})" if c.focal_lengths else f"failed: {c.failure}"
-            print(f"  {'*' if k == best else ' '} {c.label:<44} {c.score:>9.3g}  {what}")
+            print(f"  {'*' if c.chosen else ' '} {c.label:<44} {c.score:>9.3g}  {what}")
     print(repr(rec.points))
 
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 import sys
 import time
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +17,7 @@ from .cameras import ThreeViewResult, decompose, two_view
 from .errors import InvalidInputError, ThreeViewError, TooFewMatchesError
 from .fundamental import find_fundamental
 from .export import write_colmap, write_json, write_ply
-from .points import SOURCE_NAMES, PointCloud, reconstruct_points, rescale_from_tracks
+from .points import SOURCE_NAMES, PointCloud, reconstruct_points, refine_on_matches, rescale_from_tracks
 from .refine import Refinement, RefineOptions, bundle_adjust, to_pycolmap
 
 PAIRS = ((0, 1), (0, 2), (1, 2))
@@ -38,6 +38,9 @@ class PairReport:
     F: np.ndarray
     inlier_matches: np.ndarray  # (K, 2) keypoint indices
     two_view: str  # "f_i=..., f_j=..." or the reason two-view self-calibration fails
+    all_matches: np.ndarray | None = None  # (M, 2) keypoint indices of every match
+    #: Inliers of the three cameras after the joint refinement (None: not refined).
+    refined_inlier_matches: np.ndarray | None = None
 
 
 @dataclass
@@ -179,6 +182,16 @@ EQUALLY_GOOD = 1.5
 #: Relative spread of the focal lengths among equally good candidates above which the focal
 #: lengths count as undetermined by the data.
 FOCAL_AMBIGUITY = 0.05
+#: How many of the best candidates (distinct focal lengths) are refined on the matches.
+REFINED_CANDIDATES = 3
+
+
+def _rows_in(rows: np.ndarray, subset: np.ndarray) -> np.ndarray:
+    """Which rows of an (M, 2) index array also occur in ``subset``."""
+    key = lambda a: a[:, 0].astype(np.int64) * (1 << 32) + a[:, 1].astype(np.int64)  # noqa: E731
+    return np.isin(key(rows), key(subset))
+
+
 #: Best score (px^2) above which the initialisation does not explain the matches (RMS ~1 px).
 RELIABLE_SCORE = 1.0
 
@@ -190,13 +203,14 @@ def initialisation_reliability(cams: ThreeViewResult, candidates) -> tuple[bool,
     explaining the matches equally well."""
     reasons = list(cams.warnings)
     found = [c for c in candidates if np.isfinite(c.score)]
-    if found:
+    chosen = chosen_candidate(candidates)
+    if found and chosen is not None:
         best = min(found, key=lambda c: c.score)
-        if best.label.startswith("focal sweep"):
+        if chosen.label.startswith("focal sweep"):
             reasons.append("the focal lengths come from a sweep, not from the fundamental matrices")
-        if best.score > RELIABLE_SCORE:
-            reasons.append(f"the best initialisation leaves a truncated RMS reprojection error of {np.sqrt(best.score):.2f} px")
-        near = np.array([c.focal_lengths for c in found if c.score <= EQUALLY_GOOD * best.score + 1e-12])
+        if chosen.score > RELIABLE_SCORE:
+            reasons.append(f"the initialisation leaves a truncated RMS reprojection error of {np.sqrt(chosen.score):.2f} px")
+        near = np.array([c.focal_lengths for c in found if c.score <= EQUALLY_GOOD * best.score + 1e-12 or c is chosen])
         spread = float(np.max(np.ptp(near, axis=0) / np.median(near, axis=0)))
         if spread > FOCAL_AMBIGUITY:
             reasons.append(f"candidates whose focal lengths differ by {spread:.0%} explain the matches equally well "
@@ -225,10 +239,19 @@ class Candidate:
     score: float  # mean truncated squared error per point (px^2), inf when the candidate failed
     focal_lengths: tuple[float, ...] | None
     failure: str | None = None
+    #: For a candidate refined on the matches: its inliers per pair (keypoint index pairs).
+    inlier_matches: tuple | None = None
+    #: The candidate the initialiser returned.
+    chosen: bool = False
+
+
+def chosen_candidate(candidates) -> Candidate | None:
+    """The candidate ``initialise`` returned (None for the paper's method)."""
+    return next((c for c in candidates if c.chosen), None)
 
 
 def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points, focal_mode="free", mode="robust", images=None,
-               focal_prior=None, known_focal=None):
+               focal_prior=None, known_focal=None, matches=None, refine_matches: bool = True, inlier_px: float = 1.0):
     """Cameras and points from the three F's and the pairs' inlier matches.
 
     ``mode="paper"``: the paper's method (Eq. 5 with equal weights, sign Rules 1-2).
@@ -244,6 +267,12 @@ def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points, 
     the focal lengths of the best ``CHAINED_FOCAL_SETS`` candidates, the cameras are also
     placed by chaining two pairs' own relative poses (``_chains``), the third camera's distance
     from the tracks: the three-view motion is then not pulled by the third F.
+    With ``refine_matches``, the ``REFINED_CANDIDATES`` best candidates are then refined jointly
+    on the matches of the three pairs (``refine_on_matches``: focal lengths and poses fitted to
+    the Sampson errors of the F's they generate, starting from each pair's F inliers, then the
+    inliers reselected at ``inlier_px`` from ``matches``, every match of each pair, default the
+    inliers) and compete with the rest on the same score; a refined winner's points come from
+    its reselected inliers.
     Returns (ThreeViewResult, PointCloud, [Candidate])."""
     kp = keypoints
     pairs_pts = [(kp[i][m[:, 0]], kp[j][m[:, 1]]) for m, (i, j) in zip(inlier_matches, PAIRS)]
@@ -254,13 +283,15 @@ def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points, 
     if mode != "robust":
         raise InvalidInputError(f"invalid mode: {mode!r}, expected 'robust' or 'paper'", "mode")
     best, candidates, first_error = None, [], None
+    tried = []  # (score, cams) of every candidate that gave a result
 
     def consider(label, cams, cloud):
         nonlocal best
         score = candidate_score(cloud)
         candidates.append(Candidate(label, score, tuple(float(c.focal_length) for c in cloud.cameras)))
+        tried.append((score, label, cams))
         if best is None or score < best[0]:
-            best = (score, cams, cloud)
+            best = (score, cams, cloud, None)
 
     def run(label, weights, free, anchor, prior):
         nonlocal first_error
@@ -318,9 +349,53 @@ def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points, 
                     consider(label, cams2, reconstruct_points(cams2, kp, inlier_matches, images=images))
                 except ThreeViewError as exc:
                     candidates.append(Candidate(label, float("inf"), None, str(exc)))
+    if refine_matches and best is not None:
+        # The refinement is the fit the candidates only start: the best refined one wins (an
+        # unrefined candidate uses each pair's own F and so fits that pair's inliers more
+        # closely, but its F's disagree).
+        refined = _refine_best(tried, candidates, kp, inlier_matches, inlier_matches if matches is None else matches,
+                               "held" if known_focal is not None else ("free" if focal_mode == "free" else "shared"), inlier_px, images)
+        if refined:
+            best = min(refined, key=lambda r: r[0])
     if best is None:
         raise first_error
-    return best[1], best[2], candidates
+    score, cams, cloud, refined_inliers = best
+    at = next(k for k, c in enumerate(candidates) if c.score == score and np.isfinite(c.score) and (c.inlier_matches is None) == (refined_inliers is None))
+    candidates[at] = replace(candidates[at], chosen=True)
+    if refined_inliers is not None:
+        cloud = reconstruct_points(cams, kp, refined_inliers, images=images)
+    return cams, cloud, candidates
+
+
+def _refine_best(tried, candidates, kp, inlier_matches, matches, focal, inlier_px, images):
+    """Refine the best candidates (distinct focal lengths) on the matches; each is scored on the
+    F inliers like every other candidate and recorded in ``candidates``. Returns
+    [(score, cams, cloud, reselected inlier matches)] of those that succeeded."""
+    pts = [(kp[i][m[:, 0]], kp[j][m[:, 1]]) for m, (i, j) in zip(matches, PAIRS)]
+    initial = [_rows_in(m, im) for m, im in zip(matches, inlier_matches)]
+    seen, picked = set(), []
+    for score, label, cams in sorted((t for t in tried if np.isfinite(t[0])), key=lambda t: t[0]):
+        key = tuple(round(c.focal_length, 3) for c in cams.cameras)
+        if key not in seen:
+            seen.add(key)
+            picked.append((label, cams))
+        if len(picked) == REFINED_CANDIDATES:
+            break
+    out = []
+    for label, cams in picked:
+        name = f"{label}, refined on matches"
+        try:
+            fit = refine_on_matches(cams.cameras, pts, initial_inliers=initial, focal=focal, inlier_px=inlier_px)
+            refined = cams._replace(cameras=fit.cameras)
+            cloud = reconstruct_points(refined, kp, inlier_matches, images=images)
+        except ThreeViewError as exc:
+            candidates.append(Candidate(name, float("inf"), None, str(exc)))
+            continue
+        score = candidate_score(cloud)
+        reselected = tuple(m[f] for m, f in zip(matches, fit.inliers))
+        candidates.append(Candidate(name, score, tuple(float(c.focal_length) for c in fit.cameras), inlier_matches=reselected))
+        out.append((score, refined, cloud, reselected))
+    return out
 
 
 def reconstruct(
@@ -372,21 +447,26 @@ def reconstruct(
             tv_text = f"f{i}={tv.focal_lengths[0]:.1f}, f{j}={tv.focal_lengths[1]:.1f}"
         except ThreeViewError as exc:
             tv_text = f"fails: {exc}"
-        reports.append(PairReport((i, j), len(m), int(info.num_inliers), info.mean_sampson_px, F, m[mask], tv_text))
+        reports.append(PairReport((i, j), len(m), int(info.num_inliers), info.mean_sampson_px, F, m[mask], tv_text, all_matches=m))
     colour_images = [np.asarray(im)[:, :, ::-1] if np.asarray(im).ndim == 3 else np.asarray(im) for im in images]
     with stage(f"three-view initialisation ({mode}) and points"):
         cams, cloud, candidates = initialise([r.F for r in reports], [f.keypoints for f in feats], [r.inlier_matches for r in reports],
                                              image_sizes=sizes, principal_points=pp, mode=mode, focal_prior=focal_prior,
-                                             known_focal=known_focal,
+                                             known_focal=known_focal, matches=[r.all_matches for r in reports], inlier_px=threshold,
                                              focal_mode="equal-project" if same_camera else "free", images=colour_images)
     notes = []
     reliable, reasons = initialisation_reliability(cams, candidates) if candidates else (bool(cams.reliable), [])
     notes += [r for r in reasons if r not in cams.warnings]
     if candidates:
-        chosen = min(candidates, key=lambda c: c.score)
+        chosen = chosen_candidate(candidates)
         notes.append("initialisation candidates (mean truncated squared reprojection error, px^2): " + "; ".join(
             f"{c.label}: {c.score:.3g}" + (f" f=({', '.join(f'{f:.0f}' for f in c.focal_lengths)})" if c.focal_lengths else f" failed ({c.failure})")
             for c in candidates) + f"; chosen: {chosen.label}")
+        if chosen.inlier_matches is not None:
+            for r, im in zip(reports, chosen.inlier_matches):
+                r.refined_inlier_matches = im
+            notes.append("cameras refined jointly on the matches of the three pairs; inliers before -> after: " + ", ".join(
+                f"{r.pair[0]}{r.pair[1]} {r.inliers} -> {len(r.refined_inlier_matches)}" for r in reports))
         if chosen.label.startswith("focal sweep"):
             notes.append("no focal lengths from the fundamental matrices explained the matches: the initialisation is the best "
                          "of a sweep over equal focal lengths; only bundle adjustment determines the focal lengths")

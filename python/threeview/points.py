@@ -154,3 +154,54 @@ def rescale_from_tracks(cameras, tracks, *, free: int, anchor: int, inlier_px: f
     d = _core.rescale_from_tracks(*_camera_arrays(cameras), t, int(free), int(anchor), inlier_px=float(inlier_px))
     fit = {k: d[k] for k in ("distance", "previous_distance", "inliers", "rms_px")}
     return _cameras_like(cameras, d["rotations"], d["translations"]), fit
+
+
+@dataclass(frozen=True)
+class EpipolarFit:
+    """Result of ``refine_on_matches``: the cameras (camera 0 = world, |C1| = 1), which of the
+    given matches of each pair are inliers, and the RMS Sampson error of those inliers under
+    the starting and the refined cameras."""
+
+    cameras: tuple[Camera, Camera, Camera]
+    inliers: tuple[np.ndarray, np.ndarray, np.ndarray]
+    rms_start_px: float
+    rms_px: float
+    iterations: int
+    converged: bool
+
+
+def refine_on_matches(cameras, matches, *, initial_inliers=None, focal: str = "free", loss_scale_px: float = 1.0,
+                      inlier_px: float = 1.0, reselections: int = 2, max_iterations: int = 50) -> EpipolarFit:
+    """Refine the focal lengths, rotations and centres of three cameras jointly on the matches
+    of the pairs (0,1), (0,2), (1,2): a Cauchy-robust sum of Sampson errors of the F's the
+    cameras generate, no 3-D points (``crates/threeview/src/epipolar.rs``). Principal points are
+    held.
+
+    Args:
+        cameras: a ``ThreeViewResult`` or three ``Camera`` objects (the start).
+        matches: three ``(points_i, points_j)`` pixel arrays, or (N, 4) arrays.
+        initial_inliers: three boolean arrays choosing the matches of the first fit (e.g. the
+            robust F's inliers); default: those within ``inlier_px`` of the start.
+        focal: ``"free"`` (three focal lengths), ``"shared"`` (one) or ``"held"``.
+        inlier_px: the inliers are reselected ``reselections`` times from all the matches with
+            this Sampson threshold, each followed by a fit.
+    """
+    from ._validate import as_match_pair
+
+    if focal not in ("free", "shared", "held"):
+        raise InvalidInputError(f"invalid focal: {focal!r}, expected 'free', 'shared' or 'held'", "focal")
+    if len(matches) != 3:
+        raise InvalidInputError("invalid matches: give the matches of the pairs (0,1), (0,2), (1,2)", "matches")
+    pts = [as_match_pair(m, f"matches{i}{j}") for m, (i, j) in zip(matches, ((0, 1), (0, 2), (1, 2)))]
+    flags = None
+    if initial_inliers is not None:
+        if len(initial_inliers) != 3:
+            raise InvalidInputError("invalid initial_inliers: give one boolean array per pair", "initial_inliers")
+        flags = tuple(np.ascontiguousarray(f, dtype=bool).reshape(-1) for f in initial_inliers)
+    d = _core.refine_on_matches(*_camera_arrays(cameras), *pts[0], *pts[1], *pts[2], initial_inliers=flags, focal_fit=focal,
+                                loss_scale_px=float(loss_scale_px), inlier_px=float(inlier_px), reselections=int(reselections),
+                                max_iterations=int(max_iterations))
+    cams = cameras.cameras if isinstance(cameras, ThreeViewResult) else cameras
+    out = tuple(Camera(float(d["focal"][k]), np.asarray(c.principal_point, dtype=np.float64), d["rotations"][k], d["translations"][k])
+                for k, c in enumerate(cams))
+    return EpipolarFit(out, tuple(d["inliers"]), float(d["rms_start_px"]), float(d["rms_px"]), int(d["iterations"]), bool(d["converged"]))

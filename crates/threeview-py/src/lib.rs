@@ -413,6 +413,69 @@ fn rescale_from_tracks<'py>(
     Ok(out)
 }
 
+/// The three cameras refined jointly on the pairwise matches (`threeview::epipolar`).
+#[pyfunction]
+#[pyo3(signature = (focal, principal_points, rotations, translations, p01i, p01j, p02i, p02j, p12i, p12j,
+                    initial_inliers = None, focal_fit = "free", loss_scale_px = 1.0, inlier_px = 1.0,
+                    reselections = 2, max_iterations = 50))]
+#[allow(clippy::too_many_arguments)]
+fn refine_on_matches<'py>(
+    py: Python<'py>,
+    focal: PyReadonlyArray1<'py, f64>,
+    principal_points: PyReadonlyArray2<'py, f64>,
+    rotations: PyReadonlyArray3<'py, f64>,
+    translations: PyReadonlyArray2<'py, f64>,
+    p01i: PyReadonlyArray2<'py, f64>,
+    p01j: PyReadonlyArray2<'py, f64>,
+    p02i: PyReadonlyArray2<'py, f64>,
+    p02j: PyReadonlyArray2<'py, f64>,
+    p12i: PyReadonlyArray2<'py, f64>,
+    p12j: PyReadonlyArray2<'py, f64>,
+    initial_inliers: Option<(PyReadonlyArray1<'py, bool>, PyReadonlyArray1<'py, bool>, PyReadonlyArray1<'py, bool>)>,
+    focal_fit: &str,
+    loss_scale_px: f64,
+    inlier_px: f64,
+    reselections: i64,
+    max_iterations: i64,
+) -> PyResult<Bound<'py, PyDict>> {
+    use threeview::epipolar::{EpipolarOptions, FocalFit};
+    let cams = cameras_from_arrays(py, &focal, &principal_points, &rotations, &translations)?;
+    let focal = match focal_fit {
+        "free" => FocalFit::Free,
+        "shared" => FocalFit::Shared,
+        "held" => FocalFit::Held,
+        other => return Err(invalid(py, "focal_fit", &format!("{other:?} is not one of 'free', 'shared', 'held'"))),
+    };
+    let opts = EpipolarOptions {
+        focal,
+        loss_scale_px,
+        inlier_px,
+        reselections: non_negative(py, reselections, "reselections")?,
+        max_iterations: non_negative(py, max_iterations, "max_iterations")?,
+    };
+    let pts = [
+        (points(py, &p01i, "matches01")?, points(py, &p01j, "matches01")?),
+        (points(py, &p02i, "matches02")?, points(py, &p02j, "matches02")?),
+        (points(py, &p12i, "matches12")?, points(py, &p12j, "matches12")?),
+    ];
+    let flags = initial_inliers.map(|(a, b, c)| [a, b, c].map(|f| f.as_array().to_vec()));
+    let fit = run(py, || {
+        let views = [0, 1, 2].map(|k| PairMatches { points_i: &pts[k].0, points_j: &pts[k].1 });
+        threeview::epipolar::refine_on_matches(&cams, &views, flags.as_ref(), &opts)
+    })?;
+    let out = PyDict::new(py);
+    out.set_item("focal", Array1::from_iter(fit.cameras.iter().map(|c| c.focal_length)).into_pyarray(py))?;
+    out.set_item("rotations", Array3::from_shape_fn((3, 3, 3), |(k, i, j)| fit.cameras[k].rotation[(i, j)]).into_pyarray(py))?;
+    out.set_item("translations", Array2::from_shape_fn((3, 3), |(k, i)| fit.cameras[k].translation[i]).into_pyarray(py))?;
+    let inliers: Vec<_> = fit.inliers.iter().map(|f| Array1::from_vec(f.clone()).into_pyarray(py)).collect();
+    out.set_item("inliers", inliers)?;
+    out.set_item("rms_start_px", fit.rms_start_px)?;
+    out.set_item("rms_px", fit.rms_px)?;
+    out.set_item("iterations", fit.iterations)?;
+    out.set_item("converged", fit.converged)?;
+    Ok(out)
+}
+
 fn index_pairs(py: Python<'_>, a: &PyReadonlyArray2<'_, i64>, name: &str) -> PyResult<Vec<[usize; 2]>> {
     let v = a.as_array();
     if v.ncols() != 2 {
@@ -634,6 +697,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(correct_and_triangulate, m)?)?;
     m.add_function(wrap_pyfunction!(reconstruct_points, m)?)?;
     m.add_function(wrap_pyfunction!(rescale_from_tracks, m)?)?;
+    m.add_function(wrap_pyfunction!(refine_on_matches, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

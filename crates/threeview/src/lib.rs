@@ -13,6 +13,7 @@
 //! - [`triangulation`]: 3-D points and the mirror test (Sec. 9, Eqs. 25-28)
 //! - [`tracks`], [`points`]: pairwise matches -> tracks -> reconstructed points
 //! - [`scale`]: the baselines' relative scale from three-view tracks (robust initialiser)
+//! - [`epipolar`]: the three cameras refined jointly on the pairwise matches (robust initialiser)
 //! - [`frame`]: OpenCV pixel convention <-> the paper's frame (Eq. 1)
 //! - [`three_view`]: the public entry points in pixels
 //! - [`reliability`]: degeneracy diagnostics and the reasons a result is not reliable
@@ -28,6 +29,7 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod correction;
+pub mod epipolar;
 pub mod error;
 pub mod focal;
 pub mod frame;

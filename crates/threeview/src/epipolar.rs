@@ -1,0 +1,504 @@
+//! Joint refinement of the three cameras on the pairwise matches (robust initialiser).
+//!
+//! The decomposition (Secs. 3-7) takes three fundamental matrices estimated independently, and
+//! with real matches they are mutually inconsistent: Eq. (5) then has no exact solution and the
+//! motion is pulled by the worst F. Here the three F's are instead *generated* by the cameras,
+//! `F_ij = K_j^-T [t_ij]x R_ij K_i^-1` (focal lengths, two rotations, two centres: 14 degrees of
+//! freedom against 21 for three free F's), and those parameters are fitted to the matches of
+//! all three pairs at once by minimising a robust (Cauchy) sum of Sampson errors. No 3-D points
+//! are involved: this is a three-view analogue of the two-view refinement that PoseLib runs
+//! inside its shared-focal estimator, and much lighter than bundle adjustment. The inliers are
+//! then reselected from all the candidate matches with the consistent F's, which recovers
+//! matches that an inconsistent F rejected, and the fit repeated.
+//!
+//! Parameters: log focal lengths (`f = f_start exp(s)`, so a step cannot make a focal length
+//! negative), left rotation increments `R_k <- exp([w_k]x) R_k` for cameras 1 and 2, camera 1's
+//! centre on the unit sphere (the gauge |C1 - C0| = 1, camera 0 = world) and camera 2's centre.
+//! Levenberg-Marquardt on the iteratively reweighted normal equations, with the exact Jacobian:
+//! the Sampson error's gradient with respect to F (chain rule below) times F's derivatives with
+//! respect to the parameters.
+
+use crate::error::{Error, Result};
+use crate::frame::check_points;
+use crate::geometry::{cross_matrix, rotation_exp};
+use crate::three_view::{Camera, PairMatches, PAIRS};
+use nalgebra::{DMatrix, DVector, Matrix3, Vector2, Vector3};
+
+/// Inliers a pair needs (the fundamental matrix has 7 degrees of freedom).
+pub const MIN_PAIR_INLIERS: usize = 8;
+
+/// Which focal lengths the refinement fits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum FocalFit {
+    /// Three independent focal lengths.
+    #[default]
+    Free,
+    /// One focal length for all three cameras (started at the geometric mean of the given ones).
+    Shared,
+    /// The given focal lengths are held.
+    Held,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EpipolarOptions {
+    pub focal: FocalFit,
+    /// Scale of the Cauchy loss, pixels of Sampson error.
+    pub loss_scale_px: f64,
+    /// A match is an inlier when its Sampson error is below this, pixels.
+    pub inlier_px: f64,
+    /// Reselections of the inliers after the first fit (each followed by a fit).
+    pub reselections: usize,
+    /// Levenberg-Marquardt iterations per fit.
+    pub max_iterations: usize,
+}
+
+impl Default for EpipolarOptions {
+    fn default() -> Self {
+        EpipolarOptions { focal: FocalFit::Free, loss_scale_px: 1.0, inlier_px: 1.0, reselections: 2, max_iterations: 50 }
+    }
+}
+
+/// The refined cameras and how well they explain the matches.
+#[derive(Debug, Clone, PartialEq)]
+pub struct EpipolarFit {
+    /// Camera 0 = world, |C1 - C0| = 1.
+    pub cameras: [Camera; 3],
+    /// Per pair (01, 02, 12), which of the given matches are inliers of the refined cameras.
+    pub inliers: [Vec<bool>; 3],
+    /// RMS Sampson error (pixels) of the final inliers under the starting and the refined cameras.
+    pub rms_start_px: f64,
+    pub rms_px: f64,
+    /// Levenberg-Marquardt iterations over all fits.
+    pub iterations: usize,
+    /// Whether the last fit met its stopping rule before `max_iterations`.
+    pub converged: bool,
+}
+
+/// The state being fitted: focal lengths, rotations and centres (camera 0 = world).
+#[derive(Debug, Clone, Copy)]
+struct State {
+    focal: [f64; 3],
+    rotation: [Matrix3<f64>; 3],
+    centre: [Vector3<f64>; 3],
+}
+
+impl State {
+    /// `F_ij` of a pair in coordinates centred on the principal points:
+    /// `D_j R_j [C_i - C_j]x R_i^T D_i` with `D = diag(1/f, 1/f, 1)` (since
+    /// `[t_ij]x R_ij = R_j [C_i - C_j]x R_i^T`). The Sampson error does not change under the
+    /// shift of origin, so it is the pixel Sampson error of the pixel F.
+    fn essential(&self, i: usize, j: usize) -> Matrix3<f64> {
+        self.rotation[j] * cross_matrix(&(self.centre[i] - self.centre[j])) * self.rotation[i].transpose()
+    }
+
+    fn fundamental(&self, i: usize, j: usize) -> Matrix3<f64> {
+        scale_rows_cols(&self.essential(i, j), self.focal[j], self.focal[i])
+    }
+
+    fn cameras(&self, principal_points: &[Vector2<f64>; 3]) -> [Camera; 3] {
+        [0, 1, 2].map(|k| Camera {
+            focal_length: self.focal[k],
+            principal_point: principal_points[k],
+            rotation: self.rotation[k],
+            translation: -(self.rotation[k] * self.centre[k]),
+        })
+    }
+}
+
+/// `diag(1/fr, 1/fr, 1) M diag(1/fc, 1/fc, 1)`.
+fn scale_rows_cols(m: &Matrix3<f64>, fr: f64, fc: f64) -> Matrix3<f64> {
+    Matrix3::from_fn(|r, c| m[(r, c)] * if r < 2 { 1.0 / fr } else { 1.0 } * if c < 2 { 1.0 / fc } else { 1.0 })
+}
+
+/// Matches of one pair as homogeneous vectors centred on the principal points.
+struct CentredPair {
+    a: Vec<Vector3<f64>>,
+    b: Vec<Vector3<f64>>,
+}
+
+/// Sampson error `b^T F a / sqrt(g1^2 + g2^2 + h1^2 + h2^2)`, `g = F a`, `h = F^T b`, and its
+/// gradient with respect to F: `b a^T / n - (e / n^3) (P g a^T + b (P h)^T)`, `P = diag(1, 1, 0)`.
+fn sampson_with_gradient(f: &Matrix3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) -> Option<(f64, Matrix3<f64>)> {
+    let g = f * a;
+    let h = f.transpose() * b;
+    let n2 = g.x * g.x + g.y * g.y + h.x * h.x + h.y * h.y;
+    if !(n2 > 0.0) {
+        return None;
+    }
+    let n = n2.sqrt();
+    let e = b.dot(&g);
+    let pg = Vector3::new(g.x, g.y, 0.0);
+    let ph = Vector3::new(h.x, h.y, 0.0);
+    let grad = (b * a.transpose()) / n - (pg * a.transpose() + b * ph.transpose()) * (e / (n2 * n));
+    Some((e / n, grad))
+}
+
+fn sampson(f: &Matrix3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
+    let g = f * a;
+    let h = f.transpose() * b;
+    let n2 = g.x * g.x + g.y * g.y + h.x * h.x + h.y * h.y;
+    if n2 > 0.0 { b.dot(&g) / n2.sqrt() } else { f64::INFINITY }
+}
+
+/// An orthonormal basis of the plane orthogonal to the unit vector `u`.
+fn tangent_basis(u: &Vector3<f64>) -> [Vector3<f64>; 2] {
+    let helper = if u.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+    let e1 = u.cross(&helper).normalize();
+    [e1, u.cross(&e1)]
+}
+
+/// Layout of the parameter vector: focal steps, w1, w2, C1 tangent step, C2 step.
+struct Layout {
+    n_focal: usize,
+    focal: FocalFit,
+}
+
+impl Layout {
+    fn len(&self) -> usize {
+        self.n_focal + 11
+    }
+
+    /// The focal step of camera k, if it has one.
+    fn focal_index(&self, k: usize) -> Option<usize> {
+        match self.focal {
+            FocalFit::Free => Some(k),
+            FocalFit::Shared => Some(0),
+            FocalFit::Held => None,
+        }
+    }
+
+    fn apply(&self, s: &State, delta: &DVector<f64>) -> State {
+        let mut out = *s;
+        for k in 0..3 {
+            if let Some(i) = self.focal_index(k) {
+                out.focal[k] = s.focal[k] * delta[i].exp();
+            }
+        }
+        let o = self.n_focal;
+        out.rotation[1] = rotation_exp(&Vector3::new(delta[o], delta[o + 1], delta[o + 2])) * s.rotation[1];
+        out.rotation[2] = rotation_exp(&Vector3::new(delta[o + 3], delta[o + 4], delta[o + 5])) * s.rotation[2];
+        let [e1, e2] = tangent_basis(&s.centre[1]);
+        out.centre[1] = (s.centre[1] + e1 * delta[o + 6] + e2 * delta[o + 7]).normalize();
+        out.centre[2] = s.centre[2] + Vector3::new(delta[o + 8], delta[o + 9], delta[o + 10]);
+        out
+    }
+
+    /// Derivatives of the centred `F_ij` with respect to every parameter.
+    fn fundamental_derivatives(&self, s: &State, i: usize, j: usize) -> Vec<Matrix3<f64>> {
+        let e = s.essential(i, j);
+        let f = scale_rows_cols(&e, s.focal[j], s.focal[i]);
+        let p = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, 0.0));
+        let mut d = vec![Matrix3::zeros(); self.len()];
+        // dD/ds = -P D: the row scaling belongs to camera j, the column scaling to camera i.
+        if let Some(k) = self.focal_index(j) {
+            d[k] -= p * f;
+        }
+        if let Some(k) = self.focal_index(i) {
+            d[k] -= f * p;
+        }
+        let o = self.n_focal;
+        let unit = [Vector3::x(), Vector3::y(), Vector3::z()];
+        for (a, ea) in unit.iter().enumerate() {
+            let ex = cross_matrix(ea);
+            // dR_k = [e_a]x R_k: dE/dw_j = [e_a]x E, dE/dw_i = -E [e_a]x.
+            for (cam, block) in [(1, o), (2, o + 3)] {
+                let mut de = Matrix3::zeros();
+                if cam == j {
+                    de += ex * e;
+                }
+                if cam == i {
+                    de -= e * ex;
+                }
+                d[block + a] += scale_rows_cols(&de, s.focal[j], s.focal[i]);
+            }
+        }
+        // dE/dC_i = R_j [dC]x R_i^T, dE/dC_j = -R_j [dC]x R_i^T.
+        let centre_derivative = |dc: &Vector3<f64>, cam: usize| -> Matrix3<f64> {
+            let base = s.rotation[j] * cross_matrix(dc) * s.rotation[i].transpose();
+            let sign = if cam == i { 1.0 } else if cam == j { -1.0 } else { 0.0 };
+            scale_rows_cols(&(base * sign), s.focal[j], s.focal[i])
+        };
+        let [t1, t2] = tangent_basis(&s.centre[1]);
+        d[o + 6] += centre_derivative(&t1, 1);
+        d[o + 7] += centre_derivative(&t2, 1);
+        for (a, ea) in unit.iter().enumerate() {
+            d[o + 8 + a] += centre_derivative(ea, 2);
+        }
+        d
+    }
+}
+
+fn cauchy_cost(r: f64, scale: f64) -> f64 {
+    0.5 * scale * scale * (r * r / (scale * scale)).ln_1p()
+}
+
+fn robust_cost(s: &State, pairs: &[CentredPair; 3], sel: &[Vec<usize>; 3], scale: f64) -> f64 {
+    PAIRS
+        .iter()
+        .enumerate()
+        .map(|(k, &(i, j))| {
+            let f = s.fundamental(i, j);
+            sel[k].iter().map(|&m| cauchy_cost(sampson(&f, &pairs[k].a[m], &pairs[k].b[m]), scale)).sum::<f64>()
+        })
+        .sum()
+}
+
+/// One Levenberg-Marquardt fit on the selected matches. Returns the state, iterations and
+/// whether it converged.
+fn fit(start: State, layout: &Layout, pairs: &[CentredPair; 3], sel: &[Vec<usize>; 3], opts: &EpipolarOptions) -> (State, usize, bool) {
+    let n = layout.len();
+    let scale = opts.loss_scale_px;
+    let mut state = start;
+    let mut cost = robust_cost(&state, pairs, sel, scale);
+    let mut lambda = 1e-4;
+    for iteration in 0..opts.max_iterations {
+        // Normal equations of the iteratively reweighted problem (Cauchy weight 1 / (1 + r^2/s^2)).
+        let mut h = DMatrix::<f64>::zeros(n, n);
+        let mut g = DVector::<f64>::zeros(n);
+        for (k, &(i, j)) in PAIRS.iter().enumerate() {
+            let f = state.fundamental(i, j);
+            let df = layout.fundamental_derivatives(&state, i, j);
+            for &m in &sel[k] {
+                let Some((r, grad)) = sampson_with_gradient(&f, &pairs[k].a[m], &pairs[k].b[m]) else { continue };
+                let w = 1.0 / (1.0 + r * r / (scale * scale));
+                let row = DVector::from_iterator(n, df.iter().map(|d| grad.dot(d)));
+                h.ger(w, &row, &row, 1.0);
+                g.axpy(w * r, &row, 1.0);
+            }
+        }
+        let mut improved = false;
+        while lambda < 1e12 {
+            let mut damped = h.clone();
+            for d in 0..n {
+                damped[(d, d)] += lambda * h[(d, d)].max(1e-12);
+            }
+            let Some(chol) = damped.cholesky() else {
+                lambda *= 10.0;
+                continue;
+            };
+            let delta = -chol.solve(&g);
+            let trial = layout.apply(&state, &delta);
+            let trial_cost = robust_cost(&trial, pairs, sel, scale);
+            if trial_cost.is_finite() && trial_cost < cost && trial.focal.iter().all(|f| f.is_finite() && *f > 0.0) {
+                let decrease = (cost - trial_cost) / cost.max(f64::MIN_POSITIVE);
+                state = trial;
+                cost = trial_cost;
+                lambda = (lambda * 0.1).max(1e-12);
+                improved = true;
+                if decrease < 1e-12 || delta.norm() < 1e-12 {
+                    return (state, iteration + 1, true);
+                }
+                break;
+            }
+            lambda *= 10.0;
+        }
+        if !improved {
+            // No step decreases the cost: a minimum to within rounding.
+            return (state, iteration + 1, true);
+        }
+    }
+    (state, opts.max_iterations, false)
+}
+
+fn validate(cameras: &[Camera; 3], matches: &[PairMatches<'_>; 3], opts: &EpipolarOptions) -> Result<()> {
+    for (k, c) in cameras.iter().enumerate() {
+        if !(c.focal_length.is_finite() && c.focal_length > 0.0) {
+            return Err(Error::invalid(format!("cameras[{k}].focal_length"), format!("{} is not a positive finite number", c.focal_length)));
+        }
+        let finite = c.principal_point.iter().chain(c.rotation.iter()).chain(c.translation.iter()).all(|v| v.is_finite());
+        if !finite {
+            return Err(Error::invalid(format!("cameras[{k}]"), "has a non-finite principal point, rotation or translation"));
+        }
+        if (c.rotation.transpose() * c.rotation - Matrix3::identity()).norm() > 1e-6 || c.rotation.determinant() < 0.0 {
+            return Err(Error::invalid(format!("cameras[{k}].rotation"), "is not a rotation matrix"));
+        }
+    }
+    for (name, v) in [("loss_scale_px", opts.loss_scale_px), ("inlier_px", opts.inlier_px)] {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(Error::invalid(name, format!("must be positive and finite, got {v}")));
+        }
+    }
+    if opts.max_iterations == 0 {
+        return Err(Error::invalid("max_iterations", "must be at least 1"));
+    }
+    for (m, (i, j)) in matches.iter().zip(PAIRS) {
+        let name = format!("matches{i}{j}");
+        if m.points_i.len() != m.points_j.len() {
+            return Err(Error::invalid(name, format!("has {} points in image {i} but {} in image {j}", m.points_i.len(), m.points_j.len())));
+        }
+        check_points(m.points_i, &name)?;
+        check_points(m.points_j, &name)?;
+    }
+    Ok(())
+}
+
+/// The cameras, in the gauge camera 0 = world, |C1 - C0| = 1.
+fn gauge_state(cameras: &[Camera; 3], focal: FocalFit) -> Result<State> {
+    let (r0, c0) = (cameras[0].rotation, cameras[0].centre());
+    let distance = (cameras[1].centre() - c0).norm();
+    if !(distance > 0.0) {
+        return Err(Error::degenerate("cameras 0 and 1 have the same centre: the pairwise matches do not fix their baseline"));
+    }
+    let mut focal_lengths = cameras.map(|c| c.focal_length);
+    if focal == FocalFit::Shared {
+        let mean = focal_lengths.iter().map(|f| f.ln()).sum::<f64>() / 3.0;
+        focal_lengths = [mean.exp(); 3];
+    }
+    Ok(State {
+        focal: focal_lengths,
+        rotation: cameras.map(|c| c.rotation * r0.transpose()),
+        centre: cameras.map(|c| r0 * (c.centre() - c0) / distance),
+    })
+}
+
+fn select(state: &State, pairs: &[CentredPair; 3], inlier_px: f64) -> [Vec<usize>; 3] {
+    [0, 1, 2].map(|k| {
+        let (i, j) = PAIRS[k];
+        let f = state.fundamental(i, j);
+        (0..pairs[k].a.len()).filter(|&m| sampson(&f, &pairs[k].a[m], &pairs[k].b[m]).abs() < inlier_px).collect()
+    })
+}
+
+fn check_counts(sel: &[Vec<usize>; 3]) -> Result<()> {
+    for (s, pair) in sel.iter().zip(PAIRS) {
+        if s.len() < MIN_PAIR_INLIERS {
+            return Err(Error::TooFewMatches { pair, got: s.len(), needed: MIN_PAIR_INLIERS });
+        }
+    }
+    Ok(())
+}
+
+fn rms(state: &State, pairs: &[CentredPair; 3], sel: &[Vec<usize>; 3]) -> f64 {
+    let (mut sum, mut count) = (0.0, 0usize);
+    for (k, &(i, j)) in PAIRS.iter().enumerate() {
+        let f = state.fundamental(i, j);
+        for &m in &sel[k] {
+            sum += sampson(&f, &pairs[k].a[m], &pairs[k].b[m]).powi(2);
+            count += 1;
+        }
+    }
+    (sum / count.max(1) as f64).sqrt()
+}
+
+/// Refine the three cameras on the matches of the pairs (0,1), (0,2), (1,2) (pixels), starting
+/// from `cameras` (principal points held). `initial_inliers` (per pair, one flag per match)
+/// selects the matches of the first fit, e.g. the inliers of each pair's robust F; without it
+/// they are the matches within `inlier_px` of the starting cameras' epipolar geometry.
+pub fn refine_on_matches(
+    cameras: &[Camera; 3],
+    matches: &[PairMatches<'_>; 3],
+    initial_inliers: Option<&[Vec<bool>; 3]>,
+    opts: &EpipolarOptions,
+) -> Result<EpipolarFit> {
+    validate(cameras, matches, opts)?;
+    let start = gauge_state(cameras, opts.focal)?;
+    let pp = cameras.map(|c| c.principal_point);
+    let pairs: [CentredPair; 3] = [0, 1, 2].map(|k| {
+        let (i, j) = PAIRS[k];
+        let centred = |p: &[f64; 2], c: &Vector2<f64>| Vector3::new(p[0] - c.x, p[1] - c.y, 1.0);
+        CentredPair {
+            a: matches[k].points_i.iter().map(|p| centred(p, &pp[i])).collect(),
+            b: matches[k].points_j.iter().map(|p| centred(p, &pp[j])).collect(),
+        }
+    });
+    let mut sel = match initial_inliers {
+        Some(flags) => {
+            for (k, (fl, (i, j))) in flags.iter().zip(PAIRS).enumerate() {
+                if fl.len() != pairs[k].a.len() {
+                    return Err(Error::invalid(
+                        format!("initial_inliers{i}{j}"),
+                        format!("has {} flags for {} matches", fl.len(), pairs[k].a.len()),
+                    ));
+                }
+            }
+            flags.clone().map(|fl| fl.iter().enumerate().filter(|(_, &x)| x).map(|(m, _)| m).collect())
+        }
+        None => select(&start, &pairs, opts.inlier_px),
+    };
+    check_counts(&sel)?;
+    let layout = Layout { n_focal: match opts.focal { FocalFit::Free => 3, FocalFit::Shared => 1, FocalFit::Held => 0 }, focal: opts.focal };
+    let (mut state, mut iterations, mut converged) = fit(start, &layout, &pairs, &sel, opts);
+    for _ in 0..opts.reselections {
+        let reselected = select(&state, &pairs, opts.inlier_px);
+        if check_counts(&reselected).is_err() || reselected == sel {
+            break;
+        }
+        sel = reselected;
+        let (s, it, conv) = fit(state, &layout, &pairs, &sel, opts);
+        state = s;
+        iterations += it;
+        converged = conv;
+    }
+    if !state.focal.iter().chain(state.centre.iter().flat_map(|c| c.iter())).all(|v| v.is_finite()) {
+        return Err(Error::NotConverged { stage: "epipolar refinement", iterations });
+    }
+    let inliers = [0, 1, 2].map(|k| {
+        let mut flags = vec![false; pairs[k].a.len()];
+        for &m in &sel[k] {
+            flags[m] = true;
+        }
+        flags
+    });
+    Ok(EpipolarFit {
+        cameras: state.cameras(&pp),
+        inliers,
+        rms_start_px: rms(&start, &pairs, &sel),
+        rms_px: rms(&state, &pairs, &sel),
+        iterations,
+        converged,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn state() -> State {
+        State {
+            focal: [900.0, 1100.0, 1300.0],
+            rotation: [Matrix3::identity(), rotation_exp(&Vector3::new(0.1, -0.3, 0.05)), rotation_exp(&Vector3::new(-0.2, 0.4, 0.1))],
+            centre: [Vector3::zeros(), Vector3::new(0.8, 0.1, 0.2).normalize(), Vector3::new(1.5, -0.4, 0.6)],
+        }
+    }
+
+    #[test]
+    fn the_derivatives_of_f_match_central_differences() {
+        for focal in [FocalFit::Free, FocalFit::Shared, FocalFit::Held] {
+            let layout = Layout { n_focal: match focal { FocalFit::Free => 3, FocalFit::Shared => 1, FocalFit::Held => 0 }, focal };
+            let s = state();
+            for (i, j) in PAIRS {
+                let analytic = layout.fundamental_derivatives(&s, i, j);
+                for p in 0..layout.len() {
+                    let h = 1e-6;
+                    let mut d = DVector::zeros(layout.len());
+                    d[p] = h;
+                    let plus = layout.apply(&s, &d).fundamental(i, j);
+                    d[p] = -h;
+                    let minus = layout.apply(&s, &d).fundamental(i, j);
+                    let numeric = (plus - minus) / (2.0 * h);
+                    let scale = s.fundamental(i, j).norm();
+                    assert!((numeric - analytic[p]).norm() < 1e-8 * scale, "{focal:?} pair ({i},{j}) parameter {p}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_sampson_gradient_matches_central_differences() {
+        let f = state().fundamental(0, 2);
+        let (a, b) = (Vector3::new(120.0, -40.0, 1.0), Vector3::new(-75.0, 210.0, 1.0));
+        let (_, grad) = sampson_with_gradient(&f, &a, &b).unwrap();
+        for r in 0..3 {
+            for c in 0..3 {
+                // Entries differ by orders of magnitude (1/f^2 against 1): a relative step each.
+                let h = 1e-6 * f[(r, c)].abs();
+                let mut fp = f;
+                fp[(r, c)] += h;
+                let mut fm = f;
+                fm[(r, c)] -= h;
+                let numeric = (sampson(&fp, &a, &b) - sampson(&fm, &a, &b)) / (2.0 * h);
+                assert!((numeric - grad[(r, c)]).abs() < 1e-6 * grad[(r, c)].abs(), "entry ({r},{c}): {numeric} against {}", grad[(r, c)]);
+            }
+        }
+    }
+}

@@ -1,0 +1,178 @@
+//! Joint refinement of the three cameras on the pairwise matches (`epipolar::refine_on_matches`).
+
+mod common;
+
+use nalgebra::Vector3;
+use rand::Rng;
+use threeview::epipolar::{refine_on_matches, EpipolarOptions, FocalFit};
+use threeview::geometry::rotation_exp;
+use threeview::robust::{find_fundamental, RansacOptions};
+use threeview::simulate::{random_scene, RandomSceneParams, Scene};
+use threeview::{Camera, Error, PairMatches, PAIRS};
+
+/// The scene's cameras in threeview's gauge (camera 0 = world, |C1 - C0| = 1).
+fn gauge(cameras: &[Camera; 3]) -> [Camera; 3] {
+    let (r0, c0) = (cameras[0].rotation, cameras[0].centre());
+    let s = (cameras[1].centre() - c0).norm();
+    cameras.map(|c| {
+        let rotation = c.rotation * r0.transpose();
+        Camera { rotation, translation: -(rotation * (r0 * (c.centre() - c0) / s)), ..c }
+    })
+}
+
+/// The true cameras with every focal length, rotation and centre disturbed.
+fn disturbed(truth: &[Camera; 3], rng: &mut impl Rng, focal: f64, angle: f64, shift: f64) -> [Camera; 3] {
+    let mut out = *truth;
+    for (k, c) in out.iter_mut().enumerate() {
+        c.focal_length *= 1.0 + rng.random_range(-focal..focal);
+        if k > 0 {
+            let turn = Vector3::from_fn(|_, _| rng.random_range(-angle..angle));
+            let centre = c.centre() + Vector3::from_fn(|_, _| rng.random_range(-shift..shift));
+            c.rotation = rotation_exp(&turn) * c.rotation;
+            c.translation = -(c.rotation * centre);
+        }
+    }
+    out
+}
+
+type Pts = (Vec<[f64; 2]>, Vec<[f64; 2]>);
+
+fn matches(scene: &Scene, sigma: f64, rng: &mut impl Rng) -> [Pts; 3] {
+    PAIRS.map(|(i, j)| scene.matches(i, j, sigma, rng))
+}
+
+fn views(m: &[Pts; 3]) -> [PairMatches<'_>; 3] {
+    [0, 1, 2].map(|k| PairMatches { points_i: &m[k].0, points_j: &m[k].1 })
+}
+
+fn errors(got: &[Camera; 3], truth: &[Camera; 3]) -> (f64, f64, f64) {
+    let mut out = (0.0f64, 0.0f64, 0.0f64);
+    for (g, t) in got.iter().zip(truth) {
+        out.0 = out.0.max((g.focal_length / t.focal_length - 1.0).abs());
+        out.1 = out.1.max(common::rot_err(&g.rotation, &t.rotation));
+        out.2 = out.2.max((g.centre() - t.centre()).norm());
+    }
+    out
+}
+
+#[test]
+fn exact_matches_give_the_true_cameras_from_a_disturbed_start() {
+    let mut rng = common::rng(71);
+    for trial in 0..30 {
+        let scene = random_scene(&mut rng, &RandomSceneParams::default());
+        let truth = gauge(&scene.cameras);
+        let m = matches(&scene, 0.0, &mut rng);
+        let start = gauge(&disturbed(&truth, &mut rng, 0.1, 0.02, 0.05));
+        let all = [0, 1, 2].map(|k| vec![true; m[k].0.len()]);
+        let fit = refine_on_matches(&start, &views(&m), Some(&all), &EpipolarOptions::default()).expect("solvable");
+        let (fe, re, ce) = errors(&fit.cameras, &truth);
+        assert!(fe < 1e-9 && re < 1e-9 && ce < 1e-9, "trial {trial}: focal {fe:e} rotation {re:e} centre {ce:e} ({fit:?})");
+        assert!(fit.rms_px < 1e-9 && fit.converged);
+        assert!(fit.inliers.iter().all(|f| f.iter().all(|&x| x)), "exact matches are all inliers");
+    }
+}
+
+#[test]
+fn noisy_matches_with_outliers_are_refined_towards_the_truth_and_the_outliers_rejected() {
+    let mut rng = common::rng(72);
+    let (mut start_err, mut fit_err, mut outliers_kept, mut outliers) = (vec![], vec![], 0, 0);
+    for _ in 0..20 {
+        let scene = random_scene(&mut rng, &RandomSceneParams { n_points: 200, ..RandomSceneParams::default() });
+        let truth = gauge(&scene.cameras);
+        let mut m = matches(&scene, 0.5, &mut rng);
+        // 20 % gross outliers: the points of image j rotated among the first fifth of the matches.
+        let mut bad = [vec![], vec![], vec![]];
+        for k in 0..3 {
+            let n = m[k].0.len();
+            m[k].1[..n / 5].rotate_left(n / 10);
+            bad[k] = (0..n).map(|a| a < n / 5).collect::<Vec<_>>();
+        }
+        let start = gauge(&disturbed(&truth, &mut rng, 0.05, 0.01, 0.03));
+        // The first fit sees the inliers of each pair's own robust F (as the pipeline does).
+        let first = [0, 1, 2].map(|k| {
+            let opts = RansacOptions { threshold: 2.0, ..RansacOptions::default() };
+            find_fundamental(&m[k].0, &m[k].1, &opts).expect("RANSAC").inliers
+        });
+        let fit = refine_on_matches(&start, &views(&m), Some(&first), &EpipolarOptions { inlier_px: 2.0, ..EpipolarOptions::default() })
+            .expect("solvable");
+        start_err.push(errors(&start, &truth).0);
+        fit_err.push(errors(&fit.cameras, &truth).0);
+        for k in 0..3 {
+            outliers += bad[k].iter().filter(|&&b| b).count();
+            outliers_kept += bad[k].iter().zip(&fit.inliers[k]).filter(|(&b, &i)| b && i).count();
+        }
+        assert!(fit.rms_px < 0.6, "Sampson RMS {} with 0.5 px noise", fit.rms_px);
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let (s, f) = (median(&mut start_err), median(&mut fit_err));
+    assert!(f < 0.5 * s, "median focal error {f} from a start of {s}");
+    // A shuffled match can land on its epipolar line by chance; almost none do.
+    assert!((outliers_kept as f64) < 0.03 * outliers as f64, "{outliers_kept} of {outliers} outliers kept");
+}
+
+#[test]
+fn noisy_matches_lead_from_a_disturbed_start_to_the_minimum_reached_from_the_truth() {
+    let mut rng = common::rng(75);
+    for trial in 0..20 {
+        let scene = random_scene(&mut rng, &RandomSceneParams { n_points: 200, ..RandomSceneParams::default() });
+        let truth = gauge(&scene.cameras);
+        let m = matches(&scene, 0.5, &mut rng);
+        let all = [0, 1, 2].map(|k| vec![true; m[k].0.len()]);
+        // No reselection: both fits see the same matches.
+        let opts = EpipolarOptions { reselections: 0, max_iterations: 200, ..EpipolarOptions::default() };
+        let start = gauge(&disturbed(&truth, &mut rng, 0.05, 0.01, 0.03));
+        let fit = refine_on_matches(&start, &views(&m), Some(&all), &opts).expect("solvable");
+        let from_truth = refine_on_matches(&truth, &views(&m), Some(&all), &opts).expect("solvable");
+        let (fe, re, ce) = errors(&fit.cameras, &from_truth.cameras);
+        assert!(fe < 1e-6 && re < 1e-6 && ce < 1e-6, "trial {trial}: {fe:e} {re:e} {ce:e}\n{fit:?}\n{from_truth:?}");
+        assert!(fit.converged && from_truth.converged);
+    }
+}
+
+#[test]
+fn held_and_shared_focal_lengths() {
+    let mut rng = common::rng(73);
+    let scene = random_scene(&mut rng, &RandomSceneParams { focal_range: (1.0, 1.0), ..RandomSceneParams::default() });
+    let truth = gauge(&scene.cameras);
+    let m = matches(&scene, 0.0, &mut rng);
+    let start = gauge(&disturbed(&truth, &mut rng, 0.1, 0.02, 0.05));
+    let held = refine_on_matches(&start, &views(&m), None, &EpipolarOptions { focal: FocalFit::Held, inlier_px: 50.0, ..Default::default() }).unwrap();
+    for (h, s) in held.cameras.iter().zip(&start) {
+        assert_eq!(h.focal_length, s.focal_length);
+    }
+    let shared = refine_on_matches(&start, &views(&m), None, &EpipolarOptions { focal: FocalFit::Shared, inlier_px: 50.0, ..Default::default() }).unwrap();
+    let (fe, re, ce) = errors(&shared.cameras, &truth);
+    assert!(fe < 1e-9 && re < 1e-9 && ce < 1e-9, "shared: {fe:e} {re:e} {ce:e}");
+    assert!(shared.cameras.iter().all(|c| c.focal_length == shared.cameras[0].focal_length));
+}
+
+#[test]
+fn bad_arguments_are_typed_errors() {
+    let mut rng = common::rng(74);
+    let scene = random_scene(&mut rng, &RandomSceneParams::default());
+    let truth = gauge(&scene.cameras);
+    let m = matches(&scene, 0.0, &mut rng);
+    let opts = EpipolarOptions::default();
+    let mut bad = truth;
+    bad[1].focal_length = -1.0;
+    assert!(matches!(refine_on_matches(&bad, &views(&m), None, &opts), Err(Error::InvalidInput { .. })));
+    let mut bad = truth;
+    bad[2].rotation *= 2.0;
+    assert!(matches!(refine_on_matches(&bad, &views(&m), None, &opts), Err(Error::InvalidInput { .. })));
+    let mut bad = truth;
+    bad[1].translation = bad[0].translation;
+    assert!(matches!(refine_on_matches(&bad, &views(&m), None, &opts), Err(Error::DegenerateConfiguration { .. })));
+    for o in [EpipolarOptions { inlier_px: 0.0, ..opts }, EpipolarOptions { loss_scale_px: f64::NAN, ..opts }, EpipolarOptions { max_iterations: 0, ..opts }] {
+        assert!(matches!(refine_on_matches(&truth, &views(&m), None, &o), Err(Error::InvalidInput { .. })));
+    }
+    let short = [vec![true; 3], vec![true; m[1].0.len()], vec![true; m[2].0.len()]];
+    assert!(matches!(refine_on_matches(&truth, &views(&m), Some(&short), &opts), Err(Error::InvalidInput { .. })));
+    let few = [0, 1, 2].map(|k| (0..m[k].0.len()).map(|a| k != 2 || a < 5).collect::<Vec<_>>());
+    assert!(matches!(refine_on_matches(&truth, &views(&m), Some(&few), &opts), Err(Error::TooFewMatches { pair: (1, 2), got: 5, .. })));
+    let mut nan = m.clone();
+    nan[0].0[3][0] = f64::NAN;
+    assert!(matches!(refine_on_matches(&truth, &views(&nan), None, &opts), Err(Error::InvalidInput { .. })));
+}

@@ -20,9 +20,12 @@
 
 use crate::error::{Error, Result};
 use crate::frame::check_points;
-use crate::geometry::{cross_matrix, rotation_exp};
+use crate::geometry::{cross_matrix, rotation_exp, rotation_maximising_trace};
 use crate::three_view::{Camera, PairMatches, PAIRS};
 use nalgebra::{DMatrix, DVector, Matrix3, Vector2, Vector3};
+
+/// Largest `|R^T R - I|` (Frobenius) of a rotation given as input.
+pub const ORTHONORMAL_TOLERANCE: f64 = 1e-3;
 
 /// Inliers a pair needs (the fundamental matrix has 7 degrees of freedom).
 pub const MIN_PAIR_INLIERS: usize = 8;
@@ -309,7 +312,9 @@ fn validate(cameras: &[Camera; 3], matches: &[PairMatches<'_>; 3], opts: &Epipol
         if !finite {
             return Err(Error::invalid(format!("cameras[{k}]"), "has a non-finite principal point, rotation or translation"));
         }
-        if (c.rotation.transpose() * c.rotation - Matrix3::identity()).norm() > 1e-6 || c.rotation.determinant() < 0.0 {
+        // Rotations read from files carry a few digits only: within ORTHONORMAL_TOLERANCE they
+        // are projected onto the nearest rotation.
+        if (c.rotation.transpose() * c.rotation - Matrix3::identity()).norm() > ORTHONORMAL_TOLERANCE || c.rotation.determinant() < 0.0 {
             return Err(Error::invalid(format!("cameras[{k}].rotation"), "is not a rotation matrix"));
         }
     }
@@ -334,8 +339,10 @@ fn validate(cameras: &[Camera; 3], matches: &[PairMatches<'_>; 3], opts: &Epipol
 
 /// The cameras, in the gauge camera 0 = world, |C1 - C0| = 1.
 fn gauge_state(cameras: &[Camera; 3], focal: FocalFit) -> Result<State> {
-    let (r0, c0) = (cameras[0].rotation, cameras[0].centre());
-    let distance = (cameras[1].centre() - c0).norm();
+    let rotations = cameras.map(|c| rotation_maximising_trace(&c.rotation));
+    let centres = [0, 1, 2].map(|k| -(rotations[k].transpose() * cameras[k].translation));
+    let (r0, c0) = (rotations[0], centres[0]);
+    let distance = (centres[1] - c0).norm();
     if !(distance > 0.0) {
         return Err(Error::degenerate("cameras 0 and 1 have the same centre: the pairwise matches do not fix their baseline"));
     }
@@ -346,8 +353,8 @@ fn gauge_state(cameras: &[Camera; 3], focal: FocalFit) -> Result<State> {
     }
     Ok(State {
         focal: focal_lengths,
-        rotation: cameras.map(|c| c.rotation * r0.transpose()),
-        centre: cameras.map(|c| r0 * (c.centre() - c0) / distance),
+        rotation: rotations.map(|r| r * r0.transpose()),
+        centre: centres.map(|c| r0 * (c - c0) / distance),
     })
 }
 

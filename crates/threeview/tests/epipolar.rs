@@ -160,7 +160,7 @@ fn bad_arguments_are_typed_errors() {
     bad[1].focal_length = -1.0;
     assert!(matches!(refine_on_matches(&bad, &views(&m), None, &opts), Err(Error::InvalidInput { .. })));
     let mut bad = truth;
-    bad[2].rotation *= 2.0;
+    bad[2].rotation *= 1.01;
     assert!(matches!(refine_on_matches(&bad, &views(&m), None, &opts), Err(Error::InvalidInput { .. })));
     let mut bad = truth;
     bad[1].translation = bad[0].translation;

@@ -54,7 +54,8 @@ from threeview.synthetic import rotation_angle_deg
 SCALE = 0.5
 SCENES = ("fountain-P11", "Herz-Jesus-P8", "castle-P19")
 CACHE = Path("/tmp/threeview-eval-cache")
-METHODS = ("robust", "robust + BA", "robust, same camera", "robust + BA, same camera", "three-view", "three-view paper", "three-view, real-focal F", "two-view", "poselib", "pycolmap",
+METHODS = ("robust", "robust + BA", "robust, no joint refinement", "robust + BA, no joint refinement", "robust, same camera",
+           "robust + BA, same camera", "three-view", "three-view paper", "three-view, real-focal F", "two-view", "poselib", "pycolmap",
            "GT intrinsics (E)", "three-view on true F")
 # Diagnostics, not methods: they use the ground truth.
 DIAGNOSTICS = ("GT intrinsics (E)", "three-view on true F")
@@ -218,8 +219,9 @@ def robust_rows(sc: Scene, tri, Fs, pr, same_camera: bool = False, refine_matche
         return err, dict(err)
     t_init = time.perf_counter() - t0
     chosen = chosen_candidate(cands)
-    reliable, _ = initialisation_reliability(cams, cands)
+    reliable, _ = initialisation_reliability(cams, cands, cloud)
     init = row(cloud.cameras, {"time_s": t_init, "reliable": reliable, "chosen": chosen.label, "score": chosen.score,
+                               "focal_std_pct": max(chosen.focal_std) * 100 if chosen.focal_std else None,
                                "warn": "; ".join(cams.warnings)})
     t1 = time.perf_counter()
     try:
@@ -346,9 +348,12 @@ def evaluate(root: Path, scenes, with_colmap: bool, csv_path: Path):
             Fs, ms = [p["F"] for p in pr], [(p["a"], p["b"]) for p in pr]
             robust, robust_ba = robust_rows(sc, tri, Fs, pr)
             robust_sc, robust_sc_ba = robust_rows(sc, tri, Fs, pr, same_camera=True)
+            robust_nr, robust_nr_ba = robust_rows(sc, tri, Fs, pr, refine_matches=False)
             res = {
                 "robust": robust,
                 "robust + BA": robust_ba,
+                "robust, no joint refinement": robust_nr,
+                "robust + BA, no joint refinement": robust_nr_ba,
                 "robust, same camera": robust_sc,
                 "robust + BA, same camera": robust_sc_ba,
                 "three-view": three_view_row(sc, tri, Fs, ms, "cheirality"),
@@ -377,7 +382,7 @@ def _fmt(scene, tri, info, res) -> str:
         if m not in res:
             continue
         r = res[m]
-        short = {"robust": "RB", "robust + BA": "RB+BA", "robust, same camera": "RBsc", "robust + BA, same camera": "RBsc+BA", "three-view": "3v", "three-view paper": "3vP", "two-view": "2v", "poselib": "PL", "pycolmap": "CM", "GT intrinsics (E)": "GT",
+        short = {"robust": "RB", "robust + BA": "RB+BA", "robust, no joint refinement": "RBnr", "robust + BA, no joint refinement": "RBnr+BA", "robust, same camera": "RBsc", "robust + BA, same camera": "RBsc+BA", "three-view": "3v", "three-view paper": "3vP", "two-view": "2v", "poselib": "PL", "pycolmap": "CM", "GT intrinsics (E)": "GT",
                  "three-view, real-focal F": "3vRF", "three-view on true F": "3vTF"}[m]
         if "error" in r:
             parts.append(f"{short}: ERR")

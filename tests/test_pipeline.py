@@ -43,16 +43,35 @@ def test_robust_initialisation_beats_the_inconsistent_pair(scene):
     assert max(rotation_angle_deg(c.R, R) for c, R in zip(robust.cameras.cameras, rots)) < 0.2
     assert np.linalg.norm(robust.cameras.cameras[2].centre - centres[2]) < 0.05
     scores = np.array([c.score for c in robust.candidates])
-    chosen = robust.candidates[int(np.argmin(scores))]
+    chosen = pipeline.chosen_candidate(robust.candidates)
     assert "without pair 02" in [c.label for c in robust.candidates]
     assert np.isfinite(scores).sum() >= 8 and chosen.score < 0.5 < scores[0]
-    assert robust.notes and f"chosen: {chosen.label}" in robust.notes[0]
+    assert any(n.endswith(f"chosen: {chosen.label}") for n in robust.notes)
     assert robust.initial_reliable, robust.notes
     # Refinement reaches the truth from either start.
     for rec in (paper, robust):
         pipeline.refine(rec)
         assert focal_error(rec.refinement.cameras, scene) < 0.005
         assert max(rotation_angle_deg(c.R, R) for c, R in zip(rec.refinement.cameras, rots)) < 0.1
+
+
+def test_the_best_candidates_are_refined_on_the_matches_and_a_refined_one_wins(scene):
+    rec = pipeline.reconstruct(list(scene.images), max_size=None)
+    refined = [c for c in rec.candidates if c.label.endswith("refined on matches")]
+    assert len(refined) == pipeline.REFINED_CANDIDATES and all(c.focal_std is not None for c in refined)
+    chosen = pipeline.chosen_candidate(rec.candidates)
+    assert chosen in refined and sum(c.chosen for c in rec.candidates) == 1
+    # The joint fit is far closer than any candidate it started from (those are >= 0.3 % off).
+    rots, _, focals = scene.relative_truth()
+    unrefined = [c for c in rec.candidates if c.focal_lengths is not None and c not in refined]
+    assert min(max(abs(np.array(c.focal_lengths) / focals - 1)) for c in unrefined) > 0.003
+    assert focal_error(rec.cameras.cameras, scene) < 0.002
+    assert max(rotation_angle_deg(c.R, R) for c, R in zip(rec.cameras.cameras, rots)) < 0.05
+    # Its focal lengths are well determined by the matches, and its reselected inliers are
+    # what the points and the pair reports use.
+    assert max(chosen.focal_std) < 0.005
+    assert all(r.refined_inlier_matches is not None and len(r.refined_inlier_matches) >= 0.95 * r.inliers for r in rec.pairs)
+    assert rec.points.keypoint_ids.shape[0] > 0
 
 
 def test_focal_prior_is_a_candidate_and_reported(scene):
@@ -63,7 +82,7 @@ def test_focal_prior_is_a_candidate_and_reported(scene):
     prior = rec.candidates[labels.index("focal prior")]
     assert np.allclose(prior.focal_lengths, focals * 1.2)
     # A 20 % wrong prior explains the matches worse than the data's own focal lengths.
-    assert not rec.candidates[int(np.argmin([c.score for c in rec.candidates]))].label.startswith("focal prior")
+    assert not pipeline.chosen_candidate(rec.candidates).label.startswith("focal prior")
     assert focal_error(rec.cameras.cameras, scene) < 0.01
 
 

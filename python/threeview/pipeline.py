@@ -194,20 +194,41 @@ def _rows_in(rows: np.ndarray, subset: np.ndarray) -> np.ndarray:
 
 #: Best score (px^2) above which the initialisation does not explain the matches (RMS ~1 px).
 RELIABLE_SCORE = 1.0
+#: Three-view tracks below this many leave the joint refinement with little three-view evidence.
+MIN_TRACKS = 50
+#: A three-view track "disagrees" when its reprojection error exceeds TRACK_OUTLIER_PX; above
+#: TRACK_DISAGREEMENT of them, the three views are not consistent with one set of cameras (on
+#: the Strecha triplets that are right, at most 1.2 % on fountain-P11 and Herz-Jesus-P8, 5.1 %
+#: on castle-P19; docs/reliability.md).
+TRACK_OUTLIER_PX = 2.0
+TRACK_DISAGREEMENT = 0.06
+#: Relative standard deviation of a focal length (from the matches) above which it is not determined.
+FOCAL_STD = 0.05
 
 
-def initialisation_reliability(cams: ThreeViewResult, candidates) -> tuple[bool, list[str]]:
+def initialisation_reliability(cams: ThreeViewResult, candidates, cloud: PointCloud | None = None) -> tuple[bool, list[str]]:
     """Whether the robust initialiser's result can be trusted, and why not: the three-view
     diagnostics (``cams.warnings``), the best of a focal sweep, a best score above
-    ``RELIABLE_SCORE``, or candidates with focal lengths more than ``FOCAL_AMBIGUITY`` apart
-    explaining the matches equally well."""
+    ``RELIABLE_SCORE``, candidates with focal lengths more than ``FOCAL_AMBIGUITY`` apart
+    explaining the matches equally well, focal lengths the matches do not determine
+    (``FOCAL_STD``), and, given the returned ``cloud``, fewer than ``MIN_TRACKS`` three-view
+    tracks or more than ``TRACK_DISAGREEMENT`` of them reprojecting beyond ``TRACK_OUTLIER_PX``."""
     reasons = list(cams.warnings)
+    if cloud is not None:
+        three = (cloud.keypoint_ids >= 0).all(axis=1)
+        if three.sum() < MIN_TRACKS:
+            reasons.append(f"only {int(three.sum())} points are seen in all three images: the three views barely constrain each other")
+        elif (bad := float(np.mean(~cloud.converged[three] | (cloud.error_px[three] > TRACK_OUTLIER_PX)))) > TRACK_DISAGREEMENT:
+            reasons.append(f"{bad:.0%} of the points seen in all three images reproject more than {TRACK_OUTLIER_PX:g} px away: "
+                           "the three views do not agree on one set of cameras")
     found = [c for c in candidates if np.isfinite(c.score)]
     chosen = chosen_candidate(candidates)
     if found and chosen is not None:
         best = min(found, key=lambda c: c.score)
         if chosen.label.startswith("focal sweep"):
             reasons.append("the focal lengths come from a sweep, not from the fundamental matrices")
+        if chosen.focal_std is not None and not max(chosen.focal_std) <= FOCAL_STD:
+            reasons.append(f"the matches determine the focal lengths only to +-{max(chosen.focal_std):.0%}")
         if chosen.score > RELIABLE_SCORE:
             reasons.append(f"the initialisation leaves a truncated RMS reprojection error of {np.sqrt(chosen.score):.2f} px")
         near = np.array([c.focal_lengths for c in found if c.score <= EQUALLY_GOOD * best.score + 1e-12 or c is chosen])
@@ -241,6 +262,8 @@ class Candidate:
     failure: str | None = None
     #: For a candidate refined on the matches: its inliers per pair (keypoint index pairs).
     inlier_matches: tuple | None = None
+    #: For a candidate refined on the matches: relative standard deviations of its focal lengths.
+    focal_std: tuple | None = None
     #: The candidate the initialiser returned.
     chosen: bool = False
 
@@ -283,13 +306,13 @@ def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points, 
     if mode != "robust":
         raise InvalidInputError(f"invalid mode: {mode!r}, expected 'robust' or 'paper'", "mode")
     best, candidates, first_error = None, [], None
-    tried = []  # (score, cams) of every candidate that gave a result
+    tried = []  # (score, label, cams, cloud) of every candidate that gave a result
 
     def consider(label, cams, cloud):
         nonlocal best
         score = candidate_score(cloud)
         candidates.append(Candidate(label, score, tuple(float(c.focal_length) for c in cloud.cameras)))
-        tried.append((score, label, cams))
+        tried.append((score, label, cams, cloud))
         if best is None or score < best[0]:
             best = (score, cams, cloud, None)
 
@@ -374,18 +397,21 @@ def _refine_best(tried, candidates, kp, inlier_matches, matches, focal, inlier_p
     pts = [(kp[i][m[:, 0]], kp[j][m[:, 1]]) for m, (i, j) in zip(matches, PAIRS)]
     initial = [_rows_in(m, im) for m, im in zip(matches, inlier_matches)]
     seen, picked = set(), []
-    for score, label, cams in sorted((t for t in tried if np.isfinite(t[0])), key=lambda t: t[0]):
+    for score, label, cams, cloud in sorted((t for t in tried if np.isfinite(t[0])), key=lambda t: t[0]):
         key = tuple(round(c.focal_length, 3) for c in cams.cameras)
         if key not in seen:
             seen.add(key)
-            picked.append((label, cams))
+            picked.append((label, cams, cloud))
         if len(picked) == REFINED_CANDIDATES:
             break
     out = []
-    for label, cams in picked:
+    for label, cams, cloud in picked:
         name = f"{label}, refined on matches"
+        # The candidate's three-view tracks (from the F inliers).
+        ids = cloud.keypoint_ids[(cloud.keypoint_ids >= 0).all(axis=1)]
+        tracks = np.stack([kp[v][ids[:, v]] for v in range(3)], axis=1)
         try:
-            fit = refine_on_matches(cams.cameras, pts, initial_inliers=initial, focal=focal, inlier_px=inlier_px)
+            fit = refine_on_matches(cams.cameras, pts, initial_inliers=initial, tracks=tracks, focal=focal, inlier_px=inlier_px)
             refined = cams._replace(cameras=fit.cameras)
             cloud = reconstruct_points(refined, kp, inlier_matches, images=images)
         except ThreeViewError as exc:
@@ -393,7 +419,8 @@ def _refine_best(tried, candidates, kp, inlier_matches, matches, focal, inlier_p
             continue
         score = candidate_score(cloud)
         reselected = tuple(m[f] for m, f in zip(matches, fit.inliers))
-        candidates.append(Candidate(name, score, tuple(float(c.focal_length) for c in fit.cameras), inlier_matches=reselected))
+        candidates.append(Candidate(name, score, tuple(float(c.focal_length) for c in fit.cameras), inlier_matches=reselected,
+                                    focal_std=fit.focal_std))
         out.append((score, refined, cloud, reselected))
     return out
 
@@ -455,7 +482,7 @@ def reconstruct(
                                              known_focal=known_focal, matches=[r.all_matches for r in reports], inlier_px=threshold,
                                              focal_mode="equal-project" if same_camera else "free", images=colour_images)
     notes = []
-    reliable, reasons = initialisation_reliability(cams, candidates) if candidates else (bool(cams.reliable), [])
+    reliable, reasons = initialisation_reliability(cams, candidates, cloud) if candidates else (bool(cams.reliable), [])
     notes += [r for r in reasons if r not in cams.warnings]
     if candidates:
         chosen = chosen_candidate(candidates)

@@ -160,7 +160,8 @@ def rescale_from_tracks(cameras, tracks, *, free: int, anchor: int, inlier_px: f
 class EpipolarFit:
     """Result of ``refine_on_matches``: the cameras (camera 0 = world, |C1| = 1), which of the
     given matches of each pair are inliers, and the RMS Sampson error of those inliers under
-    the starting and the refined cameras."""
+    the starting and the refined cameras. ``focal_std``: the relative standard deviation of
+    each focal length that the matches imply (Gauss-Newton covariance; 0 when held)."""
 
     cameras: tuple[Camera, Camera, Camera]
     inliers: tuple[np.ndarray, np.ndarray, np.ndarray]
@@ -168,9 +169,10 @@ class EpipolarFit:
     rms_px: float
     iterations: int
     converged: bool
+    focal_std: tuple[float, float, float]
 
 
-def refine_on_matches(cameras, matches, *, initial_inliers=None, focal: str = "free", loss_scale_px: float = 1.0,
+def refine_on_matches(cameras, matches, *, initial_inliers=None, tracks=None, focal: str = "free", loss_scale_px: float = 1.0,
                       inlier_px: float = 1.0, reselections: int = 2, max_iterations: int = 50) -> EpipolarFit:
     """Refine the focal lengths, rotations and centres of three cameras jointly on the matches
     of the pairs (0,1), (0,2), (1,2): a Cauchy-robust sum of Sampson errors of the F's the
@@ -182,6 +184,9 @@ def refine_on_matches(cameras, matches, *, initial_inliers=None, focal: str = "f
         matches: three ``(points_i, points_j)`` pixel arrays, or (N, 4) arrays.
         initial_inliers: three boolean arrays choosing the matches of the first fit (e.g. the
             robust F's inliers); default: those within ``inlier_px`` of the start.
+        tracks: (N, 3, 2) pixels of points seen in all three images; their reprojection errors
+            (each triangulated linearly from its three observations) join the cost. They fix
+            what pairwise matches leave weak when the centres are nearly collinear.
         focal: ``"free"`` (three focal lengths), ``"shared"`` (one) or ``"held"``.
         inlier_px: the inliers are reselected ``reselections`` times from all the matches with
             this Sampson threshold, each followed by a fit.
@@ -198,10 +203,16 @@ def refine_on_matches(cameras, matches, *, initial_inliers=None, focal: str = "f
         if len(initial_inliers) != 3:
             raise InvalidInputError("invalid initial_inliers: give one boolean array per pair", "initial_inliers")
         flags = tuple(np.ascontiguousarray(f, dtype=bool).reshape(-1) for f in initial_inliers)
-    d = _core.refine_on_matches(*_camera_arrays(cameras), *pts[0], *pts[1], *pts[2], initial_inliers=flags, focal_fit=focal,
+    tr = None
+    if tracks is not None:
+        tr = as_float_array(tracks, "tracks")
+        if tr.ndim != 3 or tr.shape[1:] != (3, 2):
+            raise InvalidInputError(f"invalid tracks: must have shape (N, 3, 2), got {tr.shape}", "tracks")
+    d = _core.refine_on_matches(*_camera_arrays(cameras), *pts[0], *pts[1], *pts[2], initial_inliers=flags, tracks=tr, focal_fit=focal,
                                 loss_scale_px=float(loss_scale_px), inlier_px=float(inlier_px), reselections=int(reselections),
                                 max_iterations=int(max_iterations))
     cams = cameras.cameras if isinstance(cameras, ThreeViewResult) else cameras
     out = tuple(Camera(float(d["focal"][k]), np.asarray(c.principal_point, dtype=np.float64), d["rotations"][k], d["translations"][k])
                 for k, c in enumerate(cams))
-    return EpipolarFit(out, tuple(d["inliers"]), float(d["rms_start_px"]), float(d["rms_px"]), int(d["iterations"]), bool(d["converged"]))
+    return EpipolarFit(out, tuple(d["inliers"]), float(d["rms_start_px"]), float(d["rms_px"]), int(d["iterations"]), bool(d["converged"]),
+                       tuple(float(v) for v in d["focal_std"]))

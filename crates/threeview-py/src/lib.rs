@@ -416,7 +416,7 @@ fn rescale_from_tracks<'py>(
 /// The three cameras refined jointly on the pairwise matches (`threeview::epipolar`).
 #[pyfunction]
 #[pyo3(signature = (focal, principal_points, rotations, translations, p01i, p01j, p02i, p02j, p12i, p12j,
-                    initial_inliers = None, focal_fit = "free", loss_scale_px = 1.0, inlier_px = 1.0,
+                    initial_inliers = None, tracks = None, focal_fit = "free", loss_scale_px = 1.0, inlier_px = 1.0,
                     reselections = 2, max_iterations = 50))]
 #[allow(clippy::too_many_arguments)]
 fn refine_on_matches<'py>(
@@ -432,6 +432,7 @@ fn refine_on_matches<'py>(
     p12i: PyReadonlyArray2<'py, f64>,
     p12j: PyReadonlyArray2<'py, f64>,
     initial_inliers: Option<(PyReadonlyArray1<'py, bool>, PyReadonlyArray1<'py, bool>, PyReadonlyArray1<'py, bool>)>,
+    tracks: Option<PyReadonlyArray3<'py, f64>>,
     focal_fit: &str,
     loss_scale_px: f64,
     inlier_px: f64,
@@ -459,9 +460,19 @@ fn refine_on_matches<'py>(
         (points(py, &p12i, "matches12")?, points(py, &p12j, "matches12")?),
     ];
     let flags = initial_inliers.map(|(a, b, c)| [a, b, c].map(|f| f.as_array().to_vec()));
+    let track_rows: Vec<[[f64; 2]; 3]> = match &tracks {
+        None => Vec::new(),
+        Some(t) => {
+            let t = t.as_array();
+            if t.shape()[1..] != [3, 2] {
+                return Err(invalid(py, "tracks", &format!("must have shape (N, 3, 2), got {:?}", t.shape())));
+            }
+            (0..t.shape()[0]).map(|k| [0, 1, 2].map(|v| [t[[k, v, 0]], t[[k, v, 1]]])).collect()
+        }
+    };
     let fit = run(py, || {
         let views = [0, 1, 2].map(|k| PairMatches { points_i: &pts[k].0, points_j: &pts[k].1 });
-        threeview::epipolar::refine_on_matches(&cams, &views, flags.as_ref(), &opts)
+        threeview::epipolar::refine_on_matches(&cams, &views, flags.as_ref(), &track_rows, &opts)
     })?;
     let out = PyDict::new(py);
     out.set_item("focal", Array1::from_iter(fit.cameras.iter().map(|c| c.focal_length)).into_pyarray(py))?;
@@ -473,6 +484,7 @@ fn refine_on_matches<'py>(
     out.set_item("rms_px", fit.rms_px)?;
     out.set_item("iterations", fit.iterations)?;
     out.set_item("converged", fit.converged)?;
+    out.set_item("focal_std", fit.focal_std.to_vec())?;
     Ok(out)
 }
 

@@ -11,6 +11,15 @@
 //! then reselected from all the candidate matches with the consistent F's, which recovers
 //! matches that an inconsistent F rejected, and the fit repeated.
 //!
+//! Pairwise epipolar constraints leave the geometry weakly determined when the centres are
+//! nearly collinear (every point is then near the trifocal plane, where transfer degenerates):
+//! on such real triplets the pairwise fit converges to focal lengths 10-20 % off even when started
+//! at the true cameras, while the three-view tracks reproject there by pixels. Points seen in all
+//! three images are therefore a second term: each is triangulated linearly from its three
+//! observations (Eq. 27) and its reprojection errors count, under the same Cauchy loss. The point
+//! is a function of the cameras, not a parameter (no bundle adjustment: its Jacobian is taken by
+//! central differences through the triangulation).
+//!
 //! Parameters: log focal lengths (`f = f_start exp(s)`, so a step cannot make a focal length
 //! negative), left rotation increments `R_k <- exp([w_k]x) R_k` for cameras 1 and 2, camera 1's
 //! centre on the unit sphere (the gauge |C1 - C0| = 1, camera 0 = world) and camera 2's centre.
@@ -22,7 +31,8 @@ use crate::error::{Error, Result};
 use crate::frame::check_points;
 use crate::geometry::{cross_matrix, rotation_exp, rotation_maximising_trace};
 use crate::three_view::{Camera, PairMatches, PAIRS};
-use nalgebra::{DMatrix, DVector, Matrix3, Vector2, Vector3};
+use crate::triangulation::triangulate;
+use nalgebra::{DMatrix, DVector, Matrix3, Matrix3x4, Vector2, Vector3};
 
 /// Largest `|R^T R - I|` (Frobenius) of a rotation given as input.
 pub const ORTHONORMAL_TOLERANCE: f64 = 1e-3;
@@ -75,6 +85,10 @@ pub struct EpipolarFit {
     pub iterations: usize,
     /// Whether the last fit met its stopping rule before `max_iterations`.
     pub converged: bool,
+    /// Relative standard deviation of each focal length implied by the matches (Gauss-Newton
+    /// covariance at the solution; 0 for held focal lengths): how well the pairwise matches
+    /// determine them. It does not include the error of the model (e.g. of the principal points).
+    pub focal_std: [f64; 3],
 }
 
 /// The state being fitted: focal lengths, rotations and centres (camera 0 = world).
@@ -96,6 +110,16 @@ impl State {
 
     fn fundamental(&self, i: usize, j: usize) -> Matrix3<f64> {
         scale_rows_cols(&self.essential(i, j), self.focal[j], self.focal[i])
+    }
+
+    /// `P_k = K_k [R_k | -R_k C_k]` in coordinates centred on the principal points.
+    fn projections(&self) -> [Matrix3x4<f64>; 3] {
+        [0, 1, 2].map(|k| {
+            let mut rt = Matrix3x4::zeros();
+            rt.fixed_view_mut::<3, 3>(0, 0).copy_from(&self.rotation[k]);
+            rt.set_column(3, &(-(self.rotation[k] * self.centre[k])));
+            Matrix3::from_diagonal(&Vector3::new(self.focal[k], self.focal[k], 1.0)) * rt
+        })
     }
 
     fn cameras(&self, principal_points: &[Vector2<f64>; 3]) -> [Camera; 3] {
@@ -231,44 +255,145 @@ impl Layout {
     }
 }
 
+/// Reprojection errors (pixels, u and v per view) of a three-view track triangulated linearly
+/// from its observations (centred coordinates); `None` when the rays are parallel or the point
+/// is not in front of all three cameras' image planes.
+fn track_residuals(projections: &[Matrix3x4<f64>; 3], track: &[Vector2<f64>; 3]) -> Option<[f64; 6]> {
+    let obs = track.map(|x| Some([x.x, x.y]));
+    let x = triangulate(projections, &obs)?;
+    let mut r = [0.0; 6];
+    for (v, p) in projections.iter().enumerate() {
+        let q = p * x.push(1.0);
+        if !(q.z.abs() > 0.0) {
+            return None;
+        }
+        r[2 * v] = q.x / q.z - track[v].x;
+        r[2 * v + 1] = q.y / q.z - track[v].y;
+    }
+    Some(r)
+}
+
+/// Step of the central differences through the triangulation (parameters are radians, log
+/// focal lengths and units of |C1|: all of order 1).
+const TRACK_STEP: f64 = 1e-6;
+
+fn tracks_cost(s: &State, tracks: &[[Vector2<f64>; 3]], scale: f64) -> f64 {
+    let p = s.projections();
+    tracks.iter().filter_map(|t| track_residuals(&p, t)).map(|r| r.iter().map(|&v| cauchy_cost(v, scale)).sum::<f64>()).sum()
+}
+
 fn cauchy_cost(r: f64, scale: f64) -> f64 {
     0.5 * scale * scale * (r * r / (scale * scale)).ln_1p()
 }
 
-fn robust_cost(s: &State, pairs: &[CentredPair; 3], sel: &[Vec<usize>; 3], scale: f64) -> f64 {
-    PAIRS
+fn robust_cost(s: &State, pairs: &[CentredPair; 3], sel: &[Vec<usize>; 3], tracks: &[[Vector2<f64>; 3]], scale: f64) -> f64 {
+    tracks_cost(s, tracks, scale)
+        + PAIRS
         .iter()
         .enumerate()
         .map(|(k, &(i, j))| {
             let f = s.fundamental(i, j);
             sel[k].iter().map(|&m| cauchy_cost(sampson(&f, &pairs[k].a[m], &pairs[k].b[m]), scale)).sum::<f64>()
         })
-        .sum()
+        .sum::<f64>()
+}
+
+/// `J^T W J` and `J^T W r` of the Sampson residuals of the selected matches, with the Cauchy
+/// weights `1 / (1 + r^2/s^2)` of the iteratively reweighted problem (`None`: unweighted).
+fn normal_equations(
+    state: &State,
+    layout: &Layout,
+    pairs: &[CentredPair; 3],
+    sel: &[Vec<usize>; 3],
+    tracks: &[[Vector2<f64>; 3]],
+    scale: Option<f64>,
+) -> (DMatrix<f64>, DVector<f64>) {
+    let n = layout.len();
+    let mut h = DMatrix::<f64>::zeros(n, n);
+    let mut g = DVector::<f64>::zeros(n);
+    if !tracks.is_empty() {
+        let base = state.projections();
+        let shifted: Vec<[[Matrix3x4<f64>; 3]; 2]> = (0..n)
+            .map(|p| {
+                let mut d = DVector::zeros(n);
+                d[p] = TRACK_STEP;
+                let plus = layout.apply(state, &d).projections();
+                d[p] = -TRACK_STEP;
+                [plus, layout.apply(state, &d).projections()]
+            })
+            .collect();
+        for t in tracks {
+            let Some(r) = track_residuals(&base, t) else { continue };
+            let mut jac = DMatrix::<f64>::zeros(6, n);
+            let mut usable = true;
+            for (p, [plus, minus]) in shifted.iter().enumerate() {
+                match (track_residuals(plus, t), track_residuals(minus, t)) {
+                    (Some(a), Some(b)) => (0..6).for_each(|k| jac[(k, p)] = (a[k] - b[k]) / (2.0 * TRACK_STEP)),
+                    _ => usable = false,
+                }
+            }
+            if !usable {
+                continue;
+            }
+            for k in 0..6 {
+                let w = scale.map_or(1.0, |s| 1.0 / (1.0 + r[k] * r[k] / (s * s)));
+                let row = jac.row(k).transpose();
+                h.ger(w, &row, &row, 1.0);
+                g.axpy(w * r[k], &row, 1.0);
+            }
+        }
+    }
+    for (k, &(i, j)) in PAIRS.iter().enumerate() {
+        let f = state.fundamental(i, j);
+        let df = layout.fundamental_derivatives(state, i, j);
+        for &m in &sel[k] {
+            let Some((r, grad)) = sampson_with_gradient(&f, &pairs[k].a[m], &pairs[k].b[m]) else { continue };
+            let w = scale.map_or(1.0, |s| 1.0 / (1.0 + r * r / (s * s)));
+            let row = DVector::from_iterator(n, df.iter().map(|d| grad.dot(d)));
+            h.ger(w, &row, &row, 1.0);
+            g.axpy(w * r, &row, 1.0);
+        }
+    }
+    (h, g)
+}
+
+/// Relative standard deviations of the focal lengths at the solution: the Gauss-Newton
+/// covariance `sigma^2 (J^T J)^-1` of the log focal lengths, `sigma^2` the residual variance of
+/// the inliers. Infinite when the focal lengths are not determined (singular normal equations).
+fn focal_std(state: &State, layout: &Layout, pairs: &[CentredPair; 3], sel: &[Vec<usize>; 3]) -> [f64; 3] {
+    // The pairwise matches only: the tracks' residuals are not independent of them.
+    let (h, _) = normal_equations(state, layout, pairs, sel, &[], None);
+    let count: usize = sel.iter().map(Vec::len).sum();
+    let dof = count.saturating_sub(layout.len()).max(1) as f64;
+    let sigma2 = rms(state, pairs, sel).powi(2) * count as f64 / dof;
+    // Scaled to unit diagonal so that the focal and motion blocks are commensurate.
+    let d = DVector::from_iterator(h.nrows(), (0..h.nrows()).map(|k| h[(k, k)].max(f64::MIN_POSITIVE).sqrt()));
+    let scaled = DMatrix::from_fn(h.nrows(), h.ncols(), |r, c| h[(r, c)] / (d[r] * d[c]));
+    let inverse = scaled.cholesky().map(|c| c.inverse());
+    [0, 1, 2].map(|k| match (layout.focal_index(k), &inverse) {
+        (None, _) => 0.0,
+        (Some(i), Some(inv)) => (sigma2 * inv[(i, i)]).max(0.0).sqrt() / d[i],
+        (Some(_), None) => f64::INFINITY,
+    })
 }
 
 /// One Levenberg-Marquardt fit on the selected matches. Returns the state, iterations and
 /// whether it converged.
-fn fit(start: State, layout: &Layout, pairs: &[CentredPair; 3], sel: &[Vec<usize>; 3], opts: &EpipolarOptions) -> (State, usize, bool) {
+fn fit(
+    start: State,
+    layout: &Layout,
+    pairs: &[CentredPair; 3],
+    sel: &[Vec<usize>; 3],
+    tracks: &[[Vector2<f64>; 3]],
+    opts: &EpipolarOptions,
+) -> (State, usize, bool) {
     let n = layout.len();
     let scale = opts.loss_scale_px;
     let mut state = start;
-    let mut cost = robust_cost(&state, pairs, sel, scale);
+    let mut cost = robust_cost(&state, pairs, sel, tracks, scale);
     let mut lambda = 1e-4;
     for iteration in 0..opts.max_iterations {
-        // Normal equations of the iteratively reweighted problem (Cauchy weight 1 / (1 + r^2/s^2)).
-        let mut h = DMatrix::<f64>::zeros(n, n);
-        let mut g = DVector::<f64>::zeros(n);
-        for (k, &(i, j)) in PAIRS.iter().enumerate() {
-            let f = state.fundamental(i, j);
-            let df = layout.fundamental_derivatives(&state, i, j);
-            for &m in &sel[k] {
-                let Some((r, grad)) = sampson_with_gradient(&f, &pairs[k].a[m], &pairs[k].b[m]) else { continue };
-                let w = 1.0 / (1.0 + r * r / (scale * scale));
-                let row = DVector::from_iterator(n, df.iter().map(|d| grad.dot(d)));
-                h.ger(w, &row, &row, 1.0);
-                g.axpy(w * r, &row, 1.0);
-            }
-        }
+        let (h, g) = normal_equations(&state, layout, pairs, sel, tracks, Some(scale));
         let mut improved = false;
         while lambda < 1e12 {
             let mut damped = h.clone();
@@ -281,7 +406,7 @@ fn fit(start: State, layout: &Layout, pairs: &[CentredPair; 3], sel: &[Vec<usize
             };
             let delta = -chol.solve(&g);
             let trial = layout.apply(&state, &delta);
-            let trial_cost = robust_cost(&trial, pairs, sel, scale);
+            let trial_cost = robust_cost(&trial, pairs, sel, tracks, scale);
             if trial_cost.is_finite() && trial_cost < cost && trial.focal.iter().all(|f| f.is_finite() && *f > 0.0) {
                 let decrease = (cost - trial_cost) / cost.max(f64::MIN_POSITIVE);
                 state = trial;
@@ -391,13 +516,21 @@ fn rms(state: &State, pairs: &[CentredPair; 3], sel: &[Vec<usize>; 3]) -> f64 {
 /// from `cameras` (principal points held). `initial_inliers` (per pair, one flag per match)
 /// selects the matches of the first fit, e.g. the inliers of each pair's robust F; without it
 /// they are the matches within `inlier_px` of the starting cameras' epipolar geometry.
+/// `tracks` (pixels in views 0, 1, 2; may be empty) add their reprojection errors; they are not
+/// reselected (the Cauchy loss bounds a wrong track's pull).
 pub fn refine_on_matches(
     cameras: &[Camera; 3],
     matches: &[PairMatches<'_>; 3],
     initial_inliers: Option<&[Vec<bool>; 3]>,
+    tracks: &[[[f64; 2]; 3]],
     opts: &EpipolarOptions,
 ) -> Result<EpipolarFit> {
     validate(cameras, matches, opts)?;
+    for (k, t) in tracks.iter().enumerate() {
+        if !t.iter().flatten().all(|v| v.is_finite() && v.abs() < 1e8) {
+            return Err(Error::invalid("tracks", format!("track {k} has a non-finite or out-of-range coordinate")));
+        }
+    }
     let start = gauge_state(cameras, opts.focal)?;
     let pp = cameras.map(|c| c.principal_point);
     let pairs: [CentredPair; 3] = [0, 1, 2].map(|k| {
@@ -423,15 +556,17 @@ pub fn refine_on_matches(
         None => select(&start, &pairs, opts.inlier_px),
     };
     check_counts(&sel)?;
+    let tracks: Vec<[Vector2<f64>; 3]> =
+        tracks.iter().map(|t| [0, 1, 2].map(|v| Vector2::new(t[v][0] - pp[v].x, t[v][1] - pp[v].y))).collect();
     let layout = Layout { n_focal: match opts.focal { FocalFit::Free => 3, FocalFit::Shared => 1, FocalFit::Held => 0 }, focal: opts.focal };
-    let (mut state, mut iterations, mut converged) = fit(start, &layout, &pairs, &sel, opts);
+    let (mut state, mut iterations, mut converged) = fit(start, &layout, &pairs, &sel, &tracks, opts);
     for _ in 0..opts.reselections {
         let reselected = select(&state, &pairs, opts.inlier_px);
         if check_counts(&reselected).is_err() || reselected == sel {
             break;
         }
         sel = reselected;
-        let (s, it, conv) = fit(state, &layout, &pairs, &sel, opts);
+        let (s, it, conv) = fit(state, &layout, &pairs, &sel, &tracks, opts);
         state = s;
         iterations += it;
         converged = conv;
@@ -453,6 +588,7 @@ pub fn refine_on_matches(
         rms_px: rms(&state, &pairs, &sel),
         iterations,
         converged,
+        focal_std: focal_std(&state, &layout, &pairs, &sel),
     })
 }
 

@@ -64,7 +64,7 @@ fn exact_matches_give_the_true_cameras_from_a_disturbed_start() {
         let m = matches(&scene, 0.0, &mut rng);
         let start = gauge(&disturbed(&truth, &mut rng, 0.1, 0.02, 0.05));
         let all = [0, 1, 2].map(|k| vec![true; m[k].0.len()]);
-        let fit = refine_on_matches(&start, &views(&m), Some(&all), &EpipolarOptions::default()).expect("solvable");
+        let fit = refine_on_matches(&start, &views(&m), Some(&all), &[], &EpipolarOptions::default()).expect("solvable");
         let (fe, re, ce) = errors(&fit.cameras, &truth);
         assert!(fe < 1e-9 && re < 1e-9 && ce < 1e-9, "trial {trial}: focal {fe:e} rotation {re:e} centre {ce:e} ({fit:?})");
         assert!(fit.rms_px < 1e-9 && fit.converged);
@@ -93,7 +93,7 @@ fn noisy_matches_with_outliers_are_refined_towards_the_truth_and_the_outliers_re
             let opts = RansacOptions { threshold: 2.0, ..RansacOptions::default() };
             find_fundamental(&m[k].0, &m[k].1, &opts).expect("RANSAC").inliers
         });
-        let fit = refine_on_matches(&start, &views(&m), Some(&first), &EpipolarOptions { inlier_px: 2.0, ..EpipolarOptions::default() })
+        let fit = refine_on_matches(&start, &views(&m), Some(&first), &[], &EpipolarOptions { inlier_px: 2.0, ..EpipolarOptions::default() })
             .expect("solvable");
         start_err.push(errors(&start, &truth).0);
         fit_err.push(errors(&fit.cameras, &truth).0);
@@ -124,8 +124,8 @@ fn noisy_matches_lead_from_a_disturbed_start_to_the_minimum_reached_from_the_tru
         // No reselection: both fits see the same matches.
         let opts = EpipolarOptions { reselections: 0, max_iterations: 200, ..EpipolarOptions::default() };
         let start = gauge(&disturbed(&truth, &mut rng, 0.05, 0.01, 0.03));
-        let fit = refine_on_matches(&start, &views(&m), Some(&all), &opts).expect("solvable");
-        let from_truth = refine_on_matches(&truth, &views(&m), Some(&all), &opts).expect("solvable");
+        let fit = refine_on_matches(&start, &views(&m), Some(&all), &[], &opts).expect("solvable");
+        let from_truth = refine_on_matches(&truth, &views(&m), Some(&all), &[], &opts).expect("solvable");
         let (fe, re, ce) = errors(&fit.cameras, &from_truth.cameras);
         assert!(fe < 1e-6 && re < 1e-6 && ce < 1e-6, "trial {trial}: {fe:e} {re:e} {ce:e}\n{fit:?}\n{from_truth:?}");
         assert!(fit.converged && from_truth.converged);
@@ -139,11 +139,11 @@ fn held_and_shared_focal_lengths() {
     let truth = gauge(&scene.cameras);
     let m = matches(&scene, 0.0, &mut rng);
     let start = gauge(&disturbed(&truth, &mut rng, 0.1, 0.02, 0.05));
-    let held = refine_on_matches(&start, &views(&m), None, &EpipolarOptions { focal: FocalFit::Held, inlier_px: 50.0, ..Default::default() }).unwrap();
+    let held = refine_on_matches(&start, &views(&m), None, &[], &EpipolarOptions { focal: FocalFit::Held, inlier_px: 50.0, ..Default::default() }).unwrap();
     for (h, s) in held.cameras.iter().zip(&start) {
         assert_eq!(h.focal_length, s.focal_length);
     }
-    let shared = refine_on_matches(&start, &views(&m), None, &EpipolarOptions { focal: FocalFit::Shared, inlier_px: 50.0, ..Default::default() }).unwrap();
+    let shared = refine_on_matches(&start, &views(&m), None, &[], &EpipolarOptions { focal: FocalFit::Shared, inlier_px: 50.0, ..Default::default() }).unwrap();
     let (fe, re, ce) = errors(&shared.cameras, &truth);
     assert!(fe < 1e-9 && re < 1e-9 && ce < 1e-9, "shared: {fe:e} {re:e} {ce:e}");
     assert!(shared.cameras.iter().all(|c| c.focal_length == shared.cameras[0].focal_length));
@@ -158,21 +158,43 @@ fn bad_arguments_are_typed_errors() {
     let opts = EpipolarOptions::default();
     let mut bad = truth;
     bad[1].focal_length = -1.0;
-    assert!(matches!(refine_on_matches(&bad, &views(&m), None, &opts), Err(Error::InvalidInput { .. })));
+    assert!(matches!(refine_on_matches(&bad, &views(&m), None, &[], &opts), Err(Error::InvalidInput { .. })));
     let mut bad = truth;
     bad[2].rotation *= 1.01;
-    assert!(matches!(refine_on_matches(&bad, &views(&m), None, &opts), Err(Error::InvalidInput { .. })));
+    assert!(matches!(refine_on_matches(&bad, &views(&m), None, &[], &opts), Err(Error::InvalidInput { .. })));
     let mut bad = truth;
     bad[1].translation = bad[0].translation;
-    assert!(matches!(refine_on_matches(&bad, &views(&m), None, &opts), Err(Error::DegenerateConfiguration { .. })));
+    assert!(matches!(refine_on_matches(&bad, &views(&m), None, &[], &opts), Err(Error::DegenerateConfiguration { .. })));
     for o in [EpipolarOptions { inlier_px: 0.0, ..opts }, EpipolarOptions { loss_scale_px: f64::NAN, ..opts }, EpipolarOptions { max_iterations: 0, ..opts }] {
-        assert!(matches!(refine_on_matches(&truth, &views(&m), None, &o), Err(Error::InvalidInput { .. })));
+        assert!(matches!(refine_on_matches(&truth, &views(&m), None, &[], &o), Err(Error::InvalidInput { .. })));
     }
     let short = [vec![true; 3], vec![true; m[1].0.len()], vec![true; m[2].0.len()]];
-    assert!(matches!(refine_on_matches(&truth, &views(&m), Some(&short), &opts), Err(Error::InvalidInput { .. })));
+    assert!(matches!(refine_on_matches(&truth, &views(&m), Some(&short), &[], &opts), Err(Error::InvalidInput { .. })));
     let few = [0, 1, 2].map(|k| (0..m[k].0.len()).map(|a| k != 2 || a < 5).collect::<Vec<_>>());
-    assert!(matches!(refine_on_matches(&truth, &views(&m), Some(&few), &opts), Err(Error::TooFewMatches { pair: (1, 2), got: 5, .. })));
+    assert!(matches!(refine_on_matches(&truth, &views(&m), Some(&few), &[], &opts), Err(Error::TooFewMatches { pair: (1, 2), got: 5, .. })));
     let mut nan = m.clone();
     nan[0].0[3][0] = f64::NAN;
-    assert!(matches!(refine_on_matches(&truth, &views(&nan), None, &opts), Err(Error::InvalidInput { .. })));
+    assert!(matches!(refine_on_matches(&truth, &views(&nan), None, &[], &opts), Err(Error::InvalidInput { .. })));
+}
+
+#[test]
+fn the_focal_standard_deviation_predicts_the_spread_over_noise_draws() {
+    let mut rng = common::rng(76);
+    let scene = random_scene(&mut rng, &RandomSceneParams { n_points: 150, ..RandomSceneParams::default() });
+    let truth = gauge(&scene.cameras);
+    let opts = EpipolarOptions { reselections: 0, ..EpipolarOptions::default() };
+    let (mut logs, mut predicted) = (vec![[0.0; 3]; 0], vec![]);
+    for _ in 0..200 {
+        let m = matches(&scene, 1.0, &mut rng);
+        let all = [0, 1, 2].map(|k| vec![true; m[k].0.len()]);
+        let fit = refine_on_matches(&truth, &views(&m), Some(&all), &[], &opts).expect("solvable");
+        logs.push(fit.cameras.map(|c| c.focal_length.ln()));
+        predicted.push(fit.focal_std);
+    }
+    for k in 0..3 {
+        let mean = logs.iter().map(|l| l[k]).sum::<f64>() / logs.len() as f64;
+        let spread = (logs.iter().map(|l| (l[k] - mean).powi(2)).sum::<f64>() / (logs.len() - 1) as f64).sqrt();
+        let said = predicted.iter().map(|p| p[k]).sum::<f64>() / predicted.len() as f64;
+        assert!((said / spread - 1.0).abs() < 0.25, "camera {k}: predicted {said:.4} against an observed spread of {spread:.4}");
+    }
 }

@@ -492,8 +492,10 @@ def reconstruct(
         if chosen.inlier_matches is not None:
             for r, im in zip(reports, chosen.inlier_matches):
                 r.refined_inlier_matches = im
-            notes.append("cameras refined jointly on the matches of the three pairs; inliers before -> after: " + ", ".join(
-                f"{r.pair[0]}{r.pair[1]} {r.inliers} -> {len(r.refined_inlier_matches)}" for r in reports))
+            notes.append("cameras refined jointly on the matches of the three pairs and the three-view tracks; inliers before -> after: "
+                         + ", ".join(f"{r.pair[0]}{r.pair[1]} {r.inliers} -> {len(r.refined_inlier_matches)}" for r in reports)
+                         + "; focal lengths determined by the matches to +-"
+                         + "/".join(f"{100 * v:.2g}" for v in chosen.focal_std) + " % (one standard deviation)")
         if chosen.label.startswith("focal sweep"):
             notes.append("no focal lengths from the fundamental matrices explained the matches: the initialisation is the best "
                          "of a sweep over equal focal lengths; only bundle adjustment determines the focal lengths")

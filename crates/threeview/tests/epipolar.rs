@@ -198,3 +198,68 @@ fn the_focal_standard_deviation_predicts_the_spread_over_noise_draws() {
         assert!((said / spread - 1.0).abs() < 0.25, "camera {k}: predicted {said:.4} against an observed spread of {spread:.4}");
     }
 }
+
+fn tracks_of(scene: &Scene, sigma: f64, rng: &mut impl Rng) -> Vec<[[f64; 2]; 3]> {
+    use rand_distr::{Distribution, Normal};
+    let noise = Normal::new(0.0, sigma.max(1e-300)).unwrap();
+    scene
+        .points
+        .iter()
+        .map(|x| {
+            [0, 1, 2].map(|v| {
+                let p = scene.project(v, x);
+                if sigma > 0.0 { [p[0] + noise.sample(rng), p[1] + noise.sample(rng)] } else { p }
+            })
+        })
+        .collect()
+}
+
+#[test]
+fn exact_tracks_keep_the_true_cameras_the_minimum() {
+    let mut rng = common::rng(77);
+    for trial in 0..20 {
+        let scene = random_scene(&mut rng, &RandomSceneParams::default());
+        let truth = gauge(&scene.cameras);
+        let m = matches(&scene, 0.0, &mut rng);
+        let tracks = tracks_of(&scene, 0.0, &mut rng);
+        let start = gauge(&disturbed(&truth, &mut rng, 0.1, 0.02, 0.05));
+        let all = [0, 1, 2].map(|k| vec![true; m[k].0.len()]);
+        let fit = refine_on_matches(&start, &views(&m), Some(&all), &tracks, &EpipolarOptions::default()).expect("solvable");
+        let (fe, re, ce) = errors(&fit.cameras, &truth);
+        assert!(fe < 1e-8 && re < 1e-8 && ce < 1e-8, "trial {trial}: focal {fe:e} rotation {re:e} centre {ce:e}");
+    }
+}
+
+#[test]
+fn tracks_determine_nearly_collinear_centres_better_than_pairwise_matches() {
+    use threeview::simulate::camera_looking_at;
+    let mut rng = common::rng(78);
+    let pp = nalgebra::Vector2::new(511.5, 383.5);
+    let (mut pairwise, mut with_tracks) = (vec![], vec![]);
+    for _ in 0..20 {
+        // Centres on a line but for a 0.05 offset of the middle one (smallest angle ~3 deg),
+        // all looking at the point cloud: a camera moving along a facade.
+        let centres = [Vector3::new(-1.0, 0.0, -4.0), Vector3::new(0.0, 0.05, -4.0), Vector3::new(1.0, 0.0, -4.0)];
+        let cameras = [0, 1, 2].map(|k| {
+            let target = Vector3::from_fn(|_, _| rng.random_range(-0.2..0.2));
+            camera_looking_at(rng.random_range(900.0..1300.0), pp, centres[k], target, rng.random_range(-0.1..0.1))
+        });
+        let points = (0..150).map(|_| Vector3::from_fn(|_, _| rng.random_range(-0.8..0.8))).collect();
+        let scene = Scene { cameras, image_size: (1024.0, 768.0), points };
+        let truth = gauge(&scene.cameras);
+        let m = matches(&scene, 0.5, &mut rng);
+        let tracks = tracks_of(&scene, 0.5, &mut rng);
+        let all = [0, 1, 2].map(|k| vec![true; m[k].0.len()]);
+        let opts = EpipolarOptions { reselections: 0, max_iterations: 200, ..EpipolarOptions::default() };
+        let without = refine_on_matches(&truth, &views(&m), Some(&all), &[], &opts).expect("solvable");
+        let with = refine_on_matches(&truth, &views(&m), Some(&all), &tracks, &opts).expect("solvable");
+        pairwise.push(errors(&without.cameras, &truth).2);
+        with_tracks.push(errors(&with.cameras, &truth).2);
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let (a, b) = (median(&mut pairwise), median(&mut with_tracks));
+    assert!(b < 0.5 * a, "median centre error {b} with tracks against {a} from the pairwise matches alone");
+}

@@ -115,7 +115,7 @@ class Data:
             else:
                 F, mask, info = threeview.find_fundamental(a, b, 1.0, 0.999, 10000)
                 self._p[(i, j)] = {"matches": len(m), "inliers": int(info.num_inliers), "F": F, "a": a[mask], "b": b[mask],
-                                   "raw": (a, b), "sampson": info.mean_sampson_px}
+                                   "raw": (a, b), "sampson": info.mean_sampson_px, "idx": m[mask], "all_idx": m}
         return self._p[(i, j)]
 
     def truth(self, k) -> Pose:
@@ -191,6 +191,24 @@ def three_view(d: Data, tri, pp, focal_mode):
             "converged": res.motion.converged}
 
 
+def robust(d: Data, tri, pp):
+    """threeview reconstruct's initialiser (candidates + joint refinement) and its verdict."""
+    from threeview.pipeline import initialisation_reliability, initialise
+
+    prs = [d.pair(tri[i], tri[j]) for i, j in PAIRS]
+    if any("error" in p for p in prs):
+        return {"error": "; ".join(p["error"] for p in prs if "error" in p)}
+    kps = [d.features(k).keypoints for k in tri]
+    try:
+        cams, cloud, cands = initialise([p["F"] for p in prs], kps, [p["idx"] for p in prs], image_sizes=[d.size] * 3,
+                                        principal_points=[pp] * 3, matches=[p["all_idx"] for p in prs])
+    except threeview.ThreeViewError as exc:
+        return {"error": f"{type(exc).__name__}: {exc}"}
+    reliable, reasons = initialisation_reliability(cams, cands, cloud)
+    Re, te = rel_errors([c.R for c in cloud.cameras], [c.t for c in cloud.cameras], [d.truth(k) for k in tri])
+    return {"f": [c.focal_length for c in cloud.cameras], "R": Re, "t": te, "reliable": reliable, "warn": "; ".join(reasons)}
+
+
 def ferr(fs):
     return [abs(f - F_TRUE) / F_TRUE * 100 for f in fs]
 
@@ -230,6 +248,7 @@ def evaluate(root: Path, csv_path: Path, max_size):
             gt = [gt_pair(d, tri[i], tri[j], pp) for i, j in PAIRS]
             r3 = three_view(d, tri, pp, "free")
             r3e = three_view(d, tri, pp, "equal-project")
+            rr = robust(d, tri, pp)
             tv_txt = " ".join("imag." if "error" in r and "Imaginary" in r["error"] else ("err" if "error" in r else f"{r['f'][0]:.0f},{r['f'][1]:.0f}") for r in tv)
             pl_txt = " ".join("err" if "error" in r else f"{r['f'][0]:.0f}" for r in pl)
             if "error" in r3:
@@ -244,13 +263,14 @@ def evaluate(root: Path, csv_path: Path, max_size):
                     "matches": "/".join(str(p["matches"]) for p in prs), "inliers": "/".join(str(p["inliers"]) for p in prs)}
             rows.append(base | {"method": "three-view", **r3})
             rows.append(base | {"method": "three-view equal-project", **r3e})
+            rows.append(base | {"method": "robust", **rr})
             for (i, j), r in zip(PAIRS, tv):
                 rows.append(base | {"method": f"two-view pair {tri[i]}-{tri[j]}", **r})
             for (i, j), r in zip(PAIRS, pl):
                 rows.append(base | {"method": f"poselib pair {tri[i]}-{tri[j]}", **r})
             for (i, j), r in zip(PAIRS, gt):
                 rows.append(base | {"method": f"true-K essential pair {tri[i]}-{tri[j]}", **r})
-    keys = ["pp", "triplet", "s", "method", "matches", "inliers", "error", "f", "R", "t", "cond", "warn", "converged"]
+    keys = ["pp", "triplet", "s", "method", "matches", "inliers", "error", "f", "R", "t", "cond", "warn", "converged", "reliable"]
     with open(csv_path, "w", newline="") as fh:
         w = csv.DictWriter(fh, keys, extrasaction="ignore")
         w.writeheader()
@@ -263,20 +283,26 @@ def summary(rows):
     print("\n| principal point | method | results (not raised) / attempts | median |f - 677| / 677 | within 5 % | within 20 % | median R err | median t err | failed |")
     print("|---|---|---|---|---|---|---|---|---|")
     for pp in ("true pp", "image centre"):
-        for m, key in (("three-view (free)", "three-view"), ("three-view equal-project", "three-view equal-project"),
+        for m, key in (("robust initialiser (threeview reconstruct)", "robust"), ("three-view (free)", "three-view"),
+                       ("three-view equal-project", "three-view equal-project"),
                        ("two-view Bougnoux (per pair)", "two-view"), ("PoseLib shared focal (per pair)", "poselib"),
                        ("true f = 677 given: essential matrix (per pair)", "true-K essential")):
-            sel = [r for r in rows if r["pp"] == pp and (r["method"] == key if m.startswith("three") else r["method"].startswith(key + " pair"))]
-            if not m.startswith("three"):  # pairs recur across triplets: count each pair once
+            per_triplet = m.startswith(("three", "robust"))
+            sel = [r for r in rows if r["pp"] == pp and (r["method"] == key if per_triplet else r["method"].startswith(key + " pair"))]
+            if not per_triplet:  # pairs recur across triplets: count each pair once
                 sel = list({r["method"]: r for r in sel}.values())
             ok = [r for r in sel if "error" not in r]
             fe = [x for r in ok for x in ferr(r["f"])]
-            Re = [x for r in ok for x in r["R"]] if m.startswith("three") else [r["R"] for r in ok]
-            te = [x for r in ok for x in r["t"]] if m.startswith("three") else [r["t"] for r in ok]
+            Re = [x for r in ok for x in r["R"]] if per_triplet else [r["R"] for r in ok]
+            te = [x for r in ok for x in r["t"]] if per_triplet else [r["t"] for r in ok]
             fails = sum("error" in r or max(ferr(r["f"])) > F_FAIL_PCT or np.max(r["R"]) > R_FAIL_DEG for r in sel)
             med = lambda v, u: f"{np.median(v):.2f}{u}" if len(v) else "-"  # noqa: E731
             print(f"| {pp} | {m} | {len(ok)} / {len(sel)} | {med(fe, ' %')} | {sum(x <= 5 for x in fe)} / {len(fe)} | "
                   f"{sum(x <= 20 for x in fe)} / {len(fe)} | {med(Re, ' deg')} | {med(te, ' deg')} | {fails} |")
+    for pp in ("true pp", "image centre"):
+        rb = [r for r in rows if r["pp"] == pp and r["method"] == "robust" and "error" not in r]
+        flagged = [r for r in rb if r["reliable"]]
+        print(f"robust initialiser ({pp}): flagged reliable {len(flagged)} of {len(rb)}, of which failed {sum(failed(r) for r in flagged)}")
     # Errors by kind.
     from collections import Counter
 

@@ -149,3 +149,38 @@ def test_tracks_colours_and_bad_input():
         threeview.reconstruct_points(res, kps, [np.array([[10**6, 0]]), ms[1], ms[2]])
     with pytest.raises(threeview.InvalidInputError, match="at least 2"):
         threeview.triangulate(res, np.full((1, 3, 2), np.nan))
+
+
+def test_refine_on_matches_from_numpy_and_its_errors():
+    from helpers import observe, scenes
+
+    (scene, rng), = list(scenes(31, 1))
+    _, matches = observe(scene, rng, sigma=0.5)
+    rots, centres, focals = scene.relative_truth()
+    pp = np.array([(scene.image_size[0] - 1) / 2, (scene.image_size[1] - 1) / 2])
+    # The truth with 5 % focal errors and a turned camera 2 as the start.
+    start = [threeview.Camera(f * s, pp, R, -R @ C) for f, s, R, C in zip(focals, (1.05, 0.95, 1.04), rots, centres)]
+    tracks = np.stack([scene.project(v) + rng.normal(scale=0.5, size=(len(scene.points), 2)) for v in range(3)], axis=1)
+    fit = threeview.refine_on_matches(start, matches, tracks=tracks, inlier_px=2.0)
+    assert isinstance(fit, threeview.EpipolarFit) and len(fit.cameras) == 3 and all(f.dtype == bool for f in fit.inliers)
+    got = np.array([c.focal_length for c in fit.cameras])
+    # Started 4-5 % off; these views determine the focal lengths to ~1-2 % at 0.5 px.
+    assert np.max(np.abs(got / focals - 1)) < 0.03 and fit.rms_px < fit.rms_start_px
+    # The standard deviations (pairwise matches only) cover the errors.
+    std = np.array(fit.focal_std)
+    assert np.all(np.isfinite(std) & (std > 0)) and np.all(np.abs(got / focals - 1) < 3 * std), (got / focals - 1, std)
+    everything = [np.ones(len(a), bool) for a, _ in matches]
+    held = threeview.refine_on_matches(start, matches, focal="held", initial_inliers=everything, inlier_px=3.0)
+    assert [c.focal_length for c in held.cameras] == [c.focal_length for c in start] and held.focal_std == (0.0, 0.0, 0.0)
+    with pytest.raises(threeview.InvalidInputError, match="focal"):
+        threeview.refine_on_matches(start, matches, focal="fixed")
+    with pytest.raises(threeview.InvalidInputError, match="tracks"):
+        threeview.refine_on_matches(start, matches, tracks=tracks[:, :2])
+    with pytest.raises(threeview.InvalidInputError, match="tracks"):
+        threeview.refine_on_matches(start, matches, tracks=np.full((5, 3, 2), np.nan))
+    with pytest.raises(threeview.InvalidInputError, match="initial_inliers"):
+        threeview.refine_on_matches(start, matches, initial_inliers=[np.ones(3, bool)] * 3)
+    with pytest.raises(threeview.TooFewMatchesError):
+        threeview.refine_on_matches(start, [(m[0][:5], m[1][:5]) for m in matches])
+    with pytest.raises(threeview.InvalidInputError, match="rotation"):
+        threeview.refine_on_matches([start[0], start[1], start[2]._replace(R=start[2].R * 1.1)], matches)

@@ -30,7 +30,7 @@ camera i's frame against the truth, same pairs.
 FAILED = the method raised / did not register all three images, or any focal error > 5 %, or
 any pair rotation error > 2 deg.
 
-Run: .venv/bin/python bench/eval_strecha_all.py [DATA_DIR] [--no-colmap] [--scenes a,b]
+Run: .venv/bin/python bench/eval_strecha_all.py [DATA_DIR] [--no-colmap] [--scenes a,b] [--dense]
      [--csv /tmp/threeview_strecha_all.csv]
 Caches features under /tmp/threeview-eval-cache.
 """
@@ -54,6 +54,9 @@ from threeview.synthetic import rotation_angle_deg
 SCALE = 0.5
 SCENES = ("fountain-P11", "Herz-Jesus-P8", "castle-P19")
 CACHE = Path("/tmp/threeview-eval-cache")
+#: `pipeline.detect` options; `--dense`: about COLMAP's feature density (its own cache).
+DETECT: dict = {}
+DENSE = {"n_features": 12000, "contrast_threshold": 0.02}
 METHODS = ("robust", "robust + BA", "robust, no joint refinement", "robust + BA, no joint refinement", "robust, same camera",
            "robust + BA, same camera", "three-view", "three-view paper", "three-view, real-focal F", "two-view", "poselib", "pycolmap",
            "GT intrinsics (E)", "three-view on true F")
@@ -119,7 +122,7 @@ class Scene:
                 img = self.cv2.resize(img, None, fx=SCALE, fy=SCALE, interpolation=self.cv2.INTER_AREA)
                 if not (self.png_dir / self.png(k)).exists():
                     self.cv2.imwrite(str(self.png_dir / self.png(k)), img)
-                f = detect(img, max_size=None)
+                f = detect(img, max_size=None, **DETECT)
                 np.savez(npz, kp=f.keypoints, desc=f.descriptors)
                 self._feats[k] = f
         return self._feats[k]
@@ -219,7 +222,7 @@ def robust_rows(sc: Scene, tri, Fs, pr, same_camera: bool = False, refine_matche
         return err, dict(err)
     t_init = time.perf_counter() - t0
     chosen = chosen_candidate(cands)
-    reliable, _ = initialisation_reliability(cams, cands, cloud)
+    reliable, _ = initialisation_reliability(cams, cands, cloud, [p["idx"] for p in pr])
     init = row(cloud.cameras, {"time_s": t_init, "reliable": reliable, "chosen": chosen.label, "score": chosen.score,
                                "focal_std_pct": max(chosen.focal_std) * 100 if chosen.focal_std else None,
                                "warn": "; ".join(cams.warnings)})
@@ -455,6 +458,9 @@ if __name__ == "__main__":
             csv_path = Path(next(it))
         elif not a.startswith("--"):
             args.append(a)
+    if "--dense" in argv:
+        DETECT.update(DENSE)
+        CACHE = Path(str(CACHE) + "-dense")
     rows = evaluate(Path(args[0]) if args else Path(default), scenes, "--no-colmap" not in argv, csv_path)
     print()
     print(summary(rows))

@@ -5,6 +5,7 @@
 use libfuzzer_sys::fuzz_target;
 use nalgebra::{Matrix3, Vector2, Vector3};
 use rand::SeedableRng;
+use threeview::epipolar::{refine_on_matches, EpipolarOptions, FocalFit};
 use threeview::points::{correct_and_triangulate, reconstruct_points, Observation, PointOptions};
 use threeview::robust::{find_fundamental, RansacOptions, RealFocalCheck};
 use threeview::simulate::{random_scene, RandomSceneParams};
@@ -94,7 +95,7 @@ fn check_points(points: &[threeview::points::Point]) {
 
 fuzz_target!(|data: &[u8]| {
     let mut b = Bytes(data);
-    match b.byte() % 8 {
+    match b.byte() % 9 {
         0 => {
             // decompose on arbitrary matrices and points
             let f = [b.matrix(), b.matrix(), b.matrix()];
@@ -187,6 +188,50 @@ fuzz_target!(|data: &[u8]| {
             if let Ok(points) = correct_and_triangulate(&cams, &obs, &opts) {
                 assert_eq!(points.len(), obs.len());
                 check_points(&points);
+            }
+        }
+        8 => {
+            // joint refinement on matches and tracks: a scene's cameras (one focal length
+            // disturbed) or arbitrary ones, with corrupted matches and tracks
+            let mut rng = rand::rngs::StdRng::seed_from_u64(u64::from(b.byte()));
+            let p = RandomSceneParams { n_points: 8 + (b.byte() % 40) as usize, ..Default::default() };
+            let scene = random_scene(&mut rng, &p);
+            let sigma = (b.byte() as f64) / 32.0;
+            let mut m: Vec<_> = PAIRS.iter().map(|&(i, j)| scene.matches(i, j, sigma, &mut rng)).collect();
+            let cams = if b.byte() % 2 == 0 {
+                cameras(&mut b)
+            } else {
+                let mut c = scene.cameras;
+                c[1].focal_length *= 1.0 + b.f64() * 0.01;
+                c
+            };
+            for _ in 0..(b.byte() % 4) {
+                let k = (b.byte() % 3) as usize;
+                let idx = b.byte() as usize;
+                let len = m[k].1.len();
+                if len > 0 {
+                    m[k].1[idx % len] = [b.f64(), b.f64()];
+                }
+            }
+            let mut tracks: Vec<[[f64; 2]; 3]> =
+                scene.points.iter().take((b.byte() % 50) as usize).map(|x| [0, 1, 2].map(|v| scene.project(v, x))).collect();
+            if !tracks.is_empty() && b.byte() % 2 == 0 {
+                let k = b.byte() as usize % tracks.len();
+                tracks[k][(b.byte() % 3) as usize] = [b.f64(), b.f64()];
+            }
+            let opts = EpipolarOptions {
+                focal: [FocalFit::Free, FocalFit::Shared, FocalFit::Held][(b.byte() % 3) as usize],
+                loss_scale_px: b.f64(),
+                inlier_px: b.f64(),
+                reselections: (b.byte() % 3) as usize,
+                max_iterations: (b.byte() % 20) as usize,
+            };
+            let views = [0, 1, 2].map(|k| PairMatches { points_i: &m[k].0, points_j: &m[k].1 });
+            if let Ok(fit) = refine_on_matches(&cams, &views, None, &tracks, &opts) {
+                fit.cameras.iter().for_each(check_camera);
+                assert!(fit.rms_px.is_finite() && fit.rms_start_px.is_finite(), "{fit:?}");
+                assert!(fit.focal_std.iter().all(|s| !s.is_nan() && *s >= 0.0), "{fit:?}");
+                assert!(fit.inliers.iter().zip(&m).all(|(f, mm)| f.len() == mm.0.len()));
             }
         }
         _ => {

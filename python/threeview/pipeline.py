@@ -84,9 +84,11 @@ class Stages:
                 print(f" {dt:.2f} s", file=sys.stderr, flush=True)
 
 
-def detect(image: np.ndarray, *, n_features: int = 8000, max_size: int | None = 1536, mask=None, clahe: bool = False) -> Features:
+def detect(image: np.ndarray, *, n_features: int = 8000, max_size: int | None = 1536, mask=None, clahe: bool = False,
+           contrast_threshold: float | None = None) -> Features:
     """SIFT on the grey (or CLAHE-enhanced green) image, downscaled so that its larger side is at
-    most ``max_size``; keypoints are mapped back to full-resolution pixels."""
+    most ``max_size``; keypoints are mapped back to full-resolution pixels. ``contrast_threshold``
+    is OpenCV's (default 0.04, 0.02 with ``clahe``; 0.02 gives about COLMAP's feature density)."""
     import cv2
 
     img = np.asarray(image)
@@ -100,7 +102,9 @@ def detect(image: np.ndarray, *, n_features: int = 8000, max_size: int | None = 
         img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
         if mask is not None:
             mask = cv2.resize(np.asarray(mask, np.uint8), (img.shape[1], img.shape[0]), interpolation=cv2.INTER_NEAREST)
-    sift = cv2.SIFT_create(nfeatures=n_features, contrastThreshold=0.02 if clahe else 0.04)
+    if contrast_threshold is None:
+        contrast_threshold = 0.02 if clahe else 0.04
+    sift = cv2.SIFT_create(nfeatures=n_features, contrastThreshold=contrast_threshold)
     kps, desc = sift.detectAndCompute(img, None if mask is None else (np.asarray(mask) > 0).astype(np.uint8))
     pts = np.array([k.pt for k in kps], dtype=np.float64).reshape(-1, 2)
     # Pixel centres at integers: x_full = (x_small + 0.5) / scale - 0.5.
@@ -204,15 +208,21 @@ TRACK_OUTLIER_PX = 2.0
 TRACK_DISAGREEMENT = 0.06
 #: Relative standard deviation of a focal length (from the matches) above which it is not determined.
 FOCAL_STD = 0.05
+#: A pair whose RANSAC inliers the jointly refined cameras keep less than this fraction of
+#: disagrees with the other two (on the Strecha triplets that are right: at least 0.87).
+PAIR_KEPT = 0.85
 
 
-def initialisation_reliability(cams: ThreeViewResult, candidates, cloud: PointCloud | None = None) -> tuple[bool, list[str]]:
+def initialisation_reliability(cams: ThreeViewResult, candidates, cloud: PointCloud | None = None,
+                               inlier_matches=None) -> tuple[bool, list[str]]:
     """Whether the robust initialiser's result can be trusted, and why not: the three-view
     diagnostics (``cams.warnings``), the best of a focal sweep, a best score above
     ``RELIABLE_SCORE``, candidates with focal lengths more than ``FOCAL_AMBIGUITY`` apart
     explaining the matches equally well, focal lengths the matches do not determine
     (``FOCAL_STD``), and, given the returned ``cloud``, fewer than ``MIN_TRACKS`` three-view
-    tracks or more than ``TRACK_DISAGREEMENT`` of them reprojecting beyond ``TRACK_OUTLIER_PX``."""
+    tracks or more than ``TRACK_DISAGREEMENT`` of them reprojecting beyond ``TRACK_OUTLIER_PX``,
+    and, given each pair's RANSAC ``inlier_matches``, a pair of which the jointly refined
+    cameras keep less than ``PAIR_KEPT``."""
     reasons = list(cams.warnings)
     if cloud is not None:
         three = (cloud.keypoint_ids >= 0).all(axis=1)
@@ -227,6 +237,12 @@ def initialisation_reliability(cams: ThreeViewResult, candidates, cloud: PointCl
         best = min(found, key=lambda c: c.score)
         if chosen.label.startswith("focal sweep"):
             reasons.append("the focal lengths come from a sweep, not from the fundamental matrices")
+        if chosen.inlier_matches is not None and inlier_matches is not None:
+            for (i, j), before, after in zip(PAIRS, inlier_matches, chosen.inlier_matches):
+                kept = float(np.mean(_rows_in(before, after))) if len(before) else 1.0
+                if kept < PAIR_KEPT:
+                    reasons.append(f"the refined cameras keep only {kept:.0%} of pair {i}-{j}'s own inliers: "
+                                   "its fundamental matrix disagrees with the other two")
         if chosen.focal_std is not None and not max(chosen.focal_std) <= FOCAL_STD:
             reasons.append(f"the matches determine the focal lengths only to +-{max(chosen.focal_std):.0%}")
         if chosen.score > RELIABLE_SCORE:
@@ -482,7 +498,8 @@ def reconstruct(
                                              known_focal=known_focal, matches=[r.all_matches for r in reports], inlier_px=threshold,
                                              focal_mode="equal-project" if same_camera else "free", images=colour_images)
     notes = []
-    reliable, reasons = initialisation_reliability(cams, candidates, cloud) if candidates else (bool(cams.reliable), [])
+    reliable, reasons = (initialisation_reliability(cams, candidates, cloud, [r.inlier_matches for r in reports]) if candidates
+                         else (bool(cams.reliable), []))
     notes += [r for r in reasons if r not in cams.warnings]
     if candidates:
         chosen = chosen_candidate(candidates)

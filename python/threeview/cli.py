@@ -153,6 +153,10 @@ def _reconstruct(args: argparse.Namespace) -> int:
             raise InvalidInputError(f"invalid --{name.replace('_', '-')}: give one or three positive focal lengths, got {values}", name)
     if args.focal_prior is not None and args.known_focal is not None:
         raise InvalidInputError("invalid --focal-prior: give either --focal-prior or --known-focal, not both", "focal_prior")
+    if args.features < 8:
+        raise InvalidInputError(f"invalid --features: {args.features}, at least 8 are needed", "features")
+    if args.contrast_threshold is not None and not 0 < args.contrast_threshold < 1:
+        raise InvalidInputError(f"invalid --contrast-threshold: {args.contrast_threshold}, expected a value in (0, 1)", "contrast_threshold")
     _check_writable(args.out)
     images = _read_images(args.images)
     masks = None
@@ -168,6 +172,7 @@ def _reconstruct(args: argparse.Namespace) -> int:
     print(f"threeview {__version__} reconstruct: {', '.join(str(p) for p in args.images)}", file=sys.stderr)
     rec = pipeline.reconstruct(images, principal_point=args.principal_point, same_camera=args.same_camera,
                                threshold=args.threshold, max_size=args.max_size or None, clahe=args.clahe, masks=masks,
+                               n_features=args.features, contrast_threshold=args.contrast_threshold,
                                names=[p.name for p in args.images], mode=args.initialiser,
                                focal_prior=args.focal_prior, known_focal=args.known_focal, verbose=True)
     if not args.no_refine:
@@ -272,6 +277,10 @@ def main(argv: list[str] | None = None) -> int:
     rec.add_argument("--same-camera", action="store_true", help="one camera for the three images: one focal length (Eq. 8), shared in bundle adjustment")
     rec.add_argument("--max-size", type=int, default=1536, help="features on images downscaled to this size (default 1536; 0: full size)")
     rec.add_argument("--threshold", type=float, default=1.0, help="RANSAC threshold, pixels of the full image")
+    rec.add_argument("--features", type=int, default=8000, help="most SIFT features per image (default 8000)")
+    rec.add_argument("--contrast-threshold", type=float, default=None,
+                     help="OpenCV SIFT contrast threshold (default 0.04, 0.02 with --clahe; 0.02 with --features 12000 "
+                          "is about COLMAP's density and helps repetitive or weakly textured scenes)")
     rec.add_argument("--clahe", action="store_true", help="CLAHE on the green channel (endoscopy)")
     rec.add_argument("--mask", type=Path, help="validity mask image (non-zero = use), e.g. an endoscope's circular field of view")
     rec.add_argument("--focal-prior", type=float, nargs="+", metavar="F",

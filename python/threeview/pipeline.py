@@ -448,6 +448,7 @@ def reconstruct(
     same_camera: bool = False,
     threshold: float = 1.0,
     n_features: int = 8000,
+    contrast_threshold: float | None = None,
     max_size: int | None = 1536,
     masks=None,
     clahe: bool = False,
@@ -472,7 +473,8 @@ def reconstruct(
     if same_camera and len(set(sizes)) != 1:
         raise InvalidInputError(f"invalid same_camera: the images differ in size {sizes}", "same_camera")
     with stage("features (SIFT)"):
-        feats = [detect(im, n_features=n_features, max_size=max_size, mask=None if masks is None else masks[k], clahe=clahe)
+        feats = [detect(im, n_features=n_features, max_size=max_size, mask=None if masks is None else masks[k], clahe=clahe,
+                        contrast_threshold=contrast_threshold)
                  for k, im in enumerate(images)]
     pp = np.array([[(w - 1) / 2.0, (h - 1) / 2.0] for w, h in sizes]) if principal_point is None else np.tile(np.asarray(principal_point, float), (3, 1))
     f0 = float(np.mean([max(s) for s in sizes]))

@@ -48,15 +48,21 @@ import numpy as np
 
 import threeview
 from threeview.datasets import fundamental_from_cameras, read_strecha_camera
+from threeview import pipeline
 from threeview.pipeline import PAIRS, Features, detect, match
 from threeview.synthetic import rotation_angle_deg
 
 SCALE = 0.5
 SCENES = ("fountain-P11", "Herz-Jesus-P8", "castle-P19")
 CACHE = Path("/tmp/threeview-eval-cache")
-#: `pipeline.detect` options; `--dense`: about COLMAP's feature density (its own cache).
-DETECT: dict = {}
+#: `pipeline.detect` settings: the defaults, or `--dense` (about COLMAP's density). Cached
+#: features are named by them, so a change of settings never reuses stale ones.
+DETECT = {"n_features": pipeline.N_FEATURES, "contrast_threshold": pipeline.CONTRAST_THRESHOLD}
 DENSE = {"n_features": 12000, "contrast_threshold": 0.02}
+
+
+def features_tag() -> str:
+    return f"sift-n{DETECT['n_features']}-ct{DETECT['contrast_threshold']}"
 METHODS = ("robust", "robust + BA", "robust, no joint refinement", "robust + BA, no joint refinement", "robust, same camera",
            "robust + BA, same camera", "three-view", "three-view paper", "three-view, real-focal F", "two-view", "poselib", "pycolmap",
            "GT intrinsics (E)", "three-view on true F")
@@ -113,7 +119,7 @@ class Scene:
 
     def features(self, k: int) -> Features:
         if k not in self._feats:
-            npz = self.cache / f"{self.names[k]}.sift.npz"
+            npz = self.cache / f"{self.names[k]}.{features_tag()}.npz"
             if npz.exists():
                 d = np.load(npz)
                 self._feats[k] = Features(d["kp"], d["desc"])
@@ -460,7 +466,6 @@ if __name__ == "__main__":
             args.append(a)
     if "--dense" in argv:
         DETECT.update(DENSE)
-        CACHE = Path(str(CACHE) + "-dense")
     rows = evaluate(Path(args[0]) if args else Path(default), scenes, "--no-colmap" not in argv, csv_path)
     print()
     print(summary(rows))

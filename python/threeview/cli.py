@@ -279,8 +279,9 @@ def main(argv: list[str] | None = None) -> int:
     rec.add_argument("--threshold", type=float, default=1.0, help="RANSAC threshold, pixels of the full image")
     rec.add_argument("--features", type=int, default=8000, help="most SIFT features per image (default 8000)")
     rec.add_argument("--contrast-threshold", type=float, default=None,
-                     help="OpenCV SIFT contrast threshold (default 0.04, 0.02 with --clahe; 0.02 with --features 12000 "
-                          "is about COLMAP's density and helps repetitive or weakly textured scenes)")
+                     help="OpenCV SIFT contrast threshold (default 0.04, 0.02 with --clahe); --features 12000 "
+                          "--contrast-threshold 0.02 is about COLMAP's density: better on repetitive scenes, "
+                          "much slower matching")
     rec.add_argument("--clahe", action="store_true", help="CLAHE on the green channel (endoscopy)")
     rec.add_argument("--mask", type=Path, help="validity mask image (non-zero = use), e.g. an endoscope's circular field of view")
     rec.add_argument("--focal-prior", type=float, nargs="+", metavar="F",

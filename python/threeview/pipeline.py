@@ -84,11 +84,21 @@ class Stages:
                 print(f" {dt:.2f} s", file=sys.stderr, flush=True)
 
 
-def detect(image: np.ndarray, *, n_features: int = 8000, max_size: int | None = 1536, mask=None, clahe: bool = False,
+#: SIFT defaults: at most 8,000 features, OpenCV's contrast threshold (0.04; 0.02 with CLAHE).
+#: Denser features (12,000 at 0.02, about COLMAP's density) make castle-P19 much better before
+#: BA (0.73 % median focal error and 9 failures against 2.14 % and 13, docs/benchmarks.md) but
+#: the brute-force matching 13x slower (26 s for a triplet at 1536 px): not the default until
+#: the matcher is faster.
+N_FEATURES = 8000
+CONTRAST_THRESHOLD = 0.04
+CONTRAST_THRESHOLD_CLAHE = 0.02
+
+
+def detect(image: np.ndarray, *, n_features: int = N_FEATURES, max_size: int | None = 1536, mask=None, clahe: bool = False,
            contrast_threshold: float | None = None) -> Features:
     """SIFT on the grey (or CLAHE-enhanced green) image, downscaled so that its larger side is at
     most ``max_size``; keypoints are mapped back to full-resolution pixels. ``contrast_threshold``
-    is OpenCV's (default 0.04, 0.02 with ``clahe``; 0.02 gives about COLMAP's feature density)."""
+    is OpenCV's SIFT parameter (default ``CONTRAST_THRESHOLD``, ``CONTRAST_THRESHOLD_CLAHE`` with ``clahe``)."""
     import cv2
 
     img = np.asarray(image)
@@ -103,7 +113,7 @@ def detect(image: np.ndarray, *, n_features: int = 8000, max_size: int | None = 
         if mask is not None:
             mask = cv2.resize(np.asarray(mask, np.uint8), (img.shape[1], img.shape[0]), interpolation=cv2.INTER_NEAREST)
     if contrast_threshold is None:
-        contrast_threshold = 0.02 if clahe else 0.04
+        contrast_threshold = CONTRAST_THRESHOLD_CLAHE if clahe else CONTRAST_THRESHOLD
     sift = cv2.SIFT_create(nfeatures=n_features, contrastThreshold=contrast_threshold)
     kps, desc = sift.detectAndCompute(img, None if mask is None else (np.asarray(mask) > 0).astype(np.uint8))
     pts = np.array([k.pt for k in kps], dtype=np.float64).reshape(-1, 2)
@@ -447,7 +457,7 @@ def reconstruct(
     principal_point=None,
     same_camera: bool = False,
     threshold: float = 1.0,
-    n_features: int = 8000,
+    n_features: int = N_FEATURES,
     contrast_threshold: float | None = None,
     max_size: int | None = 1536,
     masks=None,

@@ -35,7 +35,7 @@ from typing import NamedTuple
 import numpy as np
 
 import threeview
-from threeview.pipeline import CONTRAST_THRESHOLD, CONTRAST_THRESHOLD_CLAHE, N_FEATURES, PAIRS, Features, detect, match
+from threeview.pipeline import CONTRAST_THRESHOLD, N_FEATURES, PAIRS, Features, detect, match
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from eval_strecha_all import pair_errors, rel_errors  # noqa: E402
@@ -87,7 +87,7 @@ class Data:
         self.size = (mask.shape[1], mask.shape[0])
         self.pp_centre = np.array([(self.size[0] - 1) / 2.0, (self.size[1] - 1) / 2.0])
         self.opts = dict(clahe=clahe, max_size=max_size, mask=mask if erode is not None else None)
-        self.tag = f"clahe{int(clahe)}-erode{erode}-max{max_size}-n{N_FEATURES}-ct{CONTRAST_THRESHOLD_CLAHE if clahe else CONTRAST_THRESHOLD}"
+        self.tag = f"clahe{int(clahe)}-erode{erode}-max{max_size}-n{N_FEATURES}-ct{CONTRAST_THRESHOLD}"
         self._f, self._p = {}, {}
         self.cv2 = cv2
 

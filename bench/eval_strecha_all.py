@@ -30,7 +30,7 @@ camera i's frame against the truth, same pairs.
 FAILED = the method raised / did not register all three images, or any focal error > 5 %, or
 any pair rotation error > 2 deg.
 
-Run: .venv/bin/python bench/eval_strecha_all.py [DATA_DIR] [--no-colmap] [--scenes a,b] [--dense]
+Run: .venv/bin/python bench/eval_strecha_all.py [DATA_DIR] [--no-colmap] [--scenes a,b] [--sparse]
      [--csv /tmp/threeview_strecha_all.csv]
 Caches features under /tmp/threeview-eval-cache.
 """
@@ -55,10 +55,11 @@ from threeview.synthetic import rotation_angle_deg
 SCALE = 0.5
 SCENES = ("fountain-P11", "Herz-Jesus-P8", "castle-P19")
 CACHE = Path("/tmp/threeview-eval-cache")
-#: `pipeline.detect` settings: the defaults, or `--dense` (about COLMAP's density). Cached
-#: features are named by them, so a change of settings never reuses stale ones.
+#: `pipeline.detect` settings: the defaults, or `--sparse` (OpenCV's contrast threshold, the
+#: defaults before 2026-12-13). Cached features are named by them, so a change of settings
+#: never reuses stale ones.
 DETECT = {"n_features": pipeline.N_FEATURES, "contrast_threshold": pipeline.CONTRAST_THRESHOLD}
-DENSE = {"n_features": 12000, "contrast_threshold": 0.02}
+SPARSE = {"n_features": 8000, "contrast_threshold": 0.04}
 
 
 def features_tag() -> str:
@@ -464,8 +465,8 @@ if __name__ == "__main__":
             csv_path = Path(next(it))
         elif not a.startswith("--"):
             args.append(a)
-    if "--dense" in argv:
-        DETECT.update(DENSE)
+    if "--sparse" in argv:
+        DETECT.update(SPARSE)
     rows = evaluate(Path(args[0]) if args else Path(default), scenes, "--no-colmap" not in argv, csv_path)
     print()
     print(summary(rows))

@@ -55,18 +55,21 @@ def test_robust_initialisation_beats_the_inconsistent_pair(scene):
         assert max(rotation_angle_deg(c.R, R) for c, R in zip(rec.refinement.cameras, rots)) < 0.1
 
 
-def test_the_best_candidates_are_refined_on_the_matches_and_a_refined_one_wins(scene):
+def test_the_best_candidates_are_refined_on_the_matches_and_the_lowest_cost_wins(scene):
     rec = pipeline.reconstruct(list(scene.images), max_size=None)
     refined = [c for c in rec.candidates if c.label.endswith("refined on matches")]
-    assert len(refined) == pipeline.REFINED_CANDIDATES and all(c.focal_std is not None for c in refined)
+    # The best candidates, then the restarts from the focal grid (shared, then free).
+    assert len(refined) == pipeline.REFINED_CANDIDATES + len(pipeline.FOCAL_STARTS)
+    assert all(c.focal_std is not None and np.isfinite(c.cost) for c in refined)
+    assert sum(c.label.startswith("focal start") for c in refined) == len(pipeline.FOCAL_STARTS)
     chosen = pipeline.chosen_candidate(rec.candidates)
     assert chosen in refined and sum(c.chosen for c in rec.candidates) == 1
-    # The joint fit is far closer than any candidate it started from (those are >= 0.3 % off).
+    assert chosen.cost == min(c.cost for c in refined)
     rots, _, focals = scene.relative_truth()
-    unrefined = [c for c in rec.candidates if c.focal_lengths is not None and c not in refined]
-    assert min(max(abs(np.array(c.focal_lengths) / focals - 1)) for c in unrefined) > 0.003
     assert focal_error(rec.cameras.cameras, scene) < 0.002
     assert max(rotation_angle_deg(c.R, R) for c, R in zip(rec.cameras.cameras, rots)) < 0.05
+    # Every start from 0.7 to 1.4 f0 reaches the same minimum on this well-posed scene.
+    assert max(abs(c.cost / chosen.cost - 1) for c in refined) < 1e-3
     # Its focal lengths are well determined by the matches, and its reselected inliers are
     # what the points and the pair reports use.
     assert max(chosen.focal_std) < 0.005

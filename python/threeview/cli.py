@@ -12,6 +12,7 @@ import numpy as np
 from . import __version__
 from .cameras import two_view
 from .errors import InvalidInputError, ThreeViewError
+from .pipeline import CONTRAST_THRESHOLD, N_FEATURES
 from .synthetic import rotation_angle_deg
 
 PAIRS = ((0, 1), (0, 2), (1, 2))
@@ -155,7 +156,7 @@ def _reconstruct(args: argparse.Namespace) -> int:
         raise InvalidInputError("invalid --focal-prior: give either --focal-prior or --known-focal, not both", "focal_prior")
     if args.features < 8:
         raise InvalidInputError(f"invalid --features: {args.features}, at least 8 are needed", "features")
-    if args.contrast_threshold is not None and not 0 < args.contrast_threshold < 1:
+    if not 0 < args.contrast_threshold < 1:
         raise InvalidInputError(f"invalid --contrast-threshold: {args.contrast_threshold}, expected a value in (0, 1)", "contrast_threshold")
     _check_writable(args.out)
     images = _read_images(args.images)
@@ -277,11 +278,10 @@ def main(argv: list[str] | None = None) -> int:
     rec.add_argument("--same-camera", action="store_true", help="one camera for the three images: one focal length (Eq. 8), shared in bundle adjustment")
     rec.add_argument("--max-size", type=int, default=1536, help="features on images downscaled to this size (default 1536; 0: full size)")
     rec.add_argument("--threshold", type=float, default=1.0, help="RANSAC threshold, pixels of the full image")
-    rec.add_argument("--features", type=int, default=8000, help="most SIFT features per image (default 8000)")
-    rec.add_argument("--contrast-threshold", type=float, default=None,
-                     help="OpenCV SIFT contrast threshold (default 0.04, 0.02 with --clahe); --features 12000 "
-                          "--contrast-threshold 0.02 is about COLMAP's density: better on repetitive scenes, "
-                          "much slower matching")
+    rec.add_argument("--features", type=int, default=N_FEATURES, help=f"most SIFT features per image (default {N_FEATURES})")
+    rec.add_argument("--contrast-threshold", type=float, default=CONTRAST_THRESHOLD,
+                     help=f"OpenCV SIFT contrast threshold (default {CONTRAST_THRESHOLD}, about COLMAP's density; "
+                          "OpenCV's own default 0.04 gives fewer, stronger features)")
     rec.add_argument("--clahe", action="store_true", help="CLAHE on the green channel (endoscopy)")
     rec.add_argument("--mask", type=Path, help="validity mask image (non-zero = use), e.g. an endoscope's circular field of view")
     rec.add_argument("--focal-prior", type=float, nargs="+", metavar="F",

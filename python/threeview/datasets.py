@@ -9,6 +9,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .matching import mutual_ratio_matches
 from .synthetic import skew
 
 
@@ -48,11 +49,9 @@ def sift_matches(img1: np.ndarray, img2: np.ndarray, n_features: int = 8000, rat
     sift = cv2.SIFT_create(nfeatures=n_features)
     k1, d1 = sift.detectAndCompute(img1, None)
     k2, d2 = sift.detectAndCompute(img2, None)
-    bf = cv2.BFMatcher(cv2.NORM_L2)
-    fwd = bf.knnMatch(d1, d2, k=2)
-    back = {m.queryIdx: m.trainIdx for m in bf.match(d2, d1)}
-    pairs = [(m.queryIdx, m.trainIdx) for m, n in (p for p in fwd if len(p) == 2)
-             if m.distance < ratio * n.distance and back.get(m.trainIdx) == m.queryIdx]
+    if d1 is None or d2 is None:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    pairs = mutual_ratio_matches(d1, d2, ratio)
     p1 = np.array([k1[i].pt for i, _ in pairs], dtype=np.float64).reshape(-1, 2)
     p2 = np.array([k2[j].pt for _, j in pairs], dtype=np.float64).reshape(-1, 2)
     return p1, p2

@@ -16,6 +16,7 @@ import numpy as np
 from .cameras import ThreeViewResult, decompose, two_view
 from .errors import InvalidInputError, ThreeViewError, TooFewMatchesError
 from .fundamental import find_fundamental
+from .matching import mutual_ratio_matches
 from .export import write_colmap, write_json, write_ply
 from .points import SOURCE_NAMES, PointCloud, reconstruct_points, refine_on_matches, rescale_from_tracks
 from .refine import Refinement, RefineOptions, bundle_adjust, to_pycolmap
@@ -84,21 +85,19 @@ class Stages:
                 print(f" {dt:.2f} s", file=sys.stderr, flush=True)
 
 
-#: SIFT defaults: at most 8,000 features, OpenCV's contrast threshold (0.04; 0.02 with CLAHE).
-#: Denser features (12,000 at 0.02, about COLMAP's density) make castle-P19 much better before
-#: BA (0.73 % median focal error and 9 failures against 2.14 % and 13, docs/benchmarks.md) but
-#: the brute-force matching 13x slower (26 s for a triplet at 1536 px): not the default until
-#: the matcher is faster.
-N_FEATURES = 8000
-CONTRAST_THRESHOLD = 0.04
-CONTRAST_THRESHOLD_CLAHE = 0.02
+#: SIFT defaults: at most 12,000 features at contrast threshold 0.02 (OpenCV's default is 0.04),
+#: about COLMAP's density. Against 8,000 at 0.04 they take castle-P19 from 2.14 % median focal
+#: error and 13 failed triplets before BA to 0.73 % and 9 (docs/benchmarks.md); the exact BLAS
+#: matcher (``threeview.matching``) keeps their matching time under a second per pair.
+N_FEATURES = 12000
+CONTRAST_THRESHOLD = 0.02
 
 
 def detect(image: np.ndarray, *, n_features: int = N_FEATURES, max_size: int | None = 1536, mask=None, clahe: bool = False,
            contrast_threshold: float | None = None) -> Features:
     """SIFT on the grey (or CLAHE-enhanced green) image, downscaled so that its larger side is at
     most ``max_size``; keypoints are mapped back to full-resolution pixels. ``contrast_threshold``
-    is OpenCV's SIFT parameter (default ``CONTRAST_THRESHOLD``, ``CONTRAST_THRESHOLD_CLAHE`` with ``clahe``)."""
+    is OpenCV's SIFT parameter (default ``CONTRAST_THRESHOLD``)."""
     import cv2
 
     img = np.asarray(image)
@@ -113,7 +112,7 @@ def detect(image: np.ndarray, *, n_features: int = N_FEATURES, max_size: int | N
         if mask is not None:
             mask = cv2.resize(np.asarray(mask, np.uint8), (img.shape[1], img.shape[0]), interpolation=cv2.INTER_NEAREST)
     if contrast_threshold is None:
-        contrast_threshold = CONTRAST_THRESHOLD_CLAHE if clahe else CONTRAST_THRESHOLD
+        contrast_threshold = CONTRAST_THRESHOLD
     sift = cv2.SIFT_create(nfeatures=n_features, contrastThreshold=contrast_threshold)
     kps, desc = sift.detectAndCompute(img, None if mask is None else (np.asarray(mask) > 0).astype(np.uint8))
     pts = np.array([k.pt for k in kps], dtype=np.float64).reshape(-1, 2)
@@ -123,17 +122,9 @@ def detect(image: np.ndarray, *, n_features: int = N_FEATURES, max_size: int | N
 
 
 def match(a: Features, b: Features, ratio: float = 0.8) -> np.ndarray:
-    """Mutual nearest neighbours passing Lowe's ratio test: (K, 2) index pairs."""
-    import cv2
-
-    if len(a.descriptors) < 2 or len(b.descriptors) < 2:
-        return np.zeros((0, 2), np.int64)
-    bf = cv2.BFMatcher(cv2.NORM_L2)
-    fwd = bf.knnMatch(a.descriptors, b.descriptors, k=2)
-    back = {m.queryIdx: m.trainIdx for m in bf.match(b.descriptors, a.descriptors)}
-    out = [(m.queryIdx, m.trainIdx) for p in fwd if len(p) == 2 for m, n in [p]
-           if m.distance < ratio * n.distance and back.get(m.trainIdx) == m.queryIdx]
-    return np.array(out, dtype=np.int64).reshape(-1, 2)
+    """Mutual nearest neighbours passing Lowe's ratio test: (K, 2) index pairs (exact, see
+    ``threeview.matching``)."""
+    return mutual_ratio_matches(a.descriptors, b.descriptors, ratio)
 
 
 #: Candidate weights of the pair terms (01, 02, 12) tried by the robust initialiser: the paper's
@@ -198,6 +189,11 @@ EQUALLY_GOOD = 1.5
 FOCAL_AMBIGUITY = 0.05
 #: How many of the best candidates (distinct focal lengths) are refined on the matches.
 REFINED_CANDIDATES = 3
+#: Equal focal lengths (x f0) from which the joint refinement is restarted, with the motion of
+#: the best refined candidate: one shared focal length first, then three. On castle-P19 the
+#: candidates' focal lengths can all lie in a wrong basin of the refinement's cost (castle
+#: 6-8-10: 61 % off) that one of these starts leaves (docs/benchmarks.md).
+FOCAL_STARTS = (0.7, 0.85, 1.0, 1.2, 1.4)
 
 
 def _rows_in(rows: np.ndarray, subset: np.ndarray) -> np.ndarray:
@@ -290,6 +286,9 @@ class Candidate:
     inlier_matches: tuple | None = None
     #: For a candidate refined on the matches: relative standard deviations of its focal lengths.
     focal_std: tuple | None = None
+    #: For a candidate refined on the matches: the refinement's robust cost over every match and
+    #: three-view track (``EpipolarFit.cost``), by which the refined candidates compete.
+    cost: float | None = None
     #: The candidate the initialiser returned.
     chosen: bool = False
 
@@ -320,8 +319,9 @@ def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points, 
     on the matches of the three pairs (``refine_on_matches``: focal lengths and poses fitted to
     the Sampson errors of the F's they generate, starting from each pair's F inliers, then the
     inliers reselected at ``inlier_px`` from ``matches``, every match of each pair, default the
-    inliers) and compete with the rest on the same score; a refined winner's points come from
-    its reselected inliers.
+    inliers), and restarted from the focal lengths ``FOCAL_STARTS`` x f0 with the motion of the
+    best of them. The refinements share one objective (the same matches and tracks), so the
+    one of lowest cost (``Candidate.cost``) wins; its points come from its reselected inliers.
     Returns (ThreeViewResult, PointCloud, [Candidate])."""
     kp = keypoints
     pairs_pts = [(kp[i][m[:, 0]], kp[j][m[:, 1]]) for m, (i, j) in zip(inlier_matches, PAIRS)]
@@ -398,28 +398,33 @@ def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points, 
                     consider(label, cams2, reconstruct_points(cams2, kp, inlier_matches, images=images))
                 except ThreeViewError as exc:
                     candidates.append(Candidate(label, float("inf"), None, str(exc)))
-    if refine_matches and best is not None:
+    chosen_at, refined_inliers = None, None
+    if best is None:
+        raise first_error
+    score, cams, cloud, _ = best
+    if refine_matches:
         # The refinement is the fit the candidates only start: the best refined one wins (an
         # unrefined candidate uses each pair's own F and so fits that pair's inliers more
         # closely, but its F's disagree).
         refined = _refine_best(tried, candidates, kp, inlier_matches, inlier_matches if matches is None else matches,
-                               "held" if known_focal is not None else ("free" if focal_mode == "free" else "shared"), inlier_px, images)
-        if refined:
-            best = min(refined, key=lambda r: r[0])
-    if best is None:
-        raise first_error
-    score, cams, cloud, refined_inliers = best
-    at = next(k for k, c in enumerate(candidates) if c.score == score and np.isfinite(c.score) and (c.inlier_matches is None) == (refined_inliers is None))
-    candidates[at] = replace(candidates[at], chosen=True)
-    if refined_inliers is not None:
-        cloud = reconstruct_points(cams, kp, refined_inliers, images=images)
+                               "held" if known_focal is not None else ("free" if focal_mode == "free" else "shared"), inlier_px,
+                               images, f0)
+        if refined is not None:
+            chosen_at, cams, refined_inliers = refined
+            cloud = reconstruct_points(cams, kp, refined_inliers, images=images)
+    if chosen_at is None:
+        chosen_at = next(k for k, c in enumerate(candidates) if c.score == score and np.isfinite(c.score))
+    candidates[chosen_at] = replace(candidates[chosen_at], chosen=True)
     return cams, cloud, candidates
 
 
-def _refine_best(tried, candidates, kp, inlier_matches, matches, focal, inlier_px, images):
-    """Refine the best candidates (distinct focal lengths) on the matches; each is scored on the
-    F inliers like every other candidate and recorded in ``candidates``. Returns
-    [(score, cams, cloud, reselected inlier matches)] of those that succeeded."""
+def _refine_best(tried, candidates, kp, inlier_matches, matches, focal, inlier_px, images, f0):
+    """Refine the best ``REFINED_CANDIDATES`` candidates (distinct focal lengths) on the
+    matches, then restart from the focal lengths ``FOCAL_STARTS`` x ``f0`` with the motion of
+    the lowest-cost refinement (not with held focal lengths). Each refinement is recorded in
+    ``candidates`` with its score (on the F inliers, like every candidate) and its cost.
+    Returns (index in ``candidates``, cameras, reselected inlier matches) of the lowest cost, or
+    None when every refinement failed."""
     pts = [(kp[i][m[:, 0]], kp[j][m[:, 1]]) for m, (i, j) in zip(matches, PAIRS)]
     initial = [_rows_in(m, im) for m, im in zip(matches, inlier_matches)]
     seen, picked = set(), []
@@ -430,25 +435,47 @@ def _refine_best(tried, candidates, kp, inlier_matches, matches, focal, inlier_p
             picked.append((label, cams, cloud))
         if len(picked) == REFINED_CANDIDATES:
             break
-    out = []
-    for label, cams, cloud in picked:
-        name = f"{label}, refined on matches"
-        # The candidate's three-view tracks (from the F inliers).
-        ids = cloud.keypoint_ids[(cloud.keypoint_ids >= 0).all(axis=1)]
-        tracks = np.stack([kp[v][ids[:, v]] for v in range(3)], axis=1)
+    # The three-view tracks of the F inliers: the same for every candidate, so that the costs
+    # of all refinements are of one objective.
+    ids = picked[0][2].keypoint_ids
+    ids = ids[(ids >= 0).all(axis=1)]
+    tracks = np.stack([kp[v][ids[:, v]] for v in range(3)], axis=1)
+    best = None  # (cost, index in candidates, cameras, reselected inlier matches, fit)
+
+    def attempt(name, template, start, focal_fit, start_inliers, record=True):
+        nonlocal best
         try:
-            fit = refine_on_matches(cams.cameras, pts, initial_inliers=initial, tracks=tracks, focal=focal, inlier_px=inlier_px)
-            refined = cams._replace(cameras=fit.cameras)
-            cloud = reconstruct_points(refined, kp, inlier_matches, images=images)
+            fit = refine_on_matches(start, pts, initial_inliers=start_inliers, tracks=tracks, focal=focal_fit, inlier_px=inlier_px)
         except ThreeViewError as exc:
             candidates.append(Candidate(name, float("inf"), None, str(exc)))
-            continue
-        score = candidate_score(cloud)
+            return None
+        if not record:
+            return fit
+        refined = template._replace(cameras=fit.cameras)
+        try:
+            score = candidate_score(reconstruct_points(refined, kp, inlier_matches, images=images))
+        except ThreeViewError as exc:
+            candidates.append(Candidate(name, float("inf"), None, str(exc)))
+            return None
         reselected = tuple(m[f] for m, f in zip(matches, fit.inliers))
         candidates.append(Candidate(name, score, tuple(float(c.focal_length) for c in fit.cameras), inlier_matches=reselected,
-                                    focal_std=fit.focal_std))
-        out.append((score, refined, cloud, reselected))
-    return out
+                                    focal_std=fit.focal_std, cost=fit.cost))
+        if np.isfinite(fit.cost) and (best is None or fit.cost < best[0]):
+            best = (fit.cost, len(candidates) - 1, refined, reselected, fit)
+        return fit
+
+    for label, cams, _ in picked:
+        attempt(f"{label}, refined on matches", cams, cams.cameras, focal, initial)
+    if best is not None and focal != "held":
+        template, motion = best[2], best[4]
+        for k in FOCAL_STARTS:
+            start = tuple(c._replace(focal_length=k * f0) for c in motion.cameras)
+            name = f"focal start {k * f0:.0f}, refined on matches"
+            if focal == "shared":
+                attempt(name, template, start, "shared", initial)
+            elif (shared := attempt(name, template, start, "shared", initial, record=False)) is not None:
+                attempt(name, template, shared.cameras, "free", list(shared.inliers))
+    return None if best is None else best[1:4]
 
 
 def reconstruct(

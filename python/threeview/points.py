@@ -161,7 +161,9 @@ class EpipolarFit:
     """Result of ``refine_on_matches``: the cameras (camera 0 = world, |C1| = 1), which of the
     given matches of each pair are inliers, and the RMS Sampson error of those inliers under
     the starting and the refined cameras. ``focal_std``: the relative standard deviation of
-    each focal length that the matches imply (Gauss-Newton covariance; 0 when held)."""
+    each focal length that the matches imply (Gauss-Newton covariance; 0 when held). ``cost``:
+    the robust (Cauchy) cost over every given match and track at the refined cameras, which
+    compares refinements of the same matches and tracks from different starts."""
 
     cameras: tuple[Camera, Camera, Camera]
     inliers: tuple[np.ndarray, np.ndarray, np.ndarray]
@@ -170,6 +172,7 @@ class EpipolarFit:
     iterations: int
     converged: bool
     focal_std: tuple[float, float, float]
+    cost: float
 
 
 def refine_on_matches(cameras, matches, *, initial_inliers=None, tracks=None, focal: str = "free", loss_scale_px: float = 1.0,
@@ -215,4 +218,4 @@ def refine_on_matches(cameras, matches, *, initial_inliers=None, tracks=None, fo
     out = tuple(Camera(float(d["focal"][k]), np.asarray(c.principal_point, dtype=np.float64), d["rotations"][k], d["translations"][k])
                 for k, c in enumerate(cams))
     return EpipolarFit(out, tuple(d["inliers"]), float(d["rms_start_px"]), float(d["rms_px"]), int(d["iterations"]), bool(d["converged"]),
-                       tuple(float(v) for v in d["focal_std"]))
+                       tuple(float(v) for v in d["focal_std"]), float(d["cost"]))

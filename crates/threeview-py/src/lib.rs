@@ -485,6 +485,7 @@ fn refine_on_matches<'py>(
     out.set_item("iterations", fit.iterations)?;
     out.set_item("converged", fit.converged)?;
     out.set_item("focal_std", fit.focal_std.to_vec())?;
+    out.set_item("cost", fit.cost)?;
     Ok(out)
 }
 

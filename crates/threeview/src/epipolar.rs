@@ -17,8 +17,8 @@
 //! at the true cameras, while the three-view tracks reproject there by pixels. Points seen in all
 //! three images are therefore a second term: each is triangulated linearly from its three
 //! observations (Eq. 27) and its reprojection errors count, under the same Cauchy loss. The point
-//! is a function of the cameras, not a parameter (no bundle adjustment: its Jacobian is taken by
-//! central differences through the triangulation).
+//! is a function of the cameras, not a parameter (no bundle adjustment); its Jacobian goes
+//! through the triangulation's normal equations (`track_jacobian`).
 //!
 //! Parameters: log focal lengths (`f = f_start exp(s)`, so a step cannot make a focal length
 //! negative), left rotation increments `R_k <- exp([w_k]x) R_k` for cameras 1 and 2, camera 1's
@@ -32,7 +32,7 @@ use crate::frame::check_points;
 use crate::geometry::{cross_matrix, rotation_exp, rotation_maximising_trace};
 use crate::three_view::{Camera, PairMatches, PAIRS};
 use crate::triangulation::triangulate;
-use nalgebra::{DMatrix, DVector, Matrix3, Matrix3x4, Vector2, Vector3};
+use nalgebra::{DMatrix, DVector, Matrix3, Matrix3x4, SMatrix, SVector, Vector2, Vector3, Vector4};
 
 /// Largest `|R^T R - I|` (Frobenius) of a rotation given as input.
 pub const ORTHONORMAL_TOLERANCE: f64 = 1e-3;
@@ -89,6 +89,10 @@ pub struct EpipolarFit {
     /// covariance at the solution; 0 for held focal lengths): how well the pairwise matches
     /// determine them. It does not include the error of the model (e.g. of the principal points).
     pub focal_std: [f64; 3],
+    /// The robust cost at the refined cameras over *every* given match and track (not only the
+    /// inliers), the objective's own units (pixels^2): refinements of the same matches and tracks
+    /// from different starts are compared by it.
+    pub cost: f64,
 }
 
 /// The state being fitted: focal lengths, rotations and centres (camera 0 = world).
@@ -210,6 +214,42 @@ impl Layout {
         out
     }
 
+    /// Derivatives of the centred projection matrices `P_k = D_k [R_k | -R_k C_k]`,
+    /// `D_k = diag(f_k, f_k, 1)`: `dP/ds_k = diag(f_k, f_k, 0) [R_k | -R_k C_k]`,
+    /// `dP/dw = D [e_a]x [R | -R C]` and `dP/dC = D [0 | -R dC]`.
+    fn projection_derivatives(&self, s: &State) -> Vec<ProjectionDerivative> {
+        let projections = s.projections();
+        let mut out = Vec::with_capacity(MAX_PARAMETERS + 2);
+        for (k, p) in projections.iter().enumerate() {
+            if let Some(parameter) = self.focal_index(k) {
+                let mut dp = *p;
+                dp.row_mut(2).fill(0.0);
+                out.push(ProjectionDerivative { parameter, view: k, dp });
+            }
+        }
+        let o = self.n_focal;
+        let unit = [Vector3::x(), Vector3::y(), Vector3::z()];
+        let scaling = |k: usize| Matrix3::from_diagonal(&Vector3::new(s.focal[k], s.focal[k], 1.0));
+        for (view, block) in [(1, o), (2, o + 3)] {
+            let rt = Matrix3::from_diagonal(&Vector3::new(1.0 / s.focal[view], 1.0 / s.focal[view], 1.0)) * projections[view];
+            for (a, ea) in unit.iter().enumerate() {
+                out.push(ProjectionDerivative { parameter: block + a, view, dp: scaling(view) * cross_matrix(ea) * rt });
+            }
+        }
+        let centre_step = |view: usize, dc: &Vector3<f64>| {
+            let mut dp = Matrix3x4::zeros();
+            dp.set_column(3, &(-(scaling(view) * (s.rotation[view] * dc))));
+            dp
+        };
+        let [t1, t2] = tangent_basis(&s.centre[1]);
+        out.push(ProjectionDerivative { parameter: o + 6, view: 1, dp: centre_step(1, &t1) });
+        out.push(ProjectionDerivative { parameter: o + 7, view: 1, dp: centre_step(1, &t2) });
+        for (a, ea) in unit.iter().enumerate() {
+            out.push(ProjectionDerivative { parameter: o + 8 + a, view: 2, dp: centre_step(2, ea) });
+        }
+        out
+    }
+
     /// Derivatives of the centred `F_ij` with respect to every parameter.
     fn fundamental_derivatives(&self, s: &State, i: usize, j: usize) -> Vec<Matrix3<f64>> {
         let e = s.essential(i, j);
@@ -273,9 +313,79 @@ fn track_residuals(projections: &[Matrix3x4<f64>; 3], track: &[Vector2<f64>; 3])
     Some(r)
 }
 
-/// Step of the central differences through the triangulation (parameters are radians, log
-/// focal lengths and units of |C1|: all of order 1).
-const TRACK_STEP: f64 = 1e-6;
+/// Most parameters a layout has (three focal lengths, two rotations, C1 on the sphere, C2).
+const MAX_PARAMETERS: usize = 14;
+
+/// The derivative of one view's centred projection matrix with respect to one parameter (each
+/// parameter moves a single view, except the shared focal length, which has one entry per view).
+struct ProjectionDerivative {
+    parameter: usize,
+    view: usize,
+    dp: Matrix3x4<f64>,
+}
+
+/// Reprojection errors of a track, as `track_residuals`, and their derivatives with respect to
+/// the parameters. The point solves the normal equations of `triangulate`: with the rows
+/// `a = (a', a4)` of Eq. (27), weights `w = 1/|a'|^2`, `e = a'.X + a4` and `S = sum w a' a'^T`,
+/// `sum w e a' = 0`, so `dX = -S^-1 sum (dw e a' + w e da' + w (da.[X; 1]) a')`.
+fn track_jacobian(
+    projections: &[Matrix3x4<f64>; 3],
+    derivatives: &[ProjectionDerivative],
+    track: &[Vector2<f64>; 3],
+) -> Option<([f64; 6], SMatrix<f64, 6, MAX_PARAMETERS>)> {
+    let mut rows = [Vector4::zeros(); 6];
+    let mut weights = [0.0; 6];
+    let mut s = Matrix3::zeros();
+    let mut rhs = Vector3::zeros();
+    for (v, p) in projections.iter().enumerate() {
+        for (c, coord) in [track[v].x, track[v].y].into_iter().enumerate() {
+            let a: Vector4<f64> = (p.row(2) * coord - p.row(c)).transpose();
+            let a3 = a.xyz();
+            let n2 = a3.norm_squared();
+            if !(n2 > 0.0) {
+                return None;
+            }
+            rows[2 * v + c] = a;
+            weights[2 * v + c] = 1.0 / n2;
+            s += a3 * a3.transpose() / n2;
+            rhs -= a3 * (a.w / n2);
+        }
+    }
+    let s_inv = s.try_inverse()?;
+    let x = s_inv * rhs;
+    let xh = x.push(1.0);
+    let q: [Vector3<f64>; 3] = [0, 1, 2].map(|v| projections[v] * xh);
+    if q.iter().any(|q| !(q.z.abs() > 0.0)) || !x.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let mut r = [0.0; 6];
+    for v in 0..3 {
+        r[2 * v] = q[v].x / q[v].z - track[v].x;
+        r[2 * v + 1] = q[v].y / q[v].z - track[v].y;
+    }
+    let mut jac = SMatrix::<f64, 6, MAX_PARAMETERS>::zeros();
+    for d in derivatives {
+        let v = d.view;
+        let mut g = Vector3::zeros();
+        for (c, coord) in [track[v].x, track[v].y].into_iter().enumerate() {
+            let (a, w) = (rows[2 * v + c], weights[2 * v + c]);
+            let da: Vector4<f64> = (d.dp.row(2) * coord - d.dp.row(c)).transpose();
+            let e = a.dot(&xh);
+            let dw = -2.0 * w * w * a.xyz().dot(&da.xyz());
+            g += a.xyz() * (dw * e + w * da.dot(&xh)) + da.xyz() * (w * e);
+        }
+        let dx = -(s_inv * g);
+        for u in 0..3 {
+            let mut dq = projections[u].fixed_view::<3, 3>(0, 0) * dx;
+            if u == v {
+                dq += d.dp * xh;
+            }
+            jac[(2 * u, d.parameter)] += (dq.x * q[u].z - q[u].x * dq.z) / (q[u].z * q[u].z);
+            jac[(2 * u + 1, d.parameter)] += (dq.y * q[u].z - q[u].y * dq.z) / (q[u].z * q[u].z);
+        }
+    }
+    Some((r, jac))
+}
 
 fn tracks_cost(s: &State, tracks: &[[Vector2<f64>; 3]], scale: f64) -> f64 {
     let p = s.projections();
@@ -308,33 +418,15 @@ fn normal_equations(
     tracks: &[[Vector2<f64>; 3]],
     scale: Option<f64>,
 ) -> (DMatrix<f64>, DVector<f64>) {
-    let n = layout.len();
-    let mut h = DMatrix::<f64>::zeros(n, n);
-    let mut g = DVector::<f64>::zeros(n);
+    // Accumulated at the largest layout's fixed size (no allocation per residual); the unused
+    // columns are zero.
+    let mut h = SMatrix::<f64, MAX_PARAMETERS, MAX_PARAMETERS>::zeros();
+    let mut g = SVector::<f64, MAX_PARAMETERS>::zeros();
     if !tracks.is_empty() {
-        let base = state.projections();
-        let shifted: Vec<[[Matrix3x4<f64>; 3]; 2]> = (0..n)
-            .map(|p| {
-                let mut d = DVector::zeros(n);
-                d[p] = TRACK_STEP;
-                let plus = layout.apply(state, &d).projections();
-                d[p] = -TRACK_STEP;
-                [plus, layout.apply(state, &d).projections()]
-            })
-            .collect();
+        let projections = state.projections();
+        let derivatives = layout.projection_derivatives(state);
         for t in tracks {
-            let Some(r) = track_residuals(&base, t) else { continue };
-            let mut jac = DMatrix::<f64>::zeros(6, n);
-            let mut usable = true;
-            for (p, [plus, minus]) in shifted.iter().enumerate() {
-                match (track_residuals(plus, t), track_residuals(minus, t)) {
-                    (Some(a), Some(b)) => (0..6).for_each(|k| jac[(k, p)] = (a[k] - b[k]) / (2.0 * TRACK_STEP)),
-                    _ => usable = false,
-                }
-            }
-            if !usable {
-                continue;
-            }
+            let Some((r, jac)) = track_jacobian(&projections, &derivatives, t) else { continue };
             for k in 0..6 {
                 let w = scale.map_or(1.0, |s| 1.0 / (1.0 + r[k] * r[k] / (s * s)));
                 let row = jac.row(k).transpose();
@@ -349,12 +441,14 @@ fn normal_equations(
         for &m in &sel[k] {
             let Some((r, grad)) = sampson_with_gradient(&f, &pairs[k].a[m], &pairs[k].b[m]) else { continue };
             let w = scale.map_or(1.0, |s| 1.0 / (1.0 + r * r / (s * s)));
-            let row = DVector::from_iterator(n, df.iter().map(|d| grad.dot(d)));
+            let mut row = SVector::<f64, MAX_PARAMETERS>::zeros();
+            df.iter().enumerate().for_each(|(p, d)| row[p] = grad.dot(d));
             h.ger(w, &row, &row, 1.0);
             g.axpy(w * r, &row, 1.0);
         }
     }
-    (h, g)
+    let n = layout.len();
+    (DMatrix::from_fn(n, n, |r, c| h[(r, c)]), DVector::from_fn(n, |r, _| g[r]))
 }
 
 /// Relative standard deviations of the focal lengths at the solution: the Gauss-Newton
@@ -589,6 +683,7 @@ pub fn refine_on_matches(
         iterations,
         converged,
         focal_std: focal_std(&state, &layout, &pairs, &sel),
+        cost: robust_cost(&state, &pairs, &pairs.each_ref().map(|p| (0..p.a.len()).collect()), &tracks, opts.loss_scale_px),
     })
 }
 
@@ -623,6 +718,39 @@ mod tests {
                     assert!((numeric - analytic[p]).norm() < 1e-8 * scale, "{focal:?} pair ({i},{j}) parameter {p}");
                 }
             }
+        }
+    }
+
+    #[test]
+    fn the_track_jacobian_matches_central_differences() {
+        let s = state();
+        // A point in front of the three cameras, observed with a few pixels of noise.
+        let x = Vector3::new(0.6, -0.2, 4.0).push(1.0);
+        let track = s.projections().map(|p| {
+            let q = p * x;
+            Vector2::new(q.x / q.z, q.y / q.z)
+        });
+        let track = [track[0] + Vector2::new(2.0, -1.0), track[1] + Vector2::new(-3.0, 1.5), track[2] + Vector2::new(0.5, 2.5)];
+        for focal in [FocalFit::Free, FocalFit::Shared, FocalFit::Held] {
+            let layout = Layout { n_focal: match focal { FocalFit::Free => 3, FocalFit::Shared => 1, FocalFit::Held => 0 }, focal };
+            let (r, jac) = track_jacobian(&s.projections(), &layout.projection_derivatives(&s), &track).unwrap();
+            let reference = track_residuals(&s.projections(), &track).unwrap();
+            assert!(r.iter().zip(&reference).all(|(a, b)| (a - b).abs() < 1e-9), "{r:?} against {reference:?}");
+            assert!(r.iter().any(|v| v.abs() > 0.1), "the test needs residuals that are not zero");
+            for p in 0..layout.len() {
+                let h = 1e-6;
+                let mut d = DVector::zeros(layout.len());
+                d[p] = h;
+                let plus = track_residuals(&layout.apply(&s, &d).projections(), &track).unwrap();
+                d[p] = -h;
+                let minus = track_residuals(&layout.apply(&s, &d).projections(), &track).unwrap();
+                for k in 0..6 {
+                    let numeric = (plus[k] - minus[k]) / (2.0 * h);
+                    let tolerance = 1e-6 * (1.0 + numeric.abs());
+                    assert!((numeric - jac[(k, p)]).abs() < tolerance, "{focal:?} residual {k} parameter {p}: {numeric} against {}", jac[(k, p)]);
+                }
+            }
+            assert!(jac.columns(layout.len(), MAX_PARAMETERS - layout.len()).iter().all(|&v| v == 0.0));
         }
     }
 

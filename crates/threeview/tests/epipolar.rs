@@ -129,6 +129,8 @@ fn noisy_matches_lead_from_a_disturbed_start_to_the_minimum_reached_from_the_tru
         let (fe, re, ce) = errors(&fit.cameras, &from_truth.cameras);
         assert!(fe < 1e-6 && re < 1e-6 && ce < 1e-6, "trial {trial}: {fe:e} {re:e} {ce:e}\n{fit:?}\n{from_truth:?}");
         assert!(fit.converged && from_truth.converged);
+        // One minimum, one cost: what multi-start selection compares.
+        assert!(fit.cost > 0.0 && (fit.cost - from_truth.cost).abs() < 1e-9 * fit.cost, "{} against {}", fit.cost, from_truth.cost);
     }
 }
 
@@ -143,6 +145,9 @@ fn held_and_shared_focal_lengths() {
     for (h, s) in held.cameras.iter().zip(&start) {
         assert_eq!(h.focal_length, s.focal_length);
     }
+    // Exact matches: the free fit's cost is zero to rounding, the wrong held focal lengths' is not.
+    let free = refine_on_matches(&start, &views(&m), None, &[], &EpipolarOptions { inlier_px: 50.0, ..Default::default() }).unwrap();
+    assert!(free.cost < 1e-12 && held.cost > 1e3 * free.cost.max(1e-15), "free {:e}, held {:e}", free.cost, held.cost);
     let shared = refine_on_matches(&start, &views(&m), None, &[], &EpipolarOptions { focal: FocalFit::Shared, inlier_px: 50.0, ..Default::default() }).unwrap();
     let (fe, re, ce) = errors(&shared.cameras, &truth);
     assert!(fe < 1e-9 && re < 1e-9 && ce < 1e-9, "shared: {fe:e} {re:e} {ce:e}");

@@ -5,8 +5,10 @@ points of all three pairs in one frame, and bundle adjustment (pycolmap).
 
 from __future__ import annotations
 
+import os
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -442,39 +444,46 @@ def _refine_best(tried, candidates, kp, inlier_matches, matches, focal, inlier_p
     tracks = np.stack([kp[v][ids[:, v]] for v in range(3)], axis=1)
     best = None  # (cost, index in candidates, cameras, reselected inlier matches, fit)
 
-    def attempt(name, template, start, focal_fit, start_inliers, record=True):
-        nonlocal best
+    def fit_from(start, focal_fit, start_inliers):
         try:
-            fit = refine_on_matches(start, pts, initial_inliers=start_inliers, tracks=tracks, focal=focal_fit, inlier_px=inlier_px)
+            return refine_on_matches(start, pts, initial_inliers=start_inliers, tracks=tracks, focal=focal_fit, inlier_px=inlier_px)
         except ThreeViewError as exc:
-            candidates.append(Candidate(name, float("inf"), None, str(exc)))
-            return None
-        if not record:
-            return fit
+            return exc
+
+    def shared_then_free(start):
+        shared = fit_from(start, "shared", initial)
+        if isinstance(shared, ThreeViewError) or focal == "shared":
+            return shared
+        return fit_from(shared.cameras, "free", list(shared.inliers))
+
+    def record(name, template, fit):
+        nonlocal best
+        if isinstance(fit, ThreeViewError):
+            candidates.append(Candidate(name, float("inf"), None, str(fit)))
+            return
         refined = template._replace(cameras=fit.cameras)
         try:
             score = candidate_score(reconstruct_points(refined, kp, inlier_matches, images=images))
         except ThreeViewError as exc:
             candidates.append(Candidate(name, float("inf"), None, str(exc)))
-            return None
+            return
         reselected = tuple(m[f] for m, f in zip(matches, fit.inliers))
         candidates.append(Candidate(name, score, tuple(float(c.focal_length) for c in fit.cameras), inlier_matches=reselected,
                                     focal_std=fit.focal_std, cost=fit.cost))
         if np.isfinite(fit.cost) and (best is None or fit.cost < best[0]):
             best = (fit.cost, len(candidates) - 1, refined, reselected, fit)
-        return fit
 
-    for label, cams, _ in picked:
-        attempt(f"{label}, refined on matches", cams, cams.cameras, focal, initial)
-    if best is not None and focal != "held":
-        template, motion = best[2], best[4]
-        for k in FOCAL_STARTS:
-            start = tuple(c._replace(focal_length=k * f0) for c in motion.cameras)
-            name = f"focal start {k * f0:.0f}, refined on matches"
-            if focal == "shared":
-                attempt(name, template, start, "shared", initial)
-            elif (shared := attempt(name, template, start, "shared", initial, record=False)) is not None:
-                attempt(name, template, shared.cameras, "free", list(shared.inliers))
+    # The refinements are independent and release the GIL: one thread per core; they are
+    # recorded in a fixed order, so the result does not depend on the scheduling.
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+        fits = pool.map(lambda p: fit_from(p[1].cameras, focal, initial), picked)
+        for (label, cams, _), fit in zip(picked, fits):
+            record(f"{label}, refined on matches", cams, fit)
+        if best is not None and focal != "held":
+            template, motion = best[2], best[4]
+            starts = [tuple(c._replace(focal_length=k * f0) for c in motion.cameras) for k in FOCAL_STARTS]
+            for k, fit in zip(FOCAL_STARTS, pool.map(shared_then_free, starts)):
+                record(f"focal start {k * f0:.0f}, refined on matches", template, fit)
     return None if best is None else best[1:4]
 
 

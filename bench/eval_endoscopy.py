@@ -192,7 +192,7 @@ def three_view(d: Data, tri, pp, focal_mode):
 
 
 def robust(d: Data, tri, pp):
-    """threeview reconstruct's initialiser (candidates + joint refinement) and its verdict."""
+    """threeview reconstruct's initialiser (candidates, joint refinement, transfer tracks) and its verdict."""
     from threeview.pipeline import initialisation_reliability, initialise
 
     prs = [d.pair(tri[i], tri[j]) for i, j in PAIRS]
@@ -201,10 +201,11 @@ def robust(d: Data, tri, pp):
     kps = [d.features(k).keypoints for k in tri]
     try:
         cams, cloud, cands = initialise([p["F"] for p in prs], kps, [p["idx"] for p in prs], image_sizes=[d.size] * 3,
-                                        principal_points=[pp] * 3, matches=[p["all_idx"] for p in prs])
+                                        principal_points=[pp] * 3, matches=[p["all_idx"] for p in prs],
+                                        descriptors=[d.features(k).descriptors for k in tri])
     except threeview.ThreeViewError as exc:
         return {"error": f"{type(exc).__name__}: {exc}"}
-    reliable, reasons = initialisation_reliability(cams, cands, cloud)
+    reliable, reasons = initialisation_reliability(cams, cands, cloud, [p["idx"] for p in prs])
     Re, te = rel_errors([c.R for c in cloud.cameras], [c.t for c in cloud.cameras], [d.truth(k) for k in tri])
     return {"f": [c.focal_length for c in cloud.cameras], "R": Re, "t": te, "reliable": reliable, "warn": "; ".join(reasons)}
 

@@ -223,7 +223,7 @@ def robust_rows(sc: Scene, tri, Fs, pr, same_camera: bool = False, refine_matche
     try:
         cams, cloud, cands = initialise(Fs, kps, [p["idx"] for p in pr], image_sizes=[sc.size] * 3, principal_points=pp,
                                         focal_mode="equal-project" if same_camera else "free", matches=[p["all_idx"] for p in pr],
-                                        refine_matches=refine_matches)
+                                        refine_matches=refine_matches, descriptors=[sc.features(k).descriptors for k in tri])
     except threeview.ThreeViewError as exc:
         err = {"error": f"{type(exc).__name__}: {exc}", "time_s": time.perf_counter() - t0}
         return err, dict(err)

@@ -44,3 +44,62 @@ def test_degenerate_inputs():
     assert len(mutual_ratio_matches(a, a[::-1].copy())) == 300
     with pytest.raises(threeview.InvalidInputError, match="descriptors"):
         mutual_ratio_matches(sift_like(rng, 10), sift_like(rng, 10)[:, :64])
+
+
+def test_transfer_completes_pair_matches_into_three_view_tracks():
+    from threeview.matching import TRANSFER_RADIUS, transfer_matches
+    from threeview.synthetic import random_scene
+
+    rng = np.random.default_rng(11)
+    scene = random_scene(rng, n_points=400)
+    n = len(scene.points)
+    cams = [threeview.Camera(c.focal_length, c.K[:2, 2], c.R, c.t) for c in scene.cameras]
+    base = sift_like(rng, n)
+    keypoints, descriptors, index_of = [], [], []
+    for v in range(3):
+        pts = scene.project(v) + rng.normal(0, 0.3, (n, 2))
+        desc = base + rng.normal(0, 20, base.shape).astype(np.float32)
+        extra_pts = rng.uniform(0, scene.image_size[0], (300, 2))
+        extra_desc = sift_like(rng, 300)
+        if v == 2:
+            # Decoys for points 200-219: the same descriptor 1 px away (ambiguous, like a
+            # repeated window of a facade).
+            extra_pts[:20] = pts[200:220] + [1.0, 0.0]
+            extra_desc[:20] = desc[200:220]
+        order = rng.permutation(n + 300)
+        all_pts, all_desc = np.vstack([pts, extra_pts])[order], np.vstack([desc, extra_desc])[order]
+        inverse = np.empty_like(order)
+        inverse[order] = np.arange(len(order))
+        keypoints.append(all_pts)
+        descriptors.append(all_desc)
+        index_of.append(inverse[:n])  # keypoint index of each 3-D point
+    seen_by_all = np.arange(200)
+    matches = [np.stack([index_of[0], index_of[1]], axis=1),
+               np.stack([index_of[0][seen_by_all], index_of[2][seen_by_all]], axis=1),
+               np.stack([index_of[1][seen_by_all], index_of[2][seen_by_all]], axis=1)]
+    added = transfer_matches(cams, keypoints, descriptors, matches, inlier_px=1.0)
+    assert TRANSFER_RADIUS * 1.0 > 1.0  # the decoys are within the search radius
+    assert len(added[0]) == 0
+    for (i, j), new in zip(((0, 2), (1, 2)), added[1:]):
+        truth = {(index_of[i][p], index_of[j][p]) for p in range(200, n)}
+        decoys = {(index_of[i][p], index_of[j][p]) for p in range(200, 220)}
+        got = set(map(tuple, new.tolist()))
+        assert got <= truth, "a transferred match is wrong"
+        assert not got & decoys, "an ambiguous (decoy) keypoint was matched"
+        # About a tenth are beyond the pair's 90th-percentile descriptor distance.
+        assert len(got) >= 0.8 * 180, len(got)
+    # The completed matches link into three-view tracks.
+    completed = [np.vstack([m, a]) for m, a in zip(matches, added)]
+    cloud = threeview.reconstruct_points(cams, keypoints, completed)
+    assert ((cloud.keypoint_ids >= 0).all(axis=1)).sum() >= 200 + 0.8 * 180 and cloud.inconsistent_tracks == 0
+
+
+def test_radius_search_against_brute_force():
+    from threeview.matching import _neighbours
+
+    rng = np.random.default_rng(5)
+    points = rng.uniform(0, 200, (500, 2))
+    queries = np.vstack([rng.uniform(-20, 220, (300, 2)), [[1e12, -1e12]]])  # far outside: no neighbour
+    q, p = _neighbours(points, queries, 7.5)
+    d = np.linalg.norm(queries[:, None] - points[None], axis=2)
+    assert set(zip(q.tolist(), p.tolist())) == set(zip(*np.nonzero(d < 7.5)))

@@ -63,13 +63,17 @@ def test_the_best_candidates_are_refined_on_the_matches_and_the_lowest_cost_wins
     assert all(c.focal_std is not None and np.isfinite(c.cost) for c in refined)
     assert sum(c.label.startswith("focal start") for c in refined) == len(pipeline.FOCAL_STARTS)
     chosen = pipeline.chosen_candidate(rec.candidates)
-    assert chosen in refined and sum(c.chosen for c in rec.candidates) == 1
-    assert chosen.cost == min(c.cost for c in refined)
+    assert sum(c.chosen for c in rec.candidates) == 1
+    # The lowest-cost refinement wins, refined once more with the tracks transfer matching adds.
+    winner = min(refined, key=lambda c: c.cost)
+    assert chosen.label == f"{winner.label}, with transfer tracks"
+    assert all(len(a) >= len(b) for a, b in zip(chosen.inlier_matches, winner.inlier_matches))
+    assert sum(map(len, chosen.inlier_matches)) > sum(map(len, winner.inlier_matches))
     rots, _, focals = scene.relative_truth()
     assert focal_error(rec.cameras.cameras, scene) < 0.002
     assert max(rotation_angle_deg(c.R, R) for c, R in zip(rec.cameras.cameras, rots)) < 0.05
     # Every start from 0.7 to 1.4 f0 reaches the same minimum on this well-posed scene.
-    assert max(abs(c.cost / chosen.cost - 1) for c in refined) < 1e-3
+    assert max(abs(c.cost / winner.cost - 1) for c in refined) < 1e-3
     # Its focal lengths are well determined by the matches, and its reselected inliers are
     # what the points and the pair reports use.
     assert max(chosen.focal_std) < 0.005

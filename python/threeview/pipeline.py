@@ -18,7 +18,7 @@ import numpy as np
 from .cameras import ThreeViewResult, decompose, two_view
 from .errors import InvalidInputError, ThreeViewError, TooFewMatchesError
 from .fundamental import find_fundamental
-from .matching import mutual_ratio_matches
+from .matching import mutual_ratio_matches, transfer_matches
 from .export import write_colmap, write_json, write_ply
 from .points import SOURCE_NAMES, PointCloud, reconstruct_points, refine_on_matches, rescale_from_tracks
 from .refine import Refinement, RefineOptions, bundle_adjust, to_pycolmap
@@ -301,7 +301,8 @@ def chosen_candidate(candidates) -> Candidate | None:
 
 
 def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points, focal_mode="free", mode="robust", images=None,
-               focal_prior=None, known_focal=None, matches=None, refine_matches: bool = True, inlier_px: float = 1.0):
+               focal_prior=None, known_focal=None, matches=None, refine_matches: bool = True, inlier_px: float = 1.0,
+               descriptors=None):
     """Cameras and points from the three F's and the pairs' inlier matches.
 
     ``mode="paper"``: the paper's method (Eq. 5 with equal weights, sign Rules 1-2).
@@ -324,6 +325,9 @@ def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points, 
     inliers), and restarted from the focal lengths ``FOCAL_STARTS`` x f0 with the motion of the
     best of them. The refinements share one objective (the same matches and tracks), so the
     one of lowest cost (``Candidate.cost``) wins; its points come from its reselected inliers.
+    Given the keypoints' ``descriptors``, the winner's pair matches are then completed into
+    three-view tracks by transfer matching (``matching.transfer_matches``) and it is refined
+    once more with them (``Candidate`` label "..., with transfer tracks").
     Returns (ThreeViewResult, PointCloud, [Candidate])."""
     kp = keypoints
     pairs_pts = [(kp[i][m[:, 0]], kp[j][m[:, 1]]) for m, (i, j) in zip(inlier_matches, PAIRS)]
@@ -408,11 +412,17 @@ def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points, 
         # The refinement is the fit the candidates only start: the best refined one wins (an
         # unrefined candidate uses each pair's own F and so fits that pair's inliers more
         # closely, but its F's disagree).
-        refined = _refine_best(tried, candidates, kp, inlier_matches, inlier_matches if matches is None else matches,
-                               "held" if known_focal is not None else ("free" if focal_mode == "free" else "shared"), inlier_px,
-                               images, f0)
+        focal_fit = "held" if known_focal is not None else ("free" if focal_mode == "free" else "shared")
+        refined = _refine_best(tried, candidates, kp, inlier_matches, inlier_matches if matches is None else matches, focal_fit,
+                               inlier_px, images, f0)
         if refined is not None:
             chosen_at, cams, refined_inliers = refined
+            if descriptors is not None:
+                polished = _refine_with_transfer(candidates, chosen_at, cams, kp, descriptors, inlier_matches,
+                                                 inlier_matches if matches is None else matches, refined_inliers, inlier_px,
+                                                 images, focal_fit)
+                if polished is not None:
+                    chosen_at, cams, refined_inliers = polished
             cloud = reconstruct_points(cams, kp, refined_inliers, images=images)
     if chosen_at is None:
         chosen_at = next(k for k, c in enumerate(candidates) if c.score == score and np.isfinite(c.score))
@@ -487,6 +497,37 @@ def _refine_best(tried, candidates, kp, inlier_matches, matches, focal, inlier_p
     return None if best is None else best[1:4]
 
 
+def _refine_with_transfer(candidates, chosen_at, cams, kp, descriptors, inlier_matches, matches, refined_inliers, inlier_px, images,
+                          focal_fit):
+    """The chosen refinement, refined once more on its inliers completed by transfer matching
+    (more three-view tracks, which fix what pairwise matches leave weak). Recorded in
+    ``candidates``; returns (index, cameras, inlier matches), or None when nothing was added or
+    the refinement failed."""
+    # Added matches that the matcher also found (the refinement rejected them) are not repeated.
+    added = [a[~_rows_in(a, m)] for a, m in zip(transfer_matches(cams.cameras, kp, descriptors, refined_inliers, inlier_px=inlier_px), matches)]
+    if not sum(map(len, added)):
+        return None
+    name = f"{candidates[chosen_at].label}, with transfer tracks"
+    every = [np.vstack([m, a]) for m, a in zip(matches, added)]
+    completed = [np.vstack([m, a]) for m, a in zip(refined_inliers, added)]
+    ids = reconstruct_points(cams, kp, completed).keypoint_ids
+    ids = ids[(ids >= 0).all(axis=1)]
+    tracks = np.stack([kp[v][ids[:, v]] for v in range(3)], axis=1)
+    pts = [(kp[i][m[:, 0]], kp[j][m[:, 1]]) for m, (i, j) in zip(every, PAIRS)]
+    try:
+        fit = refine_on_matches(cams.cameras, pts, initial_inliers=[_rows_in(m, c) for m, c in zip(every, completed)], tracks=tracks,
+                                focal=focal_fit, inlier_px=inlier_px)
+        refined = cams._replace(cameras=fit.cameras)
+        score = candidate_score(reconstruct_points(refined, kp, inlier_matches, images=images))
+    except ThreeViewError as exc:
+        candidates.append(Candidate(name, float("inf"), None, str(exc)))
+        return None
+    reselected = tuple(m[f] for m, f in zip(every, fit.inliers))
+    candidates.append(Candidate(name, score, tuple(float(c.focal_length) for c in fit.cameras), inlier_matches=reselected,
+                                focal_std=fit.focal_std, cost=fit.cost))
+    return len(candidates) - 1, refined, reselected
+
+
 def reconstruct(
     images,
     *,
@@ -544,6 +585,7 @@ def reconstruct(
         cams, cloud, candidates = initialise([r.F for r in reports], [f.keypoints for f in feats], [r.inlier_matches for r in reports],
                                              image_sizes=sizes, principal_points=pp, mode=mode, focal_prior=focal_prior,
                                              known_focal=known_focal, matches=[r.all_matches for r in reports], inlier_px=threshold,
+                                             descriptors=[f.descriptors for f in feats],
                                              focal_mode="equal-project" if same_camera else "free", images=colour_images)
     notes = []
     reliable, reasons = (initialisation_reliability(cams, candidates, cloud, [r.inlier_matches for r in reports]) if candidates

@@ -30,6 +30,7 @@ bench: $(STAMP)
 	cargo bench -p threeview
 	$(BIN)/python bench/bench_decompose.py
 	$(BIN)/python bench/bench_points.py
+	$(BIN)/python bench/bench_matching.py
 	$(BIN)/python bench/compare_fundamental_real.py
 	$(BIN)/python bench/bench_pipeline_vs_pycolmap.py
 

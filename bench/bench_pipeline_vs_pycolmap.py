@@ -63,7 +63,7 @@ def run_threeview(paths, truth, max_size):
     sizes = [(im.shape[1], im.shape[0]) for im in imgs]
     feats = [T("detect (SIFT)", pipeline.detect, im, max_size=max_size) for im in imgs]
     pp = np.array([[(w - 1) / 2.0, (h - 1) / 2.0] for w, h in sizes])
-    Fs, inl, ms, counts = [], [], [], []
+    Fs, inl, ms, counts, every = [], [], [], [], []
     for i, j in pipeline.PAIRS:
         m = T("match", pipeline.match, feats[i], feats[j])
         a, b = feats[i].keypoints[m[:, 0]], feats[j].keypoints[m[:, 1]]
@@ -75,12 +75,13 @@ def run_threeview(paths, truth, max_size):
             pass
         Fs.append(F)
         inl.append(m[mask])
+        every.append(m)
         ms.append((a[mask], b[mask]))
         counts.append((len(m), int(info.num_inliers)))
     colour = [im[:, :, ::-1] for im in imgs]
     kps = [f.keypoints for f in feats]
     res, cloud, _ = T("robust initialisation (incl. points)", pipeline.initialise, Fs, kps, inl, image_sizes=sizes,
-                      principal_points=pp, images=colour)
+                      principal_points=pp, images=colour, matches=every, descriptors=[f.descriptors for f in feats])
     cams = cloud.cameras
     acc_init = accuracy([c.focal_length for c in cams], [c.R for c in cams], [c.t for c in cams], truth)
     ref = T("bundle adjustment", bundle_adjust, cloud, kps, sizes)

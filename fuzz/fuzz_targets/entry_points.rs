@@ -231,6 +231,7 @@ fuzz_target!(|data: &[u8]| {
                 fit.cameras.iter().for_each(check_camera);
                 assert!(fit.rms_px.is_finite() && fit.rms_start_px.is_finite(), "{fit:?}");
                 assert!(fit.focal_std.iter().all(|s| !s.is_nan() && *s >= 0.0), "{fit:?}");
+                assert!(!fit.cost.is_nan() && fit.cost >= 0.0, "{fit:?}");
                 assert!(fit.inliers.iter().zip(&m).all(|(f, mm)| f.len() == mm.0.len()));
             }
         }

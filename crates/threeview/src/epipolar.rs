@@ -37,6 +37,9 @@ use nalgebra::{DMatrix, DVector, Matrix3, Matrix3x4, SMatrix, SVector, Vector2, 
 /// Largest `|R^T R - I|` (Frobenius) of a rotation given as input.
 pub const ORTHONORMAL_TOLERANCE: f64 = 1e-3;
 
+/// Allowed scale of the Cauchy loss (pixels).
+pub const LOSS_SCALE_RANGE: (f64, f64) = (1e-6, 1e6);
+
 /// Inliers a pair needs (the fundamental matrix has 7 degrees of freedom).
 pub const MIN_PAIR_INLIERS: usize = 8;
 
@@ -541,6 +544,13 @@ fn validate(cameras: &[Camera; 3], matches: &[PairMatches<'_>; 3], opts: &Epipol
         if !(v.is_finite() && v > 0.0) {
             return Err(Error::invalid(name, format!("must be positive and finite, got {v}")));
         }
+    }
+    // The Cauchy cost is s^2 log(1 + r^2 / s^2): s^2 must neither underflow nor overflow.
+    if !(LOSS_SCALE_RANGE.0..=LOSS_SCALE_RANGE.1).contains(&opts.loss_scale_px) {
+        return Err(Error::invalid(
+            "loss_scale_px",
+            format!("must be between {:e} and {:e} pixels, got {}", LOSS_SCALE_RANGE.0, LOSS_SCALE_RANGE.1, opts.loss_scale_px),
+        ));
     }
     if opts.max_iterations == 0 {
         return Err(Error::invalid("max_iterations", "must be at least 1"));

@@ -170,7 +170,7 @@ fn bad_arguments_are_typed_errors() {
     let mut bad = truth;
     bad[1].translation = bad[0].translation;
     assert!(matches!(refine_on_matches(&bad, &views(&m), None, &[], &opts), Err(Error::DegenerateConfiguration { .. })));
-    for o in [EpipolarOptions { inlier_px: 0.0, ..opts }, EpipolarOptions { loss_scale_px: f64::NAN, ..opts }, EpipolarOptions { max_iterations: 0, ..opts }] {
+    for o in [EpipolarOptions { inlier_px: 0.0, ..opts }, EpipolarOptions { loss_scale_px: f64::NAN, ..opts }, EpipolarOptions { loss_scale_px: 1e-200, ..opts }, EpipolarOptions { max_iterations: 0, ..opts }] {
         assert!(matches!(refine_on_matches(&truth, &views(&m), None, &[], &o), Err(Error::InvalidInput { .. })));
     }
     let short = [vec![true; 3], vec![true; m[1].0.len()], vec![true; m[2].0.len()]];

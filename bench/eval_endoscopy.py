@@ -191,8 +191,13 @@ def three_view(d: Data, tri, pp, focal_mode):
             "converged": res.motion.converged}
 
 
-def robust(d: Data, tri, pp):
-    """threeview reconstruct's initialiser (candidates, joint refinement, transfer tracks) and its verdict."""
+#: A rough user prior for the "robust, focal prior" rows: 30 % above the true focal length.
+PRIOR_FACTOR = 1.3
+
+
+def robust(d: Data, tri, pp, focal_prior=None):
+    """threeview reconstruct's initialiser (candidates, joint refinement, transfer tracks) and its
+    verdict; with ``focal_prior`` as ``threeview reconstruct --focal-prior``."""
     from threeview.pipeline import initialisation_reliability, initialise
 
     prs = [d.pair(tri[i], tri[j]) for i, j in PAIRS]
@@ -202,7 +207,7 @@ def robust(d: Data, tri, pp):
     try:
         cams, cloud, cands = initialise([p["F"] for p in prs], kps, [p["idx"] for p in prs], image_sizes=[d.size] * 3,
                                         principal_points=[pp] * 3, matches=[p["all_idx"] for p in prs],
-                                        descriptors=[d.features(k).descriptors for k in tri])
+                                        descriptors=[d.features(k).descriptors for k in tri], focal_prior=focal_prior)
     except threeview.ThreeViewError as exc:
         return {"error": f"{type(exc).__name__}: {exc}"}
     reliable, reasons = initialisation_reliability(cams, cands, cloud, [p["idx"] for p in prs])
@@ -250,6 +255,7 @@ def evaluate(root: Path, csv_path: Path, max_size):
             r3 = three_view(d, tri, pp, "free")
             r3e = three_view(d, tri, pp, "equal-project")
             rr = robust(d, tri, pp)
+            rp = robust(d, tri, pp, focal_prior=PRIOR_FACTOR * F_TRUE)
             tv_txt = " ".join("imag." if "error" in r and "Imaginary" in r["error"] else ("err" if "error" in r else f"{r['f'][0]:.0f},{r['f'][1]:.0f}") for r in tv)
             pl_txt = " ".join("err" if "error" in r else f"{r['f'][0]:.0f}" for r in pl)
             if "error" in r3:
@@ -265,6 +271,7 @@ def evaluate(root: Path, csv_path: Path, max_size):
             rows.append(base | {"method": "three-view", **r3})
             rows.append(base | {"method": "three-view equal-project", **r3e})
             rows.append(base | {"method": "robust", **rr})
+            rows.append(base | {"method": "robust, focal prior", **rp})
             for (i, j), r in zip(PAIRS, tv):
                 rows.append(base | {"method": f"two-view pair {tri[i]}-{tri[j]}", **r})
             for (i, j), r in zip(PAIRS, pl):
@@ -284,7 +291,9 @@ def summary(rows):
     print("\n| principal point | method | results (not raised) / attempts | median |f - 677| / 677 | within 5 % | within 20 % | median R err | median t err | failed |")
     print("|---|---|---|---|---|---|---|---|---|")
     for pp in ("true pp", "image centre"):
-        for m, key in (("robust initialiser (threeview reconstruct)", "robust"), ("three-view (free)", "three-view"),
+        for m, key in (("robust initialiser (threeview reconstruct)", "robust"),
+                       (f"robust, --focal-prior {PRIOR_FACTOR * F_TRUE:.0f} ({PRIOR_FACTOR:g} x the truth)", "robust, focal prior"),
+                       ("three-view (free)", "three-view"),
                        ("three-view equal-project", "three-view equal-project"),
                        ("two-view Bougnoux (per pair)", "two-view"), ("PoseLib shared focal (per pair)", "poselib"),
                        ("true f = 677 given: essential matrix (per pair)", "true-K essential")):
@@ -301,9 +310,10 @@ def summary(rows):
             print(f"| {pp} | {m} | {len(ok)} / {len(sel)} | {med(fe, ' %')} | {sum(x <= 5 for x in fe)} / {len(fe)} | "
                   f"{sum(x <= 20 for x in fe)} / {len(fe)} | {med(Re, ' deg')} | {med(te, ' deg')} | {fails} |")
     for pp in ("true pp", "image centre"):
-        rb = [r for r in rows if r["pp"] == pp and r["method"] == "robust" and "error" not in r]
-        flagged = [r for r in rb if r["reliable"]]
-        print(f"robust initialiser ({pp}): flagged reliable {len(flagged)} of {len(rb)}, of which failed {sum(failed(r) for r in flagged)}")
+        for key in ("robust", "robust, focal prior"):
+            rb = [r for r in rows if r["pp"] == pp and r["method"] == key and "error" not in r]
+            flagged = [r for r in rb if r["reliable"]]
+            print(f"{key} ({pp}): flagged reliable {len(flagged)} of {len(rb)}, of which failed {sum(failed(r) for r in flagged)}")
     # Errors by kind.
     from collections import Counter
 

@@ -172,6 +172,14 @@ def test_refine_on_matches_from_numpy_and_its_errors():
     everything = [np.ones(len(a), bool) for a, _ in matches]
     held = threeview.refine_on_matches(start, matches, focal="held", initial_inliers=everything, inlier_px=3.0)
     assert [c.focal_length for c in held.cameras] == [c.focal_length for c in start] and held.focal_std == (0.0, 0.0, 0.0)
+    # A tight prior (one value for the three cameras) pins the focal lengths; the cost includes it.
+    pinned = threeview.refine_on_matches(start, matches, tracks=tracks, inlier_px=2.0, focal_prior=1000.0, focal_prior_log_sigma=1e-6)
+    assert np.allclose([c.focal_length for c in pinned.cameras], 1000.0, rtol=1e-3) and pinned.cost > fit.cost
+    for bad, what in ((np.array([1000.0, 1000.0]), "focal_prior"), (-5.0, "focal_prior")):
+        with pytest.raises(threeview.InvalidInputError, match=what):
+            threeview.refine_on_matches(start, matches, focal_prior=bad)
+    with pytest.raises(threeview.InvalidInputError, match="loss_scale_px"):
+        threeview.refine_on_matches(start, matches, loss_scale_px=1e-200)
     with pytest.raises(threeview.InvalidInputError, match="focal"):
         threeview.refine_on_matches(start, matches, focal="fixed")
     with pytest.raises(threeview.InvalidInputError, match="tracks"):

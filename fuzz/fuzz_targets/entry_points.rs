@@ -5,7 +5,7 @@
 use libfuzzer_sys::fuzz_target;
 use nalgebra::{Matrix3, Vector2, Vector3};
 use rand::SeedableRng;
-use threeview::epipolar::{refine_on_matches, EpipolarOptions, FocalFit};
+use threeview::epipolar::{refine_on_matches, EpipolarOptions, FocalFit, FocalPrior};
 use threeview::points::{correct_and_triangulate, reconstruct_points, Observation, PointOptions};
 use threeview::robust::{find_fundamental, RansacOptions, RealFocalCheck};
 use threeview::simulate::{random_scene, RandomSceneParams};
@@ -225,6 +225,7 @@ fuzz_target!(|data: &[u8]| {
                 inlier_px: b.f64(),
                 reselections: (b.byte() % 3) as usize,
                 max_iterations: (b.byte() % 20) as usize,
+                focal_prior: (b.byte() % 2 == 0).then(|| FocalPrior { focal: [b.f64(), b.f64(), b.f64()], log_sigma: b.f64() }),
             };
             let views = [0, 1, 2].map(|k| PairMatches { points_i: &m[k].0, points_j: &m[k].1 });
             if let Ok(fit) = refine_on_matches(&cams, &views, None, &tracks, &opts) {

@@ -196,6 +196,10 @@ REFINED_CANDIDATES = 3
 #: candidates' focal lengths can all lie in a wrong basin of the refinement's cost (castle
 #: 6-8-10: 61 % off) that one of these starts leaves (docs/benchmarks.md).
 FOCAL_STARTS = (0.7, 0.85, 1.0, 1.2, 1.4)
+#: With ``focal_prior``, the joint refinements also carry a Gaussian prior on the log focal
+#: lengths of this standard deviation (a factor 1.65): it holds focal lengths that the views do
+#: not determine (endoscopy) near the prior and barely moves determined ones.
+FOCAL_PRIOR_LOG_SIGMA = 0.5
 
 
 def _rows_in(rows: np.ndarray, subset: np.ndarray) -> np.ndarray:
@@ -311,7 +315,8 @@ def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points, 
     each scored by the mean truncated squared reprojection error of all points after optimal
     correction and triangulation (an unconverged point counts tau^2); the lowest wins.
     ``focal_prior`` (pixels, one or three values) adds the candidates with those focal lengths
-    (only the motion from the F's), which also work when the focal lengths are imaginary.
+    (only the motion from the F's), which also work when the focal lengths are imaginary, and a
+    weak prior (``FOCAL_PRIOR_LOG_SIGMA``) in the joint refinements.
     ``known_focal`` (a calibration) makes every candidate use those focal lengths.
     When no candidate scores below ``SWEEP_SCORE``, equal focal lengths over ``FOCAL_SWEEP``
     are tried as well (an initialisation for bundle adjustment, not a self-calibration). With
@@ -413,14 +418,15 @@ def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points, 
         # unrefined candidate uses each pair's own F and so fits that pair's inliers more
         # closely, but its F's disagree).
         focal_fit = "held" if known_focal is not None else ("free" if focal_mode == "free" else "shared")
+        prior = None if focal_prior is None or known_focal is not None else focal_prior
         refined = _refine_best(tried, candidates, kp, inlier_matches, inlier_matches if matches is None else matches, focal_fit,
-                               inlier_px, images, f0)
+                               inlier_px, images, f0, prior)
         if refined is not None:
             chosen_at, cams, refined_inliers = refined
             if descriptors is not None:
                 polished = _refine_with_transfer(candidates, chosen_at, cams, kp, descriptors, inlier_matches,
                                                  inlier_matches if matches is None else matches, refined_inliers, inlier_px,
-                                                 images, focal_fit)
+                                                 images, focal_fit, prior)
                 if polished is not None:
                     chosen_at, cams, refined_inliers = polished
             cloud = reconstruct_points(cams, kp, refined_inliers, images=images)
@@ -430,7 +436,7 @@ def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points, 
     return cams, cloud, candidates
 
 
-def _refine_best(tried, candidates, kp, inlier_matches, matches, focal, inlier_px, images, f0):
+def _refine_best(tried, candidates, kp, inlier_matches, matches, focal, inlier_px, images, f0, prior):
     """Refine the best ``REFINED_CANDIDATES`` candidates (distinct focal lengths) on the
     matches, then restart from the focal lengths ``FOCAL_STARTS`` x ``f0`` with the motion of
     the lowest-cost refinement (not with held focal lengths). Each refinement is recorded in
@@ -456,7 +462,8 @@ def _refine_best(tried, candidates, kp, inlier_matches, matches, focal, inlier_p
 
     def fit_from(start, focal_fit, start_inliers):
         try:
-            return refine_on_matches(start, pts, initial_inliers=start_inliers, tracks=tracks, focal=focal_fit, inlier_px=inlier_px)
+            return refine_on_matches(start, pts, initial_inliers=start_inliers, tracks=tracks, focal=focal_fit, inlier_px=inlier_px,
+                                     focal_prior=prior, focal_prior_log_sigma=FOCAL_PRIOR_LOG_SIGMA)
         except ThreeViewError as exc:
             return exc
 
@@ -498,7 +505,7 @@ def _refine_best(tried, candidates, kp, inlier_matches, matches, focal, inlier_p
 
 
 def _refine_with_transfer(candidates, chosen_at, cams, kp, descriptors, inlier_matches, matches, refined_inliers, inlier_px, images,
-                          focal_fit):
+                          focal_fit, prior):
     """The chosen refinement, refined once more on its inliers completed by transfer matching
     (more three-view tracks, which fix what pairwise matches leave weak). Recorded in
     ``candidates``; returns (index, cameras, inlier matches), or None when nothing was added or
@@ -516,7 +523,7 @@ def _refine_with_transfer(candidates, chosen_at, cams, kp, descriptors, inlier_m
     pts = [(kp[i][m[:, 0]], kp[j][m[:, 1]]) for m, (i, j) in zip(every, PAIRS)]
     try:
         fit = refine_on_matches(cams.cameras, pts, initial_inliers=[_rows_in(m, c) for m, c in zip(every, completed)], tracks=tracks,
-                                focal=focal_fit, inlier_px=inlier_px)
+                                focal=focal_fit, inlier_px=inlier_px, focal_prior=prior, focal_prior_log_sigma=FOCAL_PRIOR_LOG_SIGMA)
         refined = cams._replace(cameras=fit.cameras)
         score = candidate_score(reconstruct_points(refined, kp, inlier_matches, images=images))
     except ThreeViewError as exc:

@@ -176,7 +176,8 @@ class EpipolarFit:
 
 
 def refine_on_matches(cameras, matches, *, initial_inliers=None, tracks=None, focal: str = "free", loss_scale_px: float = 1.0,
-                      inlier_px: float = 1.0, reselections: int = 2, max_iterations: int = 50) -> EpipolarFit:
+                      inlier_px: float = 1.0, reselections: int = 2, max_iterations: int = 50, focal_prior=None,
+                      focal_prior_log_sigma: float = 0.5) -> EpipolarFit:
     """Refine the focal lengths, rotations and centres of three cameras jointly on the matches
     of the pairs (0,1), (0,2), (1,2): a Cauchy-robust sum of Sampson errors of the F's the
     cameras generate, no 3-D points (``crates/threeview/src/epipolar.rs``). Principal points are
@@ -193,6 +194,10 @@ def refine_on_matches(cameras, matches, *, initial_inliers=None, tracks=None, fo
         focal: ``"free"`` (three focal lengths), ``"shared"`` (one) or ``"held"``.
         inlier_px: the inliers are reselected ``reselections`` times from all the matches with
             this Sampson threshold, each followed by a fit.
+        focal_prior: approximate focal lengths (pixels, one or three): a Gaussian prior on the
+            log focal lengths with standard deviation ``focal_prior_log_sigma`` joins the cost,
+            which holds focal lengths that the matches do not determine near it and barely moves
+            those they do (the residuals count as pixels of 1 px noise).
     """
     from ._validate import as_match_pair
 
@@ -211,9 +216,14 @@ def refine_on_matches(cameras, matches, *, initial_inliers=None, tracks=None, fo
         tr = as_float_array(tracks, "tracks")
         if tr.ndim != 3 or tr.shape[1:] != (3, 2):
             raise InvalidInputError(f"invalid tracks: must have shape (N, 3, 2), got {tr.shape}", "tracks")
+    prior = None
+    if focal_prior is not None:
+        prior = np.broadcast_to(as_float_array(focal_prior, "focal_prior").reshape(-1), (3,)).copy() if np.size(focal_prior) in (1, 3) else None
+        if prior is None:
+            raise InvalidInputError(f"invalid focal_prior: give one or three focal lengths, got {np.size(focal_prior)}", "focal_prior")
     d = _core.refine_on_matches(*_camera_arrays(cameras), *pts[0], *pts[1], *pts[2], initial_inliers=flags, tracks=tr, focal_fit=focal,
                                 loss_scale_px=float(loss_scale_px), inlier_px=float(inlier_px), reselections=int(reselections),
-                                max_iterations=int(max_iterations))
+                                max_iterations=int(max_iterations), focal_prior=prior, focal_prior_log_sigma=float(focal_prior_log_sigma))
     cams = cameras.cameras if isinstance(cameras, ThreeViewResult) else cameras
     out = tuple(Camera(float(d["focal"][k]), np.asarray(c.principal_point, dtype=np.float64), d["rotations"][k], d["translations"][k])
                 for k, c in enumerate(cams))

@@ -417,7 +417,7 @@ fn rescale_from_tracks<'py>(
 #[pyfunction]
 #[pyo3(signature = (focal, principal_points, rotations, translations, p01i, p01j, p02i, p02j, p12i, p12j,
                     initial_inliers = None, tracks = None, focal_fit = "free", loss_scale_px = 1.0, inlier_px = 1.0,
-                    reselections = 2, max_iterations = 50))]
+                    reselections = 2, max_iterations = 50, focal_prior = None, focal_prior_log_sigma = 0.3))]
 #[allow(clippy::too_many_arguments)]
 fn refine_on_matches<'py>(
     py: Python<'py>,
@@ -438,8 +438,10 @@ fn refine_on_matches<'py>(
     inlier_px: f64,
     reselections: i64,
     max_iterations: i64,
+    focal_prior: Option<PyReadonlyArray1<'py, f64>>,
+    focal_prior_log_sigma: f64,
 ) -> PyResult<Bound<'py, PyDict>> {
-    use threeview::epipolar::{EpipolarOptions, FocalFit};
+    use threeview::epipolar::{EpipolarOptions, FocalFit, FocalPrior};
     let cams = cameras_from_arrays(py, &focal, &principal_points, &rotations, &translations)?;
     let focal = match focal_fit {
         "free" => FocalFit::Free,
@@ -453,6 +455,16 @@ fn refine_on_matches<'py>(
         inlier_px,
         reselections: non_negative(py, reselections, "reselections")?,
         max_iterations: non_negative(py, max_iterations, "max_iterations")?,
+        focal_prior: match &focal_prior {
+            None => None,
+            Some(f) => {
+                let f = f.as_array();
+                if f.len() != 3 {
+                    return Err(invalid(py, "focal_prior", &format!("must have 3 values, got {}", f.len())));
+                }
+                Some(FocalPrior { focal: [f[0], f[1], f[2]], log_sigma: focal_prior_log_sigma })
+            }
+        },
     };
     let pts = [
         (points(py, &p01i, "matches01")?, points(py, &p01j, "matches01")?),

@@ -66,11 +66,25 @@ pub struct EpipolarOptions {
     pub reselections: usize,
     /// Levenberg-Marquardt iterations per fit.
     pub max_iterations: usize,
+    /// A weak prior on the focal lengths, for views that do not determine them.
+    pub focal_prior: Option<FocalPrior>,
+}
+
+/// Gaussian prior on the log focal lengths: `0.5 ((ln f_k - ln prior_k) / log_sigma)^2` per
+/// camera joins the cost. The data terms count residuals in pixels, as if the noise were 1 px,
+/// so `log_sigma` is relative to that: focal lengths the matches determine well move little
+/// (a test: determined to ~1 % at 0.3 px noise, they move by about one standard deviation
+/// towards a prior 30 % off with `log_sigma` 0.3, 100x less with 3), and those the matches do
+/// not determine stay near the prior.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FocalPrior {
+    pub focal: [f64; 3],
+    pub log_sigma: f64,
 }
 
 impl Default for EpipolarOptions {
     fn default() -> Self {
-        EpipolarOptions { focal: FocalFit::Free, loss_scale_px: 1.0, inlier_px: 1.0, reselections: 2, max_iterations: 50 }
+        EpipolarOptions { focal: FocalFit::Free, loss_scale_px: 1.0, inlier_px: 1.0, reselections: 2, max_iterations: 50, focal_prior: None }
     }
 }
 
@@ -93,8 +107,8 @@ pub struct EpipolarFit {
     /// determine them. It does not include the error of the model (e.g. of the principal points).
     pub focal_std: [f64; 3],
     /// The robust cost at the refined cameras over *every* given match and track (not only the
-    /// inliers), the objective's own units (pixels^2): refinements of the same matches and tracks
-    /// from different starts are compared by it.
+    /// inliers), plus the focal prior's term, in the objective's own units (pixels^2):
+    /// refinements of the same matches, tracks and prior from different starts are compared by it.
     pub cost: f64,
 }
 
@@ -399,8 +413,21 @@ fn cauchy_cost(r: f64, scale: f64) -> f64 {
     0.5 * scale * scale * (r * r / (scale * scale)).ln_1p()
 }
 
-fn robust_cost(s: &State, pairs: &[CentredPair; 3], sel: &[Vec<usize>; 3], tracks: &[[Vector2<f64>; 3]], scale: f64) -> f64 {
-    tracks_cost(s, tracks, scale)
+/// The prior's residuals `(ln f_k - ln prior_k) / log_sigma` (zero without a prior).
+fn prior_residuals(s: &State, prior: Option<&FocalPrior>) -> [f64; 3] {
+    prior.map_or([0.0; 3], |p| [0, 1, 2].map(|k| (s.focal[k] / p.focal[k]).ln() / p.log_sigma))
+}
+
+fn robust_cost(
+    s: &State,
+    pairs: &[CentredPair; 3],
+    sel: &[Vec<usize>; 3],
+    tracks: &[[Vector2<f64>; 3]],
+    scale: f64,
+    prior: Option<&FocalPrior>,
+) -> f64 {
+    prior_residuals(s, prior).iter().map(|r| 0.5 * r * r).sum::<f64>()
+        + tracks_cost(s, tracks, scale)
         + PAIRS
         .iter()
         .enumerate()
@@ -487,10 +514,19 @@ fn fit(
     let n = layout.len();
     let scale = opts.loss_scale_px;
     let mut state = start;
-    let mut cost = robust_cost(&state, pairs, sel, tracks, scale);
+    let mut cost = robust_cost(&state, pairs, sel, tracks, scale, opts.focal_prior.as_ref());
     let mut lambda = 1e-4;
     for iteration in 0..opts.max_iterations {
-        let (h, g) = normal_equations(&state, layout, pairs, sel, tracks, Some(scale));
+        let (mut h, mut g) = normal_equations(&state, layout, pairs, sel, tracks, Some(scale));
+        if let Some(prior) = &opts.focal_prior {
+            // d(ln f_k)/d(s_k) = 1: each camera's residual has slope 1/log_sigma in its focal step.
+            for (k, r) in prior_residuals(&state, Some(prior)).iter().enumerate() {
+                if let Some(i) = layout.focal_index(k) {
+                    h[(i, i)] += 1.0 / (prior.log_sigma * prior.log_sigma);
+                    g[i] += r / prior.log_sigma;
+                }
+            }
+        }
         let mut improved = false;
         while lambda < 1e12 {
             let mut damped = h.clone();
@@ -503,7 +539,7 @@ fn fit(
             };
             let delta = -chol.solve(&g);
             let trial = layout.apply(&state, &delta);
-            let trial_cost = robust_cost(&trial, pairs, sel, tracks, scale);
+            let trial_cost = robust_cost(&trial, pairs, sel, tracks, scale, opts.focal_prior.as_ref());
             if trial_cost.is_finite() && trial_cost < cost && trial.focal.iter().all(|f| f.is_finite() && *f > 0.0) {
                 let decrease = (cost - trial_cost) / cost.max(f64::MIN_POSITIVE);
                 state = trial;
@@ -554,6 +590,14 @@ fn validate(cameras: &[Camera; 3], matches: &[PairMatches<'_>; 3], opts: &Epipol
     }
     if opts.max_iterations == 0 {
         return Err(Error::invalid("max_iterations", "must be at least 1"));
+    }
+    if let Some(p) = &opts.focal_prior {
+        if !p.focal.iter().all(|f| f.is_finite() && *f > 0.0) {
+            return Err(Error::invalid("focal_prior", format!("focal lengths must be positive and finite, got {:?}", p.focal)));
+        }
+        if !(p.log_sigma.is_finite() && (1e-6..=10.0).contains(&p.log_sigma)) {
+            return Err(Error::invalid("focal_prior", format!("log_sigma must be between 1e-6 and 10, got {}", p.log_sigma)));
+        }
     }
     for (m, (i, j)) in matches.iter().zip(PAIRS) {
         let name = format!("matches{i}{j}");
@@ -693,7 +737,14 @@ pub fn refine_on_matches(
         iterations,
         converged,
         focal_std: focal_std(&state, &layout, &pairs, &sel),
-        cost: robust_cost(&state, &pairs, &pairs.each_ref().map(|p| (0..p.a.len()).collect()), &tracks, opts.loss_scale_px),
+        cost: robust_cost(
+            &state,
+            &pairs,
+            &pairs.each_ref().map(|p| (0..p.a.len()).collect()),
+            &tracks,
+            opts.loss_scale_px,
+            opts.focal_prior.as_ref(),
+        ),
     })
 }
 

@@ -268,3 +268,41 @@ fn tracks_determine_nearly_collinear_centres_better_than_pairwise_matches() {
     let (a, b) = (median(&mut pairwise), median(&mut with_tracks));
     assert!(b < 0.5 * a, "median centre error {b} with tracks against {a} from the pairwise matches alone");
 }
+
+#[test]
+fn a_weak_focal_prior_barely_moves_determined_focal_lengths_and_holds_undetermined_ones() {
+    use threeview::epipolar::FocalPrior;
+    let mut rng = common::rng(91);
+    let scene = random_scene(&mut rng, &RandomSceneParams { n_points: 1000, ..RandomSceneParams::default() });
+    let truth = gauge(&scene.cameras);
+    let m = matches(&scene, 0.3, &mut rng);
+    let all = [0, 1, 2].map(|k| vec![true; m[k].0.len()]);
+    let opts = EpipolarOptions { reselections: 0, max_iterations: 200, ..EpipolarOptions::default() };
+    let free = refine_on_matches(&truth, &views(&m), Some(&all), &[], &opts).unwrap();
+    // A prior 30 % off: with log_sigma 0.3 the focal lengths move towards it by about their own
+    // standard deviation at 0.3 px noise (the cost counts residuals as if the noise were 1 px,
+    // and the three move together), and 100x less with log_sigma 3 (to first order the shift
+    // scales with the prior's information, 1 / log_sigma^2).
+    let prior = FocalPrior { focal: truth.map(|c| 1.3 * c.focal_length), log_sigma: 0.3 };
+    let with = refine_on_matches(&truth, &views(&m), Some(&all), &[], &EpipolarOptions { focal_prior: Some(prior), ..opts }).unwrap();
+    let weak = FocalPrior { log_sigma: 3.0, ..prior };
+    let weaker = refine_on_matches(&truth, &views(&m), Some(&all), &[], &EpipolarOptions { focal_prior: Some(weak), ..opts }).unwrap();
+    for k in 0..3 {
+        let shift = (with.cameras[k].focal_length / free.cameras[k].focal_length).ln();
+        let weak_shift = (weaker.cameras[k].focal_length / free.cameras[k].focal_length).ln();
+        assert!(shift > 0.0 && shift < 2.0 * free.focal_std[k], "camera {k}: shift {shift:e}, std {:e}", free.focal_std[k]);
+        assert!(weak_shift > 0.0 && (weak_shift / shift - 0.01).abs() < 0.002, "camera {k}: {weak_shift:e} against {shift:e}");
+    }
+    // The prior's term is part of the cost.
+    assert!(with.cost > free.cost);
+    // A tight prior pins the focal lengths to it.
+    let tight = FocalPrior { log_sigma: 1e-6, ..prior };
+    let pinned = refine_on_matches(&truth, &views(&m), Some(&all), &[], &EpipolarOptions { focal_prior: Some(tight), ..opts }).unwrap();
+    for (c, p) in pinned.cameras.iter().zip(prior.focal) {
+        assert!((c.focal_length / p - 1.0).abs() < 1e-3, "{} against the prior {p}", c.focal_length);
+    }
+    for bad in [FocalPrior { focal: [0.0, 1.0, 1.0], log_sigma: 0.3 }, FocalPrior { log_sigma: f64::NAN, ..prior }] {
+        let o = EpipolarOptions { focal_prior: Some(bad), ..opts };
+        assert!(matches!(refine_on_matches(&truth, &views(&m), Some(&all), &[], &o), Err(Error::InvalidInput { .. })));
+    }
+}

@@ -286,7 +286,9 @@ def main(argv: list[str] | None = None) -> int:
     rec.add_argument("--mask", type=Path, help="validity mask image (non-zero = use), e.g. an endoscope's circular field of view")
     rec.add_argument("--focal-prior", type=float, nargs="+", metavar="F",
                      help="approximate focal length(s) in pixels (one or three): an extra initialisation candidate, "
-                          "used when it explains the matches better (and when the F's give imaginary focal lengths)")
+                          "used when it explains the matches better (and when the F's give imaginary focal lengths), "
+                          "and a weak prior in the joint refinement that holds focal lengths the views do not "
+                          "determine (e.g. an endoscope moving forward) near it")
     rec.add_argument("--known-focal", type=float, nargs="+", metavar="F",
                      help="calibrated focal length(s) in pixels (one or three): used by every candidate and held in bundle adjustment")
     rec.add_argument("--initialiser", choices=["robust", "paper"], default="robust",

@@ -44,6 +44,10 @@ def test_degenerate_inputs():
     assert len(mutual_ratio_matches(a, a[::-1].copy())) == 300
     with pytest.raises(threeview.InvalidInputError, match="descriptors"):
         mutual_ratio_matches(sift_like(rng, 10), sift_like(rng, 10)[:, :64])
+    bad = sift_like(rng, 10)
+    bad[3, 7] = np.nan
+    with pytest.raises(threeview.InvalidInputError, match="NaN"):
+        mutual_ratio_matches(bad, sift_like(rng, 10))
 
 
 def test_transfer_completes_pair_matches_into_three_view_tracks():
@@ -92,6 +96,13 @@ def test_transfer_completes_pair_matches_into_three_view_tracks():
     completed = [np.vstack([m, a]) for m, a in zip(matches, added)]
     cloud = threeview.reconstruct_points(cams, keypoints, completed)
     assert ((cloud.keypoint_ids >= 0).all(axis=1)).sum() >= 200 + 0.8 * 180 and cloud.inconsistent_tracks == 0
+    # Bad input is a typed error; no matches is no new match.
+    with pytest.raises(threeview.InvalidInputError, match="descriptors2"):
+        transfer_matches(cams, keypoints, [descriptors[0], descriptors[1], descriptors[2][:10]], matches)
+    with pytest.raises(threeview.InvalidInputError, match="inlier_px"):
+        transfer_matches(cams, keypoints, descriptors, matches, inlier_px=0.0)
+    empty = transfer_matches(cams, keypoints, descriptors, [np.zeros((0, 2), np.int64)] * 3)
+    assert all(e.shape == (0, 2) for e in empty)
 
 
 def test_radius_search_against_brute_force():

@@ -22,6 +22,8 @@ def mutual_ratio_matches(desc_a: np.ndarray, desc_b: np.ndarray, ratio: float = 
     b = np.ascontiguousarray(desc_b, np.float32)
     if a.ndim != 2 or b.ndim != 2 or a.shape[1] != b.shape[1]:
         raise InvalidInputError(f"descriptors must be (N, D) and (M, D) arrays, got {a.shape} and {b.shape}")
+    if not (np.isfinite(a).all() and np.isfinite(b).all()):
+        raise InvalidInputError("descriptors contain NaN or infinite values")
     if len(a) < 2 or len(b) < 2:
         return np.zeros((0, 2), np.int64)
     norm_a = np.einsum("ij,ij->i", a, a)
@@ -109,6 +111,15 @@ def transfer_matches(cameras, keypoints, descriptors, matches, *, inlier_px: flo
     of that pair or with another added one).
     """
     pairs = ((0, 1), (0, 2), (1, 2))
+    if len(keypoints) != 3 or len(descriptors) != 3 or len(matches) != 3:
+        raise InvalidInputError("give the keypoints and descriptors of three images and the matches of three pairs")
+    keypoints = [np.asarray(k, np.float64).reshape(-1, 2) for k in keypoints]
+    for v, (k, d) in enumerate(zip(keypoints, descriptors)):
+        if np.ndim(d) != 2 or len(d) != len(k):
+            raise InvalidInputError(f"invalid descriptors{v}: need one row per keypoint ({len(k)}), got shape {np.shape(d)}", f"descriptors{v}")
+    if not (np.isfinite(inlier_px) and inlier_px > 0):
+        raise InvalidInputError(f"invalid inlier_px: {inlier_px}, must be positive", "inlier_px")
+    matches = [np.asarray(m, np.int64).reshape(-1, 2) for m in matches]
     radius = TRANSFER_RADIUS * inlier_px
     P = [c.P for c in cameras]
     desc = [np.asarray(d, np.float32) for d in descriptors]

@@ -293,7 +293,9 @@ class Candidate:
     #: For a candidate refined on the matches: relative standard deviations of its focal lengths.
     focal_std: tuple | None = None
     #: For a candidate refined on the matches: the refinement's robust cost over every match and
-    #: three-view track (``EpipolarFit.cost``), by which the refined candidates compete.
+    #: three-view track (``EpipolarFit.cost``), by which the refined candidates compete (the
+    #: final "with transfer tracks" refinement has more matches and tracks: its cost is of
+    #: another objective).
     cost: float | None = None
     #: The candidate the initialiser returned.
     chosen: bool = False
@@ -517,11 +519,11 @@ def _refine_with_transfer(candidates, chosen_at, cams, kp, descriptors, inlier_m
     name = f"{candidates[chosen_at].label}, with transfer tracks"
     every = [np.vstack([m, a]) for m, a in zip(matches, added)]
     completed = [np.vstack([m, a]) for m, a in zip(refined_inliers, added)]
-    ids = reconstruct_points(cams, kp, completed).keypoint_ids
-    ids = ids[(ids >= 0).all(axis=1)]
-    tracks = np.stack([kp[v][ids[:, v]] for v in range(3)], axis=1)
     pts = [(kp[i][m[:, 0]], kp[j][m[:, 1]]) for m, (i, j) in zip(every, PAIRS)]
     try:
+        ids = reconstruct_points(cams, kp, completed).keypoint_ids
+        ids = ids[(ids >= 0).all(axis=1)]
+        tracks = np.stack([kp[v][ids[:, v]] for v in range(3)], axis=1)
         fit = refine_on_matches(cams.cameras, pts, initial_inliers=[_rows_in(m, c) for m, c in zip(every, completed)], tracks=tracks,
                                 focal=focal_fit, inlier_px=inlier_px, focal_prior=prior, focal_prior_log_sigma=FOCAL_PRIOR_LOG_SIGMA)
         refined = cams._replace(cameras=fit.cameras)

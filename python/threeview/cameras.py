@@ -234,26 +234,14 @@ def decompose(
     for name, w in (("pair_weights", pair_weights), ("motion_pair_weights", motion_pair_weights)):
         if np.shape(w) != (3,):
             raise InvalidInputError(f"invalid {name}: need three weights (pairs 01, 02, 12), got {w!r}", name)
-    d = _core.decompose(
+    # The binding builds the ThreeViewResult itself (no intermediate dict).
+    return _core.decompose(
         *Fs, *m01, *m02, *m12, pp, f0v,
         focal_mode=as_choice(focal_mode, "focal_mode"), sign_rule=as_choice(sign_rule, "sign_rule"),
         accelerate=bool(accelerate), multi_start=bool(multi_start), max_iterations=as_count(max_iterations, "max_iterations"),
         pair_weights=tuple(float(w) for w in pair_weights),
         motion_pair_weights=tuple(float(w) for w in motion_pair_weights),
         focal_lengths=None if focal_lengths is None else _three_focal_lengths(focal_lengths),
-    )
-    f, rot, tr = d["focal_lengths"], d["rotations"], d["translations"]
-    cams = tuple(Camera(f[i], pp[i], rot[i], tr[i]) for i in range(3))
-    fd, md = d["focal"], d["motion"]
-    return ThreeViewResult(
-        cameras=cams,  # type: ignore[arg-type]
-        f0=d["f0"],
-        focal=FocalDiagnostics(**fd),
-        motion=MotionDiagnostics(**md),
-        min_centre_angle_deg=d["min_centre_angle_deg"],
-        warnings=tuple(d["warnings"]),
-        reliable=d["reliable"],
-        pairs=tuple(PairDiagnostics(**p) for p in d["pairs"]),
     )
 
 

@@ -8,7 +8,8 @@ use numpy::ndarray::{Array1, Array2, Array3};
 use numpy::{IntoPyArray, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
 use pyo3::prelude::*;
 use pyo3::IntoPyObjectExt;
-use pyo3::types::PyDict;
+use pyo3::sync::GILOnceCell;
+use pyo3::types::{PyDict, PyTuple};
 use threeview::motion::SignRule;
 use threeview::{Error, FocalMode, ImageGeometry, Options, PairMatches};
 
@@ -143,7 +144,7 @@ fn decompose<'py>(
     pair_weights: (f64, f64, f64),
     motion_pair_weights: (f64, f64, f64),
     focal_lengths: Option<(f64, f64, f64)>,
-) -> PyResult<Bound<'py, PyDict>> {
+) -> PyResult<Bound<'py, PyAny>> {
     let max_iterations = non_negative(py, max_iterations, "max_iterations")?;
     let f = [matrix3(py, &f01, "F01")?, matrix3(py, &f02, "F02")?, matrix3(py, &f12, "F12")?];
     let m = [
@@ -172,51 +173,90 @@ fn decompose<'py>(
         threeview::decompose([&f[0], &f[1], &f[2]], [pm(0), pm(1), pm(2)], &geometry, &opts)
     })?;
 
-    let out = PyDict::new(py);
-    let cams = &res.cameras;
-    out.set_item("focal_lengths", (cams[0].focal_length, cams[1].focal_length, cams[2].focal_length))?;
-    let rot = Array3::from_shape_fn((3, 3, 3), |(k, i, j)| cams[k].rotation[(i, j)]);
-    out.set_item("rotations", rot.into_pyarray(py))?;
-    let tr = Array2::from_shape_fn((3, 3), |(k, i)| cams[k].translation[i]);
-    out.set_item("translations", tr.into_pyarray(py))?;
-    let d = &res.diagnostics;
-    out.set_item("f0", d.f0)?;
-    out.set_item("min_centre_angle_deg", d.min_centre_angle_deg)?;
-    let fd = PyDict::new(py);
-    let x = d.focal.x;
-    fd.set_item("x", (x[0], x[1], x[2]))?;
-    fd.set_item("cost", d.focal.cost)?;
-    let ev = d.focal.hessian_eigenvalues;
-    fd.set_item("hessian_eigenvalues", (ev[0], ev[1], ev[2]))?;
-    fd.set_item("condition", d.focal.condition)?;
-    fd.set_item("weakest_camera", d.focal.weakest_camera)?;
-    fd.set_item("iterations", d.focal.iterations)?;
-    fd.set_item("converged", d.focal.converged)?;
-    out.set_item("focal", fd)?;
-    let md = PyDict::new(py);
-    let mo = &d.motion;
-    md.set_item("iterations", mo.iterations)?;
-    md.set_item("converged", mo.converged)?;
-    md.set_item("g_eigenvalues", (mo.g_eigenvalues[0], mo.g_eigenvalues[1]))?;
-    md.set_item("sign_margins", (mo.sign_margins[0], mo.sign_margins[1], mo.sign_margins[2]))?;
-    md.set_item("baseline_conflict", mo.baseline_conflict)?;
-    out.set_item("motion", md)?;
-    let pairs = pyo3::types::PyList::empty(py);
-    for p in &d.pairs {
-        let pd = PyDict::new(py);
-        pd.set_item("axis_coplanarity", p.axis_coplanarity)?;
-        pd.set_item("fixating", p.fixating())?;
-        pd.set_item("isosceles_asymmetry", p.isosceles_asymmetry)?;
-        pd.set_item("rotation_deg", p.rotation_deg)?;
-        pd.set_item("homography_rms_px", p.homography_rms_px)?;
-        pd.set_item("epipolar_rms_px", p.epipolar_rms_px)?;
-        pairs.append(pd)?;
+    three_view_result(py, &res, &principal_points)
+}
+
+/// The NamedTuple classes of `threeview.cameras`, looked up once: results are built as those
+/// objects here, positionally, not as dicts for Python to re-wrap (issue 20: the dicts and
+/// their re-wrapping were half of the Python call's overhead).
+struct ResultTypes {
+    camera: Py<PyAny>,
+    focal: Py<PyAny>,
+    motion: Py<PyAny>,
+    pair: Py<PyAny>,
+    three_view: Py<PyAny>,
+}
+
+static RESULT_TYPES: GILOnceCell<ResultTypes> = GILOnceCell::new();
+
+fn result_types(py: Python<'_>) -> PyResult<&ResultTypes> {
+    RESULT_TYPES.get_or_try_init(py, || {
+        let m = py.import("threeview.cameras")?;
+        let get = |name: &str| m.getattr(name).map(Bound::unbind);
+        Ok(ResultTypes {
+            camera: get("Camera")?,
+            focal: get("FocalDiagnostics")?,
+            motion: get("MotionDiagnostics")?,
+            pair: get("PairDiagnostics")?,
+            three_view: get("ThreeViewResult")?,
+        })
+    })
+}
+
+/// `threeview.ThreeViewResult` of a decomposition; the principal points are rows (views) of
+/// the caller's array.
+fn three_view_result<'py>(
+    py: Python<'py>,
+    res: &threeview::ThreeViewCameras,
+    principal_points: &PyReadonlyArray2<'py, f64>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let types = result_types(py)?;
+    let mut cameras = Vec::with_capacity(3);
+    for (k, c) in res.cameras.iter().enumerate() {
+        let pp = principal_points.as_any().get_item(k)?;
+        cameras.push(types.camera.bind(py).call1((c.focal_length, pp, mat_to_py(py, &c.rotation), vec_to_py(py, c.translation.as_slice())))?);
     }
-    out.set_item("pairs", pairs)?;
-    out.set_item("reliable", res.reliable)?;
+    let d = &res.diagnostics;
+    let (fd, mo) = (&d.focal, &d.motion);
+    let (x, ev) = (fd.x, fd.hessian_eigenvalues);
+    let focal = types.focal.bind(py).call1((
+        (x[0], x[1], x[2]),
+        fd.cost,
+        (ev[0], ev[1], ev[2]),
+        fd.condition,
+        fd.weakest_camera,
+        fd.iterations,
+        fd.converged,
+    ))?;
+    let motion = types.motion.bind(py).call1((
+        mo.iterations,
+        mo.converged,
+        (mo.g_eigenvalues[0], mo.g_eigenvalues[1]),
+        (mo.sign_margins[0], mo.sign_margins[1], mo.sign_margins[2]),
+        mo.baseline_conflict,
+    ))?;
+    let mut pairs = Vec::with_capacity(3);
+    for p in &d.pairs {
+        pairs.push(types.pair.bind(py).call1((
+            p.axis_coplanarity,
+            p.fixating(),
+            p.isosceles_asymmetry,
+            p.rotation_deg,
+            p.homography_rms_px,
+            p.epipolar_rms_px,
+        ))?);
+    }
     let warnings: Vec<String> = res.warnings.iter().map(|w| w.to_string()).collect();
-    out.set_item("warnings", warnings)?;
-    Ok(out)
+    types.three_view.bind(py).call1((
+        PyTuple::new(py, cameras)?,
+        d.f0,
+        focal,
+        motion,
+        d.min_centre_angle_deg,
+        PyTuple::new(py, warnings)?,
+        res.reliable,
+        PyTuple::new(py, pairs)?,
+    ))
 }
 
 /// Two-view focal lengths of one pair by Bougnoux's formula; see `threeview.two_view_focal_lengths`.

@@ -84,8 +84,16 @@ pub fn check_pixel(p: &[f64; 2]) -> std::result::Result<(), &'static str> {
     }
 }
 
+/// Whether every point passes [`check_pixel`]: one comparison per coordinate (NaN fails it).
+pub fn points_in_range(points: &[[f64; 2]]) -> bool {
+    points.iter().all(|p| p[0].abs() <= MAX_PIXEL && p[1].abs() <= MAX_PIXEL)
+}
+
 /// Validates a pixel point list.
 pub fn check_points(points: &[[f64; 2]], name: &str) -> Result<()> {
+    if points_in_range(points) {
+        return Ok(());
+    }
     for (i, p) in points.iter().enumerate() {
         check_pixel(p).map_err(|problem| Error::invalid(name, format!("point {i} {problem}")))?;
     }

@@ -3,7 +3,7 @@
 //! Every threshold below is documented with its reason in `docs/reliability.md`. A result is
 //! [`reliable`](crate::ThreeViewCameras::reliable) when none of the [`Warning`]s applies.
 
-use crate::geometry::{angle_between, rotation_angle};
+use crate::geometry::{angle_between, rotation_angle, smallest_symmetric_eigenpair};
 use crate::three_view::{Camera, PairMatches, PAIRS};
 use nalgebra::{Matrix3, SMatrix, Vector3};
 use std::fmt;
@@ -218,31 +218,16 @@ fn normaliser(p: &[[f64; 2]]) -> Option<Matrix3<f64>> {
 
 /// RMS transfer error (pixels, image j) of the normalised-DLT homography through the matches,
 /// `None` for fewer than 5 matches (4 always fit exactly) or when the fit is degenerate.
-fn homography_rms(pi: &[[f64; 2]], pj: &[[f64; 2]]) -> Option<f64> {
+pub(crate) fn homography_rms(pi: &[[f64; 2]], pj: &[[f64; 2]]) -> Option<f64> {
     if pi.len() < 5 || pi.len() != pj.len() {
         return None;
     }
     let (ti, tj) = (normaliser(pi)?, normaliser(pj)?);
-    let mut ata = SMatrix::<f64, 9, 9>::zeros();
-    for (a, b) in pi.iter().zip(pj) {
-        let x = ti * Vector3::new(a[0], a[1], 1.0);
-        let y = tj * Vector3::new(b[0], b[1], 1.0);
-        // The two rows of y x (H x) = 0 that are independent for finite points.
-        let r1 = SMatrix::<f64, 9, 1>::from_column_slice(&[0.0, 0.0, 0.0, -x.x, -x.y, -x.z, y.y * x.x, y.y * x.y, y.y * x.z]);
-        let r2 = SMatrix::<f64, 9, 1>::from_column_slice(&[x.x, x.y, x.z, 0.0, 0.0, 0.0, -y.x * x.x, -y.x * x.y, -y.x * x.z]);
-        ata += r1 * r1.transpose() + r2 * r2.transpose();
-    }
-    if !ata.iter().all(|v| v.is_finite()) {
-        return None;
-    }
-    let eig = ata.symmetric_eigen();
-    let v = eig.eigenvectors.column(eig.eigenvalues.imin());
-    let hn = Matrix3::from_fn(|r, c| v[3 * r + c]);
-    let h = tj.try_inverse()? * hn * ti;
+    let h = tj.try_inverse()? * dlt_homography(&DltNormal::accumulate(pi, pj, &ti, &tj))? * ti;
     let (mut s, mut n) = (0.0, 0.0);
     for (a, b) in pi.iter().zip(pj) {
         let p = h * Vector3::new(a[0], a[1], 1.0);
-        if !(p.z.abs() > 1e-12 * p.norm()) {
+        if !(p.z * p.z > 1e-24 * p.norm_squared()) {
             return None; // a match mapped to infinity: no homography fits
         }
         s += (p.x / p.z - b[0]).powi(2) + (p.y / p.z - b[1]).powi(2);
@@ -252,10 +237,156 @@ fn homography_rms(pi: &[[f64; 2]], pj: &[[f64; 2]]) -> Option<f64> {
     rms.is_finite().then_some(rms)
 }
 
+/// The 9x9 normal matrix `M = sum r r^T` of the DLT rows `r` of `y x (H x) = 0` (h row-major),
+/// kept as its four distinct 3x3 blocks: with `X = x x^T` summed over the (normalised) matches,
+/// `M = [[S, 0, -Sx], [0, S, -Sy], [-Sx, -Sy, Sr]]` for `S = sum X`, `Sx = sum y1 X`,
+/// `Sy = sum y2 X`, `Sr = sum (y1^2 + y2^2) X`. Accumulating 4 x 6 numbers per match instead of
+/// two 9x9 outer products is what makes the parallax test cheap (issue 20).
+pub(crate) struct DltNormal {
+    s: Matrix3<f64>,
+    sx: Matrix3<f64>,
+    sy: Matrix3<f64>,
+    sr: Matrix3<f64>,
+}
+
+impl DltNormal {
+    fn accumulate(pi: &[[f64; 2]], pj: &[[f64; 2]], ti: &Matrix3<f64>, tj: &Matrix3<f64>) -> Self {
+        // X = x x^T has six distinct entries (x.z = 1: both normalisers are affine); the four
+        // sums of them weighted by 1, y1, y2, y1^2 + y2^2 are all that the blocks need.
+        let mut sums = [[0.0f64; 6]; 4];
+        for (a, b) in pi.iter().zip(pj) {
+            let (x0, x1) = (ti[(0, 0)] * a[0] + ti[(0, 2)], ti[(1, 1)] * a[1] + ti[(1, 2)]);
+            let (y1, y2) = (tj[(0, 0)] * b[0] + tj[(0, 2)], tj[(1, 1)] * b[1] + tj[(1, 2)]);
+            let monomials = [x0 * x0, x0 * x1, x0, x1 * x1, x1, 1.0];
+            for (sum, w) in sums.iter_mut().zip([1.0, y1, y2, y1 * y1 + y2 * y2]) {
+                for (s, m) in sum.iter_mut().zip(monomials) {
+                    *s += w * m;
+                }
+            }
+        }
+        let block = |m: &[f64; 6]| Matrix3::new(m[0], m[1], m[2], m[1], m[3], m[4], m[2], m[4], m[5]);
+        DltNormal { s: block(&sums[0]), sx: block(&sums[1]), sy: block(&sums[2]), sr: block(&sums[3]) }
+    }
+
+    fn full(&self) -> SMatrix<f64, 9, 9> {
+        let mut m = SMatrix::<f64, 9, 9>::zeros();
+        m.fixed_view_mut::<3, 3>(0, 0).copy_from(&self.s);
+        m.fixed_view_mut::<3, 3>(3, 3).copy_from(&self.s);
+        m.fixed_view_mut::<3, 3>(6, 6).copy_from(&self.sr);
+        m.fixed_view_mut::<3, 3>(0, 6).copy_from(&-self.sx);
+        m.fixed_view_mut::<3, 3>(6, 0).copy_from(&-self.sx);
+        m.fixed_view_mut::<3, 3>(3, 6).copy_from(&-self.sy);
+        m.fixed_view_mut::<3, 3>(6, 3).copy_from(&-self.sy);
+        m
+    }
+}
+
+/// The unit eigenvector of the smallest eigenvalue of the DLT normal matrix, as H.
+///
+/// An eigenpair (lambda, h) with `lambda < lambda_min(S)` has `h1 = (S - lambda)^-1 Sx h3`,
+/// `h2 = (S - lambda)^-1 Sy h3` and `C(lambda) h3 = lambda h3` with the Schur complement
+/// `C(lambda) = Sr - Sx (S - lambda)^-1 Sx - Sy (S - lambda)^-1 Sy`; the smallest eigenvalue
+/// of M lies there (interlacing with its block S). So lambda solves `nu(lambda) = lambda`, nu
+/// the smallest eigenvalue of C, with `nu' = -(|h1|^2 + |h2|^2)` for unit h3: Newton from 0
+/// converges in 2-3 steps (lambda is the algebraic residual, far below lambda_min(S)). Same
+/// vector as the 9x9 eigendecomposition to rounding, which stays as the fallback.
+pub(crate) fn dlt_homography(m: &DltNormal) -> Option<Matrix3<f64>> {
+    let scale = m.s.trace() + m.sr.trace();
+    if !(scale.is_finite() && scale > 0.0) {
+        return None;
+    }
+    let mut lambda = 0.0;
+    for _ in 0..8 {
+        let Some(ch) = (m.s - Matrix3::identity() * lambda).cholesky() else { break };
+        let (u, v) = (ch.solve(&m.sx), ch.solve(&m.sy));
+        let c = m.sr - m.sx * u - m.sy * v;
+        let Some((h3, nu)) = smallest_symmetric_eigenpair(&(0.5 * (c + c.transpose()))) else { break };
+        let (h1, h2) = (u * h3, v * h3);
+        let step = (nu - lambda) / (1.0 + h1.norm_squared() + h2.norm_squared());
+        lambda += step;
+        if !lambda.is_finite() {
+            break;
+        }
+        if step.abs() <= 1e-13 * scale {
+            let n = (h1.norm_squared() + h2.norm_squared() + 1.0).sqrt();
+            return Some(Matrix3::from_rows(&[h1.transpose() / n, h2.transpose() / n, h3.transpose() / n]));
+        }
+    }
+    let full = m.full();
+    if !full.iter().all(|v| v.is_finite()) {
+        return None;
+    }
+    let eig = full.symmetric_eigen();
+    let v = eig.eigenvectors.column(eig.eigenvalues.imin());
+    Some(Matrix3::from_fn(|r, c| v[3 * r + c]))
+}
+
 /// Smallest interior angle (radians) of the triangle of three points (0 if a side vanishes).
 pub fn min_triangle_angle(c: &[Vector3<f64>; 3]) -> f64 {
     [(0, 1, 2), (1, 2, 0), (2, 0, 1)]
         .iter()
         .map(|&(a, b, d)| angle_between(&(c[b] - c[a]), &(c[d] - c[a])))
         .fold(f64::INFINITY, f64::min)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::rngs::StdRng;
+    use rand::{Rng, SeedableRng};
+
+    /// The DLT as written in textbooks: two 9-vectors per match, the 9x9 eigendecomposition.
+    fn reference_dlt(pi: &[[f64; 2]], pj: &[[f64; 2]], ti: &Matrix3<f64>, tj: &Matrix3<f64>) -> Matrix3<f64> {
+        let mut ata = SMatrix::<f64, 9, 9>::zeros();
+        for (a, b) in pi.iter().zip(pj) {
+            let x = ti * Vector3::new(a[0], a[1], 1.0);
+            let y = tj * Vector3::new(b[0], b[1], 1.0);
+            let r1 = SMatrix::<f64, 9, 1>::from_column_slice(&[0.0, 0.0, 0.0, -x.x, -x.y, -x.z, y.y * x.x, y.y * x.y, y.y * x.z]);
+            let r2 = SMatrix::<f64, 9, 1>::from_column_slice(&[x.x, x.y, x.z, 0.0, 0.0, 0.0, -y.x * x.x, -y.x * x.y, -y.x * x.z]);
+            ata += r1 * r1.transpose() + r2 * r2.transpose();
+        }
+        let eig = ata.symmetric_eigen();
+        let v = eig.eigenvectors.column(eig.eigenvalues.imin());
+        Matrix3::from_fn(|r, c| v[3 * r + c])
+    }
+
+    /// Matches of a random homography plus `parallax` px of a random displacement (0: exact).
+    fn matches(r: &mut StdRng, n: usize, parallax: f64) -> (Vec<[f64; 2]>, Vec<[f64; 2]>) {
+        let h = Matrix3::new(1.0, 0.1, 20.0, -0.05, 0.9, 5.0, 1e-4, -2e-4, 1.0) + Matrix3::from_fn(|_, _| r.random_range(-1e-5..1e-5));
+        let pi: Vec<[f64; 2]> = (0..n).map(|_| [r.random_range(0.0..1024.0), r.random_range(0.0..768.0)]).collect();
+        let pj = pi
+            .iter()
+            .map(|a| {
+                let p = h * Vector3::new(a[0], a[1], 1.0);
+                [p.x / p.z + parallax * r.random_range(-1.0..1.0), p.y / p.z + parallax * r.random_range(-1.0..1.0)]
+            })
+            .collect();
+        (pi, pj)
+    }
+
+    #[test]
+    fn structured_dlt_is_the_nine_by_nine_eigenvector() {
+        let mut r = StdRng::seed_from_u64(7);
+        let mut worst: f64 = 0.0;
+        for trial in 0..300 {
+            let parallax = [0.0, 0.3, 3.0, 30.0, 300.0][trial % 5];
+            let (pi, pj) = matches(&mut r, 8 + trial % 200, parallax);
+            let (ti, tj) = (normaliser(&pi).unwrap(), normaliser(&pj).unwrap());
+            let fast = dlt_homography(&DltNormal::accumulate(&pi, &pj, &ti, &tj)).unwrap();
+            let slow = reference_dlt(&pi, &pj, &ti, &tj);
+            let sign = if fast.dot(&slow) < 0.0 { -1.0 } else { 1.0 };
+            worst = worst.max((fast - sign * slow).norm());
+        }
+        assert!(worst < 1e-9, "largest difference of the unit homographies: {worst:e}");
+    }
+
+    #[test]
+    fn exact_homography_has_zero_transfer_error() {
+        let mut r = StdRng::seed_from_u64(8);
+        let (pi, pj) = matches(&mut r, 50, 0.0);
+        assert!(homography_rms(&pi, &pj).unwrap() < 1e-8);
+        let (pi, pj) = matches(&mut r, 50, 3.0);
+        let rms = homography_rms(&pi, &pj).unwrap();
+        assert!(rms > 1.0 && rms < 3.0, "{rms}");
+    }
 }

@@ -7,7 +7,7 @@
 
 use crate::error::{Error, Result};
 use crate::focal::{known as known_focal, minimise_equal, minimise_free, project_equal, FocalCost, FocalOptions, FocalSolution};
-use crate::frame::{check_points, paper_fundamental, paper_point};
+use crate::frame::{check_points, paper_fundamental, paper_point, points_in_range};
 use crate::motion::{solve_motion, Motion, MotionOptions, PairPoints};
 use crate::reliability::{min_triangle_angle, pair_diagnostics, warnings, PairDiagnostics, Warning};
 use crate::twoview::MIN_SIGN_MATCHES;
@@ -149,15 +149,18 @@ fn paper_points(m: &PairMatches<'_>, pps: [&Vector2<f64>; 2], scales: [f64; 2]) 
 }
 
 fn check_matches(m: &PairMatches<'_>, pair: (usize, usize)) -> Result<()> {
-    let name = format!("matches{}{}", pair.0, pair.1);
+    let name = || format!("matches{}{}", pair.0, pair.1);
     if m.points_i.len() != m.points_j.len() {
         return Err(Error::invalid(
-            name,
+            name(),
             format!("has {} points in image {} but {} in image {}", m.points_i.len(), pair.0, m.points_j.len(), pair.1),
         ));
     }
-    check_points(m.points_i, &name)?;
-    check_points(m.points_j, &name)?;
+    // The name is formatted only for a bad point (the check runs on every decomposition).
+    if !(points_in_range(m.points_i) && points_in_range(m.points_j)) {
+        check_points(m.points_i, &name())?;
+        check_points(m.points_j, &name())?;
+    }
     // The sign tests need them; checked here so that no work is done first.
     if m.points_i.len() < MIN_SIGN_MATCHES {
         return Err(Error::TooFewMatches { pair, got: m.points_i.len(), needed: MIN_SIGN_MATCHES });
@@ -179,7 +182,7 @@ pub fn decompose(
     let f0 = geometry.f0;
     let mut fp = [Matrix3::zeros(); 3];
     for (k, &(i, j)) in PAIRS.iter().enumerate() {
-        fp[k] = paper_fundamental(fundamentals[k], &pp[i], &pp[j], f0, &format!("F{i}{j}"))?;
+        fp[k] = paper_fundamental(fundamentals[k], &pp[i], &pp[j], f0, ["F01", "F02", "F12"][k])?;
         check_matches(&matches[k], (i, j))?;
     }
     let cost = FocalCost::new(&fp[0], &fp[1], &fp[2]).weighted(opts.pair_weights)?;

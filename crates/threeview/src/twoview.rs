@@ -80,9 +80,11 @@ pub fn triple_product_sign(
     xi: &[Vector3<f64>],
     xj: &[Vector3<f64>],
 ) -> (f64, f64) {
+    // t . (a x E b) = a^T K b with K = -[t]x E, formed once.
+    let k = -cross_matrix(t) * e;
     let (mut sum, mut abs) = (0.0, 0.0);
     for (a, b) in xi.iter().zip(xj) {
-        let s = t.dot(&a.cross(&(e * b)));
+        let s = a.dot(&(k * b));
         sum += s;
         abs += s.abs();
     }

@@ -27,7 +27,7 @@ test-python: $(STAMP)
 	$(BIN)/python -m pytest -q
 
 bench: $(STAMP)
-	cargo bench -p threeview
+	cargo bench -p threeview --bench points --bench fundamental
 	$(BIN)/python bench/bench_decompose.py
 	$(BIN)/python bench/bench_points.py
 	$(BIN)/python bench/bench_matching.py

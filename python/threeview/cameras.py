@@ -171,6 +171,18 @@ def _three_focal_lengths(f) -> tuple[float, float, float]:
     return float(a[0]), float(a[1]), float(a[2])
 
 
+def _three_weights(w, name: str) -> tuple[float, float, float]:
+    """Three pair weights as floats (their values are checked by the core, which names them)."""
+    if type(w) is tuple and len(w) == 3 and all(type(v) is float for v in w):
+        return w  # fast path: the defaults and the initialiser's weights
+    if np.shape(w) != (3,):
+        raise InvalidInputError(f"invalid {name}: need three weights (pairs 01, 02, 12), got {w!r}", name)
+    try:
+        return float(w[0]), float(w[1]), float(w[2])
+    except (TypeError, ValueError):
+        raise InvalidInputError(f"invalid {name}: {w!r} are not numbers", name) from None
+
+
 def decompose(
     F01,
     F02,
@@ -231,16 +243,13 @@ def decompose(
     Fs = [as_matrix3(F, n) for F, n in ((F01, "F01"), (F02, "F02"), (F12, "F12"))]
     m01, m02, m12 = (as_match_pair(m, n) for m, n in ((matches01, "matches01"), (matches02, "matches02"), (matches12, "matches12")))
     pp, f0v = image_geometry(3, image_size, principal_points, f0)
-    for name, w in (("pair_weights", pair_weights), ("motion_pair_weights", motion_pair_weights)):
-        if np.shape(w) != (3,):
-            raise InvalidInputError(f"invalid {name}: need three weights (pairs 01, 02, 12), got {w!r}", name)
     # The binding builds the ThreeViewResult itself (no intermediate dict).
     return _core.decompose(
         *Fs, *m01, *m02, *m12, pp, f0v,
         focal_mode=as_choice(focal_mode, "focal_mode"), sign_rule=as_choice(sign_rule, "sign_rule"),
         accelerate=bool(accelerate), multi_start=bool(multi_start), max_iterations=as_count(max_iterations, "max_iterations"),
-        pair_weights=tuple(float(w) for w in pair_weights),
-        motion_pair_weights=tuple(float(w) for w in motion_pair_weights),
+        pair_weights=_three_weights(pair_weights, "pair_weights"),
+        motion_pair_weights=_three_weights(motion_pair_weights, "motion_pair_weights"),
         focal_lengths=None if focal_lengths is None else _three_focal_lengths(focal_lengths),
     )
 

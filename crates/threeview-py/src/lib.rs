@@ -180,6 +180,9 @@ fn decompose<'py>(
 /// objects here, positionally, not as dicts for Python to re-wrap (issue 20: the dicts and
 /// their re-wrapping were half of the Python call's overhead).
 struct ResultTypes {
+    /// `tuple.__new__`: builds a NamedTuple from a tuple of its fields in C, as its `_make`
+    /// does, without the Python-level `__new__` of the class (~0.5 us per object).
+    tuple_new: Py<PyAny>,
     camera: Py<PyAny>,
     focal: Py<PyAny>,
     motion: Py<PyAny>,
@@ -194,6 +197,7 @@ fn result_types(py: Python<'_>) -> PyResult<&ResultTypes> {
         let m = py.import("threeview.cameras")?;
         let get = |name: &str| m.getattr(name).map(Bound::unbind);
         Ok(ResultTypes {
+            tuple_new: py.get_type::<PyTuple>().getattr("__new__")?.unbind(),
             camera: get("Camera")?,
             focal: get("FocalDiagnostics")?,
             motion: get("MotionDiagnostics")?,
@@ -211,43 +215,43 @@ fn three_view_result<'py>(
     principal_points: &PyReadonlyArray2<'py, f64>,
 ) -> PyResult<Bound<'py, PyAny>> {
     let types = result_types(py)?;
+    let make = |class: &Py<PyAny>, fields: Bound<'py, PyTuple>| types.tuple_new.bind(py).call1((class.bind(py), fields));
+    // One array for the three rotations and one for the translations; each camera gets views.
+    let cams = &res.cameras;
+    let rotations = Array3::from_shape_fn((3, 3, 3), |(k, i, j)| cams[k].rotation[(i, j)]).into_pyarray(py).into_any();
+    let translations = Array2::from_shape_fn((3, 3), |(k, i)| cams[k].translation[i]).into_pyarray(py).into_any();
     let mut cameras = Vec::with_capacity(3);
-    for (k, c) in res.cameras.iter().enumerate() {
-        let pp = principal_points.as_any().get_item(k)?;
-        cameras.push(types.camera.bind(py).call1((c.focal_length, pp, mat_to_py(py, &c.rotation), vec_to_py(py, c.translation.as_slice())))?);
+    for (k, c) in cams.iter().enumerate() {
+        let fields = (c.focal_length, principal_points.as_any().get_item(k)?, rotations.get_item(k)?, translations.get_item(k)?);
+        cameras.push(make(&types.camera, fields.into_pyobject(py)?)?);
     }
     let d = &res.diagnostics;
     let (fd, mo) = (&d.focal, &d.motion);
     let (x, ev) = (fd.x, fd.hessian_eigenvalues);
-    let focal = types.focal.bind(py).call1((
-        (x[0], x[1], x[2]),
-        fd.cost,
-        (ev[0], ev[1], ev[2]),
-        fd.condition,
-        fd.weakest_camera,
-        fd.iterations,
-        fd.converged,
-    ))?;
-    let motion = types.motion.bind(py).call1((
-        mo.iterations,
-        mo.converged,
-        (mo.g_eigenvalues[0], mo.g_eigenvalues[1]),
-        (mo.sign_margins[0], mo.sign_margins[1], mo.sign_margins[2]),
-        mo.baseline_conflict,
-    ))?;
+    let focal = make(
+        &types.focal,
+        ((x[0], x[1], x[2]), fd.cost, (ev[0], ev[1], ev[2]), fd.condition, fd.weakest_camera, fd.iterations, fd.converged)
+            .into_pyobject(py)?,
+    )?;
+    let motion = make(
+        &types.motion,
+        (
+            mo.iterations,
+            mo.converged,
+            (mo.g_eigenvalues[0], mo.g_eigenvalues[1]),
+            (mo.sign_margins[0], mo.sign_margins[1], mo.sign_margins[2]),
+            mo.baseline_conflict,
+        )
+            .into_pyobject(py)?,
+    )?;
     let mut pairs = Vec::with_capacity(3);
     for p in &d.pairs {
-        pairs.push(types.pair.bind(py).call1((
-            p.axis_coplanarity,
-            p.fixating(),
-            p.isosceles_asymmetry,
-            p.rotation_deg,
-            p.homography_rms_px,
-            p.epipolar_rms_px,
-        ))?);
+        let fields =
+            (p.axis_coplanarity, p.fixating(), p.isosceles_asymmetry, p.rotation_deg, p.homography_rms_px, p.epipolar_rms_px);
+        pairs.push(make(&types.pair, fields.into_pyobject(py)?)?);
     }
     let warnings: Vec<String> = res.warnings.iter().map(|w| w.to_string()).collect();
-    types.three_view.bind(py).call1((
+    let fields = (
         PyTuple::new(py, cameras)?,
         d.f0,
         focal,
@@ -256,7 +260,8 @@ fn three_view_result<'py>(
         PyTuple::new(py, warnings)?,
         res.reliable,
         PyTuple::new(py, pairs)?,
-    ))
+    );
+    make(&types.three_view, fields.into_pyobject(py)?)
 }
 
 /// Two-view focal lengths of one pair by Bougnoux's formula; see `threeview.two_view_focal_lengths`.

@@ -48,23 +48,39 @@ fn solve(p: &Problem) -> threeview::Result<threeview::ThreeViewCameras> {
     decompose([&p.f[0], &p.f[1], &p.f[2]], [pm(0), pm(1), pm(2)], &p.g, &Options::default())
 }
 
+/// Median over the problems, and 90th percentile, of each problem's best of `reps` timed calls:
+/// the best of a problem's repetitions is its cost without preemption by other processes.
 fn median_us(ps: &[Problem], reps: usize) -> (f64, f64) {
     let mut times = Vec::with_capacity(ps.len());
     for p in ps {
-        let t = Instant::now();
+        let mut best = f64::INFINITY;
         for _ in 0..reps {
+            let t = Instant::now();
             black_box(solve(black_box(p)).ok());
+            best = best.min(t.elapsed().as_secs_f64() * 1e6);
         }
-        times.push(t.elapsed().as_secs_f64() * 1e6 / reps as f64);
+        times.push(best);
     }
     times.sort_by(f64::total_cmp);
     (times[times.len() / 2], times[times.len() * 9 / 10])
 }
 
 fn main() {
-    for (label, sigma) in [("exact F", 0.0), ("noisy F (0.5 px, 8-point)", 0.5)] {
+    // `cargo bench --bench decompose -- --json`: one JSON object per line for bench/bench_decompose.py.
+    // `-- exact` or `-- noisy` runs one case (for profiling it alone).
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let json = args.iter().any(|a| a == "--json");
+    let only: Vec<&String> = args.iter().filter(|a| !a.starts_with("--")).collect();
+    for (key, label, sigma) in [("exact", "exact F", 0.0), ("noisy", "noisy F (0.5 px, 8-point)", 0.5)] {
+        if !only.is_empty() && !only.iter().any(|a| a.as_str() == key) {
+            continue;
+        }
         let ps = problems(sigma, 500);
         let (med, p90) = median_us(&ps, 20);
-        println!("rust decompose, {label}, 100 matches/pair: median {med:.2} us, p90 {p90:.2} us ({} problems x 20 reps)", ps.len());
+        if json {
+            println!(r#"{{"case": "{key}", "median_us": {med:.3}, "p90_us": {p90:.3}, "problems": {}}}"#, ps.len());
+        } else {
+            println!("rust decompose, {label}, 100 matches/pair: median {med:.2} us, p90 {p90:.2} us ({} problems, best of 20 reps each)", ps.len());
+        }
     }
 }

@@ -13,6 +13,8 @@ use pyo3::types::{PyDict, PyTuple};
 use threeview::motion::SignRule;
 use threeview::{Error, FocalMode, ImageGeometry, Options, PairMatches};
 
+mod init;
+
 /// An exception of `threeview.errors` built as `cls(message, **kwargs)`.
 fn py_error(py: Python<'_>, class: &str, message: &str, kwargs: &[(&str, PyObject)]) -> PyErr {
     let built = (|| -> PyResult<Bound<'_, PyAny>> {
@@ -173,7 +175,8 @@ fn decompose<'py>(
         threeview::decompose([&f[0], &f[1], &f[2]], [pm(0), pm(1), pm(2)], &geometry, &opts)
     })?;
 
-    three_view_result(py, &res, &principal_points)
+    let warnings = res.warnings.iter().map(|w| w.to_string()).collect();
+    three_view_result(py, &res, &principal_points, warnings, res.reliable)
 }
 
 /// The NamedTuple classes of `threeview.cameras`, looked up once: results are built as those
@@ -213,6 +216,8 @@ fn three_view_result<'py>(
     py: Python<'py>,
     res: &threeview::ThreeViewCameras,
     principal_points: &PyReadonlyArray2<'py, f64>,
+    warnings: Vec<String>,
+    reliable: bool,
 ) -> PyResult<Bound<'py, PyAny>> {
     let types = result_types(py)?;
     let make = |class: &Py<PyAny>, fields: Bound<'py, PyTuple>| types.tuple_new.bind(py).call1((class.bind(py), fields));
@@ -250,7 +255,6 @@ fn three_view_result<'py>(
             (p.axis_coplanarity, p.fixating(), p.isosceles_asymmetry, p.rotation_deg, p.homography_rms_px, p.epipolar_rms_px);
         pairs.push(make(&types.pair, fields.into_pyobject(py)?)?);
     }
-    let warnings: Vec<String> = res.warnings.iter().map(|w| w.to_string()).collect();
     let fields = (
         PyTuple::new(py, cameras)?,
         d.f0,
@@ -258,7 +262,7 @@ fn three_view_result<'py>(
         motion,
         d.min_centre_angle_deg,
         PyTuple::new(py, warnings)?,
-        res.reliable,
+        reliable,
         PyTuple::new(py, pairs)?,
     );
     make(&types.three_view, fields.into_pyobject(py)?)
@@ -589,6 +593,11 @@ fn reconstruct_points<'py>(
     let m = [index_pairs(py, &m01, "matches01")?, index_pairs(py, &m02, "matches02")?, index_pairs(py, &m12, "matches12")?];
     let opts = threeview::points::PointOptions { parallel, resolve_mirror, uncorrected_error: true };
     let rec = run(py, || threeview::points::reconstruct_points(&cams, [&kp[0], &kp[1], &kp[2]], [&m[0], &m[1], &m[2]], &opts))?;
+    reconstruction_to_dict(py, &rec)
+}
+
+/// Points, track keypoint ids (-1: not seen) and the (possibly mirrored) cameras' poses.
+fn reconstruction_to_dict<'py>(py: Python<'py>, rec: &threeview::points::Reconstruction) -> PyResult<Bound<'py, PyDict>> {
     let out = points_to_dict(py, &rec.points)?;
     let n = rec.points.len();
     let ids = Array2::from_shape_fn((n, 3), |(k, v)| rec.tracks.keypoints[k][v].map_or(-1i64, |i| i as i64));
@@ -768,6 +777,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(reconstruct_points, m)?)?;
     m.add_function(wrap_pyfunction!(rescale_from_tracks, m)?)?;
     m.add_function(wrap_pyfunction!(refine_on_matches, m)?)?;
+    m.add_function(wrap_pyfunction!(init::initialise, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -1,0 +1,125 @@
+//! Binding of the robust initialiser (`threeview::init`): arrays in, the result objects of
+//! `threeview.cameras` / `threeview.initialiser` out.
+
+use super::{index_pairs, invalid, matrix3, parse_focal_mode, points, reconstruction_to_dict, run, three_view_result, vec2};
+use numpy::ndarray::Array2;
+use numpy::{IntoPyArray, PyReadonlyArray2};
+use pyo3::prelude::*;
+use pyo3::sync::GILOnceCell;
+use pyo3::types::{PyDict, PyTuple};
+use threeview::init::{Candidate, Descriptors, InitInput, InitMode, InitOptions};
+use threeview::{FocalMode, ImageGeometry};
+
+static CANDIDATE: GILOnceCell<(Py<PyAny>, Py<PyAny>)> = GILOnceCell::new();
+
+/// `threeview.initialiser.Candidate` built as its `_make` does.
+fn candidate<'py>(py: Python<'py>, c: &Candidate, chosen: bool) -> PyResult<Bound<'py, PyAny>> {
+    let (class, tuple_new) = CANDIDATE.get_or_try_init(py, || -> PyResult<_> {
+        let class = py.import("threeview.initialiser")?.getattr("Candidate")?.unbind();
+        Ok((class, py.get_type::<PyTuple>().getattr("__new__")?.unbind()))
+    })?;
+    let inliers = match &c.inlier_matches {
+        None => py.None().into_bound(py),
+        Some(m) => {
+            let arrays: Vec<Bound<'py, PyAny>> =
+                m.iter().map(|pair| Array2::from_shape_fn((pair.len(), 2), |(r, k)| pair[r][k] as i64).into_pyarray(py).into_any()).collect();
+            PyTuple::new(py, arrays)?.into_any()
+        }
+    };
+    let fields = (
+        c.label.as_str(),
+        c.score,
+        c.focal_lengths.map(|f| (f[0], f[1], f[2])),
+        c.failure.as_deref(),
+        inliers,
+        c.focal_std.map(|f| (f[0], f[1], f[2])),
+        c.cost,
+        chosen,
+    );
+    tuple_new.bind(py).call1((class.bind(py), fields.into_pyobject(py)?))
+}
+
+fn descriptors_of<'a>(py: Python<'_>, d: &'a PyReadonlyArray2<'_, f32>, n: usize, name: &str) -> PyResult<Descriptors<'a>> {
+    let dim = d.as_array().ncols();
+    let data = d.as_slice().map_err(|_| invalid(py, name, "must be a C-contiguous float32 array"))?;
+    if d.as_array().nrows() != n {
+        return Err(invalid(py, name, &format!("need one row per keypoint ({n}), got {}", d.as_array().nrows())));
+    }
+    Ok(Descriptors { data, dim })
+}
+
+type Three<T> = (T, T, T);
+
+/// The robust three-view initialiser; see `threeview.initialiser.initialise`.
+#[pyfunction]
+#[pyo3(signature = (f01, f02, f12, kp0, kp1, kp2, in01, in02, in12, principal_points, f0, matches = None, descriptors = None,
+                    focal_mode = "free", known_focal = None, focal_prior = None, mode = "robust", refine = true, inlier_px = 1.0))]
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn initialise<'py>(
+    py: Python<'py>,
+    f01: PyReadonlyArray2<'py, f64>,
+    f02: PyReadonlyArray2<'py, f64>,
+    f12: PyReadonlyArray2<'py, f64>,
+    kp0: PyReadonlyArray2<'py, f64>,
+    kp1: PyReadonlyArray2<'py, f64>,
+    kp2: PyReadonlyArray2<'py, f64>,
+    in01: PyReadonlyArray2<'py, i64>,
+    in02: PyReadonlyArray2<'py, i64>,
+    in12: PyReadonlyArray2<'py, i64>,
+    principal_points: PyReadonlyArray2<'py, f64>,
+    f0: f64,
+    matches: Option<Three<PyReadonlyArray2<'py, i64>>>,
+    descriptors: Option<Three<PyReadonlyArray2<'py, f32>>>,
+    focal_mode: &str,
+    known_focal: Option<(f64, f64, f64)>,
+    focal_prior: Option<(f64, f64, f64)>,
+    mode: &str,
+    refine: bool,
+    inlier_px: f64,
+) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyDict>, Vec<Bound<'py, PyAny>>)> {
+    let f = [matrix3(py, &f01, "F01")?, matrix3(py, &f02, "F02")?, matrix3(py, &f12, "F12")?];
+    let kp = [points(py, &kp0, "keypoints0")?, points(py, &kp1, "keypoints1")?, points(py, &kp2, "keypoints2")?];
+    let inl = [index_pairs(py, &in01, "inlier_matches01")?, index_pairs(py, &in02, "inlier_matches02")?, index_pairs(py, &in12, "inlier_matches12")?];
+    let all = match &matches {
+        Some((a, b, c)) => Some([index_pairs(py, a, "matches01")?, index_pairs(py, b, "matches02")?, index_pairs(py, c, "matches12")?]),
+        None => None,
+    };
+    let desc = match &descriptors {
+        Some((a, b, c)) => Some([
+            descriptors_of(py, a, kp[0].len(), "descriptors0")?,
+            descriptors_of(py, b, kp[1].len(), "descriptors1")?,
+            descriptors_of(py, c, kp[2].len(), "descriptors2")?,
+        ]),
+        None => None,
+    };
+    let pps = vec2(py, &principal_points, "principal_points")?;
+    if pps.len() != 3 {
+        return Err(invalid(py, "principal_points", "must have shape (3, 2)"));
+    }
+    let focal_mode = match known_focal {
+        Some((a, b, c)) => FocalMode::Known([a, b, c]),
+        None => parse_focal_mode(py, focal_mode)?,
+    };
+    let mode = match mode {
+        "robust" => InitMode::Robust,
+        "paper" => InitMode::Paper,
+        _ => return Err(invalid(py, "mode", &format!("'{mode}' is not one of 'robust', 'paper'"))),
+    };
+    let opts = InitOptions { mode, refine, inlier_px, ..InitOptions::default() };
+    let input = InitInput {
+        fundamentals: [&f[0], &f[1], &f[2]],
+        keypoints: [&kp[0], &kp[1], &kp[2]],
+        inlier_matches: [&inl[0], &inl[1], &inl[2]],
+        matches: all.as_ref().map(|m| [&m[0][..], &m[1][..], &m[2][..]]),
+        descriptors: desc,
+        geometry: ImageGeometry { principal_points: [pps[0], pps[1], pps[2]], f0 },
+        focal_mode,
+        focal_prior: focal_prior.map(|(a, b, c)| [a, b, c]),
+    };
+    let init = run(py, || threeview::init::initialise(&input, &opts))?;
+    // The returned cameras carry the initialiser's one verdict as their warnings.
+    let cameras = three_view_result(py, &init.cameras, &principal_points, init.verdict.reasons.clone(), init.verdict.reliable)?;
+    let cloud = reconstruction_to_dict(py, &init.reconstruction)?;
+    let candidates = init.candidates.iter().enumerate().map(|(k, c)| candidate(py, c, Some(k) == init.chosen)).collect::<PyResult<Vec<_>>>()?;
+    Ok((cameras, cloud, candidates))
+}

@@ -16,7 +16,7 @@ $(STAMP): $(SOURCES)
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/threeview demo
+	$(BIN)/threeview demo --overwrite
 
 test: test-rust test-python
 

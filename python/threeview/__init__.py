@@ -27,6 +27,7 @@ from .errors import (
     ImaginaryFocalLengthError,
     InternalError,
     InvalidInputError,
+    OutputError,
     ThreeViewError,
     TooFewMatchesError,
 )
@@ -59,4 +60,9 @@ __all__ = [
     "DegenerateConfigurationError",
     "ConvergenceError",
     "InternalError",
+    "OutputError",
 ]
+
+# The pipeline's modules as attributes (``threeview.pipeline.reconstruct(...)``), after the names
+# above that they import.
+from . import inputs, outputs, pipeline, refine, report  # noqa: E402

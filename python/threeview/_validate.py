@@ -69,12 +69,18 @@ def as_match_pair(m, name: str) -> tuple[np.ndarray, np.ndarray]:
     return a, b
 
 
+#: Largest count the core takes (its integers are 64-bit signed).
+MAX_COUNT = 2**63 - 1
+
+
 def as_count(v, name: str) -> int:
     """A non-negative integer option (iteration bounds, indices); bool and float are refused."""
     if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, np.integer)):
         raise InvalidInputError(f"invalid {name}: {v!r} is not an integer", name)
     if v < 0:
         raise InvalidInputError(f"invalid {name}: {v} is negative", name)
+    if v > MAX_COUNT:
+        raise InvalidInputError(f"invalid {name}: {v} is larger than {MAX_COUNT}", name)
     return int(v)
 
 

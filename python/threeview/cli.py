@@ -1,9 +1,11 @@
 """Command-line interface: ``threeview demo | reconstruct | simulate``. User errors end with a
-one-line message and exit status 2, never a traceback."""
+one-line message and exit status 2, never a traceback. Every command writes its output folder
+all at once (``threeview.outputs``): complete and verified, or not at all."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -12,10 +14,14 @@ import numpy as np
 from . import __version__
 from .cameras import two_view
 from .errors import InvalidInputError, ThreeViewError
+from .outputs import OutputFolder
 from .pipeline import CONTRAST_THRESHOLD, N_FEATURES
 from .synthetic import rotation_angle_deg
 
 PAIRS = ((0, 1), (0, 2), (1, 2))
+#: Exit status of ``reconstruct --strict`` when the result is unreliable (0 done, 1 the demo missed
+#: its target, 2 an error, 130 interrupted).
+EXIT_UNRELIABLE = 3
 
 
 def _print_cameras(title: str, cameras, truth=None) -> None:
@@ -39,22 +45,27 @@ def _errors(cameras, truth) -> tuple[float, float]:
             max(rotation_angle_deg(c.R, R) for c, R in zip(cameras, rots)))
 
 
-def _report(rec, args) -> None:
-    """The end-of-run summary: pairs, cameras, points per source, refinement."""
+def _report(rec, verbose: bool = False) -> None:
+    """The end-of-run summary: pairs, the verdict and its reasons, warnings and notes; with
+    ``verbose`` the three-view diagnostics and the table of initialisation candidates."""
     print(f"\n{'pair':>6} {'matches':>8} {'inliers':>8} {'sampson px':>11}  two-view self-calibration")
     for r in rec.pairs:
         print(f"{r.pair[0]}-{r.pair[1]:<4} {r.matches:>8} {r.inliers:>8} {r.mean_sampson_px:>11.3f}  {r.two_view}")
     res = rec.cameras
-    print(f"\nthree-view: focal Hessian condition {res.focal.condition:.3g} (weakest camera {res.focal.weakest_camera}), "
-          f"smallest angle of the centres' triangle {res.min_centre_angle_deg:.1f} deg, {res.motion.iterations} motion sweeps")
-    verdict = "reliable by its diagnostics" if rec.initial_reliable else "UNRELIABLE (see the warnings and notes)"
-    print(f"initialisation: {verdict}")
+    if verbose:
+        print(f"\nthree-view: focal Hessian condition {res.focal.condition:.3g} (weakest camera {res.focal.weakest_camera}), "
+              f"smallest angle of the centres' triangle {res.min_centre_angle_deg:.1f} deg, {res.motion.iterations} motion sweeps")
+    verdict = "reliable by its diagnostics" if rec.initial_reliable else "UNRELIABLE"
+    print(f"\ninitialisation: {verdict}")
+    for reason in rec.unreliable_reasons:
+        print(f"  because {reason}")
     for w in res.warnings:
-        print(f"warning: {w}")
+        if w not in rec.unreliable_reasons:
+            print(f"warning: {w}")
     for n in rec.notes:
-        if not n.startswith("initialisation candidates"):
+        if not n.startswith("initialisation candidates") and n not in rec.unreliable_reasons and (verbose or not n.startswith("cameras refined")):
             print(f"note: {n}")
-    if rec.candidates:
+    if rec.candidates and verbose:
         print("initialisation candidates (score: mean truncated squared reprojection error, px^2):")
         for c in rec.candidates:
             what = f"f = ({', '.join(f'{f:.1f}' for f in c.focal_lengths)})" if c.focal_lengths else f"failed: {c.failure}"
@@ -68,6 +79,20 @@ def _render_demo_images(args):
     return corner_scene(seed=args.seed, noise=args.noise)
 
 
+def _progress(args):
+    """One-line progress messages on stderr (none with --quiet or --json)."""
+    from .pipeline import Stages
+
+    return Stages(verbose=not (getattr(args, "quiet", False) or getattr(args, "json", False)))
+
+
+def _output_folder(args, command: str, inputs=()) -> OutputFolder:
+    settings = {k: v for k, v in vars(args).items() if k not in ("command", "out")}
+    stage = _progress(args)
+    say = (lambda message: print(f"  {message}", file=sys.stderr, flush=True)) if stage.verbose else None
+    return OutputFolder(args.out, overwrite=args.overwrite, command=command, inputs=inputs, settings=settings, progress=say)
+
+
 def _demo(args: argparse.Namespace) -> int:
     import cv2
 
@@ -75,24 +100,25 @@ def _demo(args: argparse.Namespace) -> int:
 
     print(f"threeview {__version__} demo: rendering three views of a textured room corner (cameras 0 and 2 fixate one point)",
           file=sys.stderr)
-    scene = _render_demo_images(args)
-    truth = scene.relative_truth()
-    args.out.mkdir(parents=True, exist_ok=True)
-    names = []
-    for k, img in enumerate(scene.images):
-        path = args.out / f"image{k}.png"
-        if not cv2.imwrite(str(path), img):
-            raise OSError(f"cannot write {path}")
-        names.append(path.name)
-    rec = pipeline.reconstruct(list(scene.images), max_size=None, names=names, verbose=True)
-    rec = pipeline.refine(rec, verbose=True)
-    _report(rec, args)
-    print()
-    _print_cameras("initial cameras (robust three-view initialiser) against the truth", rec.points.cameras, truth)
-    print()
-    _print_cameras("refined cameras (bundle adjustment) against the truth", rec.refinement.cameras, truth)
-    print(f"\n{rec.refinement!r}".splitlines()[1])
-    files = _write(rec, list(scene.images), args)
+    with _output_folder(args, "demo") as folder:
+        scene = _render_demo_images(args)
+        truth = scene.relative_truth()
+        names = []
+        for k, img in enumerate(scene.images):
+            path = folder.path / f"image{k}.png"
+            if not cv2.imwrite(str(path), img):
+                raise OSError(f"cannot write {path}")
+            names.append(path.name)
+        rec = pipeline.reconstruct(list(scene.images), max_size=None, names=names, verbose=True)
+        rec = pipeline.refine(rec, verbose=True)
+        _report(rec)
+        print()
+        _print_cameras("initial cameras (robust three-view initialiser) against the truth", rec.points.cameras, truth)
+        print()
+        _print_cameras("refined cameras (bundle adjustment) against the truth", rec.refinement.cameras, truth)
+        print(f"\n{rec.refinement!r}".splitlines()[1])
+        _write(rec, list(scene.images), folder, _progress(args))
+        files = folder.commit()
     ef, er = _errors(rec.refinement.cameras, truth)
     ok = ef < 0.01 and er < 0.2
     print(f"\nrefined: largest focal error {100 * ef:.2f} %, largest rotation error {er:.3f} deg: "
@@ -101,101 +127,117 @@ def _demo(args: argparse.Namespace) -> int:
     return 0 if ok else 1
 
 
-def _write(rec, images, args) -> list[Path]:
-    from . import pipeline, plots
+def _write(rec, images, folder: OutputFolder, stage, *, compare_two_view: bool = False) -> None:
+    """Every output of a reconstruction into the (temporary) folder, one progress line each."""
+    from . import plots, report
 
-    files = pipeline.write_outputs(rec, args.out)
-    files.append(plots.plot_matches(images, rec, args.out / "matches.png"))
-    files.append(plots.plot_points(rec.points, rec.points.cameras, args.out / "points_initial.png"))
+    out = folder.path
+    report.write_outputs(rec, out, stage=stage, verify=folder.expect_colmap)
+    with stage("plotting matches.png, points_initial.png"):
+        plots.plot_matches(images, rec, out / "matches.png")
+        plots.plot_points(rec.points, rec.points.cameras, out / "points_initial.png")
     if rec.refinement is not None:
-        files.append(plots.plot_refinement(rec, args.out / "refinement.png"))
-        files.append(plots.write_html(args.out / "reconstruction.html", rec.refinement.xyz, rec.points.colors,
-                                      rec.refinement.cameras, rec.image_sizes))
+        with stage("plotting refinement.png, writing reconstruction.html"):
+            plots.plot_refinement(rec, out / "refinement.png")
+            plots.write_html(out / "reconstruction.html", rec.refinement.xyz, rec.points.colors, rec.refinement.cameras, rec.image_sizes)
     else:
-        ok = rec.points.converged
-        files.append(plots.write_html(args.out / "reconstruction.html", np.where(ok[:, None], rec.points.xyz, np.nan),
-                                      rec.points.colors, rec.points.cameras, rec.image_sizes))
-    return files
+        with stage("writing reconstruction.html"):
+            ok = rec.points.converged
+            plots.write_html(out / "reconstruction.html", np.where(ok[:, None], rec.points.xyz, np.nan),
+                             rec.points.colors, rec.points.cameras, rec.image_sizes)
+    if compare_two_view:
+        with stage("plotting two_view.png"):
+            _compare_two_view(rec, out / "two_view.png")
 
 
-def _read_images(paths):
-    import cv2
+def _check_reconstruct_args(args) -> None:
+    """The options that do not depend on the images, before anything is read or computed."""
+    from .inputs import check_options
 
-    images = []
-    for path in paths:
-        if not path.is_file():
-            raise InvalidInputError(f"invalid image {path}: no such file", str(path))
-        img = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if img is None:
-            raise InvalidInputError(f"invalid image {path}: not an image file OpenCV can read", str(path))
-        if min(img.shape[:2]) < 32:
-            raise InvalidInputError(f"invalid image {path}: {img.shape[1]}x{img.shape[0]} pixels is too small", str(path))
-        images.append(img)
-    return images
-
-
-def _check_writable(out: Path) -> None:
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".threeview-write-test"
-        probe.write_text("")
-        probe.unlink()
-    except OSError as exc:
-        raise InvalidInputError(f"invalid output folder {out}: cannot write there ({exc.strerror or exc})", "out") from None
-
-
-def _reconstruct(args: argparse.Namespace) -> int:
-    from . import pipeline
-    from .refine import RefineOptions
-
+    if args.quiet and args.verbose:
+        raise InvalidInputError("invalid --quiet: give either --quiet or --verbose, not both", "quiet")
     for name in ("focal_prior", "known_focal"):
         values = getattr(args, name)
-        if values is not None and (len(values) not in (1, 3) or min(values) <= 0):
+        if values is not None and (len(values) not in (1, 3) or not all(np.isfinite(values)) or min(values) <= 0):
             raise InvalidInputError(f"invalid --{name.replace('_', '-')}: give one or three positive focal lengths, got {values}", name)
-    if args.focal_prior is not None and args.known_focal is not None:
-        raise InvalidInputError("invalid --focal-prior: give either --focal-prior or --known-focal, not both", "focal_prior")
+    if args.principal_point is not None and not all(np.isfinite(args.principal_point)):
+        raise InvalidInputError(f"invalid --principal-point: {args.principal_point} is not two finite numbers", "principal_point")
+    if args.max_size < 0:
+        raise InvalidInputError(f"invalid --max-size: {args.max_size}, expected a size in pixels or 0 for full size", "max_size")
     if args.features < 8:
         raise InvalidInputError(f"invalid --features: {args.features}, at least 8 are needed", "features")
     if not 0 < args.contrast_threshold < 1:
         raise InvalidInputError(f"invalid --contrast-threshold: {args.contrast_threshold}, expected a value in (0, 1)", "contrast_threshold")
-    _check_writable(args.out)
-    images = _read_images(args.images)
-    masks = None
-    if args.mask is not None:
-        import cv2
+    for name, value in (("threshold", args.threshold), ("loss_scale", args.loss_scale)):
+        if not (np.isfinite(value) and value > 0):
+            raise InvalidInputError(f"invalid --{name.replace('_', '-')}: {value}, expected a positive number", name)
+    if not np.isfinite(args.outlier_px) or args.outlier_px < 0:
+        raise InvalidInputError(f"invalid --outlier-px: {args.outlier_px}, expected a positive number (0: keep all)", "outlier_px")
+    if args.iterations < 1:
+        raise InvalidInputError(f"invalid --iterations: {args.iterations}, at least 1", "iterations")
+    try:
+        check_options(threshold=args.threshold, n_features=args.features, contrast_threshold=args.contrast_threshold,
+                      max_size=args.max_size or None, mode=args.initialiser, focal_prior=args.focal_prior, known_focal=args.known_focal)
+    except InvalidInputError as exc:  # name the option as the user typed it
+        raise InvalidInputError(str(exc).replace(f"invalid {exc.argument}", f"invalid --{str(exc.argument).replace('_', '-')}", 1),
+                                exc.argument) from None
 
-        mask = cv2.imread(str(args.mask), cv2.IMREAD_GRAYSCALE)
-        if mask is None:
-            raise InvalidInputError(f"invalid mask {args.mask}: not found or not an image file", "mask")
-        if any(mask.shape != im.shape[:2] for im in images):
-            raise InvalidInputError(f"invalid mask {args.mask}: {mask.shape[1]}x{mask.shape[0]} does not match the images", "mask")
-        masks = [mask] * 3
-    print(f"threeview {__version__} reconstruct: {', '.join(str(p) for p in args.images)}", file=sys.stderr)
-    rec = pipeline.reconstruct(images, principal_point=args.principal_point, same_camera=args.same_camera,
-                               threshold=args.threshold, max_size=args.max_size or None, clahe=args.clahe, masks=masks,
-                               n_features=args.features, contrast_threshold=args.contrast_threshold,
-                               names=[p.name for p in args.images], mode=args.initialiser,
-                               focal_prior=args.focal_prior, known_focal=args.known_focal, verbose=True)
-    if not args.no_refine:
-        options = RefineOptions(refine_focal_length=args.known_focal is None,
-                                refine_principal_point=args.refine_principal_point, shared_camera=args.same_camera,
-                                loss=args.loss, loss_scale_px=args.loss_scale, max_iterations=args.iterations,
-                                outlier_px=None if args.outlier_px <= 0 else args.outlier_px)
-        rec = pipeline.refine(rec, options, verbose=True)
-    _report(rec, args)
-    print()
-    _print_cameras("initial cameras (robust three-view initialiser; camera 0 = world, |C1| = 1)", rec.points.cameras)
-    if rec.refinement is not None:
-        print()
-        _print_cameras("refined cameras (bundle adjustment)", rec.refinement.cameras)
-        print(f"{rec.refinement!r}".splitlines()[0])
-        for w in rec.refinement.warnings:
-            print(f"warning: {w}")
-    files = _write(rec, images, args)
-    if args.compare_two_view:
-        files.append(_compare_two_view(rec, args.out / "two_view.png"))
-    print(f"\nwrote {len(files)} outputs to {args.out}/")
-    return 0
+
+def _reconstruct(args: argparse.Namespace) -> int:
+    from . import pipeline, report
+    from .inputs import as_images, as_masks, check_options
+    from .refine import RefineOptions
+
+    _check_reconstruct_args(args)
+    human = not args.json
+    stage = _progress(args)
+    with _output_folder(args, "reconstruct", inputs=[*args.images, *([args.mask] if args.mask else [])]) as folder:
+        images, _ = as_images(args.images)
+        sizes = [(im.shape[1], im.shape[0]) for im in images]
+        for name, value in (("principal_point", args.principal_point), ("focal_prior", args.focal_prior), ("known_focal", args.known_focal)):
+            try:
+                check_options(**{name: value}, same_camera=args.same_camera, sizes=sizes)
+            except InvalidInputError as exc:
+                raise InvalidInputError(str(exc).replace(f"invalid {exc.argument}", f"invalid --{str(exc.argument).replace('_', '-')}", 1),
+                                        exc.argument) from None
+        masks = as_masks(args.mask, sizes)
+        if stage.verbose:
+            print(f"threeview {__version__} reconstruct: {', '.join(str(p) for p in args.images)}", file=sys.stderr)
+        rec = pipeline.reconstruct(images, principal_point=args.principal_point, same_camera=args.same_camera,
+                                   threshold=args.threshold, max_size=args.max_size or None, clahe=args.clahe, masks=masks,
+                                   n_features=args.features, contrast_threshold=args.contrast_threshold,
+                                   names=[p.name for p in args.images], mode=args.initialiser,
+                                   focal_prior=args.focal_prior, known_focal=args.known_focal, verbose=stage.verbose)
+        if not args.no_refine:
+            options = RefineOptions(refine_focal_length=args.known_focal is None,
+                                    refine_principal_point=args.refine_principal_point, shared_camera=args.same_camera,
+                                    loss=args.loss, loss_scale_px=args.loss_scale, max_iterations=args.iterations,
+                                    outlier_px=None if args.outlier_px <= 0 else args.outlier_px)
+            rec = pipeline.refine(rec, options, verbose=stage.verbose)
+        if human and not args.quiet:
+            _report(rec, args.verbose)
+            print()
+            _print_cameras("initial cameras (robust three-view initialiser; camera 0 = world, |C1| = 1)", rec.points.cameras)
+            if rec.refinement is not None:
+                print()
+                _print_cameras("refined cameras (bundle adjustment)", rec.refinement.cameras)
+                print(f"{rec.refinement!r}".splitlines()[0])
+                for w in rec.refinement.warnings:
+                    print(f"warning: {w}")
+        _write(rec, images, folder, stage, compare_two_view=args.compare_two_view)
+        files = folder.commit()
+    reliable = report.reliable(rec)
+    status = EXIT_UNRELIABLE if args.strict and not reliable else 0
+    if args.json:
+        print(json.dumps(report.summary(rec, files=files, out=folder.target) | {"exit_status": status}, indent=2))
+    elif args.quiet:
+        print(f"{'reliable' if reliable else 'UNRELIABLE'}: focal lengths "
+              + ", ".join(f"{c.focal_length:.1f}" for c in (rec.refinement or rec.points).cameras) + f" px; {args.out}/")
+    else:
+        print(f"\nwrote {len(files)} outputs to {args.out}/ (manifest.json lists them)")
+        if status:
+            print(f"the result is unreliable: exit status {status} (--strict)")
+    return status
 
 
 def _compare_two_view(rec, path: Path) -> Path:
@@ -241,8 +283,11 @@ def _simulate(args: argparse.Namespace) -> int:
     sigmas = args.sigmas or simulation.DEFAULT_SIGMAS
     if args.trials < 1 or any(s < 0 for s in sigmas):
         raise InvalidInputError("invalid trials or sigmas: need trials >= 1 and sigmas >= 0", "trials")
-    res = simulation.run(sigmas, args.trials, scene=scene, seed=args.seed, peers=not args.no_peers, peer_trials=args.peer_trials)
-    files = simulation.write_outputs(res, args.out)
+    with _output_folder(args, "simulate") as folder:
+        res = simulation.run(sigmas, args.trials, scene=scene, seed=args.seed, peers=not args.no_peers, peer_trials=args.peer_trials)
+        with _progress(args)("writing the tables, plots and summary.md"):
+            simulation.write_outputs(res, folder.path)
+        files = folder.commit()
     print((args.out / "summary.md").read_text())
     print("wrote " + ", ".join(str(f) for f in files))
     return 0
@@ -271,9 +316,18 @@ def main(argv: list[str] | None = None) -> int:
     sim.add_argument("--peer-trials", type=int, default=500, help="trials per noise level for the PoseLib peers")
     sim.add_argument("--scene", nargs="*", default=[], metavar="KEY=VALUE",
                      help="scene parameters, e.g. fixation_offset=0 curvature=1 (see threeview.simulation.SceneParams)")
-    rec = sub.add_parser("reconstruct", help="three images -> cameras, points, bundle adjustment, COLMAP model and plots")
+    rec = sub.add_parser("reconstruct", help="three images -> cameras, points, bundle adjustment, COLMAP model and plots",
+                         description="Three images -> the three focal lengths and poses (Kanazawa et al. 2014, robust "
+                                     "initialiser), the points of all three pairs, bundle adjustment (pycolmap).",
+                         epilog=RECONSTRUCT_EPILOG, formatter_class=argparse.RawDescriptionHelpFormatter)
     rec.add_argument("images", type=Path, nargs=3, metavar="IMAGE")
-    rec.add_argument("-o", "--out", type=Path, required=True, help="output folder")
+    rec.add_argument("-o", "--out", type=Path, required=True,
+                     help="output folder: written complete or not at all; an existing non-empty one is refused (see --overwrite)")
+    report = rec.add_argument_group("report")
+    report.add_argument("-v", "--verbose", action="store_true", help="also the three-view diagnostics and every initialisation candidate")
+    report.add_argument("-q", "--quiet", action="store_true", help="no progress; one line: the verdict, the focal lengths, the folder")
+    report.add_argument("--json", action="store_true", help="print one JSON summary on stdout instead of the report")
+    report.add_argument("--strict", action="store_true", help=f"exit with status {EXIT_UNRELIABLE} when the result is unreliable")
     rec.add_argument("--principal-point", type=float, nargs=2, metavar=("CX", "CY"), help="default: the image centres")
     rec.add_argument("--same-camera", action="store_true", help="one camera for the three images: one focal length (Eq. 8), shared in bundle adjustment")
     rec.add_argument("--max-size", type=int, default=1536, help="features on images downscaled to this size (default 1536; 0: full size)")
@@ -300,6 +354,8 @@ def main(argv: list[str] | None = None) -> int:
     rec.add_argument("--outlier-px", type=float, default=4.0, help="delete observations above this error after the first pass (0: keep all)")
     rec.add_argument("--iterations", type=int, default=100, help="bundle adjustment iterations per pass (default 100)")
     rec.add_argument("--compare-two-view", action="store_true", help="also plot each pair's own two-view reconstruction (two_view.png)")
+    for command in (demo, sim, rec):
+        command.add_argument("--overwrite", action="store_true", help="replace an existing output folder whole")
     args = parser.parse_args(argv)
     try:
         if args.command == "reconstruct":
@@ -308,16 +364,35 @@ def main(argv: list[str] | None = None) -> int:
             return _demo(args)
         if args.command == "simulate":
             return _simulate(args)
-    except ThreeViewError as exc:
+    except (ThreeViewError, OSError) as exc:
         print(f"threeview: error: {exc}", file=sys.stderr)
-        return 2
-    except OSError as exc:
-        print(f"threeview: error: {exc}", file=sys.stderr)
+        if getattr(args, "json", False):
+            print(json.dumps({"error": str(exc), "type": type(exc).__name__, "exit_status": 2}))
         return 2
     except KeyboardInterrupt:
-        print("threeview: interrupted", file=sys.stderr)
+        print("threeview: interrupted; nothing was written", file=sys.stderr)
         return 130
     return 1
+
+
+RECONSTRUCT_EPILOG = f"""examples:
+  threeview reconstruct a.jpg b.jpg c.jpg -o out
+  threeview reconstruct a.jpg b.jpg c.jpg -o out --same-camera --focal-prior 1200
+  threeview reconstruct f1.png f2.png f3.png -o out --mask mask.png --clahe --focal-prior 700   # endoscopy
+  threeview reconstruct a.jpg b.jpg c.jpg -o out --overwrite --json --strict > summary.json
+
+outputs (in --out, moved into place only when every file is written and verified):
+  reconstruction.json               initial and refined cameras (cam_from_world), pairs, diagnostics, timings
+  points.ply, points_initial.ply    coloured point clouds (binary PLY)
+  colmap/initial, colmap/refined    COLMAP models (binary; *-text: text), pycolmap.Reconstruction("out/colmap/refined")
+  matches.png, points_initial.png   inlier matches; points by source pair
+  refinement.png                    initial vs refined points, reprojection error histogram
+  reconstruction.html               interactive 3-D view
+  two_view.png                      each pair alone (--compare-two-view)
+  manifest.json                     every file with its size and SHA-256, the version, inputs and settings
+
+exit status: 0 done, 2 error (one line on stderr, nothing written), {EXIT_UNRELIABLE} unreliable with --strict, 130 interrupted
+"""
 
 
 if __name__ == "__main__":

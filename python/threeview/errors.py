@@ -42,6 +42,11 @@ class ConvergenceError(ThreeViewError):
     """An iteration reached its bound without converging."""
 
 
+class OutputError(ThreeViewError):
+    """An output could not be written or does not read back (disk full, a concurrent run): the
+    target is left as it was."""
+
+
 class InternalError(ThreeViewError):
     """A bug in threeview (a Rust panic caught at the boundary)."""
 
@@ -54,4 +59,5 @@ __all__ = [
     "DegenerateConfigurationError",
     "ConvergenceError",
     "InternalError",
+    "OutputError",
 ]

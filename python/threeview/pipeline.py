@@ -18,10 +18,10 @@ import numpy as np
 from .cameras import ThreeViewResult, decompose, two_view
 from .errors import InvalidInputError, ThreeViewError, TooFewMatchesError
 from .fundamental import find_fundamental
+from .inputs import as_images, as_masks, check_focal_lengths, check_inlier_support, check_options
 from .matching import mutual_ratio_matches, transfer_matches
-from .export import write_colmap, write_json, write_ply
-from .points import SOURCE_NAMES, PointCloud, reconstruct_points, refine_on_matches, rescale_from_tracks
-from .refine import Refinement, RefineOptions, bundle_adjust, to_pycolmap
+from .points import PointCloud, reconstruct_points, refine_on_matches, rescale_from_tracks
+from .refine import Refinement, RefineOptions, bundle_adjust
 
 PAIRS = ((0, 1), (0, 2), (1, 2))
 
@@ -60,6 +60,8 @@ class Reconstruction:
     candidates: list = field(default_factory=list)
     #: False when the three-view diagnostics warn or the initialisation came from the focal sweep.
     initial_reliable: bool = True
+    #: Why the initialisation is unreliable (empty when ``initial_reliable``).
+    unreliable_reasons: list[str] = field(default_factory=list)
 
     @property
     def keypoints(self) -> list[np.ndarray]:
@@ -80,11 +82,15 @@ class Stages:
         start = time.perf_counter()
         try:
             yield
-        finally:
-            dt = time.perf_counter() - start
-            self.seconds[name] = self.seconds.get(name, 0.0) + dt
+        except BaseException as exc:
+            # The stage did not finish: say so, not its time (which would read as done).
             if self.verbose:
-                print(f" {dt:.2f} s", file=sys.stderr, flush=True)
+                print(" interrupted" if isinstance(exc, KeyboardInterrupt) else " failed", file=sys.stderr, flush=True)
+            raise
+        dt = time.perf_counter() - start
+        self.seconds[name] = self.seconds.get(name, 0.0) + dt
+        if self.verbose:
+            print(f" {dt:.2f} s", file=sys.stderr, flush=True)
 
 
 #: SIFT defaults: at most 12,000 features at contrast threshold 0.02 (OpenCV's default is 0.04),
@@ -537,6 +543,13 @@ def _refine_with_transfer(candidates, chosen_at, cams, kp, descriptors, inlier_m
     return len(candidates) - 1, refined, reselected
 
 
+def _percent(fraction: float) -> str:
+    """A relative standard deviation as a percentage for a note: '0.31', '12', '>1000', 'undetermined'."""
+    if not np.isfinite(fraction):
+        return "undetermined"
+    return f"{100 * fraction:.2g}" if fraction < 10 else ">1000"
+
+
 def reconstruct(
     images,
     *,
@@ -555,19 +568,28 @@ def reconstruct(
     known_focal=None,
     verbose: bool = False,
 ) -> Reconstruction:
-    """Three images (numpy arrays, BGR or grey) -> the three-view initialisation (no bundle
-    adjustment: see :func:`refine`). ``mode``: the initialiser, "robust" or "paper" (see
-    :func:`initialise`); ``focal_prior`` adds candidates with known focal lengths (pixels);
-    ``known_focal`` (a calibration, pixels) is used by every candidate.
+    """Three images (numpy arrays, BGR or grey, uint8 or uint16; or image file paths) -> the
+    three-view initialisation (no bundle adjustment: see :func:`refine`). ``masks``: one mask for
+    all images or three, arrays or paths of the images' size (non-zero = use). ``mode``: the
+    initialiser, "robust" or "paper" (see :func:`initialise`); ``focal_prior`` adds candidates
+    with known focal lengths (pixels); ``known_focal`` (a calibration, pixels) is used by every
+    candidate.
 
-    Raises ``TooFewMatchesError`` naming the pair when a pair has fewer than 8 inliers, and the
-    core's typed errors when the cameras cannot be determined."""
-    if len(images) != 3:
-        raise InvalidInputError(f"invalid images: need three, got {len(images)}", "images")
+    Every argument is checked before any work (``InvalidInputError`` naming it; see
+    ``threeview.inputs``). Raises ``TooFewMatchesError`` naming the pair when a pair's matches
+    do not support a fundamental matrix (the images do not overlap), ``DegenerateConfigurationError``
+    when the initialisation's focal lengths lie outside ``inputs.FOCAL_RANGE`` x the image size,
+    and the core's typed errors when the cameras cannot be determined."""
+    check_options(principal_point=principal_point, same_camera=same_camera, threshold=threshold, n_features=n_features,
+                  contrast_threshold=contrast_threshold, max_size=max_size, seed=seed, names=names, mode=mode,
+                  focal_prior=focal_prior, known_focal=known_focal, clahe=clahe, verbose=verbose)
+    images, file_names = as_images(images)
+    names = names or file_names
+    sizes = [(int(im.shape[1]), int(im.shape[0])) for im in images]
+    check_options(principal_point=principal_point, same_camera=same_camera, focal_prior=focal_prior, known_focal=known_focal,
+                  sizes=sizes)
+    masks = as_masks(masks, sizes)
     stage = Stages(verbose)
-    sizes = [(int(np.asarray(im).shape[1]), int(np.asarray(im).shape[0])) for im in images]
-    if same_camera and len(set(sizes)) != 1:
-        raise InvalidInputError(f"invalid same_camera: the images differ in size {sizes}", "same_camera")
     with stage("features (SIFT)"):
         feats = [detect(im, n_features=n_features, max_size=max_size, mask=None if masks is None else masks[k], clahe=clahe,
                         contrast_threshold=contrast_threshold)
@@ -583,6 +605,7 @@ def reconstruct(
         a, b = feats[i].keypoints[m[:, 0]], feats[j].keypoints[m[:, 1]]
         with stage(f"fundamental matrix {i}-{j}"):
             F, mask, info = find_fundamental(a, b, threshold, 0.999, 10_000, seed=seed)
+        check_inlier_support((i, j), len(m), int(info.num_inliers))
         try:
             tv = two_view(F, a[mask], b[mask], principal_points=pp[[i, j]], f0=f0, cameras=(i, j))
             tv_text = f"f{i}={tv.focal_lengths[0]:.1f}, f{j}={tv.focal_lengths[1]:.1f}"
@@ -596,6 +619,7 @@ def reconstruct(
                                              known_focal=known_focal, matches=[r.all_matches for r in reports], inlier_px=threshold,
                                              descriptors=[f.descriptors for f in feats],
                                              focal_mode="equal-project" if same_camera else "free", images=colour_images)
+    check_focal_lengths(cams.cameras, sizes)
     notes = []
     reliable, reasons = (initialisation_reliability(cams, candidates, cloud, [r.inlier_matches for r in reports]) if candidates
                          else (bool(cams.reliable), []))
@@ -611,14 +635,15 @@ def reconstruct(
             notes.append("cameras refined jointly on the matches of the three pairs and the three-view tracks; inliers before -> after: "
                          + ", ".join(f"{r.pair[0]}{r.pair[1]} {r.inliers} -> {len(r.refined_inlier_matches)}" for r in reports)
                          + "; focal lengths determined by the matches to +-"
-                         + "/".join(f"{100 * v:.2g}" for v in chosen.focal_std) + " % (one standard deviation)")
+                         + "/".join(_percent(v) for v in chosen.focal_std) + " % (one standard deviation)")
         if chosen.label.startswith("focal sweep"):
             notes.append("no focal lengths from the fundamental matrices explained the matches: the initialisation is the best "
                          "of a sweep over equal focal lengths; only bundle adjustment determines the focal lengths")
         if chosen.label.startswith("focal prior"):
             notes.append("the focal prior was used: it explains the matches better than the focal lengths from the F's")
     return Reconstruction(sizes, reports, cams, cloud, feats, list(names) if names else ["image0", "image1", "image2"],
-                          stage_seconds=stage.seconds, notes=notes, candidates=candidates, initial_reliable=reliable)
+                          stage_seconds=stage.seconds, notes=notes, candidates=candidates, initial_reliable=reliable,
+                          unreliable_reasons=list(reasons) or ([] if reliable else list(cams.warnings)))
 
 
 def refine(rec: Reconstruction, options: RefineOptions = RefineOptions(), *, verbose: bool = False) -> Reconstruction:
@@ -630,65 +655,5 @@ def refine(rec: Reconstruction, options: RefineOptions = RefineOptions(), *, ver
     return rec
 
 
-def _cameras_json(cameras, sizes) -> list[dict]:
-    return [{"focal_length": float(c.focal_length), "principal_point": [float(v) for v in c.principal_point],
-             "cam_from_world_R": c.R.tolist(), "cam_from_world_t": c.t.tolist(), "centre": c.centre.tolist(),
-             "image_size": list(sizes[k])} for k, c in enumerate(cameras)]
-
-
-def _finite_or_none(x: float):
-    return float(x) if np.isfinite(x) else None
-
-
-def to_json(rec: Reconstruction) -> dict:
-    cams = rec.cameras
-    ok = rec.points.converged
-    out = {
-        "images": rec.names,
-        "convention": "cam_from_world: X_cam = R X_world + t; camera 0 is the world frame, |C1 - C0| = 1; pixel centres at integers",
-        "initial": {
-            "cameras": _cameras_json(cams.cameras, rec.image_sizes),
-            "points": {SOURCE_NAMES[k]: int(np.sum(rec.points.source[ok] == k)) for k in SOURCE_NAMES}
-            | {"median_error_px": _finite_or_none(np.median(rec.points.error_px[ok])) if ok.any() else None,
-               "mirrored": bool(rec.points.mirrored), "inconsistent_tracks": int(rec.points.inconsistent_tracks)},
-        },
-        "pairs": [{"pair": list(r.pair), "matches": r.matches, "inliers": r.inliers, "mean_sampson_px": r.mean_sampson_px,
-                   "F": r.F.tolist(), "two_view": r.two_view} for r in rec.pairs],
-        "diagnostics": {"focal_condition": _finite_or_none(cams.focal.condition),
-                        "hessian_eigenvalues": [float(v) for v in cams.focal.hessian_eigenvalues],
-                        "weakest_camera": int(cams.focal.weakest_camera),
-                        "min_centre_angle_deg": float(cams.min_centre_angle_deg), "motion_sweeps": int(cams.motion.iterations),
-                        "initial_reliable": bool(rec.initial_reliable), "warnings": list(cams.warnings), "notes": list(rec.notes)},
-        "stage_seconds": rec.stage_seconds,
-    }
-    r = rec.refinement
-    if r is not None:
-        out["refined"] = {
-            "cameras": _cameras_json(r.cameras, rec.image_sizes),
-            "points": int(r.kept.sum()),
-            "reprojection_rms_px": {"before": r.initial_rms_px, "after": r.final_rms_px},
-            "median_error_px": {"before": float(np.median(r.errors_before_px)), "after": float(np.median(r.errors_after_px))},
-            "iterations": r.iterations, "termination": r.termination, "outlier_observations_removed": r.outliers_removed,
-            "seconds": r.seconds, "warnings": list(r.warnings),
-        }
-    return out
-
-
-def write_outputs(rec: Reconstruction, out: Path, *, colmap: bool = True) -> list[Path]:
-    """reconstruction.json; points_initial.ply and (after refinement) points.ply; the COLMAP
-    models colmap/initial and colmap/refined (binary) and their text twins (``*-text``)."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    files = [write_json(out / "reconstruction.json", to_json(rec))]
-    cloud = rec.points
-    ok = cloud.converged
-    files.append(write_ply(out / "points_initial.ply", np.where(ok[:, None], cloud.xyz, np.nan), cloud.colors))
-    if rec.refinement is not None:
-        files.append(write_ply(out / "points.ply", rec.refinement.xyz, cloud.colors))
-    if colmap:
-        initial, _ = to_pycolmap(cloud, rec.keypoints, rec.image_sizes, names=rec.names)
-        models = [("initial", initial)] + ([("refined", rec.refinement.reconstruction)] if rec.refinement is not None else [])
-        for name, model in models:
-            files.append(write_colmap(model, out / "colmap" / name))
-            files.append(write_colmap(model, out / "colmap" / f"{name}-text", text=True))
-    return files
+# Moved to ``threeview.report``; kept importable from here for existing callers.
+from .report import to_json, write_outputs  # noqa: E402,F401

@@ -25,6 +25,16 @@ from .errors import InvalidInputError, ConvergenceError
 from .points import PointCloud
 
 LOSSES = ("trivial", "soft_l1", "cauchy", "huber")
+#: Ceres takes the iteration bound as an int.
+MAX_ITERATIONS = 2**31 - 1
+#: COLMAP puts the centre of the top-left pixel at (0.5, 0.5), threeview (OpenCV) at (0, 0):
+#: added to principal points and keypoints on the way into a pycolmap model, removed on the way out.
+COLMAP_PIXEL_OFFSET = 0.5
+#: The refinement is judged by the mean over all initial observations of min(e, tau)^2, tau the
+#: outlier threshold (a deleted observation counts tau^2). Bundle adjustment minimises a robust
+#: loss, not this score, so a good refinement may raise it a little; above this factor it
+#: diverged, and the initial cameras are kept.
+DIVERGENCE_FACTOR = 1.5
 
 
 @dataclass(frozen=True)
@@ -51,8 +61,16 @@ class RefineOptions:
             raise InvalidInputError(f"invalid loss_scale_px: must be positive, got {self.loss_scale_px}", "loss_scale_px")
         if self.outlier_px is not None and not (np.isfinite(self.outlier_px) and self.outlier_px > 0):
             raise InvalidInputError(f"invalid outlier_px: must be positive or None, got {self.outlier_px}", "outlier_px")
-        if self.max_iterations < 1:
-            raise InvalidInputError(f"invalid max_iterations: must be >= 1, got {self.max_iterations}", "max_iterations")
+        if isinstance(self.max_iterations, bool) or not isinstance(self.max_iterations, (int, np.integer)):
+            raise InvalidInputError(f"invalid max_iterations: {self.max_iterations!r} is not an integer", "max_iterations")
+        if not 1 <= self.max_iterations <= MAX_ITERATIONS:
+            raise InvalidInputError(f"invalid max_iterations: must be in 1-{MAX_ITERATIONS}, got {self.max_iterations}", "max_iterations")
+        for flag in ("refine_focal_length", "refine_principal_point", "shared_camera"):
+            if not isinstance(getattr(self, flag), (bool, np.bool_)):
+                raise InvalidInputError(f"invalid {flag}: {getattr(self, flag)!r} is not True or False", flag)
+        if not (np.isfinite(self.principal_point_max_shift) and self.principal_point_max_shift > 0):
+            raise InvalidInputError(f"invalid principal_point_max_shift: must be positive, got {self.principal_point_max_shift}",
+                                    "principal_point_max_shift")
 
 
 @dataclass(frozen=True)
@@ -77,6 +95,8 @@ class Refinement:
     seconds: float
     warnings: tuple[str, ...] = ()
     reconstruction: object = field(default=None, repr=False)  # the refined pycolmap.Reconstruction
+    #: True when the adjustment diverged and the initial cameras and points were kept (see ``warnings``).
+    kept_initial: bool = False
 
     @property
     def focal_lengths(self) -> np.ndarray:
@@ -121,7 +141,9 @@ def reprojection_errors(cameras, xyz: np.ndarray, keypoints, observations) -> np
 
 def to_pycolmap(cloud: PointCloud, keypoints, image_sizes, *, shared_camera: bool = False, colors=None, names=None):
     """A ``pycolmap.Reconstruction`` of the cloud's cameras and converged points: image ids 1-3,
-    camera ids 1-3 (or 1 when shared), each image holding all of its keypoints as points2D.
+    camera ids 1-3 (or 1 when shared), each image holding all of its keypoints as points2D, in
+    COLMAP's pixel convention (``COLMAP_PIXEL_OFFSET`` added to principal points and keypoints),
+    each point's error its mean reprojection error (pixels).
     Returns the reconstruction and a dict point3D_id -> index in the cloud."""
     import pycolmap
 
@@ -132,10 +154,11 @@ def to_pycolmap(cloud: PointCloud, keypoints, image_sizes, *, shared_camera: boo
         w, h = image_sizes[v]
         f = float(np.mean([c.focal_length for c in cams])) if shared_camera else cams[v].focal_length
         cx, cy = np.mean([c.principal_point for c in cams], axis=0) if shared_camera else cams[v].principal_point
-        camera = pycolmap.Camera(model="SIMPLE_PINHOLE", width=int(w), height=int(h), params=[f, cx, cy], camera_id=v + 1)
+        camera = pycolmap.Camera(model="SIMPLE_PINHOLE", width=int(w), height=int(h),
+                                 params=[f, cx + COLMAP_PIXEL_OFFSET, cy + COLMAP_PIXEL_OFFSET], camera_id=v + 1)
         rec.add_camera_with_trivial_rig(camera)
     for v in range(3):
-        image = pycolmap.Image(name=str(names[v]), keypoints=np.asarray(keypoints[v], np.float64),
+        image = pycolmap.Image(name=str(names[v]), keypoints=np.asarray(keypoints[v], np.float64) + COLMAP_PIXEL_OFFSET,
                                camera_id=1 if shared_camera else v + 1, image_id=v + 1)
         rec.add_image_with_trivial_frame(image, pycolmap.Rigid3d(cams[v].cam_from_world))
     colors = cloud.colors if colors is None else colors
@@ -144,7 +167,14 @@ def to_pycolmap(cloud: PointCloud, keypoints, image_sizes, *, shared_camera: boo
         elems = [pycolmap.TrackElement(v + 1, int(cloud.keypoint_ids[n, v])) for v in range(3) if cloud.keypoint_ids[n, v] >= 0]
         colour = colors[n] if colors is not None else np.zeros(3, np.uint8)
         point_ids[rec.add_point3D(cloud.xyz[n], pycolmap.Track(elems), colour)] = int(n)
+    update_point_errors(rec)
     return rec, point_ids
+
+
+def update_point_errors(rec) -> None:
+    """Each point's ``error``: the mean reprojection error of its track (pixels), as COLMAP
+    stores it (otherwise -1, and pycolmap's summary reports a mean error of 0)."""
+    rec.update_point_3d_errors()
 
 
 def _delete_outliers(rec, threshold_px: float) -> None:
@@ -208,7 +238,7 @@ def _camera_from(rec, v: int) -> tuple[float, np.ndarray, np.ndarray, np.ndarray
     image = rec.image(v + 1)
     cam = rec.camera(image.camera_id)
     M = image.cam_from_world().matrix()
-    return float(cam.params[0]), np.array(cam.params[1:3], float), M[:, :3].copy(), M[:, 3].copy()
+    return float(cam.params[0]), np.array(cam.params[1:3], float) - COLMAP_PIXEL_OFFSET, M[:, :3].copy(), M[:, 3].copy()
 
 
 def bundle_adjust(cloud: PointCloud, keypoints, image_sizes, options: RefineOptions = RefineOptions(), *, colors=None, names=None) -> Refinement:
@@ -274,8 +304,35 @@ def bundle_adjust(cloud: PointCloud, keypoints, image_sizes, options: RefineOpti
     termination = str(summary.termination_type).rsplit(".", 1)[-1]
     if termination != "CONVERGENCE":
         warnings.append(f"bundle adjustment stopped without converging ({termination}) after {iterations} iterations")
-    return Refinement(
-        cameras, xyz, kept, errors_before, errors_after,
-        float(np.sqrt(np.mean(errors_before**2))), float(np.sqrt(np.mean(errors_after**2))),
-        iterations, termination, removed, time.perf_counter() - start, tuple(warnings), rec,
-    )
+    initial_rms = float(np.sqrt(np.mean(errors_before**2)))
+    final_rms = float(np.sqrt(np.mean(errors_after**2))) if len(errors_after) else float("inf")
+    worse = _divergence(cameras, image_sizes, errors_before, errors_after, options.outlier_px or 4.0, initial_rms, final_rms)
+    if worse is None:
+        return Refinement(cameras, xyz, kept, errors_before, errors_after, initial_rms, final_rms,
+                          iterations, termination, removed, time.perf_counter() - start, tuple(warnings), rec)
+    # Keep the better of the two: the initial cameras and points, as a model of their own.
+    initial, _ = to_pycolmap(cloud, keypoints, image_sizes, shared_camera=options.shared_camera, colors=colors, names=names)
+    ok = cloud.converged
+    return Refinement(tuple(cloud.cameras), np.where(ok[:, None], cloud.xyz, np.nan), ok.copy(), errors_before, errors_before,
+                      initial_rms, initial_rms, iterations, termination, 0, time.perf_counter() - start,
+                      tuple(warnings) + (worse,), initial, kept_initial=True)
+
+
+def _divergence(cameras, image_sizes, errors_before, errors_after, tau, initial_rms, final_rms) -> str | None:
+    """Why the refined cameras are worse than the initial ones (None: they are not): a focal
+    length outside ``inputs.FOCAL_RANGE``, or a truncated mean square error (``DIVERGENCE_FACTOR``)
+    that grew."""
+    from .inputs import FOCAL_RANGE
+
+    lo, hi = FOCAL_RANGE
+    both = f"reprojection RMS {initial_rms:.3g} px initial, {final_rms:.3g} px refined"
+    for k, (c, size) in enumerate(zip(cameras, image_sizes)):
+        if not lo * max(size) <= c.focal_length <= hi * max(size):
+            return (f"bundle adjustment diverged (camera {k}'s focal length went to {c.focal_length:.3g} px; {both}): "
+                    "the initial cameras are kept")
+    score = lambda e, n: float((np.sum(np.minimum(e, tau) ** 2) + (n - len(e)) * tau**2) / max(n, 1))  # noqa: E731
+    before, after = score(errors_before, len(errors_before)), score(errors_after, len(errors_before))
+    if after > DIVERGENCE_FACTOR * before:
+        return (f"bundle adjustment diverged ({both}; mean square error truncated at {tau:g} px {before:.3g} -> {after:.3g} px^2): "
+                "the initial cameras are kept")
+    return None

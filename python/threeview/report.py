@@ -1,0 +1,116 @@
+"""A reconstruction as files and as a summary: ``reconstruction.json`` (``to_json``), the PLY
+point clouds and COLMAP models (``write_outputs``), and the short machine-readable summary of a
+run (``summary``) that ``threeview reconstruct --json`` prints."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .export import write_colmap, write_json, write_ply
+from .points import SOURCE_NAMES
+from .refine import to_pycolmap
+
+
+def _cameras_json(cameras, sizes) -> list[dict]:
+    return [{"focal_length": float(c.focal_length), "principal_point": [float(v) for v in c.principal_point],
+             "cam_from_world_R": c.R.tolist(), "cam_from_world_t": c.t.tolist(), "centre": c.centre.tolist(),
+             "image_size": list(sizes[k])} for k, c in enumerate(cameras)]
+
+
+def _finite_or_none(x: float):
+    return float(x) if np.isfinite(x) else None
+
+
+def to_json(rec) -> dict:
+    """The whole report of a ``pipeline.Reconstruction``: cameras, pairs, diagnostics, timings."""
+    cams = rec.cameras
+    ok = rec.points.converged
+    out = {
+        "images": rec.names,
+        "convention": "cam_from_world: X_cam = R X_world + t; camera 0 is the world frame, |C1 - C0| = 1; pixel centres at integers",
+        "initial": {
+            "cameras": _cameras_json(cams.cameras, rec.image_sizes),
+            "points": {SOURCE_NAMES[k]: int(np.sum(rec.points.source[ok] == k)) for k in SOURCE_NAMES}
+            | {"median_error_px": _finite_or_none(np.median(rec.points.error_px[ok])) if ok.any() else None,
+               "mirrored": bool(rec.points.mirrored), "inconsistent_tracks": int(rec.points.inconsistent_tracks)},
+        },
+        "pairs": [{"pair": list(r.pair), "matches": r.matches, "inliers": r.inliers, "mean_sampson_px": r.mean_sampson_px,
+                   "F": r.F.tolist(), "two_view": r.two_view} for r in rec.pairs],
+        "diagnostics": {"focal_condition": _finite_or_none(cams.focal.condition),
+                        "hessian_eigenvalues": [float(v) for v in cams.focal.hessian_eigenvalues],
+                        "weakest_camera": int(cams.focal.weakest_camera),
+                        "min_centre_angle_deg": float(cams.min_centre_angle_deg), "motion_sweeps": int(cams.motion.iterations),
+                        "initial_reliable": bool(rec.initial_reliable), "warnings": list(cams.warnings), "notes": list(rec.notes)},
+        "stage_seconds": rec.stage_seconds,
+    }
+    r = rec.refinement
+    if r is not None:
+        out["refined"] = {
+            "cameras": _cameras_json(r.cameras, rec.image_sizes),
+            "points": int(r.kept.sum()),
+            "reprojection_rms_px": {"before": r.initial_rms_px, "after": r.final_rms_px},
+            "median_error_px": {"before": float(np.median(r.errors_before_px)), "after": float(np.median(r.errors_after_px))},
+            "iterations": r.iterations, "termination": r.termination, "outlier_observations_removed": r.outliers_removed,
+            "kept_initial": bool(r.kept_initial), "seconds": r.seconds, "warnings": list(r.warnings),
+        }
+    return out
+
+
+def reliable(rec) -> bool:
+    """The initialisation is reliable by its diagnostics and bundle adjustment did not diverge."""
+    return bool(rec.initial_reliable) and (rec.refinement is None or not rec.refinement.kept_initial)
+
+
+def summary(rec, *, files=(), out=None) -> dict:
+    """The few numbers a script needs from a run (``threeview reconstruct --json``)."""
+    final = rec.refinement.cameras if rec.refinement is not None else rec.points.cameras
+    result = {
+        "images": rec.names,
+        "reliable": reliable(rec),
+        "unreliable_because": list(rec.unreliable_reasons),
+        "warnings": [] if rec.refinement is None else list(rec.refinement.warnings),
+        "focal_lengths": [float(c.focal_length) for c in final],
+        "initial_focal_lengths": [float(c.focal_length) for c in rec.points.cameras],
+        "points": int(rec.refinement.kept.sum()) if rec.refinement is not None else int(rec.points.converged.sum()),
+        "pairs": [{"pair": list(r.pair), "matches": r.matches, "inliers": r.inliers} for r in rec.pairs],
+        "output": None if out is None else str(out),
+        "files": [str(f) for f in files],
+    }
+    if rec.refinement is not None:
+        r = rec.refinement
+        result["reprojection_rms_px"] = {"before": _finite_or_none(r.initial_rms_px), "after": _finite_or_none(r.final_rms_px)}
+    return result
+
+
+def write_outputs(rec, out: Path, *, colmap: bool = True, stage=None, verify=None) -> list[Path]:
+    """reconstruction.json; points_initial.ply and (after refinement) points.ply; the COLMAP
+    models colmap/initial and colmap/refined (binary) and their text twins (``*-text``).
+    ``stage``: a ``pipeline.Stages`` that reports each file as it is written; ``verify``:
+    called with (relative folder, pycolmap model) of each COLMAP model written
+    (``OutputFolder.expect_colmap``)."""
+    from contextlib import nullcontext
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    step = stage or (lambda name: nullcontext())
+    with step("writing reconstruction.json"):
+        files = [write_json(out / "reconstruction.json", to_json(rec))]
+    cloud = rec.points
+    ok = cloud.converged
+    with step("writing the point clouds (PLY)"):
+        files.append(write_ply(out / "points_initial.ply", np.where(ok[:, None], cloud.xyz, np.nan), cloud.colors))
+        if rec.refinement is not None:
+            files.append(write_ply(out / "points.ply", rec.refinement.xyz, cloud.colors))
+    if colmap:
+        initial, _ = to_pycolmap(cloud, rec.keypoints, rec.image_sizes, names=rec.names)
+        models = [("initial", initial)] + ([("refined", rec.refinement.reconstruction)] if rec.refinement is not None else [])
+        for name, model in models:
+            with step(f"writing the COLMAP model colmap/{name}"):
+                for relative, text in ((f"colmap/{name}", False), (f"colmap/{name}-text", True)):
+                    files.append(write_colmap(model, out / relative, text=text))
+                    if verify is not None:
+                        verify(relative, model)
+    return files

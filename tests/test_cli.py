@@ -113,3 +113,79 @@ def test_reconstruct_a_strecha_triplet(tmp_path):
     assert all(abs(c["focal_length"] - truth) / truth < 0.01 for c in rec["refined"]["cameras"]), rec["refined"]["cameras"]
     assert (tmp_path / "two_view.png").stat().st_size > 0
     assert (tmp_path / "points.ply").read_bytes().startswith(b"ply")
+
+
+def test_demo_report_is_short_and_the_manifest_lists_every_file(demo):
+    proc, out = demo
+    assert proc.returncode == 0
+    assert len(proc.stdout.splitlines()) < 40, proc.stdout  # the candidate table is behind --verbose
+    assert "initialisation candidates" not in proc.stdout
+    # Progress while writing, each stage line finished by its time.
+    assert re.search(r"writing the COLMAP model colmap/refined \.\.\. [\d.]+ s", proc.stderr), proc.stderr
+    manifest = json.loads((out / "manifest.json").read_text())
+    listed = {e["path"] for e in manifest["files"]}
+    on_disk = {p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()} - {"manifest.json"}
+    assert listed == on_disk and "colmap/refined/points3D.bin" in listed
+    assert manifest["command"] == "demo" and manifest["threeview_version"]
+    assert not [p for p in out.parent.iterdir() if p.name.startswith(f".{out.name}.")]
+
+
+def test_reconstruct_json_quiet_and_a_used_folder(demo, tmp_path):
+    proc, out = demo
+    images = [str(out / f"image{k}.png") for k in range(3)]
+    proc = run("reconstruct", *images, "-o", str(tmp_path / "r"), "--no-refine", "--max-size", "0", "--features", "3000", "--json")
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(proc.stdout)  # stdout is the JSON summary and nothing else
+    assert summary["exit_status"] == 0 and len(summary["focal_lengths"]) == 3 and summary["images"] == [Path(p).name for p in images]
+    assert all(abs(f / t - 1) < 0.05 for f, t in zip(summary["focal_lengths"], (900.0, 1050.0, 1200.0)))
+    assert str(tmp_path / "r" / "manifest.json") in summary["files"]
+    assert not (tmp_path / "r" / "points.ply").exists()  # --no-refine: no refined outputs
+    proc = run("reconstruct", *images, "-o", str(tmp_path / "r"), "--no-refine")
+    assert proc.returncode == 2 and "not empty" in proc.stderr
+    proc = run("reconstruct", *images, "-o", str(tmp_path / "r"), "--no-refine", "--max-size", "0", "--features", "3000", "--quiet", "--overwrite")
+    assert proc.returncode == 0 and proc.stderr == "" and len(proc.stdout.splitlines()) == 1, proc.stdout + proc.stderr
+    assert proc.stdout.startswith(("reliable: focal lengths", "UNRELIABLE: focal lengths"))
+
+
+def test_strict_exits_with_its_own_status_when_unreliable(demo, tmp_path, monkeypatch, capsys):
+    """The exit status wiring, on a prebuilt unreliable reconstruction (no computation)."""
+    from dataclasses import replace
+
+    from threeview import cli, pipeline
+
+    from test_outputs import _small_reconstruction
+
+    rec = replace(_small_reconstruction(), initial_reliable=False, unreliable_reasons=["a reason"])
+    monkeypatch.setattr(pipeline, "reconstruct", lambda *a, **k: rec)
+    images = [str(demo[1] / f"image{k}.png") for k in range(3)]
+    assert cli.main(["reconstruct", *images, "-o", str(tmp_path / "a"), "--no-refine"]) == 0
+    assert "UNRELIABLE" in capsys.readouterr().out
+    assert cli.main(["reconstruct", *images, "-o", str(tmp_path / "b"), "--no-refine", "--strict", "--json"]) == cli.EXIT_UNRELIABLE
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["exit_status"] == cli.EXIT_UNRELIABLE and summary["unreliable_because"] == ["a reason"] and not summary["reliable"]
+    monkeypatch.setattr(pipeline, "reconstruct", lambda *a, **k: replace(rec, initial_reliable=True, unreliable_reasons=[]))
+    assert cli.main(["reconstruct", *images, "-o", str(tmp_path / "c"), "--no-refine", "--strict"]) == 0
+
+
+def test_interrupt_says_the_stage_did_not_finish(capsys):
+    from threeview.pipeline import Stages
+
+    with pytest.raises(KeyboardInterrupt):
+        with Stages(verbose=True)("bundle adjustment"):
+            raise KeyboardInterrupt
+    assert capsys.readouterr().err == "  bundle adjustment ... interrupted\n"
+
+
+def test_reconstruct_help_has_examples_and_the_outputs():
+    proc = run("reconstruct", "--help")
+    assert proc.returncode == 0
+    for text in ("examples:", "threeview reconstruct a.jpg b.jpg c.jpg -o out", "outputs", "manifest.json", "colmap/refined",
+                 "--overwrite", "--json", "--strict", "exit status"):
+        assert text in proc.stdout, text
+
+
+def test_the_package_exposes_the_pipeline():
+    proc = subprocess.run([sys.executable, "-c", "import threeview; print(threeview.pipeline.reconstruct.__name__, "
+                           "threeview.refine.bundle_adjust.__name__, threeview.report.to_json.__name__)"],
+                          capture_output=True, text=True)
+    assert proc.stdout.split() == ["reconstruct", "bundle_adjust", "to_json"], proc.stderr

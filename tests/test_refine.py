@@ -115,3 +115,66 @@ def test_colmap_model_and_ply_round_trip(tmp_path):
     assert initial.num_points3D() == int(cloud.converged.sum()) == len(ids)
     xyz, rgb = read_ply(write_ply(tmp_path / "p.ply", ref.xyz))
     assert np.allclose(xyz, ref.xyz[ref.kept], atol=1e-5) and rgb.shape == (len(xyz), 3)
+
+
+def test_the_colmap_model_uses_colmaps_pixel_centres_and_fills_point_errors():
+    """COLMAP puts the centre of the top-left pixel at (0.5, 0.5): a point projects to
+    threeview's pixel + 0.5 in the exported model, and each point's error is its track's mean
+    reprojection error (not -1)."""
+    rng = np.random.default_rng(4)
+    scene, kps, res, cloud = noisy_initialisation(rng, 0.5)
+    model, point_ids = to_pycolmap(cloud, kps, [scene.image_size] * 3)
+    errs = []
+    for pid, n in point_ids.items():
+        point = model.point3D(pid)
+        per_obs = []
+        for el in point.track.elements:
+            image = model.image(el.image_id)
+            proj = model.camera(image.camera_id).img_from_cam(image.cam_from_world() * point.xyz)
+            c = cloud.cameras[el.image_id - 1]
+            X = c.R @ cloud.xyz[n] + c.t
+            assert np.allclose(proj, X[:2] / X[2] * c.focal_length + c.principal_point + 0.5, atol=1e-6)
+            assert np.allclose(image.points2D[el.point2D_idx].xy, kps[el.image_id - 1][el.point2D_idx] + 0.5)
+            per_obs.append(np.linalg.norm(proj - image.points2D[el.point2D_idx].xy))
+        assert point.error == pytest.approx(np.mean(per_obs), rel=1e-6)
+        errs.append(point.error)
+    # pycolmap's summary (mean over points of their errors) is no longer 0.
+    assert min(errs) >= 0 and np.mean(errs) > 0.1
+    assert model.compute_mean_reprojection_error() == pytest.approx(np.mean(errs), rel=1e-9)
+    # Bundle adjustment goes through the model and back: held principal points come back unshifted.
+    ref = bundle_adjust(cloud, kps, [scene.image_size] * 3)
+    for c, c0 in zip(ref.cameras, cloud.cameras):
+        assert np.allclose(c.principal_point, c0.principal_point, atol=1e-9)
+
+
+def test_a_diverged_adjustment_keeps_the_initial_cameras(monkeypatch):
+    """Ceres ending far from where it started (the issue's RMS 4.9 -> 152 px on endoscopy) is
+    injected by spoiling the solved model: the initial cameras come back, with a warning that
+    gives both RMS values."""
+    from threeview import refine
+
+    rng = np.random.default_rng(6)
+    scene, kps, res, cloud = noisy_initialisation(rng, 0.5)
+    real = refine._adjust
+
+    def spoiled(rec, options, refine_pp):
+        summary = real(rec, options, refine_pp)
+        for cam in rec.cameras.values():
+            cam.params = [cam.params[0] * 3, *cam.params[1:]]
+        return summary
+
+    monkeypatch.setattr(refine, "_adjust", spoiled)
+    ref = bundle_adjust(cloud, kps, [scene.image_size] * 3, RefineOptions(outlier_px=None))
+    assert ref.kept_initial and "diverged" in ref.warnings[-1] and "initial cameras are kept" in ref.warnings[-1]
+    rms = [float(x) for x in __import__("re").findall(r"RMS ([\d.]+) px initial, ([\d.e+]+) px refined", ref.warnings[-1])[0]]
+    assert rms[0] == pytest.approx(ref.initial_rms_px, rel=1e-2) and rms[1] > 3 * rms[0]
+    for c, c0 in zip(ref.cameras, cloud.cameras):
+        assert c.focal_length == c0.focal_length and np.array_equal(c.R, c0.R)
+    assert ref.final_rms_px == ref.initial_rms_px and ref.reconstruction.num_points3D() == int(cloud.converged.sum())
+    # A focal length no camera can have is divergence too, whatever the residuals say.
+    monkeypatch.setattr(refine, "_adjust", lambda rec, o, p: [setattr(c, "params", [1e-9, *c.params[1:]]) for c in rec.cameras.values()]
+                        and real(rec, RefineOptions(refine_focal_length=False, outlier_px=None), p))
+    ref = bundle_adjust(cloud, kps, [scene.image_size] * 3, RefineOptions(outlier_px=None))
+    assert ref.kept_initial and "focal length went to 1e-09 px" in ref.warnings[-1]
+    monkeypatch.setattr(refine, "_adjust", real)
+    assert not bundle_adjust(cloud, kps, [scene.image_size] * 3).kept_initial

@@ -68,8 +68,8 @@ class RefineOptions:
         for flag in ("refine_focal_length", "refine_principal_point", "shared_camera"):
             if not isinstance(getattr(self, flag), (bool, np.bool_)):
                 raise InvalidInputError(f"invalid {flag}: {getattr(self, flag)!r} is not True or False", flag)
-        if not (np.isfinite(self.principal_point_max_shift) and self.principal_point_max_shift > 0):
-            raise InvalidInputError(f"invalid principal_point_max_shift: must be positive, got {self.principal_point_max_shift}",
+        if not (np.isfinite(self.principal_point_max_shift) and self.principal_point_max_shift >= 0):
+            raise InvalidInputError(f"invalid principal_point_max_shift: must be non-negative, got {self.principal_point_max_shift}",
                                     "principal_point_max_shift")
 
 

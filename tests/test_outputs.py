@@ -176,7 +176,7 @@ def test_a_full_disk_leaves_nothing(tmp_path):
     try:
         proc = subprocess.run(_cli(*SIMULATE, "-o", str(disk / "out")), capture_output=True, text=True, timeout=300)
         assert proc.returncode == 2, proc.stderr
-        assert "No space left on device" in proc.stderr or "no space left on device" in proc.stderr, proc.stderr
+        assert f"cannot write the outputs to {disk / 'out'}: No space left on device; nothing was written" in proc.stderr, proc.stderr
         assert "Traceback" not in proc.stderr
         assert list(disk.iterdir()) == []
     finally:

@@ -27,6 +27,8 @@ from pathlib import Path
 from .errors import InvalidInputError, OutputError
 
 MANIFEST = "manifest.json"
+#: Errors of the disk rather than of the run, reported as an ``OutputError`` naming the target.
+WRITE_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EIO, errno.EFBIG)
 
 
 def sha256(path: Path) -> str:
@@ -119,8 +121,10 @@ class OutputFolder:
         self.open()
         return self
 
-    def __exit__(self, *exc_info) -> None:
+    def __exit__(self, kind, exc, traceback) -> None:
         self.close()
+        if isinstance(exc, OSError) and exc.errno in WRITE_ERRNOS:
+            raise OutputError(f"cannot write the outputs to {self.target}: {_describe(exc)}; nothing was written") from None
 
     def open(self) -> Path:
         """Refuse an unusable target, take the lock and create the temporary folder."""

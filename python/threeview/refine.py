@@ -30,11 +30,19 @@ MAX_ITERATIONS = 2**31 - 1
 #: COLMAP puts the centre of the top-left pixel at (0.5, 0.5), threeview (OpenCV) at (0, 0):
 #: added to principal points and keypoints on the way into a pycolmap model, removed on the way out.
 COLMAP_PIXEL_OFFSET = 0.5
-#: The refinement is judged by the mean over all initial observations of min(e, tau)^2, tau the
-#: outlier threshold (a deleted observation counts tau^2). Bundle adjustment minimises a robust
-#: loss, not this score, so a good refinement may raise it a little; above this factor it
-#: diverged, and the initial cameras are kept.
+#: The refinement is judged by the mean of min(e, tau)^2 over the observations it kept, tau the
+#: outlier threshold, against the same for the initial cameras and points. Bundle adjustment
+#: minimises a robust loss, not this score, so a good refinement may raise it a little; above
+#: this factor it diverged, and the initial cameras are kept.
 DIVERGENCE_FACTOR = 1.5
+#: A refinement that stops without converging after moving a focal length by more than
+#: FOCAL_DRIFT while the RMS changes by less than RMS_UNCHANGED (relative) crawled along a valley
+#: of the cost in which the focal lengths are not determined.
+FOCAL_DRIFT = 0.05
+RMS_UNCHANGED = 0.2
+#: A refinement whose outlier deletion leaves less than this fraction of the observations moved
+#: the cameras away from what the matches say (a converged one keeps more than 0.9 of them).
+MIN_KEPT_OBSERVATIONS = 0.5
 
 
 @dataclass(frozen=True)
@@ -302,11 +310,14 @@ def bundle_adjust(cloud: PointCloud, keypoints, image_sizes, options: RefineOpti
             remaining += [(n, el.image_id - 1, el.point2D_idx) for el in point.track.elements]
     errors_after = reprojection_errors(cameras, xyz, keypoints, remaining)
     termination = str(summary.termination_type).rsplit(".", 1)[-1]
-    if termination != "CONVERGENCE":
-        warnings.append(f"bundle adjustment stopped without converging ({termination}) after {iterations} iterations")
     initial_rms = float(np.sqrt(np.mean(errors_before**2)))
     final_rms = float(np.sqrt(np.mean(errors_after**2))) if len(errors_after) else float("inf")
-    worse = _divergence(cameras, image_sizes, errors_before, errors_after, options.outlier_px or 4.0, initial_rms, final_rms)
+    if termination != "CONVERGENCE":
+        warnings.append(f"bundle adjustment stopped without converging ({termination}) after {iterations} iterations"
+                        + _undetermined_focal(cloud.cameras, cameras, initial_rms, final_rms))
+    index = {o: k for k, o in enumerate(observations)}
+    same = errors_before[[index[o] for o in remaining]] if remaining else errors_before[:0]
+    worse = _divergence(cameras, image_sizes, same, errors_after, len(observations), options.outlier_px or 4.0, initial_rms, final_rms)
     if worse is None:
         return Refinement(cameras, xyz, kept, errors_before, errors_after, initial_rms, final_rms,
                           iterations, termination, removed, time.perf_counter() - start, tuple(warnings), rec)
@@ -318,10 +329,22 @@ def bundle_adjust(cloud: PointCloud, keypoints, image_sizes, options: RefineOpti
                       tuple(warnings) + (worse,), initial, kept_initial=True)
 
 
-def _divergence(cameras, image_sizes, errors_before, errors_after, tau, initial_rms, final_rms) -> str | None:
+def _undetermined_focal(initial, refined, initial_rms, final_rms) -> str:
+    """Why it did not converge, when that is the focal lengths drifting along a flat valley of
+    the cost (forward motion with little rotation, e.g. endoscopy: bench/ba_endoscopy.py)."""
+    drift = max(abs(b.focal_length / a.focal_length - 1) for a, b in zip(initial, refined))
+    if drift > FOCAL_DRIFT and abs(final_rms - initial_rms) < RMS_UNCHANGED * initial_rms:
+        return (f": the focal lengths moved by up to {100 * drift:.3g} % while the reprojection RMS stayed at {final_rms:.3g} px, "
+                "so these views do not determine them (give a focal prior or the known focal length)")
+    return ""
+
+
+def _divergence(cameras, image_sizes, before_kept, after_kept, n_observations, tau, initial_rms, final_rms) -> str | None:
     """Why the refined cameras are worse than the initial ones (None: they are not): a focal
-    length outside ``inputs.FOCAL_RANGE``, or a truncated mean square error (``DIVERGENCE_FACTOR``)
-    that grew."""
+    length outside ``inputs.FOCAL_RANGE``; fewer than ``MIN_KEPT_OBSERVATIONS`` of the
+    observations left after outlier deletion; or, on the observations kept, a mean of
+    min(e, tau)^2 that grew by more than ``DIVERGENCE_FACTOR`` (``before_kept`` and
+    ``after_kept``: the initial and refined errors of the same observations)."""
     from .inputs import FOCAL_RANGE
 
     lo, hi = FOCAL_RANGE
@@ -330,9 +353,12 @@ def _divergence(cameras, image_sizes, errors_before, errors_after, tau, initial_
         if not lo * max(size) <= c.focal_length <= hi * max(size):
             return (f"bundle adjustment diverged (camera {k}'s focal length went to {c.focal_length:.3g} px; {both}): "
                     "the initial cameras are kept")
-    score = lambda e, n: float((np.sum(np.minimum(e, tau) ** 2) + (n - len(e)) * tau**2) / max(n, 1))  # noqa: E731
-    before, after = score(errors_before, len(errors_before)), score(errors_after, len(errors_before))
-    if after > DIVERGENCE_FACTOR * before:
+    kept = len(after_kept) / max(n_observations, 1)
+    if kept < MIN_KEPT_OBSERVATIONS:
+        return (f"bundle adjustment diverged ({both}, on the {kept:.0%} of the observations it kept): "
+                "the initial cameras are kept")
+    before, after = (float(np.mean(np.minimum(e, tau) ** 2)) for e in (before_kept, after_kept))
+    if after > DIVERGENCE_FACTOR * before + 1e-12:
         return (f"bundle adjustment diverged ({both}; mean square error truncated at {tau:g} px {before:.3g} -> {after:.3g} px^2): "
                 "the initial cameras are kept")
     return None

@@ -86,7 +86,7 @@ def test_user_errors_are_one_line_without_traceback(tmp_path):
         assert len([l for l in proc.stderr.splitlines() if l.startswith("threeview: error")]) == 1
     assert not (tmp_path / "out" / "reconstruction.json").exists()
     proc = run("reconstruct", str(blank), str(blank), str(blank), "-o", str(tmp_path / "out"), "--mask", str(tmp_path / "none.png"))
-    assert proc.returncode == 2 and "invalid mask" in proc.stderr and "Traceback" not in proc.stderr
+    assert proc.returncode == 2 and "invalid --mask" in proc.stderr and "Traceback" not in proc.stderr
     proc = run("reconstruct", str(blank), str(blank), str(blank), "-o", str(tmp_path / "out"), "--mask", str(tiny))
     assert proc.returncode == 2 and "does not match image 0" in proc.stderr
     for option, value in (("--features", "3"), ("--contrast-threshold", "0")):

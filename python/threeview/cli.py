@@ -150,42 +150,43 @@ def _write(rec, images, folder: OutputFolder, stage, *, compare_two_view: bool =
             _compare_two_view(rec, out / "two_view.png")
 
 
-def _check_reconstruct_args(args) -> None:
-    """The options that do not depend on the images, before anything is read or computed."""
+#: API argument -> the CLI option that sets it, where the names differ.
+OPTION_OF = {"n_features": "--features", "mode": "--initialiser"}
+
+
+def _cli_option(exc: InvalidInputError) -> InvalidInputError:
+    """The API's error for an argument, naming the option as the user typed it (--known-focal)."""
+    option = OPTION_OF.get(exc.argument, f"--{str(exc.argument).replace('_', '-')}")
+    return InvalidInputError(str(exc).replace(f"invalid {exc.argument}", f"invalid {option}", 1), exc.argument)
+
+
+def _check_reconstruct_args(args, sizes=None) -> None:
+    """The options: those that do not depend on the images before anything is read, the rest
+    (principal point inside the images, plausible focal lengths) again given the images' ``sizes``."""
     from .inputs import check_options
 
     if args.quiet and args.verbose:
         raise InvalidInputError("invalid --quiet: give either --quiet or --verbose, not both", "quiet")
-    for name in ("focal_prior", "known_focal"):
-        values = getattr(args, name)
-        if values is not None and (len(values) not in (1, 3) or not all(np.isfinite(values)) or min(values) <= 0):
-            raise InvalidInputError(f"invalid --{name.replace('_', '-')}: give one or three positive focal lengths, got {values}", name)
-    if args.principal_point is not None and not all(np.isfinite(args.principal_point)):
-        raise InvalidInputError(f"invalid --principal-point: {args.principal_point} is not two finite numbers", "principal_point")
     if args.max_size < 0:
         raise InvalidInputError(f"invalid --max-size: {args.max_size}, expected a size in pixels or 0 for full size", "max_size")
-    if args.features < 8:
-        raise InvalidInputError(f"invalid --features: {args.features}, at least 8 are needed", "features")
-    if not 0 < args.contrast_threshold < 1:
-        raise InvalidInputError(f"invalid --contrast-threshold: {args.contrast_threshold}, expected a value in (0, 1)", "contrast_threshold")
-    for name, value in (("threshold", args.threshold), ("loss_scale", args.loss_scale)):
-        if not (np.isfinite(value) and value > 0):
-            raise InvalidInputError(f"invalid --{name.replace('_', '-')}: {value}, expected a positive number", name)
-    if not np.isfinite(args.outlier_px) or args.outlier_px < 0:
+    if not (np.isfinite(args.loss_scale) and args.loss_scale > 0):
+        raise InvalidInputError(f"invalid --loss-scale: {args.loss_scale}, expected a positive number", "loss_scale")
+    if not (np.isfinite(args.outlier_px) and args.outlier_px >= 0):
         raise InvalidInputError(f"invalid --outlier-px: {args.outlier_px}, expected a positive number (0: keep all)", "outlier_px")
     if args.iterations < 1:
         raise InvalidInputError(f"invalid --iterations: {args.iterations}, at least 1", "iterations")
+    focal = [None if v is None else (v[0] if len(v) == 1 else v) for v in (args.focal_prior, args.known_focal)]
     try:
-        check_options(threshold=args.threshold, n_features=args.features, contrast_threshold=args.contrast_threshold,
-                      max_size=args.max_size or None, mode=args.initialiser, focal_prior=args.focal_prior, known_focal=args.known_focal)
-    except InvalidInputError as exc:  # name the option as the user typed it
-        raise InvalidInputError(str(exc).replace(f"invalid {exc.argument}", f"invalid --{str(exc.argument).replace('_', '-')}", 1),
-                                exc.argument) from None
+        check_options(principal_point=args.principal_point, same_camera=args.same_camera, threshold=args.threshold,
+                      n_features=args.features, contrast_threshold=args.contrast_threshold, max_size=args.max_size or None,
+                      mode=args.initialiser, focal_prior=focal[0], known_focal=focal[1], sizes=sizes)
+    except InvalidInputError as exc:
+        raise _cli_option(exc) from None
 
 
 def _reconstruct(args: argparse.Namespace) -> int:
     from . import pipeline, report
-    from .inputs import as_images, as_masks, check_options
+    from .inputs import as_images, as_masks
     from .refine import RefineOptions
 
     _check_reconstruct_args(args)
@@ -194,13 +195,11 @@ def _reconstruct(args: argparse.Namespace) -> int:
     with _output_folder(args, "reconstruct", inputs=[*args.images, *([args.mask] if args.mask else [])]) as folder:
         images, _ = as_images(args.images)
         sizes = [(im.shape[1], im.shape[0]) for im in images]
-        for name, value in (("principal_point", args.principal_point), ("focal_prior", args.focal_prior), ("known_focal", args.known_focal)):
-            try:
-                check_options(**{name: value}, same_camera=args.same_camera, sizes=sizes)
-            except InvalidInputError as exc:
-                raise InvalidInputError(str(exc).replace(f"invalid {exc.argument}", f"invalid --{str(exc.argument).replace('_', '-')}", 1),
-                                        exc.argument) from None
-        masks = as_masks(args.mask, sizes)
+        _check_reconstruct_args(args, sizes)
+        try:
+            masks = as_masks(args.mask, sizes)
+        except InvalidInputError as exc:
+            raise _cli_option(InvalidInputError(str(exc).replace("invalid masks", "invalid mask", 1), "mask")) from None
         if stage.verbose:
             print(f"threeview {__version__} reconstruct: {', '.join(str(p) for p in args.images)}", file=sys.stderr)
         rec = pipeline.reconstruct(images, principal_point=args.principal_point, same_camera=args.same_camera,

@@ -151,18 +151,19 @@ def _positive(value, name: str, *, integer: bool = False, upper: float = math.in
 
 
 def focal_values(values, name: str, sizes) -> np.ndarray | None:
-    """One or three focal lengths (pixels) within ``FOCAL_RANGE`` of the images' sizes."""
+    """One or three focal lengths (pixels), within ``FOCAL_RANGE`` of the images' ``sizes`` if given."""
     if values is None:
         return None
     arr = np.atleast_1d(np.asarray(values, dtype=object))
     if arr.ndim != 1 or len(arr) not in (1, 3):
         raise InvalidInputError(f"invalid {name}: give one or three focal lengths in pixels, got {values!r}", name)
     f = np.array([_positive(v, name) for v in arr], dtype=float)
-    sides = np.array([max(s) for s in sizes], float)
-    lo, hi = FOCAL_RANGE
-    ratio = np.broadcast_to(f, (3,)) / sides
-    if np.any((ratio < lo) | (ratio > hi)):
-        raise InvalidInputError(f"invalid {name}: {f.tolist()} px is outside {lo:g}-{hi:g} x the image size {sides.tolist()}", name)
+    if sizes is not None:
+        sides = np.array([max(s) for s in sizes], float)
+        lo, hi = FOCAL_RANGE
+        ratio = np.broadcast_to(f, (3,)) / sides
+        if np.any((ratio < lo) | (ratio > hi)):
+            raise InvalidInputError(f"invalid {name}: {f.tolist()} px is outside {lo:g}-{hi:g} x the image size {sides.tolist()}", name)
     return f if len(f) == 3 else f[0]
 
 
@@ -190,10 +191,6 @@ def check_options(*, principal_point=None, same_camera=False, threshold=1.0, n_f
         raise InvalidInputError(f"invalid mode: {mode!r}, expected 'robust' or 'paper'", "mode")
     if focal_prior is not None and known_focal is not None:
         raise InvalidInputError("invalid focal_prior: give either focal_prior or known_focal, not both", "focal_prior")
-    if sizes is None:
-        return
-    if same_camera and len(set(sizes)) != 1:
-        raise InvalidInputError(f"invalid same_camera: the images differ in size {sizes}", "same_camera")
     focal_values(focal_prior, "focal_prior", sizes)
     focal_values(known_focal, "known_focal", sizes)
     if principal_point is not None:
@@ -203,6 +200,11 @@ def check_options(*, principal_point=None, same_camera=False, threshold=1.0, n_f
         for v in pp:
             if isinstance(v, (bool, np.bool_)) or not isinstance(v, (int, float, np.integer, np.floating)) or not math.isfinite(v):
                 raise InvalidInputError(f"invalid principal_point: {principal_point!r} is not two finite numbers", "principal_point")
+    if sizes is None:
+        return
+    if same_camera and len(set(sizes)) != 1:
+        raise InvalidInputError(f"invalid same_camera: the images differ in size {sizes}", "same_camera")
+    if principal_point is not None:
         if any(not (0 <= pp[0] <= w - 1 and 0 <= pp[1] <= h - 1) for w, h in sizes):
             raise InvalidInputError(f"invalid principal_point: ({pp[0]}, {pp[1]}) lies outside the images {sizes}", "principal_point")
 

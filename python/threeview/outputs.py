@@ -61,8 +61,9 @@ class _Lock:
     """An exclusive ``flock`` on ``path``, created if needed and removed on release. Another
     holder makes ``acquire`` fail at once (a second run waits for nothing: it says so)."""
 
-    def __init__(self, path: Path):
+    def __init__(self, path: Path, target: Path):
         self.path = path
+        self.target = target
         self.fd: int | None = None
 
     def acquire(self) -> None:
@@ -72,7 +73,7 @@ class _Lock:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except BlockingIOError:
                 os.close(fd)
-                raise OutputError(f"another threeview run is writing {self.path.parent / self.path.name[1:-5]} "
+                raise OutputError(f"another threeview run is writing {self.target} "
                                   f"(lock file {self.path}); wait for it to finish") from None
             # The holder before us may have removed the file after we opened it: lock the file
             # that is there now, or two runs would each hold a lock on a different inode.
@@ -111,7 +112,7 @@ class OutputFolder:
         self.progress = progress or (lambda message: None)
         self.argument = argument
         self.path: Path | None = None
-        self._lock = _Lock(self.target.parent / f".{self.target.name}.lock")
+        self._lock = _Lock(self.target.parent / f".{self.target.name}.lock", self.target)
         self._created: list[Path] = []
         self._colmap: dict[str, object] = {}
         self.files: list[Path] = []
@@ -138,7 +139,7 @@ class OutputFolder:
                 folder.mkdir()
                 self._created.append(folder)
             self._lock.acquire()
-            self._check_target()  # a run that finished while we waited for nothing may have filled it
+            self._check_target()  # another run may have filled it between the first check and the lock
             self.path = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".partial", dir=target.parent))
         except OSError as exc:
             self.close()
@@ -249,7 +250,7 @@ class OutputFolder:
         old = None
         if self.target.exists():
             if any(self.target.iterdir()):
-                if not self.overwrite:  # unreachable under the lock unless written by hand meanwhile
+                if not self.overwrite:  # under the lock, only something other than threeview can have filled it
                     raise OutputError(f"{self.target} was filled by something else during the run; nothing was written")
                 old = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.", suffix=".old", dir=self.target.parent))
                 os.replace(self.target, old / "replaced")

@@ -18,7 +18,7 @@ import numpy as np
 from .cameras import ThreeViewResult, decompose, two_view
 from .errors import InvalidInputError, ThreeViewError, TooFewMatchesError
 from .fundamental import find_fundamental
-from .inputs import as_images, as_masks, check_focal_lengths, check_inlier_support, check_options
+from .inputs import as_image, as_images, as_masks, check_focal_lengths, check_inlier_support, check_options
 from .matching import mutual_ratio_matches, transfer_matches
 from .points import PointCloud, reconstruct_points, refine_on_matches, rescale_from_tracks
 from .refine import Refinement, RefineOptions, bundle_adjust
@@ -108,7 +108,9 @@ def detect(image: np.ndarray, *, n_features: int = N_FEATURES, max_size: int | N
     is OpenCV's SIFT parameter (default ``CONTRAST_THRESHOLD``)."""
     import cv2
 
-    img = np.asarray(image)
+    img = as_image(image, "image", "image")
+    if mask is not None and np.shape(mask) != img.shape[:2]:
+        raise InvalidInputError(f"invalid mask: shape {np.shape(mask)} does not match the image {img.shape[:2]}", "mask")
     if img.ndim == 3:
         img = img[:, :, 1] if clahe else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     if clahe:

@@ -91,17 +91,26 @@ def cases(data: Path, tmp: Path):
         time.sleep(0.05)
     yield "a second run into a folder being written", cli(*sim, "-o", target)
     first.wait()
-    disk = tmp / "full"
-    disk.mkdir()
-    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(disk)], capture_output=True).returncode == 0:
+    from threeview.render import corner_scene
+
+    rendered = []
+    for k, img in enumerate(corner_scene().images):
+        rendered.append(tmp / f"corner{k}.png")
+        cv2.imwrite(str(rendered[-1]), img)
+    for size, what, command in (("64k", "`simulate`", sim),
+                                ("1m", "`reconstruct` of the demo's images", ("reconstruct", *rendered, "--features", "3000"))):
+        disk = tmp / f"full-{size}"
+        disk.mkdir()
+        label = f"a full disk ({size} tmpfs), {what}"
+        if subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(disk)], capture_output=True).returncode != 0:
+            yield label, ("not run", "cannot mount a tmpfs without root", 0.0)
+            continue
         try:
-            outcome, message, seconds = cli(*sim, "-o", disk / "out")
+            outcome, message, seconds = cli(*command, "-o", disk / "out")
             left = sorted(p.name for p in disk.iterdir())
-            yield "a full disk (64 kB tmpfs)", (outcome, f"{message}; left on the disk: {left or 'nothing'}", seconds)
+            yield label, (outcome, f"{message}; left on the disk: {left or 'nothing'}", seconds)
         finally:
             subprocess.run(["umount", str(disk)], check=True)
-    else:
-        yield "a full disk (64 kB tmpfs)", ("not run", "cannot mount a tmpfs without root", 0.0)
 
 
 def table(rows) -> str:

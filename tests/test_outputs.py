@@ -32,6 +32,8 @@ def test_commit_writes_everything_with_a_manifest(tmp_path):
         write_ply(f.path / "sub" / "p.ply", np.eye(3))
         files = f.commit()
     assert target.is_dir() and not leftovers(target.parent, "out")
+    (target.parent / "sibling").mkdir()
+    assert target.stat().st_mode & 0o777 == (target.parent / "sibling").stat().st_mode & 0o777  # not mkdtemp's 0700
     manifest = json.loads((target / "manifest.json").read_text())
     assert [e["path"] for e in manifest["files"]] == ["r.json", "sub/p.ply"]
     for e in manifest["files"]:

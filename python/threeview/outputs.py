@@ -43,6 +43,12 @@ def _describe(exc: OSError) -> str:
     return os.strerror(exc.errno) if exc.errno else str(exc)
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def _jsonable(value):
     if isinstance(value, Path):
         return str(value)
@@ -141,6 +147,7 @@ class OutputFolder:
             self._lock.acquire()
             self._check_target()  # another run may have filled it between the first check and the lock
             self.path = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".partial", dir=target.parent))
+            self.path.chmod(0o777 & ~_umask())  # mkdtemp's 0700 would make the result private
         except OSError as exc:
             self.close()
             raise InvalidInputError(f"invalid --{self.argument} {target}: cannot write there ({_describe(exc)})",

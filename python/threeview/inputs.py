@@ -78,7 +78,7 @@ def as_image(img, what: str, argument: str) -> np.ndarray:
 
 def as_images(images) -> tuple[list[np.ndarray], list[str] | None]:
     """Three images, each an array or a path -> (arrays, file names, or None for arrays)."""
-    if _is_path(images) or isinstance(images, np.ndarray) and images.ndim < 4:
+    if _is_path(images):
         raise InvalidInputError("invalid images: give a sequence of three images (arrays or paths)", "images")
     try:
         items = list(images)

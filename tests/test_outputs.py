@@ -52,6 +52,18 @@ def test_a_failure_leaves_nothing_behind(tmp_path):
     assert not (tmp_path / "new").exists()  # the parents it created go too
 
 
+def test_the_leftovers_of_a_killed_run_are_removed_by_the_next(tmp_path):
+    killed = tmp_path / ".out.threeview-abc123de.partial"
+    killed.mkdir()
+    (killed / "half.json").write_text("{")
+    (tmp_path / ".out.v2.threeview-abc123de.partial").mkdir()  # another target's (out.v2): not touched
+    with outputs.OutputFolder(tmp_path / "out") as f:
+        assert not killed.exists()
+        write_json(f.path / "a.json", {})
+        f.commit()
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".out.v2.threeview-abc123de.partial", "out"]
+
+
 def test_a_non_empty_target_is_refused_and_overwrite_replaces_it_whole(tmp_path):
     target = tmp_path / "out"
     target.mkdir()

@@ -118,6 +118,7 @@ class OutputFolder:
         self.progress = progress or (lambda message: None)
         self.argument = argument
         self.path: Path | None = None
+        self._temp_prefix = f".{self.target.name}.threeview-"
         self._lock = _Lock(self.target.parent / f".{self.target.name}.lock", self.target)
         self._created: list[Path] = []
         self._colmap: dict[str, object] = {}
@@ -146,7 +147,12 @@ class OutputFolder:
                 self._created.append(folder)
             self._lock.acquire()
             self._check_target()  # another run may have filled it between the first check and the lock
-            self.path = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".partial", dir=target.parent))
+            # Temporary folders of a run that was killed (SIGKILL, power loss): only the lock
+            # holder makes them, so under the lock they are stale.
+            for suffix in (".partial", ".old"):
+                for stale in target.parent.glob(f"{self._temp_prefix}{'?' * 8}{suffix}"):  # mkdtemp: 8 random characters
+                    shutil.rmtree(stale, ignore_errors=True)
+            self.path = Path(tempfile.mkdtemp(prefix=self._temp_prefix, suffix=".partial", dir=target.parent))
             self.path.chmod(0o777 & ~_umask())  # mkdtemp's 0700 would make the result private
         except OSError as exc:
             self.close()
@@ -259,7 +265,7 @@ class OutputFolder:
             if any(self.target.iterdir()):
                 if not self.overwrite:  # under the lock, only something other than threeview can have filled it
                     raise OutputError(f"{self.target} was filled by something else during the run; nothing was written")
-                old = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.", suffix=".old", dir=self.target.parent))
+                old = Path(tempfile.mkdtemp(prefix=self._temp_prefix, suffix=".old", dir=self.target.parent))
                 os.replace(self.target, old / "replaced")
             else:
                 self.target.rmdir()

@@ -13,7 +13,6 @@ import sys
 from collections import Counter
 from pathlib import Path
 
-import numpy as np
 
 import threeview
 from threeview.pipeline import PAIRS, initialisation_reliability, initialise

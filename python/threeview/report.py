@@ -4,7 +4,6 @@ run (``summary``) that ``threeview reconstruct --json`` prints."""
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import numpy as np

@@ -208,3 +208,34 @@ def test_cli_refuses_a_used_folder_before_any_work(tmp_path):
     proc = subprocess.run(_cli(*SIMULATE, "-o", str(target), "--overwrite"), capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert not (target / "points.ply").exists() and (target / "summary.md").exists()
+
+
+def test_ctrl_c_leaves_nothing_and_says_so(tmp_path):
+    """SIGINT during the work: the stage line says "interrupted" (not a time), then one line
+    that nothing was written, and nothing is left."""
+    import signal
+
+    import cv2
+
+    images = []  # textured enough that SIFT takes a while at full size; the run need not succeed
+    for k in range(3):
+        images.append(tmp_path / f"i{k}.png")
+        noise = np.random.default_rng(k).integers(0, 255, (1200, 1600), dtype=np.uint8)
+        cv2.imwrite(str(images[-1]), cv2.GaussianBlur(noise, (3, 3), 0))
+    work = tmp_path / "work"
+    work.mkdir()
+    proc = subprocess.Popen(_cli("reconstruct", *map(str, images), "-o", str(work / "out"), "--max-size", "0"),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 60
+        while not (work / ".out.lock").exists() and proc.poll() is None and time.time() < deadline:
+            time.sleep(0.05)
+        time.sleep(1.0)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err
+    lines = err.rstrip().splitlines()
+    assert lines[-1] == "threeview: interrupted; nothing was written" and lines[-2].endswith("... interrupted"), err
+    assert "Traceback" not in err and list(work.iterdir()) == []

@@ -25,6 +25,24 @@ from .errors import InvalidInputError, ConvergenceError
 from .points import PointCloud
 
 LOSSES = ("trivial", "soft_l1", "cauchy", "huber")
+#: Ceres takes the iteration bound as an int.
+MAX_ITERATIONS = 2**31 - 1
+#: COLMAP puts the centre of the top-left pixel at (0.5, 0.5), threeview (OpenCV) at (0, 0):
+#: added to principal points and keypoints on the way into a pycolmap model, removed on the way out.
+COLMAP_PIXEL_OFFSET = 0.5
+#: The refinement is judged by the mean of min(e, tau)^2 over the observations it kept, tau the
+#: outlier threshold, against the same for the initial cameras and points. Bundle adjustment
+#: minimises a robust loss, not this score, so a good refinement may raise it a little; above
+#: this factor it diverged, and the initial cameras are kept.
+DIVERGENCE_FACTOR = 1.5
+#: A refinement that stops without converging after moving a focal length by more than
+#: FOCAL_DRIFT while the RMS changes by less than RMS_UNCHANGED (relative) crawled along a valley
+#: of the cost in which the focal lengths are not determined.
+FOCAL_DRIFT = 0.05
+RMS_UNCHANGED = 0.2
+#: A refinement whose outlier deletion leaves less than this fraction of the observations moved
+#: the cameras away from what the matches say (a converged one keeps more than 0.9 of them).
+MIN_KEPT_OBSERVATIONS = 0.5
 
 
 @dataclass(frozen=True)
@@ -51,8 +69,16 @@ class RefineOptions:
             raise InvalidInputError(f"invalid loss_scale_px: must be positive, got {self.loss_scale_px}", "loss_scale_px")
         if self.outlier_px is not None and not (np.isfinite(self.outlier_px) and self.outlier_px > 0):
             raise InvalidInputError(f"invalid outlier_px: must be positive or None, got {self.outlier_px}", "outlier_px")
-        if self.max_iterations < 1:
-            raise InvalidInputError(f"invalid max_iterations: must be >= 1, got {self.max_iterations}", "max_iterations")
+        if isinstance(self.max_iterations, bool) or not isinstance(self.max_iterations, (int, np.integer)):
+            raise InvalidInputError(f"invalid max_iterations: {self.max_iterations!r} is not an integer", "max_iterations")
+        if not 1 <= self.max_iterations <= MAX_ITERATIONS:
+            raise InvalidInputError(f"invalid max_iterations: must be in 1-{MAX_ITERATIONS}, got {self.max_iterations}", "max_iterations")
+        for flag in ("refine_focal_length", "refine_principal_point", "shared_camera"):
+            if not isinstance(getattr(self, flag), (bool, np.bool_)):
+                raise InvalidInputError(f"invalid {flag}: {getattr(self, flag)!r} is not True or False", flag)
+        if not (np.isfinite(self.principal_point_max_shift) and self.principal_point_max_shift >= 0):
+            raise InvalidInputError(f"invalid principal_point_max_shift: must be non-negative, got {self.principal_point_max_shift}",
+                                    "principal_point_max_shift")
 
 
 @dataclass(frozen=True)
@@ -77,6 +103,8 @@ class Refinement:
     seconds: float
     warnings: tuple[str, ...] = ()
     reconstruction: object = field(default=None, repr=False)  # the refined pycolmap.Reconstruction
+    #: True when the adjustment diverged and the initial cameras and points were kept (see ``warnings``).
+    kept_initial: bool = False
 
     @property
     def focal_lengths(self) -> np.ndarray:
@@ -121,7 +149,9 @@ def reprojection_errors(cameras, xyz: np.ndarray, keypoints, observations) -> np
 
 def to_pycolmap(cloud: PointCloud, keypoints, image_sizes, *, shared_camera: bool = False, colors=None, names=None):
     """A ``pycolmap.Reconstruction`` of the cloud's cameras and converged points: image ids 1-3,
-    camera ids 1-3 (or 1 when shared), each image holding all of its keypoints as points2D.
+    camera ids 1-3 (or 1 when shared), each image holding all of its keypoints as points2D, in
+    COLMAP's pixel convention (``COLMAP_PIXEL_OFFSET`` added to principal points and keypoints),
+    each point's error its mean reprojection error (pixels).
     Returns the reconstruction and a dict point3D_id -> index in the cloud."""
     import pycolmap
 
@@ -132,10 +162,11 @@ def to_pycolmap(cloud: PointCloud, keypoints, image_sizes, *, shared_camera: boo
         w, h = image_sizes[v]
         f = float(np.mean([c.focal_length for c in cams])) if shared_camera else cams[v].focal_length
         cx, cy = np.mean([c.principal_point for c in cams], axis=0) if shared_camera else cams[v].principal_point
-        camera = pycolmap.Camera(model="SIMPLE_PINHOLE", width=int(w), height=int(h), params=[f, cx, cy], camera_id=v + 1)
+        camera = pycolmap.Camera(model="SIMPLE_PINHOLE", width=int(w), height=int(h),
+                                 params=[f, cx + COLMAP_PIXEL_OFFSET, cy + COLMAP_PIXEL_OFFSET], camera_id=v + 1)
         rec.add_camera_with_trivial_rig(camera)
     for v in range(3):
-        image = pycolmap.Image(name=str(names[v]), keypoints=np.asarray(keypoints[v], np.float64),
+        image = pycolmap.Image(name=str(names[v]), keypoints=np.asarray(keypoints[v], np.float64) + COLMAP_PIXEL_OFFSET,
                                camera_id=1 if shared_camera else v + 1, image_id=v + 1)
         rec.add_image_with_trivial_frame(image, pycolmap.Rigid3d(cams[v].cam_from_world))
     colors = cloud.colors if colors is None else colors
@@ -144,7 +175,14 @@ def to_pycolmap(cloud: PointCloud, keypoints, image_sizes, *, shared_camera: boo
         elems = [pycolmap.TrackElement(v + 1, int(cloud.keypoint_ids[n, v])) for v in range(3) if cloud.keypoint_ids[n, v] >= 0]
         colour = colors[n] if colors is not None else np.zeros(3, np.uint8)
         point_ids[rec.add_point3D(cloud.xyz[n], pycolmap.Track(elems), colour)] = int(n)
+    update_point_errors(rec)
     return rec, point_ids
+
+
+def update_point_errors(rec) -> None:
+    """Each point's ``error``: the mean reprojection error of its track (pixels), as COLMAP
+    stores it (otherwise -1, and pycolmap's summary reports a mean error of 0)."""
+    rec.update_point_3d_errors()
 
 
 def _delete_outliers(rec, threshold_px: float) -> None:
@@ -208,7 +246,7 @@ def _camera_from(rec, v: int) -> tuple[float, np.ndarray, np.ndarray, np.ndarray
     image = rec.image(v + 1)
     cam = rec.camera(image.camera_id)
     M = image.cam_from_world().matrix()
-    return float(cam.params[0]), np.array(cam.params[1:3], float), M[:, :3].copy(), M[:, 3].copy()
+    return float(cam.params[0]), np.array(cam.params[1:3], float) - COLMAP_PIXEL_OFFSET, M[:, :3].copy(), M[:, 3].copy()
 
 
 def bundle_adjust(cloud: PointCloud, keypoints, image_sizes, options: RefineOptions = RefineOptions(), *, colors=None, names=None) -> Refinement:
@@ -272,10 +310,55 @@ def bundle_adjust(cloud: PointCloud, keypoints, image_sizes, options: RefineOpti
             remaining += [(n, el.image_id - 1, el.point2D_idx) for el in point.track.elements]
     errors_after = reprojection_errors(cameras, xyz, keypoints, remaining)
     termination = str(summary.termination_type).rsplit(".", 1)[-1]
+    initial_rms = float(np.sqrt(np.mean(errors_before**2)))
+    final_rms = float(np.sqrt(np.mean(errors_after**2))) if len(errors_after) else float("inf")
     if termination != "CONVERGENCE":
-        warnings.append(f"bundle adjustment stopped without converging ({termination}) after {iterations} iterations")
-    return Refinement(
-        cameras, xyz, kept, errors_before, errors_after,
-        float(np.sqrt(np.mean(errors_before**2))), float(np.sqrt(np.mean(errors_after**2))),
-        iterations, termination, removed, time.perf_counter() - start, tuple(warnings), rec,
-    )
+        warnings.append(f"bundle adjustment stopped without converging ({termination}) after {iterations} iterations"
+                        + _undetermined_focal(cloud.cameras, cameras, initial_rms, final_rms))
+    index = {o: k for k, o in enumerate(observations)}
+    same = errors_before[[index[o] for o in remaining]] if remaining else errors_before[:0]
+    worse = _divergence(cameras, image_sizes, same, errors_after, len(observations), options.outlier_px or 4.0, initial_rms, final_rms)
+    if worse is None:
+        return Refinement(cameras, xyz, kept, errors_before, errors_after, initial_rms, final_rms,
+                          iterations, termination, removed, time.perf_counter() - start, tuple(warnings), rec)
+    # Keep the better of the two: the initial cameras and points, as a model of their own.
+    initial, _ = to_pycolmap(cloud, keypoints, image_sizes, shared_camera=options.shared_camera, colors=colors, names=names)
+    ok = cloud.converged
+    return Refinement(tuple(cloud.cameras), np.where(ok[:, None], cloud.xyz, np.nan), ok.copy(), errors_before, errors_before,
+                      initial_rms, initial_rms, iterations, termination, 0, time.perf_counter() - start,
+                      tuple(warnings) + (worse,), initial, kept_initial=True)
+
+
+def _undetermined_focal(initial, refined, initial_rms, final_rms) -> str:
+    """Why it did not converge, when that is the focal lengths drifting along a flat valley of
+    the cost (forward motion with little rotation, e.g. endoscopy: bench/ba_endoscopy.py)."""
+    drift = max(abs(b.focal_length / a.focal_length - 1) for a, b in zip(initial, refined))
+    if drift > FOCAL_DRIFT and abs(final_rms - initial_rms) < RMS_UNCHANGED * initial_rms:
+        return (f": the focal lengths moved by up to {100 * drift:.3g} % while the reprojection RMS stayed at {final_rms:.3g} px, "
+                "so these views do not determine them (give a focal prior or the known focal length)")
+    return ""
+
+
+def _divergence(cameras, image_sizes, before_kept, after_kept, n_observations, tau, initial_rms, final_rms) -> str | None:
+    """Why the refined cameras are worse than the initial ones (None: they are not): a focal
+    length outside ``inputs.FOCAL_RANGE``; fewer than ``MIN_KEPT_OBSERVATIONS`` of the
+    observations left after outlier deletion; or, on the observations kept, a mean of
+    min(e, tau)^2 that grew by more than ``DIVERGENCE_FACTOR`` (``before_kept`` and
+    ``after_kept``: the initial and refined errors of the same observations)."""
+    from .inputs import FOCAL_RANGE
+
+    lo, hi = FOCAL_RANGE
+    both = f"reprojection RMS {initial_rms:.3g} px initial, {final_rms:.3g} px refined"
+    for k, (c, size) in enumerate(zip(cameras, image_sizes)):
+        if not lo * max(size) <= c.focal_length <= hi * max(size):
+            return (f"bundle adjustment diverged (camera {k}'s focal length went to {c.focal_length:.3g} px; {both}): "
+                    "the initial cameras are kept")
+    kept = len(after_kept) / max(n_observations, 1)
+    if kept < MIN_KEPT_OBSERVATIONS:
+        return (f"bundle adjustment diverged ({both}, on the {kept:.0%} of the observations it kept): "
+                "the initial cameras are kept")
+    before, after = (float(np.mean(np.minimum(e, tau) ** 2)) for e in (before_kept, after_kept))
+    if after > DIVERGENCE_FACTOR * before + 1e-12:
+        return (f"bundle adjustment diverged ({both}; mean square error truncated at {tau:g} px {before:.3g} -> {after:.3g} px^2): "
+                "the initial cameras are kept")
+    return None

@@ -198,7 +198,7 @@ PRIOR_FACTOR = 1.3
 def robust(d: Data, tri, pp, focal_prior=None):
     """threeview reconstruct's initialiser (candidates, joint refinement, transfer tracks) and its
     verdict; with ``focal_prior`` as ``threeview reconstruct --focal-prior``."""
-    from threeview.pipeline import initialisation_reliability, initialise
+    from threeview.pipeline import initialise
 
     prs = [d.pair(tri[i], tri[j]) for i, j in PAIRS]
     if any("error" in p for p in prs):
@@ -210,7 +210,7 @@ def robust(d: Data, tri, pp, focal_prior=None):
                                         descriptors=[d.features(k).descriptors for k in tri], focal_prior=focal_prior)
     except threeview.ThreeViewError as exc:
         return {"error": f"{type(exc).__name__}: {exc}"}
-    reliable, reasons = initialisation_reliability(cams, cands, cloud, [p["idx"] for p in prs])
+    reliable, reasons = cams.reliable, list(cams.warnings)
     Re, te = rel_errors([c.R for c in cloud.cameras], [c.t for c in cloud.cameras], [d.truth(k) for k in tri])
     return {"f": [c.focal_length for c in cloud.cameras], "R": Re, "t": te, "reliable": reliable, "warn": "; ".join(reasons)}
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 
 import threeview
-from threeview.pipeline import PAIRS, initialisation_reliability, initialise
+from threeview.pipeline import PAIRS, initialise
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from eval_endoscopy import F_TRUE, Data  # noqa: E402
@@ -50,7 +50,7 @@ def main(argv) -> int:
         except threeview.ThreeViewError as exc:
             print(f"| {tri} | {type(exc).__name__} | | {exc} |")
             continue
-        reliable, reasons = initialisation_reliability(cams, cands, cloud, [p["idx"] for p in prs])
+        reliable, reasons = cams.reliable, list(cams.warnings)
         Re, _ = rel_errors([c.R for c in cloud.cameras], [c.t for c in cloud.cameras], [d.truth(k) for k in tri])
         done += 1
         flagged += not reliable

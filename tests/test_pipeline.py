@@ -6,6 +6,7 @@ import pytest
 pytest.importorskip("cv2")
 
 from threeview import pipeline  # noqa: E402
+from threeview.initialiser import OPTIONS  # noqa: E402
 from threeview.render import corner_scene  # noqa: E402
 from threeview.synthetic import rotation_angle_deg  # noqa: E402
 
@@ -59,9 +60,9 @@ def test_the_best_candidates_are_refined_on_the_matches_and_the_lowest_cost_wins
     rec = pipeline.reconstruct(list(scene.images), max_size=None)
     refined = [c for c in rec.candidates if c.label.endswith("refined on matches")]
     # The best candidates, then the restarts from the focal grid (shared, then free).
-    assert len(refined) == pipeline.REFINED_CANDIDATES + len(pipeline.FOCAL_STARTS)
+    assert len(refined) == OPTIONS["refined_candidates"] + len(OPTIONS["focal_starts"])
     assert all(c.focal_std is not None and np.isfinite(c.cost) for c in refined)
-    assert sum(c.label.startswith("focal start") for c in refined) == len(pipeline.FOCAL_STARTS)
+    assert sum(c.label.startswith("focal start") for c in refined) == len(OPTIONS["focal_starts"])
     chosen = pipeline.chosen_candidate(rec.candidates)
     assert sum(c.chosen for c in rec.candidates) == 1
     # The lowest-cost refinement wins, refined once more with the tracks transfer matching adds.
@@ -111,7 +112,7 @@ def test_inconsistent_fundamental_matrices_fall_back_to_the_focal_sweep_and_say_
     cams, cloud, cands = pipeline.initialise(Fs, kps, links, image_sizes=[scene.image_size] * 3, principal_points=pp)
     labels = [c.label for c in cands]
     assert any(label.startswith("focal sweep") for label in labels)
-    reliable, reasons = pipeline.initialisation_reliability(cams, cands)
+    reliable, reasons = cams.reliable, cams.warnings
     assert not reliable and any("do not fit its fundamental matrix" in r for r in reasons)
     assert any("RMS reprojection error" in r for r in reasons)
 

@@ -19,6 +19,10 @@ from .errors import InvalidInputError
 from .points import PointCloud, _as_index_pairs, _cameras_like, sample_colors
 
 
+#: The initialiser's constants (``threeview::init::InitOptions`` defaults), read-only.
+OPTIONS: dict = _core.init_options()
+
+
 class Candidate(NamedTuple):
     """One initialisation the initialiser tried (built by the core)."""
 
@@ -93,8 +97,14 @@ def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points=N
     if descriptors is not None:
         if len(descriptors) != 3:
             raise InvalidInputError("invalid descriptors: give one array per image", "descriptors")
-        desc = tuple(np.ascontiguousarray(np.asarray(d, dtype=np.float32).reshape(len(k), -1)) if np.size(d) else
-                     np.zeros((len(k), 1), np.float32) for d, k in zip(descriptors, kps))
+        desc = []
+        for v, (d, k) in enumerate(zip(descriptors, kps)):
+            d = np.asarray(d)
+            if d.ndim != 2 or len(d) != len(k) or d.dtype.kind not in "fiu":
+                raise InvalidInputError(f"invalid descriptors{v}: need one numeric row per keypoint ({len(k)}), got shape "
+                                        f"{d.shape} of {d.dtype}", f"descriptors{v}")
+            desc.append(np.ascontiguousarray(d, dtype=np.float32))
+        desc = tuple(desc)
     pp, f0 = image_geometry(3, tuple(image_sizes) if np.ndim(image_sizes) == 1 else image_sizes, principal_points, None)
     if not np.isfinite(inlier_px) or inlier_px <= 0:
         raise InvalidInputError(f"invalid inlier_px: {inlier_px}, must be positive", "inlier_px")

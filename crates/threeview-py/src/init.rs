@@ -123,3 +123,31 @@ pub(crate) fn initialise<'py>(
     let candidates = init.candidates.iter().enumerate().map(|(k, c)| candidate(py, c, Some(k) == init.chosen)).collect::<PyResult<Vec<_>>>()?;
     Ok((cameras, cloud, candidates))
 }
+
+/// The initialiser's default constants (`threeview::init::InitOptions`), for documentation and tests.
+#[pyfunction]
+pub(crate) fn init_options(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
+    let o = InitOptions::default();
+    let d = PyDict::new(py);
+    d.set_item("candidate_weights", o.candidate_weights.to_vec())?;
+    d.set_item("dropped_motion_weight", o.dropped_motion_weight)?;
+    d.set_item("rescaled_camera", o.rescaled_camera.to_vec())?;
+    d.set_item("score_truncation_px", o.score_truncation_px)?;
+    d.set_item("focal_sweep", o.focal_sweep)?;
+    d.set_item("sweep_score", o.sweep_score)?;
+    d.set_item("chained_focal_sets", o.chained_focal_sets)?;
+    d.set_item("refined_candidates", o.refined_candidates)?;
+    d.set_item("focal_starts", o.focal_starts)?;
+    d.set_item("focal_prior_log_sigma", o.focal_prior_log_sigma)?;
+    let v = o.verdict;
+    d.set_item("reliable_score", v.reliable_score)?;
+    d.set_item("min_tracks", v.min_tracks)?;
+    d.set_item("track_outlier_px", v.track_outlier_px)?;
+    d.set_item("track_disagreement", v.track_disagreement)?;
+    d.set_item("focal_std", v.focal_std)?;
+    d.set_item("pair_kept", v.pair_kept)?;
+    d.set_item("equally_good", v.equally_good)?;
+    d.set_item("focal_ambiguity", v.focal_ambiguity)?;
+    d.set_item("focal_range", v.focal_range)?;
+    Ok(d)
+}

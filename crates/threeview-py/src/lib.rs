@@ -778,6 +778,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(rescale_from_tracks, m)?)?;
     m.add_function(wrap_pyfunction!(refine_on_matches, m)?)?;
     m.add_function(wrap_pyfunction!(init::initialise, m)?)?;
+    m.add_function(wrap_pyfunction!(init::init_options, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

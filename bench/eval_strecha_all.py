@@ -2,7 +2,8 @@
 castle-P19 at 1536 x 1024, five methods in one run, errors against the ground-truth cameras:
 
   three-view        threeview.decompose, default (sign_rule="cheirality")
-  three-view paper  threeview.decompose(..., sign_rule="paper")
+  three-view paper  the paper's method exactly: decompose(..., sign_rule="paper",
+                    multi_start=False, accelerate=False) (one focal start at f0, Rules 1-2)
   three-view, real-focal F   default decompose on F from find_fundamental(real_focal_check=True)
   robust            threeview.pipeline.initialise (the robust initialiser: candidates leaving
                     each pair out, scale from three-view tracks, scored by reprojection error)
@@ -10,8 +11,9 @@ castle-P19 at 1536 x 1024, five methods in one run, errors against the ground-tr
   ..., same camera  the same with the user prior "one camera": Eq. (8) and a shared BA camera
   two-view          threeview.two_view (Bougnoux) on each pair's F
   poselib           poselib.estimate_shared_focal_relative_pose on each pair's raw matches
-  pycolmap          pycolmap.incremental_mapping of the three images (per-image SIMPLE_PINHOLE
-                    cameras, no focal prior, COLMAP's own SIFT + matching + BA)
+  pycolmap seed s   pycolmap.incremental_mapping of the three images (per-image SIMPLE_PINHOLE
+                    cameras, no focal prior, COLMAP's own SIFT + matching + BA), random_seed
+                    s = 0, 1, 2: its result varies with the seed and between runs
 
 plus two diagnostics that use the ground truth: which triplets the ground-truth intrinsics can
 solve (essential matrix with the true K on the same SIFT matches, RANSAC 1 px: every pair's
@@ -24,14 +26,24 @@ detect/match on the image downscaled by 2 with INTER_AREA) and threeview's robus
 pycolmap runs on the same downscaled grey images (PNG), SIFT extracted once per image and pairs
 matched once per scene, then one incremental reconstruction per triplet.
 
-Errors: focal |f - f_true| / f_true; rotation: angle of R_j R_i^T against the truth for the pairs
-(0,1), (0,2), (1,2) of the triplet; translation: angle of the direction of camera j's centre in
-camera i's frame against the truth, same pairs.
-FAILED = the method raised / did not register all three images, or any focal error > 5 %, or
-any pair rotation error > 2 deg.
+One scoring rule for every method (three focal errors, three rotation and three translation
+errors per triplet, whatever the method):
+- focal error per camera: |f - f_true| / f_true. A pairwise method estimates each camera's focal
+  length twice (from the two pairs that contain it); its estimate of the camera is the mean of
+  the two.
+- rotation error per pair (0,1), (0,2), (1,2): angle of R_j R_i^T against the truth;
+  translation error per pair: angle between the directions of camera j's centre in camera i's
+  frame, estimated and true.
+- FAILED = the method raised (or pycolmap did not register all three images), or any focal error
+  > F_FAIL_PCT, or any pair's rotation error > R_FAIL_DEG, or any pair's translation error
+  > T_FAIL_DEG.
+Medians are given over all triplets (a raised triplet counts as the paper's failure values:
+focal error 100 %, rotation and translation 90 deg) and over the successful triplets only.
 
 Run: .venv/bin/python bench/eval_strecha_all.py [DATA_DIR] [--no-colmap] [--scenes a,b] [--sparse]
-     [--csv /tmp/threeview_strecha_all.csv]
+     [--csv /tmp/threeview_strecha_all.csv] [--write-docs docs/benchmarks.md]
+--write-docs replaces the section between the markers EVAL_BEGIN and EVAL_END of that file with
+the tables of this run (date, commit and command included).
 Caches features under /tmp/threeview-eval-cache.
 """
 
@@ -64,14 +76,24 @@ SPARSE = {"n_features": 8000, "contrast_threshold": 0.04}
 
 def features_tag() -> str:
     return f"sift-n{DETECT['n_features']}-ct{DETECT['contrast_threshold']}"
+COLMAP_SEEDS = (0, 1, 2)
+COLMAP_METHODS = tuple(f"pycolmap seed {s}" for s in COLMAP_SEEDS)
 METHODS = ("robust", "robust + BA", "robust, no joint refinement", "robust + BA, no joint refinement", "robust, same camera",
-           "robust + BA, same camera", "three-view", "three-view paper", "three-view, real-focal F", "two-view", "poselib", "pycolmap",
-           "GT intrinsics (E)", "three-view on true F")
+           "robust + BA, same camera", "three-view", "three-view paper", "three-view, real-focal F", "two-view", "poselib",
+           *COLMAP_METHODS, "GT intrinsics (E)", "three-view on true F")
 # Diagnostics, not methods: they use the ground truth.
 DIAGNOSTICS = ("GT intrinsics (E)", "three-view on true F")
 F_FAIL_PCT = 5.0
 R_FAIL_DEG = 2.0
-
+T_FAIL_DEG = 5.0
+# The robust initialiser's defaults (feature density, focal-grid restarts, transfer tracks,
+# thresholds) were chosen while looking at these very triplets: no scene here is held out.
+TUNED_ON = frozenset(SCENES)
+TUNED_METHODS = frozenset(m for m in ("robust", "robust + BA", "robust, no joint refinement", "robust + BA, no joint refinement",
+                                      "robust, same camera", "robust + BA, same camera"))
+# The paper's failure values (Sec. 10) for a raised triplet in the medians over all triplets.
+RAISED_F_PCT, RAISED_DEG = 100.0, 90.0
+MARK_BEGIN, MARK_END = "<!-- EVAL_BEGIN (written by bench/eval_strecha_all.py --write-docs) -->", "<!-- EVAL_END -->"
 
 def angle(a, b) -> float:
     a, b = np.asarray(a, float), np.asarray(b, float)
@@ -189,11 +211,12 @@ def true_angle(sc: Scene, tri) -> float:
     return min(angle(C[(a + 1) % 3] - C[a], C[(a + 2) % 3] - C[a]) for a in range(3))
 
 
-def three_view_row(sc: Scene, tri, Fs, ms, sign_rule: str):
+def three_view_row(sc: Scene, tri, Fs, ms, paper: bool = False):
     truth = [sc.cams[k] for k in tri]
     f_true = np.array([c.K[0, 0] for c in truth])
+    exact = {"sign_rule": "paper", "multi_start": False, "accelerate": False} if paper else {}
     try:
-        res = threeview.decompose(*Fs, *ms, image_size=sc.size, sign_rule=sign_rule)
+        res = threeview.decompose(*Fs, *ms, image_size=sc.size, **exact)
     except threeview.ThreeViewError as exc:
         return {"error": f"{type(exc).__name__}: {exc}"}
     R = [c.R for c in res.cameras]
@@ -242,24 +265,26 @@ def robust_rows(sc: Scene, tri, Fs, pr, same_camera: bool = False, refine_matche
 
 
 def pairwise_row(sc: Scene, tri, key: str):
-    """Per-pair method on the triplet: six focal estimates (f_i, f_j per pair), three R/t errors."""
-    out = {"f": [], "ferr": [], "R": [], "t": [], "error": []}
+    """Per-pair method on the triplet, scored like the three-view ones: each camera's focal
+    length is the mean of its two pairs' estimates (three focal errors), three R/t errors.
+    Any pair raising fails the triplet."""
+    errors, per_camera = [], [[], [], []]
+    out = {"R": [], "t": []}
     for i, j in PAIRS:
-        a, b = tri[i], tri[j]
-        r = sc.pair(a, b)[key]
+        r = sc.pair(tri[i], tri[j])[key]
         if "error" in r:
-            out["error"].append(f"pair ({a},{b}) {r['error']}")
+            errors.append(f"pair ({tri[i]},{tri[j]}) {r['error']}")
             continue
-        if "f" in r:
-            for k, f in zip((a, b), r["f"]):
-                ft = sc.cams[k].K[0, 0]
-                out["f"].append(f)
-                out["ferr"].append(abs(f - ft) / ft * 100)
+        for k, f in zip((i, j), r.get("f", ())):
+            per_camera[k].append(f)
         out["R"].append(r["R"])
         out["t"].append(r["t"])
-    out["error"] = "; ".join(out["error"])
-    if not out["error"]:
-        del out["error"]
+    if errors:
+        return {"error": "; ".join(errors)}
+    if all(per_camera):
+        f = np.array([np.mean(v) for v in per_camera])
+        f_true = np.array([sc.cams[k].K[0, 0] for k in tri])
+        out["f"], out["ferr"] = list(f), list(np.abs(f - f_true) / f_true * 100)
     return out
 
 
@@ -296,18 +321,18 @@ def colmap_prepare(sc: Scene, pairs: set[tuple[int, int]]) -> dict:
     return times
 
 
-def colmap_row(sc: Scene, tri):
+def colmap_row(sc: Scene, tri, seed: int):
     import pycolmap
 
     truth = [sc.cams[k] for k in tri]
-    out = sc.cache / "colmap-out" / "-".join(map(str, tri))
+    out = sc.cache / "colmap-out" / f"{'-'.join(map(str, tri))}-seed{seed}"
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True)
     opts = pycolmap.IncrementalPipelineOptions()
     opts.image_names = [sc.png(k) for k in tri]
     opts.min_model_size = 3
     opts.multiple_models = False
-    opts.random_seed = 0
+    opts.random_seed = seed
     opts.extract_colors = False
     t0 = time.perf_counter()
     try:
@@ -341,7 +366,7 @@ def colmap_row(sc: Scene, tri):
 def failed(r) -> bool:
     if "error" in r:
         return True
-    return (len(r.get("ferr", [])) > 0 and max(r["ferr"]) > F_FAIL_PCT) or max(r["R"]) > R_FAIL_DEG
+    return max(r.get("ferr", [0.0])) > F_FAIL_PCT or max(r["R"]) > R_FAIL_DEG or max(r["t"]) > T_FAIL_DEG
 
 
 def evaluate(root: Path, scenes, with_colmap: bool, csv_path: Path):
@@ -366,16 +391,17 @@ def evaluate(root: Path, scenes, with_colmap: bool, csv_path: Path):
                 "robust + BA, no joint refinement": robust_nr_ba,
                 "robust, same camera": robust_sc,
                 "robust + BA, same camera": robust_sc_ba,
-                "three-view": three_view_row(sc, tri, Fs, ms, "cheirality"),
-                "three-view paper": three_view_row(sc, tri, Fs, ms, "paper"),
-                "three-view, real-focal F": three_view_row(sc, tri, [p["F_real"] for p in pr], [p["ab_real"] for p in pr], "cheirality"),
-                "three-view on true F": three_view_row(sc, tri, [p["F_true"] for p in pr], ms, "cheirality"),
+                "three-view": three_view_row(sc, tri, Fs, ms),
+                "three-view paper": three_view_row(sc, tri, Fs, ms, paper=True),
+                "three-view, real-focal F": three_view_row(sc, tri, [p["F_real"] for p in pr], [p["ab_real"] for p in pr]),
+                "three-view on true F": three_view_row(sc, tri, [p["F_true"] for p in pr], ms),
                 "two-view": pairwise_row(sc, tri, "two-view"),
                 "poselib": pairwise_row(sc, tri, "poselib"),
                 "GT intrinsics (E)": pairwise_row(sc, tri, "gt"),
             }
             if with_colmap:
-                res["pycolmap"] = colmap_row(sc, tri)
+                for seed, m in zip(COLMAP_SEEDS, COLMAP_METHODS):
+                    res[m] = colmap_row(sc, tri, seed)
             info = {"matches": "/".join(str(p["matches"]) for p in pr), "inliers": "/".join(str(p["inliers"]) for p in pr),
                     "true_min_angle_deg": round(true_angle(sc, tri), 2)}
             for m, r in res.items():
@@ -392,7 +418,8 @@ def _fmt(scene, tri, info, res) -> str:
         if m not in res:
             continue
         r = res[m]
-        short = {"robust": "RB", "robust + BA": "RB+BA", "robust, no joint refinement": "RBnr", "robust + BA, no joint refinement": "RBnr+BA", "robust, same camera": "RBsc", "robust + BA, same camera": "RBsc+BA", "three-view": "3v", "three-view paper": "3vP", "two-view": "2v", "poselib": "PL", "pycolmap": "CM", "GT intrinsics (E)": "GT",
+        short = {"robust": "RB", "robust + BA": "RB+BA", "robust, no joint refinement": "RBnr", "robust + BA, no joint refinement": "RBnr+BA", "robust, same camera": "RBsc", "robust + BA, same camera": "RBsc+BA", "three-view": "3v", "three-view paper": "3vP", "two-view": "2v", "poselib": "PL", "GT intrinsics (E)": "GT",
+                 **{m: f"CM{s}" for s, m in zip(COLMAP_SEEDS, COLMAP_METHODS)},
                  "three-view, real-focal F": "3vRF", "three-view on true F": "3vTF"}[m]
         if "error" in r:
             parts.append(f"{short}: ERR")
@@ -411,35 +438,65 @@ def _write_csv(rows, path: Path):
             w.writerow({k: (";".join(f"{x:.4g}" for x in r[k]) if isinstance(r.get(k), list) else r.get(k, "")) for k in keys})
 
 
+def _scored(r):
+    """(focal errors %, rotation errors deg, translation errors deg) of a row; a raised row gets
+    the paper's failure values so that it can enter the medians over all triplets."""
+    if "error" in r:
+        return [RAISED_F_PCT] * 3, [RAISED_DEG] * 3, [RAISED_DEG] * 3
+    return r.get("ferr", []), r["R"], r["t"]
+
+
+def _medians(sel, m):
+    """'all / successful' medians of the pooled focal, rotation and translation errors."""
+    def med(rows, k):
+        v = [x for r in rows for x in _scored(r)[k]]
+        return f"{np.median(v):.2f}" if v else "-"
+    ok = [r for r in sel if not failed(r)]
+    cols = [f"{med(sel, k)} / {med(ok, k)}" for k in range(3)]
+    if m == "GT intrinsics (E)":
+        cols[0] = "(given)"
+    return cols
+
+
 def summary(rows) -> str:
-    lines = ["| scene (triplets) | method | median focal error | median R err | median t err | failed triplets | of which raised | failed on GT-solvable triplets |",
+    lines = [f"FAILED: raised, or any camera's focal error > {F_FAIL_PCT:g} %, or any pair's rotation error > {R_FAIL_DEG:g} deg, "
+             f"or any pair's translation-direction error > {T_FAIL_DEG:g} deg. Medians pool the triplets' three focal (three "
+             f"rotation, three translation) errors: 'all' over every triplet (a raised one counts {RAISED_F_PCT:g} % and "
+             f"{RAISED_DEG:g} deg), 'ok' over the triplets that did not fail. Scenes marked * are those the robust "
+             "initialiser's defaults were tuned on (all of them: there is no held-out scene); methods marked * are the ones tuned.",
+             "",
+             "| scene (triplets) | method | median focal error % (all / ok) | median R err deg (all / ok) | median t err deg (all / ok) "
+             "| failed triplets | of which raised | failed on GT-solvable triplets |",
              "|---|---|---|---|---|---|---|---|"]
     solvable = {(r["scene"], r["triplet"]) for r in rows if r["method"] == "GT intrinsics (E)" and not failed(r)}
     scenes = list(dict.fromkeys(r["scene"] for r in rows)) + ["all"]
     for scene in scenes:
         sel_s = [r for r in rows if scene in ("all", r["scene"])]
         ntri = len({(r["scene"], r["triplet"]) for r in sel_s})
+        tuned_scene = scene in TUNED_ON or (scene == "all" and any(r["scene"] in TUNED_ON for r in sel_s))
+        first = True
         for m in METHODS:
             sel = [r for r in sel_s if r["method"] == m]
             if not sel:
                 continue
-            ok = [r for r in sel if "error" not in r]
-            fe = [x for r in ok for x in r.get("ferr", [])]
-            Re = [x for r in ok for x in r["R"]]
-            te = [x for r in ok for x in r["t"]]
-            med = lambda v, u: f"{np.median(v):.2f} {u}" if v else "-"  # noqa: E731
-            lines.append(f"| {scene} ({ntri}) | {m} | {med(fe, '%') if m != 'GT intrinsics (E)' else '(given)'} | {med(Re, 'deg')} | "
-                         f"{med(te, 'deg')} | {sum(failed(r) for r in sel)} | {len(sel) - len(ok)} | "
+            label = f"{scene}{'*' if tuned_scene else ''} ({ntri})" if first else ""
+            first = False
+            fe, Re, te = _medians(sel, m)
+            lines.append(f"| {label} | {m}{'*' if m in TUNED_METHODS else ''} | {fe} | {Re} | {te} | {sum(failed(r) for r in sel)} | "
+                         f"{sum('error' in r for r in sel)} | "
                          f"{sum(failed(r) for r in sel if (r['scene'], r['triplet']) in solvable)} / {sum((r['scene'], r['triplet']) in solvable for r in sel)} |")
     lines.append("")
-    times = {m: [r["time_s"] for r in rows if r["method"] == m and "time_s" in r] for m in ("robust", "robust + BA", "pycolmap")}
+    spread = _colmap_spread(rows, scenes)
+    if spread:
+        lines += spread + [""]
+    times = {m: [r["time_s"] for r in rows if r["method"] == m and "time_s" in r] for m in ("robust", "robust + BA", *COLMAP_METHODS[:1])}
     lines.append("Median wall time per triplet (matches given; pycolmap: incremental mapping on its own matches): "
                  + ", ".join(f"{m} {np.median(v):.2f} s" for m, v in times.items() if v))
     rb = [r for r in rows if r["method"] == "robust" and "error" not in r]
     flagged = [r for r in rb if r.get("reliable")]
     wrong = [r for r in flagged if failed(r)]
-    lines.append(f"Robust initialiser flagged reliable on {len(flagged)} of {len(rb)} results; of those, wrong (> {F_FAIL_PCT:g} % "
-                 f"or > {R_FAIL_DEG:g} deg): {len(wrong)} ({', '.join(r['scene'] + ' ' + r['triplet'] for r in wrong) or 'none'})")
+    lines.append(f"Robust initialiser flagged reliable on {len(flagged)} of {len(rb)} results; of those, failed by the rule above: "
+                 f"{len(wrong)} ({', '.join(r['scene'] + ' ' + r['triplet'] for r in wrong) or 'none'})")
     chosen = {}
     for r in rb:
         kind = r["chosen"].split(", f=")[0].split(" f=")[0]
@@ -451,11 +508,48 @@ def summary(rows) -> str:
     return "\n".join(lines)
 
 
+def _colmap_spread(rows, scenes) -> list[str]:
+    """pycolmap's spread over its seeds: failures and median focal error (all triplets) per seed."""
+    if not any(r["method"] in COLMAP_METHODS for r in rows):
+        return []
+    out = [f"pycolmap over seeds {', '.join(map(str, COLMAP_SEEDS))} (failed triplets; median focal error % over all triplets):"]
+    for scene in scenes:
+        per_seed = []
+        for m in COLMAP_METHODS:
+            sel = [r for r in rows if r["method"] == m and scene in ("all", r["scene"])]
+            per_seed.append((sum(failed(r) for r in sel), float(np.median([x for r in sel for x in _scored(r)[0]]))))
+        fails, meds = zip(*per_seed)
+        out.append(f"- {scene}: failed {' / '.join(map(str, fails))} (spread {max(fails) - min(fails)}); "
+                   f"median focal error {' / '.join(f'{v:.2f}' for v in meds)} % (spread {max(meds) - min(meds):.2f})")
+    return out
+
+
+def write_docs(path: Path, text: str, argv, seconds: float):
+    """Replaces the marked section of ``path`` with this run's tables, dated and with the commit."""
+    import datetime
+    import subprocess
+
+    repo = Path(__file__).resolve().parents[1]
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=repo, capture_output=True, text=True).stdout.strip()
+    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=repo, capture_output=True, text=True).stdout.strip()
+    stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    body = (f"{MARK_BEGIN}\n{stamp}, commit {commit}{' (with uncommitted changes)' if dirty else ''}, "
+            f"`python bench/eval_strecha_all.py {' '.join(argv)}` ({seconds / 60:.0f} minutes on the shared 2-core machine).\n\n"
+            f"{text}\n{MARK_END}")
+    doc = path.read_text()
+    if MARK_BEGIN not in doc or MARK_END not in doc:
+        raise SystemExit(f"--write-docs: {path} has no section marked {MARK_BEGIN!r} ... {MARK_END!r}")
+    a, b = doc.index(MARK_BEGIN), doc.index(MARK_END) + len(MARK_END)
+    path.write_text(doc[:a] + body + doc[b:])
+    print(f"tables written into {path}")
+
+
 if __name__ == "__main__":
     default = os.environ.get("THREEVIEW_DATA", Path(__file__).resolve().parents[2] / "shared" / "data")
     argv = sys.argv[1:]
     scenes = SCENES
     csv_path = Path("/tmp/threeview_strecha_all.csv")
+    docs_path = None
     args = []
     it = iter(argv)
     for a in it:
@@ -463,10 +557,16 @@ if __name__ == "__main__":
             scenes = tuple(next(it).split(","))
         elif a == "--csv":
             csv_path = Path(next(it))
+        elif a == "--write-docs":
+            docs_path = Path(next(it))
         elif not a.startswith("--"):
             args.append(a)
     if "--sparse" in argv:
         DETECT.update(SPARSE)
+    t_run = time.perf_counter()
     rows = evaluate(Path(args[0]) if args else Path(default), scenes, "--no-colmap" not in argv, csv_path)
+    text = summary(rows)
     print()
-    print(summary(rows))
+    print(text)
+    if docs_path is not None:
+        write_docs(docs_path, text, argv, time.perf_counter() - t_run)

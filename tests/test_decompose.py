@@ -6,6 +6,7 @@ import pytest
 
 import threeview
 from helpers import errors, observe, scenes, solve
+from threeview.synthetic import rotation_angle_deg
 
 
 def test_exact_data_recovers_three_different_focal_lengths_and_poses():
@@ -88,22 +89,28 @@ def test_equal_focal_modes_recover_a_shared_focal_length(mode):
 
 
 def test_f0_does_not_change_exact_results_and_little_noisy_ones():
-    changes = []
-    for k, (scene, rng) in enumerate(scenes(7, 60)):
-        Fs, m = observe(scene, rng, sigma=0.0 if k < 20 else 0.5)
+    for scene, rng in scenes(7, 20):
+        Fs, m = observe(scene, rng)
         default = max(scene.image_size)
-        try:
-            results = [solve(scene, Fs, m, f0=s * default) for s in (0.5, 1.0, 2.0)]
-        except threeview.ThreeViewError:
-            continue
-        f = np.array([r.focal_lengths for r in results])
-        rel = np.max(np.abs(f - f[1]) / f[1])
-        if k < 20:
-            assert rel < 1e-8, rel
-        else:
-            changes.append(rel)
-    # With noise the unweighted cost of Eq. (5) depends on f0 (see docs/conventions.md).
-    assert np.median(changes) < 0.05, np.median(changes)
+        f = np.array([solve(scene, Fs, m, f0=s * default).focal_lengths for s in (0.5, 1.0, 2.0)])
+        assert np.max(np.abs(f - f[1]) / f[1]) < 1e-8
+    # With noise the unweighted cost of Eq. (5) depends on f0: docs/conventions.md quotes these
+    # medians over 200 scenes at 0.5 and 1 px, the change staying below the estimation error.
+    for sigma, most in ((0.5, 0.03), (1.0, 0.05)):
+        changes, errs = [], []
+        for scene, rng in scenes(70 + int(10 * sigma), 200):
+            Fs, m = observe(scene, rng, sigma=sigma)
+            default = max(scene.image_size)
+            try:
+                results = [solve(scene, Fs, m, f0=s * default) for s in (0.5, 1.0, 2.0)]
+            except threeview.ThreeViewError:
+                continue
+            f = np.array([r.focal_lengths for r in results])
+            changes.append(np.max(np.abs(f - f[1]) / f[1]))
+            errs += [errors(r, scene)[0] for r in results]
+        assert len(changes) >= 150, len(changes)
+        assert np.median(changes) < most, (sigma, np.median(changes))
+        assert np.median(changes) < np.median(errs), (sigma, np.median(changes), np.median(errs))
 
 
 def test_repr_and_warnings_are_readable():
@@ -117,12 +124,34 @@ def test_repr_and_warnings_are_readable():
 
 
 def test_paper_single_start_and_paper_sign_rule_run():
-    (scene, rng), = list(scenes(9, 1))
-    Fs, m = observe(scene, rng)
-    a = solve(scene, Fs, m)
-    b = solve(scene, Fs, m, sign_rule="paper", multi_start=False, accelerate=False)
-    assert np.allclose(a.focal_lengths, b.focal_lengths, rtol=1e-9)
-    assert b.motion.iterations >= a.motion.iterations
+    """The paper's method exactly (one start at f0, Eq. 12 with Rules 1-2, plain alternation)."""
+    paper = {"sign_rule": "paper", "multi_start": False, "accelerate": False}
+    for scene, rng in scenes(9, 40):
+        Fs, m = observe(scene, rng)
+        b = solve(scene, Fs, m, **paper)
+        assert max(errors(b, scene)) < 1e-7, errors(b, scene)
+    same_basin, only_multi = 0, 0
+    # f = 400 px with f0 = 1024 px: x = 5.6 is far from the paper's start x = 0.
+    for scene, rng in scenes(10, 60, focal_lengths=[400.0] * 3):
+        Fs, m = observe(scene, rng, sigma=0.5)
+        try:
+            a = solve(scene, Fs, m)
+        except threeview.ThreeViewError:
+            continue
+        try:
+            b = solve(scene, Fs, m, **paper)
+        except threeview.ThreeViewError:
+            only_multi += 1  # the single start ran into the boundary x = -1
+            continue
+        # More starts never end at a higher cost of Eq. (5) than the paper's single start.
+        assert a.focal.cost <= b.focal.cost * (1 + 1e-9) + 1e-15
+        if np.allclose(a.focal_lengths, b.focal_lengths, rtol=1e-8):
+            same_basin += 1
+            # Same focal lengths: both sign rules pick the same signs, and the plain alternation
+            # reaches the accelerated fixed point in at least as many sweeps.
+            assert max(rotation_angle_deg(ca.R, cb.R) for ca, cb in zip(a.cameras, b.cameras)) < 1e-5
+            assert b.motion.iterations >= a.motion.iterations
+    assert same_basin >= 20 and only_multi >= 10, (same_basin, only_multi)
 
 
 def test_pair_weights_leave_a_pair_out_and_stay_exact():

@@ -69,17 +69,21 @@ def test_ml_estimate_is_the_brute_force_constrained_minimum():
 
 
 def test_ml_estimate_no_worse_than_opencv_8point_plus_poselib_refinement():
-    ratios = []
+    to_8point, to_poselib = [], []
     for scene, rng in scenes(62, 30, n_points=100):
         a, b = scene.matches(0, 1, 1.0, rng)
         ours = threeview.fundamental_optimal(a, b)
         F8, _ = cv2.findFundamentalMat(a, b, cv2.FM_8POINT)
         Fp, _ = poselib.estimate_fundamental(a, b, {"max_epipolar_error": 5.0}, {"max_iterations": 1000})
         e_ours = geometric_error(ours.F, a, b)
-        e_peer = min(geometric_error(F8, a, b), geometric_error(Fp, a, b))
-        assert e_ours <= e_peer * (1 + 1e-7), (e_ours, e_peer)
-        ratios.append(e_peer / e_ours)
-    assert np.median(ratios) >= 1.0
+        e_8, e_p = geometric_error(F8, a, b), geometric_error(Fp, a, b)
+        assert e_ours <= min(e_8, e_p) * (1 + 1e-7), (e_ours, e_8, e_p)
+        to_8point.append(e_8 / e_ours)
+        to_poselib.append(e_p / e_ours)
+    # The linear 8-point leaves a measurable excess (median 1.2 % at 1 px); PoseLib's nonlinear
+    # refinement (Sampson error) comes within 1 % of the ML minimum.
+    assert np.median(to_8point) > 1.005, np.median(to_8point)
+    assert 1.0 <= np.median(to_poselib) < 1.01, np.median(to_poselib)
 
 
 def test_exact_data_and_the_cv2_call_shape():
@@ -118,10 +122,14 @@ def test_real_images_accuracy_matches_the_peers():
     F_gt = fundamental_from_cameras(c1, c2)
     F, mask, info = threeview.find_fundamental(a, b, 1.0, 0.999, 10000)
     Fc, mc = cv2.findFundamentalMat(a, b, cv2.USAC_MAGSAC, 1.0, 0.999, 10000)
-    ours_gt = np.mean(sampson(F, a[mask], b[mask]))
     # Matches consistent with the ground truth are inliers of our F, and as many as OpenCV's.
     gt_inliers = sampson(F_gt, a, b) < 1.0
     assert np.mean(mask[gt_inliers]) > 0.95
     assert info.num_inliers >= 0.99 * mc.sum()
-    assert ours_gt <= 1.05 * np.mean(sampson(Fc, a[mc.ravel() > 0], b[mc.ravel() > 0]))
-    assert epipolar_error_vs_truth(F / np.linalg.norm(F), F_gt, c1.size) < 2.0
+    # Fit to its own inliers no worse than OpenCV's MAGSAC F to its inliers.
+    ours_fit = np.mean(sampson(F, a[mask], b[mask]))
+    assert ours_fit <= 1.05 * np.mean(sampson(Fc, a[mc.ravel() > 0], b[mc.ravel() > 0]))
+    # Against the truth: points that satisfy F_gt exactly lie within 1 px of our epipolar lines
+    # (measured 0.58 px; OpenCV's MAGSAC F: 0.10 px on this pair).
+    ours_vs_truth = epipolar_error_vs_truth(F / np.linalg.norm(F), F_gt, c1.size)
+    assert ours_vs_truth < 1.0, ours_vs_truth

@@ -82,7 +82,9 @@ def test_transfer_completes_pair_matches_into_three_view_tracks():
                np.stack([index_of[0][seen_by_all], index_of[2][seen_by_all]], axis=1),
                np.stack([index_of[1][seen_by_all], index_of[2][seen_by_all]], axis=1)]
     added = transfer_matches(cams, keypoints, descriptors, matches, inlier_px=1.0)
-    assert TRANSFER_RADIUS * 1.0 > 1.0  # the decoys are within the search radius
+    # The decoys lie within the search radius of where their points project in view 2.
+    decoy_keys = inverse[n:n + 20]  # view 2's permutation: extra keypoints 0-19
+    assert np.all(np.linalg.norm(keypoints[2][decoy_keys] - scene.project(2)[200:220], axis=1) < TRANSFER_RADIUS * 1.0)
     assert len(added[0]) == 0
     for (i, j), new in zip(((0, 2), (1, 2)), added[1:]):
         truth = {(index_of[i][p], index_of[j][p]) for p in range(200, n)}
@@ -92,6 +94,13 @@ def test_transfer_completes_pair_matches_into_three_view_tracks():
         assert not got & decoys, "an ambiguous (decoy) keypoint was matched"
         # About a tenth are beyond the pair's 90th-percentile descriptor distance.
         assert len(got) >= 0.8 * 180, len(got)
+    # It is the decoys that stop points 200-219: moved out of the radius, most of them match.
+    moved = keypoints[2].copy()
+    moved[decoy_keys] += [50.0, 0.0]
+    freed = transfer_matches(cams, [keypoints[0], keypoints[1], moved], descriptors, matches, inlier_px=1.0)
+    for (i, j), new in zip(((0, 2), (1, 2)), freed[1:]):
+        decoyed = {(index_of[i][p], index_of[j][p]) for p in range(200, 220)}
+        assert len(set(map(tuple, new.tolist())) & decoyed) >= 15
     # The completed matches link into three-view tracks.
     completed = [np.vstack([m, a]) for m, a in zip(matches, added)]
     cloud = threeview.reconstruct_points(cams, keypoints, completed)

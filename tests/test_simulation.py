@@ -4,28 +4,56 @@ import numpy as np
 
 from threeview import _core, simulation
 
+THREE = len(simulation.THREE_VIEW)
+
 
 def test_noise_free_three_view_is_exact():
     d = _core.paper_trials(simulation.SceneParams().as_dict(), 0.0, 20, 1, 0, 600.0)
+    assert tuple(d["methods"]) == simulation.METHODS
     assert not d["failed"].any()
-    assert np.nanmax(np.abs(d["focal"][:, :3])) < 1e-6
-    assert np.nanmax(d["translation"][:, :3]) < 1e-6 and np.nanmax(d["rotation"][:, :3]) < 1e-6
+    assert np.nanmax(np.abs(d["focal"][:, :THREE])) < 1e-6
+    assert np.nanmax(d["translation"][:, :THREE]) < 1e-6 and np.nanmax(d["rotation"][:, :THREE]) < 1e-6
 
 
 def test_moderate_noise_three_view_beats_the_fixating_pair():
-    res = simulation.run([0.5], 300, peers=False, progress=False)
-    lv = res.levels[0]
-    assert lv.failures["3view"] <= lv.failures["2view02"]
-    assert lv.rms_t["3view"] < lv.rms_t["2view02"] and lv.rms_r["3view"] < lv.rms_r["2view02"]
-    assert lv.rms_f["3view"] < lv.rms_f["2view02"]
+    lv = simulation.run([0.5], 300, peers=False, progress=False).levels[0]
+    assert lv.failures["3view"] == 0 and lv.failures["3view-paper"] == 0
+    # Against every pair on all three errors, not only against the fixating one.
+    for m in simulation.TWO_VIEW:
+        assert lv.rms_f["3view"] < lv.rms_f[m] and lv.rms_t["3view"] < lv.rms_t[m] and lv.rms_r["3view"] < lv.rms_r[m], m
+    # The fixating pair's f and f'' are far worse than three-view's; the other pairs' are not.
+    f3 = lv.rms_f_camera["3view"]
+    f02 = lv.rms_f_camera["2view02"]
+    assert f02[0] > 3 * f3[0] and f02[2] > 3 * f3[2], (f02, f3)
+    assert lv.rms_f["2view12"] < 0.5 * lv.rms_f["2view02"] and lv.rms_f["2view01"] < 0.5 * lv.rms_f["2view02"]
+    # Per-camera and per-pair values are the pooled ones split up (three-view pools f, f', f''
+    # and the pairs 01, 02 for E_t, as Eq. 29 uses t1 and t2).
+    assert np.isclose(np.sqrt(np.mean(np.square(f3))), lv.rms_f["3view"], rtol=1e-12)
+    t3 = lv.rms_t_pair["3view"]
+    assert np.isclose(np.sqrt(np.mean(np.square(t3[:2]))), lv.rms_t["3view"], rtol=1e-12)
+    assert np.isnan(lv.rms_f_camera["2view02"][1]) and np.isnan(lv.rms_t_pair["2view02"][0])
+
+
+def test_a_level_runs_from_its_seed_alone():
+    scene = simulation.SceneParams()
+    a, _ = simulation.run_level(scene, 1.0, 15, 1_000_003, peers=False)
+    b, _ = simulation.run_level(scene, 1.0, 15, 1_000_003, peers=False)
+    res = simulation.run([0.5, 1.0], 15, scene=scene, seed=0, peers=False, progress=False)
+    same = lambda x, y: np.array_equal(np.array(list(x.values())), np.array(list(y.values())), equal_nan=True)  # noqa: E731
+    for lv in (b, res.levels[1]):
+        assert same(lv.rms_f, a.rms_f) and same(lv.rms_t_pair, a.rms_t_pair) and lv.failures == a.failures
+    assert not same(res.levels[0].rms_f, a.rms_f)
 
 
 def test_outputs_are_written(tmp_path):
     res = simulation.run([0.0, 1.0], 20, peers=True, peer_trials=3, progress=False)
     files = simulation.write_outputs(res, tmp_path)
     names = {f.name for f in files}
-    assert {"summary.md", "fig7_views.png", "fig8_focal.png", "fig9_translation.png", "fig10_rotation.png", "failures.csv"} <= names
+    assert {"summary.md", "fig7_views.png", "fig8_focal.png", "fig9_translation.png", "fig10_rotation.png", "failures.csv",
+            "fig8_focal_per_camera.png", "focal_length_rms_px_per_camera.csv", "translation_rms_deg_per_pair.csv"} <= names
     text = (tmp_path / "summary.md").read_text()
-    assert "Failures" in text and "3view" in text
+    assert "Failures" in text and "3view-paper" in text and "The paper's claims" in text and "commit" in text
     rows = (tmp_path / "focal_length_rms_px.csv").read_text().splitlines()
-    assert rows[0].startswith("sigma,trials,3view") and "poselib-shared01" in rows[0] and len(rows) == 3
+    assert rows[0].startswith("sigma,trials,3view,3view-paper") and "poselib-shared01" in rows[0] and len(rows) == 3
+    per_camera = (tmp_path / "focal_length_rms_px_per_camera.csv").read_text().splitlines()
+    assert "2view02 f''" in per_camera[0] and len(per_camera) == 3

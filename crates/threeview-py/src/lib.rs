@@ -634,6 +634,7 @@ fn paper_params(py: Python<'_>, d: &Bound<'_, PyDict>) -> PyResult<threeview::si
             "baseline_angle" => p.baseline_angle = v.extract()?,
             "elevation" => p.elevation = v.extract()?,
             "fixation_offset" => p.fixation_offset = v.extract()?,
+            "fixation_depth" => p.fixation_depth = v.extract()?,
             "camera1_aim_offset" => p.camera1_aim_offset = v.extract()?,
             other => return Err(invalid(py, "scene", &format!("unknown parameter '{other}'"))),
         }
@@ -651,6 +652,9 @@ fn scene_to_dict<'py>(py: Python<'py>, scene: &threeview::simulate::Scene) -> Py
     let n = scene.points.len();
     out.set_item("points", Array2::from_shape_fn((n, 3), |(k, i)| scene.points[k][i]).into_pyarray(py))?;
     out.set_item("image_size", scene.image_size)?;
+    let fixation = [(0, 1), (0, 2), (1, 2)].map(|(i, j)| scene.fixation_distance_px(i, j));
+    out.set_item("fixation_distance_px", fixation.to_vec())?;
+    out.set_item("footprints", [0, 1, 2].map(|i| scene.footprint(i).to_vec()).to_vec())?;
     Ok(out)
 }
 
@@ -684,12 +688,13 @@ fn paper_trials<'py>(
     let t = res.len();
     let out = PyDict::new(py);
     let grab = |f: &dyn Fn(&threeview::monte_carlo::MethodErrors) -> [f64; 3]| {
-        Array3::from_shape_fn((t, 6, 3), |(a, m, k)| f(&res[a].methods[m])[k])
+        Array3::from_shape_fn((t, threeview::monte_carlo::METHODS.len(), 3), |(a, m, k)| f(&res[a].methods[m])[k])
     };
     out.set_item("focal", grab(&|m| m.focal).into_pyarray(py))?;
     out.set_item("translation", grab(&|m| m.translation).into_pyarray(py))?;
     out.set_item("rotation", grab(&|m| m.rotation).into_pyarray(py))?;
-    out.set_item("failed", Array2::from_shape_fn((t, 6), |(a, m)| res[a].methods[m].failed).into_pyarray(py))?;
+    out.set_item("methods", threeview::monte_carlo::METHODS.to_vec())?;
+    out.set_item("failed", Array2::from_shape_fn((t, threeview::monte_carlo::METHODS.len()), |(a, m)| res[a].methods[m].failed).into_pyarray(py))?;
     let fs = numpy::ndarray::Array4::from_shape_fn((t, 3, 3, 3), |(a, k, i, j)| res[a].fundamentals[k].map_or(f64::NAN, |f| f[(i, j)]));
     out.set_item("fundamentals", fs.into_pyarray(py))?;
     let kept = pyo3::types::PyList::empty(py);

@@ -1,8 +1,11 @@
-//! The paper's Monte Carlo experiment (Sec. 10): noisy images of a scene, F of each pair by
-//! the optimal estimator, then the three-view methods and the two-view baseline, with the
-//! errors of Eq. (29) and the paper's conventions for failures (f = 0, 90 degrees).
+//! The paper's Monte Carlo experiment (Sec. 10): noisy images of a scene (each image point
+//! perturbed once), F of each pair by the optimal estimator, then the three-view methods (the
+//! defaults and the paper's method exactly) and the two-view baseline, with the errors of
+//! Eq. (29) and the paper's conventions for failures (f = 0, 90 degrees).
 
+use crate::focal::FocalOptions;
 use crate::fundamental::{optimal_fundamental, OptimalOptions};
+use crate::motion::{MotionOptions, SignRule};
 use crate::geometry::{angle_between, rotation_angle};
 use crate::simulate::Scene;
 use crate::three_view::{decompose, two_view, Camera, FocalMode, ImageGeometry, Options, PairMatches, PAIRS};
@@ -11,8 +14,11 @@ use rand::rngs::StdRng;
 use rand::SeedableRng;
 use rayon::prelude::*;
 
-/// The methods compared, in output order.
-pub const METHODS: [&str; 6] = ["3view", "3view-eq7", "3view-eq8", "2view01", "2view02", "2view12"];
+/// The methods compared, in output order. "3view-paper" is the paper's method exactly: free
+/// focal lengths from the single start f = f0, the sign rules of Sec. 6 and the plain
+/// alternation of Sec. 7; the other three-view methods use the defaults (multi-start focal
+/// minimiser, cheirality sign rule, accelerated alternation).
+pub const METHODS: [&str; 7] = ["3view", "3view-paper", "3view-eq7", "3view-eq8", "2view01", "2view02", "2view12"];
 
 /// Errors of one method in one trial. Entries that a method does not estimate are NaN.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -34,7 +40,7 @@ pub type PairPixels = (Vec<[f64; 2]>, Vec<[f64; 2]>);
 /// matches they came from.
 #[derive(Debug, Clone)]
 pub struct Trial {
-    pub methods: [MethodErrors; 6],
+    pub methods: [MethodErrors; METHODS.len()],
     /// F of each pair (`x_j^T F x_i = 0`), or None when the estimator failed.
     pub fundamentals: [Option<Matrix3<f64>>; 3],
     pub matches: Option<Vec<PairPixels>>,
@@ -77,10 +83,21 @@ fn errors_of(truth: &Scene, est: &[Camera; 3], cams: &[usize]) -> MethodErrors {
     m
 }
 
+/// The options of the paper's method exactly (see [`METHODS`]).
+pub fn paper_options() -> Options {
+    Options {
+        focal_mode: FocalMode::Free,
+        focal: FocalOptions { multi_start: false, ..FocalOptions::default() },
+        motion: MotionOptions { sign_rule: SignRule::Paper, accelerate: false, ..MotionOptions::default() },
+        ..Options::default()
+    }
+}
+
 /// Runs one trial with noise `sigma` (pixels) and seed `seed`.
 pub fn trial(scene: &Scene, sigma: f64, f0: f64, seed: u64, keep_matches: bool) -> Trial {
     let mut rng = StdRng::seed_from_u64(seed);
-    let m: Vec<PairPixels> = PAIRS.iter().map(|&(i, j)| scene.matches(i, j, sigma, &mut rng)).collect();
+    let observed = scene.observe(sigma, &mut rng);
+    let m: Vec<PairPixels> = PAIRS.iter().map(|&(i, j)| (observed[i].clone(), observed[j].clone())).collect();
     let fundamentals = [0, 1, 2].map(|k| optimal_fundamental(&m[k].0, &m[k].1, &OptimalOptions::default()).ok().map(|r| r.f));
     let (w, h) = scene.image_size;
     let mut geometry = ImageGeometry::from_sizes([(w, h); 3]).unwrap_or(ImageGeometry {
@@ -90,9 +107,8 @@ pub fn trial(scene: &Scene, sigma: f64, f0: f64, seed: u64, keep_matches: bool) 
     geometry.f0 = f0;
     let pm = |k: usize| PairMatches { points_i: &m[k].0, points_j: &m[k].1 };
     let all = [0, 1, 2];
-    let three = |mode: FocalMode| -> MethodErrors {
+    let three = |opts: Options| -> MethodErrors {
         let [Some(a), Some(b), Some(c)] = fundamentals else { return failed(scene, &all) };
-        let opts = Options { focal_mode: mode, ..Options::default() };
         match decompose([&a, &b, &c], [pm(0), pm(1), pm(2)], &geometry, &opts) {
             Ok(res) => errors_of(scene, &res.cameras, &all),
             Err(_) => failed(scene, &all),
@@ -113,7 +129,16 @@ pub fn trial(scene: &Scene, sigma: f64, f0: f64, seed: u64, keep_matches: bool) 
             Err(_) => failed(scene, &[i, j]),
         }
     };
-    let methods = [three(FocalMode::Free), three(FocalMode::EqualMinimise), three(FocalMode::EqualProject), two(0), two(1), two(2)];
+    let mode = |focal_mode: FocalMode| Options { focal_mode, ..Options::default() };
+    let methods = [
+        three(mode(FocalMode::Free)),
+        three(paper_options()),
+        three(mode(FocalMode::EqualMinimise)),
+        three(mode(FocalMode::EqualProject)),
+        two(0),
+        two(1),
+        two(2),
+    ];
     Trial { methods, fundamentals, matches: keep_matches.then_some(m) }
 }
 

@@ -60,7 +60,47 @@ impl Scene {
         [p.x / p.z, p.y / p.z]
     }
 
-    /// Projections of all points in the images of a pair, with Gaussian noise of `sigma` px.
+    /// Projections of all points in every image, each image point perturbed once by Gaussian
+    /// noise of `sigma` px, so that two pairs sharing an image share its noisy points (the
+    /// paper's Sec. 10 adds noise "to the x and y coordinates of each grid point").
+    pub fn observe<R: Rng>(&self, sigma: f64, rng: &mut R) -> [Vec<[f64; 2]>; 3] {
+        [0, 1, 2].map(|i| {
+            self.points
+                .iter()
+                .map(|x| {
+                    let p = self.project(i, x);
+                    if sigma > 0.0 {
+                        let dx: f64 = rng.sample(StandardNormal);
+                        let dy: f64 = rng.sample(StandardNormal);
+                        [p[0] + sigma * dx, p[1] + sigma * dy]
+                    } else {
+                        p
+                    }
+                })
+                .collect()
+        })
+    }
+
+    /// Distance (px) in image j of camera j's principal point from the epipolar line of camera
+    /// i's principal point: 0 when the optical axes meet (a fixating pair, for which the
+    /// two-view focal lengths are undetermined); small when they nearly do.
+    pub fn fixation_distance_px(&self, i: usize, j: usize) -> f64 {
+        let f = self.fundamental(i, j);
+        let (pi, pj) = (self.cameras[i].principal_point, self.cameras[j].principal_point);
+        let line = f * Vector3::new(pi.x, pi.y, 1.0);
+        (line.x * pj.x + line.y * pj.y + line.z).abs() / line.x.hypot(line.y)
+    }
+
+    /// Bounding box `[min x, max x, min y, max y]` (px) of the points' projections in image `i`.
+    pub fn footprint(&self, i: usize) -> [f64; 4] {
+        self.points.iter().map(|x| self.project(i, x)).fold(
+            [f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY],
+            |b, p| [b[0].min(p[0]), b[1].max(p[0]), b[2].min(p[1]), b[3].max(p[1])],
+        )
+    }
+
+    /// Projections of all points in the images of a pair, with Gaussian noise of `sigma` px
+    /// drawn afresh for this pair (for a pair alone; three-view trials use [`Scene::observe`]).
     pub fn matches<R: Rng>(&self, i: usize, j: usize, sigma: f64, rng: &mut R) -> (Vec<[f64; 2]>, Vec<[f64; 2]>) {
         let mut noisy = |p: [f64; 2]| -> [f64; 2] {
             if sigma > 0.0 {
@@ -158,9 +198,12 @@ pub fn random_scene<R: Rng>(rng: &mut R, p: &RandomSceneParams) -> Scene {
 }
 
 /// The simulation of the paper (Sec. 10, Fig. 7): a curved grid surface seen by three
-/// cameras, the 0th and 2nd nearly fixating. Every parameter is exposed; the defaults are the
-/// paper's frame size and focal length with a geometry like its Fig. 7 (the paper does not
-/// give its camera positions).
+/// cameras, only the 0th and 2nd nearly fixating, the grid filling most of each 800 x 800 frame.
+/// The paper gives the frame, the focal lengths and which pair nearly fixates, not its camera
+/// positions; the defaults place cameras 0 and 2 left and right of the surface with optical
+/// axes that almost meet (behind the surface, so that the grid stays central in both views), and
+/// camera 1 above them looking at the centre of the surface, so that its axis passes far from
+/// both others (`crates/threeview/tests/simulate.rs` checks all three).
 #[derive(Debug, Clone, Copy)]
 pub struct PaperSceneParams {
     /// Frame size (the paper: 800 x 800).
@@ -171,16 +214,18 @@ pub struct PaperSceneParams {
     pub grid: usize,
     /// Depth of the bend: `z = curvature * x^2` (a cylinder-like surface).
     pub curvature: f64,
-    /// Distance of the cameras from the centre of the surface.
+    /// Distance of the cameras from the centroid of the surface.
     pub distance: f64,
     /// Angle (radians) between the viewing directions of cameras 0 and 2 (about the y axis).
     pub baseline_angle: f64,
     /// Elevation (radians) of camera 1 above the plane of cameras 0 and 2.
     pub elevation: f64,
-    /// Where camera 2's optical axis passes, as an offset from the point camera 0 fixates:
-    /// 0 = exact fixation of the pair 0-2; small = "nearly fixating".
+    /// How far behind the centroid (along z) the optical axes of cameras 0 and 2 meet.
+    pub fixation_depth: f64,
+    /// Camera 2 aims this far (along y) from the point camera 0 aims at: 0 = exact fixation
+    /// of the pair 0-2; small = "nearly fixating".
     pub fixation_offset: f64,
-    /// Offset of camera 1's aim from the centre (keeps pairs 0-1 and 1-2 non-fixating).
+    /// Offset (along y) of camera 1's aim from the centroid.
     pub camera1_aim_offset: f64,
 }
 
@@ -190,12 +235,13 @@ impl Default for PaperSceneParams {
             image_size: (800.0, 800.0),
             focal_lengths: [600.0; 3],
             grid: 10,
-            curvature: 1.5,
-            distance: 3.0,
-            baseline_angle: 0.5,
-            elevation: 0.35,
+            curvature: 0.5,
+            distance: 2.0,
+            baseline_angle: 0.9,
+            elevation: 0.6,
+            fixation_depth: 2.0,
             fixation_offset: 0.05,
-            camera1_aim_offset: 0.4,
+            camera1_aim_offset: 0.0,
         }
     }
 }
@@ -213,18 +259,16 @@ pub fn paper_scene(p: &PaperSceneParams) -> Scene {
             points.push(Vector3::new(x, y, p.curvature * x * x));
         }
     }
+    let centroid = Vector3::new(0.0, 0.0, points.iter().map(|q| q.z).sum::<f64>() / points.len() as f64);
     let half = p.baseline_angle / 2.0;
     let at = |azimuth: f64, elevation: f64| {
-        Vector3::new(azimuth.sin() * elevation.cos(), -elevation.sin(), -azimuth.cos() * elevation.cos()) * p.distance
+        centroid + Vector3::new(azimuth.sin() * elevation.cos(), -elevation.sin(), -azimuth.cos() * elevation.cos()) * p.distance
     };
-    let c0 = at(-half, 0.0);
-    let c2 = at(half, 0.0);
-    let c1 = at(0.0, p.elevation);
-    let centre = Vector3::new(0.0, 0.0, p.curvature / 3.0);
+    let fixation = centroid + Vector3::new(0.0, 0.0, p.fixation_depth);
     let cameras = [
-        camera_looking_at(p.focal_lengths[0], pp, c0, centre, 0.0),
-        camera_looking_at(p.focal_lengths[1], pp, c1, centre + Vector3::new(p.camera1_aim_offset, p.camera1_aim_offset, 0.0), 0.0),
-        camera_looking_at(p.focal_lengths[2], pp, c2, centre + Vector3::new(0.0, p.fixation_offset, 0.0), 0.0),
+        camera_looking_at(p.focal_lengths[0], pp, at(-half, 0.0), fixation, 0.0),
+        camera_looking_at(p.focal_lengths[1], pp, at(0.0, p.elevation), centroid + Vector3::new(0.0, p.camera1_aim_offset, 0.0), 0.0),
+        camera_looking_at(p.focal_lengths[2], pp, at(half, 0.0), fixation + Vector3::new(0.0, p.fixation_offset, 0.0), 0.0),
     ];
     Scene { cameras, image_size: p.image_size, points }
 }

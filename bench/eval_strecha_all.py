@@ -524,8 +524,8 @@ def _colmap_spread(rows, scenes) -> list[str]:
     return out
 
 
-def write_docs(path: Path, text: str, argv, seconds: float):
-    """Replaces the marked section of ``path`` with this run's tables, dated and with the commit."""
+def provenance() -> str:
+    """Date and commit of the code that runs (taken when the run starts)."""
     import datetime
     import subprocess
 
@@ -533,7 +533,12 @@ def write_docs(path: Path, text: str, argv, seconds: float):
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=repo, capture_output=True, text=True).stdout.strip()
     dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=repo, capture_output=True, text=True).stdout.strip()
     stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
-    body = (f"{MARK_BEGIN}\n{stamp}, commit {commit}{' (with uncommitted changes)' if dirty else ''}, "
+    return f"{stamp}, commit {commit}{' (with uncommitted changes)' if dirty else ''}"
+
+
+def write_docs(path: Path, text: str, argv, seconds: float, started: str):
+    """Replaces the marked section of ``path`` with this run's tables, dated and with the commit."""
+    body = (f"{MARK_BEGIN}\nRun started {started}: "
             f"`python bench/eval_strecha_all.py {' '.join(argv)}` ({seconds / 60:.0f} minutes on the shared 2-core machine).\n\n"
             f"{text}\n{MARK_END}")
     doc = path.read_text()
@@ -563,10 +568,10 @@ if __name__ == "__main__":
             args.append(a)
     if "--sparse" in argv:
         DETECT.update(SPARSE)
-    t_run = time.perf_counter()
+    t_run, started = time.perf_counter(), provenance()
     rows = evaluate(Path(args[0]) if args else Path(default), scenes, "--no-colmap" not in argv, csv_path)
     text = summary(rows)
     print()
     print(text)
     if docs_path is not None:
-        write_docs(docs_path, text, argv, time.perf_counter() - t_run)
+        write_docs(docs_path, text, argv, time.perf_counter() - t_run, started)

@@ -1,4 +1,5 @@
-//! Exact synthetic data: the three-view decomposition recovers the truth to ~1e-8.
+//! Exact synthetic data: the three-view decomposition recovers the truth to rounding (worst of
+//! 1,000 random scenes 6.5e-12 when written; asserted to 1e-10).
 
 mod common;
 use common::*;
@@ -14,7 +15,7 @@ fn thousand_random_configurations_are_recovered_exactly() {
     while total < 1000 {
         let scene = random_scene(&mut r, &params);
         let t = truth(&scene);
-        // Skip nearly collinear centres (|t2|/|t1| undetermined) and near-simultaneous fixation.
+        // Every scene counts, nearly collinear centres and near fixations included.
         let obs = observe(&scene, 0.0, &mut r);
         let res = run(&scene, &obs, &Options::default()).expect("exact data must decompose");
         let (ef, er, et) = max_errors(&res, &t);
@@ -24,7 +25,7 @@ fn thousand_random_configurations_are_recovered_exactly() {
         total += 1;
     }
     println!("worst of {total}: focal {worst_f:.2e}, rotation {worst_r:.2e} rad, centres {worst_t:.2e}");
-    assert!(worst_f < 1e-8, "focal {worst_f}");
-    assert!(worst_r < 1e-8, "rotation {worst_r}");
-    assert!(worst_t < 1e-8, "centres {worst_t}");
+    assert!(worst_f < 1e-10, "focal {worst_f}");
+    assert!(worst_r < 1e-10, "rotation {worst_r}");
+    assert!(worst_t < 1e-10, "centres {worst_t}");
 }

@@ -72,19 +72,28 @@ fn nearly_fixating_pair_with_noise_three_view_beats_two_view() {
 #[test]
 fn simultaneous_fixation_makes_the_focal_hessian_singular() {
     let mut r = rng(23);
+    let (mut solved, mut degenerate) = (0, 0);
     for _ in 0..50 {
         let scene = fixating(&mut r, [true, true, true]);
         let obs = observe(&scene, 0.0, &mut r);
-        if let Ok(res) = run(&scene, &obs, &Options::default()) {
-            let ev = res.diagnostics.focal.hessian_eigenvalues;
-            assert!(ev[0].abs() < 1e-9 * ev[2], "Hessian eigenvalues {ev:?} should include ~0");
-            assert!(res.diagnostics.focal.condition > 1e8);
+        match run(&scene, &obs, &Options::default()) {
+            Ok(res) => {
+                solved += 1;
+                let ev = res.diagnostics.focal.hessian_eigenvalues;
+                assert!(ev[0].abs() < 1e-9 * ev[2], "Hessian eigenvalues {ev:?} should include ~0");
+                assert!(res.diagnostics.focal.condition > 1e8);
+            }
+            // Along the valley of minima the descent can also reach the boundary x = -1 or stall.
+            Err(Error::DegenerateConfiguration { .. } | Error::ImaginaryFocalLength { .. } | Error::NotConverged { .. }) => degenerate += 1,
+            Err(e) => panic!("a simultaneous fixation must be solved (singular Hessian) or reported degenerate, got {e:?}"),
         }
         let generic = default_scene(r.random());
         let obs = observe(&generic, 0.0, &mut r);
         let res = run(&generic, &obs, &Options::default()).unwrap();
         assert!(res.diagnostics.focal.hessian_eigenvalues[0] > 0.0);
     }
+    println!("simultaneous fixation: {solved} solved with a singular Hessian, {degenerate} reported degenerate, imaginary or not converged");
+    assert!(solved >= 35, "only {solved} of 50 simultaneous fixations reached the Hessian check ({degenerate} degenerate)");
 }
 
 fn well_conditioned(res: &ThreeViewCameras) -> bool {

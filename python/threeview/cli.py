@@ -265,7 +265,7 @@ def main(argv: list[str] | None = None) -> int:
     sim = sub.add_parser("simulate", help="reproduce the paper's simulation (Sec. 10, Figs. 7-10)")
     sim.add_argument("-o", "--out", type=Path, default=Path("simulation"), help="output folder (CSV, PNG, summary.md)")
     sim.add_argument("--trials", type=int, default=10_000, help="trials per noise level (the paper: 10,000)")
-    sim.add_argument("--sigmas", type=float, nargs="+", default=None, help="noise levels in pixels (default 0.25 ... 2)")
+    sim.add_argument("--sigmas", type=float, nargs="+", default=None, help="noise levels in pixels (default 0.25 ... 3 in steps of 0.25)")
     sim.add_argument("--seed", type=int, default=0)
     sim.add_argument("--no-peers", action="store_true", help="skip the PoseLib peers")
     sim.add_argument("--peer-trials", type=int, default=500, help="trials per noise level for the PoseLib peers")

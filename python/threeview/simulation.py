@@ -393,43 +393,55 @@ def summary_text(result: SimulationResult) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _holds_up_to(levels, flags) -> str:
+    """'for sigma <= s' over the leading run of levels where the claim holds, with where it stops."""
+    n = next((k for k, ok in enumerate(flags) if not ok), len(flags))
+    if n == len(flags):
+        return f"**Reproduced** at every sigma, {levels[0].sigma:g}-{levels[-1].sigma:g} px"
+    if n == 0:
+        return f"**Not reproduced**, not even at sigma {levels[0].sigma:g} px"
+    return f"**Reproduced for sigma <= {levels[n - 1].sigma:g} px**, not from {levels[n].sigma:g} px"
+
+
 def _claims(result: SimulationResult) -> list[str]:
     lv = result.levels
-    sig = [v.sigma for v in lv]
-    span = f"sigma {sig[0]:g}-{sig[-1]:g} px"
-    verdict = lambda ok: "**Reproduced**" if ok else "**Not reproduced**"  # noqa: E731
+    span = f"sigma {lv[0].sigma:g}-{lv[-1].sigma:g} px"
     out = []
     # 1. The fixating pair 0-2: large errors of f and f'' (and failures); the other pairs not.
     r02 = [min(v.rms_f_camera["2view02"][0], v.rms_f_camera["2view02"][2]) / max(v.rms_f_camera["3view"][0], v.rms_f_camera["3view"][2]) for v in lv]
-    below12 = all(v.rms_f["2view12"] < v.rms_f["2view02"] for v in lv)
-    out.append(f"1. *f and f'' from the nearly fixating pair 0-2 have large errors (Fig. 8).* {verdict(min(r02) > 1.5)}: "
-               f"2view02's E_f of f and f'' is {_ratio_range(r02)} x three-view's over {span}; it fails in "
-               f"{min(v.failures['2view02'] for v in lv)}-{max(v.failures['2view02'] for v in lv)} of {lv[0].trials} trials per sigma. "
-               f"Only that pair: 2view12's pooled E_f is below 2view02's at {'every' if below12 else 'not every'} sigma "
-               f"(ratio {_ratio_range([v.rms_f['2view12'] / v.rms_f['2view02'] for v in lv])}), 2view01's ratio "
-               f"{_ratio_range([v.rms_f['2view01'] / v.rms_f['2view02'] for v in lv])}.")
+    out.append(f"1. *f and f'' from the nearly fixating pair 0-2 have large errors (Fig. 8).* {_holds_up_to(lv, [r > 2 for r in r02])} "
+               f"(taken as: 2view02's E_f of f and of f'' more than twice three-view's): the ratio is {_ratio_range(r02)} over {span}. "
+               f"Only that pair: 2view12's pooled E_f is below 2view02's at {'every' if all(v.rms_f['2view12'] < v.rms_f['2view02'] for v in lv) else 'not every'} "
+               f"sigma (ratio {_ratio_range([v.rms_f['2view12'] / v.rms_f['2view02'] for v in lv])}; 2view01: "
+               f"{_ratio_range([v.rms_f['2view01'] / v.rms_f['2view02'] for v in lv])}).")
     # 2. No imaginary focal lengths for three-view in the noise range.
     for m in ("3view", "3view-paper"):
         fails = [v.failures[m] for v in lv]
-        first = next((v.sigma for v in lv if v.failures[m] > 0), None)
-        out.append(f"{2 if m == '3view' else '2b'}. *No imaginary focal lengths for three-view in this noise range* ({m}). "
-                   f"{verdict(first is None)}: {sum(fails)} failures in {len(lv) * lv[0].trials} trials over {span}"
-                   + ("." if first is None else f", the first at sigma {first:g} ({', '.join(f'{v.sigma:g}: {v.failures[m]}' for v in lv if v.failures[m])}).")
-                   + " (The paper does not state its noise range.)")
-    # 3. Three-view more accurate than two-view, for f, t and R, against the fixating pair and all pairs.
-    for key, what in (("rms_f", "E_f"), ("rms_t", "E_t"), ("rms_r", "E_R")):
+        n0 = next((k for k, f in enumerate(fails) if f), len(fails))
+        text = (f"{'2' if m == '3view' else '2b'}. *No imaginary focal lengths for three-view in this noise range* ({m}). "
+                f"{_holds_up_to(lv, [f == 0 for f in fails])}: {n0 * lv[0].trials} trials without a failure")
+        if n0 < len(fails):
+            last = lv[-1]
+            text += (f"; then {', '.join(f'{v.sigma:g}: {v.failures[m]}' for v in lv[n0:])} failures per {lv[0].trials}. At "
+                     f"{last.sigma:g} px three-view fails {'more' if last.failures[m] > max(last.failures[p] for p in TWO_VIEW) else 'less'} often "
+                     f"than every pair ({', '.join(f'{p} {last.failures[p]}' for p in TWO_VIEW)}): any of its three focal lengths "
+                     f"imaginary fails it")
+        out.append(text + ". (The paper does not state its noise range.)")
+    # 3. Three-view more accurate than two-view, for f, t and R: against every pair and against
+    # the fixating pair 0-2 (the paper's comparison).
+    for key, what in (("rms_f", "E_f, Fig. 8"), ("rms_t", "E_t, Fig. 9"), ("rms_r", "E_R, Fig. 10")):
         against = {m: [getattr(v, key)["3view"] / getattr(v, key)[m] for v in lv] for m in TWO_VIEW}
-        beats_all = [all(against[m][k] < 1 for m in TWO_VIEW) for k in range(len(lv))]
-        out.append(f"3{'abc'[('rms_f', 'rms_t', 'rms_r').index(key)]}. *Three-view is more accurate than two-view ({what}, Figs. 8-10).* "
-                   f"{verdict(all(beats_all))} against every pair"
-                   + ("" if all(beats_all) else f" (not at sigma {', '.join(f'{v.sigma:g}' for v, b in zip(lv, beats_all) if not b)})")
-                   + f"; 3view / 2view ratio: " + ", ".join(f"{m} {_ratio_range(r)}" for m, r in against.items()) + ".")
+        every = [all(against[m][k] < 1 for m in TWO_VIEW) for k in range(len(lv))]
+        fixating = [r < 1 for r in against["2view02"]]
+        out.append(f"3{'abc'[('rms_f', 'rms_t', 'rms_r').index(key)]}. *Three-view is more accurate than two-view ({what}).* "
+                   f"Against the fixating pair 0-2: {_holds_up_to(lv, fixating)}; against every pair: {_holds_up_to(lv, every)}. "
+                   f"3view / 2view ratio: " + ", ".join(f"{m} {_ratio_range(r)}" for m, r in against.items()) + ".")
     # 4. The paper's method exactly against the defaults.
     rf = [v.rms_f["3view-paper"] / v.rms_f["3view"] for v in lv]
     rt = [v.rms_t["3view-paper"] / v.rms_t["3view"] for v in lv]
     out.append(f"4. *The paper's method exactly (single start at f0, Rules 1-2, plain alternation) against the defaults.* "
                f"E_f ratio paper / default {_ratio_range(rf)}, E_t ratio {_ratio_range(rt)}; failures "
-               + ", ".join(f"{v.sigma:g}: {v.failures['3view-paper']} vs {v.failures['3view']}" for v in lv) + ".")
+               f"{sum(v.failures['3view-paper'] for v in lv)} against {sum(v.failures['3view'] for v in lv)} in all.")
     # 5. The equal-focal variants (Sec. 3).
     out.append("5. *Equal focal lengths (Sec. 3; the paper calls the effect inconclusive).* E_f ratio to free focal lengths: "
                f"Eq. (7) {_ratio_range([v.rms_f['3view-eq7'] / v.rms_f['3view'] for v in lv])}, "

@@ -288,7 +288,10 @@ def _plots(result: SimulationResult, out: Path) -> list[Path]:
             draw(ax, lambda lv, n: getattr(lv, key).get(n, [np.nan] * 3)[q], METHODS)
             ax.set_title(f"{parts[q]} ({trials} trials per sigma)", fontsize=9)
         axes[0].set_ylabel(ylabel)
-        axes[0].legend(fontsize=7, ncol=2)
+        # One legend for the three panels: a pairwise method is missing from the panels of the
+        # camera or pair it does not estimate.
+        handles = {lab: h for ax in axes for h, lab in zip(*ax.get_legend_handles_labels())}
+        axes[0].legend(handles.values(), handles.keys(), fontsize=7, ncol=2)
         fig.tight_layout()
         fig.savefig(out / fname)
         plt.close(fig)

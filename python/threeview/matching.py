@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import _core
 from .errors import InvalidInputError
 
 ROWS_PER_BLOCK = 512
@@ -54,3 +55,41 @@ def mutual_ratio_matches(desc_a: np.ndarray, desc_b: np.ndarray, ratio: float = 
     rows = np.nonzero(keep)[0]
     return np.stack([rows, nearest[rows]], axis=1).astype(np.int64)
 
+
+_OPTIONS = _core.init_options()
+#: Transfer matching (the core's ``init::transfer``): search radius around a pair match's
+#: predicted position in the third image (x the inlier threshold), the ratio of the nearest
+#: descriptor there to the next, and the percentile of the pair's own match distances it may
+#: not exceed.
+TRANSFER_RADIUS = _OPTIONS["transfer_radius"]
+TRANSFER_RATIO = _OPTIONS["transfer_ratio"]
+TRANSFER_DISTANCE_PERCENTILE = _OPTIONS["transfer_distance_percentile"]
+
+
+def transfer_matches(cameras, keypoints, descriptors, matches, *, inlier_px: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Matches that complete pair matches into three-view tracks, guided by the cameras (the
+    robust initialiser's last step, run in the core).
+
+    Each match (a, b) of a pair (0,1), (0,2), (1,2) whose keypoints have no match in the third
+    image c is triangulated with ``cameras``, projected into c, and matched to the keypoint of
+    c within ``TRANSFER_RADIUS`` x ``inlier_px`` whose descriptor is nearest a's, when it is
+    ``TRANSFER_RATIO`` times nearer than the next keypoint there and no farther than the pair's
+    ``TRANSFER_DISTANCE_PERCENTILE``-th match distance. Returns, per pair, the (K, 2) keypoint
+    index pairs to add (none conflicts with a given match of that pair or with another added one).
+    """
+    from ._validate import as_points
+    from .points import _as_index_pairs, _camera_arrays
+
+    if len(keypoints) != 3 or len(descriptors) != 3 or len(matches) != 3:
+        raise InvalidInputError("give the keypoints and descriptors of three images and the matches of three pairs", "keypoints")
+    kps = [as_points(k, f"keypoints{v}") for v, k in enumerate(keypoints)]
+    desc = []
+    for v, (d, k) in enumerate(zip(descriptors, kps)):
+        d = np.asarray(d)
+        if d.ndim != 2 or len(d) != len(k) or d.dtype.kind not in "fiu":
+            raise InvalidInputError(f"invalid descriptors{v}: need one numeric row per keypoint ({len(k)}), got shape {d.shape}", f"descriptors{v}")
+        desc.append(np.ascontiguousarray(d, dtype=np.float32))
+    if not (np.isfinite(inlier_px) and inlier_px > 0):
+        raise InvalidInputError(f"invalid inlier_px: {inlier_px}, must be positive", "inlier_px")
+    ms = [_as_index_pairs(m, f"matches{n}") for m, n in zip(matches, ("01", "02", "12"))]
+    return _core.transfer_matches(*_camera_arrays(cameras), *kps, *desc, *ms, float(inlier_px))

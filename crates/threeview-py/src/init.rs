@@ -139,6 +139,9 @@ pub(crate) fn init_options(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
     d.set_item("refined_candidates", o.refined_candidates)?;
     d.set_item("focal_starts", o.focal_starts)?;
     d.set_item("focal_prior_log_sigma", o.focal_prior_log_sigma)?;
+    d.set_item("transfer_radius", threeview::init::transfer::TRANSFER_RADIUS)?;
+    d.set_item("transfer_ratio", threeview::init::transfer::TRANSFER_RATIO)?;
+    d.set_item("transfer_distance_percentile", threeview::init::transfer::TRANSFER_DISTANCE_PERCENTILE)?;
     let v = o.verdict;
     d.set_item("reliable_score", v.reliable_score)?;
     d.set_item("min_tracks", v.min_tracks)?;
@@ -150,4 +153,43 @@ pub(crate) fn init_options(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
     d.set_item("focal_ambiguity", v.focal_ambiguity)?;
     d.set_item("focal_range", v.focal_range)?;
     Ok(d)
+}
+
+/// Transfer matching of the core initialiser; see `threeview.matching.transfer_matches`.
+#[pyfunction]
+#[pyo3(signature = (focal, principal_points, rotations, translations, kp0, kp1, kp2, d0, d1, d2, m01, m02, m12, inlier_px))]
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn transfer_matches<'py>(
+    py: Python<'py>,
+    focal: numpy::PyReadonlyArray1<'py, f64>,
+    principal_points: PyReadonlyArray2<'py, f64>,
+    rotations: numpy::PyReadonlyArray3<'py, f64>,
+    translations: PyReadonlyArray2<'py, f64>,
+    kp0: PyReadonlyArray2<'py, f64>,
+    kp1: PyReadonlyArray2<'py, f64>,
+    kp2: PyReadonlyArray2<'py, f64>,
+    d0: PyReadonlyArray2<'py, f32>,
+    d1: PyReadonlyArray2<'py, f32>,
+    d2: PyReadonlyArray2<'py, f32>,
+    m01: PyReadonlyArray2<'py, i64>,
+    m02: PyReadonlyArray2<'py, i64>,
+    m12: PyReadonlyArray2<'py, i64>,
+    inlier_px: f64,
+) -> PyResult<Bound<'py, PyTuple>> {
+    let cams = super::cameras_from_arrays(py, &focal, &principal_points, &rotations, &translations)?;
+    let kp = [points(py, &kp0, "keypoints0")?, points(py, &kp1, "keypoints1")?, points(py, &kp2, "keypoints2")?];
+    let desc = [descriptors_of(py, &d0, kp[0].len(), "descriptors0")?, descriptors_of(py, &d1, kp[1].len(), "descriptors1")?, descriptors_of(py, &d2, kp[2].len(), "descriptors2")?];
+    if desc.iter().any(|d| d.dim != desc[0].dim) {
+        return Err(invalid(py, "descriptors", "the three images' descriptors differ in length"));
+    }
+    let m = [index_pairs(py, &m01, "matches01")?, index_pairs(py, &m02, "matches02")?, index_pairs(py, &m12, "matches12")?];
+    for (k, (i, j)) in threeview::PAIRS.iter().enumerate() {
+        if m[k].iter().any(|r| r[0] >= kp[*i].len() || r[1] >= kp[*j].len()) {
+            return Err(invalid(py, &format!("matches{i}{j}"), "refers to a keypoint beyond the keypoints given"));
+        }
+    }
+    let added = run(py, || threeview::init::transfer::transfer_matches(&cams, &[&kp[0], &kp[1], &kp[2]], &desc, &[&m[0], &m[1], &m[2]], inlier_px))?;
+    let arrays: Vec<Bound<'py, PyAny>> =
+        added.iter().map(|pair| Array2::from_shape_fn((pair.len(), 2), |(r, k)| pair[r][k] as i64).into_pyarray(py).into_any()).collect();
+    PyTuple::new(py, arrays)
 }

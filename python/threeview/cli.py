@@ -1,4 +1,4 @@
-"""Command-line interface: ``threeview demo | reconstruct | simulate``. User errors end with a
+"""Command-line interface: ``threeview demo | reconstruct | batch | simulate``. User errors end with a
 one-line message and exit status 2, never a traceback."""
 
 from __future__ import annotations
@@ -241,11 +241,52 @@ def _simulate(args: argparse.Namespace) -> int:
     sigmas = args.sigmas or simulation.DEFAULT_SIGMAS
     if args.trials < 1 or any(s < 0 for s in sigmas):
         raise InvalidInputError("invalid trials or sigmas: need trials >= 1 and sigmas >= 0", "trials")
-    res = simulation.run(sigmas, args.trials, scene=scene, seed=args.seed, peers=not args.no_peers, peer_trials=args.peer_trials)
+    with _executor(args) as executor:
+        print(f"threeview {__version__} simulate on {executor.describe()}", file=sys.stderr)
+        res = simulation.run(sigmas, args.trials, scene=scene, seed=args.seed, peers=not args.no_peers, peer_trials=args.peer_trials,
+                             executor=executor)
     files = simulation.write_outputs(res, args.out)
     print((args.out / "summary.md").read_text())
     print("wrote " + ", ".join(str(f) for f in files))
     return 0
+
+
+def _executor(args: argparse.Namespace):
+    from .executor import Executor
+
+    return Executor(workers=None if args.scheduler else args.workers, scheduler=args.scheduler)
+
+
+def _batch(args: argparse.Namespace) -> int:
+    from . import batch
+
+    if args.features < 8:
+        raise InvalidInputError(f"invalid --features: {args.features}, at least 8 are needed", "features")
+    if not 0 < args.contrast_threshold < 1:
+        raise InvalidInputError(f"invalid --contrast-threshold: {args.contrast_threshold}, expected a value in (0, 1)", "contrast_threshold")
+    jobs = batch.read_manifest(args.manifest)
+    _check_writable(args.out)
+    settings = batch.Settings(refine=not args.no_refine, same_camera=args.same_camera, max_size=args.max_size or None,
+                              threshold=args.threshold, features=args.features, contrast_threshold=args.contrast_threshold,
+                              clahe=args.clahe, initialiser=args.initialiser)
+    with _executor(args) as executor:
+        print(f"threeview {__version__} batch: {len(jobs)} jobs on {executor.describe()}", file=sys.stderr)
+        rows = batch.run_batch(jobs, args.out, settings, executor, retry_failed=args.retry_failed)
+    failed = [r for r in rows if r["status"] == "failed"]
+    skipped = sum(r["skipped"] for r in rows)
+    for r in failed:
+        print(f"failed: {r['job']}: {r['error']}: {r['message']}")
+    print(f"{len(rows)} jobs: {len(rows) - len(failed)} done, {len(failed)} failed ({skipped} finished by an earlier run); "
+          f"summary in {args.out / 'summary.csv'} and summary.json")
+    return 1 if failed else 0
+
+
+def _add_executor_options(parser: argparse.ArgumentParser, workers: int | None, why: str) -> None:
+    where = parser.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, default=workers,
+                       help=f"worker processes of a local Dask cluster (0: serial, in this process; default {why})")
+    where.add_argument("--scheduler", metavar="ADDRESS",
+                       help="an existing Dask cluster, e.g. tcp://host:8786 (its workers need this threeview and the same paths)")
 
 
 def truth_points(scene) -> np.ndarray:
@@ -271,6 +312,7 @@ def main(argv: list[str] | None = None) -> int:
     sim.add_argument("--peer-trials", type=int, default=500, help="trials per noise level for the PoseLib peers")
     sim.add_argument("--scene", nargs="*", default=[], metavar="KEY=VALUE",
                      help="scene parameters, e.g. fixation_offset=0 curvature=1 (see threeview.simulation.SceneParams)")
+    _add_executor_options(sim, 0, "0: the Rust core already uses every core")
     rec = sub.add_parser("reconstruct", help="three images -> cameras, points, bundle adjustment, COLMAP model and plots")
     rec.add_argument("images", type=Path, nargs=3, metavar="IMAGE")
     rec.add_argument("-o", "--out", type=Path, required=True, help="output folder")
@@ -300,10 +342,29 @@ def main(argv: list[str] | None = None) -> int:
     rec.add_argument("--outlier-px", type=float, default=4.0, help="delete observations above this error after the first pass (0: keep all)")
     rec.add_argument("--iterations", type=int, default=100, help="bundle adjustment iterations per pass (default 100)")
     rec.add_argument("--compare-two-view", action="store_true", help="also plot each pair's own two-view reconstruction (two_view.png)")
+    bat = sub.add_parser("batch", help="many triplets from a manifest (CSV or JSON lines), on this machine or a Dask cluster",
+                         description="Reconstructs every job of MANIFEST (columns image0, image1, image2 and optionally job, "
+                                     "mask, cx, cy, focal_prior, known_focal) into OUT/jobs/JOB/ with the outputs of "
+                                     "`reconstruct`; OUT/summary.csv and summary.json list them. Jobs finished in OUT are "
+                                     "skipped. Exit status 1 when a job failed.")
+    bat.add_argument("manifest", type=Path, metavar="MANIFEST")
+    bat.add_argument("-o", "--out", type=Path, required=True, help="output folder")
+    _add_executor_options(bat, None, "one per core")
+    bat.add_argument("--retry-failed", action="store_true", help="also rerun the jobs that failed in an earlier run")
+    bat.add_argument("--same-camera", action="store_true", help="one camera for the three images of each job")
+    bat.add_argument("--max-size", type=int, default=1536, help="features on images downscaled to this size (default 1536; 0: full size)")
+    bat.add_argument("--threshold", type=float, default=1.0, help="RANSAC threshold, pixels of the full image")
+    bat.add_argument("--features", type=int, default=N_FEATURES, help=f"most SIFT features per image (default {N_FEATURES})")
+    bat.add_argument("--contrast-threshold", type=float, default=CONTRAST_THRESHOLD, help=f"OpenCV SIFT contrast threshold (default {CONTRAST_THRESHOLD})")
+    bat.add_argument("--clahe", action="store_true", help="CLAHE on the green channel (endoscopy)")
+    bat.add_argument("--initialiser", choices=["robust", "paper"], default="robust", help="robust (default) or the paper's method exactly")
+    bat.add_argument("--no-refine", action="store_true", help="skip bundle adjustment")
     args = parser.parse_args(argv)
     try:
         if args.command == "reconstruct":
             return _reconstruct(args)
+        if args.command == "batch":
+            return _batch(args)
         if args.command == "demo":
             return _demo(args)
         if args.command == "simulate":

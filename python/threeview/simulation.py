@@ -127,8 +127,13 @@ def run(
     peer_trials: int = 500,
     f0: float = 600.0,
     progress: bool = True,
+    executor=None,
 ) -> SimulationResult:
-    """Runs the experiment; ``f0`` is the paper's 600 px by default."""
+    """Runs the experiment; ``f0`` is the paper's 600 px by default. ``executor`` (a
+    :class:`threeview.executor.Executor`, default serial) runs the trials."""
+    from .executor import Executor
+
+    executor = executor or Executor(workers=0)
     scene = scene or SceneParams()
     result = SimulationResult(scene)
     start = time.perf_counter()
@@ -136,7 +141,7 @@ def run(
     for level, sigma in enumerate(sigmas):
         t0 = time.perf_counter()
         keep = peer_trials if peers else 0
-        d = _core.paper_trials(scene.as_dict(), float(sigma), int(trials), int(seed + 1_000_003 * level), int(keep), float(f0))
+        d = _paper_trials(executor, scene.as_dict(), float(sigma), int(trials), int(seed + 1_000_003 * level), int(keep), float(f0))
         fails = {m: int(d["failed"][:, k].sum()) for k, m in enumerate(METHODS)}
         rms_f = {m: _rms(d["focal"][:, k, :]) for k, m in enumerate(METHODS)}
         rms_t = {m: _rms(d["translation"][:, k, list(POSE_PAIRS[m])]) for k, m in enumerate(METHODS)}
@@ -155,6 +160,35 @@ def run(
         bar(level + 1, f"sigma {sigma:g}: 3view failures {fails['3view']}, 2view02 failures {fails['2view02']}")
     result.seconds = time.perf_counter() - start
     return result
+
+
+#: Trials per executor task. Trial t of a noise level has the seed ``seed + t`` however the
+#: trials are split, so the results do not depend on this or on the workers.
+TRIALS_PER_TASK = 1_000
+
+
+def _trial_chunk(task: tuple) -> dict:
+    """Trials ``start .. start + count`` of one noise level (on a worker)."""
+    scene, sigma, start, count, seed, keep, f0 = task
+    kept = max(0, min(keep - start, count))
+    d = _core.paper_trials(scene, sigma, count, seed + start, kept, f0)
+    d["fundamentals"] = d["fundamentals"][:kept]  # only the peers' trials need them: ship no more
+    return d
+
+
+def _paper_trials(executor, scene: dict, sigma: float, trials: int, seed: int, keep: int, f0: float) -> dict:
+    """``_core.paper_trials`` split into tasks of ``TRIALS_PER_TASK`` on the executor; the same
+    arrays (``fundamentals`` only for the first ``keep`` trials)."""
+    tasks = [(scene, sigma, a, min(TRIALS_PER_TASK, trials - a), seed, keep, f0) for a in range(0, trials, TRIALS_PER_TASK)]
+    parts: list = [None] * len(tasks)
+    for outcome in executor.map(_trial_chunk, tasks, name=f"trials-sigma{sigma:g}"):
+        if outcome.error is not None:
+            raise outcome.error
+        parts[outcome.index] = outcome.value
+    d = {k: np.concatenate([p[k] for p in parts]) for k in ("focal", "translation", "rotation", "failed", "fundamentals")}
+    d["matches"] = [m for p in parts for m in p["matches"]]
+    d["scene"] = parts[0]["scene"]
+    return d
 
 
 def _progress(total: int, enabled: bool):

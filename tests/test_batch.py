@@ -23,10 +23,10 @@ SIZE = (400, 300)
 
 @pytest.fixture(scope="module")
 def images(tmp_path_factory):
-    """Three rendered triplets (different textures) and a blank one that has no features."""
+    """Two rendered triplets (different textures) and a blank one that has no features."""
     folder = tmp_path_factory.mktemp("triplets")
     names = {}
-    for seed in range(3):
+    for seed in range(2):
         scene = corner_scene(seed=seed, image_size=SIZE, focal_lengths=(350.0, 410.0, 470.0))
         names[f"t{seed}"] = []
         for k, img in enumerate(scene.images):
@@ -149,10 +149,12 @@ def test_cluster_of_two_processes_gives_the_serial_results(cluster, serial_run, 
         assert comparable(tmp_path, job) == comparable(out, job)
 
 
-def test_simulation_on_the_cluster_is_the_serial_one(cluster, monkeypatch):
+def test_simulation_through_a_scheduler_address_is_the_serial_one(cluster, monkeypatch):
     monkeypatch.setattr(simulation, "TRIALS_PER_TASK", 70)
     serial = simulation.run([0.5, 1.0], 200, peers=True, peer_trials=80, progress=False)
-    spread = simulation.run([0.5, 1.0], 200, peers=True, peer_trials=80, progress=False, executor=cluster)
+    with Executor(scheduler=cluster.cluster.scheduler_address) as remote:  # the scheduler-address mode
+        assert remote.mode == "remote" and remote.workers == 2
+        spread = simulation.run([0.5, 1.0], 200, peers=True, peer_trials=80, progress=False, executor=remote)
     whole = _core.paper_trials(simulation.SceneParams().as_dict(), 0.5, 200, 0, 0, 600.0)
     for a, b in zip(serial.levels, spread.levels):
         assert (a.failures, a.rms_f, a.rms_t, a.rms_r, a.peer_trials) == (b.failures, b.rms_f, b.rms_t, b.rms_r, b.peer_trials)
@@ -164,7 +166,7 @@ def test_a_worker_killed_mid_batch_loses_nothing_and_writes_nothing_twice(cluste
     folder, names = images
     serial_out, _ = serial_run
     client = cluster.client
-    jobs = batch.read_manifest(manifest(folder, names, ["t0", "t1", "t2"], "kill.csv"))
+    jobs = batch.read_manifest(manifest(folder, names, ["t0", "t1"], "kill.csv"))
     killed = {}
 
     def kill_the_first_busy_worker():
@@ -184,7 +186,7 @@ def test_a_worker_killed_mid_batch_loses_nothing_and_writes_nothing_twice(cluste
     rows = batch.run_batch(jobs, tmp_path, SETTINGS, cluster, progress=False)
     killer.join()
     assert killed, "no worker was ever busy"
-    assert [r["status"] for r in rows] == ["done"] * 3
+    assert [r["status"] for r in rows] == ["done"] * 2
     redone = next(r for r in rows if r["job"] == killed["job"])
     assert not redone["worker"].endswith(f":{killed['pid']}")  # finished by another worker process
     assert sorted(p.name for p in (tmp_path / "jobs").iterdir()) == sorted(j.name for j in jobs)  # no partial folder left

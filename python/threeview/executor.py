@@ -45,7 +45,9 @@ class Executor:
     LocalCluster of N worker processes with one thread each (the Rust core's own thread pool is
     limited to one thread per worker, so N workers use N cores). ``scheduler="tcp://host:8786"``:
     an existing cluster, whose workers must have this threeview installed and see the input and
-    output paths. Use as a context manager; it closes what it started."""
+    output paths. Use as a context manager; it closes what it started. (Worker processes are
+    spawned: a script that starts a LocalCluster needs multiprocessing's ``if __name__ ==
+    "__main__":`` guard.)"""
 
     def __init__(self, workers: int | None = None, scheduler: str | None = None, *, retries: int = RETRIES,
                  dashboard_address: str | None = ":8787", quiet: bool = True):
@@ -54,6 +56,7 @@ class Executor:
         if scheduler is not None and workers is not None:
             raise InvalidInputError("invalid workers: give either a number of local workers or a scheduler address, not both", "workers")
         self.retries = retries
+        self.dashboard_address = dashboard_address
         self.client = self.cluster = None
         if scheduler is not None:
             self.mode = "remote"
@@ -68,7 +71,9 @@ class Executor:
             n = workers or os.cpu_count() or 1
             self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=dashboard_address,
                                         silence_logs=logging.ERROR if quiet else logging.WARNING,
-                                        env={"RAYON_NUM_THREADS": "1"})
+                                        env={"RAYON_NUM_THREADS": "1"},
+                                        # without a dashboard, its HTTP server (health checks) on any free port
+                                        scheduler_kwargs=None if dashboard_address else {"dashboard_address": ":0"})
             self.client = Client(self.cluster)
 
     def _check_workers(self, scheduler: str) -> None:
@@ -94,21 +99,15 @@ class Executor:
 
     @property
     def dashboard_link(self) -> str | None:
-        if self.client is None:
-            return None
-        try:
-            import bokeh  # noqa: F401  (the dashboard needs it)
-        except ImportError:
+        if self.client is None or (self.mode == "local" and self.dashboard_address is None):
             return None
         return self.client.dashboard_link
 
     def running(self) -> int:
-        """Tasks now on the workers (0 or 1 when serial: only while ``map`` is in a task)."""
+        """Tasks now on the workers (0 when serial: asked between its tasks)."""
         if self.client is None:
-            return self._serial_running
+            return 0
         return sum(len(keys) for keys in self.client.processing().values())
-
-    _serial_running = 0
 
     def map(self, fn: Callable, items: Sequence, *, name: str | None = None) -> Iterator[Outcome]:
         """``fn(item)`` for every item, yielded as they complete (in order when serial). ``fn``
@@ -136,15 +135,12 @@ class Executor:
 
     def _map_serial(self, fn, items) -> Iterator[Outcome]:
         for k, item in enumerate(items):
-            for attempt in range(self.retries + 1):
-                self._serial_running = 1
+            for _ in range(self.retries + 1):
                 try:
                     outcome = Outcome(k, value=fn(item))
                     break
                 except Exception as exc:
                     outcome = Outcome(k, error=exc)
-                finally:
-                    self._serial_running = 0
             yield outcome
 
     def describe(self) -> str:
@@ -152,7 +148,8 @@ class Executor:
             return "serial (this process)"
         where = "local cluster" if self.mode == "local" else f"cluster at {self.client.scheduler.address}"
         link = self.dashboard_link
-        return f"{where}, {self.workers} workers" + (f", dashboard {link}" if link else "")
+        n = self.workers
+        return f"{where}, {n} worker{'s' * (n != 1)}" + (f", dashboard {link}" if link else "")
 
     def close(self) -> None:
         if self.client is not None:

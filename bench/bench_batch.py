@@ -96,23 +96,28 @@ def main() -> int:
         print(sim[-1], file=sys.stderr)
 
     n = args.triplets
-    direct = runs[0]["wall"] / n
     lines = [BEGIN,
              f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC, commit {commit()}, {os.cpu_count()} cores shared with other "
              f"work (load average {load[0]:.1f} at the start), `nice -n 10 python bench/bench_batch.py"
              f" --triplets {n} --size {args.size[0]} {args.size[1]} --trials {args.trials}`: {n} rendered demo triplets "
              f"({args.size[0]}x{args.size[1]}, default settings: 12,000 SIFT features, bundle adjustment, every output).",
              "",
-             "| executor | start-up s | batch wall s | triplets / minute | wall per job s | failed |",
-             "|---|---|---|---|---|---|"]
+             "| executor | start-up s | batch wall s | triplets / minute | wall per job s | outside the jobs, per job s | failed |",
+             "|---|---|---|---|---|---|---|"]
     for r in runs:
         name = "serial (direct calls in this process)" if r["workers"] == 0 else f"LocalCluster, {r['workers']} worker process{'es' * (r['workers'] > 1)}"
-        lines.append(f"| {name} | {r['startup']:.1f} | {r['wall']:.1f} | {60 * n / r['wall']:.1f} | {r['wall'] / n:.2f} | {r['failed']} |")
-    one = runs[1]
+        outside = (r["wall"] * max(r["workers"], 1) - r["job_seconds"]) / n
+        lines.append(f"| {name} | {r['startup']:.1f} | {r['wall']:.1f} | {60 * n / r['wall']:.1f} | {r['wall'] / n:.2f} | "
+                     f"{outside:.3f} | {r['failed']} |")
+    one, serial = runs[1], runs[0]
+    overhead = (one["wall"] - one["job_seconds"] - (serial["wall"] - serial["job_seconds"])) / n
     lines += ["",
-              f"Per-job overhead of the executor against a direct call (1 worker): {one['wall'] / n - direct:+.2f} s per job "
-              f"({100 * (one['wall'] / n / direct - 1):+.0f} %; the worker also runs its first job cold, with its imports); "
-              f"an empty task's round trip: {1000 * one['empty_task']:.1f} ms (1 worker), {1000 * runs[2]['empty_task']:.1f} ms (2).",
+              "\"Outside the jobs\" is the batch's wall time (times the workers) less the time each job measured inside "
+              "itself: the summary, idle workers and, on the cluster, scheduling and returning the rows. The executor's per-job overhead "
+              f"against a direct call, 1 worker against serial: {1000 * overhead:+.0f} ms per job; an empty task's round trip: "
+              f"{1000 * one['empty_task']:.1f} ms (1 worker), {1000 * runs[2]['empty_task']:.1f} ms (2). The wall times per "
+              "job differ by more than that between runs on this shared machine (other work, and in-process calls whose "
+              "Rust and BLAS threads compete with it, where each worker has one thread).",
               "",
               f"`simulate` at K = {args.trials:,} trials per noise level (sigma {', '.join(f'{s:g}' for s in args.sigmas)} px, "
               f"no peers, {simulation.TRIALS_PER_TASK:,} trials per task), including the cluster's start-up:",

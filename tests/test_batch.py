@@ -91,6 +91,11 @@ def test_manifest_rows_and_typed_errors(tmp_path):
         with pytest.raises(InvalidInputError, match=words) as err:
             batch.read_manifest(csv_path)
         assert err.value.argument == "manifest"
+    for text, words in (('[{"images": ["a", "b", "c"]}]', "not a JSON array"), ('{"images": ["a", "b"]}', "three image paths"),
+                        ("{oops", "line 1: not JSON")):
+        jsonl.write_text(text)
+        with pytest.raises(InvalidInputError, match=words):
+            batch.read_manifest(jsonl)
 
 
 def test_serial_batch_writes_each_job_and_records_the_typed_failure(serial_run):
@@ -114,7 +119,7 @@ def test_serial_batch_writes_each_job_and_records_the_typed_failure(serial_run):
 
 def test_rerun_skips_finished_jobs_and_retries_failed_ones_on_request(serial_run, images, tmp_path):
     folder, names = images
-    out, first = serial_run
+    out, _ = serial_run
     path = manifest(folder, names, ["t0", "t1", "blank"])
     written = {j: (out / "jobs" / j / "job.json").stat().st_mtime_ns for j in ("t0", "t1", "blank")}
     assert cli.main(["batch", str(path), "-o", str(out), "--workers", "0", "--features", "1500", "--max-size", "0"]) == 1

@@ -126,6 +126,8 @@ def _csv_rows(path: Path):
 
 def _json_lines(path: Path):
     rows = []
+    if path.read_text().lstrip().startswith("["):
+        raise InvalidInputError(f"invalid manifest {path}: expected JSON lines (one job object per line), not a JSON array", "manifest")
     for line, text in enumerate(path.read_text().splitlines(), 1):
         if not text.strip():
             continue

@@ -96,9 +96,10 @@ def main() -> int:
         print(sim[-1], file=sys.stderr)
 
     n = args.triplets
+    load_end = os.getloadavg()
     lines = [BEGIN,
              f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC, commit {commit()}, {os.cpu_count()} cores shared with other "
-             f"work (load average {load[0]:.1f} at the start), `nice -n 10 python bench/bench_batch.py"
+             f"work (load average {load[0]:.1f} at the start, {load_end[0]:.1f} at the end), `nice -n 10 python bench/bench_batch.py"
              f" --triplets {n} --size {args.size[0]} {args.size[1]} --trials {args.trials}`: {n} rendered demo triplets "
              f"({args.size[0]}x{args.size[1]}, default settings: 12,000 SIFT features, bundle adjustment, every output).",
              "",
@@ -118,6 +119,10 @@ def main() -> int:
               f"{1000 * one['empty_task']:.1f} ms (1 worker), {1000 * runs[2]['empty_task']:.1f} ms (2). The wall times per "
               "job differ by more than that between runs on this shared machine (other work, and in-process calls whose "
               "Rust and BLAS threads compete with it, where each worker has one thread).",
+              "",
+              f"2 workers against 1: {runs[1]['wall'] / runs[2]['wall']:.2f}x the triplets per minute; the simulation on 2 workers "
+              f"against serial: {sim[0][1] / sim[1][1]:.2f}x. A second worker process gains only the cores that are free: "
+              f"with a load average above the {os.cpu_count()} cores, little.",
               "",
               f"`simulate` at K = {args.trials:,} trials per noise level (sigma {', '.join(f'{s:g}' for s in args.sigmas)} px, "
               f"no peers, {simulation.TRIALS_PER_TASK:,} trials per task), including the cluster's start-up:",

@@ -121,8 +121,8 @@ def main() -> int:
               "Rust and BLAS threads compete with it, where each worker has one thread).",
               "",
               f"2 workers against 1: {runs[1]['wall'] / runs[2]['wall']:.2f}x the triplets per minute; the simulation on 2 workers "
-              f"against serial: {sim[0][1] / sim[1][1]:.2f}x. A second worker process gains only the cores that are free: "
-              f"with a load average above the {os.cpu_count()} cores, little.",
+              f"against serial: {sim[0][1] / sim[1][1]:.2f}x." + (" A second worker process gains only the cores that are free: "
+              f"with a load average above the {os.cpu_count()} cores, little." if max(load[0], load_end[0]) > (os.cpu_count() or 1) else ""),
               "",
               f"`simulate` at K = {args.trials:,} trials per noise level (sigma {', '.join(f'{s:g}' for s in args.sigmas)} px, "
               f"no peers, {simulation.TRIALS_PER_TASK:,} trials per task), including the cluster's start-up:",

@@ -208,29 +208,7 @@ class OutputFolder:
         self._created = []
 
     def _verify(self) -> list[dict]:
-        import pycolmap
-
-        root = self.path
-        for relative, model in self._colmap.items():
-            folder = root / relative
-            try:
-                back = pycolmap.Reconstruction(str(folder))
-            except Exception as exc:  # noqa: BLE001 - any failure to read it back is a bad model
-                raise OutputError(f"the COLMAP model {relative} does not read back ({exc}); nothing was written") from None
-            want = (model.num_cameras(), model.num_images(), model.num_points3D(), model.compute_num_observations())
-            got = (back.num_cameras(), back.num_images(), back.num_points3D(), back.compute_num_observations())
-            if got != want:
-                raise OutputError(f"the COLMAP model {relative} reads back incomplete (cameras, images, points, observations "
-                                  f"{got} instead of {want}); nothing was written")
-        entries = []
-        for path in sorted(p for p in root.rglob("*") if p.is_file()):
-            relative = path.relative_to(root).as_posix()
-            size = path.stat().st_size
-            if size == 0:
-                raise OutputError(f"the output {relative} is empty; nothing was written")
-            _check_contents(path, relative)
-            entries.append({"path": relative, "size": size, "sha256": sha256(path)})
-        return entries
+        return verify_folder(self.path, self._colmap)
 
     def _write_manifest(self, entries) -> None:
         from . import __version__
@@ -272,6 +250,48 @@ class OutputFolder:
         os.replace(self.path, self.target)
         if old is not None:
             shutil.rmtree(old, ignore_errors=True)
+
+
+def verify_folder(root: Path, colmap: dict) -> list[dict]:
+    """Every file of ``root`` checked (COLMAP models ``colmap[relative]`` read back and compared,
+    no empty file, the formats threeview writes parsed): the manifest entries, or OutputError."""
+    import pycolmap
+
+    for relative, model in colmap.items():
+        folder = root / relative
+        try:
+            back = pycolmap.Reconstruction(str(folder))
+        except Exception as exc:  # noqa: BLE001 - any failure to read it back is a bad model
+            raise OutputError(f"the COLMAP model {relative} does not read back ({exc}); nothing was written") from None
+        want = (model.num_cameras(), model.num_images(), model.num_points3D(), model.compute_num_observations())
+        got = (back.num_cameras(), back.num_images(), back.num_points3D(), back.compute_num_observations())
+        if got != want:
+            raise OutputError(f"the COLMAP model {relative} reads back incomplete (cameras, images, points, observations "
+                              f"{got} instead of {want}); nothing was written")
+    entries = []
+    for path in sorted(p for p in root.rglob("*") if p.is_file()):
+        relative = path.relative_to(root).as_posix()
+        size = path.stat().st_size
+        if size == 0:
+            raise OutputError(f"the output {relative} is empty; nothing was written")
+        _check_contents(path, relative)
+        entries.append({"path": relative, "size": size, "sha256": sha256(path)})
+    return entries
+
+
+class StagingFolder:
+    """A folder being filled by a caller that commits it itself (``threeview batch``): it
+    records the COLMAP models to read back, as :class:`OutputFolder` does."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+        self.colmap: dict = {}
+
+    def expect_colmap(self, relative: str, model) -> None:
+        self.colmap[relative] = model
+
+    def verify(self) -> list[dict]:
+        return verify_folder(self.path, self.colmap)
 
 
 def _check_contents(path: Path, relative: str) -> None:

@@ -127,12 +127,15 @@ def _peers(d: dict, scene: dict, n: int) -> dict[str, dict[str, np.ndarray]]:
 
 
 def run_level(scene: SceneParams, sigma: float, trials: int, seed: int, *, peers: bool = True, peer_trials: int = 500,
-              f0: float = 600.0) -> tuple[Level, float]:
+              f0: float = 600.0, executor=None) -> tuple[Level, float]:
     """One noise level: ``trials`` trials from ``seed`` (threeview's methods in Rust on all cores,
-    then the PoseLib peers on the first ``peer_trials``). Returns the level and the peers' time."""
+    through ``executor`` when given, then the PoseLib peers on the first ``peer_trials``).
+    Returns the level and the peers' time."""
+    from .executor import Executor
+
     t0 = time.perf_counter()
     keep = min(peer_trials, trials) if peers else 0
-    d = _core.paper_trials(scene.as_dict(), float(sigma), int(trials), int(seed), int(keep), float(f0))
+    d = _paper_trials(executor or Executor(workers=0), scene.as_dict(), float(sigma), int(trials), int(seed), int(keep), float(f0))
     if tuple(d["methods"]) != METHODS:
         raise RuntimeError(f"the extension's methods {d['methods']} are not {METHODS}: rebuild it")
     lv = Level(float(sigma), int(trials), {}, {}, {}, {})
@@ -171,20 +174,55 @@ def run(
     peer_trials: int = 500,
     f0: float = 600.0,
     progress: bool = True,
+    executor=None,
 ) -> SimulationResult:
     """Runs the experiment; ``f0`` is the paper's 600 px by default. Level ``k`` is seeded with
-    ``seed + 1_000_003 k`` so that levels never share trials."""
+    ``seed + 1_000_003 k`` so that levels never share trials. ``executor`` (a
+    :class:`threeview.executor.Executor`, default serial) runs the trials."""
+    from .executor import Executor
+
+    executor = executor or Executor(workers=0)
     scene = scene or SceneParams()
     result = SimulationResult(scene)
     start = time.perf_counter()
     bar = _progress(len(sigmas), progress)
     for level, sigma in enumerate(sigmas):
-        lv, peer_seconds = run_level(scene, sigma, trials, seed + 1_000_003 * level, peers=peers, peer_trials=peer_trials, f0=f0)
+        lv, peer_seconds = run_level(scene, sigma, trials, seed + 1_000_003 * level, peers=peers, peer_trials=peer_trials, f0=f0,
+                                     executor=executor)
         result.peer_seconds += peer_seconds
         result.levels.append(lv)
         bar(level + 1, f"sigma {sigma:g}: 3view failures {lv.failures['3view']}, 2view02 failures {lv.failures['2view02']}")
     result.seconds = time.perf_counter() - start
     return result
+
+
+#: Trials per executor task. Trial t of a noise level has the seed ``seed + t`` however the
+#: trials are split, so the results do not depend on this or on the workers.
+TRIALS_PER_TASK = 1_000
+
+
+def _trial_chunk(task: tuple) -> dict:
+    """Trials ``start .. start + count`` of one noise level (on a worker)."""
+    scene, sigma, start, count, seed, keep, f0 = task
+    kept = max(0, min(keep - start, count))
+    d = _core.paper_trials(scene, sigma, count, seed + start, kept, f0)
+    d["fundamentals"] = d["fundamentals"][:kept]  # only the peers' trials need them: ship no more
+    return d
+
+
+def _paper_trials(executor, scene: dict, sigma: float, trials: int, seed: int, keep: int, f0: float) -> dict:
+    """``_core.paper_trials`` split into tasks of ``TRIALS_PER_TASK`` on the executor; the same
+    arrays (``fundamentals`` only for the first ``keep`` trials)."""
+    tasks = [(scene, sigma, a, min(TRIALS_PER_TASK, trials - a), seed, keep, f0) for a in range(0, trials, TRIALS_PER_TASK)]
+    parts: list = [None] * len(tasks)
+    for outcome in executor.map(_trial_chunk, tasks, name=f"trials-sigma{sigma:g}"):
+        if outcome.error is not None:
+            raise outcome.error
+        parts[outcome.index] = outcome.value
+    d = {k: np.concatenate([p[k] for p in parts]) for k in ("focal", "translation", "rotation", "failed", "fundamentals")}
+    d["matches"] = [m for p in parts for m in p["matches"]]
+    d["scene"], d["methods"] = parts[0]["scene"], parts[0]["methods"]
+    return d
 
 
 def _progress(total: int, enabled: bool):

@@ -6,6 +6,7 @@ use libfuzzer_sys::fuzz_target;
 use nalgebra::{Matrix3, Vector2, Vector3};
 use rand::SeedableRng;
 use threeview::epipolar::{refine_on_matches, EpipolarOptions, FocalFit, FocalPrior};
+use threeview::init::{initialise, Descriptors, InitInput, InitMode, InitOptions};
 use threeview::points::{correct_and_triangulate, reconstruct_points, Observation, PointOptions};
 use threeview::robust::{find_fundamental, RansacOptions, RealFocalCheck};
 use threeview::simulate::{random_scene, RandomSceneParams};
@@ -95,7 +96,7 @@ fn check_points(points: &[threeview::points::Point]) {
 
 fuzz_target!(|data: &[u8]| {
     let mut b = Bytes(data);
-    match b.byte() % 9 {
+    match b.byte() % 10 {
         0 => {
             // decompose on arbitrary matrices and points
             let f = [b.matrix(), b.matrix(), b.matrix()];
@@ -234,6 +235,61 @@ fuzz_target!(|data: &[u8]| {
                 assert!(fit.focal_std.iter().all(|s| !s.is_nan() && *s >= 0.0), "{fit:?}");
                 assert!(!fit.cost.is_nan() && fit.cost >= 0.0, "{fit:?}");
                 assert!(fit.inliers.iter().zip(&m).all(|(f, mm)| f.len() == mm.0.len()));
+            }
+        }
+        9 => {
+            // the robust initialiser on a real scene's keypoints and index matches, corrupted
+            let mut rng = rand::rngs::StdRng::seed_from_u64(u64::from(b.byte()));
+            let p = RandomSceneParams { n_points: 10 + (b.byte() % 40) as usize, ..Default::default() };
+            let scene = random_scene(&mut rng, &p);
+            let sigma = (b.byte() as f64) / 64.0;
+            let n = scene.points.len();
+            let mut kp: Vec<Vec<[f64; 2]>> = (0..3).map(|v| scene.matches(v, v, sigma, &mut rng).0).collect();
+            let mut m: Vec<Vec<[usize; 2]>> = (0..3).map(|_| (0..n).map(|k| [k, k]).collect()).collect();
+            let mut f = scene.fundamentals();
+            let mut desc: Vec<Vec<f32>> = (0..3).map(|_| (0..n * 4).map(|k| (k % 7) as f32).collect()).collect();
+            for _ in 0..(b.byte() % 6) {
+                let what = b.byte();
+                let k = (what % 3) as usize;
+                let idx = b.byte() as usize;
+                match what / 3 % 5 {
+                    0 => f[k][idx % 9] = b.f64(),
+                    1 => kp[k][idx % n] = [b.f64(), b.f64()],
+                    2 => m[k][idx % n] = [b.byte() as usize % (n + 2), b.byte() as usize % (n + 2)],
+                    3 => desc[k][idx % (n * 4)] = b.f64() as f32,
+                    _ => m[k].truncate(idx % (n + 1)),
+                }
+            }
+            let flags = b.byte();
+            let focal_mode = match flags % 4 {
+                0 => FocalMode::Free,
+                1 => FocalMode::EqualProject,
+                2 => FocalMode::Known([b.f64(), b.f64(), b.f64()]),
+                _ => FocalMode::Known([scene.cameras[0].focal_length; 3]),
+            };
+            let opts = InitOptions {
+                mode: if flags & 4 == 0 { InitMode::Robust } else { InitMode::Paper },
+                inlier_px: if flags & 8 == 0 { 1.0 } else { b.f64() },
+                refine: flags & 16 == 0,
+                ..InitOptions::default()
+            };
+            let Some(geometry) = geometry(&mut b) else { return };
+            let input = InitInput {
+                fundamentals: [&f[0], &f[1], &f[2]],
+                keypoints: [&kp[0], &kp[1], &kp[2]],
+                inlier_matches: [&m[0], &m[1], &m[2]],
+                matches: None,
+                descriptors: (flags & 32 == 0).then(|| [0, 1, 2].map(|v| Descriptors { data: &desc[v], dim: 4 })),
+                geometry,
+                focal_mode,
+                focal_prior: (flags & 64 != 0).then(|| [b.f64(), b.f64(), b.f64()]),
+            };
+            if let Ok(init) = initialise(&input, &opts) {
+                init.cameras.cameras.iter().for_each(check_camera);
+                assert_eq!(init.verdict.reliable, init.verdict.reasons.is_empty());
+                assert!(init.chosen.is_none_or(|k| k < init.candidates.len()));
+                assert!(init.candidates.iter().all(|c| !c.score.is_nan() && c.cost.is_none_or(|v| !v.is_nan())));
+                check_points(&init.reconstruction.points);
             }
         }
         _ => {

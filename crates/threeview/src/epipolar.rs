@@ -546,7 +546,7 @@ fn fit(
                 cost = trial_cost;
                 lambda = (lambda * 0.1).max(1e-12);
                 improved = true;
-                if decrease < 1e-12 || delta.norm() < 1e-12 {
+                if decrease < 1e-11 || delta.norm() < 1e-11 {
                     return (state, iteration + 1, true);
                 }
                 break;

@@ -92,11 +92,13 @@ def main() -> None:
         fpeer = Figure(f"decompose.poselib.{key}_us", f"poselib.focals_from_fundamental (one F, peer), {label}", peer, "us")
         figures += [fr, fp, fb, fpeer]
         rows.append((label, fr, fp, fb, fpeer))
-    lines = ["| | Rust `threeview::decompose` | Python `threeview.decompose` | Python `two_view_focal_lengths` (one F) | peer `poselib.focals_from_fundamental` (one F) | Python decompose / peer |",
-             "|---|---|---|---|---|---|"]
+    # This machine's speed drifts by up to 1.4x between runs minutes apart (the peer too), so the
+    # ratios to the peer timed in the same run are the figures to compare across runs.
+    lines = ["| | Rust `threeview::decompose` | Python `threeview.decompose` | Python `two_view_focal_lengths` (one F) | peer `poselib.focals_from_fundamental` (one F) | Rust / peer | Python / peer |",
+             "|---|---|---|---|---|---|---|"]
     for label, fr, fp, fb, fpeer in rows:
         lines.append(f"| {label} | {fr.value:.1f} us, target {target_cell(fr)} | {fp.value:.1f} us, target {target_cell(fp)} | "
-                     f"{fb.value:.1f} us | {fpeer.value:.1f} us | {fp.value / fpeer.value:.1f}x |")
+                     f"{fb.value:.1f} us | {fpeer.value:.1f} us | {fr.value / fpeer.value:.1f}x | {fp.value / fpeer.value:.1f}x |")
     record("decompose", "bench/bench_decompose.py", figures, "\n".join(lines), write="--no-write" not in sys.argv)
 
 

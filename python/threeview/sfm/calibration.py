@@ -1,0 +1,120 @@
+"""N-view self-calibration: the triplets' focal lengths combined per camera (one per image, or
+one for all images) by a robust weighted mean of their logarithms, with an uncertainty; a
+camera whose uncertainty stays above ``FOCAL_STD`` is "not determined by these images" and
+gets the user's prior or COLMAP's default guess instead, never a confident wrong number."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..pipeline import FOCAL_STD
+from .triplets import TripletEstimate
+
+#: Smallest relative standard deviation credited to one triplet's focal length: the
+#: Gauss-Newton covariance knows only the pairwise matching noise, not the F's bias.
+SIGMA_FLOOR = 0.002
+#: Relative standard deviation assumed for a triplet whose covariance is not available.
+SIGMA_UNKNOWN = 0.1
+#: A triplet's estimate further than this many (combined) standard deviations from the robust
+#: centre is an outlier.
+OUTLIER_SIGMAS = 3.0
+#: COLMAP's focal length guess without EXIF: 1.2 x the larger image side.
+DEFAULT_FOCAL_FACTOR = 1.2
+
+
+@dataclass
+class Estimate:
+    views: tuple[int, int, int]
+    focal_length: float
+    rel_std: float
+    reliable: bool
+    used: bool = False
+
+
+@dataclass
+class CameraCalibration:
+    images: list[int]  # the images sharing this camera
+    #: The self-calibrated focal length (pixels), None when the triplets give none.
+    focal_length: float | None
+    rel_std: float | None  # relative standard deviation of focal_length
+    determined: bool
+    #: The focal length handed to the mapper as a prior: focal_length when determined, else
+    #: the user's prior or the default guess.
+    prior: float = 0.0
+    prior_source: str = ""
+    estimates: list[Estimate] = field(default_factory=list)
+    statement: str = ""
+
+
+def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:
+    order = np.argsort(x)
+    c = np.cumsum(w[order])
+    return float(x[order][np.searchsorted(c, 0.5 * c[-1])])
+
+
+def combine(estimates: list[Estimate]) -> tuple[float | None, float | None]:
+    """Robust weighted mean of the log focal lengths (weights 1/sigma^2 about a weighted
+    median, outliers beyond ``OUTLIER_SIGMAS`` dropped), and its relative standard deviation
+    inflated by the estimates' excess scatter (Birge ratio). Marks the estimates used."""
+    if not estimates:
+        return None, None
+    x = np.log([e.focal_length for e in estimates])
+    s = np.array([max(e.rel_std, SIGMA_FLOOR) for e in estimates])
+    w = 1.0 / s**2
+    centre = _weighted_median(x, w)
+    spread = 1.4826 * float(np.median(np.abs(x - centre))) if len(x) >= 3 else 0.0
+    keep = np.abs(x - centre) <= OUTLIER_SIGMAS * np.maximum(s, spread)
+    mean = float(np.sum(w[keep] * x[keep]) / np.sum(w[keep]))
+    std = float(np.sqrt(1.0 / np.sum(w[keep])))
+    if keep.sum() > 1:
+        chi2 = float(np.sum(w[keep] * (x[keep] - mean) ** 2)) / (keep.sum() - 1)
+        std *= max(1.0, np.sqrt(chi2))
+    for e, k in zip(estimates, keep):
+        e.used = bool(k)
+    return float(np.exp(mean)), std
+
+
+def self_calibrate(triplets: list[TripletEstimate], image_sizes, *, groups=None, focal_prior=None,
+                   shared_in_triplets: bool = False) -> list[CameraCalibration]:
+    """One ``CameraCalibration`` per group of images sharing a camera (default: one per
+    image). ``shared_in_triplets``: the triplets were initialised with one focal length, so
+    each counts once. Estimates of reliable triplets are combined when a camera has any, else
+    all of them (and the camera counts as not determined)."""
+    groups = [[v] for v in range(len(image_sizes))] if groups is None else groups
+    out = []
+    for images in groups:
+        members = set(images)
+        ests = []
+        for t in triplets:
+            if t.focal_lengths is None:
+                continue
+            for k, v in enumerate(t.views):
+                if v in members:
+                    std = SIGMA_UNKNOWN if t.focal_std is None else t.focal_std[k]
+                    ests.append(Estimate(t.views, t.focal_lengths[k], float(std), t.reliable))
+                    if shared_in_triplets:
+                        break  # one shared focal length per triplet
+        reliable = [e for e in ests if e.reliable]
+        focal, std = combine(reliable or ests)
+        determined = bool(reliable) and std is not None and std <= FOCAL_STD
+        size = max(max(image_sizes[v]) for v in images)
+        cal = CameraCalibration(images, focal, std, determined, estimates=ests)
+        if determined:
+            cal.prior, cal.prior_source = focal, "self-calibrated"
+            cal.statement = f"f = {focal:.1f} px +- {100 * std:.2g} % from {sum(e.used for e in ests)} triplet estimates"
+        else:
+            if focal_prior is not None:
+                cal.prior, cal.prior_source = float(focal_prior), "user prior"
+            else:
+                cal.prior, cal.prior_source = DEFAULT_FOCAL_FACTOR * size, f"default guess {DEFAULT_FOCAL_FACTOR} x image size"
+            if not ests:
+                why = "no triplet containing it could be initialised"
+            elif not reliable:
+                why = f"none of its {len(ests)} triplet initialisations is reliable"
+            else:
+                why = f"its triplets give f = {focal:.1f} px only to +- {100 * std:.2g} %"
+            cal.statement = f"focal length not determined by these images ({why}); using the {cal.prior_source}, {cal.prior:.1f} px"
+        out.append(cal)
+    return out

@@ -1,0 +1,120 @@
+"""What an ``sfm`` run writes: the JSON report, the focal-estimate plot, the PLY and HTML of
+the mapped model, and for a video the camera trajectory in TUM format."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ..export import atomic_write_text, write_json, write_ply
+
+
+def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
+    """(qx, qy, qz, qw) of a rotation matrix (Shepperd's method, qw >= 0)."""
+    t = np.trace(R)
+    if t > 0:
+        s = 2.0 * np.sqrt(t + 1.0)
+        q = np.array([(R[2, 1] - R[1, 2]) / s, (R[0, 2] - R[2, 0]) / s, (R[1, 0] - R[0, 1]) / s, 0.25 * s])
+    else:
+        k = int(np.argmax(np.diag(R)))
+        i, j = (k + 1) % 3, (k + 2) % 3
+        s = 2.0 * np.sqrt(1.0 + R[k, k] - R[i, i] - R[j, j])
+        q = np.zeros(4)
+        q[k] = 0.25 * s
+        q[i] = (R[i, k] + R[k, i]) / s
+        q[j] = (R[j, k] + R[k, j]) / s
+        q[3] = (R[j, i] - R[i, j]) / s
+    return q if q[3] >= 0 else -q
+
+
+def write_tum(path: Path, timestamps, poses) -> Path:
+    """TUM RGB-D trajectory: ``timestamp tx ty tz qx qy qz qw`` per line, the camera-to-world
+    pose of each registered frame. ``poses``: (R, t) cam_from_world."""
+    lines = ["# timestamp tx ty tz qx qy qz qw (camera-to-world; threeview sfm)"]
+    for ts, (R, t) in zip(timestamps, poses):
+        Rw = R.T
+        c = -Rw @ t
+        q = rotation_to_quaternion(Rw)
+        lines.append(f"{ts:.6f} " + " ".join(f"{v:.9f}" for v in (*c, *q)))
+    atomic_write_text(Path(path), "\n".join(lines) + "\n")
+    return Path(path)
+
+
+def plot_focal_estimates(path: Path, names, calibrations, truth=None) -> Path:
+    """Each image's focal estimates across its triplets (dots, error bars: one standard
+    deviation; hollow: not used), the combined value and its band, and the truth if given."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.45 * len(names) + 2), 4.2))
+    for cal in calibrations:
+        for n, e in enumerate(cal.estimates):
+            # Per image: its estimates side by side; one camera: each at its triplet's middle image.
+            x = cal.images[0] + 0.1 * ((n % 5) - 2) if len(cal.images) == 1 else float(np.mean(e.views))
+            colour = "tab:blue" if e.reliable else "tab:orange"
+            ax.errorbar(x, e.focal_length, yerr=e.focal_length * e.rel_std, fmt="o", ms=4, color=colour,
+                        mfc=colour if e.used else "none", lw=0.8, capsize=2)
+        if cal.focal_length is not None:
+            lo, hi = min(cal.images) - 0.4, max(cal.images) + 0.4
+            colour = "k" if cal.determined else "tab:red"
+            ax.hlines(cal.focal_length, lo, hi, color=colour, lw=1.5)
+            ax.fill_between([lo, hi], cal.focal_length * (1 - cal.rel_std), cal.focal_length * (1 + cal.rel_std), color=colour, alpha=0.12)
+    if truth is not None:
+        ax.plot(range(len(truth)), truth, "g_", ms=18, mew=2, label="truth")
+        ax.legend(loc="best")
+    ax.set_xticks(range(len(names)))
+    ax.set_xticklabels(names, rotation=60, ha="right", fontsize=7)
+    ax.set_ylabel("focal length (px)")
+    ax.set_title("focal estimates per triplet (blue: reliable, orange: not; hollow: not used); line: combined, red: not determined",
+                 fontsize=8)
+    fig.tight_layout()
+    path = Path(path)
+    tmp = path.with_name(f".{path.stem}.partial{path.suffix}")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    tmp.replace(path)
+    return path
+
+
+def write_model_outputs(out: Path, model, names, image_sizes) -> list[Path]:
+    """points.ply and reconstruction.html of a pycolmap.Reconstruction."""
+    from ..cameras import Camera
+    from ..plots import write_html
+
+    xyz = np.array([p.xyz for p in model.points3D.values()]).reshape(-1, 3)
+    rgb = np.array([p.color for p in model.points3D.values()], np.uint8).reshape(-1, 3)
+    files = [write_ply(out / "points.ply", xyz, rgb)]
+    by_name = {im.name: im for im in model.images.values() if im.has_pose}
+    cams, sizes = [], []
+    for name, size in zip(names, image_sizes):
+        if name in by_name:
+            im = by_name[name]
+            pose = im.cam_from_world()
+            cam = model.cameras[im.camera_id]
+            cams.append(Camera(float(cam.params[0]), np.asarray(cam.params[1:3], float), pose.rotation.matrix(), np.asarray(pose.translation)))
+            sizes.append(size)
+    if cams:
+        files.append(write_html(out / "reconstruction.html", xyz, rgb, cams, sizes, title="threeview sfm"))
+    return files
+
+
+def _plain(obj):
+    """The report with numpy scalars and arrays as plain Python values (for JSON)."""
+    if isinstance(obj, dict):
+        return {str(k): _plain(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_plain(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _plain(obj.tolist())
+    if isinstance(obj, np.generic):
+        obj = obj.item()
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None
+    return obj
+
+
+def write_report(path: Path, report: dict) -> Path:
+    return write_json(Path(path), _plain(report))

@@ -1,0 +1,254 @@
+"""``threeview sfm`` and ``threeview calibrate``: the stages in order, their timings and the
+report."""
+
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InvalidInputError
+from ..pipeline import CONTRAST_THRESHOLD, N_FEATURES
+from . import colmap as colmap_io
+from .calibration import CameraCalibration, self_calibrate
+from .inputs import ImageSet, read_inputs
+from .outputs import plot_focal_estimates, write_model_outputs, write_report, write_tum
+from .triplets import PER_IMAGE, TripletEstimate, run_triplets, select_triplets
+from .viewgraph import ViewGraph, build_view_graph
+
+#: Matching window of a video (each keyframe with the next ones).
+VIDEO_WINDOW = 8
+
+
+@dataclass
+class SfmOptions:
+    #: "per-image" (default for photo sets) or "single" (default for videos).
+    camera: str | None = None
+    #: Each image matched with the next ``window`` (None: every pair; default for videos VIDEO_WINDOW).
+    window: int | None = None
+    sequence: bool = False  # photo set in order: match with a window like a video
+    per_image: int | None = PER_IMAGE  # triplets kept per image (None: every triangle)
+    focal_prior: float | None = None  # pixels: used where the images do not determine the focal length
+    known_focal: float | None = None  # pixels: a calibration, held by the mapper
+    principal_point: tuple[float, float] | None = None
+    n_features: int = N_FEATURES
+    contrast_threshold: float = CONTRAST_THRESHOLD
+    max_size: int | None = 1536
+    threshold: float = 1.0
+    clahe: bool = False
+    mask: np.ndarray | None = None
+    step: int = 1
+    keyframes: bool | None = None
+    seed: int = 0
+    verbose: bool = True
+
+
+@dataclass
+class SfmResult:
+    names: list[str]
+    graph: ViewGraph
+    triplets: list[TripletEstimate]
+    calibrations: list[CameraCalibration]
+    camera_of: list[int]  # image -> index into calibrations
+    model: object | None  # pycolmap.Reconstruction
+    report: dict
+    stage_seconds: dict[str, float] = field(default_factory=dict)
+
+    def registered(self) -> list[bool]:
+        if self.model is None:
+            return [False] * len(self.names)
+        reg = {im.name for im in self.model.images.values() if im.has_pose}
+        return [n in reg for n in self.names]
+
+    def mapped_focal_lengths(self) -> list[float | None]:
+        if self.model is None:
+            return [None] * len(self.names)
+        by = {im.name: im for im in self.model.images.values() if im.has_pose}
+        return [float(self.model.cameras[by[n].camera_id].params[0]) if n in by else None for n in self.names]
+
+
+class _Stages:
+    def __init__(self, verbose):
+        self.seconds, self.verbose = {}, verbose
+
+    def __call__(self, name, fn, *a, **k):
+        if self.verbose:
+            print(f"threeview sfm: {name}", file=sys.stderr, flush=True)
+        t0 = time.perf_counter()
+        out = fn(*a, **k)
+        self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0
+        return out
+
+
+def _validate(opts: SfmOptions) -> None:
+    if opts.camera not in (None, "per-image", "single"):
+        raise InvalidInputError(f"invalid camera: {opts.camera!r}, expected 'per-image' or 'single'", "camera")
+    for name in ("focal_prior", "known_focal"):
+        v = getattr(opts, name)
+        if v is not None and not (np.isfinite(v) and v > 0):
+            raise InvalidInputError(f"invalid {name}: {v}, expected a positive focal length in pixels", name)
+    if opts.window is not None and opts.window < 2:
+        raise InvalidInputError(f"invalid window: {opts.window}, at least 2 are needed for triplets", "window")
+    if opts.per_image is not None and opts.per_image < 1:
+        raise InvalidInputError(f"invalid per_image: {opts.per_image}, expected at least 1", "per_image")
+    if opts.n_features < 8:
+        raise InvalidInputError(f"invalid n_features: {opts.n_features}, at least 8 are needed", "n_features")
+
+
+def _principal_points(sizes, given):
+    if given is not None:
+        return np.tile(np.asarray(given, float), (len(sizes), 1))
+    return np.array([[(w - 1) / 2.0, (h - 1) / 2.0] for w, h in sizes])
+
+
+def _seed_pair(triplets: list[TripletEstimate]):
+    """The two images of the strongest reliable triplet farthest apart (in its own frame)."""
+    good = [t for t in triplets if t.reliable and t.cameras is not None]
+    if not good:
+        return None
+    best = max(good, key=lambda t: t.strength)
+    c = [cam.centre for cam in best.cameras]
+    a, b = max(((0, 1), (0, 2), (1, 2)), key=lambda p: np.linalg.norm(c[p[0]] - c[p[1]]))
+    return best.views[a], best.views[b]
+
+
+def _image_reports(names, graph, triplets, calibrations, camera_of, model, sizes):
+    reg = {im.name: im for im in model.images.values() if im.has_pose} if model is not None else {}
+    out = []
+    for v, name in enumerate(names):
+        cal = calibrations[camera_of[v]]
+        in_triplets = [t for t in triplets if v in t.views]
+        entry = {"name": name, "image_size": list(sizes[v]), "registered": name in reg,
+                 "view_graph_neighbours": [names[n] for n in graph.neighbours(v)],
+                 "triplets": len(in_triplets), "reliable_triplets": sum(t.reliable for t in in_triplets),
+                 "self_calibration": {"focal_length": cal.focal_length, "rel_std": cal.rel_std, "determined": cal.determined,
+                                      "statement": cal.statement, "prior_for_mapping": cal.prior, "prior_source": cal.prior_source}}
+        if name in reg:
+            im = reg[name]
+            pose = im.cam_from_world()
+            entry["mapped"] = {"focal_length": float(model.cameras[im.camera_id].params[0]),
+                               "cam_from_world_R": pose.rotation.matrix().tolist(), "cam_from_world_t": np.asarray(pose.translation).tolist()}
+        else:
+            why = graph.isolated_reason(v)
+            if why is None:
+                why = (f"the mapper did not register it ({len(graph.neighbours(v))} overlapping images, {len(in_triplets)} triplets)"
+                       if model is not None else "the mapper found no model")
+            entry["not_registered_because"] = why
+        out.append(entry)
+    return out
+
+
+def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, stage: _Stages, truth=None) -> SfmResult:
+    names, graph, triplets, calibrations, camera_of, model = result_parts
+    sizes = graph.image_sizes
+    files = []
+    report = {
+        "convention": "cam_from_world: X_cam = R X_world + t in the COLMAP model's frame; COLMAP pixels (centre of the first pixel at 0.5)",
+        "images": _image_reports(names, graph, triplets, calibrations, camera_of, model, sizes),
+        "cameras": [{"images": [names[v] for v in c.images], "focal_length": c.focal_length, "rel_std": c.rel_std,
+                     "determined": c.determined, "statement": c.statement, "prior_for_mapping": c.prior, "prior_source": c.prior_source}
+                    for c in calibrations],
+        "view_graph": {"pairs_matched": len(graph.tried), "edges": len(graph.edges),
+                       "pairs": [{"pair": [names[i], names[j]], "matches": m, "inliers": n, "edge": (i, j) in graph.edges}
+                                 for (i, j), (m, n) in sorted(graph.tried.items())]},
+        "triplets": [{"images": [names[v] for v in t.views], "strength": t.strength, "focal_lengths": t.focal_lengths,
+                      "focal_rel_std": t.focal_std, "reliable": t.reliable, "reasons": t.reasons, "error": t.error} for t in triplets],
+        "registered": None if model is None else int(sum(1 for im in model.images.values() if im.has_pose)),
+        "points": None if model is None else int(model.num_points3D()),
+        "options": {k: v for k, v in asdict(opts).items() if k != "mask"} | {"mask": opts.mask is not None},
+    }
+    if model is not None:
+        files += write_model_outputs(out, model, names, sizes)
+        if images is not None and images.is_video:
+            by = {im.name: im for im in model.images.values() if im.has_pose}
+            fps = images.fps or 1.0
+            keep = [k for k, n in enumerate(names) if n in by]
+            poses = [(by[names[k]].cam_from_world().rotation.matrix(), np.asarray(by[names[k]].cam_from_world().translation)) for k in keep]
+            files.append(write_tum(out / "trajectory_tum.txt", [images.frame_indices[k] / fps for k in keep], poses))
+    files.append(plot_focal_estimates(out / "focal_estimates.png", names, calibrations, truth))
+    report["stage_seconds"] = stage.seconds
+    files.append(write_report(out / "report.json", report))
+    report["files"] = [str(f) for f in files]
+    return SfmResult(names, graph, triplets, calibrations, camera_of, model, report, stage.seconds)
+
+
+def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None) -> SfmResult:
+    """Images (folder, glob, list of files, a video file, or an ``ImageSet``) -> view graph ->
+    triplet initialisations -> self-calibrated cameras -> COLMAP database and pycolmap's
+    incremental mapping -> outputs in ``out`` (see the README). ``truth_focal`` (pixels per
+    image) only adds the truth to the focal-estimate plot."""
+    opts = options or SfmOptions()
+    _validate(opts)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    stage = _Stages(opts.verbose)
+    images = source if isinstance(source, ImageSet) else stage("read images", read_inputs, source, step=opts.step,
+                                                               keyframes=opts.keyframes, mask=opts.mask)
+    camera = opts.camera or ("single" if images.is_video else "per-image")
+    window = opts.window if opts.window is not None else (VIDEO_WINDOW if images.is_video or opts.sequence else None)
+    if opts.mask is not None and any(opts.mask.shape[:2] != im.shape[:2] for im in images.images):
+        raise InvalidInputError(f"invalid mask: {opts.mask.shape[1]}x{opts.mask.shape[0]} does not match the images", "mask")
+    if camera == "single" and len({im.shape[:2] for im in images.images}) != 1:
+        raise InvalidInputError("invalid camera: 'single' needs images of one size", "camera")
+    graph = stage("view graph", build_view_graph, images.images, masks=None if opts.mask is None else [opts.mask] * len(images.images),
+                  clahe=opts.clahe, n_features=opts.n_features, contrast_threshold=opts.contrast_threshold, max_size=opts.max_size,
+                  window=window, threshold=opts.threshold, seed=opts.seed, verbose=opts.verbose)
+    sizes = graph.image_sizes
+    pp = _principal_points(sizes, opts.principal_point)
+    selected = select_triplets(graph, opts.per_image)
+    triplets = stage("triplets", run_triplets, graph, selected, pp, focal_mode="equal-project" if camera == "single" else "free",
+                     inlier_px=opts.threshold, verbose=opts.verbose)
+    groups = [list(range(len(sizes)))] if camera == "single" else None
+    calibrations = stage("self-calibration", self_calibrate, triplets, sizes, groups=groups, focal_prior=opts.focal_prior,
+                         shared_in_triplets=camera == "single")
+    camera_of = [0] * len(sizes) if camera == "single" else list(range(len(sizes)))
+    if opts.known_focal is not None:
+        for c in calibrations:
+            c.prior, c.prior_source = float(opts.known_focal), "known (given)"
+    model = None
+    if graph.edges:
+        image_dir = images.folder
+        if image_dir is None:
+            import cv2
+
+            image_dir = out / "images"
+            image_dir.mkdir(exist_ok=True)
+            for name, img in zip(images.names, images.images):
+                cv2.imwrite(str(image_dir / name), img)
+        db = out / "database.db"
+        ids = stage("COLMAP database", colmap_io.write_database, db, graph, images.names, [c.images for c in calibrations],
+                    [c.prior for c in calibrations], pp)
+        seed = _seed_pair(triplets)
+        model = stage("mapping (pycolmap incremental)", colmap_io.map_incremental, db, image_dir, out / "sparse",
+                      init_pair=None if seed is None else (ids[seed[0]], ids[seed[1]]), refine_focal=opts.known_focal is None,
+                      seed=opts.seed, verbose=opts.verbose)
+        if model is not None:
+            from ..export import write_colmap
+
+            write_colmap(model, out / "colmap")
+    return _finish((images.names, graph, triplets, calibrations, camera_of, model), out, images, opts, stage, truth_focal)
+
+
+def calibrate(database, *, camera: str | None = None, per_image: int | None = PER_IMAGE, focal_prior: float | None = None,
+              write: bool = True, verbose: bool = True, threshold: float = 1.0):
+    """``threeview calibrate``: the view graph of a COLMAP database -> triplet initialisations
+    -> self-calibration per COLMAP camera (``camera="single"``: one for all) -> the focal
+    lengths written into the database's cameras as priors (``write``). Returns
+    (calibrations, triplets, names, camera ids)."""
+    if camera not in (None, "per-image", "single"):
+        raise InvalidInputError(f"invalid camera: {camera!r}, expected 'per-image' or 'single'", "camera")
+    graph, names, _, groups, pp = colmap_io.read_database(Path(database))
+    camera_ids = list(groups)
+    # Default: the database's own cameras; "single" ties them all to one focal length.
+    single = camera == "single" or (camera is None and len(camera_ids) == 1)
+    group_list = [list(range(len(names)))] if single else [groups[c] for c in camera_ids]
+    triplets = run_triplets(graph, select_triplets(graph, per_image), pp, inlier_px=threshold, verbose=verbose,
+                            focal_mode="equal-project" if single else "free")
+    cals = self_calibrate(triplets, graph.image_sizes, groups=group_list, focal_prior=focal_prior, shared_in_triplets=single)
+    if write:
+        priors = [cals[0].prior] * len(camera_ids) if single else [c.prior for c in cals]
+        colmap_io.write_focal_priors(Path(database), camera_ids, priors)
+    return cals, triplets, names, camera_ids

@@ -1,0 +1,48 @@
+"""A rendered zoom set with known cameras for ``sfm`` tests and benchmarks: the demo's room
+corner (``threeview.render``) seen by many cameras, each with its own focal length, some
+moving forward along the view direction and some fixating one point."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..render import corner_scene, render
+from ..synthetic import TrueCamera, look_at
+
+
+def zoom_set(n_views: int = 30, image_size: tuple[int, int] = (640, 480), *, focal_range=(0.6, 1.8), seed: int = 0,
+             noise: float = 1.0):
+    """(images, cameras): ``n_views`` views of the room corner, focal lengths uniform in
+    ``focal_range`` x the larger image side. Every third camera fixates the corner's centre,
+    every third one stands behind the previous one on its optical axis (forward motion), the
+    others look at random points near the centre; the narrower the view, the farther back the
+    camera, so that every view sees a similar part of the scene."""
+    rng = np.random.default_rng(seed)
+    planes = corner_scene(seed=seed, image_size=(64, 48)).planes
+    w, h = image_size
+    size = max(w, h)
+    pp = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+    fixation = np.array([-0.4, 0.0, 3.0])
+    cameras = []
+    for k in range(n_views):
+        f = float(rng.uniform(*focal_range) * size)
+        if k % 3 == 2 and cameras:
+            prev = cameras[-1]
+            axis = prev.R[2]
+            centre = prev.centre + axis * rng.uniform(0.3, 0.6)  # forward along the previous view
+            R = look_at(centre, centre + axis * 4.0, rng.uniform(-0.1, 0.1))
+        else:
+            distance = 4.2 + 1.5 * (f / size - 0.6)
+            azimuth, elevation = rng.uniform(-0.35, 0.35), rng.uniform(-0.25, 0.05)
+            direction = np.array([np.sin(azimuth) * np.cos(elevation), np.sin(elevation), -np.cos(azimuth) * np.cos(elevation)])
+            centre = fixation + distance * direction
+            target = fixation if k % 3 == 0 else fixation + rng.normal(scale=0.25, size=3)
+            R = look_at(centre, target, rng.uniform(-0.1, 0.1))
+        K = np.array([[f, 0, pp[0]], [0, f, pp[1]], [0, 0, 1.0]])
+        cameras.append(TrueCamera(K, R, -R @ centre))
+    images = []
+    for cam in cameras:
+        img = render(planes, cam, image_size).astype(np.float32)
+        img += rng.normal(scale=noise, size=img.shape)
+        images.append(img.round().clip(0, 255).astype(np.uint8))
+    return images, cameras

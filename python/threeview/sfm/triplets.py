@@ -1,0 +1,109 @@
+"""Triplets of the view graph and their three-view initialisations.
+
+Every triangle of the view graph (three images, each pair an edge) is a candidate; the
+strongest (by the smallest of its three pairs' inlier counts) are kept until every image is in
+``per_image`` of them. Each kept triplet goes through the robust three-view initialiser
+(``initialise_triplet``, the one call into it); they are independent and run on a thread pool
+(the initialiser's Rust refinements release the GIL)."""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from itertools import combinations
+
+import numpy as np
+
+from .. import pipeline
+from ..errors import ThreeViewError
+from .progress import progress
+from .viewgraph import ViewGraph
+
+#: Triplets kept per image (the strongest that contain it).
+PER_IMAGE = 4
+
+
+@dataclass
+class TripletEstimate:
+    views: tuple[int, int, int]
+    strength: int  # smallest F inlier count of its three pairs
+    focal_lengths: tuple[float, float, float] | None = None
+    #: Relative standard deviations of the focal lengths (from the matches).
+    focal_std: tuple[float, float, float] | None = None
+    cameras: tuple | None = None  # threeview Camera (cam_from_world, camera views[0] = world)
+    reliable: bool = False
+    reasons: list[str] = field(default_factory=list)
+    error: str | None = None
+
+
+def initialise_triplet(Fs, keypoints, inlier_matches, matches, descriptors, *, image_sizes, principal_points, inlier_px: float = 1.0,
+                       focal_mode: str = "free"):
+    """The robust three-view initialiser on one triplet, pairs ordered (0, 1), (0, 2), (1, 2)
+    with ``x_j^T F_ij x_i = 0``. Returns (focal lengths, their relative standard deviations,
+    cameras, reliable, reasons). The single adaptor to ``threeview.pipeline``."""
+    cams, cloud, candidates = pipeline.initialise(Fs, keypoints, inlier_matches, image_sizes=image_sizes,
+                                                  principal_points=principal_points, matches=matches, descriptors=descriptors,
+                                                  inlier_px=inlier_px, focal_mode=focal_mode)
+    reliable, reasons = pipeline.initialisation_reliability(cams, candidates, cloud, inlier_matches)
+    chosen = pipeline.chosen_candidate(candidates)
+    cameras = cloud.cameras
+    focal_std = tuple(float(s) for s in chosen.focal_std) if chosen is not None and chosen.focal_std is not None else None
+    return tuple(float(c.focal_length) for c in cameras), focal_std, tuple(cameras), reliable, reasons
+
+
+def triangles(graph: ViewGraph) -> list[tuple[tuple[int, int, int], int]]:
+    """(views, strength) of every triangle of the view graph, strongest first."""
+    out = []
+    adj = {v: set(graph.neighbours(v)) for v in range(graph.n_images)}
+    for i in range(graph.n_images):
+        for j, k in combinations(sorted(w for w in adj[i] if w > i), 2):
+            if k in adj[j]:
+                strength = min(graph.edges.get((a, b), graph.edges.get((b, a))).num_inliers for a, b in ((i, j), (i, k), (j, k)))
+                out.append(((i, j, k), strength))
+    return sorted(out, key=lambda t: (-t[1], t[0]))
+
+
+def select_triplets(graph: ViewGraph, per_image: int | None = PER_IMAGE) -> list[tuple[tuple[int, int, int], int]]:
+    """The strongest triangles until each image is in ``per_image`` of them (None: all)."""
+    every = triangles(graph)
+    if per_image is None:
+        return every
+    count = np.zeros(graph.n_images, int)
+    kept = []
+    for views, strength in every:
+        if min(count[list(views)]) < per_image:
+            kept.append((views, strength))
+            count[list(views)] += 1
+    return kept
+
+
+def run_triplets(graph: ViewGraph, selected, principal_points, *, focal_mode: str = "free", inlier_px: float = 1.0,
+                 verbose: bool = True) -> list[TripletEstimate]:
+    """The three-view initialisation of each selected triplet (a failure is recorded, not raised)."""
+    kp = [f.keypoints for f in graph.features]
+    desc = [f.descriptors for f in graph.features]
+    pp = np.asarray(principal_points, float)
+
+    def one(item):
+        views, strength = item
+        est = TripletEstimate(views, strength)
+        Fs, inl, every = [], [], []
+        for a, b in pipeline.PAIRS:
+            F, m_in, m_all = graph.edge(views[a], views[b])
+            Fs.append(F)
+            inl.append(m_in)
+            every.append(m_all)
+        try:
+            f, std, cams, reliable, reasons = initialise_triplet(
+                Fs, [kp[v] for v in views], inl, every, [desc[v] for v in views], image_sizes=[graph.image_sizes[v] for v in views],
+                principal_points=pp[list(views)], inlier_px=inlier_px, focal_mode=focal_mode)
+        except ThreeViewError as exc:
+            est.error = f"{type(exc).__name__}: {exc}"
+            return est
+        est.focal_lengths, est.focal_std, est.cameras, est.reliable, est.reasons = f, std, cams, reliable, reasons
+        return est
+
+    # Two triplets at a time: each initialisation already runs its refinements on every core.
+    with ThreadPoolExecutor(max_workers=max(1, min(2, os.cpu_count() or 1))) as pool:
+        return list(progress(pool.map(one, selected), total=len(selected), desc="three-view initialisations", verbose=verbose))

@@ -17,6 +17,9 @@ from .triplets import TripletEstimate
 SIGMA_FLOOR = 0.002
 #: Relative standard deviation assumed for a triplet whose covariance is not available.
 SIGMA_UNKNOWN = 0.1
+#: The standard deviation of an estimate from a triplet the initialiser calls unreliable is
+#: multiplied by this (its verdict often concerns another camera or a near-degenerate pair).
+UNRELIABLE_INFLATION = 3.0
 #: A triplet's estimate further than this many (combined) standard deviations from the robust
 #: centre is an outlier.
 OUTLIER_SIGMAS = 3.0
@@ -80,8 +83,8 @@ def self_calibrate(triplets: list[TripletEstimate], image_sizes, *, groups=None,
                    shared_in_triplets: bool = False) -> list[CameraCalibration]:
     """One ``CameraCalibration`` per group of images sharing a camera (default: one per
     image). ``shared_in_triplets``: the triplets were initialised with one focal length, so
-    each counts once. Estimates of reliable triplets are combined when a camera has any, else
-    all of them (and the camera counts as not determined)."""
+    each counts once. Each estimate's standard deviation is that of the matches combined with
+    the candidates' ambiguity, inflated for an unreliable triplet (``UNRELIABLE_INFLATION``)."""
     groups = [[v] for v in range(len(image_sizes))] if groups is None else groups
     out = []
     for images in groups:
@@ -93,12 +96,17 @@ def self_calibrate(triplets: list[TripletEstimate], image_sizes, *, groups=None,
             for k, v in enumerate(t.views):
                 if v in members:
                     std = SIGMA_UNKNOWN if t.focal_std is None else t.focal_std[k]
-                    ests.append(Estimate(t.views, t.focal_lengths[k], float(std), t.reliable))
+                    # Candidates that explain the matches equally well spread the focal length
+                    # over a range: half of it counts as a standard deviation.
+                    spread = 0.0 if t.ambiguity is None else 0.5 * t.ambiguity[k]
+                    std = float(np.hypot(std, spread)) * (1.0 if t.reliable else UNRELIABLE_INFLATION)
+                    ests.append(Estimate(t.views, t.focal_lengths[k], std, t.reliable))
                     if shared_in_triplets:
                         break  # one shared focal length per triplet
-        reliable = [e for e in ests if e.reliable]
-        focal, std = combine(reliable or ests)
-        determined = bool(reliable) and std is not None and std <= FOCAL_STD
+        focal, std = combine(ests)
+        used = [e for e in ests if e.used]
+        # One estimate alone must come from a reliable triplet; two or more must agree (Birge ratio).
+        determined = std is not None and std <= FOCAL_STD and (len(used) >= 2 or any(e.reliable for e in used))
         size = max(max(image_sizes[v]) for v in images)
         cal = CameraCalibration(images, focal, std, determined, estimates=ests)
         if determined:
@@ -111,10 +119,10 @@ def self_calibrate(triplets: list[TripletEstimate], image_sizes, *, groups=None,
                 cal.prior, cal.prior_source = DEFAULT_FOCAL_FACTOR * size, f"default guess {DEFAULT_FOCAL_FACTOR} x image size"
             if not ests:
                 why = "no triplet containing it could be initialised"
-            elif not reliable:
-                why = f"none of its {len(ests)} triplet initialisations is reliable"
+            elif std <= FOCAL_STD:
+                why = f"one estimate, f = {focal:.1f} px +- {100 * std:.2g} %, from an unreliable triplet"
             else:
-                why = f"its triplets give f = {focal:.1f} px only to +- {100 * std:.2g} %"
+                why = f"its {len(ests)} triplet estimates give f = {focal:.1f} px only to +- {100 * std:.2g} %"
             cal.statement = f"focal length not determined by these images ({why}); using the {cal.prior_source}, {cal.prior:.1f} px"
         out.append(cal)
     return out

@@ -110,8 +110,10 @@ def map_incremental(database: Path, image_dir: Path, out: Path, *, init_pair=Non
     return max(recs.values(), key=lambda r: r.num_reg_images()) if recs else None
 
 
-#: Two-view geometries of these configurations carry an F worth decomposing.
-_USABLE = ("CALIBRATED", "UNCALIBRATED")
+#: Two-view geometries of these configurations carry F inliers worth decomposing. COLMAP calls
+#: a pair PLANAR_OR_PANORAMIC whenever a homography explains most of its F inliers (common for
+#: scenes of a few planes); the initialiser's own parallax test decides whether the F is usable.
+_USABLE = ("CALIBRATED", "UNCALIBRATED", "PLANAR", "PLANAR_OR_PANORAMIC")
 
 
 def read_database(path: Path):
@@ -154,7 +156,7 @@ def read_database(path: Path):
             inl = np.asarray(tvg.inlier_matches, np.int64).reshape(-1, 2)
             every = matches.get(int(pid), inl)
             tried[(i, j)] = (len(every), len(inl))
-            if tvg.config.name not in _USABLE or len(inl) < MIN_INLIERS:
+            if pycolmap.TwoViewGeometryConfiguration(tvg.config).name not in _USABLE or len(inl) < MIN_INLIERS:
                 continue
             a, b = feats[i].keypoints[inl[:, 0]], feats[j].keypoints[inl[:, 1]]
             F = fundamental_optimal(a, b).F

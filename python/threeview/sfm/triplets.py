@@ -12,6 +12,7 @@ import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from itertools import combinations
+from typing import NamedTuple
 
 import numpy as np
 
@@ -31,25 +32,44 @@ class TripletEstimate:
     focal_lengths: tuple[float, float, float] | None = None
     #: Relative standard deviations of the focal lengths (from the matches).
     focal_std: tuple[float, float, float] | None = None
+    #: Relative spread of each focal length among the initialiser's candidates that explain the
+    #: matches equally well (0 when one candidate stands out).
+    ambiguity: tuple[float, float, float] | None = None
     cameras: tuple | None = None  # threeview Camera (cam_from_world, camera views[0] = world)
     reliable: bool = False
     reasons: list[str] = field(default_factory=list)
     error: str | None = None
 
 
+class TripletInit(NamedTuple):
+    focal_lengths: tuple[float, float, float]
+    focal_std: tuple[float, float, float] | None
+    ambiguity: tuple[float, float, float]
+    cameras: tuple
+    reliable: bool
+    reasons: list[str]
+
+
 def initialise_triplet(Fs, keypoints, inlier_matches, matches, descriptors, *, image_sizes, principal_points, inlier_px: float = 1.0,
-                       focal_mode: str = "free"):
+                       focal_mode: str = "free") -> TripletInit:
     """The robust three-view initialiser on one triplet, pairs ordered (0, 1), (0, 2), (1, 2)
-    with ``x_j^T F_ij x_i = 0``. Returns (focal lengths, their relative standard deviations,
-    cameras, reliable, reasons). The single adaptor to ``threeview.pipeline``."""
+    with ``x_j^T F_ij x_i = 0``: the single adaptor to ``threeview.pipeline``."""
     cams, cloud, candidates = pipeline.initialise(Fs, keypoints, inlier_matches, image_sizes=image_sizes,
                                                   principal_points=principal_points, matches=matches, descriptors=descriptors,
                                                   inlier_px=inlier_px, focal_mode=focal_mode)
     reliable, reasons = pipeline.initialisation_reliability(cams, candidates, cloud, inlier_matches)
     chosen = pipeline.chosen_candidate(candidates)
-    cameras = cloud.cameras
+    focal = np.array([c.focal_length for c in cloud.cameras])
+    # The initialiser's own ambiguity test (``initialisation_reliability``), per camera.
+    found = [c for c in candidates if np.isfinite(c.score) and c.focal_lengths is not None]
+    ambiguity = np.zeros(3)
+    if found:
+        best = min(c.score for c in found)
+        near = np.array([c.focal_lengths for c in found if c.score <= pipeline.EQUALLY_GOOD * best + 1e-12] + [tuple(focal)])
+        ambiguity = np.ptp(near, axis=0) / np.median(near, axis=0)
     focal_std = tuple(float(s) for s in chosen.focal_std) if chosen is not None and chosen.focal_std is not None else None
-    return tuple(float(c.focal_length) for c in cameras), focal_std, tuple(cameras), reliable, reasons
+    return TripletInit(tuple(float(f) for f in focal), focal_std, tuple(float(a) for a in ambiguity), tuple(cloud.cameras),
+                       bool(reliable), list(reasons))
 
 
 def triangles(graph: ViewGraph) -> list[tuple[tuple[int, int, int], int]]:
@@ -95,13 +115,14 @@ def run_triplets(graph: ViewGraph, selected, principal_points, *, focal_mode: st
             inl.append(m_in)
             every.append(m_all)
         try:
-            f, std, cams, reliable, reasons = initialise_triplet(
-                Fs, [kp[v] for v in views], inl, every, [desc[v] for v in views], image_sizes=[graph.image_sizes[v] for v in views],
-                principal_points=pp[list(views)], inlier_px=inlier_px, focal_mode=focal_mode)
+            init = initialise_triplet(Fs, [kp[v] for v in views], inl, every, [desc[v] for v in views],
+                                      image_sizes=[graph.image_sizes[v] for v in views], principal_points=pp[list(views)],
+                                      inlier_px=inlier_px, focal_mode=focal_mode)
         except ThreeViewError as exc:
             est.error = f"{type(exc).__name__}: {exc}"
             return est
-        est.focal_lengths, est.focal_std, est.cameras, est.reliable, est.reasons = f, std, cams, reliable, reasons
+        est.focal_lengths, est.focal_std, est.ambiguity = init.focal_lengths, init.focal_std, init.ambiguity
+        est.cameras, est.reliable, est.reasons = init.cameras, init.reliable, init.reasons
         return est
 
     # Two triplets at a time: each initialisation already runs its refinements on every core.

@@ -1,0 +1,147 @@
+"""threeview sfm / calibrate end to end on a small rendered zoom set (every view its own focal
+length), the self-calibration's combination rule, and bad input."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+cv2 = pytest.importorskip("cv2")
+pycolmap = pytest.importorskip("pycolmap")
+
+from threeview.errors import InvalidInputError  # noqa: E402
+from threeview.render import procedural_texture  # noqa: E402
+from threeview.sfm import ImageSet, SfmOptions, calibrate, read_inputs, self_calibrate, sfm  # noqa: E402
+from threeview.sfm.calibration import DEFAULT_FOCAL_FACTOR  # noqa: E402
+from threeview.sfm.synthetic import zoom_set  # noqa: E402
+from threeview.sfm.triplets import TripletEstimate  # noqa: E402
+
+SIZE = (320, 240)
+N_VIEWS = 6
+
+
+@pytest.fixture(scope="module")
+def zoom():
+    images, cameras = zoom_set(N_VIEWS, SIZE, seed=1)
+    return images, cameras
+
+
+@pytest.fixture(scope="module")
+def run(zoom, tmp_path_factory):
+    images, cameras = zoom
+    # An unrelated image: it overlaps none of the others.
+    stranger = cv2.resize(procedural_texture(np.random.default_rng(99), size=(512, 512)), SIZE)
+    names = [f"view{k}.png" for k in range(N_VIEWS)] + ["stranger.png"]
+    out = tmp_path_factory.mktemp("sfm")
+    result = sfm(ImageSet(list(images) + [stranger], names), out, SfmOptions(n_features=1500, max_size=None, per_image=3, verbose=False))
+    return result, out
+
+
+def test_sfm_registers_every_view_with_its_focal_length(run, zoom):
+    result, _ = run
+    _, cameras = zoom
+    registered = result.registered()
+    assert all(registered[:N_VIEWS])
+    mapped = result.mapped_focal_lengths()
+    for k, cam in enumerate(cameras):
+        assert abs(mapped[k] / cam.focal_length - 1) < 0.02, (k, mapped[k], cam.focal_length)
+    determined = [c for c in result.calibrations[:N_VIEWS] if c.determined]
+    assert len(determined) >= N_VIEWS - 1
+    for cal in determined:
+        truth = cameras[cal.images[0]].focal_length
+        assert abs(cal.focal_length / truth - 1) < 0.05, (cal.images, cal.focal_length, truth)
+
+
+def test_sfm_says_which_image_does_not_overlap_and_why(run):
+    result, out = run
+    assert not result.registered()[N_VIEWS]
+    report = json.loads((out / "report.json").read_text())
+    entry = report["images"][N_VIEWS]
+    assert entry["name"] == "stranger.png" and not entry["registered"]
+    assert "does not overlap" in entry["not_registered_because"]
+    assert not report["cameras"][N_VIEWS]["determined"]
+    assert report["cameras"][N_VIEWS]["prior_for_mapping"] == pytest.approx(DEFAULT_FOCAL_FACTOR * max(SIZE))
+
+
+def test_sfm_model_loads_in_pycolmap(run):
+    _, out = run
+    model = pycolmap.Reconstruction(str(out / "colmap"))
+    assert model.num_reg_images() == N_VIEWS
+    assert model.num_points3D() > 100
+    for name in ("points.ply", "reconstruction.html", "focal_estimates.png", "report.json"):
+        assert (out / name).stat().st_size > 0
+
+
+def test_calibrate_writes_priors_into_a_pycolmap_database(zoom, tmp_path):
+    images, cameras = zoom
+    folder = tmp_path / "images"
+    folder.mkdir()
+    names = [f"view{k}.png" for k in range(N_VIEWS)]
+    for name, img in zip(names, images):
+        cv2.imwrite(str(folder / name), img)
+    db = tmp_path / "database.db"
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = "SIMPLE_PINHOLE"
+    pycolmap.extract_features(db, folder, image_names=names, camera_mode=pycolmap.CameraMode.PER_IMAGE, reader_options=reader,
+                              device=pycolmap.Device.cpu)
+    pycolmap.match_exhaustive(db, device=pycolmap.Device.cpu)
+    cals, _, read_names, camera_ids = calibrate(db, verbose=False)
+    assert read_names == names and len(cals) == N_VIEWS
+    database = pycolmap.Database.open(str(db))
+    try:
+        written = {c.camera_id: c for c in database.read_all_cameras()}
+    finally:
+        database.close()
+    for cal, cid in zip(cals, camera_ids):
+        assert written[cid].has_prior_focal_length
+        assert written[cid].params[0] == pytest.approx(cal.prior)
+    good = [c for c in cals if c.determined]
+    assert len(good) >= N_VIEWS // 2
+    for cal in good:
+        truth = cameras[names.index(read_names[cal.images[0]])].focal_length
+        assert abs(cal.focal_length / truth - 1) < 0.05, (cal.images, cal.focal_length, truth)
+
+
+def _estimate(views, f, std, reliable=True):
+    return TripletEstimate(views, 100, focal_lengths=tuple(f), focal_std=tuple(std), reliable=reliable)
+
+
+def test_self_calibration_is_robust_to_one_wrong_triplet():
+    est = [_estimate((0, 1, 2), (1000 * (1 + d), 900, 800), (0.005, 0.01, 0.01)) for d in (-0.004, 0.0, 0.003, 0.005)]
+    est.append(_estimate((0, 1, 2), (1300, 900, 800), (0.005, 0.01, 0.01)))
+    cal = self_calibrate(est, [(1000, 800)] * 3)[0]
+    assert cal.determined and abs(cal.focal_length / 1000 - 1) < 0.005
+    assert sum(e.used for e in cal.estimates) == 4
+    assert 0.001 < cal.rel_std < 0.01
+
+
+def test_self_calibration_says_not_determined_and_uses_the_prior():
+    est = [_estimate((0, 1, 2), (700, 2600, 900), (0.4, 0.5, 0.3), reliable=False)]
+    cals = self_calibrate(est, [(1000, 800)] * 3, focal_prior=850.0)
+    assert not any(c.determined for c in cals)
+    assert all(c.prior == 850.0 and c.prior_source == "user prior" for c in cals)
+    assert "not determined by these images" in cals[0].statement
+    default = self_calibrate(est, [(1000, 800)] * 3)[1]
+    assert default.prior == pytest.approx(DEFAULT_FOCAL_FACTOR * 1000)
+
+
+def test_static_video_is_rejected(tmp_path):
+    rng = np.random.default_rng(0)
+    frame = cv2.resize(procedural_texture(rng, size=(256, 256)), (160, 120))
+    path = tmp_path / "static.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (160, 120))
+    assert writer.isOpened()
+    for _ in range(12):
+        writer.write(np.clip(frame + rng.normal(scale=1.0, size=frame.shape), 0, 255).astype(np.uint8))
+    writer.release()
+    with pytest.raises(InvalidInputError, match="no motion"):
+        read_inputs(path)
+
+
+def test_too_few_images_is_a_typed_error(tmp_path):
+    for k in range(2):
+        cv2.imwrite(str(tmp_path / f"{k}.png"), np.zeros((64, 64, 3), np.uint8))
+    with pytest.raises(InvalidInputError, match="at least 3"):
+        read_inputs(tmp_path)

@@ -145,3 +145,12 @@ def test_too_few_images_is_a_typed_error(tmp_path):
         cv2.imwrite(str(tmp_path / f"{k}.png"), np.zeros((64, 64, 3), np.uint8))
     with pytest.raises(InvalidInputError, match="at least 3"):
         read_inputs(tmp_path)
+
+
+def test_cli_sfm_and_calibrate_report_bad_input(tmp_path, capsys):
+    from threeview.cli import main
+
+    assert main(["sfm", str(tmp_path / "missing"), "-o", str(tmp_path / "out")]) == 2
+    assert "no such folder, video or image files" in capsys.readouterr().err
+    assert main(["calibrate", str(tmp_path / "missing.db")]) == 2
+    assert "invalid database" in capsys.readouterr().err

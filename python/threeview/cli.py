@@ -1,4 +1,4 @@
-"""Command-line interface: ``threeview demo | reconstruct | simulate``. User errors end with a
+"""Command-line interface: ``threeview demo | reconstruct | simulate | sfm | calibrate``. User errors end with a
 one-line message and exit status 2, never a traceback."""
 
 from __future__ import annotations
@@ -248,6 +248,53 @@ def _simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sfm(args: argparse.Namespace) -> int:
+    import cv2
+
+    from . import sfm
+
+    mask = None
+    if args.mask is not None:
+        mask = cv2.imread(str(args.mask), cv2.IMREAD_GRAYSCALE)
+        if mask is None:
+            raise InvalidInputError(f"invalid mask {args.mask}: not found or not an image file", "mask")
+    _check_writable(args.out)
+    options = sfm.SfmOptions(camera=args.camera, window=args.window, sequence=args.sequence, per_image=args.triplets_per_image or None,
+                             focal_prior=args.focal_prior, known_focal=args.known_focal, principal_point=args.principal_point,
+                             n_features=args.features, contrast_threshold=args.contrast_threshold, max_size=args.max_size or None,
+                             threshold=args.threshold, clahe=args.clahe, mask=mask, step=args.step,
+                             keyframes=False if args.all_frames else None, seed=args.seed)
+    print(f"threeview {__version__} sfm: {args.input}", file=sys.stderr)
+    result = sfm.sfm(args.input, args.out, options)
+    print(f"\n{'image':<28} {'registered':>10} {'f self-cal':>11} {'+-':>7} {'f mapped':>10}")
+    for entry in result.report["images"]:
+        cal = entry["self_calibration"]
+        f = f"{cal['focal_length']:.1f}" if cal["focal_length"] else "-"
+        sd = f"{100 * cal['rel_std']:.2g}%" if cal["rel_std"] is not None else "-"
+        mapped = f"{entry['mapped']['focal_length']:.1f}" if entry["registered"] else "-"
+        print(f"{entry['name'][-28:]:<28} {'yes' if entry['registered'] else 'NO':>10} {f:>11} {sd:>7} {mapped:>10}")
+        if not entry["registered"]:
+            print(f"    not registered: {entry['not_registered_because']}")
+    for cam in result.report["cameras"]:
+        if not cam["determined"] or len(result.report["cameras"]) == 1:
+            print(f"camera of {', '.join(cam['images'][:3])}{' ...' if len(cam['images']) > 3 else ''}: {cam['statement']}")
+    print(f"\nregistered {result.report['registered'] or 0} of {len(result.names)} images; wrote {len(result.report['files'])} outputs to {args.out}/")
+    return 0
+
+
+def _calibrate(args: argparse.Namespace) -> int:
+    from . import sfm
+
+    cals, triplets, names, _ = sfm.calibrate(args.database, camera=args.camera, per_image=args.triplets_per_image or None,
+                                             focal_prior=args.focal_prior, write=not args.dry_run)
+    print(f"{len(triplets)} triplets, {sum(t.reliable for t in triplets)} reliable")
+    for cal in cals:
+        who = ", ".join(names[v] for v in cal.images[:3]) + (" ..." if len(cal.images) > 3 else "")
+        print(f"{who}: {cal.statement}")
+    print("dry run: the database is unchanged" if args.dry_run else f"wrote the focal lengths as priors into {args.database}")
+    return 0
+
+
 def truth_points(scene) -> np.ndarray:
     """True points in the output frame: camera 0's, scaled so that |C1 - C0| = 1."""
     c0, c1 = scene.cameras[0], scene.cameras[1]
@@ -300,8 +347,41 @@ def main(argv: list[str] | None = None) -> int:
     rec.add_argument("--outlier-px", type=float, default=4.0, help="delete observations above this error after the first pass (0: keep all)")
     rec.add_argument("--iterations", type=int, default=100, help="bundle adjustment iterations per pass (default 100)")
     rec.add_argument("--compare-two-view", action="store_true", help="also plot each pair's own two-view reconstruction (two_view.png)")
+    sf = sub.add_parser("sfm", help="a photo set or a video: self-calibrated from its triplets, then mapped by pycolmap")
+    sf.add_argument("input", help="a folder of images, a glob pattern in quotes, or a video file")
+    sf.add_argument("-o", "--out", type=Path, required=True, help="output folder")
+    sf.add_argument("--camera", choices=["per-image", "single"], default=None,
+                    help="one focal length per image (default for photo sets) or one for all (default for videos)")
+    sf.add_argument("--sequence", action="store_true", help="the images are a sequence in name order: match each with the next --window")
+    sf.add_argument("--window", type=int, default=None, help="match each image with the next N only (default: every pair; videos 8)")
+    sf.add_argument("--step", type=int, default=1, help="use every N-th image or video frame (default 1)")
+    sf.add_argument("--all-frames", action="store_true", help="videos: keep every frame at --step (default: keyframes by parallax)")
+    sf.add_argument("--triplets-per-image", type=int, default=4, help="strongest triplets kept per image (default 4; 0: all)")
+    sf.add_argument("--focal-prior", type=float, help="approximate focal length (pixels), used where the images do not determine it")
+    sf.add_argument("--known-focal", type=float, help="calibrated focal length (pixels), held by the mapper")
+    sf.add_argument("--principal-point", type=float, nargs=2, metavar=("CX", "CY"), help="default: the image centres")
+    sf.add_argument("--max-size", type=int, default=1536, help="features on images downscaled to this size (default 1536; 0: full size)")
+    sf.add_argument("--features", type=int, default=N_FEATURES, help=f"most SIFT features per image (default {N_FEATURES})")
+    sf.add_argument("--contrast-threshold", type=float, default=CONTRAST_THRESHOLD, help=f"SIFT contrast threshold (default {CONTRAST_THRESHOLD})")
+    sf.add_argument("--threshold", type=float, default=1.0, help="RANSAC threshold, pixels of the full image")
+    sf.add_argument("--clahe", action="store_true", help="CLAHE on the green channel (endoscopy)")
+    sf.add_argument("--mask", type=Path, help="validity mask image (non-zero = use), the same for every image")
+    sf.add_argument("--seed", type=int, default=0)
+    cal = sub.add_parser("calibrate", help="self-calibrate the cameras of a COLMAP database from its two-view geometries; "
+                                           "write the focal lengths into it as priors")
+    cal.add_argument("database", type=Path, help="a COLMAP database.db with features, matches and two-view geometries")
+    cal.add_argument("--camera", choices=["per-image", "single"], default=None,
+                     help="default: the database's own cameras; single: one focal length for all")
+    cal.add_argument("--triplets-per-image", type=int, default=4, help="strongest triplets kept per image (default 4; 0: all)")
+    cal.add_argument("--focal-prior", type=float, help="written where the images do not determine the focal length "
+                                                       "(default: 1.2 x the image size, COLMAP's guess)")
+    cal.add_argument("--dry-run", action="store_true", help="print the focal lengths, leave the database unchanged")
     args = parser.parse_args(argv)
     try:
+        if args.command == "sfm":
+            return _sfm(args)
+        if args.command == "calibrate":
+            return _calibrate(args)
         if args.command == "reconstruct":
             return _reconstruct(args)
         if args.command == "demo":

@@ -154,3 +154,23 @@ def test_cli_sfm_and_calibrate_report_bad_input(tmp_path, capsys):
     assert "no such folder, video or image files" in capsys.readouterr().err
     assert main(["calibrate", str(tmp_path / "missing.db")]) == 2
     assert "invalid database" in capsys.readouterr().err
+
+
+def test_video_gives_one_camera_and_a_tum_trajectory(tmp_path):
+    from threeview.sfm.synthetic import walk
+
+    images, cameras = walk(8, (256, 192), seed=2)
+    path = tmp_path / "walk.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 5, (256, 192))
+    for img in images:
+        writer.write(img)
+    writer.release()
+    result = sfm(path, tmp_path / "out", SfmOptions(n_features=1500, max_size=None, keyframes=False, verbose=False))
+    assert len(result.calibrations) == 1 and result.camera_of == [0] * len(images)
+    assert sum(result.registered()) == len(images)
+    mapped = [f for f in result.mapped_focal_lengths() if f is not None]
+    assert abs(np.median(mapped) / cameras[0].focal_length - 1) < 0.03
+    rows = [line.split() for line in (tmp_path / "out" / "trajectory_tum.txt").read_text().splitlines() if not line.startswith("#")]
+    assert len(rows) == len(images) and all(len(r) == 8 for r in rows)
+    stamps = [float(r[0]) for r in rows]
+    assert stamps == sorted(stamps) and stamps[1] == pytest.approx(0.2)

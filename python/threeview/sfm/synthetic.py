@@ -46,3 +46,24 @@ def zoom_set(n_views: int = 30, image_size: tuple[int, int] = (640, 480), *, foc
         img += rng.normal(scale=noise, size=img.shape)
         images.append(img.round().clip(0, 255).astype(np.uint8))
     return images, cameras
+
+
+def walk(n_frames: int = 10, image_size: tuple[int, int] = (320, 240), *, focal_factor: float = 0.9, seed: int = 0, noise: float = 1.0):
+    """(images, cameras): a video-like walk through the room corner with one camera (focal
+    length ``focal_factor`` x the larger image side), moving sideways and forward while
+    panning across the corner."""
+    rng = np.random.default_rng(seed)
+    planes = corner_scene(seed=seed, image_size=(64, 48)).planes
+    w, h = image_size
+    f = focal_factor * max(w, h)
+    K = np.array([[f, 0, (w - 1) / 2.0], [0, f, (h - 1) / 2.0], [0, 0, 1.0]])
+    cameras, images = [], []
+    for s in np.linspace(0.0, 1.0, n_frames):
+        centre = np.array([-0.9 + 1.4 * s, -0.4 + 0.2 * s, -2.4 + 0.9 * s])
+        target = np.array([-0.9 + 0.8 * s, 0.1, 3.0])
+        R = look_at(centre, target, 0.03 * np.sin(4 * s))
+        cam = TrueCamera(K, R, -R @ centre)
+        img = render(planes, cam, image_size).astype(np.float32) + rng.normal(scale=noise, size=(h, w, 3))
+        cameras.append(cam)
+        images.append(img.round().clip(0, 255).astype(np.uint8))
+    return images, cameras

@@ -152,10 +152,37 @@ def replace_doc_block(script: str, lines) -> None:
     DOC.write_text(text)
 
 
-def write_doc(rows, calibration_rows):
-    table = ["| scene | method | registered | median focal error | median pair rotation error | wall time |", "|---|---|---|---|---|---|"]
-    table += rows + ["", "Calibration alone (before mapping), on threeview's view graph:", "",
-                     "| scene | method | median focal error | notes |", "|---|---|---|---|"] + calibration_rows
+def _kept_rows(scenes, header):
+    """The rows of the table under ``header`` in the current block for scenes not rerun now."""
+    text = DOC.read_text() if DOC.exists() else ""
+    begin, end = "<!-- bench_sfm_strecha: begin -->", "<!-- bench_sfm_strecha: end -->"
+    if begin not in text:
+        return []
+    block = text[text.index(begin):text.index(end)].split("\n")
+    start = header.removesuffix(" commit |")
+    at = next((k for k, line in enumerate(block) if line.startswith(start)), None)
+    if at is None:
+        return []
+    # Rows written before the commit column carry the commit of the block's stamp.
+    stamp = next((line for line in block if line.startswith("Written by")), "")
+    old = stamp.split("commit ")[1].split(",")[0] if "commit " in stamp else "unknown"
+    columns = header.count("|")
+    rows = []
+    for line in block[at + 2:]:
+        if not line.startswith("| "):
+            break
+        if line.split("|")[1].strip() not in scenes:
+            rows.append(line if line.count("|") == columns else f"{line} {old} |")
+    return rows
+
+
+def write_doc(scenes, rows, calibration_rows):
+    """The two tables; rows of scenes not rerun now are kept (each row names its commit)."""
+    mapped = "| scene | method | registered | median focal error | median pair rotation error | wall time | commit |"
+    calib = "| scene | method | median focal error | notes | commit |"
+    table = [mapped, "|---|---|---|---|---|---|---|", *_kept_rows(scenes, mapped), *rows, "",
+             "Calibration alone (before mapping), on threeview's view graph:", "",
+             calib, "|---|---|---|---|---|", *_kept_rows(scenes, calib), *calibration_rows]
     replace_doc_block("bench_sfm_strecha", table)
 
 
@@ -168,6 +195,7 @@ def main():
         del args[k:k + 2]
     root = Path(args[0]) if args else ROOT.parent / "shared" / "data"
     rows, cal_rows = [], []
+    tag = f" {commit()} |"
     for scene in scenes:
         sdir = root / "strecha" / scene
         names = sorted(p.name for p in (sdir / "images").glob("*.jpg"))
@@ -188,8 +216,10 @@ def main():
         cal_rows.append(f"| {scene} | threeview self-calibration | {cal_err:.2f} % | {determined}/{n} cameras determined, "
                         f"{n_rel}/{n_trip} triplets reliable |")
         cal_rows.append(f"| {scene} | pycolmap.calibrate_view_graph (same F's) | {vgc_err:.2f} % | returned {vgc_ok} |")
+        rows[-3:] = [r + tag for r in rows[-3:]]
+        cal_rows[-2:] = [r + tag for r in cal_rows[-2:]]
         print("\n".join(rows[-3:] + cal_rows[-2:]), flush=True)
-    write_doc(rows, cal_rows)
+    write_doc(scenes, rows, cal_rows)
     print(f"wrote {DOC}")
 
 

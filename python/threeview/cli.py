@@ -347,6 +347,8 @@ def main(argv: list[str] | None = None) -> int:
     rec.add_argument("--outlier-px", type=float, default=4.0, help="delete observations above this error after the first pass (0: keep all)")
     rec.add_argument("--iterations", type=int, default=100, help="bundle adjustment iterations per pass (default 100)")
     rec.add_argument("--compare-two-view", action="store_true", help="also plot each pair's own two-view reconstruction (two_view.png)")
+    from .sfm.run import SFM_FEATURES
+
     sf = sub.add_parser("sfm", help="a photo set or a video: self-calibrated from its triplets, then mapped by pycolmap")
     sf.add_argument("input", help="a folder of images, a glob pattern in quotes, or a video file")
     sf.add_argument("-o", "--out", type=Path, required=True, help="output folder")
@@ -361,7 +363,7 @@ def main(argv: list[str] | None = None) -> int:
     sf.add_argument("--known-focal", type=float, help="calibrated focal length (pixels), held by the mapper")
     sf.add_argument("--principal-point", type=float, nargs=2, metavar=("CX", "CY"), help="default: the image centres")
     sf.add_argument("--max-size", type=int, default=1536, help="features on images downscaled to this size (default 1536; 0: full size)")
-    sf.add_argument("--features", type=int, default=N_FEATURES, help=f"most SIFT features per image (default {N_FEATURES})")
+    sf.add_argument("--features", type=int, default=SFM_FEATURES, help=f"most SIFT features per image (default {SFM_FEATURES}, COLMAP's)")
     sf.add_argument("--contrast-threshold", type=float, default=CONTRAST_THRESHOLD, help=f"SIFT contrast threshold (default {CONTRAST_THRESHOLD})")
     sf.add_argument("--threshold", type=float, default=1.0, help="RANSAC threshold, pixels of the full image")
     sf.add_argument("--clahe", action="store_true", help="CLAHE on the green channel (endoscopy)")

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InvalidInputError
-from ..pipeline import CONTRAST_THRESHOLD, N_FEATURES
+from ..pipeline import CONTRAST_THRESHOLD
 from . import colmap as colmap_io
 from .calibration import CameraCalibration, self_calibrate
 from .inputs import ImageSet, read_inputs
@@ -21,6 +21,10 @@ from .viewgraph import ViewGraph, build_view_graph
 
 #: Matching window of a video (each keyframe with the next ones).
 VIDEO_WINDOW = 8
+#: SIFT features per image: COLMAP's default (``max_num_features``). Exhaustive matching grows
+#: with its square; the three-image pipeline's 12,000 made fountain-P11's view graph take
+#: twice pycolmap's extraction and matching (docs/sfm.md).
+SFM_FEATURES = 8192
 
 
 @dataclass
@@ -34,7 +38,7 @@ class SfmOptions:
     focal_prior: float | None = None  # pixels: used where the images do not determine the focal length
     known_focal: float | None = None  # pixels: a calibration, held by the mapper
     principal_point: tuple[float, float] | None = None
-    n_features: int = N_FEATURES
+    n_features: int = SFM_FEATURES
     contrast_threshold: float = CONTRAST_THRESHOLD
     max_size: int | None = 1536
     threshold: float = 1.0

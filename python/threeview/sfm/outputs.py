@@ -55,21 +55,23 @@ def plot_focal_estimates(path: Path, names, calibrations, truth=None) -> Path:
             # Per image: its estimates side by side; one camera: each at its triplet's middle image.
             x = cal.images[0] + 0.1 * ((n % 5) - 2) if len(cal.images) == 1 else float(np.mean(e.views))
             colour = "tab:blue" if e.reliable else "tab:orange"
-            ax.errorbar(x, e.focal_length, yerr=e.focal_length * e.rel_std, fmt="o", ms=4, color=colour,
+            f, sd = e.focal_length, e.rel_std  # one log-normal standard deviation either side
+            ax.errorbar(x, f, yerr=[[f * (1 - np.exp(-sd))], [f * (np.exp(sd) - 1)]], fmt="o", ms=4, color=colour,
                         mfc=colour if e.used else "none", lw=0.8, capsize=2)
         if cal.focal_length is not None:
             lo, hi = min(cal.images) - 0.4, max(cal.images) + 0.4
             colour = "k" if cal.determined else "tab:red"
             ax.hlines(cal.focal_length, lo, hi, color=colour, lw=1.5)
-            ax.fill_between([lo, hi], cal.focal_length * (1 - cal.rel_std), cal.focal_length * (1 + cal.rel_std), color=colour, alpha=0.12)
+            ax.fill_between([lo, hi], cal.focal_length * np.exp(-cal.rel_std), cal.focal_length * np.exp(cal.rel_std), color=colour, alpha=0.12)
     if truth is not None:
         ax.plot(range(len(truth)), truth, "g_", ms=18, mew=2, label="truth")
         ax.legend(loc="best")
     ax.set_xticks(range(len(names)))
     ax.set_xticklabels(names, rotation=60, ha="right", fontsize=7)
+    ax.set_yscale("log")
     ax.set_ylabel("focal length (px)")
-    ax.set_title("focal estimates per triplet (blue: reliable, orange: not; hollow: not used); line: combined, red: not determined",
-                 fontsize=8)
+    ax.set_title("focal estimates per triplet (blue: reliable triplet, orange: not; hollow: not used)\n"
+                 "line and band: combined +- 1 sd (black: determined, red: not)", fontsize=8)
     fig.tight_layout()
     path = Path(path)
     tmp = path.with_name(f".{path.stem}.partial{path.suffix}")

@@ -98,8 +98,8 @@ def map_incremental(database: Path, image_dir: Path, out: Path, *, init_pair=Non
         opts.init_image_id1, opts.init_image_id2 = int(init_pair[0]), int(init_pair[1])
     out.mkdir(parents=True, exist_ok=True)
     level = pycolmap.logging.minloglevel
-    if not verbose:
-        pycolmap.logging.minloglevel = 2
+    # COLMAP's per-image INFO lines would bury the progress bars: warnings only (errors only when quiet).
+    pycolmap.logging.minloglevel = max(level, 1 if verbose else 2)
     try:
         recs = pycolmap.incremental_mapping(str(database), str(image_dir), str(out), opts)
     finally:

@@ -285,7 +285,7 @@ def _sfm(args: argparse.Namespace) -> int:
 def _calibrate(args: argparse.Namespace) -> int:
     from . import sfm
 
-    cals, triplets, names, _ = sfm.calibrate(args.database, camera=args.camera, per_image=args.triplets_per_image or None,
+    cals, triplets, names, _ = sfm.calibrate(args.database, single_camera=args.single_camera, per_image=args.triplets_per_image or None,
                                              focal_prior=args.focal_prior, write=not args.dry_run)
     print(f"{len(triplets)} triplets, {sum(t.reliable for t in triplets)} reliable")
     for cal in cals:
@@ -372,8 +372,8 @@ def main(argv: list[str] | None = None) -> int:
     cal = sub.add_parser("calibrate", help="self-calibrate the cameras of a COLMAP database from its two-view geometries; "
                                            "write the focal lengths into it as priors")
     cal.add_argument("database", type=Path, help="a COLMAP database.db with features, matches and two-view geometries")
-    cal.add_argument("--camera", choices=["per-image", "single"], default=None,
-                     help="default: the database's own cameras; single: one focal length for all")
+    cal.add_argument("--single-camera", action="store_true",
+                     help="one focal length for all images (default: one per camera of the database)")
     cal.add_argument("--triplets-per-image", type=int, default=4, help="strongest triplets kept per image (default 4; 0: all)")
     cal.add_argument("--focal-prior", type=float, help="written where the images do not determine the focal length "
                                                        "(default: 1.2 x the image size, COLMAP's guess)")

@@ -236,18 +236,15 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None) -> 
     return _finish((images.names, graph, triplets, calibrations, camera_of, model), out, images, opts, stage, truth_focal)
 
 
-def calibrate(database, *, camera: str | None = None, per_image: int | None = PER_IMAGE, focal_prior: float | None = None,
+def calibrate(database, *, single_camera: bool = False, per_image: int | None = PER_IMAGE, focal_prior: float | None = None,
               write: bool = True, verbose: bool = True, threshold: float = 1.0):
     """``threeview calibrate``: the view graph of a COLMAP database -> triplet initialisations
-    -> self-calibration per COLMAP camera (``camera="single"``: one for all) -> the focal
-    lengths written into the database's cameras as priors (``write``). Returns
-    (calibrations, triplets, names, camera ids)."""
-    if camera not in (None, "per-image", "single"):
-        raise InvalidInputError(f"invalid camera: {camera!r}, expected 'per-image' or 'single'", "camera")
+    -> one self-calibrated focal length per camera of the database (``single_camera``: one for
+    all of them) -> written into its cameras as priors (``write``). Returns (calibrations,
+    triplets, image names, COLMAP camera ids)."""
     graph, names, _, groups, pp = colmap_io.read_database(Path(database))
     camera_ids = list(groups)
-    # Default: the database's own cameras; "single" ties them all to one focal length.
-    single = camera == "single" or (camera is None and len(camera_ids) == 1)
+    single = single_camera or len(camera_ids) == 1
     group_list = [list(range(len(names)))] if single else [groups[c] for c in camera_ids]
     triplets = run_triplets(graph, select_triplets(graph, per_image), pp, inlier_px=threshold, verbose=verbose,
                             focal_mode="equal-project" if single else "free")

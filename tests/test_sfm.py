@@ -118,13 +118,15 @@ def test_self_calibration_is_robust_to_one_wrong_triplet():
 
 
 def test_self_calibration_says_not_determined_and_uses_the_prior():
-    est = [_estimate((0, 1, 2), (700, 2600, 900), (0.4, 0.5, 0.3), reliable=False)]
+    est = [_estimate((0, 1, 2), (700, 9000, 900), (0.4, 0.5, float("nan")), reliable=False)]
     cals = self_calibrate(est, [(1000, 800)] * 3, focal_prior=850.0)
     assert not any(c.determined for c in cals)
     assert all(c.prior == 850.0 and c.prior_source == "user prior" for c in cals)
     assert "not determined by these images" in cals[0].statement
-    default = self_calibrate(est, [(1000, 800)] * 3)[1]
-    assert default.prior == pytest.approx(DEFAULT_FOCAL_FACTOR * 1000)
+    start, implausible, nan = self_calibrate(est, [(1000, 800)] * 3)
+    assert start.prior == pytest.approx(700) and "start" in start.prior_source
+    assert implausible.prior == pytest.approx(DEFAULT_FOCAL_FACTOR * 1000)
+    assert not nan.determined and np.isfinite(nan.rel_std)
 
 
 def test_static_video_is_rejected(tmp_path):

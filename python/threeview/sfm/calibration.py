@@ -1,7 +1,8 @@
 """N-view self-calibration: the triplets' focal lengths combined per camera (one per image, or
 one for all images) by a robust weighted mean of their logarithms, with an uncertainty; a
 camera whose uncertainty stays above ``FOCAL_STD`` is "not determined by these images" and
-gets the user's prior or COLMAP's default guess instead, never a confident wrong number."""
+gets the user's prior instead, else its estimate as a mere start for bundle adjustment when
+plausible (``PLAUSIBLE_FOCAL``), else COLMAP's default guess; never a confident wrong number."""
 
 from __future__ import annotations
 
@@ -17,6 +18,9 @@ from .triplets import TripletEstimate
 SIGMA_FLOOR = 0.002
 #: Relative standard deviation assumed for a triplet whose covariance is not available.
 SIGMA_UNKNOWN = 0.1
+#: Largest relative standard deviation kept (an infinite or NaN one from a singular covariance
+#: becomes this: a weight of ~0, not a NaN).
+SIGMA_CAP = 10.0
 #: The standard deviation of an estimate from a triplet the initialiser calls unreliable is
 #: multiplied by this (its verdict often concerns another camera or a near-degenerate pair).
 UNRELIABLE_INFLATION = 3.0
@@ -25,6 +29,9 @@ UNRELIABLE_INFLATION = 3.0
 OUTLIER_SIGMAS = 3.0
 #: COLMAP's focal length guess without EXIF: 1.2 x the larger image side.
 DEFAULT_FOCAL_FACTOR = 1.2
+#: An undetermined estimate within this range (x the larger image side) is still a better start
+#: for the mapper than the default guess; it is handed over as a start, flagged undetermined.
+PLAUSIBLE_FOCAL = (0.3, 5.0)
 
 
 @dataclass
@@ -64,7 +71,7 @@ def combine(estimates: list[Estimate]) -> tuple[float | None, float | None]:
     if not estimates:
         return None, None
     x = np.log([e.focal_length for e in estimates])
-    s = np.array([max(e.rel_std, SIGMA_FLOOR) for e in estimates])
+    s = np.array([min(max(e.rel_std, SIGMA_FLOOR), SIGMA_CAP) if np.isfinite(e.rel_std) else SIGMA_CAP for e in estimates])
     w = 1.0 / s**2
     centre = _weighted_median(x, w)
     spread = 1.4826 * float(np.median(np.abs(x - centre))) if len(x) >= 3 else 0.0
@@ -115,6 +122,8 @@ def self_calibrate(triplets: list[TripletEstimate], image_sizes, *, groups=None,
         else:
             if focal_prior is not None:
                 cal.prior, cal.prior_source = float(focal_prior), "user prior"
+            elif focal is not None and PLAUSIBLE_FOCAL[0] <= focal / size <= PLAUSIBLE_FOCAL[1]:
+                cal.prior, cal.prior_source = focal, "undetermined estimate, a start for bundle adjustment only"
             else:
                 cal.prior, cal.prior_source = DEFAULT_FOCAL_FACTOR * size, f"default guess {DEFAULT_FOCAL_FACTOR} x image size"
             if not ests:

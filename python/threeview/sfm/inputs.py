@@ -17,7 +17,7 @@ VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".mpg", ".mpe
 #: A frame becomes a keyframe when the median displacement of its tracked corners since the
 #: last keyframe exceeds this fraction of the image diagonal (a few pixels of parallax are
 #: not enough for three-view geometry; a static camera never reaches it).
-KEYFRAME_PARALLAX = 0.02
+KEYFRAME_PARALLAX = 0.01
 #: Below this median displacement (fraction of the diagonal) between first and last frame and
 #: between any keyframes, a video counts as static.
 STATIC_PARALLAX = 0.005

@@ -211,7 +211,8 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None) -> 
     camera_of = [0] * len(sizes) if camera == "single" else list(range(len(sizes)))
     if opts.known_focal is not None:
         for c in calibrations:
-            c.prior, c.prior_source = float(opts.known_focal), "known (given)"
+            c.prior, c.prior_source = float(opts.known_focal), "known (given), held"
+            c.statement = c.statement.split("; using the")[0] + f"; the given focal length {opts.known_focal:.1f} px is used and held"
     model = None
     if graph.edges:
         image_dir = images.folder

@@ -176,3 +176,12 @@ def test_video_gives_one_camera_and_a_tum_trajectory(tmp_path):
     assert len(rows) == len(images) and all(len(r) == 8 for r in rows)
     stamps = [float(r[0]) for r in rows]
     assert stamps == sorted(stamps) and stamps[1] == pytest.approx(0.2)
+
+
+def test_focal_plot_survives_singular_uncertainties(tmp_path):
+    from threeview.sfm.calibration import CameraCalibration, Estimate
+    from threeview.sfm.outputs import plot_focal_estimates
+
+    estimates = [Estimate((0, 1, 2), 3.8e5, 1.5e4, False, True), Estimate((0, 1, 2), 700.0, float("inf"), False, True)]
+    cals = [CameraCalibration([0], 763.0, 0.16, False, estimates=estimates), CameraCalibration([1], None, None, False)]
+    assert plot_focal_estimates(tmp_path / "f.png", ["a", "b"], cals).stat().st_size > 0

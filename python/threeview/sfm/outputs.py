@@ -9,6 +9,10 @@ import numpy as np
 
 from ..export import atomic_write_text, write_json, write_ply
 
+#: Error bars of the focal-estimate plot end at a factor e^2 (~7): wider ones (singular
+#: covariances) would not fit a log axis.
+PLOT_SD_CAP = 2.0
+
 
 def rotation_to_quaternion(R: np.ndarray) -> np.ndarray:
     """(qx, qy, qz, qw) of a rotation matrix (Shepperd's method, qw >= 0)."""
@@ -55,14 +59,16 @@ def plot_focal_estimates(path: Path, names, calibrations, truth=None) -> Path:
             # Per image: its estimates side by side; one camera: each at its triplet's middle image.
             x = cal.images[0] + 0.1 * ((n % 5) - 2) if len(cal.images) == 1 else float(np.mean(e.views))
             colour = "tab:blue" if e.reliable else "tab:orange"
-            f, sd = e.focal_length, e.rel_std  # one log-normal standard deviation either side
+            # One log-normal standard deviation either side, drawn up to a factor e^PLOT_SD_CAP.
+            f, sd = e.focal_length, min(e.rel_std, PLOT_SD_CAP) if np.isfinite(e.rel_std) else PLOT_SD_CAP
             ax.errorbar(x, f, yerr=[[f * (1 - np.exp(-sd))], [f * (np.exp(sd) - 1)]], fmt="o", ms=4, color=colour,
                         mfc=colour if e.used else "none", lw=0.8, capsize=2)
         if cal.focal_length is not None:
             lo, hi = min(cal.images) - 0.4, max(cal.images) + 0.4
             colour = "k" if cal.determined else "tab:red"
             ax.hlines(cal.focal_length, lo, hi, color=colour, lw=1.5)
-            ax.fill_between([lo, hi], cal.focal_length * np.exp(-cal.rel_std), cal.focal_length * np.exp(cal.rel_std), color=colour, alpha=0.12)
+            sd = min(cal.rel_std, PLOT_SD_CAP)
+            ax.fill_between([lo, hi], cal.focal_length * np.exp(-sd), cal.focal_length * np.exp(sd), color=colour, alpha=0.12)
     if truth is not None:
         ax.plot(range(len(truth)), truth, "g_", ms=18, mew=2, label="truth")
         ax.legend(loc="best")

@@ -139,10 +139,11 @@ def commit() -> str:
         return "unknown"
 
 
-def replace_doc_block(script: str, lines) -> None:
-    """Put ``lines`` (with the date and commit) between the markers of ``script`` in docs/sfm.md."""
+def replace_doc_block(script: str, lines, provenance: str) -> None:
+    """Put ``lines`` between the markers of ``script`` in docs/sfm.md, stamped with the date and
+    ``provenance`` (the commit the run started at: the code it imported)."""
     begin, end = f"<!-- {script}: begin -->", f"<!-- {script}: end -->"
-    stamp = f"Written by `bench/{script}.py` on {datetime.date.today().isoformat()}, commit {commit()}, {os.cpu_count()} cores (shared)."
+    stamp = f"Written by `bench/{script}.py` on {datetime.date.today().isoformat()}, {provenance}, {os.cpu_count()} cores (shared)."
     block = "\n".join([begin, stamp, "", *lines, end])
     text = DOC.read_text() if DOC.exists() else ""
     if begin in text:
@@ -183,7 +184,7 @@ def write_doc(scenes, rows, calibration_rows):
     table = [mapped, "|---|---|---|---|---|---|---|", *_kept_rows(scenes, mapped), *rows, "",
              "Calibration alone (before mapping), on threeview's view graph:", "",
              calib, "|---|---|---|---|---|", *_kept_rows(scenes, calib), *calibration_rows]
-    replace_doc_block("bench_sfm_strecha", table)
+    replace_doc_block("bench_sfm_strecha", table, "each row names the commit it ran at")
 
 
 def main():

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_sfm_strecha import model_cameras, replace_doc_block  # noqa: E402
+from bench_sfm_strecha import commit, model_cameras, replace_doc_block  # noqa: E402
 
 from threeview.sfm import ImageSet, SfmOptions, sfm  # noqa: E402
 from threeview.sfm.synthetic import zoom_set  # noqa: E402
@@ -37,6 +37,7 @@ def errors(names, focal, rot, cams):
 
 
 def main():
+    started_at = commit()
     import cv2
     import pycolmap
 
@@ -89,7 +90,7 @@ def main():
              "| method | registered | median focal error | largest focal error | median pair rotation error | wall time |",
              "|---|---|---|---|---|---|", *rows]
     print("\n".join(table))
-    replace_doc_block("bench_sfm_zoom", table)
+    replace_doc_block("bench_sfm_zoom", table, f"run at commit {started_at}")
 
 
 if __name__ == "__main__":

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_sfm_strecha import ROOT, replace_doc_block  # noqa: E402
+from bench_sfm_strecha import ROOT, commit, replace_doc_block  # noqa: E402
 from eval_endoscopy import quat_to_R  # noqa: E402
 
 from threeview.sfm import SfmOptions, sfm  # noqa: E402
@@ -118,6 +118,7 @@ def run_pycolmap(frames, mask, ref, work: Path):
 
 
 def main():
+    started_at = commit()
     import cv2
 
     root = Path(sys.argv[1]) if len(sys.argv) > 1 else ROOT.parent / "shared" / "data"
@@ -161,7 +162,7 @@ def main():
     table = ["| run | registered | median rotation error (consecutive) | trajectory error (% of path) | focal length | wall time |",
              "|---|---|---|---|---|---|", *rows, "", "What the reports say about the focal length:", "", *statements]
     print("\n".join(table))
-    replace_doc_block("eval_sfm_endoscopy", table)
+    replace_doc_block("eval_sfm_endoscopy", table, f"run at commit {started_at}")
 
 
 if __name__ == "__main__":

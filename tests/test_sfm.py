@@ -88,7 +88,7 @@ def test_calibrate_writes_priors_into_a_pycolmap_database(zoom, tmp_path):
                               device=pycolmap.Device.cpu)
     pycolmap.match_exhaustive(db, device=pycolmap.Device.cpu)
     cals, _, read_names, camera_ids = calibrate(db, verbose=False)
-    assert read_names == names and len(cals) == N_VIEWS
+    assert sorted(read_names) == names and len(cals) == N_VIEWS  # COLMAP numbers images as its threads finish them
     database = pycolmap.Database.open(str(db))
     try:
         written = {c.camera_id: c for c in database.read_all_cameras()}

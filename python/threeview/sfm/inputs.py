@@ -61,7 +61,7 @@ def _median_flow(a: np.ndarray, b: np.ndarray, mask=None) -> float:
     return float(np.median(np.linalg.norm((moved - pts).reshape(-1, 2)[ok], axis=1)))
 
 
-def read_video(path: Path, *, step: int = 1, keyframes: bool = True, max_frames: int | None = None, mask=None) -> ImageSet:
+def read_video(path: Path, *, step: int = 1, keyframes: bool = True, mask=None) -> ImageSet:
     """Every ``step``-th frame of the video; with ``keyframes``, only those whose median corner
     flow since the previous keyframe exceeds ``KEYFRAME_PARALLAX`` of the diagonal. Raises
     ``InvalidInputError`` for an unreadable video and for a static one (no motion)."""
@@ -102,8 +102,6 @@ def read_video(path: Path, *, step: int = 1, keyframes: bool = True, max_frames:
             f"invalid video {path}: no motion (median image motion {largest:.1f} px over {len(frames)} frames; "
             f"{len(keep)} keyframes with {100 * KEYFRAME_PARALLAX:g} % parallax): a static camera does not determine a reconstruction",
             str(path))
-    if max_frames is not None:
-        keep = keep[:max_frames]
     return ImageSet([frames[n] for n in keep], [f"frame{indices[n]:06d}.png" for n in keep], None, True, [indices[n] for n in keep], fps)
 
 

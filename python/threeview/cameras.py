@@ -244,13 +244,13 @@ def decompose(
     m01, m02, m12 = (as_match_pair(m, n) for m, n in ((matches01, "matches01"), (matches02, "matches02"), (matches12, "matches12")))
     pp, f0v = image_geometry(3, image_size, principal_points, f0)
     # The binding builds the ThreeViewResult itself (no intermediate dict).
+    # Positional: PyO3 parses keyword arguments several times slower (~2 us of a ~40 us call).
     return _core.decompose(
         *Fs, *m01, *m02, *m12, pp, f0v,
-        focal_mode=as_choice(focal_mode, "focal_mode"), sign_rule=as_choice(sign_rule, "sign_rule"),
-        accelerate=bool(accelerate), multi_start=bool(multi_start), max_iterations=as_count(max_iterations, "max_iterations"),
-        pair_weights=_three_weights(pair_weights, "pair_weights"),
-        motion_pair_weights=_three_weights(motion_pair_weights, "motion_pair_weights"),
-        focal_lengths=None if focal_lengths is None else _three_focal_lengths(focal_lengths),
+        as_choice(focal_mode, "focal_mode"), as_choice(sign_rule, "sign_rule"),
+        bool(accelerate), bool(multi_start), as_count(max_iterations, "max_iterations"),
+        _three_weights(pair_weights, "pair_weights"), _three_weights(motion_pair_weights, "motion_pair_weights"),
+        None if focal_lengths is None else _three_focal_lengths(focal_lengths),
     )
 
 

@@ -1,6 +1,6 @@
 """N-view self-calibration: the triplets' focal lengths combined per camera (one per image, or
 one for all images) by a robust weighted mean of their logarithms, with an uncertainty; a
-camera whose uncertainty stays above ``FOCAL_STD`` is "not determined by these images" and
+camera whose uncertainty stays above ``OPTIONS["focal_std"]`` is "not determined by these images" and
 gets the user's prior instead, else its estimate as a mere start for bundle adjustment when
 plausible (``PLAUSIBLE_FOCAL``), else COLMAP's default guess; never a confident wrong number."""
 
@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..pipeline import FOCAL_STD
+from ..initialiser import OPTIONS
 from .triplets import TripletEstimate
 
 #: Smallest relative standard deviation credited to one triplet's focal length: the
@@ -113,7 +113,7 @@ def self_calibrate(triplets: list[TripletEstimate], image_sizes, *, groups=None,
         focal, std = combine(ests)
         used = [e for e in ests if e.used]
         # One estimate alone must come from a reliable triplet; two or more must agree (Birge ratio).
-        determined = std is not None and std <= FOCAL_STD and (len(used) >= 2 or any(e.reliable for e in used))
+        determined = std is not None and std <= OPTIONS["focal_std"] and (len(used) >= 2 or any(e.reliable for e in used))
         size = max(max(image_sizes[v]) for v in images)
         cal = CameraCalibration(images, focal, std, determined, estimates=ests)
         if determined:
@@ -128,7 +128,7 @@ def self_calibrate(triplets: list[TripletEstimate], image_sizes, *, groups=None,
                 cal.prior, cal.prior_source = DEFAULT_FOCAL_FACTOR * size, f"default guess {DEFAULT_FOCAL_FACTOR} x image size"
             if not ests:
                 why = "no triplet containing it could be initialised"
-            elif std <= FOCAL_STD:
+            elif std <= OPTIONS["focal_std"]:
                 why = f"one estimate, f = {focal:.1f} px +- {100 * std:.2g} %, from an unreliable triplet"
             else:
                 why = f"its {len(ests)} triplet estimates give f = {focal:.1f} px only to +- {100 * std:.2g} %"

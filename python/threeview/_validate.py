@@ -3,6 +3,7 @@ rejected the same way everywhere with an error naming the argument."""
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -55,6 +56,8 @@ def as_points(a, name: str) -> np.ndarray:
 
 def as_match_pair(m, name: str) -> tuple[np.ndarray, np.ndarray]:
     """A pair's matches as ``(points_i, points_j)`` or one (N, 4) array."""
+    if type(m) is tuple and len(m) == 2 and _ready(m[0], 2) and _ready(m[1], 2) and len(m[0]) == len(m[1]):
+        return m  # fast path: nothing to convert
     if isinstance(m, (tuple, list)) and len(m) == 2:
         a, b = as_points(m[0], name), as_points(m[1], name)
         if len(a) == len(b):
@@ -95,18 +98,22 @@ def _finite_number(v) -> bool:
     return isinstance(v, (int, float, np.integer, np.floating)) and math.isfinite(v)
 
 
+@functools.lru_cache(maxsize=64)
+def _centres(n_images: int, w: float, h: float) -> np.ndarray:
+    """Image centres ((w-1)/2, (h-1)/2) of n images of one size, read-only: cached, since
+    building the small array was a tenth of a decomposition's Python overhead."""
+    pp = np.tile([(w - 1.0) / 2.0, (h - 1.0) / 2.0], (n_images, 1))
+    pp.flags.writeable = False
+    return pp
+
+
 def image_geometry(n_images: int, image_size, principal_points, f0) -> tuple[np.ndarray, float]:
     """Principal points (n, 2) and f0. Defaults: image centres ((w-1)/2, (h-1)/2) in OpenCV's
     pixel convention, and f0 = mean over the images of max(w, h)."""
-    if (
-        principal_points is None
-        and f0 is None
-        and isinstance(image_size, tuple)
-        and len(image_size) == 2
-        and all(_finite_number(v) and v >= 2 for v in image_size)
-    ):
-        w, h = float(image_size[0]), float(image_size[1])  # fast path: one size for all images
-        return np.array([[(w - 1.0) / 2.0, (h - 1.0) / 2.0]] * n_images), max(w, h)
+    if principal_points is None and f0 is None and type(image_size) is tuple and len(image_size) == 2:
+        w, h = image_size
+        if type(w) in (int, float) and type(h) in (int, float) and 2 <= w < math.inf and 2 <= h < math.inf:
+            return _centres(n_images, float(w), float(h)), float(max(w, h))  # fast path: one size for all images
     sizes = None
     if image_size is not None:
         s = as_float_array(image_size, "image_size")

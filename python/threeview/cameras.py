@@ -173,7 +173,7 @@ def _three_focal_lengths(f) -> tuple[float, float, float]:
 
 def _three_weights(w, name: str) -> tuple[float, float, float]:
     """Three pair weights as floats (their values are checked by the core, which names them)."""
-    if type(w) is tuple and len(w) == 3 and all(type(v) is float for v in w):
+    if type(w) is tuple and len(w) == 3 and type(w[0]) is float and type(w[1]) is float and type(w[2]) is float:
         return w  # fast path: the defaults and the initialiser's weights
     if np.shape(w) != (3,):
         raise InvalidInputError(f"invalid {name}: need three weights (pairs 01, 02, 12), got {w!r}", name)

@@ -118,7 +118,7 @@ pub(crate) fn initialise<'py>(
     };
     let init = run(py, || threeview::init::initialise(&input, &opts))?;
     // The returned cameras carry the initialiser's one verdict as their warnings.
-    let cameras = three_view_result(py, &init.cameras, &principal_points, init.verdict.reasons.clone(), init.verdict.reliable)?;
+    let cameras = three_view_result(py, &init.cameras, principal_points.as_any(), init.verdict.reasons.clone(), init.verdict.reliable)?;
     let cloud = reconstruction_to_dict(py, &init.reconstruction)?;
     let candidates = init.candidates.iter().enumerate().map(|(k, c)| candidate(py, c, Some(k) == init.chosen)).collect::<PyResult<Vec<_>>>()?;
     Ok((cameras, cloud, candidates))

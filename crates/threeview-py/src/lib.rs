@@ -5,7 +5,7 @@ use std::panic::{catch_unwind, AssertUnwindSafe};
 
 use nalgebra::{Matrix3, Vector2};
 use numpy::ndarray::{Array1, Array2, Array3};
-use numpy::{IntoPyArray, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
+use numpy::{IntoPyArray, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3};
 use pyo3::prelude::*;
 use pyo3::IntoPyObjectExt;
 use pyo3::sync::GILOnceCell;
@@ -71,16 +71,39 @@ fn run<T: Send>(py: Python<'_>, f: impl FnOnce() -> threeview::Result<T> + Send)
     }
 }
 
-fn matrix3(py: Python<'_>, a: &PyReadonlyArray2<'_, f64>, name: &str) -> PyResult<Matrix3<f64>> {
-    let v = a.as_array();
+/// A 2-D float64 numpy array that a conversion reads (and copies) while holding the GIL.
+trait View2 {
+    fn view(&self) -> numpy::ndarray::ArrayView2<'_, f64>;
+}
+
+impl View2 for PyReadonlyArray2<'_, f64> {
+    fn view(&self) -> numpy::ndarray::ArrayView2<'_, f64> {
+        self.as_array()
+    }
+}
+
+/// An argument of the hot `decompose` call taken without numpy's borrow tracking (about 0.3 us
+/// per array, 10 arrays a call): it is only read, and copied into Rust values before the GIL is
+/// released, so no Python code can change it meanwhile and no Rust code holds a mutable view.
+struct Copied<'py>(Bound<'py, numpy::PyArray2<f64>>);
+
+impl View2 for Copied<'_> {
+    fn view(&self) -> numpy::ndarray::ArrayView2<'_, f64> {
+        // SAFETY: see the type's comment: read under the GIL, never aliased mutably from Rust.
+        unsafe { self.0.as_array() }
+    }
+}
+
+fn matrix3(py: Python<'_>, a: &impl View2, name: &str) -> PyResult<Matrix3<f64>> {
+    let v = a.view();
     if v.shape() != [3, 3] {
         return Err(invalid(py, name, &format!("must have shape (3, 3), got {:?}", v.shape())));
     }
     Ok(Matrix3::from_fn(|i, j| v[[i, j]]))
 }
 
-fn points(py: Python<'_>, a: &PyReadonlyArray2<'_, f64>, name: &str) -> PyResult<Vec<[f64; 2]>> {
-    let v = a.as_array();
+fn points(py: Python<'_>, a: &impl View2, name: &str) -> PyResult<Vec<[f64; 2]>> {
+    let v = a.view();
     if v.ncols() != 2 {
         return Err(invalid(py, name, &format!("must have shape (N, 2), got {:?}", v.shape())));
     }
@@ -90,7 +113,7 @@ fn points(py: Python<'_>, a: &PyReadonlyArray2<'_, f64>, name: &str) -> PyResult
     })
 }
 
-fn vec2(py: Python<'_>, a: &PyReadonlyArray2<'_, f64>, name: &str) -> PyResult<Vec<Vector2<f64>>> {
+fn vec2(py: Python<'_>, a: &impl View2, name: &str) -> PyResult<Vec<Vector2<f64>>> {
     Ok(points(py, a, name)?.into_iter().map(|p| Vector2::new(p[0], p[1])).collect())
 }
 
@@ -127,16 +150,16 @@ fn parse_sign_rule(py: Python<'_>, s: &str) -> PyResult<SignRule> {
 #[allow(clippy::too_many_arguments)]
 fn decompose<'py>(
     py: Python<'py>,
-    f01: PyReadonlyArray2<'py, f64>,
-    f02: PyReadonlyArray2<'py, f64>,
-    f12: PyReadonlyArray2<'py, f64>,
-    m01_i: PyReadonlyArray2<'py, f64>,
-    m01_j: PyReadonlyArray2<'py, f64>,
-    m02_i: PyReadonlyArray2<'py, f64>,
-    m02_j: PyReadonlyArray2<'py, f64>,
-    m12_i: PyReadonlyArray2<'py, f64>,
-    m12_j: PyReadonlyArray2<'py, f64>,
-    principal_points: PyReadonlyArray2<'py, f64>,
+    f01: Bound<'py, numpy::PyArray2<f64>>,
+    f02: Bound<'py, numpy::PyArray2<f64>>,
+    f12: Bound<'py, numpy::PyArray2<f64>>,
+    m01_i: Bound<'py, numpy::PyArray2<f64>>,
+    m01_j: Bound<'py, numpy::PyArray2<f64>>,
+    m02_i: Bound<'py, numpy::PyArray2<f64>>,
+    m02_j: Bound<'py, numpy::PyArray2<f64>>,
+    m12_i: Bound<'py, numpy::PyArray2<f64>>,
+    m12_j: Bound<'py, numpy::PyArray2<f64>>,
+    principal_points: Bound<'py, numpy::PyArray2<f64>>,
     f0: f64,
     focal_mode: &str,
     sign_rule: &str,
@@ -147,6 +170,8 @@ fn decompose<'py>(
     motion_pair_weights: (f64, f64, f64),
     focal_lengths: Option<(f64, f64, f64)>,
 ) -> PyResult<Bound<'py, PyAny>> {
+    let [f01, f02, f12, m01_i, m01_j, m02_i, m02_j, m12_i, m12_j] = [f01, f02, f12, m01_i, m01_j, m02_i, m02_j, m12_i, m12_j].map(Copied);
+    let pp_array = Copied(principal_points);
     let max_iterations = non_negative(py, max_iterations, "max_iterations")?;
     let f = [matrix3(py, &f01, "F01")?, matrix3(py, &f02, "F02")?, matrix3(py, &f12, "F12")?];
     let m = [
@@ -154,7 +179,7 @@ fn decompose<'py>(
         (points(py, &m02_i, "matches02")?, points(py, &m02_j, "matches02")?),
         (points(py, &m12_i, "matches12")?, points(py, &m12_j, "matches12")?),
     ];
-    let pps = vec2(py, &principal_points, "principal_points")?;
+    let pps = vec2(py, &pp_array, "principal_points")?;
     if pps.len() != 3 {
         return Err(invalid(py, "principal_points", "must have shape (3, 2)"));
     }
@@ -176,7 +201,7 @@ fn decompose<'py>(
     })?;
 
     let warnings = res.warnings.iter().map(|w| w.to_string()).collect();
-    three_view_result(py, &res, &principal_points, warnings, res.reliable)
+    three_view_result(py, &res, pp_array.0.as_any(), warnings, res.reliable)
 }
 
 /// The NamedTuple classes of `threeview.cameras`, looked up once: results are built as those
@@ -215,7 +240,7 @@ fn result_types(py: Python<'_>) -> PyResult<&ResultTypes> {
 fn three_view_result<'py>(
     py: Python<'py>,
     res: &threeview::ThreeViewCameras,
-    principal_points: &PyReadonlyArray2<'py, f64>,
+    principal_points: &Bound<'py, PyAny>,
     warnings: Vec<String>,
     reliable: bool,
 ) -> PyResult<Bound<'py, PyAny>> {
@@ -227,7 +252,7 @@ fn three_view_result<'py>(
     let translations = Array2::from_shape_fn((3, 3), |(k, i)| cams[k].translation[i]).into_pyarray(py).into_any();
     let mut cameras = Vec::with_capacity(3);
     for (k, c) in cams.iter().enumerate() {
-        let fields = (c.focal_length, principal_points.as_any().get_item(k)?, rotations.get_item(k)?, translations.get_item(k)?);
+        let fields = (c.focal_length, principal_points.get_item(k)?, rotations.get_item(k)?, translations.get_item(k)?);
         cameras.push(make(&types.camera, fields.into_pyobject(py)?)?);
     }
     let d = &res.diagnostics;

@@ -14,12 +14,34 @@ pub fn cross_matrix(v: &Vector3<f64>) -> Matrix3<f64> {
 /// nalgebra's 3x3 SVD is accurate to only ~1e-12 on the rank-2 K of Eq. (17), so the result is
 /// polished by Newton steps of tr(K^T R exp([w]x)) (see [`newton_trace_rotation`]).
 pub fn rotation_maximising_trace(k: &Matrix3<f64>) -> Matrix3<f64> {
+    if let Some((r, true)) = rank_two_start(k).and_then(|warm| newton_trace_rotation(k, warm)) {
+        return r;
+    }
     // `svd_unordered`: the ordered variant panics on NaN; callers check finiteness.
     let svd = k.svd_unordered(true, true);
     let (Some(v), Some(ut)) = (svd.u, svd.v_t) else { return Matrix3::repeat(f64::NAN) };
     let d = (v * ut).determinant().signum();
     let r = v * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * ut;
     newton_trace_rotation(k, r).map_or(r, |(polished, _)| polished)
+}
+
+/// A start for the maximiser when K is (nearly) of the form of Eq. (17), `K = s (I - t t^T) R`:
+/// then `R = K/s + cof(K/s)` exactly, with `s = |K| / sqrt 2` and cof the cofactor matrix
+/// (`cof(I - t t^T) = t t^T`, `cof(R) = R`); for `-K` the same formula gives the maximiser
+/// `(2 t t^T - I) R`. A noisy K gives a near-rotation, orthonormalised here; Newton's steps then
+/// reach the maximiser without the SVD (3x cheaper), or the SVD runs after all.
+fn rank_two_start(k: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+    let s = k.norm() / std::f64::consts::SQRT_2;
+    if !(s.is_finite() && s > 0.0) {
+        return None;
+    }
+    let m = k / s;
+    let (a, b, c) = (m.column(0).into_owned(), m.column(1).into_owned(), m.column(2).into_owned());
+    let r = m + Matrix3::from_columns(&[b.cross(&c), c.cross(&a), a.cross(&b)]);
+    let x = r.column(0).try_normalize(1e-12)?;
+    let y = (r.column(1) - x * x.dot(&r.column(1))).try_normalize(1e-12)?;
+    let z = x.cross(&y);
+    (z.dot(&r.column(2)) > 0.0).then(|| Matrix3::from_columns(&[x, y, z]))
 }
 
 /// The same maximiser from a nearby rotation `warm` (the previous sweep's), by Newton steps

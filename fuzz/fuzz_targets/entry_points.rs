@@ -255,7 +255,12 @@ fuzz_target!(|data: &[u8]| {
                 match what / 3 % 5 {
                     0 => f[k][idx % 9] = b.f64(),
                     1 => kp[k][idx % n] = [b.f64(), b.f64()],
-                    2 => m[k][idx % n] = [b.byte() as usize % (n + 2), b.byte() as usize % (n + 2)],
+                    2 => {
+                        let len = m[k].len();
+                        if len > 0 {
+                            m[k][idx % len] = [b.byte() as usize % (n + 2), b.byte() as usize % (n + 2)];
+                        }
+                    }
                     3 => desc[k][idx % (n * 4)] = b.f64() as f32,
                     _ => m[k].truncate(idx % (n + 1)),
                 }

@@ -112,6 +112,16 @@ class RenderedScene:
         return relative_truth(self.cameras)
 
 
+def render_noisy(planes, cameras, image_size, noise: float, rng) -> list[np.ndarray]:
+    """Each camera's view of the planes with Gaussian grey-level noise, as uint8 images."""
+    images = []
+    for cam in cameras:
+        img = render(planes, cam, image_size).astype(np.float32)
+        img += rng.normal(scale=noise, size=img.shape)
+        images.append(img.round().clip(0, 255).astype(np.uint8))
+    return images
+
+
 def corner_scene(
     seed: int = 0,
     image_size: tuple[int, int] = (1024, 768),
@@ -137,9 +147,5 @@ def corner_scene(
         R = look_at(c, target, roll)
         K = np.array([[f, 0, pp[0]], [0, f, pp[1]], [0, 0, 1.0]])
         cameras.append(TrueCamera(K, R, -R @ c))
-    images = []
-    for cam in cameras:
-        img = render(planes, cam, image_size).astype(np.float32)
-        img += rng.normal(scale=noise, size=img.shape)
-        images.append(img.round().clip(0, 255).astype(np.uint8))
+    images = render_noisy(planes, cameras, image_size, noise, rng)
     return RenderedScene(tuple(images), tuple(cameras), (w, h), planes)  # type: ignore[arg-type]

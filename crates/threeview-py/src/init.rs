@@ -21,9 +21,7 @@ fn candidate<'py>(py: Python<'py>, c: &Candidate, chosen: bool) -> PyResult<Boun
     let inliers = match &c.inlier_matches {
         None => py.None().into_bound(py),
         Some(m) => {
-            let arrays: Vec<Bound<'py, PyAny>> =
-                m.iter().map(|pair| Array2::from_shape_fn((pair.len(), 2), |(r, k)| pair[r][k] as i64).into_pyarray(py).into_any()).collect();
-            PyTuple::new(py, arrays)?.into_any()
+            index_pairs_per_pair(py, m)?.into_any()
         }
     };
     let fields = (
@@ -37,6 +35,13 @@ fn candidate<'py>(py: Python<'py>, c: &Candidate, chosen: bool) -> PyResult<Boun
         chosen,
     );
     tuple_new.bind(py).call1((class.bind(py), fields.into_pyobject(py)?))
+}
+
+/// Three pairs' keypoint index pairs as a tuple of (K, 2) int64 arrays.
+fn index_pairs_per_pair<'py>(py: Python<'py>, pairs: &[Vec<[usize; 2]>; 3]) -> PyResult<Bound<'py, PyTuple>> {
+    let arrays: Vec<Bound<'py, PyAny>> =
+        pairs.iter().map(|p| Array2::from_shape_fn((p.len(), 2), |(r, k)| p[r][k] as i64).into_pyarray(py).into_any()).collect();
+    PyTuple::new(py, arrays)
 }
 
 fn descriptors_of<'a>(py: Python<'_>, d: &'a PyReadonlyArray2<'_, f32>, n: usize, name: &str) -> PyResult<Descriptors<'a>> {
@@ -189,7 +194,5 @@ pub(crate) fn transfer_matches<'py>(
         }
     }
     let added = run(py, || threeview::init::transfer::transfer_matches(&cams, &[&kp[0], &kp[1], &kp[2]], &desc, &[&m[0], &m[1], &m[2]], inlier_px))?;
-    let arrays: Vec<Bound<'py, PyAny>> =
-        added.iter().map(|pair| Array2::from_shape_fn((pair.len(), 2), |(r, k)| pair[r][k] as i64).into_pyarray(py).into_any()).collect();
-    PyTuple::new(py, arrays)
+    index_pairs_per_pair(py, &added)
 }

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..render import corner_scene, render
+from ..render import corner_scene, render_noisy
 from ..synthetic import TrueCamera, look_at
 
 
@@ -40,12 +40,7 @@ def zoom_set(n_views: int = 30, image_size: tuple[int, int] = (640, 480), *, foc
             R = look_at(centre, target, rng.uniform(-0.1, 0.1))
         K = np.array([[f, 0, pp[0]], [0, f, pp[1]], [0, 0, 1.0]])
         cameras.append(TrueCamera(K, R, -R @ centre))
-    images = []
-    for cam in cameras:
-        img = render(planes, cam, image_size).astype(np.float32)
-        img += rng.normal(scale=noise, size=img.shape)
-        images.append(img.round().clip(0, 255).astype(np.uint8))
-    return images, cameras
+    return render_noisy(planes, cameras, image_size, noise, rng), cameras
 
 
 def walk(n_frames: int = 10, image_size: tuple[int, int] = (320, 240), *, focal_factor: float = 0.9, seed: int = 0, noise: float = 1.0):
@@ -57,13 +52,10 @@ def walk(n_frames: int = 10, image_size: tuple[int, int] = (320, 240), *, focal_
     w, h = image_size
     f = focal_factor * max(w, h)
     K = np.array([[f, 0, (w - 1) / 2.0], [0, f, (h - 1) / 2.0], [0, 0, 1.0]])
-    cameras, images = [], []
+    cameras = []
     for s in np.linspace(0.0, 1.0, n_frames):
         centre = np.array([-0.9 + 1.4 * s, -0.4 + 0.2 * s, -2.4 + 0.9 * s])
         target = np.array([-0.9 + 0.8 * s, 0.1, 3.0])
         R = look_at(centre, target, 0.03 * np.sin(4 * s))
-        cam = TrueCamera(K, R, -R @ centre)
-        img = render(planes, cam, image_size).astype(np.float32) + rng.normal(scale=noise, size=(h, w, 3))
-        cameras.append(cam)
-        images.append(img.round().clip(0, 255).astype(np.uint8))
-    return images, cameras
+        cameras.append(TrueCamera(K, R, -R @ centre))
+    return render_noisy(planes, cameras, image_size, noise, rng), cameras

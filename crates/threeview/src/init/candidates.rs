@@ -80,13 +80,11 @@ fn scored(label: String, cameras: ThreeViewCameras, input: &InitInput<'_>, tau: 
     Ok(Tried { score: score(&reconstruction, tau), label, cameras, reconstruction })
 }
 
-/// The same cameras with camera `free`'s distance from `anchor` refitted on the three-view tracks.
-fn rescaled(label: String, from: &Tried, template: &ThreeViewCameras, free: usize, anchor: usize, input: &InitInput<'_>, tau: f64) -> Result<Tried> {
-    let tracks: Vec<[Vector2<f64>; 3]> = three_view_tracks(&from.reconstruction, &input.keypoints, true)
-        .into_iter()
-        .map(|t| t.map(|p| Vector2::new(p[0], p[1])))
-        .collect();
-    let (cams, _) = rescale_from_tracks(&from.reconstruction.cameras, free, anchor, &tracks, tau)?;
+/// The cameras of `from` with camera `free`'s distance from `anchor` refitted on its three-view tracks.
+fn rescaled(label: String, from: &Reconstruction, template: &ThreeViewCameras, free: usize, anchor: usize, input: &InitInput<'_>, tau: f64) -> Result<Tried> {
+    let tracks: Vec<[Vector2<f64>; 3]> =
+        three_view_tracks(from, &input.keypoints, true).into_iter().map(|t| t.map(|p| Vector2::new(p[0], p[1]))).collect();
+    let (cams, _) = rescale_from_tracks(&from.cameras, free, anchor, &tracks, tau)?;
     scored(label, ThreeViewCameras { cameras: cams, ..template.clone() }, input, tau)
 }
 
@@ -106,7 +104,7 @@ fn weighted(
     let first = decompose(input.fundamentals, *matches, &input.geometry, &o).and_then(|cams| scored(label.to_string(), cams, input, tau));
     let mut out = Vec::with_capacity(2);
     let second_label = format!("{label}, scale from tracks");
-    let second = first.as_ref().map_err(Clone::clone).and_then(|t| rescaled(second_label.clone(), t, &t.cameras, free, anchor, input, tau));
+    let second = first.as_ref().map_err(Clone::clone).and_then(|t| rescaled(second_label.clone(), &t.reconstruction, &t.cameras, free, anchor, input, tau));
     let failed_first = first.is_err();
     out.push((label.to_string(), first));
     if !failed_first {
@@ -191,7 +189,7 @@ fn chained(s: &mut Search, input: &InitInput<'_>, opts: &InitOptions, matches: &
             let (name, (free, anchor)) = CHAINS[c];
             let label = format!("chained {name}, f=({:.0}, {:.0}, {:.0})", f[0], f[1], f[2]);
             let outcome = chain_cameras(c, &f, input, matches).and_then(|cams| {
-                let start = scored(label.clone(), ThreeViewCameras { cameras: cams, ..template.clone() }, input, tau)?;
+                let start = points(&cams, input, &input.inlier_matches, false)?;
                 rescaled(label.clone(), &start, &template, free, anchor, input, tau)
             });
             (label, outcome)

@@ -148,22 +148,17 @@ pub(super) fn refine_best(input: &InitInput<'_>, opts: &InitOptions, search: &mu
             }
         }
     };
-    let mut best_fit: Option<EpipolarFit> = None;
     for (&k, fit) in picked.iter().zip(fits) {
         let template = search.tried[k].cameras.clone();
         let name = format!("{}, refined on matches", search.tried[k].label);
-        let cost_before = best.as_ref().map(|(c, _)| *c);
-        let fit_copy = fit.as_ref().ok().cloned();
         keep(record(&mut search.candidates, name, &template, fit, &problem, input, tau), &mut best);
-        if best.as_ref().map(|(c, _)| *c) != cost_before {
-            best_fit = fit_copy;
-        }
     }
-    if let (Some((_, winner)), Some(motion), false) = (&best, &best_fit, problem.options.focal == FocalFit::Held) {
+    if let (Some((_, winner)), false) = (&best, problem.options.focal == FocalFit::Held) {
+        // The restarts take the winner's motion (its cameras are the fit's).
         let template = winner.cameras.clone();
         let f0 = input.geometry.f0;
         let starts: Vec<[Camera; 3]> =
-            opts.focal_starts.iter().map(|k| motion.cameras.map(|c| Camera { focal_length: k * f0, ..c })).collect();
+            opts.focal_starts.iter().map(|k| template.cameras.map(|c| Camera { focal_length: k * f0, ..c })).collect();
         let fits: Vec<Result<EpipolarFit>> = starts.par_iter().map(|s| problem.shared_then_free(s)).collect();
         for (k, fit) in opts.focal_starts.iter().zip(fits) {
             let name = format!("focal start {:.0}, refined on matches", k * f0);

@@ -43,6 +43,9 @@ RMS_UNCHANGED = 0.2
 #: A refinement whose outlier deletion leaves less than this fraction of the observations moved
 #: the cameras away from what the matches say (a converged one keeps more than 0.9 of them).
 MIN_KEPT_OBSERVATIONS = 0.5
+#: Residuals from which Ceres evaluates on every core. COLMAP's 50,000 is above a three-view
+#: problem's (fountain 0-1-2: ~40,000), which then runs on one core.
+MIN_RESIDUALS_FOR_THREADS = 10_000
 
 
 @dataclass(frozen=True)
@@ -186,16 +189,12 @@ def update_point_errors(rec) -> None:
 
 
 def _delete_outliers(rec, threshold_px: float) -> None:
-    """Delete every observation whose reprojection error exceeds the threshold (a point left
-    with fewer than two observations goes with it, as COLMAP does)."""
-    for pid in list(rec.point3D_ids()):
-        for el in list(rec.point3D(pid).track.elements):
-            if not rec.exists_point3D(pid):
-                break
-            image = rec.image(el.image_id)
-            proj = rec.camera(image.camera_id).img_from_cam(image.cam_from_world() * rec.point3D(pid).xyz)
-            if proj is None or np.linalg.norm(proj - image.points2D[el.point2D_idx].xy) > threshold_px:
-                rec.delete_observation(el.image_id, el.point2D_idx)
+    """Delete every observation whose reprojection error exceeds the threshold, or whose point is
+    behind its camera (a point left with fewer than two observations goes with it): COLMAP's own
+    filter, one C++ pass instead of a Python loop over the observations."""
+    import pycolmap
+
+    pycolmap.ObservationManager(rec).filter_points3D_with_large_reprojection_error(threshold_px, set(rec.point3D_ids()))
 
 
 def _normalise_gauge(rec) -> None:
@@ -221,10 +220,13 @@ def _adjust(rec, options: RefineOptions, refine_pp: bool):
     solver = ba.ceres.solver_options
     solver.max_num_iterations = int(options.max_iterations)
     # COLMAP's defaults stop on the gradient alone (function tolerance 0), which three free
-    # focal lengths rarely reach within 100 iterations; a relative cost change of 1e-10 is
-    # far below what moves a camera.
-    solver.function_tolerance = 1e-10
-    solver.parameter_tolerance = 1e-10
+    # focal lengths rarely reach within 100 iterations. Ceres's own defaults (relative cost
+    # change 1e-6, step 1e-8) stop where the next steps move a focal length by ~1e-4 of its
+    # statistical spread: on fountain 0-1-2, 12 iterations against 26 at 1e-10, focal lengths
+    # 0.01 px (3e-4 %) apart.
+    solver.function_tolerance = 1e-6
+    solver.parameter_tolerance = 1e-8
+    ba.ceres.min_num_residuals_for_cpu_multi_threading = MIN_RESIDUALS_FOR_THREADS
     config = pycolmap.BundleAdjustmentConfig()
     for image_id in rec.reg_image_ids():
         config.add_image(image_id)

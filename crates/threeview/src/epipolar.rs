@@ -448,8 +448,6 @@ fn normal_equations(
     tracks: &[[Vector2<f64>; 3]],
     scale: Option<f64>,
 ) -> (DMatrix<f64>, DVector<f64>) {
-    // Accumulated at the largest layout's fixed size (no allocation per residual); the unused
-    // columns are zero.
     let mut h = SMatrix::<f64, MAX_PARAMETERS, MAX_PARAMETERS>::zeros();
     let mut g = SVector::<f64, MAX_PARAMETERS>::zeros();
     if !tracks.is_empty() {
@@ -457,25 +455,32 @@ fn normal_equations(
         let derivatives = layout.projection_derivatives(state);
         for t in tracks {
             let Some((r, jac)) = track_jacobian(&projections, &derivatives, t) else { continue };
-            for k in 0..6 {
-                let w = scale.map_or(1.0, |s| 1.0 / (1.0 + r[k] * r[k] / (s * s)));
-                let row = jac.row(k).transpose();
-                h.ger(w, &row, &row, 1.0);
-                g.axpy(w * r[k], &row, 1.0);
-            }
+            let w = SVector::<f64, 6>::from_fn(|k, _| scale.map_or(1.0, |s| 1.0 / (1.0 + r[k] * r[k] / (s * s))));
+            let weighted = SMatrix::<f64, 6, MAX_PARAMETERS>::from_fn(|k, p| w[k] * jac[(k, p)]);
+            h.gemm_tr(1.0, &jac, &weighted, 1.0);
+            g.gemm_tr(1.0, &weighted, &SVector::<f64, 6>::from_column_slice(&r), 1.0);
         }
     }
+    // A match's row of J is D^T vec(dSampson/dF), D the 9 x n derivatives of F (one per pair),
+    // so each pair adds D^T (sum w v v^T) D: a 9 x 9 sum per match instead of n x n.
     for (k, &(i, j)) in PAIRS.iter().enumerate() {
         let f = state.fundamental(i, j);
         let df = layout.fundamental_derivatives(state, i, j);
-        for &m in &sel[k] {
-            let Some((r, grad)) = sampson_with_gradient(&f, &pairs[k].a[m], &pairs[k].b[m]) else { continue };
-            let w = scale.map_or(1.0, |s| 1.0 / (1.0 + r * r / (s * s)));
-            let mut row = SVector::<f64, MAX_PARAMETERS>::zeros();
-            df.iter().enumerate().for_each(|(p, d)| row[p] = grad.dot(d));
-            h.ger(w, &row, &row, 1.0);
-            g.axpy(w * r, &row, 1.0);
+        let mut d = SMatrix::<f64, 9, MAX_PARAMETERS>::zeros();
+        for (p, dp) in df.iter().enumerate() {
+            d.set_column(p, &SVector::<f64, 9>::from_column_slice(dp.as_slice()));
         }
+        let mut m = SMatrix::<f64, 9, 9>::zeros();
+        let mut b = SVector::<f64, 9>::zeros();
+        for &idx in &sel[k] {
+            let Some((r, grad)) = sampson_with_gradient(&f, &pairs[k].a[idx], &pairs[k].b[idx]) else { continue };
+            let w = scale.map_or(1.0, |s| 1.0 / (1.0 + r * r / (s * s)));
+            let v = SVector::<f64, 9>::from_column_slice(grad.as_slice());
+            m.ger(w, &v, &v, 1.0);
+            b.axpy(w * r, &v, 1.0);
+        }
+        h += d.transpose() * m * d;
+        g += d.transpose() * b;
     }
     let n = layout.len();
     (DMatrix::from_fn(n, n, |r, c| h[(r, c)]), DVector::from_fn(n, |r, _| g[r]))

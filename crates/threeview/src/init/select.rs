@@ -55,18 +55,40 @@ impl Problem {
         refine_on_matches(start, &[pm(0), pm(1), pm(2)], Some(inliers), &self.tracks, &EpipolarOptions { focal, ..self.options })
     }
 
-    /// One shared focal length first, then (unless the problem fits one) three.
-    fn shared_then_free(&self, start: &[Camera; 3]) -> Result<EpipolarFit> {
-        let shared = self.fit(start, FocalFit::Shared, &self.initial)?;
+    /// The restarts from `starts`: one shared focal length first, then (unless the problem fits
+    /// one) three. Starts whose shared fits end at one minimum (`same_minimum`) are one start
+    /// for the three-focal fit, which runs once for them.
+    fn restarts(&self, starts: &[[Camera; 3]]) -> Vec<Result<EpipolarFit>> {
+        let shared: Vec<Result<EpipolarFit>> = starts.par_iter().map(|s| self.fit(s, FocalFit::Shared, &self.initial)).collect();
         if self.options.focal == FocalFit::Shared {
-            return Ok(shared);
+            return shared;
         }
-        self.fit(&shared.cameras, FocalFit::Free, &shared.inliers)
+        let mut representative: Vec<usize> = Vec::with_capacity(shared.len());
+        for (k, fit) in shared.iter().enumerate() {
+            let same = |&r: &usize| matches!((fit, &shared[r]), (Ok(a), Ok(b)) if same_minimum(a, b));
+            representative.push(representative.iter().copied().find(same).unwrap_or(k));
+        }
+        let distinct: Vec<usize> = (0..shared.len()).filter(|&k| representative[k] == k).collect();
+        let free: Vec<Result<EpipolarFit>> = distinct
+            .par_iter()
+            .map(|&k| shared[k].as_ref().map_err(Clone::clone).and_then(|s| self.fit(&s.cameras, FocalFit::Free, &s.inliers)))
+            .collect();
+        representative.iter().map(|r| free[distinct.binary_search(r).expect("a representative is distinct")].clone()).collect()
     }
 
     fn selected(&self, flags: &[Vec<bool>; 3]) -> [Vec<[usize; 2]>; 3] {
         [0, 1, 2].map(|k| self.every[k].iter().zip(&flags[k]).filter(|(_, &f)| f).map(|(m, _)| *m).collect())
     }
+}
+
+/// Relative focal difference below which two fits of the same matches, with the same inliers,
+/// are at one minimum: far below the focal lengths' statistical spread (~1e-3 on Strecha), far
+/// above where the Levenberg-Marquardt stopping rule leaves them (the five restarts of fountain
+/// 0-1-2 end within 1e-12 of each other).
+const SAME_MINIMUM_FOCAL: f64 = 1e-6;
+
+fn same_minimum(a: &EpipolarFit, b: &EpipolarFit) -> bool {
+    a.inliers == b.inliers && a.cameras.iter().zip(&b.cameras).all(|(x, y)| (x.focal_length / y.focal_length - 1.0).abs() < SAME_MINIMUM_FOCAL)
 }
 
 /// Which rows of `rows` also occur in `subset`.
@@ -159,7 +181,7 @@ pub(super) fn refine_best(input: &InitInput<'_>, opts: &InitOptions, search: &mu
         let f0 = input.geometry.f0;
         let starts: Vec<[Camera; 3]> =
             opts.focal_starts.iter().map(|k| template.cameras.map(|c| Camera { focal_length: k * f0, ..c })).collect();
-        let fits: Vec<Result<EpipolarFit>> = starts.par_iter().map(|s| problem.shared_then_free(s)).collect();
+        let fits = problem.restarts(&starts);
         for (k, fit) in opts.focal_starts.iter().zip(fits) {
             let name = format!("focal start {:.0}, refined on matches", k * f0);
             keep(record(&mut search.candidates, name, &template, fit, &problem, input, tau), &mut best);

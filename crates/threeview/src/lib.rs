@@ -16,6 +16,7 @@
 //! - [`epipolar`]: the three cameras refined jointly on the pairwise matches (robust initialiser)
 //! - [`frame`]: OpenCV pixel convention <-> the paper's frame (Eq. 1)
 //! - [`three_view`]: the public entry points in pixels
+//! - [`matching`]: exact mutual nearest-neighbour descriptor matching with the ratio test
 //! - [`init`]: the robust initialiser of real images' matches (candidates, joint refinement, verdict)
 //! - [`reliability`]: degeneracy diagnostics and the reasons a result is not reliable
 //! - [`simulate`]: synthetic scenes with known truth, the paper's scene (Sec. 10, Fig. 7)
@@ -37,6 +38,7 @@ pub mod frame;
 pub mod fundamental;
 pub mod geometry;
 pub mod init;
+pub mod matching;
 pub mod monte_carlo;
 pub mod motion;
 pub mod points;

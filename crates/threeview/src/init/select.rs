@@ -63,17 +63,20 @@ impl Problem {
         if self.options.focal == FocalFit::Shared {
             return shared;
         }
-        let mut representative: Vec<usize> = Vec::with_capacity(shared.len());
-        for (k, fit) in shared.iter().enumerate() {
-            let same = |&r: &usize| matches!((fit, &shared[r]), (Ok(a), Ok(b)) if same_minimum(a, b));
-            representative.push(representative.iter().copied().find(same).unwrap_or(k));
+        // Each start's slot among the distinct minima, which are the first start to reach each.
+        let (mut distinct, mut slot) = (Vec::<usize>::new(), Vec::with_capacity(shared.len()));
+        for fit in &shared {
+            let same = |&&r: &&usize| matches!((fit, &shared[r]), (Ok(a), Ok(b)) if same_minimum(a, b));
+            slot.push(distinct.iter().position(|r| same(&r)).unwrap_or_else(|| {
+                distinct.push(slot.len());
+                distinct.len() - 1
+            }));
         }
-        let distinct: Vec<usize> = (0..shared.len()).filter(|&k| representative[k] == k).collect();
         let free: Vec<Result<EpipolarFit>> = distinct
             .par_iter()
             .map(|&k| shared[k].as_ref().map_err(Clone::clone).and_then(|s| self.fit(&s.cameras, FocalFit::Free, &s.inliers)))
             .collect();
-        representative.iter().map(|r| free[distinct.binary_search(r).expect("a representative is distinct")].clone()).collect()
+        slot.iter().map(|&s| free[s].clone()).collect()
     }
 
     fn selected(&self, flags: &[Vec<bool>; 3]) -> [Vec<[usize; 2]>; 3] {

@@ -10,11 +10,11 @@ use std::time::Instant;
 use rand::rngs::StdRng;
 use rand::SeedableRng;
 use threeview::simulate::{random_scene, RandomSceneParams};
-use threeview::{decompose, ImageGeometry, Options, PairMatches, PAIRS};
+use threeview::{decompose, ImageGeometry, Options, PairMatches, PairPixels, PAIRS};
 
 struct Problem {
     f: [nalgebra::Matrix3<f64>; 3],
-    m: Vec<(Vec<[f64; 2]>, Vec<[f64; 2]>)>,
+    m: Vec<PairPixels>,
     g: ImageGeometry,
 }
 

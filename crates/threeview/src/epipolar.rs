@@ -457,11 +457,11 @@ fn normal_equations(
         let derivatives = layout.projection_derivatives(state);
         for t in tracks {
             let Some((r, jac)) = track_jacobian(&projections, &derivatives, t) else { continue };
-            for k in 0..6 {
-                let w = scale.map_or(1.0, |s| 1.0 / (1.0 + r[k] * r[k] / (s * s)));
+            for (k, &rk) in r.iter().enumerate() {
+                let w = scale.map_or(1.0, |s| 1.0 / (1.0 + rk * rk / (s * s)));
                 let row = jac.row(k).transpose();
                 h.ger(w, &row, &row, 1.0);
-                g.axpy(w * r[k], &row, 1.0);
+                g.axpy(w * rk, &row, 1.0);
             }
         }
     }

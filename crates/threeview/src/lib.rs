@@ -54,5 +54,6 @@ pub use motion::SignRule;
 pub use reliability::{PairDiagnostics, Warning};
 pub use three_view::{
     decompose, relative_pose, two_view, two_view_focal_lengths, Camera, Diagnostics, FocalMode, ImageGeometry, Options, PairMatches,
+    PairPixels,
     ThreeViewCameras, TwoViewCameras, PAIRS,
 };

@@ -33,8 +33,7 @@ pub struct MethodErrors {
     pub failed: bool,
 }
 
-/// Pixel matches of one pair: (points in image i, points in image j).
-pub type PairPixels = (Vec<[f64; 2]>, Vec<[f64; 2]>);
+pub use crate::three_view::PairPixels;
 
 /// One trial: the errors of every method, the fundamental matrices, and (optionally) the noisy
 /// matches they came from.

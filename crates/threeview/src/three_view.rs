@@ -24,6 +24,9 @@ pub struct PairMatches<'a> {
     pub points_j: &'a [[f64; 2]],
 }
 
+/// Pixel matches of one pair, owned: (points in image i, points in image j).
+pub type PairPixels = (Vec<[f64; 2]>, Vec<[f64; 2]>);
+
 /// Principal points and the scaling constant f0 of Eq. (1).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ImageGeometry {

@@ -97,9 +97,9 @@ fn noisy_matches_with_outliers_are_refined_towards_the_truth_and_the_outliers_re
             .expect("solvable");
         start_err.push(errors(&start, &truth).0);
         fit_err.push(errors(&fit.cameras, &truth).0);
-        for k in 0..3 {
-            outliers += bad[k].iter().filter(|&&b| b).count();
-            outliers_kept += bad[k].iter().zip(&fit.inliers[k]).filter(|(&b, &i)| b && i).count();
+        for (bad, kept) in bad.iter().zip(&fit.inliers) {
+            outliers += bad.iter().filter(|&&b| b).count();
+            outliers_kept += bad.iter().zip(kept).filter(|(&b, &i)| b && i).count();
         }
         assert!(fit.rms_px < 0.6, "Sampson RMS {} with 0.5 px noise", fit.rms_px);
     }

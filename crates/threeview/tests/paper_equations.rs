@@ -67,8 +67,7 @@ fn eq7_minimum_matches_a_dense_search() {
     let mut r = rng(13);
     let mut solved = 0;
     for _ in 0..100 {
-        let mut p = RandomSceneParams::default();
-        p.focal_range = (1.0, 1.0);
+        let p = RandomSceneParams { focal_range: (1.0, 1.0), ..RandomSceneParams::default() };
         let scene = random_scene(&mut r, &p);
         let g = ImageGeometry::from_sizes([scene.image_size; 3]).unwrap();
         let obs = observe(&scene, 0.0, &mut r);

@@ -48,8 +48,8 @@ fn exact_points_are_unchanged_and_triangulated_exactly() {
         let pts = correct_and_triangulate(&cams, &obs, &PointOptions { parallel: false, ..PointOptions::default() }).unwrap();
         for ((p, o), x) in pts.iter().zip(&obs).zip(&truth_pts) {
             assert!(p.converged);
-            for i in 0..3 {
-                if let (Some(a), Some(b)) = (o[i], p.corrected[i]) {
+            for (&seen, &corrected) in o.iter().zip(&p.corrected) {
+                if let (Some(a), Some(b)) = (seen, corrected) {
                     assert!((a[0] - b[0]).abs() < 1e-9 && (a[1] - b[1]).abs() < 1e-9, "moved {a:?} -> {b:?}");
                 }
             }
@@ -71,9 +71,9 @@ fn noisy_corrections_satisfy_every_epipolar_equation() {
             assert!(p.converged, "not converged: {p:?} {o:?}");
             // Each corrected pixel is the projection of the triangulated point: all epipolar
             // equations hold and the rays meet.
-            for i in 0..3 {
-                if let Some(c) = p.corrected[i] {
-                    let q = project(&cams[i], &p.xyz);
+            for (cam, corrected) in cams.iter().zip(&p.corrected) {
+                if let Some(c) = corrected {
+                    let q = project(cam, &p.xyz);
                     worst = worst.max((c[0] - q[0]).abs().max((c[1] - q[1]).abs()));
                 }
             }

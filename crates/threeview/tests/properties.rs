@@ -118,8 +118,7 @@ proptest! {
                 }
             }
         }
-        let mut o = Options::default();
-        o.focal_mode = [FocalMode::Free, FocalMode::EqualMinimise, FocalMode::EqualProject][mode];
+        let mut o = Options { focal_mode: [FocalMode::Free, FocalMode::EqualMinimise, FocalMode::EqualProject][mode], ..Options::default() };
         o.motion.sign_rule = if paper_rule { SignRule::Paper } else { SignRule::Cheirality };
         match run(&scene, &obs, &o) {
             Ok(res) => assert_finite(&res),

@@ -6,6 +6,7 @@ use nalgebra::Matrix3;
 use rand::Rng;
 use threeview::fundamental::{optimal_fundamental, OptimalOptions};
 use threeview::robust::{find_fundamental, RansacOptions};
+use threeview::PairPixels;
 
 fn dist(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
     let (a, b) = (a / a.norm(), b / b.norm());
@@ -13,10 +14,9 @@ fn dist(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
 }
 
 /// Matches of pair (0, 1) with noise and a fraction of outliers (uniform in the image);
-/// returns the points and the truth mask.
-fn with_outliers(seed: u64, n: usize, sigma: f64, outliers: f64) -> (Vec<[f64; 2]>, Vec<[f64; 2]>, Vec<bool>, Matrix3<f64>) {
-    let mut p = threeview::simulate::RandomSceneParams::default();
-    p.n_points = n;
+/// returns the points, the truth mask and the true F.
+fn with_outliers(seed: u64, n: usize, sigma: f64, outliers: f64) -> (PairPixels, Vec<bool>, Matrix3<f64>) {
+    let p = threeview::simulate::RandomSceneParams { n_points: n, ..Default::default() };
     let mut r = rng(seed);
     let scene = threeview::simulate::random_scene(&mut r, &p);
     let (mut a, mut b) = scene.matches(0, 1, sigma, &mut r);
@@ -28,7 +28,7 @@ fn with_outliers(seed: u64, n: usize, sigma: f64, outliers: f64) -> (Vec<[f64; 2
             truth[k] = false;
         }
     }
-    (a, b, truth, scene.fundamental(0, 1))
+    ((a, b), truth, scene.fundamental(0, 1))
 }
 
 #[test]
@@ -38,7 +38,7 @@ fn outliers_do_not_degrade_the_estimate() {
     for outliers in [0.0, 0.3, 0.6] {
         let (mut err, mut recall, mut precision, mut ratio) = (vec![], vec![], vec![], vec![]);
         for seed in 0..30 {
-            let (a, b, truth, f_true) = with_outliers(seed, 300, 0.5, outliers);
+            let ((a, b), truth, f_true) = with_outliers(seed, 300, 0.5, outliers);
             let res = find_fundamental(&a, &b, &opts).unwrap();
             let tp = res.inliers.iter().zip(&truth).filter(|(x, y)| **x && **y).count() as f64;
             recall.push(tp / truth.iter().filter(|&&t| t).count() as f64);
@@ -67,7 +67,7 @@ fn outliers_do_not_degrade_the_estimate() {
 
 #[test]
 fn exact_inliers_give_the_exact_f_and_the_seed_reproduces() {
-    let (a, b, truth, f_true) = with_outliers(7, 200, 0.0, 0.4);
+    let ((a, b), truth, f_true) = with_outliers(7, 200, 0.0, 0.4);
     let opts = RansacOptions { seed: 5, ..RansacOptions::default() };
     let r1 = find_fundamental(&a, &b, &opts).unwrap();
     let r2 = find_fundamental(&a, &b, &opts).unwrap();
@@ -95,7 +95,7 @@ fn a_planar_scene_is_reported_not_solved_silently() {
 
 #[test]
 fn bad_input_is_rejected() {
-    let (a, b, _, _) = with_outliers(9, 50, 0.5, 0.0);
+    let ((a, b), _, _) = with_outliers(9, 50, 0.5, 0.0);
     assert!(matches!(find_fundamental(&a[..5], &b[..5], &RansacOptions::default()), Err(threeview::Error::TooFewMatches { .. })));
     assert!(matches!(find_fundamental(&a, &b[..40], &RansacOptions::default()), Err(threeview::Error::InvalidInput { .. })));
     let bad = RansacOptions { threshold: -1.0, ..RansacOptions::default() };

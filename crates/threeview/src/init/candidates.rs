@@ -113,12 +113,15 @@ fn weighted(
     out
 }
 
+/// One decomposition to run: label, pair weights, rescaled camera (free, anchor), focal mode.
+type Job = (String, [f64; 3], (usize, usize), FocalMode);
+
 /// Step 1: every candidate, scored; `Err` with the first candidate's error when none gave cameras.
 pub(super) fn search(input: &InitInput<'_>, opts: &InitOptions, matches: &[PairMatches<'_>; 3]) -> Result<Search> {
     let f0 = input.geometry.f0;
     let known = matches!(input.focal_mode, FocalMode::Known(_));
-    // (label, weights, rescaled camera, focal mode) of the decompositions; independent, so run in parallel.
-    let mut jobs: Vec<(String, [f64; 3], (usize, usize), FocalMode)> = opts
+    // The decompositions are independent, so run in parallel.
+    let mut jobs: Vec<Job> = opts
         .candidate_weights
         .iter()
         .zip(opts.rescaled_camera)
@@ -135,7 +138,7 @@ pub(super) fn search(input: &InitInput<'_>, opts: &InitOptions, matches: &[PairM
     }
     let mut s = Search { candidates: Vec::new(), tried: Vec::new(), best_index: 0, best_tried: 0 };
     let mut first_error: Option<Error> = None;
-    let mut run = |s: &mut Search, jobs: &[(String, [f64; 3], (usize, usize), FocalMode)]| {
+    let mut run = |s: &mut Search, jobs: &[Job]| {
         let results: Vec<Vec<(String, Result<Tried>)>> = jobs.par_iter().map(|(l, w, rc, fm)| weighted(l, *w, *rc, *fm, input, opts, matches)).collect();
         for (label, outcome) in results.into_iter().flatten() {
             if let Err(e) = &outcome {

@@ -26,7 +26,7 @@ mod verdict;
 
 use crate::error::{Error, Result};
 use crate::points::{reconstruct_points, PointOptions, Reconstruction};
-use crate::three_view::{decompose, FocalMode, ImageGeometry, Options, PairMatches, ThreeViewCameras, PAIRS};
+use crate::three_view::{decompose, FocalMode, ImageGeometry, Options, PairMatches, PairPixels, ThreeViewCameras, PAIRS};
 use crate::motion::SignRule;
 use nalgebra::Matrix3;
 
@@ -206,7 +206,7 @@ pub fn initialise(input: &InitInput<'_>, opts: &InitOptions) -> Result<Initialis
 }
 
 /// Pixel positions of each pair's matches.
-fn pair_points(kp: &[&[[f64; 2]]; 3], m: &[&[[usize; 2]]; 3]) -> [(Vec<[f64; 2]>, Vec<[f64; 2]>); 3] {
+fn pair_points(kp: &[&[[f64; 2]]; 3], m: &[&[[usize; 2]]; 3]) -> [PairPixels; 3] {
     [0, 1, 2].map(|k| {
         let (i, j) = PAIRS[k];
         (m[k].iter().map(|r| kp[i][r[0]]).collect(), m[k].iter().map(|r| kp[j][r[1]]).collect())

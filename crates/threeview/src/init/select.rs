@@ -7,7 +7,7 @@ use super::transfer::transfer_matches;
 use super::{pair_points, points, Candidate, Descriptors, InitInput, InitOptions};
 use crate::epipolar::{refine_on_matches, EpipolarFit, EpipolarOptions, FocalFit, FocalPrior};
 use crate::error::Result;
-use crate::three_view::{Camera, FocalMode, PairMatches, ThreeViewCameras};
+use crate::three_view::{Camera, FocalMode, PairMatches, PairPixels, ThreeViewCameras};
 use rayon::prelude::*;
 use std::collections::HashSet;
 
@@ -31,7 +31,7 @@ fn focal_fit(mode: FocalMode) -> FocalFit {
 /// The matches every refinement fits, and which of them are each pair's RANSAC inliers.
 struct Problem {
     every: [Vec<[usize; 2]>; 3],
-    pts: [(Vec<[f64; 2]>, Vec<[f64; 2]>); 3],
+    pts: [PairPixels; 3],
     initial: [Vec<bool>; 3],
     tracks: Vec<[[f64; 2]; 3]>,
     options: EpipolarOptions,

@@ -5,7 +5,7 @@ use nalgebra::{Matrix3, Vector3};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use threeview::simulate::{random_scene, RandomSceneParams, Scene};
-use threeview::{decompose, ImageGeometry, Options, PairMatches, ThreeViewCameras, PAIRS};
+use threeview::{decompose, ImageGeometry, Options, PairMatches, PairPixels, ThreeViewCameras, PAIRS};
 
 pub fn rng(seed: u64) -> StdRng {
     StdRng::seed_from_u64(seed)
@@ -13,7 +13,7 @@ pub fn rng(seed: u64) -> StdRng {
 
 pub struct Observed {
     pub f: [Matrix3<f64>; 3],
-    pub m: Vec<(Vec<[f64; 2]>, Vec<[f64; 2]>)>,
+    pub m: Vec<PairPixels>,
 }
 
 /// Fundamental matrices with random sign and scale, and matches with noise `sigma`.

@@ -1,28 +1,26 @@
 //! Binding of the robust initialiser (`threeview::init`): arrays in, the result objects of
 //! `threeview.cameras` / `threeview.initialiser` out.
 
-use super::{index_pairs, invalid, matrix3, parse_focal_mode, points, reconstruction_to_dict, run, three_view_result, vec2};
-use numpy::ndarray::Array2;
-use numpy::{IntoPyArray, PyReadonlyArray2};
+use numpy::PyReadonlyArray2;
 use pyo3::prelude::*;
 use pyo3::sync::GILOnceCell;
 use pyo3::types::{PyDict, PyTuple};
 use threeview::init::{Candidate, Descriptors, InitInput, InitMode, InitOptions};
-use threeview::{FocalMode, ImageGeometry};
+use threeview::ImageGeometry;
 
-static CANDIDATE: GILOnceCell<(Py<PyAny>, Py<PyAny>)> = GILOnceCell::new();
+use crate::convert::{
+    self, cameras_from_arrays, fundamentals, index_pairs_to_py, invalid, keypoints, named_tuple, pair_index_pairs, python_class, run,
+};
+use crate::points::reconstruction_to_dict;
+use crate::three_view::three_view_result;
 
-/// `threeview.initialiser.Candidate` built as its `_make` does.
+static CANDIDATE: GILOnceCell<Py<PyAny>> = GILOnceCell::new();
+
+/// `threeview.initialiser.Candidate` of a core candidate.
 fn candidate<'py>(py: Python<'py>, c: &Candidate, chosen: bool) -> PyResult<Bound<'py, PyAny>> {
-    let (class, tuple_new) = CANDIDATE.get_or_try_init(py, || -> PyResult<_> {
-        let class = py.import("threeview.initialiser")?.getattr("Candidate")?.unbind();
-        Ok((class, py.get_type::<PyTuple>().getattr("__new__")?.unbind()))
-    })?;
     let inliers = match &c.inlier_matches {
         None => py.None().into_bound(py),
-        Some(m) => {
-            index_pairs_per_pair(py, m)?.into_any()
-        }
+        Some(m) => index_pairs_to_py(py, m)?.into_any(),
     };
     let fields = (
         c.label.as_str(),
@@ -34,14 +32,7 @@ fn candidate<'py>(py: Python<'py>, c: &Candidate, chosen: bool) -> PyResult<Boun
         c.cost,
         chosen,
     );
-    tuple_new.bind(py).call1((class.bind(py), fields.into_pyobject(py)?))
-}
-
-/// Three pairs' keypoint index pairs as a tuple of (K, 2) int64 arrays.
-fn index_pairs_per_pair<'py>(py: Python<'py>, pairs: &[Vec<[usize; 2]>; 3]) -> PyResult<Bound<'py, PyTuple>> {
-    let arrays: Vec<Bound<'py, PyAny>> =
-        pairs.iter().map(|p| Array2::from_shape_fn((p.len(), 2), |(r, k)| p[r][k] as i64).into_pyarray(py).into_any()).collect();
-    PyTuple::new(py, arrays)
+    named_tuple(py, python_class(py, &CANDIDATE, "threeview.initialiser", "Candidate")?, fields)
 }
 
 fn descriptors_of<'a>(py: Python<'_>, d: &'a PyReadonlyArray2<'_, f32>, n: usize, name: &str) -> PyResult<Descriptors<'a>> {
@@ -53,7 +44,15 @@ fn descriptors_of<'a>(py: Python<'_>, d: &'a PyReadonlyArray2<'_, f32>, n: usize
     Ok(Descriptors { data, dim })
 }
 
+/// The three images' descriptors, one row per keypoint.
+fn descriptors<'a>(py: Python<'_>, d: [&'a PyReadonlyArray2<'_, f32>; 3], kp: &[Vec<[f64; 2]>; 3]) -> PyResult<[Descriptors<'a>; 3]> {
+    convert::each(d, |a, k| descriptors_of(py, a, kp[k].len(), ["descriptors0", "descriptors1", "descriptors2"][k]))
+}
+
 type Three<T> = (T, T, T);
+
+/// The chosen cameras (`ThreeViewResult`), the point cloud's dict and the candidates.
+type Initialised<'py> = (Bound<'py, PyAny>, Bound<'py, PyDict>, Vec<Bound<'py, PyAny>>);
 
 /// The robust three-view initialiser; see `threeview.initialiser.initialise`.
 #[pyfunction]
@@ -81,30 +80,20 @@ pub(crate) fn initialise<'py>(
     mode: &str,
     refine: bool,
     inlier_px: f64,
-) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyDict>, Vec<Bound<'py, PyAny>>)> {
-    let f = [matrix3(py, &f01, "F01")?, matrix3(py, &f02, "F02")?, matrix3(py, &f12, "F12")?];
-    let kp = [points(py, &kp0, "keypoints0")?, points(py, &kp1, "keypoints1")?, points(py, &kp2, "keypoints2")?];
-    let inl = [index_pairs(py, &in01, "inlier_matches01")?, index_pairs(py, &in02, "inlier_matches02")?, index_pairs(py, &in12, "inlier_matches12")?];
+) -> PyResult<Initialised<'py>> {
+    let f = fundamentals(py, [&f01, &f02, &f12])?;
+    let kp = keypoints(py, [&kp0, &kp1, &kp2])?;
+    let inl = pair_index_pairs(py, [&in01, &in02, &in12], "inlier_matches")?;
     let all = match &matches {
-        Some((a, b, c)) => Some([index_pairs(py, a, "matches01")?, index_pairs(py, b, "matches02")?, index_pairs(py, c, "matches12")?]),
+        Some((a, b, c)) => Some(pair_index_pairs(py, [a, b, c], "matches")?),
         None => None,
     };
     let desc = match &descriptors {
-        Some((a, b, c)) => Some([
-            descriptors_of(py, a, kp[0].len(), "descriptors0")?,
-            descriptors_of(py, b, kp[1].len(), "descriptors1")?,
-            descriptors_of(py, c, kp[2].len(), "descriptors2")?,
-        ]),
+        Some((a, b, c)) => Some(self::descriptors(py, [a, b, c], &kp)?),
         None => None,
     };
-    let pps = vec2(py, &principal_points, "principal_points")?;
-    if pps.len() != 3 {
-        return Err(invalid(py, "principal_points", "must have shape (3, 2)"));
-    }
-    let focal_mode = match known_focal {
-        Some((a, b, c)) => FocalMode::Known([a, b, c]),
-        None => parse_focal_mode(py, focal_mode)?,
-    };
+    let pps = convert::principal_points(py, &principal_points)?;
+    let focal_mode = convert::focal_mode(py, focal_mode, known_focal)?;
     let mode = match mode {
         "robust" => InitMode::Robust,
         "paper" => InitMode::Paper,
@@ -117,7 +106,7 @@ pub(crate) fn initialise<'py>(
         inlier_matches: [&inl[0], &inl[1], &inl[2]],
         matches: all.as_ref().map(|m| [&m[0][..], &m[1][..], &m[2][..]]),
         descriptors: desc,
-        geometry: ImageGeometry { principal_points: [pps[0], pps[1], pps[2]], f0 },
+        geometry: ImageGeometry { principal_points: pps, f0 },
         focal_mode,
         focal_prior: focal_prior.map(|(a, b, c)| [a, b, c]),
     };
@@ -181,18 +170,18 @@ pub(crate) fn transfer_matches<'py>(
     m12: PyReadonlyArray2<'py, i64>,
     inlier_px: f64,
 ) -> PyResult<Bound<'py, PyTuple>> {
-    let cams = super::cameras_from_arrays(py, &focal, &principal_points, &rotations, &translations)?;
-    let kp = [points(py, &kp0, "keypoints0")?, points(py, &kp1, "keypoints1")?, points(py, &kp2, "keypoints2")?];
-    let desc = [descriptors_of(py, &d0, kp[0].len(), "descriptors0")?, descriptors_of(py, &d1, kp[1].len(), "descriptors1")?, descriptors_of(py, &d2, kp[2].len(), "descriptors2")?];
+    let cams = cameras_from_arrays(py, &focal, &principal_points, &rotations, &translations)?;
+    let kp = keypoints(py, [&kp0, &kp1, &kp2])?;
+    let desc = descriptors(py, [&d0, &d1, &d2], &kp)?;
     if desc.iter().any(|d| d.dim != desc[0].dim) {
         return Err(invalid(py, "descriptors", "the three images' descriptors differ in length"));
     }
-    let m = [index_pairs(py, &m01, "matches01")?, index_pairs(py, &m02, "matches02")?, index_pairs(py, &m12, "matches12")?];
+    let m = pair_index_pairs(py, [&m01, &m02, &m12], "matches")?;
     for (k, (i, j)) in threeview::PAIRS.iter().enumerate() {
         if m[k].iter().any(|r| r[0] >= kp[*i].len() || r[1] >= kp[*j].len()) {
             return Err(invalid(py, &format!("matches{i}{j}"), "refers to a keypoint beyond the keypoints given"));
         }
     }
     let added = run(py, || threeview::init::transfer::transfer_matches(&cams, &[&kp[0], &kp[1], &kp[2]], &desc, &[&m[0], &m[1], &m[2]], inlier_px))?;
-    index_pairs_per_pair(py, &added)
+    index_pairs_to_py(py, &added)
 }

@@ -84,7 +84,7 @@ def triangulate(cameras, observations, *, parallel: bool = True, uncorrected_err
     obs = as_float_array(observations, "observations")
     if obs.ndim != 3 or obs.shape[1:] != (3, 2):
         raise InvalidInputError(f"invalid observations: must have shape (N, 3, 2), got {obs.shape}", "observations")
-    d = _core.correct_and_triangulate(*_camera_arrays(cameras), obs, parallel=bool(parallel), uncorrected_error=bool(uncorrected_error))
+    d = _core.correct_and_triangulate(_camera_arrays(cameras), obs, parallel=bool(parallel), uncorrected_error=bool(uncorrected_error))
     cams = cameras.cameras if isinstance(cameras, ThreeViewResult) else tuple(cameras)
     return PointCloud(d["xyz"], d["corrected"], d["error_px"], d["error_uncorrected_px"], d["source"], d["converged"], cams)
 
@@ -132,7 +132,7 @@ def reconstruct_points(cameras, keypoints, matches, *, images=None, parallel: bo
     """
     kps = [as_points(k, f"keypoints{i}") for i, k in enumerate(keypoints)]
     ms = [_as_index_pairs(m, n) for m, n in zip(matches, ("matches01", "matches02", "matches12"))]
-    d = _core.reconstruct_points(*_camera_arrays(cameras), *kps, *ms, parallel=bool(parallel), resolve_mirror=bool(resolve_mirror))
+    d = _core.reconstruct_points(_camera_arrays(cameras), *kps, *ms, parallel=bool(parallel), resolve_mirror=bool(resolve_mirror))
     colors = sample_colors(images, d["keypoint_ids"], kps) if images is not None else None
     return PointCloud(
         d["xyz"], d["corrected"], d["error_px"], d["error_uncorrected_px"], d["source"], d["converged"],
@@ -151,7 +151,7 @@ def rescale_from_tracks(cameras, tracks, *, free: int, anchor: int, inlier_px: f
     t = as_float_array(tracks, "tracks")
     if t.ndim != 3 or t.shape[1:] != (3, 2):
         raise InvalidInputError(f"invalid tracks: must have shape (N, 3, 2), got {t.shape}", "tracks")
-    d = _core.rescale_from_tracks(*_camera_arrays(cameras), t, int(free), int(anchor), inlier_px=float(inlier_px))
+    d = _core.rescale_from_tracks(_camera_arrays(cameras), t, int(free), int(anchor), inlier_px=float(inlier_px))
     fit = {k: d[k] for k in ("distance", "previous_distance", "inliers", "rms_px")}
     return _cameras_like(cameras, d["rotations"], d["translations"]), fit
 
@@ -221,7 +221,7 @@ def refine_on_matches(cameras, matches, *, initial_inliers=None, tracks=None, fo
         prior = np.broadcast_to(as_float_array(focal_prior, "focal_prior").reshape(-1), (3,)).copy() if np.size(focal_prior) in (1, 3) else None
         if prior is None:
             raise InvalidInputError(f"invalid focal_prior: give one or three focal lengths, got {np.size(focal_prior)}", "focal_prior")
-    d = _core.refine_on_matches(*_camera_arrays(cameras), *pts[0], *pts[1], *pts[2], initial_inliers=flags, tracks=tr, focal_fit=focal,
+    d = _core.refine_on_matches(_camera_arrays(cameras), *pts[0], *pts[1], *pts[2], initial_inliers=flags, tracks=tr, focal_fit=focal,
                                 loss_scale_px=float(loss_scale_px), inlier_px=float(inlier_px), reselections=int(reselections),
                                 max_iterations=int(max_iterations), focal_prior=prior, focal_prior_log_sigma=float(focal_prior_log_sigma))
     cams = cameras.cameras if isinstance(cameras, ThreeViewResult) else cameras

@@ -188,24 +188,24 @@ pub(crate) fn tracks(py: Python<'_>, a: &PyReadonlyArray3<'_, f64>) -> PyResult<
     Ok((0..t.shape()[0]).map(|k| [0, 1, 2].map(|v| [t[[k, v, 0]], t[[k, v, 1]]])).collect())
 }
 
-/// Three cameras from the arrays of `threeview.points._camera_arrays`.
-pub(crate) fn cameras_from_arrays<'py>(
-    py: Python<'py>,
-    focal: &PyReadonlyArray1<'py, f64>,
-    pp: &PyReadonlyArray2<'py, f64>,
-    rot: &PyReadonlyArray3<'py, f64>,
-    tr: &PyReadonlyArray2<'py, f64>,
-) -> PyResult<[Camera; 3]> {
-    let (f, p, r, t) = (focal.as_array(), pp.as_array(), rot.as_array(), tr.as_array());
-    if f.shape() != [3] || p.shape() != [3, 2] || r.shape() != [3, 3, 3] || t.shape() != [3, 3] {
-        return Err(invalid(py, "cameras", "need focal (3,), principal points (3, 2), R (3, 3, 3), t (3, 3)"));
+/// Three cameras as the tuple `threeview.points._camera_arrays` makes: focal lengths (3,),
+/// principal points (3, 2), rotations (3, 3, 3), translations (3, 3).
+#[derive(FromPyObject)]
+pub(crate) struct CameraArrays<'py>(PyReadonlyArray1<'py, f64>, PyReadonlyArray2<'py, f64>, PyReadonlyArray3<'py, f64>, PyReadonlyArray2<'py, f64>);
+
+impl CameraArrays<'_> {
+    pub(crate) fn cameras(&self, py: Python<'_>) -> PyResult<[Camera; 3]> {
+        let (f, p, r, t) = (self.0.as_array(), self.1.as_array(), self.2.as_array(), self.3.as_array());
+        if f.shape() != [3] || p.shape() != [3, 2] || r.shape() != [3, 3, 3] || t.shape() != [3, 3] {
+            return Err(invalid(py, "cameras", "need focal (3,), principal points (3, 2), R (3, 3, 3), t (3, 3)"));
+        }
+        Ok([0, 1, 2].map(|k| Camera {
+            focal_length: f[k],
+            principal_point: Vector2::new(p[[k, 0]], p[[k, 1]]),
+            rotation: Matrix3::from_fn(|i, j| r[[k, i, j]]),
+            translation: Vector3::new(t[[k, 0]], t[[k, 1]], t[[k, 2]]),
+        }))
     }
-    Ok([0, 1, 2].map(|k| Camera {
-        focal_length: f[k],
-        principal_point: Vector2::new(p[[k, 0]], p[[k, 1]]),
-        rotation: Matrix3::from_fn(|i, j| r[[k, i, j]]),
-        translation: Vector3::new(t[[k, 0]], t[[k, 1]], t[[k, 2]]),
-    }))
 }
 
 /// The three cameras' rotations (3, 3, 3) and translations (3, 3).

@@ -9,7 +9,7 @@ use threeview::init::{Candidate, Descriptors, InitInput, InitMode, InitOptions};
 use threeview::ImageGeometry;
 
 use crate::convert::{
-    self, cameras_from_arrays, fundamentals, index_pairs_to_py, invalid, keypoints, named_tuple, pair_index_pairs, python_class, run,
+    self, CameraArrays, fundamentals, index_pairs_to_py, invalid, keypoints, named_tuple, pair_index_pairs, python_class, run,
 };
 use crate::points::reconstruction_to_dict;
 use crate::three_view::three_view_result;
@@ -151,14 +151,11 @@ pub(crate) fn init_options(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
 
 /// Transfer matching of the core initialiser; see `threeview.matching.transfer_matches`.
 #[pyfunction]
-#[pyo3(signature = (focal, principal_points, rotations, translations, kp0, kp1, kp2, d0, d1, d2, m01, m02, m12, inlier_px))]
+#[pyo3(signature = (cameras, kp0, kp1, kp2, d0, d1, d2, m01, m02, m12, inlier_px))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn transfer_matches<'py>(
     py: Python<'py>,
-    focal: numpy::PyReadonlyArray1<'py, f64>,
-    principal_points: PyReadonlyArray2<'py, f64>,
-    rotations: numpy::PyReadonlyArray3<'py, f64>,
-    translations: PyReadonlyArray2<'py, f64>,
+    cameras: CameraArrays<'py>,
     kp0: PyReadonlyArray2<'py, f64>,
     kp1: PyReadonlyArray2<'py, f64>,
     kp2: PyReadonlyArray2<'py, f64>,
@@ -170,7 +167,7 @@ pub(crate) fn transfer_matches<'py>(
     m12: PyReadonlyArray2<'py, i64>,
     inlier_px: f64,
 ) -> PyResult<Bound<'py, PyTuple>> {
-    let cams = cameras_from_arrays(py, &focal, &principal_points, &rotations, &translations)?;
+    let cams = cameras.cameras(py)?;
     let kp = keypoints(py, [&kp0, &kp1, &kp2])?;
     let desc = descriptors(py, [&d0, &d1, &d2], &kp)?;
     if desc.iter().any(|d| d.dim != desc[0].dim) {

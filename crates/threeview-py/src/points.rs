@@ -8,7 +8,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use threeview::PairMatches;
 
-use crate::convert::{self, cameras_from_arrays, invalid, keypoints, non_negative, pair_index_pairs, pair_points, run, set_poses};
+use crate::convert::{self, CameraArrays, invalid, keypoints, non_negative, pair_index_pairs, pair_points, run, set_poses};
 
 fn points_to_dict<'py>(py: Python<'py>, pts: &[threeview::points::Point]) -> PyResult<Bound<'py, PyDict>> {
     let n = pts.len();
@@ -41,19 +41,15 @@ fn points_to_dict<'py>(py: Python<'py>, pts: &[threeview::points::Point]) -> PyR
 
 /// Optimal correction and triangulation of observations (N, 3, 2), NaN rows = not seen.
 #[pyfunction]
-#[pyo3(signature = (focal, principal_points, rotations, translations, observations, parallel = true, uncorrected_error = true))]
-#[allow(clippy::too_many_arguments)]
+#[pyo3(signature = (cameras, observations, parallel = true, uncorrected_error = true))]
 pub(crate) fn correct_and_triangulate<'py>(
     py: Python<'py>,
-    focal: PyReadonlyArray1<'py, f64>,
-    principal_points: PyReadonlyArray2<'py, f64>,
-    rotations: PyReadonlyArray3<'py, f64>,
-    translations: PyReadonlyArray2<'py, f64>,
+    cameras: CameraArrays<'py>,
     observations: PyReadonlyArray3<'py, f64>,
     parallel: bool,
     uncorrected_error: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let cams = cameras_from_arrays(py, &focal, &principal_points, &rotations, &translations)?;
+    let cams = cameras.cameras(py)?;
     let o = observations.as_array();
     if o.shape()[1..] != [3, 2] {
         return Err(invalid(py, "observations", &format!("must have shape (N, 3, 2), got {:?}", o.shape())));
@@ -82,20 +78,16 @@ pub(crate) fn correct_and_triangulate<'py>(
 
 /// The distance of camera `free` from camera `anchor` refitted on three-view tracks (N, 3, 2).
 #[pyfunction]
-#[pyo3(signature = (focal, principal_points, rotations, translations, tracks, free, anchor, inlier_px = 4.0))]
-#[allow(clippy::too_many_arguments)]
+#[pyo3(signature = (cameras, tracks, free, anchor, inlier_px = 4.0))]
 pub(crate) fn rescale_from_tracks<'py>(
     py: Python<'py>,
-    focal: PyReadonlyArray1<'py, f64>,
-    principal_points: PyReadonlyArray2<'py, f64>,
-    rotations: PyReadonlyArray3<'py, f64>,
-    translations: PyReadonlyArray2<'py, f64>,
+    cameras: CameraArrays<'py>,
     tracks: PyReadonlyArray3<'py, f64>,
     free: usize,
     anchor: usize,
     inlier_px: f64,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let cams = cameras_from_arrays(py, &focal, &principal_points, &rotations, &translations)?;
+    let cams = cameras.cameras(py)?;
     let tracks = convert::tracks(py, &tracks)?;
     if tracks.iter().flatten().flatten().any(|v| !v.is_finite()) {
         return Err(invalid(py, "tracks", "must be finite (every track is seen in all three views)"));
@@ -113,16 +105,13 @@ pub(crate) fn rescale_from_tracks<'py>(
 
 /// The three cameras refined jointly on the pairwise matches (`threeview::epipolar`).
 #[pyfunction]
-#[pyo3(signature = (focal, principal_points, rotations, translations, p01i, p01j, p02i, p02j, p12i, p12j,
+#[pyo3(signature = (cameras, p01i, p01j, p02i, p02j, p12i, p12j,
                     initial_inliers = None, tracks = None, focal_fit = "free", loss_scale_px = 1.0, inlier_px = 1.0,
                     reselections = 2, max_iterations = 50, focal_prior = None, focal_prior_log_sigma = 0.3))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn refine_on_matches<'py>(
     py: Python<'py>,
-    focal: PyReadonlyArray1<'py, f64>,
-    principal_points: PyReadonlyArray2<'py, f64>,
-    rotations: PyReadonlyArray3<'py, f64>,
-    translations: PyReadonlyArray2<'py, f64>,
+    cameras: CameraArrays<'py>,
     p01i: PyReadonlyArray2<'py, f64>,
     p01j: PyReadonlyArray2<'py, f64>,
     p02i: PyReadonlyArray2<'py, f64>,
@@ -140,7 +129,7 @@ pub(crate) fn refine_on_matches<'py>(
     focal_prior_log_sigma: f64,
 ) -> PyResult<Bound<'py, PyDict>> {
     use threeview::epipolar::{EpipolarOptions, FocalFit, FocalPrior};
-    let cams = cameras_from_arrays(py, &focal, &principal_points, &rotations, &translations)?;
+    let cams = cameras.cameras(py)?;
     let focal = match focal_fit {
         "free" => FocalFit::Free,
         "shared" => FocalFit::Shared,
@@ -190,15 +179,12 @@ pub(crate) fn refine_on_matches<'py>(
 
 /// Tracks, correction, triangulation and mirror resolution from keypoints and index matches.
 #[pyfunction]
-#[pyo3(signature = (focal, principal_points, rotations, translations, kp0, kp1, kp2, m01, m02, m12,
+#[pyo3(signature = (cameras, kp0, kp1, kp2, m01, m02, m12,
                     parallel = true, resolve_mirror = true))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn reconstruct_points<'py>(
     py: Python<'py>,
-    focal: PyReadonlyArray1<'py, f64>,
-    principal_points: PyReadonlyArray2<'py, f64>,
-    rotations: PyReadonlyArray3<'py, f64>,
-    translations: PyReadonlyArray2<'py, f64>,
+    cameras: CameraArrays<'py>,
     kp0: PyReadonlyArray2<'py, f64>,
     kp1: PyReadonlyArray2<'py, f64>,
     kp2: PyReadonlyArray2<'py, f64>,
@@ -208,7 +194,7 @@ pub(crate) fn reconstruct_points<'py>(
     parallel: bool,
     resolve_mirror: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
-    let cams = cameras_from_arrays(py, &focal, &principal_points, &rotations, &translations)?;
+    let cams = cameras.cameras(py)?;
     let kp = keypoints(py, [&kp0, &kp1, &kp2])?;
     let m = pair_index_pairs(py, [&m01, &m02, &m12], "matches")?;
     let opts = threeview::points::PointOptions { parallel, resolve_mirror, uncorrected_error: true };

@@ -58,6 +58,9 @@ pub(crate) fn decompose<'py>(
     })?;
 
     let warnings = res.warnings.iter().map(|w| w.to_string()).collect();
+    if pyclass_results() {
+        return three_view_pyclass(py, &res, pp_array.0.as_any(), warnings, res.reliable);
+    }
     three_view_result(py, &res, pp_array.0.as_any(), warnings, res.reliable)
 }
 
@@ -172,4 +175,178 @@ pub(crate) fn two_view<'py>(
     out.set_item("sign_margin", res.sign_margin)?;
     out.set_item("in_front", res.in_front)?;
     Ok(out)
+}
+
+// PROTOTYPE (measured by bench/compare_result_types.py, then removed): the same result as
+// frozen `#[pyclass]` objects holding Rust values, switched on by `_use_pyclass_results`.
+static PYCLASS_RESULTS: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+#[pyfunction]
+pub(crate) fn _use_pyclass_results(on: bool) {
+    PYCLASS_RESULTS.store(on, std::sync::atomic::Ordering::Relaxed);
+}
+
+pub(crate) fn pyclass_results() -> bool {
+    PYCLASS_RESULTS.load(std::sync::atomic::Ordering::Relaxed)
+}
+
+#[pyclass(frozen, name = "Camera", module = "threeview._core")]
+pub(crate) struct PyCamera {
+    #[pyo3(get)]
+    focal_length: f64,
+    #[pyo3(get)]
+    principal_point: PyObject,
+    #[pyo3(get, name = "R")]
+    rotation: PyObject,
+    #[pyo3(get, name = "t")]
+    translation: PyObject,
+}
+
+#[pymethods]
+impl PyCamera {
+    fn __len__(&self) -> usize {
+        4
+    }
+
+    fn __getitem__(&self, py: Python<'_>, k: usize) -> PyResult<PyObject> {
+        match k {
+            0 => Ok(self.focal_length.into_pyobject(py)?.into_any().unbind()),
+            1 => Ok(self.principal_point.clone_ref(py)),
+            2 => Ok(self.rotation.clone_ref(py)),
+            3 => Ok(self.translation.clone_ref(py)),
+            _ => Err(pyo3::exceptions::PyIndexError::new_err("Camera has 4 fields")),
+        }
+    }
+}
+
+#[pyclass(frozen, name = "FocalDiagnostics", module = "threeview._core")]
+pub(crate) struct PyFocal {
+    #[pyo3(get)]
+    x: (f64, f64, f64),
+    #[pyo3(get)]
+    cost: f64,
+    #[pyo3(get)]
+    hessian_eigenvalues: (f64, f64, f64),
+    #[pyo3(get)]
+    condition: f64,
+    #[pyo3(get)]
+    weakest_camera: usize,
+    #[pyo3(get)]
+    iterations: usize,
+    #[pyo3(get)]
+    converged: bool,
+}
+
+#[pyclass(frozen, name = "MotionDiagnostics", module = "threeview._core")]
+pub(crate) struct PyMotion {
+    #[pyo3(get)]
+    iterations: usize,
+    #[pyo3(get)]
+    converged: bool,
+    #[pyo3(get)]
+    g_eigenvalues: (f64, f64),
+    #[pyo3(get)]
+    sign_margins: (f64, f64, f64),
+    #[pyo3(get)]
+    baseline_conflict: bool,
+}
+
+#[pyclass(frozen, name = "PairDiagnostics", module = "threeview._core")]
+pub(crate) struct PyPair {
+    #[pyo3(get)]
+    axis_coplanarity: f64,
+    #[pyo3(get)]
+    fixating: bool,
+    #[pyo3(get)]
+    isosceles_asymmetry: f64,
+    #[pyo3(get)]
+    rotation_deg: f64,
+    #[pyo3(get)]
+    homography_rms_px: Option<f64>,
+    #[pyo3(get)]
+    epipolar_rms_px: f64,
+}
+
+#[pyclass(frozen, name = "ThreeViewResult", module = "threeview._core")]
+pub(crate) struct PyThreeView {
+    #[pyo3(get)]
+    cameras: Py<PyTuple>,
+    #[pyo3(get)]
+    f0: f64,
+    #[pyo3(get)]
+    focal: Py<PyFocal>,
+    #[pyo3(get)]
+    motion: Py<PyMotion>,
+    #[pyo3(get)]
+    min_centre_angle_deg: f64,
+    #[pyo3(get)]
+    warnings: Py<PyTuple>,
+    #[pyo3(get)]
+    reliable: bool,
+    #[pyo3(get)]
+    pairs: Py<PyTuple>,
+}
+
+fn three_view_pyclass<'py>(
+    py: Python<'py>,
+    res: &threeview::ThreeViewCameras,
+    principal_points: &Bound<'py, PyAny>,
+    warnings: Vec<String>,
+    reliable: bool,
+) -> PyResult<Bound<'py, PyAny>> {
+    let (rotations, translations) = poses_to_py(py, &res.cameras);
+    let mut cameras = Vec::with_capacity(3);
+    for (k, c) in res.cameras.iter().enumerate() {
+        let cam = PyCamera {
+            focal_length: c.focal_length,
+            principal_point: principal_points.get_item(k)?.unbind(),
+            rotation: rotations.get_item(k)?.unbind(),
+            translation: translations.get_item(k)?.unbind(),
+        };
+        cameras.push(Bound::new(py, cam)?);
+    }
+    let d = &res.diagnostics;
+    let (fd, mo) = (&d.focal, &d.motion);
+    let (x, ev) = (fd.x, fd.hessian_eigenvalues);
+    let focal = PyFocal {
+        x: (x[0], x[1], x[2]),
+        cost: fd.cost,
+        hessian_eigenvalues: (ev[0], ev[1], ev[2]),
+        condition: fd.condition,
+        weakest_camera: fd.weakest_camera,
+        iterations: fd.iterations,
+        converged: fd.converged,
+    };
+    let motion = PyMotion {
+        iterations: mo.iterations,
+        converged: mo.converged,
+        g_eigenvalues: (mo.g_eigenvalues[0], mo.g_eigenvalues[1]),
+        sign_margins: (mo.sign_margins[0], mo.sign_margins[1], mo.sign_margins[2]),
+        baseline_conflict: mo.baseline_conflict,
+    };
+    let mut pairs = Vec::with_capacity(3);
+    for p in &d.pairs {
+        pairs.push(Bound::new(
+            py,
+            PyPair {
+                axis_coplanarity: p.axis_coplanarity,
+                fixating: p.fixating(),
+                isosceles_asymmetry: p.isosceles_asymmetry,
+                rotation_deg: p.rotation_deg,
+                homography_rms_px: p.homography_rms_px,
+                epipolar_rms_px: p.epipolar_rms_px,
+            },
+        )?);
+    }
+    let result = PyThreeView {
+        cameras: PyTuple::new(py, cameras)?.unbind(),
+        f0: d.f0,
+        focal: Py::new(py, focal)?,
+        motion: Py::new(py, motion)?,
+        min_centre_angle_deg: d.min_centre_angle_deg,
+        warnings: PyTuple::new(py, warnings)?.unbind(),
+        reliable,
+        pairs: PyTuple::new(py, pairs)?.unbind(),
+    };
+    Ok(Bound::new(py, result)?.into_any())
 }

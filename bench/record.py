@@ -1,6 +1,6 @@
 """Benchmarks write their own figures: each run prints every figure beside its target and the
 previous recorded figure, stores it in ``bench/results.json`` (machine-readable, committed) and
-rewrites its generated section of ``docs/benchmarks.md`` (or another doc; between ``<!-- generated: NAME -->``
+rewrites its generated section of ``docs/benchmarks.md`` (between ``<!-- generated: NAME -->``
 and ``<!-- /generated: NAME -->``) with the date, the commit and the machine.
 
 Figures typed into the docs by hand went stale unnoticed (issue 20); a figure here exists only
@@ -79,9 +79,9 @@ def report_line(fig: Figure, previous: dict | None) -> str:
     return "; ".join(parts)
 
 
-def record(section: str, script: str, figures: list[Figure], body_markdown: str, *, write: bool = True, docs: Path = DOCS) -> None:
+def record(section: str, script: str, figures: list[Figure], body_markdown: str, *, write: bool = True) -> None:
     """Print the figures beside target and previous value; unless ``write`` is False, store
-    them and replace the generated section ``section`` of ``docs`` (docs/benchmarks.md) by
+    them and replace the generated section ``section`` of docs/benchmarks.md by
     ``body_markdown`` under a line naming the script, date, commit and machine."""
     results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
     stamp = {"date": _dt.date.today().isoformat(), "commit": commit(), "machine": machine()}
@@ -95,12 +95,12 @@ def record(section: str, script: str, figures: list[Figure], body_markdown: str,
     RESULTS.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
     header = f"*Written by `{script}` on {stamp['date']}, commit {stamp['commit']}, {stamp['machine']}.*\n\n"
     block = f"<!-- generated: {section} -->\n{header}{body_markdown.rstrip()}\n<!-- /generated: {section} -->"
-    text = docs.read_text()
+    text = DOCS.read_text()
     pattern = re.compile(rf"<!-- generated: {re.escape(section)} -->.*?<!-- /generated: {re.escape(section)} -->", re.S)
     if not pattern.search(text):
-        raise SystemExit(f"{docs.relative_to(ROOT)} has no generated section {section!r}: add its two marker lines where it belongs")
-    docs.write_text(pattern.sub(lambda _: block, text))
-    print(f"  -> {RESULTS.relative_to(ROOT)}, {docs.relative_to(ROOT)} section {section!r}")
+        raise SystemExit(f"docs/benchmarks.md has no generated section {section!r}: add its two marker lines where it belongs")
+    DOCS.write_text(pattern.sub(lambda _: block, text))
+    print(f"  -> {RESULTS.relative_to(ROOT)}, {DOCS.relative_to(ROOT)} section {section!r}")
 
 
 def target_cell(fig: Figure) -> str:

@@ -28,7 +28,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(init::initialise, m)?)?;
     m.add_function(wrap_pyfunction!(init::init_options, m)?)?;
     m.add_function(wrap_pyfunction!(init::transfer_matches, m)?)?;
-    m.add_function(wrap_pyfunction!(three_view::_use_pyclass_results, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

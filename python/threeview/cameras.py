@@ -287,6 +287,5 @@ def two_view(
             raise InvalidInputError(f"invalid focal_lengths: need one or two positive finite values, got {focal_lengths!r}", "focal_lengths")
         fl = np.broadcast_to(fl, (2,))
         known = (float(fl[0]), float(fl[1]))
-    d = _core.two_view(as_matrix3(F, "F"), a, b, pp, f0v, pair, focal_lengths=known)
-    return TwoViewResult(pair, d["focal_lengths"], d["rotation"], d["translation"], d["sign_margin"], d["in_front"])
+    return _core.two_view(as_matrix3(F, "F"), a, b, pp, f0v, pair, focal_lengths=known)
 

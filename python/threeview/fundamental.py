@@ -85,17 +85,13 @@ def find_fundamental(
     f0 = 0.0
     if real_focal_check:
         pp, f0 = image_geometry(2, image_size, principal_points, None if image_size is not None else 1000.0)
-    d = _core.find_fundamental(a, b, float(threshold), float(confidence), int(max_iterations), int(seed), bool(refine), pp, float(f0))
-    info = FundamentalInfo(d["num_inliers"], d["mean_sampson_px"], d["iterations"], d["degenerate_samples"],
-                           d["imaginary_rejected"], d["local_optimisations"], d["refined"])
-    return FundamentalResult(d["F"], d["mask"], info)
+    return _core.find_fundamental(a, b, float(threshold), float(confidence), int(max_iterations), int(seed), bool(refine), pp, float(f0))
 
 
 def fundamental_optimal(points1, points2) -> OptimalFundamental:
     """Maximum-likelihood F of inlier matches (minimum reprojection error under the rank
     constraint): EFNS inside Kanatani and Sugaya's correction loop, from the 8-point start."""
-    d = _core.fundamental_optimal(*_pair(points1, points2))
-    return OptimalFundamental(d["F"], d["rms_px"], d["efns_iterations"], d["outer_iterations"], d["converged"], d["fallback"])
+    return _core.fundamental_optimal(*_pair(points1, points2))
 
 
 def fundamental_8point(points1, points2) -> np.ndarray:

@@ -3,9 +3,14 @@
 use numpy::ndarray::Array1;
 use numpy::{IntoPyArray, PyArray2, PyReadonlyArray2};
 use pyo3::prelude::*;
-use pyo3::types::PyDict;
+use pyo3::sync::GILOnceCell;
 
-use crate::convert::{matrix3_to_py, non_negative, points, principal_points, run};
+use crate::convert::{matrix3_to_py, named_tuple, non_negative, points, principal_points, python_class, run};
+
+/// The NamedTuple classes of `threeview.fundamental`, each looked up once.
+static OPTIMAL: GILOnceCell<Py<PyAny>> = GILOnceCell::new();
+static RESULT: GILOnceCell<Py<PyAny>> = GILOnceCell::new();
+static INFO: GILOnceCell<Py<PyAny>> = GILOnceCell::new();
 
 /// Normalised 8-point fundamental matrix; see `threeview.fundamental_8point`.
 #[pyfunction]
@@ -20,27 +25,22 @@ pub(crate) fn fundamental_8point<'py>(
     Ok(matrix3_to_py(py, &f))
 }
 
-/// Maximum-likelihood F of inlier matches (EFNS); see `threeview.fundamental_optimal`.
+/// Maximum-likelihood F of inlier matches (EFNS) as `threeview.fundamental.OptimalFundamental`;
+/// see `threeview.fundamental_optimal`.
 #[pyfunction]
 pub(crate) fn fundamental_optimal<'py>(
     py: Python<'py>,
     points_i: PyReadonlyArray2<'py, f64>,
     points_j: PyReadonlyArray2<'py, f64>,
-) -> PyResult<Bound<'py, PyDict>> {
+) -> PyResult<Bound<'py, PyAny>> {
     let pi = points(py, &points_i, "points_i")?;
     let pj = points(py, &points_j, "points_j")?;
     let r = run(py, || threeview::fundamental::optimal_fundamental(&pi, &pj, &Default::default()))?;
-    let out = PyDict::new(py);
-    out.set_item("F", matrix3_to_py(py, &r.f))?;
-    out.set_item("rms_px", r.rms_px)?;
-    out.set_item("efns_iterations", r.efns_iterations)?;
-    out.set_item("outer_iterations", r.outer_iterations)?;
-    out.set_item("converged", r.converged)?;
-    out.set_item("fallback", r.fallback)?;
-    Ok(out)
+    let fields = (matrix3_to_py(py, &r.f), r.rms_px, r.efns_iterations, r.outer_iterations, r.converged, r.fallback);
+    named_tuple(py, python_class(py, &OPTIMAL, "threeview.fundamental", "OptimalFundamental")?, fields)
 }
 
-/// Robust F (LO-RANSAC + EFNS); see `threeview.find_fundamental`.
+/// Robust F (LO-RANSAC + EFNS) as `threeview.fundamental.FundamentalResult`; see `threeview.find_fundamental`.
 #[pyfunction]
 #[pyo3(signature = (points_i, points_j, threshold, confidence, max_iterations, seed, refine, real_focal_pp = None, f0 = 0.0))]
 #[allow(clippy::too_many_arguments)]
@@ -55,7 +55,7 @@ pub(crate) fn find_fundamental<'py>(
     refine: bool,
     real_focal_pp: Option<PyReadonlyArray2<'py, f64>>,
     f0: f64,
-) -> PyResult<Bound<'py, PyDict>> {
+) -> PyResult<Bound<'py, PyAny>> {
     let max_iterations = non_negative(py, max_iterations, "max_iterations")?;
     let seed = non_negative(py, seed, "seed")? as u64;
     let pi = points(py, &points_i, "points1")?;
@@ -66,15 +66,8 @@ pub(crate) fn find_fundamental<'py>(
     };
     let opts = threeview::robust::RansacOptions { threshold, confidence, max_iterations, seed, real_focal_check: check, refine };
     let r = run(py, || threeview::robust::find_fundamental(&pi, &pj, &opts))?;
-    let out = PyDict::new(py);
-    out.set_item("F", matrix3_to_py(py, &r.f))?;
-    out.set_item("mask", Array1::from_vec(r.inliers.clone()).into_pyarray(py))?;
-    out.set_item("num_inliers", r.num_inliers)?;
-    out.set_item("mean_sampson_px", r.mean_sampson_px)?;
-    out.set_item("iterations", r.iterations)?;
-    out.set_item("degenerate_samples", r.degenerate_samples)?;
-    out.set_item("imaginary_rejected", r.imaginary_rejected)?;
-    out.set_item("local_optimisations", r.local_optimisations)?;
-    out.set_item("refined", r.refined)?;
-    Ok(out)
+    let info = (r.num_inliers, r.mean_sampson_px, r.iterations, r.degenerate_samples, r.imaginary_rejected, r.local_optimisations, r.refined);
+    let info = named_tuple(py, python_class(py, &INFO, "threeview.fundamental", "FundamentalInfo")?, info)?;
+    let fields = (matrix3_to_py(py, &r.f), Array1::from_vec(r.inliers).into_pyarray(py), info);
+    named_tuple(py, python_class(py, &RESULT, "threeview.fundamental", "FundamentalResult")?, fields)
 }

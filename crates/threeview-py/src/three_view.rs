@@ -5,7 +5,7 @@ use numpy::ndarray::Array1;
 use numpy::{IntoPyArray, PyArray2, PyReadonlyArray2};
 use pyo3::prelude::*;
 use pyo3::sync::GILOnceCell;
-use pyo3::types::{PyDict, PyTuple};
+use pyo3::types::PyTuple;
 use threeview::{ImageGeometry, Options, PairMatches};
 
 // `convert::` spelled out where an argument of the same name shadows the function.
@@ -67,6 +67,7 @@ static FOCAL: GILOnceCell<Py<PyAny>> = GILOnceCell::new();
 static MOTION: GILOnceCell<Py<PyAny>> = GILOnceCell::new();
 static PAIR: GILOnceCell<Py<PyAny>> = GILOnceCell::new();
 static THREE_VIEW: GILOnceCell<Py<PyAny>> = GILOnceCell::new();
+static TWO_VIEW: GILOnceCell<Py<PyAny>> = GILOnceCell::new();
 
 /// `threeview.ThreeViewResult` of a decomposition; the principal points are rows (views) of
 /// the caller's array.
@@ -139,7 +140,8 @@ pub(crate) fn two_view_focal_lengths<'py>(
     Ok((r[0], r[1]))
 }
 
-/// Two-view self-calibration (or known focal lengths) and relative pose; see `threeview.two_view`.
+/// Two-view self-calibration (or known focal lengths) and relative pose as
+/// `threeview.cameras.TwoViewResult`; see `threeview.two_view`.
 #[pyfunction]
 #[pyo3(signature = (f, points_i, points_j, principal_points, f0, cameras, focal_lengths = None))]
 #[allow(clippy::too_many_arguments)]
@@ -152,7 +154,7 @@ pub(crate) fn two_view<'py>(
     f0: f64,
     cameras: (i64, i64),
     focal_lengths: Option<(f64, f64)>,
-) -> PyResult<Bound<'py, PyDict>> {
+) -> PyResult<Bound<'py, PyAny>> {
     let cameras = (non_negative(py, cameras.0, "cameras")?, non_negative(py, cameras.1, "cameras")?);
     let fm = matrix3(py, &f, "F")?;
     let pi = points(py, &points_i, "points_i")?;
@@ -165,11 +167,13 @@ pub(crate) fn two_view<'py>(
             None => threeview::two_view(&fm, pm, pps, f0, cameras),
         }
     })?;
-    let out = PyDict::new(py);
-    out.set_item("focal_lengths", Array1::from_vec(res.focal_lengths.to_vec()).into_pyarray(py))?;
-    out.set_item("rotation", matrix3_to_py(py, &res.rotation))?;
-    out.set_item("translation", Array1::from_vec(res.translation.as_slice().to_vec()).into_pyarray(py))?;
-    out.set_item("sign_margin", res.sign_margin)?;
-    out.set_item("in_front", res.in_front)?;
-    Ok(out)
+    let fields = (
+        cameras,
+        Array1::from_vec(res.focal_lengths.to_vec()).into_pyarray(py),
+        matrix3_to_py(py, &res.rotation),
+        Array1::from_vec(res.translation.as_slice().to_vec()).into_pyarray(py),
+        res.sign_margin,
+        res.in_front,
+    );
+    named_tuple(py, python_class(py, &TWO_VIEW, "threeview.cameras", "TwoViewResult")?, fields)
 }

@@ -109,7 +109,7 @@ def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points=N
     if not np.isfinite(inlier_px) or inlier_px <= 0:
         raise InvalidInputError(f"invalid inlier_px: {inlier_px}, must be positive", "inlier_px")
     cams, d, candidates = _core.initialise(
-        *F, *kps, *inl, pp, float(f0), matches=all_matches, descriptors=desc, focal_mode=focal_mode,
+        tuple(F), tuple(kps), tuple(inl), pp, float(f0), matches=all_matches, descriptors=desc, focal_mode=focal_mode,
         known_focal=_three_positive(known_focal, "known_focal"), focal_prior=_three_positive(focal_prior, "focal_prior"),
         mode=mode, refine=bool(refine_matches), inlier_px=float(inlier_px))
     colors = sample_colors(images, d["keypoint_ids"], kps) if images is not None else None

@@ -92,4 +92,4 @@ def transfer_matches(cameras, keypoints, descriptors, matches, *, inlier_px: flo
     if not (np.isfinite(inlier_px) and inlier_px > 0):
         raise InvalidInputError(f"invalid inlier_px: {inlier_px}, must be positive", "inlier_px")
     ms = [_as_index_pairs(m, f"matches{n}") for m, n in zip(matches, ("01", "02", "12"))]
-    return _core.transfer_matches(_camera_arrays(cameras), *kps, *desc, *ms, float(inlier_px))
+    return _core.transfer_matches(_camera_arrays(cameras), tuple(kps), tuple(desc), tuple(ms), float(inlier_px))

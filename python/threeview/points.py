@@ -132,7 +132,7 @@ def reconstruct_points(cameras, keypoints, matches, *, images=None, parallel: bo
     """
     kps = [as_points(k, f"keypoints{i}") for i, k in enumerate(keypoints)]
     ms = [_as_index_pairs(m, n) for m, n in zip(matches, ("matches01", "matches02", "matches12"))]
-    d = _core.reconstruct_points(_camera_arrays(cameras), *kps, *ms, parallel=bool(parallel), resolve_mirror=bool(resolve_mirror))
+    d = _core.reconstruct_points(_camera_arrays(cameras), tuple(kps), tuple(ms), parallel=bool(parallel), resolve_mirror=bool(resolve_mirror))
     colors = sample_colors(images, d["keypoint_ids"], kps) if images is not None else None
     return PointCloud(
         d["xyz"], d["corrected"], d["error_px"], d["error_uncorrected_px"], d["source"], d["converged"],
@@ -221,7 +221,7 @@ def refine_on_matches(cameras, matches, *, initial_inliers=None, tracks=None, fo
         prior = np.broadcast_to(as_float_array(focal_prior, "focal_prior").reshape(-1), (3,)).copy() if np.size(focal_prior) in (1, 3) else None
         if prior is None:
             raise InvalidInputError(f"invalid focal_prior: give one or three focal lengths, got {np.size(focal_prior)}", "focal_prior")
-    d = _core.refine_on_matches(_camera_arrays(cameras), *pts[0], *pts[1], *pts[2], initial_inliers=flags, tracks=tr, focal_fit=focal,
+    d = _core.refine_on_matches(_camera_arrays(cameras), tuple(tuple(p) for p in pts), initial_inliers=flags, tracks=tr, focal_fit=focal,
                                 loss_scale_px=float(loss_scale_px), inlier_px=float(inlier_px), reselections=int(reselections),
                                 max_iterations=int(max_iterations), focal_prior=prior, focal_prior_log_sigma=float(focal_prior_log_sigma))
     cams = cameras.cameras if isinstance(cameras, ThreeViewResult) else cameras

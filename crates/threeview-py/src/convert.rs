@@ -74,6 +74,13 @@ pub(crate) fn run<T: Send>(py: Python<'_>, f: impl FnOnce() -> threeview::Result
     }
 }
 
+/// One argument per image or per pair, a Python tuple of three.
+pub(crate) type Three<T> = (T, T, T);
+
+pub(crate) fn refs<T>(t: &Three<T>) -> [&T; 3] {
+    [&t.0, &t.1, &t.2]
+}
+
 /// `f` applied to each of three arguments with its index, stopping at the first error.
 pub(crate) fn each<A, T>(items: [A; 3], mut f: impl FnMut(A, usize) -> PyResult<T>) -> PyResult<[T; 3]> {
     let [a, b, c] = items;

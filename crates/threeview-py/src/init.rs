@@ -9,7 +9,7 @@ use threeview::init::{Candidate, Descriptors, InitInput, InitMode, InitOptions};
 use threeview::ImageGeometry;
 
 use crate::convert::{
-    self, CameraArrays, fundamentals, index_pairs_to_py, invalid, keypoints, named_tuple, pair_index_pairs, python_class, run,
+    self, refs, CameraArrays, Three, index_pairs_to_py, invalid, named_tuple, pair_index_pairs, python_class, run,
 };
 use crate::points::reconstruction_to_dict;
 use crate::three_view::three_view_result;
@@ -49,27 +49,19 @@ fn descriptors<'a>(py: Python<'_>, d: [&'a PyReadonlyArray2<'_, f32>; 3], kp: &[
     convert::each(d, |a, k| descriptors_of(py, a, kp[k].len(), ["descriptors0", "descriptors1", "descriptors2"][k]))
 }
 
-type Three<T> = (T, T, T);
-
 /// The chosen cameras (`ThreeViewResult`), the point cloud's dict and the candidates.
 type Initialised<'py> = (Bound<'py, PyAny>, Bound<'py, PyDict>, Vec<Bound<'py, PyAny>>);
 
 /// The robust three-view initialiser; see `threeview.initialiser.initialise`.
 #[pyfunction]
-#[pyo3(signature = (f01, f02, f12, kp0, kp1, kp2, in01, in02, in12, principal_points, f0, matches = None, descriptors = None,
+#[pyo3(signature = (fundamentals, keypoints, inlier_matches, principal_points, f0, matches = None, descriptors = None,
                     focal_mode = "free", known_focal = None, focal_prior = None, mode = "robust", refine = true, inlier_px = 1.0))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn initialise<'py>(
     py: Python<'py>,
-    f01: PyReadonlyArray2<'py, f64>,
-    f02: PyReadonlyArray2<'py, f64>,
-    f12: PyReadonlyArray2<'py, f64>,
-    kp0: PyReadonlyArray2<'py, f64>,
-    kp1: PyReadonlyArray2<'py, f64>,
-    kp2: PyReadonlyArray2<'py, f64>,
-    in01: PyReadonlyArray2<'py, i64>,
-    in02: PyReadonlyArray2<'py, i64>,
-    in12: PyReadonlyArray2<'py, i64>,
+    fundamentals: Three<PyReadonlyArray2<'py, f64>>,
+    keypoints: Three<PyReadonlyArray2<'py, f64>>,
+    inlier_matches: Three<PyReadonlyArray2<'py, i64>>,
     principal_points: PyReadonlyArray2<'py, f64>,
     f0: f64,
     matches: Option<Three<PyReadonlyArray2<'py, i64>>>,
@@ -81,15 +73,15 @@ pub(crate) fn initialise<'py>(
     refine: bool,
     inlier_px: f64,
 ) -> PyResult<Initialised<'py>> {
-    let f = fundamentals(py, [&f01, &f02, &f12])?;
-    let kp = keypoints(py, [&kp0, &kp1, &kp2])?;
-    let inl = pair_index_pairs(py, [&in01, &in02, &in12], "inlier_matches")?;
+    let f = convert::fundamentals(py, refs(&fundamentals))?;
+    let kp = convert::keypoints(py, refs(&keypoints))?;
+    let inl = pair_index_pairs(py, refs(&inlier_matches), "inlier_matches")?;
     let all = match &matches {
-        Some((a, b, c)) => Some(pair_index_pairs(py, [a, b, c], "matches")?),
+        Some(m) => Some(pair_index_pairs(py, refs(m), "matches")?),
         None => None,
     };
     let desc = match &descriptors {
-        Some((a, b, c)) => Some(self::descriptors(py, [a, b, c], &kp)?),
+        Some(d) => Some(self::descriptors(py, refs(d), &kp)?),
         None => None,
     };
     let pps = convert::principal_points(py, &principal_points)?;
@@ -151,29 +143,22 @@ pub(crate) fn init_options(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
 
 /// Transfer matching of the core initialiser; see `threeview.matching.transfer_matches`.
 #[pyfunction]
-#[pyo3(signature = (cameras, kp0, kp1, kp2, d0, d1, d2, m01, m02, m12, inlier_px))]
-#[allow(clippy::too_many_arguments)]
+#[pyo3(signature = (cameras, keypoints, descriptors, matches, inlier_px))]
 pub(crate) fn transfer_matches<'py>(
     py: Python<'py>,
     cameras: CameraArrays<'py>,
-    kp0: PyReadonlyArray2<'py, f64>,
-    kp1: PyReadonlyArray2<'py, f64>,
-    kp2: PyReadonlyArray2<'py, f64>,
-    d0: PyReadonlyArray2<'py, f32>,
-    d1: PyReadonlyArray2<'py, f32>,
-    d2: PyReadonlyArray2<'py, f32>,
-    m01: PyReadonlyArray2<'py, i64>,
-    m02: PyReadonlyArray2<'py, i64>,
-    m12: PyReadonlyArray2<'py, i64>,
+    keypoints: Three<PyReadonlyArray2<'py, f64>>,
+    descriptors: Three<PyReadonlyArray2<'py, f32>>,
+    matches: Three<PyReadonlyArray2<'py, i64>>,
     inlier_px: f64,
 ) -> PyResult<Bound<'py, PyTuple>> {
     let cams = cameras.cameras(py)?;
-    let kp = keypoints(py, [&kp0, &kp1, &kp2])?;
-    let desc = descriptors(py, [&d0, &d1, &d2], &kp)?;
+    let kp = convert::keypoints(py, refs(&keypoints))?;
+    let desc = self::descriptors(py, refs(&descriptors), &kp)?;
     if desc.iter().any(|d| d.dim != desc[0].dim) {
         return Err(invalid(py, "descriptors", "the three images' descriptors differ in length"));
     }
-    let m = pair_index_pairs(py, [&m01, &m02, &m12], "matches")?;
+    let m = pair_index_pairs(py, refs(&matches), "matches")?;
     for (k, (i, j)) in threeview::PAIRS.iter().enumerate() {
         if m[k].iter().any(|r| r[0] >= kp[*i].len() || r[1] >= kp[*j].len()) {
             return Err(invalid(py, &format!("matches{i}{j}"), "refers to a keypoint beyond the keypoints given"));

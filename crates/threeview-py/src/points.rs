@@ -8,7 +8,7 @@ use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use threeview::PairMatches;
 
-use crate::convert::{self, CameraArrays, invalid, keypoints, non_negative, pair_index_pairs, pair_points, run, set_poses};
+use crate::convert::{self, refs, CameraArrays, Three, invalid, non_negative, pair_index_pairs, pair_points, run, set_poses};
 
 fn points_to_dict<'py>(py: Python<'py>, pts: &[threeview::points::Point]) -> PyResult<Bound<'py, PyDict>> {
     let n = pts.len();
@@ -105,19 +105,14 @@ pub(crate) fn rescale_from_tracks<'py>(
 
 /// The three cameras refined jointly on the pairwise matches (`threeview::epipolar`).
 #[pyfunction]
-#[pyo3(signature = (cameras, p01i, p01j, p02i, p02j, p12i, p12j,
+#[pyo3(signature = (cameras, matches,
                     initial_inliers = None, tracks = None, focal_fit = "free", loss_scale_px = 1.0, inlier_px = 1.0,
                     reselections = 2, max_iterations = 50, focal_prior = None, focal_prior_log_sigma = 0.3))]
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn refine_on_matches<'py>(
     py: Python<'py>,
     cameras: CameraArrays<'py>,
-    p01i: PyReadonlyArray2<'py, f64>,
-    p01j: PyReadonlyArray2<'py, f64>,
-    p02i: PyReadonlyArray2<'py, f64>,
-    p02j: PyReadonlyArray2<'py, f64>,
-    p12i: PyReadonlyArray2<'py, f64>,
-    p12j: PyReadonlyArray2<'py, f64>,
+    matches: Three<(PyReadonlyArray2<'py, f64>, PyReadonlyArray2<'py, f64>)>,
     initial_inliers: Option<(PyReadonlyArray1<'py, bool>, PyReadonlyArray1<'py, bool>, PyReadonlyArray1<'py, bool>)>,
     tracks: Option<PyReadonlyArray3<'py, f64>>,
     focal_fit: &str,
@@ -153,7 +148,7 @@ pub(crate) fn refine_on_matches<'py>(
             }
         },
     };
-    let pts = pair_points(py, [(&p01i, &p01j), (&p02i, &p02j), (&p12i, &p12j)])?;
+    let pts = pair_points(py, refs(&matches).map(|(i, j)| (i, j)))?;
     let flags = initial_inliers.map(|(a, b, c)| [a, b, c].map(|f| f.as_array().to_vec()));
     let track_rows = match &tracks {
         None => Vec::new(),
@@ -179,24 +174,18 @@ pub(crate) fn refine_on_matches<'py>(
 
 /// Tracks, correction, triangulation and mirror resolution from keypoints and index matches.
 #[pyfunction]
-#[pyo3(signature = (cameras, kp0, kp1, kp2, m01, m02, m12,
-                    parallel = true, resolve_mirror = true))]
-#[allow(clippy::too_many_arguments)]
+#[pyo3(signature = (cameras, keypoints, matches, parallel = true, resolve_mirror = true))]
 pub(crate) fn reconstruct_points<'py>(
     py: Python<'py>,
     cameras: CameraArrays<'py>,
-    kp0: PyReadonlyArray2<'py, f64>,
-    kp1: PyReadonlyArray2<'py, f64>,
-    kp2: PyReadonlyArray2<'py, f64>,
-    m01: PyReadonlyArray2<'py, i64>,
-    m02: PyReadonlyArray2<'py, i64>,
-    m12: PyReadonlyArray2<'py, i64>,
+    keypoints: Three<PyReadonlyArray2<'py, f64>>,
+    matches: Three<PyReadonlyArray2<'py, i64>>,
     parallel: bool,
     resolve_mirror: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
     let cams = cameras.cameras(py)?;
-    let kp = keypoints(py, [&kp0, &kp1, &kp2])?;
-    let m = pair_index_pairs(py, [&m01, &m02, &m12], "matches")?;
+    let kp = convert::keypoints(py, refs(&keypoints))?;
+    let m = pair_index_pairs(py, refs(&matches), "matches")?;
     let opts = threeview::points::PointOptions { parallel, resolve_mirror, uncorrected_error: true };
     let rec = run(py, || threeview::points::reconstruct_points(&cams, [&kp[0], &kp[1], &kp[2]], [&m[0], &m[1], &m[2]], &opts))?;
     reconstruction_to_dict(py, &rec)

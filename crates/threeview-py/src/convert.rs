@@ -15,8 +15,8 @@ use threeview::motion::SignRule;
 use threeview::{Camera, Error, FocalMode, PairPixels};
 
 /// Names of the three pairs' match arguments, in the order of `threeview::PAIRS`.
-pub(crate) const MATCHES: [&str; 3] = ["matches01", "matches02", "matches12"];
-pub(crate) const KEYPOINTS: [&str; 3] = ["keypoints0", "keypoints1", "keypoints2"];
+const MATCHES: [&str; 3] = ["matches01", "matches02", "matches12"];
+const KEYPOINTS: [&str; 3] = ["keypoints0", "keypoints1", "keypoints2"];
 
 /// An exception of `threeview.errors` built as `cls(message, **kwargs)`.
 fn py_error(py: Python<'_>, class: &str, message: &str, kwargs: &[(&str, PyObject)]) -> PyErr {
@@ -153,7 +153,7 @@ pub(crate) fn principal_points<const N: usize>(py: Python<'_>, a: &impl View2) -
 }
 
 /// Keypoint index pairs (M, 2), every index non-negative.
-pub(crate) fn index_pairs(py: Python<'_>, a: &PyReadonlyArray2<'_, i64>, name: &str) -> PyResult<Vec<[usize; 2]>> {
+fn index_pairs(py: Python<'_>, a: &PyReadonlyArray2<'_, i64>, name: &str) -> PyResult<Vec<[usize; 2]>> {
     let v = a.as_array();
     if v.ncols() != 2 {
         return Err(invalid(py, name, &format!("must have shape (M, 2), got {:?}", v.shape())));

@@ -1,4 +1,4 @@
-"""The BLAS matcher against OpenCV's brute-force matcher, which it replaces."""
+"""The core matcher against OpenCV's brute-force matcher, which it replaces."""
 
 import numpy as np
 import pytest
@@ -6,7 +6,7 @@ import pytest
 cv2 = pytest.importorskip("cv2")
 
 import threeview
-from threeview.matching import ROWS_PER_BLOCK, mutual_ratio_matches
+from threeview.matching import mutual_ratio_matches
 
 
 def brute_force(a, b, ratio):
@@ -24,8 +24,9 @@ def sift_like(rng, n):
 @pytest.mark.parametrize("ratio", [0.6, 0.8, 0.95])
 def test_same_matches_as_opencv_brute_force(ratio):
     rng = np.random.default_rng(3)
-    # More rows than one block, a partial last block; half of b are noisy copies of rows of a.
-    a = sift_like(rng, 2 * ROWS_PER_BLOCK + 137)
+    # More rows than one of the core's blocks (256), a partial last block; half of b are noisy
+    # copies of rows of a.
+    a = sift_like(rng, 4 * 256 + 137)
     copies = rng.choice(len(a), 700, replace=False)
     b = np.vstack([a[copies] + rng.normal(0, 25, (700, 128)).astype(np.float32), sift_like(rng, 800)])
     ours = mutual_ratio_matches(a, b, ratio)

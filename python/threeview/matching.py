@@ -1,9 +1,10 @@
-"""Exact mutual nearest-neighbour matching of SIFT descriptors with Lowe's ratio test.
+"""Exact mutual nearest-neighbour matching of SIFT descriptors with Lowe's ratio test, and the
+transfer matching of the robust initialiser, both run in the Rust core.
 
-The squared distances come from one BLAS product per block of rows,
-``|a|^2 + |b|^2 - 2 a.b``, which is about ten times faster than OpenCV's brute-force
-matcher on 12,000 descriptors (bench/bench_matching.py) and returns the same matches. Memory is
-bounded by the block: ``ROWS_PER_BLOCK x len(b)`` float32 values.
+The matcher (``threeview::matching``) computes squared distances ``|a|^2 + |b|^2 - 2 a.b`` with
+one packed single-precision matrix product per block of 256 rows and finds the row and column
+minima in the same pass, on every core; the distance matrix is never stored whole
+(bench/bench_matching.py compares it with OpenCV's brute-force and FLANN matchers).
 """
 
 from __future__ import annotations
@@ -13,8 +14,6 @@ import numpy as np
 from . import _core
 from .errors import InvalidInputError
 
-ROWS_PER_BLOCK = 512
-
 
 def mutual_ratio_matches(desc_a: np.ndarray, desc_b: np.ndarray, ratio: float = 0.8) -> np.ndarray:
     """Index pairs ``(i, j)``, shape (K, 2), such that b[j] is a[i]'s nearest neighbour, closer than
@@ -23,37 +22,9 @@ def mutual_ratio_matches(desc_a: np.ndarray, desc_b: np.ndarray, ratio: float = 
     b = np.ascontiguousarray(desc_b, np.float32)
     if a.ndim != 2 or b.ndim != 2 or a.shape[1] != b.shape[1]:
         raise InvalidInputError(f"descriptors must be (N, D) and (M, D) arrays, got {a.shape} and {b.shape}")
-    if not (np.isfinite(a).all() and np.isfinite(b).all()):
-        raise InvalidInputError("descriptors contain NaN or infinite values")
     if len(a) < 2 or len(b) < 2:
         return np.zeros((0, 2), np.int64)
-    norm_a = np.einsum("ij,ij->i", a, a)
-    norm_b = np.einsum("ij,ij->i", b, b)
-    nearest = np.empty(len(a), np.int64)
-    first = np.empty(len(a), np.float32)
-    second = np.empty(len(a), np.float32)
-    column_min = np.full(len(b), np.inf, np.float32)
-    for start in range(0, len(a), ROWS_PER_BLOCK):
-        stop = min(start + ROWS_PER_BLOCK, len(a))
-        d = a[start:stop] @ b.T
-        d *= -2.0
-        d += norm_b
-        d += norm_a[start:stop, None]
-        rows = np.arange(stop - start)
-        best = d.argmin(1)
-        nearest[start:stop] = best
-        first[start:stop] = d[rows, best]
-        np.minimum(column_min, d.min(0), out=column_min)
-        d[rows, best] = np.inf
-        second[start:stop] = d.min(1)
-    # Squared distances may round below zero for near-identical descriptors.
-    first = np.maximum(first, 0.0)
-    second = np.maximum(second, 0.0)
-    # a[i] is b[j]'s nearest neighbour iff its distance equals b[j]'s column minimum (the same
-    # float32 value, computed once), so no column argmin is needed.
-    keep = (first < ratio * ratio * second) & (first <= column_min[nearest])
-    rows = np.nonzero(keep)[0]
-    return np.stack([rows, nearest[rows]], axis=1).astype(np.int64)
+    return _core.mutual_ratio_matches(a, b, float(ratio))
 
 
 _OPTIONS = _core.init_options()

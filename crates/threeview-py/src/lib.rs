@@ -7,6 +7,7 @@ use pyo3::prelude::*;
 mod convert;
 mod fundamental;
 mod init;
+mod matching;
 mod points;
 mod simulation;
 mod three_view;
@@ -28,6 +29,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(init::initialise, m)?)?;
     m.add_function(wrap_pyfunction!(init::init_options, m)?)?;
     m.add_function(wrap_pyfunction!(init::transfer_matches, m)?)?;
+    m.add_function(wrap_pyfunction!(matching::mutual_ratio_matches, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -1,19 +1,19 @@
 //! Exact mutual nearest-neighbour matching of descriptors (e.g. SIFT) with Lowe's ratio test.
 //!
 //! Squared distances `|a|^2 + |b|^2 - 2 a.b` come from one single-precision matrix product per
-//! block of rows (`matrixmultiply`'s packed kernels), and one branch-free pass over each block
+//! block of rows (`matrixmultiply`'s packed kernels), and vectorised passes over each row of it
 //! finds every row's nearest and second-nearest column and every column's nearest row, so the
 //! distance matrix is never stored whole: memory is `ROWS_PER_BLOCK x len(b)` floats per thread.
 //! Blocks run in parallel (rayon).
 
 use crate::error::{Error, Result};
 use rayon::prelude::*;
+use std::cell::RefCell;
 
 /// Rows of `a` per matrix product: 256 x 12,000 columns is 12 MB per thread, large enough for
 /// the product to run at its packed speed, small enough to stay out of the way of the caller.
 const ROWS_PER_BLOCK: usize = 256;
-/// Lanes of the minimum search: eight independent running minima, which the compiler keeps in
-/// one AVX register each.
+/// Lanes of the minimum search: eight independent running minima, one AVX register.
 const LANES: usize = 8;
 
 /// Index pairs `[i, j]` such that `b[j]` is `a[i]`'s nearest neighbour (L2), nearer than `ratio`
@@ -30,9 +30,9 @@ pub fn mutual_ratio_matches(a: &[f32], b: &[f32], dim: usize, ratio: f32) -> Res
     let (norm_a, norm_b) = (norms(a), norms(b));
     let blocks: Vec<(Vec<Nearest>, Vec<f32>)> = (0..n.div_ceil(ROWS_PER_BLOCK))
         .into_par_iter()
-        .map_init(Vec::new, |products, k| {
+        .map(|k| {
             let rows = k * ROWS_PER_BLOCK..((k + 1) * ROWS_PER_BLOCK).min(n);
-            block(&a[rows.start * dim..rows.end * dim], b, dim, &norm_a[rows], &norm_b, products)
+            block(&a[rows.start * dim..rows.end * dim], b, dim, &norm_a[rows], &norm_b)
         })
         .collect();
     let mut column_min = vec![f32::INFINITY; m];
@@ -61,76 +61,53 @@ struct Nearest {
     second: f32,
 }
 
+thread_local! {
+    /// Each thread's block of products, reused from block to block and call to call.
+    static PRODUCTS: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
+}
+
 /// The rows' nearest columns and the block's column minima of the distances.
-fn block(a: &[f32], b: &[f32], dim: usize, norm_a: &[f32], norm_b: &[f32], products: &mut Vec<f32>) -> (Vec<Nearest>, Vec<f32>) {
-    let (rows, m) = (norm_a.len(), norm_b.len());
-    products.resize(rows * m, 0.0);
-    // SAFETY: the pointers and strides describe a (rows x dim) row-major a, b read as its
-    // (dim x m) transpose, and the (rows x m) row-major output, all within their slices.
-    unsafe {
-        matrixmultiply::sgemm(rows, dim, m, 1.0, a.as_ptr(), dim as isize, 1, b.as_ptr(), 1, dim as isize, 0.0, products.as_mut_ptr(), m as isize, 1);
-    }
-    let mut column_min = vec![f32::INFINITY; m];
-    let nearest = products
-        .chunks_exact_mut(m)
-        .zip(norm_a)
-        .map(|(row, &na)| {
-            let mut lanes = Lanes::new();
-            let (whole, rest) = (m / LANES * LANES, m % LANES);
-            for (c, (chunk, mins)) in row[..whole].chunks_exact(LANES).zip(column_min.chunks_exact_mut(LANES)).enumerate() {
-                let d: [f32; LANES] = std::array::from_fn(|l| chunk[l] * -2.0 + norm_b[c * LANES + l] + na);
-                lanes.push(&d, (c * LANES) as u32);
-                mins.iter_mut().zip(&d).for_each(|(c, v)| *c = c.min(*v));
-            }
-            for j in whole..whole + rest {
-                let d = row[j] * -2.0 + norm_b[j] + na;
-                lanes.push_one(d, j as u32, 0);
-                column_min[j] = column_min[j].min(d);
-            }
-            lanes.merge()
-        })
-        .collect();
-    (nearest, column_min)
+fn block(a: &[f32], b: &[f32], dim: usize, norm_a: &[f32], norm_b: &[f32]) -> (Vec<Nearest>, Vec<f32>) {
+    PRODUCTS.with_borrow_mut(|products| {
+        let (rows, m) = (norm_a.len(), norm_b.len());
+        products.resize(rows * m, 0.0);
+        // SAFETY: the pointers and strides describe a (rows x dim) row-major a, b read as its
+        // (dim x m) transpose, and the (rows x m) row-major output, all within their slices.
+        unsafe {
+            matrixmultiply::sgemm(rows, dim, m, 1.0, a.as_ptr(), dim as isize, 1, b.as_ptr(), 1, dim as isize, 0.0, products.as_mut_ptr(), m as isize, 1);
+        }
+        let mut column_min = vec![f32::INFINITY; m];
+        let nearest = products[..rows * m].chunks_exact_mut(m).zip(norm_a).map(|(row, &na)| nearest_in_row(row, na, norm_b, &mut column_min)).collect();
+        (nearest, column_min)
+    })
 }
 
-/// Running smallest and second-smallest distance per lane, with the smallest's column.
-struct Lanes {
-    first: [f32; LANES],
-    second: [f32; LANES],
-    index: [u32; LANES],
+/// Turns a row of products into squared distances, folds them into the column minima, and
+/// returns the row's nearest column. Each step is one pass that the compiler vectorises.
+fn nearest_in_row(row: &mut [f32], norm_a: f32, norm_b: &[f32], column_min: &mut [f32]) -> Nearest {
+    for ((d, &nb), c) in row.iter_mut().zip(norm_b).zip(column_min.iter_mut()) {
+        *d = *d * -2.0 + nb + norm_a;
+        *c = if *d < *c { *d } else { *c };
+    }
+    let first = smallest(row);
+    // The lowest column at the minimum, as an argmin gives; a tie for it makes the second
+    // smallest equal to it, so the ratio test fails.
+    let index = row.iter().position(|&d| d == first).unwrap_or(0);
+    row[index] = f32::INFINITY;
+    Nearest { index, first, second: smallest(row) }
 }
 
-impl Lanes {
-    fn new() -> Self {
-        Lanes { first: [f32::INFINITY; LANES], second: [f32::INFINITY; LANES], index: [u32::MAX; LANES] }
-    }
-
-    #[inline(always)]
-    fn push(&mut self, d: &[f32; LANES], start: u32) {
-        for l in 0..LANES {
-            self.push_one(d[l], start + l as u32, l);
+/// The smallest value, over `LANES` running minima.
+fn smallest(x: &[f32]) -> f32 {
+    let mut lanes = [f32::INFINITY; LANES];
+    let chunks = x.chunks_exact(LANES);
+    let rest = chunks.remainder();
+    for chunk in chunks {
+        for (m, &v) in lanes.iter_mut().zip(chunk) {
+            *m = if v < *m { v } else { *m };
         }
     }
-
-    #[inline(always)]
-    fn push_one(&mut self, d: f32, j: u32, l: usize) {
-        let nearer = d < self.first[l];
-        self.second[l] = if nearer { self.first[l] } else { self.second[l].min(d) };
-        self.index[l] = if nearer { j } else { self.index[l] };
-        self.first[l] = if nearer { d } else { self.first[l] };
-    }
-
-    /// The row's nearest over all lanes (ties to the lower column) and its second smallest.
-    fn merge(&self) -> Nearest {
-        let mut best = 0;
-        for l in 1..LANES {
-            if self.first[l] < self.first[best] || (self.first[l] == self.first[best] && self.index[l] < self.index[best]) {
-                best = l;
-            }
-        }
-        let second = (0..LANES).filter(|&l| l != best).map(|l| self.first[l]).fold(self.second[best], f32::min);
-        Nearest { index: self.index[best] as usize, first: self.first[best], second }
-    }
+    rest.iter().chain(&lanes).fold(f32::INFINITY, |m, &v| if v < m { v } else { m })
 }
 
 fn validate(a: &[f32], b: &[f32], dim: usize, ratio: f32) -> Result<()> {

@@ -28,15 +28,21 @@ def zoom():
     return images, cameras
 
 
+OPTIONS = SfmOptions(n_features=1500, max_size=None, per_image=3, verbose=False)
+
+
 @pytest.fixture(scope="module")
-def run(zoom, tmp_path_factory):
-    images, cameras = zoom
+def image_set(zoom):
+    images, _ = zoom
     # An unrelated image: it overlaps none of the others.
     stranger = cv2.resize(procedural_texture(np.random.default_rng(99), size=(512, 512)), SIZE)
-    names = [f"view{k}.png" for k in range(N_VIEWS)] + ["stranger.png"]
+    return ImageSet(list(images) + [stranger], [f"view{k}.png" for k in range(N_VIEWS)] + ["stranger.png"])
+
+
+@pytest.fixture(scope="module")
+def run(image_set, tmp_path_factory):
     out = tmp_path_factory.mktemp("sfm")
-    result = sfm(ImageSet(list(images) + [stranger], names), out, SfmOptions(n_features=1500, max_size=None, per_image=3, verbose=False))
-    return result, out
+    return sfm(image_set, out, OPTIONS), out
 
 
 def test_sfm_registers_every_view_with_its_focal_length(run, zoom):
@@ -72,6 +78,25 @@ def test_sfm_model_loads_in_pycolmap(run):
     assert model.num_points3D() > 100
     for name in ("points.ply", "reconstruction.html", "focal_estimates.png", "report.json"):
         assert (out / name).stat().st_size > 0
+
+
+def test_a_two_process_cluster_gives_the_serial_triplets_and_calibrations(run, image_set, tmp_path):
+    from dataclasses import asdict
+
+    from distributed import get_task_stream
+
+    from threeview.executor import Executor
+
+    serial, serial_out = run
+    with Executor(workers=2, dashboard_address=None) as cluster, get_task_stream(client=cluster.client) as stream:
+        spread = sfm(image_set, tmp_path, OPTIONS, executor=cluster)
+        workers = set(cluster.client.scheduler_info()["workers"])
+    ran = {(task["key"].split("-")[0], task["worker"]) for task in stream.data}
+    assert {k for k, _ in ran} == {"features", "triplet"} and {w for _, w in ran} == workers  # both stages, both workers
+    assert len(spread.triplets) == len(serial.triplets) > 3
+    np.testing.assert_equal([asdict(t) for t in spread.triplets], [asdict(t) for t in serial.triplets])
+    np.testing.assert_equal([asdict(c) for c in spread.calibrations], [asdict(c) for c in serial.calibrations])
+    assert not (tmp_path / ".features").exists() and not (serial_out / ".features").exists()
 
 
 def test_calibrate_writes_priors_into_a_pycolmap_database(zoom, tmp_path):

@@ -357,8 +357,9 @@ def _sfm(args: argparse.Namespace) -> int:
                              n_features=args.features, contrast_threshold=args.contrast_threshold, max_size=args.max_size or None,
                              threshold=args.threshold, clahe=args.clahe, mask=mask, step=args.step,
                              keyframes=False if args.all_frames else None, seed=args.seed)
-    print(f"threeview {__version__} sfm: {args.input}", file=sys.stderr)
-    result = sfm.sfm(args.input, args.out, options)
+    with _executor(args) as executor:
+        print(f"threeview {__version__} sfm: {args.input}, features and triplets on {executor.describe()}", file=sys.stderr)
+        result = sfm.sfm(args.input, args.out, options, executor=executor)
     print(f"\n{'image':<28} {'registered':>10} {'f self-cal':>11} {'+-':>7} {'f mapped':>10}")
     for entry in result.report["images"]:
         cal = entry["self_calibration"]
@@ -491,6 +492,7 @@ def main(argv: list[str] | None = None) -> int:
     sf.add_argument("--clahe", action="store_true", help="CLAHE on the green channel (endoscopy)")
     sf.add_argument("--mask", type=Path, help="validity mask image (non-zero = use), the same for every image")
     sf.add_argument("--seed", type=int, default=0)
+    _add_executor_options(sf, 0, "0: measured faster on 2 cores, docs/batch.md")
     cal = sub.add_parser("calibrate", help="self-calibrate the cameras of a COLMAP database from its two-view geometries; "
                                            "write the focal lengths into it as priors")
     cal.add_argument("database", type=Path, help="a COLMAP database.db with features, matches and two-view geometries")

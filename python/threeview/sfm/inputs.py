@@ -35,7 +35,7 @@ class ImageSet:
     fps: float | None = None
 
 
-def _read_image(path: Path) -> np.ndarray:
+def read_image(path: Path) -> np.ndarray:
     import cv2
 
     img = cv2.imread(str(path), cv2.IMREAD_COLOR)
@@ -133,4 +133,4 @@ def read_inputs(source, *, step: int = 1, keyframes: bool | None = None, mask=No
             raise InvalidInputError(f"invalid image {p}: no such file", str(p))
     paths = [p.resolve() for p in paths]
     folder = Path(os.path.commonpath([p.parent for p in paths]))
-    return ImageSet([_read_image(p) for p in paths], [p.relative_to(folder).as_posix() for p in paths], folder)
+    return ImageSet([read_image(p) for p in paths], [p.relative_to(folder).as_posix() for p in paths], folder)

@@ -3,6 +3,7 @@ report."""
 
 from __future__ import annotations
 
+import shutil
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -17,10 +18,12 @@ from .calibration import CameraCalibration, self_calibrate
 from .inputs import ImageSet, read_inputs
 from .outputs import plot_focal_estimates, write_model_outputs, write_report, write_tum
 from .triplets import PER_IMAGE, TripletEstimate, run_triplets, select_triplets
-from .viewgraph import ViewGraph, build_view_graph
+from .viewgraph import FeatureSettings, ViewGraph, build_view_graph
 
 #: Matching window of a video (each keyframe with the next ones).
 VIDEO_WINDOW = 8
+#: The run's features, one file per image, for the executor's workers (removed at the end).
+FEATURES_DIR = ".features"
 #: SIFT features per image: COLMAP's default (``max_num_features``). Exhaustive matching grows
 #: with its square; the three-image pipeline's 12,000 made fountain-P11's view graph take
 #: twice pycolmap's extraction and matching (docs/sfm.md).
@@ -179,11 +182,13 @@ def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, 
     return SfmResult(names, graph, triplets, calibrations, camera_of, model, report, stage.seconds)
 
 
-def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None) -> SfmResult:
+def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, executor=None) -> SfmResult:
     """Images (folder, glob, list of files, a video file, or an ``ImageSet``) -> view graph ->
     triplet initialisations -> self-calibrated cameras -> COLMAP database and pycolmap's
-    incremental mapping -> outputs in ``out`` (see the README). ``truth_focal`` (pixels per
-    image) only adds the truth to the focal-estimate plot."""
+    incremental mapping -> outputs in ``out`` (see the README). The per-image features and the
+    per-triplet initialisations run on ``executor`` (a :class:`threeview.executor.Executor`,
+    default serial; a cluster's workers must see the images and ``out`` at the same paths).
+    ``truth_focal`` (pixels per image) only adds the truth to the focal-estimate plot."""
     opts = options or SfmOptions()
     _validate(opts)
     out = Path(out)
@@ -197,14 +202,28 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None) -> 
         raise InvalidInputError(f"invalid mask: {opts.mask.shape[1]}x{opts.mask.shape[0]} does not match the images", "mask")
     if camera == "single" and len({im.shape[:2] for im in images.images}) != 1:
         raise InvalidInputError("invalid camera: 'single' needs images of one size", "camera")
-    graph = stage("view graph", build_view_graph, images.images, masks=None if opts.mask is None else [opts.mask] * len(images.images),
-                  clahe=opts.clahe, n_features=opts.n_features, contrast_threshold=opts.contrast_threshold, max_size=opts.max_size,
-                  window=window, threshold=opts.threshold, seed=opts.seed, verbose=opts.verbose)
-    sizes = graph.image_sizes
-    pp = _principal_points(sizes, opts.principal_point)
-    selected = select_triplets(graph, opts.per_image)
-    triplets = stage("triplets", run_triplets, graph, selected, pp, focal_mode="equal-project" if camera == "single" else "free",
-                     inlier_px=opts.threshold, verbose=opts.verbose)
+    image_dir = images.folder
+    if image_dir is None:  # video frames or arrays: written for the feature tasks and the mapper
+        import cv2
+
+        image_dir = out / "images"
+        image_dir.mkdir(exist_ok=True)
+        for name, img in zip(images.names, images.images):
+            if not cv2.imwrite(str(image_dir / name), img):
+                raise OSError(f"cannot write {image_dir / name}")
+    features = FeatureSettings(n_features=opts.n_features, contrast_threshold=opts.contrast_threshold, max_size=opts.max_size,
+                               clahe=opts.clahe)
+    try:
+        graph = stage("view graph", build_view_graph, [image_dir / n for n in images.names],
+                      [(im.shape[1], im.shape[0]) for im in images.images], out / FEATURES_DIR, mask=opts.mask, settings=features,
+                      executor=executor, window=window, threshold=opts.threshold, seed=opts.seed, verbose=opts.verbose)
+        sizes = graph.image_sizes
+        pp = _principal_points(sizes, opts.principal_point)
+        selected = select_triplets(graph, opts.per_image)
+        triplets = stage("triplets", run_triplets, graph, selected, pp, focal_mode="equal-project" if camera == "single" else "free",
+                         inlier_px=opts.threshold, executor=executor, verbose=opts.verbose)
+    finally:
+        shutil.rmtree(out / FEATURES_DIR, ignore_errors=True)
     groups = [list(range(len(sizes)))] if camera == "single" else None
     calibrations = stage("self-calibration", self_calibrate, triplets, sizes, groups=groups, focal_prior=opts.focal_prior,
                          shared_in_triplets=camera == "single")
@@ -215,14 +234,6 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None) -> 
             c.statement = c.statement.split("; using the")[0] + f"; the given focal length {opts.known_focal:.1f} px is used and held"
     model = None
     if graph.edges:
-        image_dir = images.folder
-        if image_dir is None:
-            import cv2
-
-            image_dir = out / "images"
-            image_dir.mkdir(exist_ok=True)
-            for name, img in zip(images.names, images.images):
-                cv2.imwrite(str(image_dir / name), img)
         db = out / "database.db"
         ids = stage("COLMAP database", colmap_io.write_database, db, graph, images.names, [c.images for c in calibrations],
                     [c.prior for c in calibrations], pp)

@@ -3,14 +3,16 @@
 Every triangle of the view graph (three images, each pair an edge) is a candidate; the
 strongest (by the smallest of its three pairs' inlier counts) are kept until every image is in
 ``per_image`` of them. Each kept triplet goes through the robust three-view initialiser
-(``initialise_triplet``, the one call into it); they are independent and run on a thread pool
-(the initialiser's Rust refinements release the GIL)."""
+(``initialise_triplet``, the one call into it) as one executor task (``run_triplet``): the task
+carries its three pairs' F's and matches (small) and the paths of its images' features, which the
+worker reads itself."""
 
 from __future__ import annotations
 
-import os
-from concurrent.futures import ThreadPoolExecutor
+import contextlib
+import tempfile
 from dataclasses import dataclass, field
+from pathlib import Path
 from itertools import combinations
 from typing import NamedTuple
 
@@ -20,7 +22,7 @@ from .. import pipeline
 from ..initialiser import OPTIONS
 from ..errors import ThreeViewError
 from .progress import progress
-from .viewgraph import ViewGraph
+from .viewgraph import ViewGraph, load_features, save_features
 
 #: Triplets kept per image (the strongest that contain it).
 PER_IMAGE = 4
@@ -100,33 +102,76 @@ def select_triplets(graph: ViewGraph, per_image: int | None = PER_IMAGE) -> list
     return kept
 
 
-def run_triplets(graph: ViewGraph, selected, principal_points, *, focal_mode: str = "free", inlier_px: float = 1.0,
-                 verbose: bool = True) -> list[TripletEstimate]:
-    """The three-view initialisation of each selected triplet (a failure is recorded, not raised)."""
-    kp = [f.keypoints for f in graph.features]
-    desc = [f.descriptors for f in graph.features]
-    pp = np.asarray(principal_points, float)
+@dataclass(frozen=True)
+class TripletTask:
+    """What one triplet's initialisation needs; pairs ordered (0, 1), (0, 2), (1, 2) of ``views``."""
 
-    def one(item):
-        views, strength = item
-        est = TripletEstimate(views, strength)
-        Fs, inl, every = [], [], []
-        for a, b in pipeline.PAIRS:
-            F, m_in, m_all = graph.edge(views[a], views[b])
-            Fs.append(F)
-            inl.append(m_in)
-            every.append(m_all)
-        try:
-            init = initialise_triplet(Fs, [kp[v] for v in views], inl, every, [desc[v] for v in views],
-                                      image_sizes=[graph.image_sizes[v] for v in views], principal_points=pp[list(views)],
-                                      inlier_px=inlier_px, focal_mode=focal_mode)
-        except ThreeViewError as exc:
-            est.error = f"{type(exc).__name__}: {exc}"
-            return est
-        est.focal_lengths, est.focal_std, est.ambiguity = init.focal_lengths, init.focal_std, init.ambiguity
-        est.cameras, est.reliable, est.reasons = init.cameras, init.reliable, init.reasons
+    views: tuple[int, int, int]
+    strength: int
+    feature_files: tuple[str, str, str]  # written by ``viewgraph.save_features``
+    fundamentals: tuple[np.ndarray, np.ndarray, np.ndarray]
+    inlier_matches: tuple[np.ndarray, np.ndarray, np.ndarray]
+    matches: tuple[np.ndarray, np.ndarray, np.ndarray]
+    image_sizes: tuple[tuple[int, int], tuple[int, int], tuple[int, int]]
+    principal_points: np.ndarray  # (3, 2)
+    inlier_px: float
+    focal_mode: str
+
+
+def run_triplet(task: TripletTask) -> TripletEstimate:
+    """One executor task: the triplet's initialisation (a ``ThreeViewError`` is recorded, not raised)."""
+    est = TripletEstimate(task.views, task.strength)
+    feats = [load_features(f) for f in task.feature_files]
+    try:
+        init = initialise_triplet(list(task.fundamentals), [f.keypoints for f in feats], list(task.inlier_matches), list(task.matches),
+                                  [f.descriptors for f in feats], image_sizes=list(task.image_sizes),
+                                  principal_points=task.principal_points, inlier_px=task.inlier_px, focal_mode=task.focal_mode)
+    except ThreeViewError as exc:
+        est.error = f"{type(exc).__name__}: {exc}"
         return est
+    est.focal_lengths, est.focal_std, est.ambiguity = init.focal_lengths, init.focal_std, init.ambiguity
+    est.cameras, est.reliable, est.reasons = init.cameras, init.reliable, init.reasons
+    return est
 
-    # Two triplets at a time: each initialisation already runs its refinements on every core.
-    with ThreadPoolExecutor(max_workers=max(1, min(2, os.cpu_count() or 1))) as pool:
-        return list(progress(pool.map(one, selected), total=len(selected), desc="three-view initialisations", verbose=verbose))
+
+@contextlib.contextmanager
+def _feature_files(graph: ViewGraph):
+    """The graph's feature files, or (a graph read from a database) its features written into a
+    temporary folder of this machine for the duration."""
+    if graph.feature_files is not None:
+        yield graph.feature_files
+        return
+    with tempfile.TemporaryDirectory(prefix="threeview-features-") as tmp:
+        files = [str(Path(tmp) / f"{v:05d}.npz") for v in range(graph.n_images)]
+        for f, feats in zip(files, graph.features):
+            save_features(f, feats)
+        yield files
+
+
+def run_triplets(graph: ViewGraph, selected, principal_points, *, focal_mode: str = "free", inlier_px: float = 1.0,
+                 executor=None, verbose: bool = True) -> list[TripletEstimate]:
+    """The three-view initialisation of each selected triplet on ``executor`` (default serial;
+    a cluster's workers must see the graph's feature files), in the order of ``selected``. A
+    failed initialisation, or a triplet whose workers kept dying, is recorded, not raised."""
+    from ..executor import Executor
+
+    pp = np.asarray(principal_points, float)
+    with _feature_files(graph) as files:
+        tasks = []
+        for views, strength in selected:
+            edges = [graph.edge(views[a], views[b]) for a, b in pipeline.PAIRS]
+            tasks.append(TripletTask(tuple(views), int(strength), tuple(files[v] for v in views), tuple(e[0] for e in edges),
+                                     tuple(e[1] for e in edges), tuple(e[2] for e in edges),
+                                     tuple(graph.image_sizes[v] for v in views), pp[list(views)], float(inlier_px), focal_mode))
+        estimates: list = [None] * len(tasks)
+        outcomes = (executor or Executor(workers=0)).map(run_triplet, tasks, name="triplet")
+        for outcome in progress(outcomes, total=len(tasks), desc="three-view initialisations", verbose=verbose):
+            task, value = tasks[outcome.index], outcome.value
+            if outcome.error is not None:
+                from distributed import KilledWorker
+
+                if not isinstance(outcome.error, KilledWorker):  # a bug: ``run_triplet`` records the triplet's own errors
+                    raise outcome.error
+                value = TripletEstimate(task.views, task.strength, error=f"KilledWorker: {outcome.error}")
+            estimates[outcome.index] = value
+    return estimates

@@ -1,17 +1,20 @@
-"""The view graph: SIFT once per image (in parallel), matching of the chosen pairs (every pair,
-or a sliding window for a sequence), a robust F per pair (``threeview.find_fundamental``); the
-pairs with enough F inliers are its edges."""
+"""The view graph: SIFT once per image (one executor task each: the worker reads the image file
+and writes the features beside the run, ``FEATURES_DIR``), matching of the chosen pairs (every
+pair, or a sliding window for a sequence) and a robust F per pair (``threeview.find_fundamental``)
+in this process; the pairs with enough F inliers are its edges."""
 
 from __future__ import annotations
 
 import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from ..fundamental import find_fundamental
 from ..pipeline import Features, detect, match
+from .inputs import read_image
 from .progress import progress
 
 #: A pair with fewer F inliers than this is not an edge (COLMAP's default is 15; a three-view
@@ -45,6 +48,9 @@ class ViewGraph:
     edges: dict[tuple[int, int], Edge]
     #: Every pair that was matched, with its match and inlier counts (edge or not).
     tried: dict[tuple[int, int], tuple[int, int]] = field(default_factory=dict)
+    #: Each image's features as written by ``extract_features`` (None: only in memory), which
+    #: the triplet tasks read instead of receiving the descriptors.
+    feature_files: list[str] | None = None
 
     @property
     def n_images(self) -> int:
@@ -82,21 +88,56 @@ def candidate_pairs(n: int, window: int | None) -> list[tuple[int, int]]:
     return [(i, j) for i in range(n) for j in range(i + 1, min(n, i + 1 + window))]
 
 
-def build_view_graph(images, *, masks=None, clahe: bool = False, n_features: int = 8000, contrast_threshold: float | None = None,
-                     max_size: int | None = 1536, window: int | None = None, threshold: float = 1.0, seed: int = 0,
-                     verbose: bool = True) -> ViewGraph:
-    """Features, matches and robust F's of ``images`` (BGR/grey arrays); ``window`` None
-    matches every pair, otherwise each image with the next ``window`` (videos)."""
-    sizes = [(int(im.shape[1]), int(im.shape[0])) for im in images]
-    workers = os.cpu_count() or 1
+@dataclass(frozen=True)
+class FeatureSettings:
+    n_features: int = 8000
+    contrast_threshold: float | None = None
+    max_size: int | None = 1536
+    clahe: bool = False
 
-    def features(k):
-        return detect(images[k], n_features=n_features, max_size=max_size, mask=None if masks is None else masks[k], clahe=clahe,
-                      contrast_threshold=contrast_threshold)
 
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-        feats = list(progress(pool.map(features, range(len(images))), total=len(images), desc="features", verbose=verbose))
-    pairs = candidate_pairs(len(images), window)
+def save_features(path, feats: Features) -> None:
+    np.savez(path, keypoints=feats.keypoints, descriptors=feats.descriptors)
+
+
+def load_features(path) -> Features:
+    with np.load(path) as data:
+        return Features(data["keypoints"], data["descriptors"])
+
+
+def extract_features(task: tuple[str, str, str | None, FeatureSettings]) -> str:
+    """One executor task: (image file, features file to write, mask ``.npy`` file or None,
+    settings) -> the features file. Runs on a worker, which reads its own inputs."""
+    image, out, mask, settings = task
+    feats = detect(read_image(Path(image)), n_features=settings.n_features, max_size=settings.max_size,
+                   mask=None if mask is None else np.load(mask), clahe=settings.clahe, contrast_threshold=settings.contrast_threshold)
+    save_features(out, feats)
+    return out
+
+
+def build_view_graph(image_files, image_sizes, feature_dir, *, mask=None, settings: FeatureSettings = FeatureSettings(),
+                     executor=None, window: int | None = None, threshold: float = 1.0, seed: int = 0, verbose: bool = True) -> ViewGraph:
+    """Features, matches and robust F's of the images in ``image_files`` (of sizes
+    ``image_sizes``, (w, h)); ``window`` None matches every pair, otherwise each image with the
+    next ``window`` (videos). The features are extracted on ``executor`` (default serial) into
+    ``feature_dir``, which its workers must see at the same path; ``mask`` (one array for every
+    image) is written there for them."""
+    from ..executor import Executor
+
+    feature_dir = Path(feature_dir)
+    feature_dir.mkdir(parents=True, exist_ok=True)
+    mask_file = None
+    if mask is not None:
+        mask_file = str(feature_dir / "mask.npy")
+        np.save(mask_file, np.asarray(mask))
+    files = [str(feature_dir / f"{k:05d}.npz") for k in range(len(image_files))]
+    tasks = [(str(image), out, mask_file, settings) for image, out in zip(image_files, files)]
+    for outcome in progress((executor or Executor(workers=0)).map(extract_features, tasks, name="features"), total=len(tasks),
+                            desc="features", verbose=verbose):
+        if outcome.error is not None:
+            raise outcome.error
+    feats = [load_features(f) for f in files]
+    pairs = candidate_pairs(len(feats), window)
 
     def verify(pair):
         i, j = pair
@@ -108,10 +149,12 @@ def build_view_graph(images, *, masks=None, clahe: bool = False, n_features: int
         return pair, m, F, np.asarray(mask, bool)
 
     edges, tried = {}, {}
-    with ThreadPoolExecutor(max_workers=workers) as pool:
-        for (i, j), m, F, mask in progress(pool.map(verify, pairs), total=len(pairs), desc="matching + F", verbose=verbose):
-            n_in = 0 if mask is None else int(mask.sum())
+    # Matching needs both images' descriptors, all of which are here: threads in this process
+    # (the BLAS products and the RANSAC release the GIL).
+    with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+        for (i, j), m, F, inliers in progress(pool.map(verify, pairs), total=len(pairs), desc="matching + F", verbose=verbose):
+            n_in = 0 if inliers is None else int(inliers.sum())
             tried[(i, j)] = (len(m), n_in)
-            if mask is not None and n_in >= MIN_INLIERS and n_in >= MIN_INLIER_RATIO * len(m):
-                edges[(i, j)] = Edge(i, j, F, m, mask)
-    return ViewGraph(sizes, feats, edges, tried)
+            if inliers is not None and n_in >= MIN_INLIERS and n_in >= MIN_INLIER_RATIO * len(m):
+                edges[(i, j)] = Edge(i, j, F, m, inliers)
+    return ViewGraph([tuple(s) for s in image_sizes], feats, edges, tried, files)

@@ -1,6 +1,14 @@
 """The paper's simulation end to end on a few trials (no figure tuned to pass)."""
 
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
 import numpy as np
+import pytest
 
 from threeview import _core, simulation
 
@@ -57,3 +65,36 @@ def test_outputs_are_written(tmp_path):
     assert rows[0].startswith("sigma,trials,3view,3view-paper") and "poselib-shared01" in rows[0] and len(rows) == 3
     per_camera = (tmp_path / "focal_length_rms_px_per_camera.csv").read_text().splitlines()
     assert "2view02 f''" in per_camera[0] and len(per_camera) == 3
+
+
+def test_ctrl_c_interrupts_the_trials_inside_one_core_call():
+    """SIGINT arrives 0.5 s into a core call of ~100 s on 2 cores: the binding checks for it
+    between its short runs of trials."""
+    timer = threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGINT))
+    start = time.monotonic()
+    timer.start()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            _core.paper_trials(simulation.SceneParams().as_dict(), 1.0, 200_000, 0, 0, 600.0)
+    finally:
+        timer.cancel()
+    assert time.monotonic() - start < 5
+
+
+def test_ctrl_c_stops_a_running_simulate_promptly_and_leaves_no_output(tmp_path):
+    out = tmp_path / "simulation"
+    proc = subprocess.Popen([sys.executable, "-m", "threeview.cli", "simulate", "-o", str(out), "--trials", "1000000", "--sigmas", "1",
+                             "--no-peers"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert "simulate on serial" in proc.stderr.readline()  # printed just before the trials start
+        time.sleep(1.0)
+        sent = time.monotonic()
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+        waited = time.monotonic() - sent
+    finally:
+        proc.kill()
+    assert proc.returncode == 130 and "interrupted; nothing was written" in err, err
+    assert "Traceback" not in err
+    assert waited < 5, waited
+    assert list(tmp_path.iterdir()) == []  # neither the folder nor its temporary sibling

@@ -744,6 +744,10 @@ fn paper_scene<'py>(py: Python<'py>, params: Bound<'py, PyDict>) -> PyResult<Bou
     scene_to_dict(py, &threeview::simulate::paper_scene(&p))
 }
 
+/// Trials of `paper_trials` between two checks for Ctrl-C: about 0.2 s on 2 cores, so that an
+/// interrupt stops a long call promptly (signals reach Python only when it holds the GIL).
+const TRIALS_PER_SIGNAL_CHECK: usize = 256;
+
 /// Monte Carlo trials of the paper's experiment at one noise level (parallel, GIL released).
 #[pyfunction]
 #[pyo3(signature = (params, sigma, trials, seed, keep, f0, parallel = true))]
@@ -763,7 +767,16 @@ fn paper_trials<'py>(
     }
     let p = paper_params(py, &params)?;
     let scene = threeview::simulate::paper_scene(&p);
-    let res = run(py, || Ok(threeview::monte_carlo::run(&scene, sigma, f0, trials, seed, keep, parallel)))?;
+    // Runs of TRIALS_PER_SIGNAL_CHECK trials, with a check for Ctrl-C between them. Trial t has
+    // the seed seed + t and keeps its matches when t < keep however the trials are split.
+    let mut res = Vec::with_capacity(trials);
+    while res.len() < trials {
+        let start = res.len();
+        let n = TRIALS_PER_SIGNAL_CHECK.min(trials - start);
+        let (seed, keep) = (seed.wrapping_add(start as u64), keep.saturating_sub(start));
+        res.extend(run(py, || Ok(threeview::monte_carlo::run(&scene, sigma, f0, n, seed, keep, parallel)))?);
+        py.check_signals()?;
+    }
     let t = res.len();
     let out = PyDict::new(py);
     let grab = |f: &dyn Fn(&threeview::monte_carlo::MethodErrors) -> [f64; 3]| {

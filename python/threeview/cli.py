@@ -492,7 +492,7 @@ def main(argv: list[str] | None = None) -> int:
     sf.add_argument("--clahe", action="store_true", help="CLAHE on the green channel (endoscopy)")
     sf.add_argument("--mask", type=Path, help="validity mask image (non-zero = use), the same for every image")
     sf.add_argument("--seed", type=int, default=0)
-    _add_executor_options(sf, 0, "0: measured faster on 2 cores, docs/batch.md")
+    _add_executor_options(sf, 0, "0: faster than a local cluster on 2 shared cores, docs/batch.md")
     cal = sub.add_parser("calibrate", help="self-calibrate the cameras of a COLMAP database from its two-view geometries; "
                                            "write the focal lengths into it as priors")
     cal.add_argument("database", type=Path, help="a COLMAP database.db with features, matches and two-view geometries")

@@ -1,5 +1,6 @@
 """One executor for threeview's independent pieces of work (the jobs of ``threeview batch``, the
-chunks of trials of ``threeview simulate``): in this process (serial), on a dask.distributed
+chunks of trials of ``threeview simulate``, the per-image features and per-triplet
+initialisations of ``threeview sfm``): in this process (serial), on a dask.distributed
 LocalCluster of worker processes (the default, one single-threaded worker per core), or on an
 existing Dask cluster given by its scheduler address.
 

@@ -179,6 +179,8 @@ def test_cli_sfm_and_calibrate_report_bad_input(tmp_path, capsys):
 
     assert main(["sfm", str(tmp_path / "missing"), "-o", str(tmp_path / "out")]) == 2
     assert "no such folder, video or image files" in capsys.readouterr().err
+    assert main(["sfm", str(tmp_path), "-o", str(tmp_path / "out"), "--workers", "-1"]) == 2
+    assert "invalid workers: -1" in capsys.readouterr().err
     assert main(["calibrate", str(tmp_path / "missing.db")]) == 2
     assert "invalid database" in capsys.readouterr().err
 

@@ -12,8 +12,8 @@ from __future__ import annotations
 import contextlib
 import tempfile
 from dataclasses import dataclass, field
-from pathlib import Path
 from itertools import combinations
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np

@@ -1,5 +1,5 @@
 """The view graph: SIFT once per image (one executor task each: the worker reads the image file
-and writes the features beside the run, ``FEATURES_DIR``), matching of the chosen pairs (every
+and writes its features into a folder of the run), matching of the chosen pairs (every
 pair, or a sliding window for a sequence) and a robust F per pair (``threeview.find_fundamental``)
 in this process; the pairs with enough F inliers are its edges."""
 
@@ -145,8 +145,8 @@ def build_view_graph(image_files, image_sizes, feature_dir, *, mask=None, settin
         if len(m) < max(8, MIN_INLIERS):
             return pair, m, None, None
         a, b = feats[i].keypoints[m[:, 0]], feats[j].keypoints[m[:, 1]]
-        F, mask, _ = find_fundamental(a, b, threshold, 0.999, 10_000, seed=seed)
-        return pair, m, F, np.asarray(mask, bool)
+        F, inliers, _ = find_fundamental(a, b, threshold, 0.999, 10_000, seed=seed)
+        return pair, m, F, np.asarray(inliers, bool)
 
     edges, tried = {}, {}
     # Matching needs both images' descriptors, all of which are here: threads in this process

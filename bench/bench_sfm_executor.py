@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import pickle
 import sys
 import tempfile
 import time
@@ -28,7 +29,7 @@ from bench_batch import commit  # noqa: E402
 from threeview.executor import Executor  # noqa: E402
 from threeview.sfm.run import SFM_FEATURES  # noqa: E402
 from threeview.sfm.synthetic import zoom_set  # noqa: E402
-from threeview.sfm.triplets import PER_IMAGE, run_triplets, select_triplets  # noqa: E402
+from threeview.sfm.triplets import PER_IMAGE, run_triplets, select_triplets, triplet_tasks  # noqa: E402
 from threeview.sfm.viewgraph import FeatureSettings, build_view_graph, extract_features  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -65,7 +66,7 @@ def main() -> int:
     ap.add_argument("--repeats", type=int, default=2, help="runs of each executor, interleaved; the best time counts (default 2)")
     ap.add_argument("--no-doc", action="store_true", help="print only, do not write docs/batch.md")
     args = ap.parse_args()
-    load = os.getloadavg()
+    started_at, load = commit(), os.getloadavg()
     images, _ = zoom_set(args.views, tuple(args.size), seed=0)
     settings = FeatureSettings(n_features=SFM_FEATURES, max_size=None)
     with tempfile.TemporaryDirectory(prefix="bench-sfm-executor-") as tmp:
@@ -79,6 +80,10 @@ def main() -> int:
         selected = select_triplets(graph, PER_IMAGE)
         pp = np.array([[(w - 1) / 2.0, (h - 1) / 2.0] for w, h in sizes])
         feature_tasks = [(str(f), str(tmp / f"again{k:02d}.npz"), None, settings) for k, f in enumerate(files)]
+        # What a triplet task ships (pickled, as to a worker) against its three images' features.
+        task_kb = np.median([len(pickle.dumps(t)) for t in triplet_tasks(graph, selected, pp, graph.feature_files)]) / 1e3
+        features_mb = np.median([sum(graph.features[v].keypoints.nbytes + graph.features[v].descriptors.nbytes for v in views)
+                                 for views, _ in selected]) / 1e6
         timings = {0: [], 1: [], 2: []}
         for _ in range(args.repeats):  # interleaved, so that a change of the machine's load hits every executor
             for workers, done in timings.items():
@@ -91,7 +96,7 @@ def main() -> int:
     load_end = os.getloadavg()
     n_img, n_tri = len(images), len(selected)
     lines = [BEGIN,
-             f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC, commit {commit()}, {os.cpu_count()} cores shared with other work "
+             f"{datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC, commit {started_at}, {os.cpu_count()} cores shared with other work "
              f"(load average {load[0]:.1f} at the start, {load_end[0]:.1f} at the end), `nice -n 10 python bench/bench_sfm_executor.py "
              f"--views {args.views} --size {args.size[0]} {args.size[1]} --repeats {args.repeats}`: a rendered zoom set of {n_img} views, "
              f"{SFM_FEATURES} SIFT features each, {n_tri} triplets ({PER_IMAGE} per image); each executor {args.repeats}x, interleaved, "
@@ -107,7 +112,8 @@ def main() -> int:
     lines += ["",
               f"2 workers against serial: {serial['features'] / two['features']:.2f}x the images per minute, "
               f"{serial['triplets'] / two['triplets']:.2f}x the triplets per minute, before the cluster's start-up of "
-              f"{two['startup']:.1f} s. Serially, OpenCV's SIFT threads and the core's rayon threads already spread one image or "
+              f"{two['startup']:.1f} s. A triplet task pickles to {task_kb:.0f} kB (median), its three images' keypoints "
+              f"and descriptors, which the worker reads from the run's feature files instead, are {features_mb:.1f} MB. Serially, OpenCV's SIFT threads and the core's rayon threads already spread one image or "
               "triplet over both cores; a worker process runs one Rust thread (`RAYON_NUM_THREADS=1`) and reads its inputs from "
               "files." + (f" With a load average above the {os.cpu_count()} cores, a second worker finds no free core."
                           if min(load[0], load_end[0]) > (os.cpu_count() or 1) else ""),

@@ -148,6 +148,18 @@ def _feature_files(graph: ViewGraph):
         yield files
 
 
+def triplet_tasks(graph: ViewGraph, selected, principal_points, feature_files, *, focal_mode: str = "free",
+                  inlier_px: float = 1.0) -> list[TripletTask]:
+    pp = np.asarray(principal_points, float)
+    tasks = []
+    for views, strength in selected:
+        edges = [graph.edge(views[a], views[b]) for a, b in pipeline.PAIRS]
+        tasks.append(TripletTask(tuple(views), int(strength), tuple(feature_files[v] for v in views), tuple(e[0] for e in edges),
+                                 tuple(e[1] for e in edges), tuple(e[2] for e in edges), tuple(graph.image_sizes[v] for v in views),
+                                 pp[list(views)], float(inlier_px), focal_mode))
+    return tasks
+
+
 def run_triplets(graph: ViewGraph, selected, principal_points, *, focal_mode: str = "free", inlier_px: float = 1.0,
                  executor=None, verbose: bool = True) -> list[TripletEstimate]:
     """The three-view initialisation of each selected triplet on ``executor`` (default serial;
@@ -155,14 +167,8 @@ def run_triplets(graph: ViewGraph, selected, principal_points, *, focal_mode: st
     failed initialisation, or a triplet whose workers kept dying, is recorded, not raised."""
     from ..executor import Executor
 
-    pp = np.asarray(principal_points, float)
     with _feature_files(graph) as files:
-        tasks = []
-        for views, strength in selected:
-            edges = [graph.edge(views[a], views[b]) for a, b in pipeline.PAIRS]
-            tasks.append(TripletTask(tuple(views), int(strength), tuple(files[v] for v in views), tuple(e[0] for e in edges),
-                                     tuple(e[1] for e in edges), tuple(e[2] for e in edges),
-                                     tuple(graph.image_sizes[v] for v in views), pp[list(views)], float(inlier_px), focal_mode))
+        tasks = triplet_tasks(graph, selected, principal_points, files, focal_mode=focal_mode, inlier_px=inlier_px)
         estimates: list = [None] * len(tasks)
         outcomes = (executor or Executor(workers=0)).map(run_triplet, tasks, name="triplet")
         for outcome in progress(outcomes, total=len(tasks), desc="three-view initialisations", verbose=verbose):

@@ -31,6 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_sfm_strecha import ROOT, commit, replace_doc_block  # noqa: E402
 from eval_endoscopy import quat_to_R  # noqa: E402
 
+from threeview.export import to_colmap_pixels  # noqa: E402
 from threeview.sfm import SfmOptions, sfm  # noqa: E402
 from threeview.synthetic import rotation_angle_deg  # noqa: E402
 
@@ -98,7 +99,7 @@ def run_pycolmap(frames, mask, ref, work: Path):
     db = work / "colmap.db"
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = "SIMPLE_PINHOLE"
-    reader.camera_params = f"{F_TRUE},{PP_TRUE[0] + 0.5},{PP_TRUE[1] + 0.5}"
+    reader.camera_params = ",".join(map(str, [F_TRUE, *to_colmap_pixels(PP_TRUE)]))
     reader.camera_mask_path = str(work / "mask.png")
     t0 = time.perf_counter()
     pycolmap.extract_features(db, img_dir, camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader, device=pycolmap.Device.cpu)

@@ -74,6 +74,33 @@ def test_sfm_model_loads_in_pycolmap(run):
         assert (out / name).stat().st_size > 0
 
 
+def _sampson(F, a, b):
+    xa, xb = np.c_[a, np.ones(len(a))], np.c_[b, np.ones(len(b))]
+    Fa, Ftb = xa @ F.T, xb @ F
+    return np.einsum("ij,ij->i", xb, Fa) ** 2 / (Fa[:, 0] ** 2 + Fa[:, 1] ** 2 + Ftb[:, 0] ** 2 + Ftb[:, 1] ** 2)
+
+
+def test_database_keypoints_and_fs_are_in_colmap_pixels(run):
+    """The database holds the keypoints and F's converted together (threeview.export): each
+    inlier's epipolar residual there is the one threeview measured."""
+    result, out = run
+    db = pycolmap.Database.open(str(out / "database.db"))
+    try:
+        checked = 0
+        for (i, j), edge in result.graph.edges.items():
+            tvg = db.read_two_view_geometry(i + 1, j + 1)
+            kp_i, kp_j = (np.asarray(db.read_keypoints(v + 1), np.float64)[:, :2] for v in (i, j))
+            inl = edge.inlier_matches
+            assert np.allclose(kp_i[inl[:, 0]], result.graph.features[i].keypoints[inl[:, 0]] + 0.5, atol=1e-3)
+            ours = _sampson(edge.F, result.graph.features[i].keypoints[inl[:, 0]], result.graph.features[j].keypoints[inl[:, 1]])
+            theirs = _sampson(np.asarray(tvg.F), kp_i[inl[:, 0]], kp_j[inl[:, 1]])
+            assert np.allclose(theirs, ours, atol=1e-3), (i, j)
+            checked += 1
+    finally:
+        db.close()
+    assert checked >= N_VIEWS
+
+
 def test_calibrate_writes_priors_into_a_pycolmap_database(zoom, tmp_path):
     images, cameras = zoom
     folder = tmp_path / "images"

@@ -1,6 +1,7 @@
 """Writing reconstructions: COLMAP models (binary and text, written by pycolmap), coloured PLY
 point clouds and JSON. Every file and folder is written under a temporary name and renamed
-into place, so an interrupted run never leaves an output that looks complete."""
+into place, so an interrupted run never leaves an output that looks complete. Also the one
+place that converts between threeview's pixels and COLMAP's."""
 
 from __future__ import annotations
 
@@ -13,6 +14,27 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InvalidInputError
+
+#: COLMAP puts the centre of the top-left pixel at (0.5, 0.5), threeview (OpenCV) at (0, 0):
+#: added to principal points and keypoints on the way into COLMAP, removed on the way out.
+COLMAP_PIXEL_OFFSET = 0.5
+#: threeview pixel -> COLMAP pixel, as a homography.
+_TO_COLMAP = np.array([[1.0, 0.0, COLMAP_PIXEL_OFFSET], [0.0, 1.0, COLMAP_PIXEL_OFFSET], [0.0, 0.0, 1.0]])
+
+
+def to_colmap_pixels(points) -> np.ndarray:
+    """Pixel coordinates (keypoints (N, 2) or a principal point (2,)) in COLMAP's convention."""
+    return np.asarray(points, np.float64) + COLMAP_PIXEL_OFFSET
+
+
+def from_colmap_pixels(points) -> np.ndarray:
+    return np.asarray(points, np.float64) - COLMAP_PIXEL_OFFSET
+
+
+def fundamental_to_colmap(F: np.ndarray) -> np.ndarray:
+    """F of threeview pixels (x_j^T F x_i = 0) -> the same F of COLMAP pixels."""
+    Ti = np.linalg.inv(_TO_COLMAP)
+    return Ti.T @ np.asarray(F, np.float64) @ Ti
 
 
 def _partial(path: Path) -> Path:

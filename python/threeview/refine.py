@@ -22,14 +22,12 @@ import numpy as np
 
 from .cameras import Camera
 from .errors import InvalidInputError, ConvergenceError
+from .export import COLMAP_PIXEL_OFFSET
 from .points import PointCloud
 
 LOSSES = ("trivial", "soft_l1", "cauchy", "huber")
 #: Ceres takes the iteration bound as an int.
 MAX_ITERATIONS = 2**31 - 1
-#: COLMAP puts the centre of the top-left pixel at (0.5, 0.5), threeview (OpenCV) at (0, 0):
-#: added to principal points and keypoints on the way into a pycolmap model, removed on the way out.
-COLMAP_PIXEL_OFFSET = 0.5
 #: The refinement is judged by the mean of min(e, tau)^2 over the observations it kept, tau the
 #: outlier threshold, against the same for the initial cameras and points. Bundle adjustment
 #: minimises a robust loss, not this score, so a good refinement may raise it a little; above

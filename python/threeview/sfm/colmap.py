@@ -1,10 +1,8 @@
 """COLMAP's side: the view graph written into a COLMAP database (cameras with the
 self-calibrated focal lengths as priors, trivial rigs and frames, keypoints, descriptors,
 matches, two-view geometries), pycolmap's mapping from it, and the view graph read back from
-a database that COLMAP wrote (``threeview calibrate``).
-
-COLMAP puts pixel centres at half-integers, threeview at integers: keypoints and principal
-points are shifted by 0.5 on the way in and out, F by the matching homography."""
+a database that COLMAP wrote (``threeview calibrate``). Pixels are converted to and from
+COLMAP's convention by ``threeview.export``."""
 
 from __future__ import annotations
 
@@ -13,23 +11,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InvalidInputError
+from ..export import from_colmap_pixels, fundamental_to_colmap, to_colmap_pixels
 from ..fundamental import fundamental_optimal
 from ..pipeline import Features
 from .viewgraph import MIN_INLIERS, Edge, ViewGraph
-
-#: threeview pixel -> COLMAP pixel.
-TO_COLMAP = np.array([[1.0, 0.0, 0.5], [0.0, 1.0, 0.5], [0.0, 0.0, 1.0]])
-
-
-def f_to_colmap(F: np.ndarray) -> np.ndarray:
-    """F of threeview pixels -> F of COLMAP pixels (x_c = T x)."""
-    Ti = np.linalg.inv(TO_COLMAP)
-    return Ti.T @ F @ Ti
-
-
-def f_from_colmap(F: np.ndarray) -> np.ndarray:
-    return TO_COLMAP.T @ F @ TO_COLMAP
-
 
 def _sift_uint8(descriptors: np.ndarray) -> np.ndarray:
     """OpenCV SIFT descriptors (float, 0-255 scale) as COLMAP stores them."""
@@ -49,7 +34,7 @@ def write_database(path: Path, graph: ViewGraph, names, camera_groups, focal_pri
     image_ids = {}
     for g, images in enumerate(camera_groups):
         w, h = graph.image_sizes[images[0]]
-        cx, cy = np.asarray(principal_points[images[0]], float) + 0.5
+        cx, cy = to_colmap_pixels(principal_points[images[0]])
         cam = pycolmap.Camera(model="SIMPLE_PINHOLE", width=int(w), height=int(h), params=[float(focal_priors[g]), cx, cy], camera_id=g + 1)
         cam.has_prior_focal_length = True
         rec.add_camera_with_trivial_rig(cam)
@@ -67,13 +52,13 @@ def write_database(path: Path, graph: ViewGraph, names, camera_groups, focal_pri
         for image in rec.images.values():
             db.write_image(image, use_image_id=True)
         for v, feats in enumerate(graph.features):
-            db.write_keypoints(image_ids[v], (feats.keypoints + 0.5).astype(np.float32))
+            db.write_keypoints(image_ids[v], to_colmap_pixels(feats.keypoints).astype(np.float32))
             db.write_descriptors(image_ids[v], pycolmap.FeatureDescriptors(pycolmap.FeatureExtractorType.SIFT, _sift_uint8(feats.descriptors)))
         for (i, j), edge in graph.edges.items():
             db.write_matches(image_ids[i], image_ids[j], edge.matches.astype(np.uint32))
             tvg = pycolmap.TwoViewGeometry()
             tvg.config = pycolmap.TwoViewGeometryConfiguration.UNCALIBRATED
-            tvg.F = f_to_colmap(edge.F)
+            tvg.F = fundamental_to_colmap(edge.F)
             tvg.inlier_matches = edge.inlier_matches.astype(np.uint32)
             db.write_two_view_geometry(image_ids[i], image_ids[j], tvg)
     finally:
@@ -137,14 +122,14 @@ def read_database(path: Path):
         index = {im.image_id: k for k, im in enumerate(images)}
         feats, sizes, pp = [], [], []
         for im in images:
-            kp = np.asarray(db.read_keypoints(im.image_id), np.float64)[:, :2] - 0.5
+            kp = from_colmap_pixels(np.asarray(db.read_keypoints(im.image_id), np.float64)[:, :2])
             desc = np.asarray(db.read_descriptors(im.image_id).data, np.float32) if db.exists_descriptors(im.image_id) else np.zeros((0, 128), np.float32)
             if len(desc) != len(kp):
                 desc = np.zeros((len(kp), 128), np.float32)
             feats.append(Features(kp, desc))
             cam = cameras[im.camera_id]
             sizes.append((int(cam.width), int(cam.height)))
-            pp.append([float(cam.principal_point_x) - 0.5, float(cam.principal_point_y) - 0.5])
+            pp.append(from_colmap_pixels([cam.principal_point_x, cam.principal_point_y]))
         pair_ids, all_matches = db.read_all_matches()
         matches = {int(p): np.asarray(m, np.int64) for p, m in zip(pair_ids, all_matches)}
         edges, tried = {}, {}

@@ -16,7 +16,10 @@ pycolmap.calibrate_view_graph on threeview's database (the same F's).
 Errors: focal |f - f_true| / f_true per registered image (median); rotation: the angle of
 R_j R_i^T against the truth over every pair of registered images (median).
 
-Run: nice -n 10 .venv/bin/python bench/bench_sfm_strecha.py [--scenes fountain-P11,...] [DATA_DIR]
+  threeview sfm, global   (--with-global) the same with --mapper global (pycolmap's GLOMAP)
+
+Run: nice -n 10 .venv/bin/python bench/bench_sfm_strecha.py [--scenes fountain-P11,...] [--with-global] [--keep DIR] [DATA_DIR]
+(--keep: threeview's runs are kept in DIR/SCENE, for bench/eval_sfm_intrinsics.py --keep DIR.)
 """
 
 from __future__ import annotations
@@ -58,16 +61,16 @@ def model_cameras(model):
     return focal, rot
 
 
-def run_threeview(image_dir, names, truth, work):
+def run_threeview(image_dir, names, truth, work, mapper="incremental"):
     t0 = time.perf_counter()
-    res = sfm(image_dir, work / "threeview", SfmOptions(verbose=False))
+    res = sfm(image_dir, work, SfmOptions(mapper=mapper, verbose=False))
     total = time.perf_counter() - t0
     focal, rot = model_cameras(res.model) if res.model is not None else ({}, {})
     cal = {res.names[c.images[0]]: c for c in res.calibrations}
     cal_err = [abs(cal[n].focal_length / truth[n].K[0, 0] - 1) * 100 for n in names if cal[n].focal_length is not None]
     determined = sum(c.determined for c in res.calibrations)
     return errors(names, focal, rot, truth), total, res.stage_seconds, (float(np.median(cal_err)), determined, len(res.triplets),
-                                                                        sum(t.reliable for t in res.triplets)), work / "threeview" / "database.db"
+                                                                        sum(t.reliable for t in res.triplets)), work / "database.db"
 
 
 def pycolmap_vgc_focals(database: Path, names, truth):
@@ -189,11 +192,17 @@ def write_doc(scenes, rows, calibration_rows):
 
 def main():
     args = sys.argv[1:]
-    scenes = ["fountain-P11"]
-    if "--scenes" in args:
-        k = args.index("--scenes")
-        scenes = args[k + 1].split(",")
-        del args[k:k + 2]
+    scenes, keep = ["fountain-P11"], None
+    with_global = "--with-global" in args
+    args = [a for a in args if a != "--with-global"]
+    for flag in ("--scenes", "--keep"):
+        if flag in args:
+            k = args.index(flag)
+            if flag == "--scenes":
+                scenes = args[k + 1].split(",")
+            else:
+                keep = Path(args[k + 1])
+            del args[k:k + 2]
     root = Path(args[0]) if args else ROOT.parent / "shared" / "data"
     rows, cal_rows = [], []
     tag = f" {commit()} |"
@@ -203,12 +212,18 @@ def main():
         truth = {n: read_strecha_camera(sdir / "cameras" / f"{n}.camera") for n in names}
         with tempfile.TemporaryDirectory(prefix="bench-sfm-") as tmp:
             work = Path(tmp)
-            (tv, tv_time, tv_stages, (cal_err, determined, n_trip, n_rel), tv_db) = run_threeview(sdir / "images", names, truth, work)
+            runs = (keep or work) / scene
+            (tv, tv_time, tv_stages, (cal_err, determined, n_trip, n_rel), tv_db) = run_threeview(sdir / "images", names, truth, runs)
+            if with_global:
+                gl, gl_time, gl_stages, _, _ = run_threeview(sdir / "images", names, truth, work / "threeview-global", mapper="global")
             vgc_err, vgc_ok = pycolmap_vgc_focals(tv_db, names, truth)
             inc, glob, times = run_pycolmap(sdir / "images", names, truth, work)
         n = len(names)
         stages = ", ".join(f"{k} {v:.0f} s" for k, v in tv_stages.items())
         rows.append(f"| {scene} | threeview sfm | {tv[0]}/{n} | {tv[1]:.2f} % | {tv[2]:.3f} deg | {tv_time:.0f} s ({stages}) |")
+        if with_global:
+            stages = ", ".join(f"{k} {v:.0f} s" for k, v in gl_stages.items())
+            rows.append(f"| {scene} | threeview sfm --mapper global | {gl[0]}/{n} | {gl[1]:.2f} % | {gl[2]:.3f} deg | {gl_time:.0f} s ({stages}) |")
         rows.append(f"| {scene} | pycolmap incremental | {inc[0]}/{n} | {inc[1]:.2f} % | {inc[2]:.3f} deg | "
                     f"{times['extract'] + times['match'] + times['incremental mapping']:.0f} s (extract {times['extract']:.0f} s, "
                     f"match {times['match']:.0f} s, mapping {times['incremental mapping']:.0f} s) |")
@@ -217,9 +232,10 @@ def main():
         cal_rows.append(f"| {scene} | threeview self-calibration | {cal_err:.2f} % | {determined}/{n} cameras determined, "
                         f"{n_rel}/{n_trip} triplets reliable |")
         cal_rows.append(f"| {scene} | pycolmap.calibrate_view_graph (same F's) | {vgc_err:.2f} % | returned {vgc_ok} |")
-        rows[-3:] = [r + tag for r in rows[-3:]]
+        new = 4 if with_global else 3
+        rows[-new:] = [r + tag for r in rows[-new:]]
         cal_rows[-2:] = [r + tag for r in cal_rows[-2:]]
-        print("\n".join(rows[-3:] + cal_rows[-2:]), flush=True)
+        print("\n".join(rows[-new:] + cal_rows[-2:]), flush=True)
     write_doc(scenes, rows, cal_rows)
     print(f"wrote {DOC}")
 

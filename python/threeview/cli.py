@@ -356,7 +356,7 @@ def _sfm(args: argparse.Namespace) -> int:
                              focal_prior=args.focal_prior, known_focal=args.known_focal, principal_point=args.principal_point,
                              n_features=args.features, contrast_threshold=args.contrast_threshold, max_size=args.max_size or None,
                              threshold=args.threshold, clahe=args.clahe, mask=mask, step=args.step,
-                             keyframes=False if args.all_frames else None, seed=args.seed)
+                             keyframes=False if args.all_frames else None, mapper=args.mapper, seed=args.seed)
     print(f"threeview {__version__} sfm: {args.input}", file=sys.stderr)
     result = sfm.sfm(args.input, args.out, options)
     print(f"\n{'image':<28} {'registered':>10} {'f self-cal':>11} {'+-':>7} {'f mapped':>10}")
@@ -490,6 +490,8 @@ def main(argv: list[str] | None = None) -> int:
     sf.add_argument("--threshold", type=float, default=1.0, help="RANSAC threshold, pixels of the full image")
     sf.add_argument("--clahe", action="store_true", help="CLAHE on the green channel (endoscopy)")
     sf.add_argument("--mask", type=Path, help="validity mask image (non-zero = use), the same for every image")
+    sf.add_argument("--mapper", choices=["incremental", "global"], default="incremental",
+                    help="pycolmap's incremental mapping seeded with the best triplet (default), or its global mapping (GLOMAP)")
     sf.add_argument("--seed", type=int, default=0)
     cal = sub.add_parser("calibrate", help="self-calibrate the cameras of a COLMAP database from its two-view geometries; "
                                            "write the focal lengths into it as priors")

@@ -56,6 +56,8 @@ class CameraCalibration:
     prior_source: str = ""
     estimates: list[Estimate] = field(default_factory=list)
     statement: str = ""
+    #: How the mapper's principal point was set (given, the image centre, or estimated).
+    principal_point_source: str = ""
 
 
 def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:

@@ -66,11 +66,12 @@ def write_database(path: Path, graph: ViewGraph, names, camera_groups, focal_pri
     return image_ids
 
 
-def map_incremental(database: Path, image_dir: Path, out: Path, *, init_pair=None, refine_focal: bool = True, seed: int = 0,
-                    verbose: bool = True):
+def map_incremental(database: Path, image_dir: Path, out: Path, *, init_pair=None, refine_focal: bool = True, held_cameras=(),
+                    seed: int = 0, verbose: bool = True):
     """pycolmap's incremental mapping of the database (its bundle adjustment refines the
-    priors unless ``refine_focal`` is False), started from ``init_pair`` (COLMAP image ids)
-    when given. Returns the largest reconstruction, or None."""
+    priors unless ``refine_focal`` is False; the cameras ``held_cameras`` (COLMAP ids) are held
+    either way), started from ``init_pair`` (COLMAP image ids) when given. Returns the largest
+    reconstruction, or None."""
     import pycolmap
 
     opts = pycolmap.IncrementalPipelineOptions()
@@ -79,6 +80,7 @@ def map_incremental(database: Path, image_dir: Path, out: Path, *, init_pair=Non
     opts.random_seed = seed
     opts.ba_refine_focal_length = refine_focal
     opts.ba_refine_principal_point = False
+    opts.constant_cameras = set(held_cameras)
     if init_pair is not None:
         opts.init_image_id1, opts.init_image_id2 = int(init_pair[0]), int(init_pair[1])
     out.mkdir(parents=True, exist_ok=True)
@@ -91,8 +93,143 @@ def map_incremental(database: Path, image_dir: Path, out: Path, *, init_pair=Non
         pycolmap.logging.minloglevel = level
     if not recs and init_pair is not None:
         # The seed pair can fail COLMAP's own initial-pair checks: let it choose.
-        return map_incremental(database, image_dir, out, refine_focal=refine_focal, seed=seed, verbose=verbose)
+        return map_incremental(database, image_dir, out, refine_focal=refine_focal, held_cameras=held_cameras, seed=seed, verbose=verbose)
     return max(recs.values(), key=lambda r: r.num_reg_images()) if recs else None
+
+
+def map_global(database: Path, image_dir: Path, out: Path, *, refine_focal: bool = True, held_cameras=(), seed: int = 0,
+               verbose: bool = True):
+    """pycolmap's global mapping (GLOMAP: rotation averaging, global positioning, bundle
+    adjustment) of the database, from its two-view geometries decomposed with the cameras'
+    priors; its bundle adjustment refines the focal lengths unless ``refine_focal`` is False or
+    some cameras are to be held (``held_cameras``: it cannot hold only some). Returns the
+    largest reconstruction, or None."""
+    import pycolmap
+
+    opts = pycolmap.GlobalPipelineOptions()
+    opts.min_model_size = 3
+    opts.multiple_models = False
+    opts.random_seed = seed
+    opts.mapper.bundle_adjustment.refine_focal_length = refine_focal and not held_cameras
+    opts.mapper.bundle_adjustment.refine_principal_point = False
+    out.mkdir(parents=True, exist_ok=True)
+    level = pycolmap.logging.minloglevel
+    pycolmap.logging.minloglevel = max(level, 1 if verbose else 2)
+    try:
+        recs = pycolmap.global_mapping(str(database), str(image_dir), str(out), opts)
+    finally:
+        pycolmap.logging.minloglevel = level
+    return max(recs.values(), key=lambda r: r.num_reg_images()) if recs else None
+
+
+#: Fewest registered images of one size whose (shared) principal point the final bundle
+#: adjustment estimates.
+MIN_IMAGES_FOR_PRINCIPAL_POINT = 6
+#: Images of one size whose mapped focal lengths are within this (relative) of their median
+#: look like one camera; when they are at least ``SAME_CAMERA_SHARE`` of the images of that
+#: size, their principal point is estimated as that of one shared camera, and given to all. Freed per image,
+#: it trades with the focal length and rotation (fountain-P11: 9 px from the truth on median,
+#: a 6-view rendered zoom set: 8 px from its true centre; docs/sfm.md), so otherwise it is held.
+SAME_FOCAL = 0.01
+SAME_CAMERA_SHARE = 0.75
+#: An estimated principal point farther than this from the image centre (x the larger image
+#: side) is not credible: the centre is kept.
+MAX_PRINCIPAL_POINT_SHIFT = 0.1
+
+
+def _bundle_adjust(model, camera_ids, *, refine_principal_point: bool) -> bool:
+    """One global bundle adjustment of ``model`` in place, the focal lengths of ``camera_ids``
+    refined (and their principal points with ``refine_principal_point``), every other camera
+    held. Returns whether Ceres found a usable solution."""
+    import pycolmap
+
+    opts = pycolmap.BundleAdjustmentOptions()
+    opts.refine_focal_length = True
+    opts.refine_principal_point = refine_principal_point
+    opts.refine_extra_params = False
+    config = pycolmap.BundleAdjustmentConfig()
+    for image_id in model.reg_image_ids():
+        config.add_image(image_id)
+    for cid in model.cameras:
+        if cid not in camera_ids:
+            config.set_constant_cam_intrinsics(cid)
+    config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
+    return pycolmap.create_default_bundle_adjuster(opts, config, model).solve().is_solution_usable()
+
+
+def _one_camera_principal_point(model, camera_ids):
+    """The principal point a bundle adjustment gives the registered images of ``camera_ids``
+    (one image size) when they share one camera (their median focal length to start)."""
+    import pycolmap
+
+    first = model.cameras[camera_ids[0]]
+    one = pycolmap.Reconstruction()
+    focal = float(np.median([model.cameras[c].params[0] for c in camera_ids]))
+    one.add_camera_with_trivial_rig(pycolmap.Camera(model="SIMPLE_PINHOLE", width=first.width, height=first.height,
+                                                    params=[focal, first.principal_point_x, first.principal_point_y], camera_id=1))
+    kept = [i for i in model.reg_image_ids() if model.image(i).camera_id in camera_ids]
+    for i in kept:
+        im = model.image(i)
+        one.add_image_with_trivial_frame(pycolmap.Image(name=im.name, keypoints=np.array([p.xy for p in im.points2D]).reshape(-1, 2),
+                                                        camera_id=1, image_id=i), im.cam_from_world())
+    for point in model.points3D.values():
+        track = [el for el in point.track.elements if el.image_id in set(kept)]
+        if len(track) >= 2:
+            one.add_point3D(point.xyz, pycolmap.Track(track), point.color)
+    if not _bundle_adjust(one, {1}, refine_principal_point=True):
+        return None
+    return np.array([one.cameras[1].principal_point_x, one.cameras[1].principal_point_y])
+
+
+def estimate_principal_points(model, camera_ids):
+    """The principal point of the cameras ``camera_ids`` (COLMAP ids) estimated by a final
+    global bundle adjustment, one shared by all the registered images of one size, when at
+    least ``MIN_IMAGES_FOR_PRINCIPAL_POINT`` of them, and ``SAME_CAMERA_SHARE`` of them, have
+    focal lengths alike (``SAME_FOCAL``): those adjusted as one camera; then held while the
+    focal lengths, poses and points are refined again. Returns (the refined copy of the model, or
+    ``model`` itself when nothing was estimated; camera id -> how its principal point was set)."""
+    images_of: dict[int, int] = {}
+    for image_id in model.reg_image_ids():
+        cid = model.image(image_id).camera_id
+        if cid in camera_ids:
+            images_of[cid] = images_of.get(cid, 0) + 1
+    by_size: dict[tuple[int, int], list[int]] = {}
+    for cid in images_of:
+        by_size.setdefault((model.cameras[cid].width, model.cameras[cid].height), []).append(cid)
+    how = {}
+    shared_model, estimated = type(model)(model), set()
+    for (w, h), cids in by_size.items():
+        n = sum(images_of[c] for c in cids)
+        median = np.median([model.cameras[c].params[0] for c in cids])
+        alike = [c for c in cids if abs(model.cameras[c].params[0] / median - 1) <= SAME_FOCAL]
+        n_alike = sum(images_of[c] for c in alike)
+        shared = None
+        if n < MIN_IMAGES_FOR_PRINCIPAL_POINT:
+            why = f"fewer than {MIN_IMAGES_FOR_PRINCIPAL_POINT} registered images of its size"
+        elif n_alike < max(MIN_IMAGES_FOR_PRINCIPAL_POINT, SAME_CAMERA_SHARE * n):
+            why = (f"only {n_alike} of the {n} images of its size have focal lengths within {SAME_FOCAL:.0%} of their median: "
+                   "one principal point each is not pinned down")
+        else:
+            shared = _one_camera_principal_point(model, alike)
+            why = "the bundle adjustment freeing it failed"
+        if shared is not None:
+            shift = float(np.linalg.norm(shared - np.median([[model.cameras[c].principal_point_x, model.cameras[c].principal_point_y]
+                                                             for c in cids], axis=0)))
+            if shift > MAX_PRINCIPAL_POINT_SHIFT * max(w, h):
+                shared, why = None, f"the estimate moved {shift:.0f} px: not credible"
+        if shared is None:
+            how |= {c: f"held at the start ({why})" for c in cids}
+            continue
+        for c in cids:
+            shared_model.cameras[c].principal_point_x, shared_model.cameras[c].principal_point_y = shared
+        estimated |= set(cids)
+        how |= {c: f"estimated by the final bundle adjustment as one camera's from the {n_alike} of {n} registered images of "
+                   f"{w} x {h} with focal lengths alike, shared by all {n}" for c in cids}
+    if not estimated:
+        return model, how
+    if not _bundle_adjust(shared_model, estimated, refine_principal_point=False):
+        return model, how | {c: "held at the start (the bundle adjustment with the shared estimate failed)" for c in estimated}
+    return shared_model, how
 
 
 #: Two-view geometries of these configurations carry F inliers worth decomposing. COLMAP calls

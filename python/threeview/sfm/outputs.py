@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..export import atomic_write_text, write_json, write_ply
+from ..export import atomic_write_text, from_colmap_pixels, write_json, write_ply
 
 #: Error bars of the focal-estimate plot end at a factor e^2 (~7): wider ones (singular
 #: covariances) would not fit a log axis.
@@ -102,7 +102,8 @@ def write_model_outputs(out: Path, model, names, image_sizes) -> list[Path]:
             im = by_name[name]
             pose = im.cam_from_world()
             cam = model.cameras[im.camera_id]
-            cams.append(Camera(float(cam.params[0]), np.asarray(cam.params[1:3], float), pose.rotation.matrix(), np.asarray(pose.translation)))
+            pp = from_colmap_pixels([cam.principal_point_x, cam.principal_point_y])
+            cams.append(Camera(float(cam.params[0]), pp, pose.rotation.matrix(), np.asarray(pose.translation)))
             sizes.append(size)
     if cams:
         files.append(write_html(out / "reconstruction.html", xyz, rgb, cams, sizes, title="threeview sfm"))

@@ -3,6 +3,7 @@ report."""
 
 from __future__ import annotations
 
+import shutil
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -11,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InvalidInputError
+from ..export import from_colmap_pixels
 from ..pipeline import CONTRAST_THRESHOLD
 from . import colmap as colmap_io
 from .calibration import CameraCalibration, self_calibrate
@@ -25,6 +27,7 @@ VIDEO_WINDOW = 8
 #: with its square; the three-image pipeline's 12,000 made fountain-P11's view graph take
 #: twice pycolmap's extraction and matching (docs/sfm.md).
 SFM_FEATURES = 8192
+MAPPERS = ("incremental", "global")
 
 
 @dataclass
@@ -46,6 +49,8 @@ class SfmOptions:
     mask: np.ndarray | None = None
     step: int = 1
     keyframes: bool | None = None
+    #: "incremental" (pycolmap's incremental mapping seeded with the best triplet) or "global" (GLOMAP).
+    mapper: str = "incremental"
     seed: int = 0
     verbose: bool = True
 
@@ -90,6 +95,8 @@ class _Stages:
 def _validate(opts: SfmOptions) -> None:
     if opts.camera not in (None, "per-image", "single"):
         raise InvalidInputError(f"invalid camera: {opts.camera!r}, expected 'per-image' or 'single'", "camera")
+    if opts.mapper not in MAPPERS:
+        raise InvalidInputError(f"invalid mapper: {opts.mapper!r}, expected 'incremental' or 'global'", "mapper")
     for name in ("focal_prior", "known_focal"):
         v = getattr(opts, name)
         if v is not None and not (np.isfinite(v) and v > 0):
@@ -119,6 +126,45 @@ def _seed_pair(triplets: list[TripletEstimate]):
     return best.views[a], best.views[b]
 
 
+def _mapped(stage: _Stages, opts: SfmOptions, db: Path, image_dir: Path, out: Path, triplets, ids, calibrations, graph):
+    """pycolmap's mapping of the database, its bundle adjustment refining every focal length not
+    given. When that leaves registrable images out and some cameras' focal lengths are not
+    determined by the images, the mapping is redone with those held at their start (bundle
+    adjustment cannot determine them either: on the endoscopy frames it drifts from 941 px to
+    2400 px and registers 3 of 17): the model registering more images is kept, with the
+    reason in the cameras' reports. Returns (model, COLMAP ids of the held cameras)."""
+    refine = opts.known_focal is None
+
+    def run(folder, held):
+        if opts.mapper == "global":
+            return colmap_io.map_global(db, image_dir, folder, refine_focal=refine, held_cameras=held, seed=opts.seed, verbose=opts.verbose)
+        seed = _seed_pair(triplets)
+        return colmap_io.map_incremental(db, image_dir, folder, init_pair=None if seed is None else (ids[seed[0]], ids[seed[1]]),
+                                         refine_focal=refine, held_cameras=held, seed=opts.seed, verbose=opts.verbose)
+
+    name = f"mapping (pycolmap {opts.mapper})"
+    model = stage(name, run, out / "sparse", set())
+    undetermined = {g + 1 for g, c in enumerate(calibrations) if not c.determined}
+    registrable = sum(graph.isolated_reason(v) is None for v in range(len(graph.image_sizes)))
+    registered = 0 if model is None else model.num_reg_images()
+    if not refine or not undetermined or registered >= registrable:
+        return model, set()
+    retry_dir = out / "sparse-held"
+    shutil.rmtree(retry_dir, ignore_errors=True)
+    retry = stage(f"{name}, undetermined focal lengths held", run, retry_dir, undetermined)
+    if retry is None or retry.num_reg_images() <= registered:
+        shutil.rmtree(retry_dir, ignore_errors=True)
+        return model, set()
+    shutil.rmtree(out / "sparse", ignore_errors=True)
+    retry_dir.rename(out / "sparse")
+    for cid in undetermined:
+        cal = calibrations[cid - 1]
+        cal.prior_source += (f"; held by the mapper (with it refined, bundle adjustment registered {registered} of "
+                             f"{registrable} images, held {retry.num_reg_images()})")
+        cal.statement += f"; held by the mapper (refined, it registered only {registered} of {registrable} images)"
+    return retry, undetermined
+
+
 def _image_reports(names, graph, triplets, calibrations, camera_of, model, sizes):
     reg = {im.name: im for im in model.images.values() if im.has_pose} if model is not None else {}
     out = []
@@ -133,7 +179,9 @@ def _image_reports(names, graph, triplets, calibrations, camera_of, model, sizes
         if name in reg:
             im = reg[name]
             pose = im.cam_from_world()
-            entry["mapped"] = {"focal_length": float(model.cameras[im.camera_id].params[0]),
+            cam = model.cameras[im.camera_id]
+            entry["mapped"] = {"focal_length": float(cam.params[0]),
+                               "principal_point": from_colmap_pixels([cam.principal_point_x, cam.principal_point_y]).tolist(),
                                "cam_from_world_R": pose.rotation.matrix().tolist(), "cam_from_world_t": np.asarray(pose.translation).tolist()}
         else:
             why = graph.isolated_reason(v)
@@ -150,10 +198,12 @@ def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, 
     sizes = graph.image_sizes
     files = []
     report = {
-        "convention": "cam_from_world: X_cam = R X_world + t in the COLMAP model's frame; COLMAP pixels (centre of the first pixel at 0.5)",
+        "convention": "cam_from_world: X_cam = R X_world + t in the COLMAP model's frame; principal points in threeview pixels "
+                      "(centre of the first pixel at 0; the COLMAP model's at 0.5)",
         "images": _image_reports(names, graph, triplets, calibrations, camera_of, model, sizes),
         "cameras": [{"images": [names[v] for v in c.images], "focal_length": c.focal_length, "rel_std": c.rel_std,
-                     "determined": c.determined, "statement": c.statement, "prior_for_mapping": c.prior, "prior_source": c.prior_source}
+                     "determined": c.determined, "statement": c.statement, "prior_for_mapping": c.prior, "prior_source": c.prior_source,
+                     "principal_point": c.principal_point_source}
                     for c in calibrations],
         "view_graph": {"pairs_matched": len(graph.tried), "edges": len(graph.edges),
                        "pairs": [{"pair": [names[i], names[j]], "matches": m, "inliers": n, "edge": (i, j) in graph.edges}
@@ -226,10 +276,14 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None) -> 
         db = out / "database.db"
         ids = stage("COLMAP database", colmap_io.write_database, db, graph, images.names, [c.images for c in calibrations],
                     [c.prior for c in calibrations], pp)
-        seed = _seed_pair(triplets)
-        model = stage("mapping (pycolmap incremental)", colmap_io.map_incremental, db, image_dir, out / "sparse",
-                      init_pair=None if seed is None else (ids[seed[0]], ids[seed[1]]), refine_focal=opts.known_focal is None,
-                      seed=opts.seed, verbose=opts.verbose)
+        for c in calibrations:
+            c.principal_point_source = "given, held" if opts.principal_point is not None else "the image centre, held"
+        model, held = _mapped(stage, opts, db, image_dir, out, triplets, ids, calibrations, graph)
+        camera_ids = {g + 1 for g in range(len(calibrations))} - held
+        if model is not None and opts.principal_point is None and opts.known_focal is None:
+            model, pp_how = stage("principal point", colmap_io.estimate_principal_points, model, camera_ids)
+            for cid, how in pp_how.items():
+                calibrations[cid - 1].principal_point_source = how
         if model is not None:
             from ..export import write_colmap
 

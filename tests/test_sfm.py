@@ -212,3 +212,98 @@ def test_focal_plot_survives_singular_uncertainties(tmp_path):
     estimates = [Estimate((0, 1, 2), 3.8e5, 1.5e4, False, True), Estimate((0, 1, 2), 700.0, float("inf"), False, True)]
     cals = [CameraCalibration([0], 763.0, 0.16, False, estimates=estimates), CameraCalibration([1], None, None, False)]
     assert plot_focal_estimates(tmp_path / "f.png", ["a", "b"], cals).stat().st_size > 0
+
+
+def _look_at(centre, target):
+    z = (target - centre) / np.linalg.norm(target - centre)
+    x = np.cross([0.0, 1.0, 0.0], z)
+    x /= np.linalg.norm(x)
+    R = np.array([x, np.cross(z, x), z])
+    return R, -R @ centre
+
+
+def _mapped_model(focal_lengths, true_pp, size=(640, 480), seed=0):
+    """A pycolmap model of a ring of cameras around a cloud, mapped with the principal point at
+    the image centre while the images were taken with ``true_pp`` (threeview pixels)."""
+    from threeview.export import to_colmap_pixels
+
+    rng = np.random.default_rng(seed)
+    xyz = rng.uniform(-1, 1, size=(400, 3))
+    model = pycolmap.Reconstruction()
+    tracks = [[] for _ in xyz]
+    for k, f in enumerate(focal_lengths):
+        angle = 1.2 * k / len(focal_lengths) - 0.6
+        R, t = _look_at(np.array([4 * np.sin(angle), 1.5 * np.cos(3 * angle), -4 * np.cos(angle)]), np.zeros(3))
+        cam_pts = xyz @ R.T + t
+        uv = f * cam_pts[:, :2] / cam_pts[:, 2:] + np.asarray(true_pp) + rng.normal(scale=0.3, size=(len(xyz), 2))
+        centre = to_colmap_pixels([(size[0] - 1) / 2, (size[1] - 1) / 2])
+        model.add_camera_with_trivial_rig(pycolmap.Camera(model="SIMPLE_PINHOLE", width=size[0], height=size[1],
+                                                          params=[f, *centre], camera_id=k + 1))
+        model.add_image_with_trivial_frame(pycolmap.Image(name=f"v{k}", keypoints=to_colmap_pixels(uv), camera_id=k + 1, image_id=k + 1),
+                                           pycolmap.Rigid3d(pycolmap.Rotation3d(R), t))
+        for n in range(len(xyz)):
+            tracks[n].append(pycolmap.TrackElement(k + 1, n))
+    for n, p in enumerate(xyz):
+        model.add_point3D(p, pycolmap.Track(tracks[n]), np.zeros(3, np.uint8))
+    return model
+
+
+def test_the_principal_point_of_one_camera_is_estimated_and_shared():
+    """Eight images with one focal length, taken with the principal point 20 px off the centre:
+    the final bundle adjustment recovers it, shared by all; with focal lengths unlike each
+    other it is held at the centre, and the report says why."""
+    from threeview.export import from_colmap_pixels
+    from threeview.sfm.colmap import estimate_principal_points
+
+    true_pp = np.array([335.5, 227.5])
+    model = _mapped_model([500.0] * 8, true_pp)
+    refined, how = estimate_principal_points(model, set(model.cameras))
+    pps = [from_colmap_pixels([c.principal_point_x, c.principal_point_y]) for c in refined.cameras.values()]
+    assert np.allclose(pps, pps[0]) and np.linalg.norm(pps[0] - true_pp) < 2.0, pps[0]
+    assert all("estimated by the final bundle adjustment" in h for h in how.values())
+    assert all(abs(c.params[0] / 500 - 1) < 0.01 for c in refined.cameras.values())
+    unlike = _mapped_model([400.0, 480, 560, 640, 720, 800, 880, 960], true_pp)
+    same, how = estimate_principal_points(unlike, set(unlike.cameras))
+    assert same is unlike and all("held at the start" in h and "focal lengths" in h for h in how.values())
+
+
+def test_undetermined_focal_lengths_are_held_when_refining_them_loses_images(tmp_path, monkeypatch):
+    """The mapper's first run (focal lengths refined) registers 3 of 5 images; the rerun with
+    the undetermined camera held registers all 5: that one is kept and the report says so."""
+    from threeview.sfm import run as sfm_run
+    from threeview.sfm.calibration import CameraCalibration
+    from threeview.sfm.viewgraph import ViewGraph
+
+    class Model:
+        def __init__(self, n):
+            self.n = n
+
+        def num_reg_images(self):
+            return self.n
+
+    def fake_incremental(db, image_dir, folder, *, held_cameras, **_):
+        folder.mkdir(parents=True)
+        (folder / "held").write_text(str(sorted(held_cameras)))
+        return Model(5 if held_cameras else 3)
+
+    monkeypatch.setattr(sfm_run.colmap_io, "map_incremental", fake_incremental)
+    edges = {(i, i + 1): None for i in range(4)}
+    graph = ViewGraph([(100, 100)] * 5, [None] * 5, edges, {})
+    cal = CameraCalibration(list(range(5)), 900.0, 0.4, False, prior=900.0, prior_source="undetermined estimate")
+    stage = sfm_run._Stages(verbose=False)
+    model, held = sfm_run._mapped(stage, SfmOptions(verbose=False), tmp_path / "db", tmp_path, tmp_path, [], {}, [cal], graph)
+    assert model.num_reg_images() == 5 and held == {1}
+    assert (tmp_path / "sparse" / "held").read_text() == "[1]" and not (tmp_path / "sparse-held").exists()
+    assert "held by the mapper" in cal.statement and "3 of 5" in cal.statement
+
+
+def test_global_mapper_registers_the_zoom_set(zoom, tmp_path):
+    images, cameras = zoom
+    result = sfm(ImageSet(list(images), [f"view{k}.png" for k in range(N_VIEWS)]), tmp_path,
+                 SfmOptions(n_features=1500, max_size=None, per_image=3, mapper="global", verbose=False))
+    assert all(result.registered())
+    assert "mapping (pycolmap global)" in result.stage_seconds
+    for mapped, cam in zip(result.mapped_focal_lengths(), cameras):
+        assert abs(mapped / cam.focal_length - 1) < 0.03, (mapped, cam.focal_length)
+    with pytest.raises(InvalidInputError, match="mapper"):
+        sfm(ImageSet(list(images), [f"view{k}.png" for k in range(N_VIEWS)]), tmp_path / "bad", SfmOptions(mapper="glomap"))

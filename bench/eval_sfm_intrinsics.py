@@ -177,6 +177,7 @@ def main():
             if model is None:
                 rows.append(f"| {scene} | {label} | 0/{len(names)} | | | | |")
                 continue
+            model.update_point_3d_errors()  # a bundle adjustment leaves the stored ones stale
             n_reg, ferr, rerr = errors(names, *model_cameras(model), truth)
             rows.append(f"| {scene} | {label} | {n_reg}/{len(names)} | {ferr:.2f} % | {rerr:.3f} deg | "
                         f"{principal_point_error(model, truth):.1f} px | {model.compute_mean_reprojection_error():.3f} px |")

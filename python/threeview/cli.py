@@ -483,7 +483,8 @@ def main(argv: list[str] | None = None) -> int:
     sf.add_argument("--triplets-per-image", type=int, default=4, help="strongest triplets kept per image (default 4; 0: all)")
     sf.add_argument("--focal-prior", type=float, help="approximate focal length (pixels), used where the images do not determine it")
     sf.add_argument("--known-focal", type=float, help="calibrated focal length (pixels), held by the mapper")
-    sf.add_argument("--principal-point", type=float, nargs=2, metavar=("CX", "CY"), help="default: the image centres")
+    sf.add_argument("--principal-point", type=float, nargs=2, metavar=("CX", "CY"),
+                    help="held (default: the image centres, then estimated where the images determine it, docs/sfm.md)")
     sf.add_argument("--max-size", type=int, default=1536, help="features on images downscaled to this size (default 1536; 0: full size)")
     sf.add_argument("--features", type=int, default=SFM_FEATURES, help=f"most SIFT features per image (default {SFM_FEATURES}, COLMAP's)")
     sf.add_argument("--contrast-threshold", type=float, default=CONTRAST_THRESHOLD, help=f"SIFT contrast threshold (default {CONTRAST_THRESHOLD})")

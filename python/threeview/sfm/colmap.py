@@ -229,6 +229,7 @@ def estimate_principal_points(model, camera_ids):
         return model, how
     if not _bundle_adjust(shared_model, estimated, refine_principal_point=False):
         return model, how | {c: "held at the start (the bundle adjustment with the shared estimate failed)" for c in estimated}
+    shared_model.update_point_3d_errors()  # the points' stored errors, as the written model reports them
     return shared_model, how
 
 

@@ -356,7 +356,7 @@ def _sfm(args: argparse.Namespace) -> int:
                              focal_prior=args.focal_prior, known_focal=args.known_focal, principal_point=args.principal_point,
                              n_features=args.features, contrast_threshold=args.contrast_threshold, max_size=args.max_size or None,
                              threshold=args.threshold, clahe=args.clahe, mask=mask, step=args.step,
-                             keyframes=False if args.all_frames else None, seed=args.seed)
+                             keyframes=False if args.all_frames else None, mapper=args.mapper, seed=args.seed)
     with _executor(args) as executor:
         print(f"threeview {__version__} sfm: {args.input}, features and triplets on {executor.describe()}", file=sys.stderr)
         result = sfm.sfm(args.input, args.out, options, executor=executor)
@@ -484,13 +484,16 @@ def main(argv: list[str] | None = None) -> int:
     sf.add_argument("--triplets-per-image", type=int, default=4, help="strongest triplets kept per image (default 4; 0: all)")
     sf.add_argument("--focal-prior", type=float, help="approximate focal length (pixels), used where the images do not determine it")
     sf.add_argument("--known-focal", type=float, help="calibrated focal length (pixels), held by the mapper")
-    sf.add_argument("--principal-point", type=float, nargs=2, metavar=("CX", "CY"), help="default: the image centres")
+    sf.add_argument("--principal-point", type=float, nargs=2, metavar=("CX", "CY"),
+                    help="held (default: the image centres, then estimated where the images determine it, docs/sfm.md)")
     sf.add_argument("--max-size", type=int, default=1536, help="features on images downscaled to this size (default 1536; 0: full size)")
     sf.add_argument("--features", type=int, default=SFM_FEATURES, help=f"most SIFT features per image (default {SFM_FEATURES}, COLMAP's)")
     sf.add_argument("--contrast-threshold", type=float, default=CONTRAST_THRESHOLD, help=f"SIFT contrast threshold (default {CONTRAST_THRESHOLD})")
     sf.add_argument("--threshold", type=float, default=1.0, help="RANSAC threshold, pixels of the full image")
     sf.add_argument("--clahe", action="store_true", help="CLAHE on the green channel (endoscopy)")
     sf.add_argument("--mask", type=Path, help="validity mask image (non-zero = use), the same for every image")
+    sf.add_argument("--mapper", choices=["incremental", "global"], default="incremental",
+                    help="pycolmap's incremental mapping seeded with the best triplet (default), or its global mapping (GLOMAP)")
     sf.add_argument("--seed", type=int, default=0)
     _add_executor_options(sf, 0, "0: faster than a local cluster on 2 shared cores, docs/batch.md")
     cal = sub.add_parser("calibrate", help="self-calibrate the cameras of a COLMAP database from its two-view geometries; "

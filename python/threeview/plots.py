@@ -16,6 +16,8 @@ from .points import SOURCE_NAMES, THREE_VIEW
 
 SOURCE_COLOURS = {THREE_VIEW: "#d62728", 0: "#1f77b4", 1: "#2ca02c", 2: "#ff7f0e"}
 MAX_MATCH_LINES = 250
+#: Resolution of the saved pictures (dots per inch).
+DPI = 110
 
 
 def _figure(*args, **kw):
@@ -30,7 +32,8 @@ def _figure(*args, **kw):
 def _save(plt, fig, path: Path) -> Path:
     path = Path(path)
     tmp = path.with_name(f".{path.stem}.partial{path.suffix}")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    # zlib level 1: a third of the default's encoding time for files ~20 % larger.
+    fig.savefig(tmp, dpi=DPI, bbox_inches="tight", pil_kwargs={"compress_level": 1})
     plt.close(fig)
     tmp.replace(path)
     return path
@@ -38,12 +41,20 @@ def _save(plt, fig, path: Path) -> Path:
 
 def plot_matches(images, rec, path: Path, seed: int = 0) -> Path:
     """The three pairs side by side with (a sample of) their inlier matches."""
-    plt, (fig, axes) = _figure(3, 1, figsize=(12, 13))
+    import cv2
+    from matplotlib.collections import LineCollection
+
+    width_in = 12
+    plt, (fig, axes) = _figure(3, 1, figsize=(width_in, 13))
     rng = np.random.default_rng(seed)
     for ax, r in zip(axes, rec.pairs):
         i, j = r.pair
         a, b = (np.asarray(images[k]) for k in (i, j))
         a, b = (im[:, :, ::-1] if im.ndim == 3 else np.repeat(im[:, :, None], 3, axis=2) for im in (a, b))
+        # Drawn at the resolution the figure shows: matplotlib's resampling of full-size images
+        # took most of the output writing (7 s of a Strecha triplet's 9 s).
+        scale = min(1.0, width_in * DPI / (a.shape[1] + b.shape[1]))
+        a, b = (cv2.resize(im, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA) if scale < 1 else im for im in (a, b))
         h = max(a.shape[0], b.shape[0])
         canvas = np.zeros((h, a.shape[1] + b.shape[1], 3), np.uint8)
         canvas[: a.shape[0], : a.shape[1]] = a
@@ -51,10 +62,10 @@ def plot_matches(images, rec, path: Path, seed: int = 0) -> Path:
         ax.imshow(canvas)
         m = r.inlier_matches
         sample = m[rng.choice(len(m), size=min(len(m), MAX_MATCH_LINES), replace=False)]
-        p, q = rec.keypoints[i][sample[:, 0]], rec.keypoints[j][sample[:, 1]]
+        p, q = rec.keypoints[i][sample[:, 0]] * scale, rec.keypoints[j][sample[:, 1]] * scale
         colours = plt.cm.hsv(rng.uniform(size=len(sample)))
-        for (x0, y0), (x1, y1), c in zip(p, q, colours):
-            ax.plot([x0, x1 + a.shape[1]], [y0, y1], "-", color=c, lw=0.6, alpha=0.8)
+        segments = np.stack([p, q + [a.shape[1], 0.0]], axis=1)
+        ax.add_collection(LineCollection(segments, colors=colours, linewidths=0.6, alpha=0.8))
         ax.set_title(f"pair {i}-{j}: {r.inliers} inliers of {r.matches} matches ({len(sample)} drawn), "
                      f"mean Sampson {r.mean_sampson_px:.2f} px; two-view: {r.two_view}", fontsize=9)
         ax.axis("off")
@@ -156,7 +167,7 @@ def _frustum(camera, size: tuple[int, int], depth: float) -> np.ndarray:
 def write_html(path: Path, xyz: np.ndarray, colors, cameras, image_sizes, title: str = "threeview reconstruction") -> Path:
     """A single self-contained HTML file (plotly.js embedded): points in their colours and the
     camera frusta; rotate, zoom and hover in any browser, offline."""
-    import plotly.graph_objects as go
+    import plotly.io as pio
 
     ok = np.isfinite(xyz).all(axis=1)
     centres = np.array([c.centre for c in cameras])
@@ -167,16 +178,16 @@ def write_html(path: Path, xyz: np.ndarray, colors, cameras, image_sizes, title:
     rgb = np.full((len(pts), 3), 120) if colors is None else np.asarray(colors)[ok]
     extent = np.ptp(np.vstack([pts, centres]), axis=0).max() if len(pts) else 1.0
     depth = 0.08 * float(extent)
-    traces = [go.Scatter3d(x=pts[:, 0], y=pts[:, 1], z=pts[:, 2], mode="markers", name=f"points ({len(pts)})",
-                           marker=dict(size=2, color=[f"rgb({r},{g},{b})" for r, g, b in rgb]))]
+    traces = [dict(type="scatter3d", x=pts[:, 0], y=pts[:, 1], z=pts[:, 2], mode="markers", name=f"points ({len(pts)})",
+                   marker=dict(size=2, color=[f"rgb({r},{g},{b})" for r, g, b in rgb]))]
     for k, (c, size) in enumerate(zip(cameras, image_sizes)):
         f = _frustum(c, size, depth)
-        traces.append(go.Scatter3d(x=f[:, 0], y=f[:, 1], z=f[:, 2], mode="lines", name=f"camera {k} (f={c.focal_length:.1f})",
-                                   line=dict(width=5)))
-    fig = go.Figure(traces)
+        traces.append(dict(type="scatter3d", x=f[:, 0], y=f[:, 1], z=f[:, 2], mode="lines", name=f"camera {k} (f={c.focal_length:.1f})",
+                           line=dict(width=5)))
     # Camera 0's frame has y down: look from behind camera 0 with -y up.
-    fig.update_layout(title=title, scene=dict(aspectmode="data",
-                                              camera=dict(up=dict(x=0, y=-1, z=0), eye=dict(x=0.4, y=-0.8, z=-1.8))),
-                      margin=dict(l=0, r=0, t=40, b=0))
-    atomic_write_text(Path(path), fig.to_html(include_plotlyjs=True, full_html=True))
+    layout = dict(title=dict(text=title), scene=dict(aspectmode="data", camera=dict(up=dict(x=0, y=-1, z=0), eye=dict(x=0.4, y=-0.8, z=-1.8))),
+                  margin=dict(l=0, r=0, t=40, b=0))
+    # Written unvalidated: plotly's per-element validation of the colour strings took 0.6 s.
+    html = pio.to_html(dict(data=traces, layout=layout), include_plotlyjs=True, full_html=True, validate=False)
+    atomic_write_text(Path(path), html)
     return Path(path)

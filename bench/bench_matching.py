@@ -1,8 +1,9 @@
-"""Descriptor matching time: threeview's BLAS matcher (exact mutual nearest neighbours + ratio
-test) against OpenCV's brute-force matcher doing the same job, and OpenCV's FLANN kd-tree
+"""Descriptor matching time: threeview's matcher (``threeview::matching`` in the core: exact mutual
+nearest neighbours + ratio test) against OpenCV's brute-force matcher doing the same job, and OpenCV's FLANN kd-tree
 matcher (approximate) as a faster peer, in one run on SIFT from two Strecha fountain-P11 images
 at 1536 px, at the default density and at the dense setting.
-Run: .venv/bin/python bench/bench_matching.py [DATA_DIR]"""
+Writes the section "matching" of docs/benchmarks.md (bench/record.py; --no-write: print only).
+Run: .venv/bin/python bench/bench_matching.py [DATA_DIR] [--no-write]"""
 
 from __future__ import annotations
 
@@ -16,7 +17,11 @@ import numpy as np
 from threeview.matching import mutual_ratio_matches
 from threeview.pipeline import detect
 
-DATA = Path(sys.argv[1] if len(sys.argv) > 1 else Path(__file__).resolve().parents[2] / "shared" / "data")
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from record import Figure, record  # noqa: E402
+
+ARGS = [a for a in sys.argv[1:] if not a.startswith("--")]
+DATA = Path(ARGS[0] if ARGS else Path(__file__).resolve().parents[2] / "shared" / "data")
 RATIO = 0.8
 
 
@@ -40,16 +45,23 @@ def main() -> None:
     scene = DATA / "strecha" / "fountain-P11" / "images"
     images = [cv2.imread(str(scene / f"000{i}.jpg")) for i in (0, 1)]
     flann = cv2.FlannBasedMatcher({"algorithm": 1, "trees": 4}, {"checks": 64})
-    print("setting            | features  | threeview BLAS      | OpenCV brute force       | OpenCV FLANN (approx.)")
-    for label, n, ct in (("default", 8000, 0.04), ("dense", 12000, 0.02)):
+    rows, figs = [], []
+    for label, n, ct in (("8,000 at contrast 0.04", 8000, 0.04), ("12,000 at contrast 0.02 (default)", 12000, 0.02)):
         a, b = (detect(img, n_features=n, contrast_threshold=ct).descriptors for img in images)
         t_ours, ours = best_of(lambda: set(map(tuple, mutual_ratio_matches(a, b, RATIO).tolist())))
         t_bf, bf = best_of(lambda: opencv_mutual(cv2.BFMatcher(cv2.NORM_L2), a, b), reps=1)
         t_fl, fl = best_of(lambda: opencv_mutual(flann, a, b))
-        assert ours == bf, "the BLAS matcher must return the brute-force matches"
-        print(f"{label:18} | {len(a):5}x{len(b):5} | {t_ours:5.2f} s {len(ours):5} m   | {t_bf:5.2f} s ({t_bf / t_ours:4.1f}x) same  "
-              f"| {t_fl:5.2f} s ({t_fl / t_ours:4.1f}x) {len(fl & ours) / len(ours):5.1%} of exact")
-
+        assert ours == bf, "threeview's matcher must return the brute-force matches"
+        rows.append(f"| {label} | {len(a)} x {len(b)} | {t_ours:.3f} s, {len(ours)} matches | {t_bf:.2f} s ({t_bf / t_ours:.1f}x), same matches "
+                    f"| {t_fl:.2f} s ({t_fl / t_ours:.1f}x), {len(fl & ours) / len(ours):.1%} of the exact ones |")
+        key = "default" if n == 12000 else "sparse"
+        figs += [Figure(f"matching.{key}_s", f"threeview, {label}", t_ours, "s", 0.15 if n == 12000 else None),
+                 Figure(f"matching.{key}_bf_ratio", f"OpenCV brute force / threeview, {label}", t_bf / t_ours, "x", better="higher")]
+    body = ("SIFT of fountain-P11 images 0 and 1 at 1536 px, mutual nearest neighbours with Lowe's ratio 0.8, best of 3 runs "
+            "(OpenCV brute force one run). The script asserts that the two exact matchers return the same set; OpenCV's "
+            "FLANN kd-tree matcher (4 trees, 64 checks) is the approximate peer. Target: issue 15's 0.15 s per pair.\n\n"
+            "| setting | descriptors | threeview | OpenCV brute force | OpenCV FLANN |\n|---|---|---|---|---|\n" + "\n".join(rows))
+    record("matching", "bench/bench_matching.py", figs, body, write="--no-write" not in sys.argv)
 
 if __name__ == "__main__":
     main()

@@ -96,7 +96,7 @@ fn check_points(points: &[threeview::points::Point]) {
 
 fuzz_target!(|data: &[u8]| {
     let mut b = Bytes(data);
-    match b.byte() % 10 {
+    match b.byte() % 11 {
         0 => {
             // decompose on arbitrary matrices and points
             let f = [b.matrix(), b.matrix(), b.matrix()];
@@ -295,6 +295,20 @@ fuzz_target!(|data: &[u8]| {
                 assert!(init.chosen.is_none_or(|k| k < init.candidates.len()));
                 assert!(init.candidates.iter().all(|c| !c.score.is_nan() && c.cost.is_none_or(|v| !v.is_nan())));
                 check_points(&init.reconstruction.points);
+            }
+        }
+        10 => {
+            // descriptor matching on arbitrary values, shapes and ratios
+            let dim = (b.byte() % 9) as usize;
+            let rows = |b: &mut Bytes<'_>| -> Vec<f32> { let n = (b.byte() % 40) as usize * dim.max(1) + (b.byte() % 3 == 0) as usize; (0..n).map(|_| b.f64() as f32).collect() };
+            let (da, db) = (rows(&mut b), rows(&mut b));
+            if let Ok(m) = threeview::matching::mutual_ratio_matches(&da, &db, dim, b.f64() as f32) {
+                assert!(m.windows(2).all(|w| w[0][0] < w[1][0]), "rows matched twice or unsorted: {m:?}");
+                assert!(m.iter().all(|p| p[0] < da.len() / dim && p[1] < db.len() / dim));
+                let mut columns: Vec<usize> = m.iter().map(|p| p[1]).collect();
+                columns.sort_unstable();
+                columns.dedup();
+                assert_eq!(columns.len(), m.len(), "a column matched twice: {m:?}");
             }
         }
         _ => {

@@ -18,8 +18,8 @@ const LANES: usize = 8;
 
 /// Index pairs `[i, j]` such that `b[j]` is `a[i]`'s nearest neighbour (L2), nearer than `ratio`
 /// times the second nearest, and `a[i]` is `b[j]`'s nearest neighbour. `a` and `b` hold `dim`
-/// floats per descriptor, row-major. Ties go to the lower index; an exact tie for the nearest
-/// fails the ratio test. Sorted by `i`.
+/// floats per descriptor, row-major. An exact tie for a row's nearest column or for a column's
+/// nearest row is no match. Sorted by `i`.
 pub fn mutual_ratio_matches(a: &[f32], b: &[f32], dim: usize, ratio: f32) -> Result<Vec<[usize; 2]>> {
     validate(a, b, dim, ratio)?;
     let (n, m) = (a.len() / dim, b.len() / dim);
@@ -50,6 +50,11 @@ pub fn mutual_ratio_matches(a: &[f32], b: &[f32], dim: usize, ratio: f32) -> Res
             out.push([i, near.index]);
         }
     }
+    // Two rows at a column's minimum tie for its nearest row: like a tie for a row's nearest
+    // column, neither is a match.
+    let mut per_column = vec![0u32; m];
+    out.iter().for_each(|p| per_column[p[1]] += 1);
+    out.retain(|p| per_column[p[1]] == 1);
     Ok(out)
 }
 
@@ -148,8 +153,10 @@ mod tests {
             let mut d: Vec<(f64, usize)> = (0..m).map(|j| (dist(i, j), j)).collect();
             d.sort_by(|x, y| x.0.total_cmp(&y.0));
             let (first, j) = d[0];
-            let column_best = (0..n).map(|k| (dist(k, j), k)).min_by(|x, y| x.0.total_cmp(&y.0)).expect("rows").1;
-            if first < (ratio as f64).powi(2) * d[1].0 && column_best == i {
+            let column: Vec<f64> = (0..n).map(|k| dist(k, j)).collect();
+            let nearest_row = column.iter().copied().fold(f64::INFINITY, f64::min);
+            let unique = column.iter().filter(|&&v| v == nearest_row).count() == 1;
+            if first < (ratio as f64).powi(2) * d[1].0 && unique && column[i] == nearest_row {
                 out.push([i, j]);
             }
         }
@@ -175,11 +182,13 @@ mod tests {
     }
 
     #[test]
-    fn an_exact_tie_fails_the_ratio_test() {
-        let a = [0.0, 0.0, 5.0, 5.0];
-        let b = [1.0, 0.0, 1.0, 0.0, 9.0, 9.0];
-        let m = mutual_ratio_matches(&a, &b, 2, 0.99).expect("valid");
+    fn an_exact_tie_is_no_match() {
+        // a[0]'s two nearest columns tie.
+        let m = mutual_ratio_matches(&[0.0, 0.0, 5.0, 5.0], &[1.0, 0.0, 1.0, 0.0, 9.0, 9.0], 2, 0.99).expect("valid");
         assert!(m.iter().all(|p| p[0] != 0), "{m:?}");
+        // b[0]'s two nearest rows tie (a duplicated descriptor); b[1] has one.
+        let m = mutual_ratio_matches(&[0.0, 0.0, 0.0, 0.0, 7.0, 7.0], &[0.5, 0.0, 7.0, 7.5], 2, 0.8).expect("valid");
+        assert_eq!(m, vec![[2, 1]]);
     }
 
     #[test]

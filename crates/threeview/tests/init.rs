@@ -9,6 +9,7 @@ use rand_distr::StandardNormal;
 use threeview::init::{initialise, Descriptors, InitInput, InitMode, InitOptions};
 use threeview::robust::{find_fundamental, RansacOptions};
 use threeview::simulate::{random_scene, RandomSceneParams, Scene};
+use threeview::reliability::Warning;
 use threeview::{Error, FocalMode, ImageGeometry, PAIRS};
 
 /// One image's keypoints (the scene's points with noise, then `extra` random clutter) and the
@@ -177,4 +178,76 @@ fn bad_input_is_a_typed_error() {
     let mut inp = input(&s, &im, &rf, true);
     inp.focal_prior = Some([1000.0, f64::INFINITY, 1000.0]);
     assert!(matches!(initialise(&inp, &InitOptions::default()), Err(Error::InvalidInput { argument, .. }) if argument == "focal_prior"));
+}
+
+/// Nearly collinear centres (camera 1 0.02-0.04 off the line of cameras 0 and 2, smallest
+/// triangle angle about 1-2 deg), each camera looking near the origin at 300 points.
+fn collinear_scene(seed: u64) -> Scene {
+    use nalgebra::{Vector2, Vector3};
+    use threeview::simulate::camera_looking_at;
+    let mut r = rng(seed);
+    let size = (1024.0, 768.0);
+    let pp = Vector2::new((size.0 - 1.0) / 2.0, (size.1 - 1.0) / 2.0);
+    let dir = Vector3::new(1.0, r.random_range(-0.2..0.2), 0.0).normalize();
+    let off = Vector3::new(0.0, 0.0, r.random_range(0.02..0.04));
+    let base = Vector3::new(0.0, 0.0, -4.0);
+    let centres = [base - dir, base + off, base + dir * r.random_range(1.5..2.5)];
+    let cameras = centres.map(|c| {
+        let target = Vector3::new(r.random_range(-0.3..0.3), r.random_range(-0.3..0.3), 0.0);
+        camera_looking_at(1024.0 * r.random_range(0.6..1.2), pp, c, target, r.random_range(-0.3..0.3))
+    });
+    let points = (0..300).map(|_| Vector3::new(r.random_range(-1.0..1.0), r.random_range(-1.0..1.0), r.random_range(-1.0..1.0))).collect();
+    Scene { cameras, image_size: size, points }
+}
+
+fn says_collinear(reasons: &[String]) -> bool {
+    reasons.iter().any(|w| w.contains("collinear"))
+}
+
+/// Collinear centres leave the baseline ratio undetermined by the three F's (the decomposition
+/// warns), but the three-view tracks the joint refinement fits determine it: the verdict no
+/// longer gives that warning as a reason (it did before), and the ratio is right.
+#[test]
+fn collinear_centres_are_no_reason_when_the_tracks_fix_the_ratio() {
+    let (mut warned, mut reliable) = (0, 0);
+    for seed in 0..6 {
+        let s = collinear_scene(300 + seed);
+        let im = images(&s, 0.5, 0.1, &mut rng(400 + seed));
+        let rf = robust_f(&im);
+        let init = initialise(&input(&s, &im, &rf, false), &InitOptions::default()).expect("initialise");
+        let (f_err, r_err, c_err) = max_errors(&init.cameras, &truth(&s));
+        println!("seed {seed}: focal {f_err:.4}, rotation {:.3} deg, centres {c_err:.4}, {:?}", r_err.to_degrees(), init.verdict.reasons);
+        if !init.cameras.warnings.iter().any(|w| matches!(w, Warning::CollinearCentres { .. })) {
+            continue;
+        }
+        warned += 1;
+        reliable += usize::from(init.verdict.reliable);
+        assert!(!says_collinear(&init.verdict.reasons), "seed {seed}: {:?}", init.verdict.reasons);
+        assert!(f_err < 0.05 && r_err.to_degrees() < 0.5 && c_err < 0.02, "seed {seed}: focal {f_err}, centres {c_err}");
+    }
+    assert!(warned >= 4 && reliable >= 2, "{warned} scenes warned collinear, {reliable} reliable");
+}
+
+/// The same scenes with no point seen in all three views (each pair matches its own third of
+/// the points): nothing fixes the ratio, camera 2's distance is wrong, and the warning stays.
+#[test]
+fn collinear_centres_without_three_view_tracks_stay_flagged() {
+    let mut wrong = 0;
+    for seed in 0..6 {
+        let s = collinear_scene(300 + seed);
+        let mut im = images(&s, 0.5, 0.0, &mut rng(400 + seed));
+        for (k, m) in im.matches.iter_mut().enumerate() {
+            m.retain(|x| x[0] % 3 == k);
+        }
+        let rf = robust_f(&im);
+        let Ok(init) = initialise(&input(&s, &im, &rf, false), &InitOptions::default()) else { continue };
+        let (f_err, r_err, c_err) = max_errors(&init.cameras, &truth(&s));
+        println!("seed {seed}: focal {f_err:.4}, rotation {:.3} deg, centres {c_err:.4}, {:?}", r_err.to_degrees(), init.verdict.reasons);
+        assert!(!init.verdict.reliable, "seed {seed}");
+        if init.cameras.warnings.iter().any(|w| matches!(w, Warning::CollinearCentres { .. })) {
+            assert!(says_collinear(&init.verdict.reasons), "seed {seed}: {:?}", init.verdict.reasons);
+        }
+        wrong += usize::from(c_err > 0.05);
+    }
+    assert!(wrong >= 4, "only {wrong} of 6 scenes without tracks are wrong: the test shows nothing");
 }

@@ -3,6 +3,7 @@
 
 use super::{Candidate, InitInput};
 use crate::points::Reconstruction;
+use crate::reliability::Warning;
 use crate::three_view::{ThreeViewCameras, PAIRS};
 use std::collections::HashSet;
 
@@ -10,7 +11,8 @@ use std::collections::HashSet;
 pub struct VerdictThresholds {
     /// Best score (px^2) above which the initialisation does not explain the matches (RMS ~1 px).
     pub reliable_score: f64,
-    /// Fewer three-view tracks leave the joint refinement with little three-view evidence.
+    /// Fewer three-view tracks leave the joint refinement with little three-view evidence (and
+    /// leave the baseline ratio of nearly collinear centres to the F's).
     pub min_tracks: usize,
     /// A three-view track disagrees when it reprojects farther than this (pixels) ...
     pub track_outlier_px: f64,
@@ -86,7 +88,24 @@ impl Verdict {
         input: &InitInput<'_>,
         t: &VerdictThresholds,
     ) -> Self {
-        let mut reasons: Vec<String> = cams.warnings.iter().map(|w| w.to_string()).collect();
+        let c = &candidates[chosen];
+        let three: Vec<usize> = (0..rec.points.len()).filter(|&k| rec.tracks.keypoints[k].iter().all(Option::is_some)).collect();
+        let disagreeing = if three.is_empty() {
+            1.0
+        } else {
+            three.iter().filter(|&&k| !rec.points[k].converged || rec.points[k].error_px > t.track_outlier_px).count() as f64 / three.len() as f64
+        };
+        // Collinear centres leave the ratio of the baselines undetermined by the three F's (the
+        // decomposition's Eqs. 14-16), not by three-view tracks, which fix it for any centres
+        // the points are not on the line of. A refinement (it fits the tracks) on enough tracks
+        // that agree has its ratio from them, so the warning is about its start, not about it.
+        let ratio_from_tracks = c.inlier_matches.is_some() && three.len() >= t.min_tracks && disagreeing <= t.track_disagreement;
+        let mut reasons: Vec<String> = cams
+            .warnings
+            .iter()
+            .filter(|w| !(ratio_from_tracks && matches!(w, Warning::CollinearCentres { .. })))
+            .map(|w| w.to_string())
+            .collect();
         let f0 = input.geometry.f0;
         for (v, c) in cams.cameras.iter().enumerate() {
             let r = c.focal_length / f0;
@@ -97,21 +116,16 @@ impl Verdict {
                 ));
             }
         }
-        let three: Vec<usize> = (0..rec.points.len()).filter(|&k| rec.tracks.keypoints[k].iter().all(Option::is_some)).collect();
         if three.len() < t.min_tracks {
             reasons.push(format!("only {} points are seen in all three images: the three views barely constrain each other", three.len()));
-        } else {
-            let bad = three.iter().filter(|&&k| !rec.points[k].converged || rec.points[k].error_px > t.track_outlier_px).count() as f64 / three.len() as f64;
-            if bad > t.track_disagreement {
-                reasons.push(format!(
-                    "{} of the points seen in all three images reproject more than {} px away: the three views do not agree on one set of cameras",
-                    percent(bad),
-                    t.track_outlier_px
-                ));
-            }
+        } else if disagreeing > t.track_disagreement {
+            reasons.push(format!(
+                "{} of the points seen in all three images reproject more than {} px away: the three views do not agree on one set of cameras",
+                percent(disagreeing),
+                t.track_outlier_px
+            ));
         }
         let found: Vec<&Candidate> = candidates.iter().filter(|c| c.score.is_finite()).collect();
-        let c = &candidates[chosen];
         let Some(best) = found.iter().map(|c| c.score).min_by(f64::total_cmp) else { return Verdict::from_reasons(reasons) };
         if c.label.starts_with("focal sweep") {
             reasons.push("the focal lengths come from a sweep, not from the fundamental matrices".into());

@@ -54,8 +54,8 @@ def commit() -> str:
 
 
 def kind(reason: str) -> str:
-    """A reason without its numbers, so that equal kinds are counted together."""
-    return re.sub(r"[-+]?\d[\d.,]*(e[-+]?\d+)?\s*%?", "#", reason)[:70]
+    """A reason without its numbers and explanation, so that equal kinds are counted together."""
+    return re.sub(r"[-+]?\d[\d.,]*(e[-+]?\d+)?\s*%?", "#", re.split(r"[:(]", reason)[0]).strip()
 
 
 def fundamental(ci, cj) -> np.ndarray:
@@ -216,6 +216,21 @@ def docs_section(before: dict, after: dict) -> str:
         rb, ra = reason_counts(b, ds, False), reason_counts(a, ds, False)
         for k in sorted(set(rb) | set(ra), key=lambda k: -rb.get(k, 0)):
             lines.append(f"| {ds} | {k} | {rb.get(k, 0)} | {ra.get(k, 0)} |")
+    inliers = [r for r in a if r["dataset"] == "Strecha" and "error" not in r and not r["wrong"]
+               and any(kind(x).startswith("the refined cameras keep only") for x in r["reasons"])]
+    lines += ["", "Right Strecha results the inlier rule flags, the worst pair's share of its RANSAC inliers kept at the "
+              "refinement's 1 px and within 3 px of the refined cameras' epipolar lines: "
+              + "; ".join(f"{r['triplet']} {min(r['pair_kept']):.2f} / {min(r['pair_within3']):.2f}" for r in inliers) + "."]
+    trusted_wrong = [r for r in a if "error" not in r and r["wrong"] and r["reliable"]]
+    lines += ["", "Wrong but reliable after the change: " + ("none" if not trusted_wrong else "; ".join(
+        f"{r['triplet']} ({r['dataset']}): focal {r['ferr_pct']:.1f} %, rotation {r['R_deg']:.2f} deg, translation {r['t_deg']:.1f} deg"
+        for r in trusted_wrong)) + "."]
+    known = [r for r in a if r["dataset"] == "endoscopy, known focal" and "error" not in r]
+    if known:
+        lines += ["", f"Endoscopy with the known focal length: rotation errors {min(r['R_deg'] for r in known):.2f}-"
+                  f"{max(r['R_deg'] for r in known):.2f} deg, translation-direction errors {min(r['t_deg'] for r in known):.1f}-"
+                  f"{max(r['t_deg'] for r in known):.1f} deg; {sum(r['t_deg'] > T_FAIL_DEG for r in known)} of {len(known)} are wrong by "
+                  "the translation rule alone."]
     return "\n".join(lines)
 
 

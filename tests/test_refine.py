@@ -5,6 +5,7 @@ import pytest
 
 import threeview
 from threeview.export import read_ply, write_colmap, write_ply
+from threeview import refine
 from threeview.refine import RefineOptions, bundle_adjust, reprojection_errors, to_pycolmap
 from threeview.synthetic import random_scene
 
@@ -178,3 +179,56 @@ def test_a_diverged_adjustment_keeps_the_initial_cameras(monkeypatch):
     assert ref.kept_initial and "focal length went to 1e-09 px" in ref.warnings[-1]
     monkeypatch.setattr(refine, "_adjust", real)
     assert not bundle_adjust(cloud, kps, [scene.image_size] * 3).kept_initial
+
+
+def test_focal_std_of_generic_scenes_is_their_error_scale():
+    """The covariance's focal standard deviation is the size of the actual focal errors of
+    generic scenes (not a bound far off in either direction), and then they stay free."""
+    rng = np.random.default_rng(5)
+    ratios = []
+    for _ in range(8):
+        scene, kps, res, cloud = noisy_initialisation(rng, 1.0)
+        ref = bundle_adjust(cloud, kps, [scene.image_size] * 3)
+        std = np.array(ref.focal_std)
+        assert np.isfinite(std).all() and std.max() < refine.HOLD_FOCAL_STD, std
+        assert not any("held at the initial ones" in w for w in ref.warnings), ref.warnings
+        truth = np.array([c.focal_length for c in scene.cameras])
+        ratios += list(np.abs(ref.focal_lengths / truth - 1) / std)
+    # |error| / std of a Gaussian has median 0.67.
+    assert 0.2 < np.median(ratios) < 2.0, ratios
+
+
+def forward_motion(lateral: float, rng):
+    """Three cameras moving along their optical axis (by 0.3, `lateral` sideways) with no
+    rotation: the focal lengths are not determined. Initial cameras: the true poses with the
+    focal lengths 20 % off, points triangulated from them."""
+    from threeview.cameras import Camera
+
+    size, f, n = (1024, 768), 800.0, 300
+    pp = np.array([(size[0] - 1) / 2, (size[1] - 1) / 2])
+    X = np.c_[rng.uniform(-1, 1, n), rng.uniform(-1, 1, n), rng.uniform(3, 6, n)]
+    cams = [Camera(f, pp, np.eye(3), -np.array([lateral * k * (-1) ** k, 0.0, 0.3 * k])) for k in range(3)]
+    kps = [(X @ c.R.T + c.t)[:, :2] / (X @ c.R.T + c.t)[:, 2:] * f + pp + rng.normal(scale=0.5, size=(n, 2)) for c in cams]
+    ids = np.c_[np.arange(n), np.arange(n)]
+    return threeview.reconstruct_points([c._replace(focal_length=1.2 * f) for c in cams], kps, [ids] * 3), kps, size
+
+
+def test_undetermined_focal_lengths_are_held_and_said():
+    cloud, kps, size = forward_motion(0.02, np.random.default_rng(1))
+    ref = bundle_adjust(cloud, kps, [size] * 3)
+    # Nearly pure forward motion: a singular covariance (or a one-sigma interval reaching f = 0).
+    assert not max(ref.focal_std) < refine.HOLD_FOCAL_STD, ref.focal_std
+    assert np.allclose(ref.focal_lengths, 960.0), ref.focal_lengths
+    assert ref.termination == "CONVERGENCE"
+    assert any("not determined by these views" in w and "held at the initial ones" in w for w in ref.warnings), ref.warnings
+    # Without the hold they go where the flat cost lets them: far from where they started.
+    free = bundle_adjust(cloud, kps, [size] * 3, RefineOptions(hold_undetermined_focal=False))
+    assert np.abs(free.focal_lengths / 960.0 - 1).max() > 0.05, free.focal_lengths
+
+
+def test_barely_determined_focal_lengths_stay_free_with_a_warning():
+    cloud, kps, size = forward_motion(0.3, np.random.default_rng(1))
+    ref = bundle_adjust(cloud, kps, [size] * 3)
+    assert refine.FOCAL_STD < max(ref.focal_std) < refine.HOLD_FOCAL_STD, ref.focal_std
+    assert not np.allclose(ref.focal_lengths, 960.0)
+    assert any("barely determine them" in w for w in ref.warnings), ref.warnings

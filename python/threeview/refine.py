@@ -10,18 +10,23 @@ Principal points are not refined by default: with three views they are weakly ob
 and trade off against rotation and focal length. When asked to refine them, a principal
 point that moves further than ``principal_point_max_shift`` (fraction of the image's larger
 side) from where it started is taken as unobservable: the adjustment is repeated with the
-principal points held and a warning says so.
+principal points held and a warning says so. Focal lengths are judged by their relative
+standard deviation in the adjustment's covariance: above ``FOCAL_STD`` a warning says they are
+barely determined; from ``HOLD_FOCAL_STD`` on (or a singular covariance: forward motion with
+little rotation, e.g. endoscopy) the views do not determine them, the adjustment is repeated
+with them held at the initial ones and a warning gives the numbers (bench/ba_endoscopy.py).
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
 from .cameras import Camera
 from .errors import InvalidInputError, ConvergenceError
+from .initialiser import OPTIONS
 from .points import PointCloud
 
 LOSSES = ("trivial", "soft_l1", "cauchy", "huber")
@@ -35,11 +40,12 @@ COLMAP_PIXEL_OFFSET = 0.5
 #: minimises a robust loss, not this score, so a good refinement may raise it a little; above
 #: this factor it diverged, and the initial cameras are kept.
 DIVERGENCE_FACTOR = 1.5
-#: A refinement that stops without converging after moving a focal length by more than
-#: FOCAL_DRIFT while the RMS changes by less than RMS_UNCHANGED (relative) crawled along a valley
-#: of the cost in which the focal lengths are not determined.
-FOCAL_DRIFT = 0.05
-RMS_UNCHANGED = 0.2
+#: A focal length whose relative standard deviation in the adjustment's covariance exceeds this
+#: is barely determined by the views (the initialiser's verdict's bound): a warning says so ...
+FOCAL_STD = OPTIONS["focal_std"]
+#: ... and from this one on (or a singular covariance) not at all: the one-sigma interval
+#: reaches f = 0, nothing is known of the focal length's size, and it is held at the initial one.
+HOLD_FOCAL_STD = 1.0
 #: A refinement whose outlier deletion leaves less than this fraction of the observations moved
 #: the cameras away from what the matches say (a converged one keeps more than 0.9 of them).
 MIN_KEPT_OBSERVATIONS = 0.5
@@ -61,6 +67,9 @@ class RefineOptions:
     outlier_px: float | None = 4.0
     max_iterations: int = 100
     principal_point_max_shift: float = 0.1
+    #: Hold the focal lengths at the initial ones when the adjustment's covariance says nothing
+    #: of their size (``HOLD_FOCAL_STD``), and adjust again; off: return where Ceres stopped.
+    hold_undetermined_focal: bool = True
 
     def validate(self) -> None:
         if self.loss not in LOSSES:
@@ -73,7 +82,7 @@ class RefineOptions:
             raise InvalidInputError(f"invalid max_iterations: {self.max_iterations!r} is not an integer", "max_iterations")
         if not 1 <= self.max_iterations <= MAX_ITERATIONS:
             raise InvalidInputError(f"invalid max_iterations: must be in 1-{MAX_ITERATIONS}, got {self.max_iterations}", "max_iterations")
-        for flag in ("refine_focal_length", "refine_principal_point", "shared_camera"):
+        for flag in ("refine_focal_length", "refine_principal_point", "shared_camera", "hold_undetermined_focal"):
             if not isinstance(getattr(self, flag), (bool, np.bool_)):
                 raise InvalidInputError(f"invalid {flag}: {getattr(self, flag)!r} is not True or False", flag)
         if not (np.isfinite(self.principal_point_max_shift) and self.principal_point_max_shift >= 0):
@@ -105,6 +114,10 @@ class Refinement:
     reconstruction: object = field(default=None, repr=False)  # the refined pycolmap.Reconstruction
     #: True when the adjustment diverged and the initial cameras and points were kept (see ``warnings``).
     kept_initial: bool = False
+    #: Relative standard deviation of each focal length in the adjustment's covariance (inf:
+    #: singular; None: focal lengths held). From ``HOLD_FOCAL_STD`` on they were then held at
+    #: the initial ones (see ``warnings``).
+    focal_std: tuple[float, ...] | None = None
 
     @property
     def focal_lengths(self) -> np.ndarray:
@@ -234,12 +247,45 @@ def _adjust(rec, options: RefineOptions, refine_pp: bool):
     level = pycolmap.logging.minloglevel
     pycolmap.logging.minloglevel = 2
     try:
-        summary = pycolmap.create_default_bundle_adjuster(ba, config, rec).solve()
+        adjuster = pycolmap.create_default_ceres_bundle_adjuster(ba, config, rec)
+        summary = adjuster.solve()
     finally:
         pycolmap.logging.minloglevel = level
     if not summary.is_solution_usable():
         raise ConvergenceError(f"bundle adjustment failed: {summary.brief_report()}")
-    return summary
+    return summary, adjuster
+
+
+def _focal_std(rec, adjuster, summary, shared: bool) -> tuple[float, ...]:
+    """Relative standard deviations of the focal lengths at the solution: Ceres's covariance
+    (the inverse of the robustified J^T J, unit residual variance) times the residual variance
+    per coordinate of the observations adjusted. The robust loss down-weights residuals, which
+    only makes the estimate larger, never hides an undetermined focal length."""
+    import pycolmap
+
+    squared, n_obs = 0.0, 0
+    for pid in rec.point3D_ids():
+        xyz = rec.point3D(pid).xyz
+        for el in rec.point3D(pid).track.elements:
+            image = rec.image(el.image_id)
+            proj = rec.camera(image.camera_id).img_from_cam(image.cam_from_world() * xyz)
+            if proj is not None:
+                squared += float(np.sum((proj - image.points2D[el.point2D_idx].xy) ** 2))
+                n_obs += 1
+    variance = squared / max(2 * n_obs - summary.ceres_summary.num_effective_parameters, 1)
+    # A singular system is an answer here (inf), not something for Ceres to log.
+    level = pycolmap.logging.minloglevel
+    pycolmap.logging.minloglevel = 2
+    try:
+        cov = pycolmap.estimate_ba_covariance(pycolmap.BACovarianceOptions(), rec, adjuster)
+    finally:
+        pycolmap.logging.minloglevel = level
+    out = []
+    for camera_id in ([1] if shared else [1, 2, 3]):
+        block = None if cov is None else cov.get_other_params_cov(rec.camera(camera_id).params)
+        f = rec.camera(camera_id).params[0]
+        out.append(float("inf") if block is None or not np.isfinite(block[0, 0]) else float(np.sqrt(max(variance * block[0, 0], 0.0)) / f))
+    return tuple(out * 3 if shared else out)
 
 
 def _camera_from(rec, v: int) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
@@ -275,28 +321,50 @@ def bundle_adjust(cloud: PointCloud, keypoints, image_sizes, options: RefineOpti
     errors_before = reprojection_errors(cloud.cameras, cloud.xyz, keypoints, observations)
     warnings: list[str] = []
 
-    def run(refine_pp: bool):
+    def run(refine_pp: bool, refine_focal: bool):
+        opts = replace(options, refine_focal_length=refine_focal)
         rec, point_ids = to_pycolmap(cloud, keypoints, image_sizes, shared_camera=options.shared_camera, colors=colors, names=names)
-        summary = _adjust(rec, options, refine_pp)
+        summary, adjuster = _adjust(rec, opts, refine_pp)
         iterations = summary.ceres_summary.num_successful_steps + summary.ceres_summary.num_unsuccessful_steps
         removed = 0
         if options.outlier_px is not None:
             before = rec.compute_num_observations()
             _delete_outliers(rec, options.outlier_px)
             removed = before - rec.compute_num_observations()
-            summary = _adjust(rec, options, refine_pp)
+            summary, adjuster = _adjust(rec, opts, refine_pp)
             iterations += summary.ceres_summary.num_successful_steps + summary.ceres_summary.num_unsuccessful_steps
+        std = _focal_std(rec, adjuster, summary, options.shared_camera) if refine_focal else None
         _normalise_gauge(rec)
-        return rec, point_ids, summary, iterations, removed
+        return rec, point_ids, summary, iterations, removed, std
 
-    rec, point_ids, summary, iterations, removed = run(options.refine_principal_point)
-    if options.refine_principal_point:
+    refine_pp = options.refine_principal_point
+    rec, point_ids, summary, iterations, removed, focal_std = run(refine_pp, options.refine_focal_length)
+    if refine_pp:
         limit = options.principal_point_max_shift
         shifts = [np.linalg.norm(_camera_from(rec, v)[1] - cloud.cameras[v].principal_point) / max(image_sizes[v]) for v in range(3)]
         if max(shifts) > limit:
             warnings.append(f"principal points moved by up to {max(shifts):.0%} of the image size (limit {limit:.0%}): "
                             "not observable from these views, refined again with the principal points held")
-            rec, point_ids, summary, iterations, removed = run(False)
+            refine_pp = False
+            rec, point_ids, summary, iterations, removed, focal_std = run(refine_pp, options.refine_focal_length)
+    worst = None if focal_std is None else max(focal_std)
+    if worst is not None and not worst < HOLD_FOCAL_STD and options.hold_undetermined_focal:
+        # The covariance says nothing of the focal lengths' size (forward motion with little
+        # rotation, e.g. endoscopy): Ceres crawls along that direction to its iteration bound,
+        # and where it stops means nothing, so they are held at the initial ones (which the
+        # user's prior or calibration sets when given).
+        amount = f"only to +-{100 * worst:.3g} %" if np.isfinite(worst) else "not at all (singular covariance)"
+        stopped = str(summary.termination_type).rsplit(".", 1)[-1]
+        moved = ", ".join(f"{_camera_from(rec, v)[0]:.4g}" for v in range(3))
+        warnings.append(f"the focal lengths are not determined by these views: bundle adjustment's covariance gives them {amount} "
+                        f"({'converged' if stopped == 'CONVERGENCE' else 'stopped without converging'} after {iterations} iterations "
+                        f"at {moved} px); held at the initial ones and adjusted again (give a focal prior or the known focal length)")
+        first = iterations
+        rec, point_ids, summary, iterations, removed, _ = run(refine_pp, False)
+        iterations += first
+    elif worst is not None and worst > FOCAL_STD:
+        warnings.append(f"bundle adjustment's covariance gives the focal lengths only to +-{100 * worst:.3g} %: "
+                        "these views barely determine them (give a focal prior or the known focal length)")
 
     cameras = tuple(Camera(*_camera_from(rec, v)) for v in range(3))
     xyz = np.full((len(cloud), 3), np.nan)
@@ -313,30 +381,19 @@ def bundle_adjust(cloud: PointCloud, keypoints, image_sizes, options: RefineOpti
     initial_rms = float(np.sqrt(np.mean(errors_before**2)))
     final_rms = float(np.sqrt(np.mean(errors_after**2))) if len(errors_after) else float("inf")
     if termination != "CONVERGENCE":
-        warnings.append(f"bundle adjustment stopped without converging ({termination}) after {iterations} iterations"
-                        + _undetermined_focal(cloud.cameras, cameras, initial_rms, final_rms))
+        warnings.append(f"bundle adjustment stopped without converging ({termination}) after {iterations} iterations")
     index = {o: k for k, o in enumerate(observations)}
     same = errors_before[[index[o] for o in remaining]] if remaining else errors_before[:0]
     worse = _divergence(cameras, image_sizes, same, errors_after, len(observations), options.outlier_px or 4.0, initial_rms, final_rms)
     if worse is None:
         return Refinement(cameras, xyz, kept, errors_before, errors_after, initial_rms, final_rms,
-                          iterations, termination, removed, time.perf_counter() - start, tuple(warnings), rec)
+                          iterations, termination, removed, time.perf_counter() - start, tuple(warnings), rec, focal_std=focal_std)
     # Keep the better of the two: the initial cameras and points, as a model of their own.
     initial, _ = to_pycolmap(cloud, keypoints, image_sizes, shared_camera=options.shared_camera, colors=colors, names=names)
     ok = cloud.converged
     return Refinement(tuple(cloud.cameras), np.where(ok[:, None], cloud.xyz, np.nan), ok.copy(), errors_before, errors_before,
                       initial_rms, initial_rms, iterations, termination, 0, time.perf_counter() - start,
                       tuple(warnings) + (worse,), initial, kept_initial=True)
-
-
-def _undetermined_focal(initial, refined, initial_rms, final_rms) -> str:
-    """Why it did not converge, when that is the focal lengths drifting along a flat valley of
-    the cost (forward motion with little rotation, e.g. endoscopy: bench/ba_endoscopy.py)."""
-    drift = max(abs(b.focal_length / a.focal_length - 1) for a, b in zip(initial, refined))
-    if drift > FOCAL_DRIFT and abs(final_rms - initial_rms) < RMS_UNCHANGED * initial_rms:
-        return (f": the focal lengths moved by up to {100 * drift:.3g} % while the reprojection RMS stayed at {final_rms:.3g} px, "
-                "so these views do not determine them (give a focal prior or the known focal length)")
-    return ""
 
 
 def _divergence(cameras, image_sizes, before_kept, after_kept, n_observations, tau, initial_rms, final_rms) -> str | None:

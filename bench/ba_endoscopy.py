@@ -15,15 +15,18 @@ with the focal length unknown and with the known 677.17 px, then bundle adjustme
 Per row: termination, iterations, RMS before -> after, focal lengths, the largest focal error
 against 677.17 px, the largest relative focal standard deviation of the covariance (inf:
 singular). ``--strecha K``: the default against "free, no hold" on K Strecha triplets
-(bench/eval_strecha_all.py's features): the hold must leave them alone.
+(bench/eval_strecha_all.py's features), and on those of ``--strecha-extra scene:i-j-k,...``:
+the hold must leave the determined ones alone.
 
-Run: nice -n 10 .venv/bin/python bench/ba_endoscopy.py [--triplets N] [--strecha K] [--write-docs docs/reliability.md]
+Run: nice -n 10 .venv/bin/python bench/ba_endoscopy.py [--triplets N] [--strecha K [--strecha-extra LIST]]
+     [--write-docs docs/reliability.md]
 --write-docs replaces the section between BA_BEGIN and BA_END of that file.
 """
 
 from __future__ import annotations
 
 import datetime
+import itertools
 import subprocess
 import sys
 import time
@@ -88,13 +91,17 @@ def endoscopy(n_triplets: int, lines: list[str], summary: dict) -> None:
             print(lines[-1], flush=True)
 
 
-def strecha(k: int, lines: list[str]) -> None:
+def strecha(k: int, extra: list[str], lines: list[str]) -> None:
     sys.path.insert(0, str(Path(__file__).resolve().parent))
     from eval_strecha_all import SCENES, Scene
     from verdict_table import strecha_pair
 
     scenes = [Scene(DATA, name) for name in SCENES]
-    picked = [(sc, (i, i + 1, i + 2)) for sc in scenes for i in range(0, len(sc.names) - 2, 4)][:k]
+    # Round robin over the scenes, every fourth start.
+    per_scene = [[(sc, (i, i + 1, i + 2)) for i in range(0, len(sc.names) - 2, 4)] for sc in scenes]
+    picked = [t for group in itertools.zip_longest(*per_scene) for t in group if t is not None][:k]
+    by_name = {sc.name: sc for sc in scenes}
+    picked += [(by_name[name], tuple(map(int, tri.split("-")))) for name, tri in (e.split(":") for e in extra)]
     lines += ["", "| Strecha triplet | focal std | held | largest change against free, no hold | seconds (default / no hold) |", "|---|---|---|---|---|"]
     for sc, tri in picked:
         cache: dict = {}
@@ -107,8 +114,9 @@ def strecha(k: int, lines: list[str]) -> None:
         b, tb = adjust(cloud, kps, [sc.size] * 3, RefineOptions(), False)
         change = max(float(np.max(np.abs(np.r_[x.focal_length, x.R.ravel(), x.t] - np.r_[y.focal_length, y.R.ravel(), y.t])))
                      for x, y in zip(a.cameras, b.cameras))
-        held = any("held at the initial ones" in w for w in a.warnings)
-        lines.append(f"| {sc.name} {'-'.join(map(str, tri))} | {100 * max(a.focal_std):.2g} % | {'yes' if held else 'no'} | {change:.1e} | {ta:.1f} / {tb:.1f} |")
+        held = "initial cameras kept (diverged)" if a.kept_initial else "yes" if any("held at the initial ones" in w for w in a.warnings) else "no"
+        std = "-" if a.focal_std is None else f"{100 * max(a.focal_std):.2g} %"
+        lines.append(f"| {sc.name} {'-'.join(map(str, tri))} | {std} | {held} | {change:.1e} | {ta:.1f} / {tb:.1f} |")
         print(lines[-1], flush=True)
 
 
@@ -127,7 +135,7 @@ def main(argv) -> int:
         lines.append(f"| {label} | {name} | {sum(c for c, *_ in rows)} of {len(rows)} | {np.median([r[1] for r in rows]):.0f} | "
                      f"{100 * np.median([r[2] for r in rows]):.0f} % | {med_std} |")
     if "--strecha" in argv:
-        strecha(int(opt("--strecha", 3)), lines)
+        strecha(int(opt("--strecha", 3)), [e for e in opt("--strecha-extra", "").split(",") if e], lines)
     text = "\n".join(lines)
     print(text)
     if "--write-docs" in argv:

@@ -115,8 +115,8 @@ class Refinement:
     #: True when the adjustment diverged and the initial cameras and points were kept (see ``warnings``).
     kept_initial: bool = False
     #: Relative standard deviation of each focal length in the adjustment's covariance (inf:
-    #: singular; None: focal lengths held). From ``HOLD_FOCAL_STD`` on they were then held at
-    #: the initial ones (see ``warnings``).
+    #: singular; None: focal lengths held, or the initial cameras kept). From ``HOLD_FOCAL_STD``
+    #: on they were then held at the initial ones (see ``warnings``).
     focal_std: tuple[float, ...] | None = None
 
     @property

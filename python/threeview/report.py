@@ -53,7 +53,8 @@ def to_json(rec) -> dict:
             "reprojection_rms_px": {"before": r.initial_rms_px, "after": r.final_rms_px},
             "median_error_px": {"before": float(np.median(r.errors_before_px)), "after": float(np.median(r.errors_after_px))},
             "iterations": r.iterations, "termination": r.termination, "outlier_observations_removed": r.outliers_removed,
-            "focal_std": None if r.focal_std is None else [v if np.isfinite(v) else None for v in r.focal_std],
+            # Three digits: the covariance's last bits depend on Ceres's thread count.
+            "focal_std": None if r.focal_std is None else [float(f"{v:.3g}") if np.isfinite(v) else None for v in r.focal_std],
             "kept_initial": bool(r.kept_initial), "seconds": r.seconds, "warnings": list(r.warnings),
         }
     return out

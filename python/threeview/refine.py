@@ -208,14 +208,31 @@ def _delete_outliers(rec, threshold_px: float) -> None:
     pycolmap.ObservationManager(rec).filter_points3D_with_large_reprojection_error(threshold_px, set(rec.point3D_ids()))
 
 
-def _normalise_gauge(rec) -> None:
-    """Similarity that makes camera 0 the world frame and |C1 - C0| = 1."""
+def _normalise_gauge(rec) -> tuple[float, np.ndarray, np.ndarray]:
+    """Similarity that makes camera 0 the world frame and |C1 - C0| = 1; returns it as
+    (scale, R, t), x -> scale (R x + t)."""
     import pycolmap
 
     M0 = rec.image(1).cam_from_world().matrix()
     c0, c1 = rec.image(1).projection_center(), rec.image(2).projection_center()
     scale = 1.0 / np.linalg.norm(c1 - c0)
     rec.transform(pycolmap.Sim3d(scale, pycolmap.Rotation3d(M0[:, :3]), scale * M0[:, 3]))
+    return scale, M0[:, :3], M0[:, 3]
+
+
+def _adjusted_points(rec, point_ids: dict, n_points: int):
+    """The cloud's points as the model now has them (NaN where deleted), which are kept, and
+    the remaining observations (point, view, keypoint): one pass over the model."""
+    xyz = np.full((n_points, 3), np.nan)
+    kept = np.zeros(n_points, bool)
+    remaining = []
+    for pid, n in point_ids.items():
+        if rec.exists_point3D(pid):
+            point = rec.point3D(pid)
+            xyz[n] = point.xyz
+            kept[n] = True
+            remaining += [(n, el.image_id - 1, el.point2D_idx) for el in point.track.elements]
+    return xyz, kept, remaining
 
 
 def _adjust(rec, options: RefineOptions, refine_pp: bool):
@@ -256,22 +273,15 @@ def _adjust(rec, options: RefineOptions, refine_pp: bool):
     return summary, adjuster
 
 
-def _focal_std(rec, adjuster, summary, shared: bool) -> tuple[float, ...]:
+def _focal_std(rec, adjuster, summary, shared: bool, errors_px: np.ndarray) -> tuple[float, ...]:
     """Relative standard deviations of the focal lengths at the solution: Ceres's covariance
     (the inverse of the robustified J^T J, unit residual variance) times the residual variance
-    per coordinate of the observations adjusted. The robust loss down-weights residuals, which
-    only makes the estimate larger, never hides an undetermined focal length."""
+    per coordinate of the observations adjusted (``errors_px``, one per observation). The robust
+    loss down-weights residuals, which only makes the estimate larger, never hides an
+    undetermined focal length."""
     import pycolmap
 
-    squared, n_obs = 0.0, 0
-    for pid in rec.point3D_ids():
-        xyz = rec.point3D(pid).xyz
-        for el in rec.point3D(pid).track.elements:
-            image = rec.image(el.image_id)
-            proj = rec.camera(image.camera_id).img_from_cam(image.cam_from_world() * xyz)
-            if proj is not None:
-                squared += float(np.sum((proj - image.points2D[el.point2D_idx].xy) ** 2))
-                n_obs += 1
+    squared, n_obs = float(np.sum(errors_px**2)), len(errors_px)
     variance = squared / max(2 * n_obs - summary.ceres_summary.num_effective_parameters, 1)
     # A singular system is an answer here (inf), not something for Ceres to log.
     level = pycolmap.logging.minloglevel
@@ -333,12 +343,15 @@ def bundle_adjust(cloud: PointCloud, keypoints, image_sizes, options: RefineOpti
             removed = before - rec.compute_num_observations()
             summary, adjuster = _adjust(rec, opts, refine_pp)
             iterations += summary.ceres_summary.num_successful_steps + summary.ceres_summary.num_unsuccessful_steps
-        std = _focal_std(rec, adjuster, summary, options.shared_camera) if refine_focal else None
-        _normalise_gauge(rec)
-        return rec, point_ids, summary, iterations, removed, std
+        xyz, kept, remaining = _adjusted_points(rec, point_ids, len(cloud))
+        errors = reprojection_errors(tuple(Camera(*_camera_from(rec, v)) for v in range(3)), xyz, keypoints, remaining)
+        std = _focal_std(rec, adjuster, summary, options.shared_camera, errors) if refine_focal else None
+        scale, R, t = _normalise_gauge(rec)
+        # Reprojection errors do not change under the similarity; the points move with it.
+        return rec, summary, iterations, removed, std, (scale * (xyz @ R.T + t), kept, remaining, errors)
 
     refine_pp = options.refine_principal_point
-    rec, point_ids, summary, iterations, removed, focal_std = run(refine_pp, options.refine_focal_length)
+    rec, summary, iterations, removed, focal_std, points = run(refine_pp, options.refine_focal_length)
     if refine_pp:
         limit = options.principal_point_max_shift
         shifts = [np.linalg.norm(_camera_from(rec, v)[1] - cloud.cameras[v].principal_point) / max(image_sizes[v]) for v in range(3)]
@@ -346,7 +359,7 @@ def bundle_adjust(cloud: PointCloud, keypoints, image_sizes, options: RefineOpti
             warnings.append(f"principal points moved by up to {max(shifts):.0%} of the image size (limit {limit:.0%}): "
                             "not observable from these views, refined again with the principal points held")
             refine_pp = False
-            rec, point_ids, summary, iterations, removed, focal_std = run(refine_pp, options.refine_focal_length)
+            rec, summary, iterations, removed, focal_std, points = run(refine_pp, options.refine_focal_length)
     worst = None if focal_std is None else max(focal_std)
     if worst is not None and not worst < HOLD_FOCAL_STD and options.hold_undetermined_focal:
         # The covariance says nothing of the focal lengths' size (forward motion with little
@@ -360,23 +373,14 @@ def bundle_adjust(cloud: PointCloud, keypoints, image_sizes, options: RefineOpti
                         f"({'converged' if stopped == 'CONVERGENCE' else 'stopped without converging'} after {iterations} iterations "
                         f"at {moved} px); held at the initial ones and adjusted again (give a focal prior or the known focal length)")
         first = iterations
-        rec, point_ids, summary, iterations, removed, _ = run(refine_pp, False)
+        rec, summary, iterations, removed, _, points = run(refine_pp, False)
         iterations += first
     elif worst is not None and worst > FOCAL_STD:
         warnings.append(f"bundle adjustment's covariance gives the focal lengths only to +-{100 * worst:.3g} %: "
                         "these views barely determine them (give a focal prior or the known focal length)")
 
     cameras = tuple(Camera(*_camera_from(rec, v)) for v in range(3))
-    xyz = np.full((len(cloud), 3), np.nan)
-    kept = np.zeros(len(cloud), bool)
-    remaining = []
-    for pid, n in point_ids.items():
-        if rec.exists_point3D(pid):
-            point = rec.point3D(pid)
-            xyz[n] = point.xyz
-            kept[n] = True
-            remaining += [(n, el.image_id - 1, el.point2D_idx) for el in point.track.elements]
-    errors_after = reprojection_errors(cameras, xyz, keypoints, remaining)
+    xyz, kept, remaining, errors_after = points
     termination = str(summary.termination_type).rsplit(".", 1)[-1]
     initial_rms = float(np.sqrt(np.mean(errors_before**2)))
     final_rms = float(np.sqrt(np.mean(errors_after**2))) if len(errors_after) else float("inf")

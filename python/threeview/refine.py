@@ -47,9 +47,6 @@ HOLD_FOCAL_STD = 1.0
 #: A refinement whose outlier deletion leaves less than this fraction of the observations moved
 #: the cameras away from what the matches say (a converged one keeps more than 0.9 of them).
 MIN_KEPT_OBSERVATIONS = 0.5
-#: Residuals from which Ceres evaluates on every core. COLMAP's 50,000 is above a three-view
-#: problem's (fountain 0-1-2: ~40,000), which then runs on one core.
-MIN_RESIDUALS_FOR_THREADS = 10_000
 
 
 @dataclass(frozen=True)
@@ -254,7 +251,6 @@ def _adjust(rec, options: RefineOptions, refine_pp: bool):
     # 0.01 px (3e-4 %) apart.
     solver.function_tolerance = 1e-6
     solver.parameter_tolerance = 1e-8
-    ba.ceres.min_num_residuals_for_cpu_multi_threading = MIN_RESIDUALS_FOR_THREADS
     config = pycolmap.BundleAdjustmentConfig()
     for image_id in rec.reg_image_ids():
         config.add_image(image_id)

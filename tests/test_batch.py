@@ -212,3 +212,21 @@ def test_cli_batch_reports_and_bad_input_is_one_line(images, tmp_path, capsys, m
     monkeypatch.setattr(executor, "CONNECT_TIMEOUT_S", 1)
     with pytest.raises(InvalidInputError, match="cannot connect"):
         Executor(scheduler="tcp://127.0.0.1:9")
+
+
+def _slow_square(x):
+    time.sleep(0.05 * (x % 3))  # later tasks finish first
+    if x == 4:
+        raise ValueError("four")
+    return x * x
+
+
+def test_threads_in_this_process_give_the_serial_outcomes_in_order():
+    with Executor(workers=0) as serial, Executor(workers=0, threads=3) as threaded:
+        one = [(o.index, o.value, type(o.error)) for o in serial.map(_slow_square, range(8))]
+        many = [(o.index, o.value, type(o.error)) for o in threaded.map(_slow_square, range(8))]
+        assert threaded.describe() == "this process, 3 threads"
+    assert many == one and one[4] == (4, None, ValueError) and one[7] == (7, 49, type(None))
+    for bad in (0, -1, 1.5, True):
+        with pytest.raises(InvalidInputError, match="threads"):
+            Executor(workers=0, threads=bad)

@@ -294,10 +294,11 @@ def _simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _executor(args: argparse.Namespace):
+def _executor(args: argparse.Namespace, threads: int = 1):
+    """The executor the options ask for; ``threads``: tasks at a time when it is this process."""
     from .executor import Executor
 
-    return Executor(workers=None if args.scheduler else args.workers, scheduler=args.scheduler)
+    return Executor(workers=None if args.scheduler else args.workers, scheduler=args.scheduler, threads=threads)
 
 
 def _check_writable(out: Path) -> None:
@@ -357,7 +358,9 @@ def _sfm(args: argparse.Namespace) -> int:
                              n_features=args.features, contrast_threshold=args.contrast_threshold, max_size=args.max_size or None,
                              threshold=args.threshold, clahe=args.clahe, mask=mask, step=args.step,
                              keyframes=False if args.all_frames else None, mapper=args.mapper, seed=args.seed)
-    with _executor(args) as executor:
+    from .sfm.run import LOCAL_THREADS
+
+    with _executor(args, threads=LOCAL_THREADS) as executor:
         print(f"threeview {__version__} sfm: {args.input}, features and triplets on {executor.describe()}", file=sys.stderr)
         result = sfm.sfm(args.input, args.out, options, executor=executor)
     print(f"\n{'image':<28} {'registered':>10} {'f self-cal':>11} {'+-':>7} {'f mapped':>10}")
@@ -495,7 +498,7 @@ def main(argv: list[str] | None = None) -> int:
     sf.add_argument("--mapper", choices=["incremental", "global"], default="incremental",
                     help="pycolmap's incremental mapping seeded with the best triplet (default), or its global mapping (GLOMAP)")
     sf.add_argument("--seed", type=int, default=0)
-    _add_executor_options(sf, 0, "0: faster than a local cluster on 2 shared cores, docs/batch.md")
+    _add_executor_options(sf, 0, "0: this process, one thread per core, faster than a local cluster here: docs/batch.md")
     cal = sub.add_parser("calibrate", help="self-calibrate the cameras of a COLMAP database from its two-view geometries; "
                                            "write the focal lengths into it as priors")
     cal.add_argument("database", type=Path, help="a COLMAP database.db with features, matches and two-view geometries")

@@ -42,7 +42,9 @@ def _threeview_version() -> str:
 
 
 class Executor:
-    """``workers=0``: serial, in this process. ``workers=N`` (default: the number of cores): a
+    """``workers=0``: in this process, one task at a time, or ``threads`` at a time on a thread
+    pool (for tasks that spend their time in code that releases the GIL: OpenCV, the Rust core).
+    ``workers=N`` (default: the number of cores): a
     LocalCluster of N worker processes with one thread each (the Rust core's own thread pool is
     limited to one thread per worker, so N workers use N cores). ``scheduler="tcp://host:8786"``:
     an existing cluster, whose workers must have this threeview installed and see the input and
@@ -50,10 +52,13 @@ class Executor:
     spawned: a script that starts a LocalCluster needs multiprocessing's ``if __name__ ==
     "__main__":`` guard.)"""
 
-    def __init__(self, workers: int | None = None, scheduler: str | None = None, *, retries: int = RETRIES,
+    def __init__(self, workers: int | None = None, scheduler: str | None = None, *, threads: int = 1, retries: int = RETRIES,
                  dashboard_address: str | None = ":8787", quiet: bool = True):
         if workers is not None and workers < 0:
             raise InvalidInputError(f"invalid workers: {workers}, expected 0 (serial) or more", "workers")
+        if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+            raise InvalidInputError(f"invalid threads: {threads!r}, expected a positive integer", "threads")
+        self.threads = threads
         if scheduler is not None and workers is not None:
             raise InvalidInputError("invalid workers: give either a number of local workers or a scheduler address, not both", "workers")
         self.retries = retries
@@ -135,18 +140,30 @@ class Executor:
             self.client.cancel([f for f in futures if not f.done()])
 
     def _map_serial(self, fn, items) -> Iterator[Outcome]:
-        for k, item in enumerate(items):
-            for _ in range(self.retries + 1):
-                try:
-                    outcome = Outcome(k, value=fn(item))
-                    break
-                except Exception as exc:
-                    outcome = Outcome(k, error=exc)
-            yield outcome
+        if self.threads == 1:
+            yield from (self._run(fn, k, item) for k, item in enumerate(items))
+            return
+        from concurrent.futures import ThreadPoolExecutor
+
+        pool = ThreadPoolExecutor(self.threads)
+        try:
+            futures = [pool.submit(self._run, fn, k, item) for k, item in enumerate(items)]
+            yield from (f.result() for f in futures)
+        finally:
+            # An interrupt or an abandoned iteration drops the tasks not yet started.
+            pool.shutdown(wait=True, cancel_futures=True)
+
+    def _run(self, fn, k: int, item) -> Outcome:
+        for _ in range(self.retries + 1):
+            try:
+                return Outcome(k, value=fn(item))
+            except Exception as exc:
+                outcome = Outcome(k, error=exc)
+        return outcome
 
     def describe(self) -> str:
         if self.mode == "serial":
-            return "serial (this process)"
+            return "serial (this process)" if self.threads == 1 else f"this process, {self.threads} threads"
         where = "local cluster" if self.mode == "local" else f"cluster at {self.client.scheduler.address}"
         link = self.dashboard_link
         n = self.workers

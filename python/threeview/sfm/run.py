@@ -3,6 +3,7 @@ report."""
 
 from __future__ import annotations
 
+import os
 import shutil
 import sys
 import time
@@ -25,6 +26,9 @@ from .viewgraph import FeatureSettings, ViewGraph, build_view_graph
 VIDEO_WINDOW = 8
 #: The run's features, one file per image, for the executor's workers (removed at the end).
 FEATURES_DIR = ".features"
+#: Tasks at a time in this process by default: the features (OpenCV) and the triplets (the Rust
+#: core) release the GIL, and an initialisation leaves a core idle in its single-threaded steps.
+LOCAL_THREADS = os.cpu_count() or 1
 #: SIFT features per image: COLMAP's default (``max_num_features``). Exhaustive matching grows
 #: with its square; the three-image pipeline's 12,000 made fountain-P11's view graph take
 #: twice pycolmap's extraction and matching (docs/sfm.md).
@@ -236,10 +240,15 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
     triplet initialisations -> self-calibrated cameras -> COLMAP database and pycolmap's
     incremental mapping -> outputs in ``out`` (see the README). The per-image features and the
     per-triplet initialisations run on ``executor`` (a :class:`threeview.executor.Executor`,
-    default serial; a cluster's workers must see the images and ``out`` at the same paths).
+    default this process with one thread per core; a cluster's workers must see the images and
+    ``out`` at the same paths).
     ``truth_focal`` (pixels per image) only adds the truth to the focal-estimate plot."""
     opts = options or SfmOptions()
     _validate(opts)
+    if executor is None:
+        from ..executor import Executor
+
+        executor = Executor(workers=0, threads=LOCAL_THREADS)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     stage = _Stages(opts.verbose)

@@ -9,6 +9,7 @@ import json
 import os
 import shutil
 import uuid
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -20,6 +21,20 @@ from .errors import InvalidInputError
 COLMAP_PIXEL_OFFSET = 0.5
 #: threeview pixel -> COLMAP pixel, as a homography.
 _TO_COLMAP = np.array([[1.0, 0.0, COLMAP_PIXEL_OFFSET], [0.0, 1.0, COLMAP_PIXEL_OFFSET], [0.0, 0.0, 1.0]])
+
+
+@contextmanager
+def pycolmap_log_level(minimum: int):
+    """pycolmap's (glog's) messages below ``minimum`` (1: warnings, 2: errors) silenced for the
+    block, the caller's level restored after it."""
+    import pycolmap
+
+    level = pycolmap.logging.minloglevel
+    pycolmap.logging.minloglevel = max(level, minimum)
+    try:
+        yield
+    finally:
+        pycolmap.logging.minloglevel = level
 
 
 def to_colmap_pixels(points) -> np.ndarray:

@@ -26,7 +26,7 @@ import numpy as np
 
 from .cameras import Camera
 from .errors import InvalidInputError, ConvergenceError
-from .export import COLMAP_PIXEL_OFFSET
+from .export import COLMAP_PIXEL_OFFSET, pycolmap_log_level
 from .initialiser import OPTIONS
 from .points import PointCloud
 
@@ -257,13 +257,9 @@ def _adjust(rec, options: RefineOptions, refine_pp: bool):
     config.fix_gauge(pycolmap.BundleAdjustmentGauge.TWO_CAMS_FROM_WORLD)
     # Ceres logs every rejected Levenberg-Marquardt step (a singular trial system) as a warning;
     # the outcome is in the summary, so only errors are let through while solving.
-    level = pycolmap.logging.minloglevel
-    pycolmap.logging.minloglevel = 2
-    try:
+    with pycolmap_log_level(2):
         adjuster = pycolmap.create_default_ceres_bundle_adjuster(ba, config, rec)
         summary = adjuster.solve()
-    finally:
-        pycolmap.logging.minloglevel = level
     if not summary.is_solution_usable():
         raise ConvergenceError(f"bundle adjustment failed: {summary.brief_report()}")
     return summary, adjuster
@@ -280,12 +276,8 @@ def _focal_std(rec, adjuster, summary, shared: bool, errors_px: np.ndarray) -> t
     squared, n_obs = float(np.sum(errors_px**2)), len(errors_px)
     variance = squared / max(2 * n_obs - summary.ceres_summary.num_effective_parameters, 1)
     # A singular system is an answer here (inf), not something for Ceres to log.
-    level = pycolmap.logging.minloglevel
-    pycolmap.logging.minloglevel = 2
-    try:
+    with pycolmap_log_level(2):
         cov = pycolmap.estimate_ba_covariance(pycolmap.BACovarianceOptions(), rec, adjuster)
-    finally:
-        pycolmap.logging.minloglevel = level
     out = []
     for camera_id in ([1] if shared else [1, 2, 3]):
         block = None if cov is None else cov.get_other_params_cov(rec.camera(camera_id).params)

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InvalidInputError
-from ..export import from_colmap_pixels, fundamental_to_colmap, to_colmap_pixels
+from ..export import from_colmap_pixels, fundamental_to_colmap, pycolmap_log_level, to_colmap_pixels
 from ..fundamental import fundamental_optimal
 from ..pipeline import Features
 from .viewgraph import MIN_INLIERS, Edge, ViewGraph
@@ -84,13 +84,9 @@ def map_incremental(database: Path, image_dir: Path, out: Path, *, init_pair=Non
     if init_pair is not None:
         opts.init_image_id1, opts.init_image_id2 = int(init_pair[0]), int(init_pair[1])
     out.mkdir(parents=True, exist_ok=True)
-    level = pycolmap.logging.minloglevel
     # COLMAP's per-image INFO lines would bury the progress bars: warnings only (errors only when quiet).
-    pycolmap.logging.minloglevel = max(level, 1 if verbose else 2)
-    try:
+    with pycolmap_log_level(1 if verbose else 2):
         recs = pycolmap.incremental_mapping(str(database), str(image_dir), str(out), opts)
-    finally:
-        pycolmap.logging.minloglevel = level
     if not recs and init_pair is not None:
         # The seed pair can fail COLMAP's own initial-pair checks: let it choose.
         return map_incremental(database, image_dir, out, refine_focal=refine_focal, held_cameras=held_cameras, seed=seed, verbose=verbose)
@@ -113,12 +109,8 @@ def map_global(database: Path, image_dir: Path, out: Path, *, refine_focal: bool
     opts.mapper.bundle_adjustment.refine_focal_length = refine_focal and not held_cameras
     opts.mapper.bundle_adjustment.refine_principal_point = False
     out.mkdir(parents=True, exist_ok=True)
-    level = pycolmap.logging.minloglevel
-    pycolmap.logging.minloglevel = max(level, 1 if verbose else 2)
-    try:
+    with pycolmap_log_level(1 if verbose else 2):
         recs = pycolmap.global_mapping(str(database), str(image_dir), str(out), opts)
-    finally:
-        pycolmap.logging.minloglevel = level
     return max(recs.values(), key=lambda r: r.num_reg_images()) if recs else None
 
 

@@ -1,14 +1,21 @@
 //! Exact mutual nearest-neighbour matching of descriptors (e.g. SIFT) with Lowe's ratio test.
 //!
-//! Squared distances `|a|^2 + |b|^2 - 2 a.b` come from one single-precision matrix product per
-//! block of rows (`matrixmultiply`'s packed kernels), and vectorised passes over each row of it
-//! finds every row's nearest and second-nearest column and every column's nearest row, so the
-//! distance matrix is never stored whole: memory is `ROWS_PER_BLOCK x len(b)` floats per thread.
-//! Blocks run in parallel (rayon).
+//! Two exact searches give the same nearest and second-nearest distances:
+//! - byte-valued descriptors (OpenCV's SIFT) on CPUs with AVX-512 VNNI: 8-bit integer products
+//!   folded into the running minima in registers ([`bytes`]);
+//! - otherwise squared distances `|a|^2 + |b|^2 - 2 a.b` from one single-precision matrix
+//!   product per block of rows (`matrixmultiply`'s packed kernels), and vectorised passes over
+//!   each row of it for every row's nearest and second-nearest column and every column's
+//!   nearest row; memory is `ROWS_PER_BLOCK x len(b)` floats per thread.
+//!
+//! Blocks of rows run in parallel (rayon).
 
 use crate::error::{Error, Result};
 use rayon::prelude::*;
 use std::cell::RefCell;
+
+#[cfg(target_arch = "x86_64")]
+mod bytes;
 
 /// Rows of `a` per matrix product: 256 x 12,000 columns is 12 MB per thread, large enough for
 /// the product to run at its packed speed, small enough to stay out of the way of the caller.
@@ -16,32 +23,49 @@ const ROWS_PER_BLOCK: usize = 256;
 /// Lanes of the minimum search: eight independent running minima, one AVX register.
 const LANES: usize = 8;
 
+/// Which search computes the distances.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Search {
+    /// Single-precision matrix products.
+    Float,
+    /// 8-bit integer products (byte-valued descriptors, AVX-512 VNNI).
+    #[cfg(target_arch = "x86_64")]
+    Bytes,
+}
+
 /// Index pairs `[i, j]` such that `b[j]` is `a[i]`'s nearest neighbour (L2), nearer than `ratio`
 /// times the second nearest, and `a[i]` is `b[j]`'s nearest neighbour. `a` and `b` hold `dim`
 /// floats per descriptor, row-major. An exact tie for a row's nearest column or for a column's
 /// nearest row is no match. Sorted by `i`.
 pub fn mutual_ratio_matches(a: &[f32], b: &[f32], dim: usize, ratio: f32) -> Result<Vec<[usize; 2]>> {
+    matches_by(a, b, dim, ratio, fastest_search(a, b, dim))
+}
+
+/// The integer search where it applies and is exact, else the float one.
+#[cfg_attr(not(target_arch = "x86_64"), allow(unused_variables))]
+fn fastest_search(a: &[f32], b: &[f32], dim: usize) -> Search {
+    #[cfg(target_arch = "x86_64")]
+    if dim > 0 && bytes::available() && bytes::usable(a, b, dim) {
+        return Search::Bytes;
+    }
+    Search::Float
+}
+
+/// The matches found by the given search.
+fn matches_by(a: &[f32], b: &[f32], dim: usize, ratio: f32, search: Search) -> Result<Vec<[usize; 2]>> {
     validate(a, b, dim, ratio)?;
     let (n, m) = (a.len() / dim, b.len() / dim);
     if n < 2 || m < 2 {
         return Ok(Vec::new());
     }
-    let norms = |x: &[f32]| -> Vec<f32> { x.chunks_exact(dim).map(|r| r.iter().map(|v| v * v).sum()).collect() };
-    let (norm_a, norm_b) = (norms(a), norms(b));
-    let blocks: Vec<(Vec<Nearest>, Vec<f32>)> = (0..n.div_ceil(ROWS_PER_BLOCK))
-        .into_par_iter()
-        .map(|k| {
-            let rows = k * ROWS_PER_BLOCK..((k + 1) * ROWS_PER_BLOCK).min(n);
-            block(&a[rows.start * dim..rows.end * dim], b, dim, &norm_a[rows], &norm_b)
-        })
-        .collect();
-    let mut column_min = vec![f32::INFINITY; m];
-    for (_, mins) in &blocks {
-        column_min.iter_mut().zip(mins).for_each(|(c, v)| *c = c.min(*v));
-    }
+    let (rows, column_min) = match search {
+        #[cfg(target_arch = "x86_64")]
+        Search::Bytes => bytes::nearest(a, b, dim),
+        Search::Float => float_nearest(a, b, dim),
+    };
     let ratio2 = ratio * ratio;
     let mut out = Vec::new();
-    for (i, near) in blocks.iter().flat_map(|(rows, _)| rows).enumerate() {
+    for (i, near) in rows.iter().enumerate() {
         // Squared distances may round below zero for near-identical descriptors.
         let (first, second) = (near.first.max(0.0), near.second.max(0.0));
         // a[i] is b[j]'s nearest row iff its distance is the column's minimum: the same float,
@@ -56,6 +80,25 @@ pub fn mutual_ratio_matches(a: &[f32], b: &[f32], dim: usize, ratio: f32) -> Res
     out.iter().for_each(|p| per_column[p[1]] += 1);
     out.retain(|p| per_column[p[1]] == 1);
     Ok(out)
+}
+
+/// Every row's nearest column and each column's minimum distance, by matrix products.
+fn float_nearest(a: &[f32], b: &[f32], dim: usize) -> (Vec<Nearest>, Vec<f32>) {
+    let n = a.len() / dim;
+    let norms = |x: &[f32]| -> Vec<f32> { x.chunks_exact(dim).map(|r| r.iter().map(|v| v * v).sum()).collect() };
+    let (norm_a, norm_b) = (norms(a), norms(b));
+    let blocks: Vec<(Vec<Nearest>, Vec<f32>)> = (0..n.div_ceil(ROWS_PER_BLOCK))
+        .into_par_iter()
+        .map(|k| {
+            let rows = k * ROWS_PER_BLOCK..((k + 1) * ROWS_PER_BLOCK).min(n);
+            block(&a[rows.start * dim..rows.end * dim], b, dim, &norm_a[rows], &norm_b)
+        })
+        .collect();
+    let mut column_min = vec![f32::INFINITY; norm_b.len()];
+    for (_, mins) in &blocks {
+        column_min.iter_mut().zip(mins).for_each(|(c, v)| *c = c.min(*v));
+    }
+    (blocks.into_iter().flat_map(|(rows, _)| rows).collect(), column_min)
 }
 
 /// One row's nearest column, its squared distance and the second smallest distance.
@@ -179,6 +222,52 @@ mod tests {
         let ours = mutual_ratio_matches(&a, &b, dim, 0.8).expect("valid");
         assert!(ours.len() > 250, "{} matches", ours.len());
         assert_eq!(ours, brute_force(&a, &b, dim, 0.8));
+    }
+
+    /// SIFT-like bytes: `b` a noisy permuted copy of part of `a` plus clutter, with duplicated
+    /// descriptors (exact ties) in both, sizes that are not multiples of any tile.
+    fn sift_like(rng: &mut StdRng, n: usize, dim: usize) -> (Vec<f32>, Vec<f32>) {
+        let mut a: Vec<f32> = (0..n * dim).map(|_| rng.random_range(0..=255) as f32).collect();
+        if n > 5 {
+            a.copy_within(0..dim, 5 * dim);
+        }
+        let mut b = Vec::new();
+        for i in (0..n).rev().step_by(3) {
+            b.extend(a[i * dim..(i + 1) * dim].iter().map(|v| (v + rng.random_range(-20..=20) as f32).clamp(0.0, 255.0)));
+        }
+        b.extend((0..157 * dim).map(|_| rng.random_range(0..=255) as f32));
+        b.copy_within(dim..2 * dim, 7 * dim);
+        (a, b)
+    }
+
+    #[test]
+    fn both_searches_give_the_same_matches() {
+        let mut rng = StdRng::seed_from_u64(11);
+        for (n, dim) in [(1001, 128), (37, 128), (250, 5), (3, 1)] {
+            let (a, b) = sift_like(&mut rng, n, dim);
+            let search = fastest_search(&a, &b, dim);
+            #[cfg(target_arch = "x86_64")]
+            assert_eq!(search == Search::Bytes, bytes::available(), "n {n}, dim {dim}");
+            let float = matches_by(&a, &b, dim, 0.8, Search::Float).expect("valid");
+            assert_eq!(matches_by(&a, &b, dim, 0.8, search).expect("valid"), float, "n {n}, dim {dim}");
+            if n > 100 {
+                assert!(float.len() > n / 10, "{} matches", float.len());
+                assert_eq!(float, brute_force(&a, &b, dim, 0.8));
+            }
+        }
+    }
+
+    #[test]
+    fn only_exact_byte_values_take_the_integer_search() {
+        let mut rng = StdRng::seed_from_u64(12);
+        let (mut a, b) = sift_like(&mut rng, 50, 128);
+        a[17] = 3.5;
+        assert_eq!(fastest_search(&a, &b, 128), Search::Float);
+        a[17] = 256.0;
+        assert_eq!(fastest_search(&a, &b, 128), Search::Float);
+        // Bytes, but too many values per descriptor for the float path to be exact.
+        let long: Vec<f32> = (0..400).map(|k| (k % 256) as f32).collect();
+        assert_eq!(fastest_search(&long, &long, 200), Search::Float);
     }
 
     #[test]

@@ -181,11 +181,13 @@ def to_pycolmap(cloud: PointCloud, keypoints, image_sizes, *, shared_camera: boo
                                camera_id=1 if shared_camera else v + 1, image_id=v + 1)
         rec.add_image_with_trivial_frame(image, pycolmap.Rigid3d(cams[v].cam_from_world))
     colors = cloud.colors if colors is None else colors
+    black = np.zeros(3, np.uint8)
+    # Plain Python ints: numpy scalar indexing per observation costs more than the model's calls.
+    ids = cloud.keypoint_ids.tolist()
     point_ids = {}
-    for n in np.flatnonzero(cloud.converged):
-        elems = [pycolmap.TrackElement(v + 1, int(cloud.keypoint_ids[n, v])) for v in range(3) if cloud.keypoint_ids[n, v] >= 0]
-        colour = colors[n] if colors is not None else np.zeros(3, np.uint8)
-        point_ids[rec.add_point3D(cloud.xyz[n], pycolmap.Track(elems), colour)] = int(n)
+    for n in np.flatnonzero(cloud.converged).tolist():
+        elems = [pycolmap.TrackElement(v + 1, k) for v, k in enumerate(ids[n]) if k >= 0]
+        point_ids[rec.add_point3D(cloud.xyz[n], pycolmap.Track(elems), black if colors is None else colors[n])] = n
     update_point_errors(rec)
     return rec, point_ids
 
@@ -217,19 +219,24 @@ def _normalise_gauge(rec) -> tuple[float, np.ndarray, np.ndarray]:
     return scale, M0[:, :3], M0[:, 3]
 
 
-def _adjusted_points(rec, point_ids: dict, n_points: int):
+def _adjusted_points(rec, point_ids: dict, keypoint_ids: np.ndarray):
     """The cloud's points as the model now has them (NaN where deleted), which are kept, and
-    the remaining observations (point, view, keypoint): one pass over the model."""
+    the remaining observations (point, view, keypoint). COLMAP's filter only deletes
+    observations (and points left with fewer than two), so an observation remains iff its
+    keypoint still observes a point."""
+    n_points = len(keypoint_ids)
     xyz = np.full((n_points, 3), np.nan)
     kept = np.zeros(n_points, bool)
-    remaining = []
     for pid, n in point_ids.items():
         if rec.exists_point3D(pid):
-            point = rec.point3D(pid)
-            xyz[n] = point.xyz
+            xyz[n] = rec.point3D(pid).xyz
             kept[n] = True
-            remaining += [(n, el.image_id - 1, el.point2D_idx) for el in point.track.elements]
-    return xyz, kept, remaining
+    remaining = np.zeros((n_points, 3), bool)
+    for v in range(3):
+        observed = np.asarray(rec.image(v + 1).get_observation_point2D_idxs(), np.int64)
+        remaining[:, v] = kept & np.isin(keypoint_ids[:, v], observed) & (keypoint_ids[:, v] >= 0)
+    n, v = np.nonzero(remaining)
+    return xyz, kept, list(zip(n.tolist(), v.tolist(), keypoint_ids[n, v].tolist()))
 
 
 def _adjust(rec, options: RefineOptions, refine_pp: bool):
@@ -331,7 +338,7 @@ def bundle_adjust(cloud: PointCloud, keypoints, image_sizes, options: RefineOpti
             removed = before - rec.compute_num_observations()
             summary, adjuster = _adjust(rec, opts, refine_pp)
             iterations += summary.ceres_summary.num_successful_steps + summary.ceres_summary.num_unsuccessful_steps
-        xyz, kept, remaining = _adjusted_points(rec, point_ids, len(cloud))
+        xyz, kept, remaining = _adjusted_points(rec, point_ids, cloud.keypoint_ids)
         errors = reprojection_errors(tuple(Camera(*_camera_from(rec, v)) for v in range(3)), xyz, keypoints, remaining)
         std = _focal_std(rec, adjuster, summary, options.shared_camera, errors) if refine_focal else None
         scale, R, t = _normalise_gauge(rec)

@@ -298,9 +298,14 @@ fuzz_target!(|data: &[u8]| {
             }
         }
         10 => {
-            // descriptor matching on arbitrary values, shapes and ratios
+            // descriptor matching on arbitrary values (or bytes, as SIFT's, which take the
+            // integer search where the CPU has it), shapes and ratios
             let dim = (b.byte() % 9) as usize;
-            let rows = |b: &mut Bytes<'_>| -> Vec<f32> { let n = (b.byte() % 40) as usize * dim.max(1) + (b.byte() % 3 == 0) as usize; (0..n).map(|_| b.f64() as f32).collect() };
+            let as_bytes = b.byte() % 2 == 0;
+            let rows = |b: &mut Bytes<'_>| -> Vec<f32> {
+                let n = (b.byte() % 40) as usize * dim.max(1) + (b.byte() % 3 == 0) as usize;
+                (0..n).map(|_| if as_bytes { b.byte() as f32 } else { b.f64() as f32 }).collect()
+            };
             let (da, db) = (rows(&mut b), rows(&mut b));
             if let Ok(m) = threeview::matching::mutual_ratio_matches(&da, &db, dim, b.f64() as f32) {
                 assert!(m.windows(2).all(|w| w[0][0] < w[1][0]), "rows matched twice or unsorted: {m:?}");

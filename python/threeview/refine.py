@@ -2,9 +2,10 @@
 
 threeview builds a ``pycolmap.Reconstruction`` (one SIMPLE_PINHOLE camera per image, or one
 shared camera), with the poses, the points and their tracks over the observed keypoints, and
-refines it in two passes: a robust pass, then, after the observations whose reprojection
-error exceeds ``outlier_px`` are deleted, a second pass on the rest. The result is brought
-back to threeview's gauge (camera 0 the world frame, ``|C1 - C0| = 1``).
+refines it with a robust loss, then deletes the observations whose reprojection error exceeds
+``outlier_px`` and, when they were more than ``RESOLVE_FRACTION`` of them, refines the rest
+again. The result is brought back to threeview's gauge (camera 0 the world frame,
+``|C1 - C0| = 1``).
 
 Principal points are not refined by default: with three views they are weakly observable
 and trade off against rotation and focal length. When asked to refine them, a principal
@@ -47,6 +48,13 @@ HOLD_FOCAL_STD = 1.0
 #: A refinement whose outlier deletion leaves less than this fraction of the observations moved
 #: the cameras away from what the matches say (a converged one keeps more than 0.9 of them).
 MIN_KEPT_OBSERVATIONS = 0.5
+#: After the first solve, outliers (beyond ``outlier_px``) are deleted and the adjustment solved
+#: again only when they are more than this fraction of the observations. The robust loss
+#: already gave each of them a small weight (Cauchy at 1 px: at most 1/17 of an inlier's beyond
+#: 4 px), so deleting a few barely moves the solution: on the seven triplets of
+#: bench/bench_stages.py, 0.01-0.09 % deleted moved the focal lengths by at most 5e-6, under 2 %
+#: of their standard deviations, for a second solve costing a fifth of the adjustment.
+RESOLVE_FRACTION = 0.01
 
 
 @dataclass(frozen=True)
@@ -272,25 +280,31 @@ def _adjust(rec, options: RefineOptions, refine_pp: bool):
     return summary, adjuster
 
 
-def _focal_std(rec, adjuster, summary, shared: bool, errors_px: np.ndarray) -> tuple[float, ...]:
-    """Relative standard deviations of the focal lengths at the solution: Ceres's covariance
-    (the inverse of the robustified J^T J, unit residual variance) times the residual variance
-    per coordinate of the observations adjusted (``errors_px``, one per observation). The robust
-    loss down-weights residuals, which only makes the estimate larger, never hides an
-    undetermined focal length."""
+def _focal_covariances(rec, adjuster, shared: bool) -> list[tuple[float, float]]:
+    """Each camera's (focal length, its variance in Ceres's covariance at unit residual variance:
+    the inverse of the robustified J^T J; inf when singular)."""
     import pycolmap
 
-    squared, n_obs = float(np.sum(errors_px**2)), len(errors_px)
-    variance = squared / max(2 * n_obs - summary.ceres_summary.num_effective_parameters, 1)
     # A singular system is an answer here (inf), not something for Ceres to log.
     with pycolmap_log_level(2):
         cov = pycolmap.estimate_ba_covariance(pycolmap.BACovarianceOptions(), rec, adjuster)
     out = []
     for camera_id in ([1] if shared else [1, 2, 3]):
         block = None if cov is None else cov.get_other_params_cov(rec.camera(camera_id).params)
-        f = rec.camera(camera_id).params[0]
-        out.append(float("inf") if block is None or not np.isfinite(block[0, 0]) else float(np.sqrt(max(variance * block[0, 0], 0.0)) / f))
-    return tuple(out * 3 if shared else out)
+        variance = float("inf") if block is None or not np.isfinite(block[0, 0]) else max(float(block[0, 0]), 0.0)
+        out.append((float(rec.camera(camera_id).params[0]), variance))
+    return out
+
+
+def _focal_std(covariances, summary, shared: bool, errors_px: np.ndarray) -> tuple[float, ...]:
+    """Relative standard deviations of the focal lengths: the covariances (``_focal_covariances``)
+    times the residual variance per coordinate of the observations adjusted (``errors_px``, one
+    per observation). The robust loss down-weights residuals, which only makes the estimate
+    larger, never hides an undetermined focal length."""
+    squared, n_obs = float(np.sum(errors_px**2)), len(errors_px)
+    variance = squared / max(2 * n_obs - summary.ceres_summary.num_effective_parameters, 1)
+    out = tuple(float(np.sqrt(variance * v) / f) if np.isfinite(v) else float("inf") for f, v in covariances)
+    return out * 3 if shared else out
 
 
 def _camera_from(rec, v: int) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
@@ -331,16 +345,20 @@ def bundle_adjust(cloud: PointCloud, keypoints, image_sizes, options: RefineOpti
         rec, point_ids = to_pycolmap(cloud, keypoints, image_sizes, shared_camera=options.shared_camera, colors=colors, names=names)
         summary, adjuster = _adjust(rec, opts, refine_pp)
         iterations = summary.ceres_summary.num_successful_steps + summary.ceres_summary.num_unsuccessful_steps
+        # Taken before the deletion, which frees points the adjuster's problem still refers to.
+        covariances = _focal_covariances(rec, adjuster, options.shared_camera) if refine_focal else None
         removed = 0
         if options.outlier_px is not None:
             before = rec.compute_num_observations()
             _delete_outliers(rec, options.outlier_px)
             removed = before - rec.compute_num_observations()
-            summary, adjuster = _adjust(rec, opts, refine_pp)
-            iterations += summary.ceres_summary.num_successful_steps + summary.ceres_summary.num_unsuccessful_steps
+            if removed > RESOLVE_FRACTION * before:
+                summary, adjuster = _adjust(rec, opts, refine_pp)
+                iterations += summary.ceres_summary.num_successful_steps + summary.ceres_summary.num_unsuccessful_steps
+                covariances = _focal_covariances(rec, adjuster, options.shared_camera) if refine_focal else None
         xyz, kept, remaining = _adjusted_points(rec, point_ids, cloud.keypoint_ids)
         errors = reprojection_errors(tuple(Camera(*_camera_from(rec, v)) for v in range(3)), xyz, keypoints, remaining)
-        std = _focal_std(rec, adjuster, summary, options.shared_camera, errors) if refine_focal else None
+        std = _focal_std(covariances, summary, options.shared_camera, errors) if refine_focal else None
         scale, R, t = _normalise_gauge(rec)
         # Reprojection errors do not change under the similarity; the points move with it.
         return rec, summary, iterations, removed, std, (scale * (xyz @ R.T + t), kept, remaining, errors)

@@ -143,12 +143,8 @@ class Refinement:
 def _observations(cloud: PointCloud, keypoints) -> list[tuple[int, int, int]]:
     """(point, view, keypoint) for every observation of a converged point."""
     ids = cloud.keypoint_ids
-    obs = []
-    for n in np.flatnonzero(cloud.converged):
-        for v in range(3):
-            if ids[n, v] >= 0:
-                obs.append((int(n), v, int(ids[n, v])))
-    return obs
+    n, v = np.nonzero(cloud.converged[:, None] & (ids >= 0))
+    return list(zip(n.tolist(), v.tolist(), ids[n, v].tolist()))
 
 
 def reprojection_errors(cameras, xyz: np.ndarray, keypoints, observations) -> np.ndarray:

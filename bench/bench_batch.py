@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -20,9 +19,12 @@ from pathlib import Path
 
 import cv2
 
-from threeview import batch, simulation
-from threeview.executor import Executor
-from threeview.render import corner_scene
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from record import commit, replace_section  # noqa: E402
+
+from threeview import batch, simulation  # noqa: E402
+from threeview.executor import Executor  # noqa: E402
+from threeview.render import corner_scene  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "batch.md"
@@ -61,12 +63,6 @@ def timed_batch(jobs, out: Path, settings, workers: int) -> dict:
     failed = sum(r["status"] == "failed" for r in rows)
     return {"workers": workers, "startup": ready - start, "wall": ran - ready, "failed": failed,
             "job_seconds": sum(r["seconds"] for r in rows), "empty_task": empty}
-
-
-def commit() -> str:
-    head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
-    dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
-    return head + (" + uncommitted changes" if dirty else "")
 
 
 def main() -> int:
@@ -136,10 +132,7 @@ def main() -> int:
     section = "\n".join(lines)
     print(section)
     if not args.no_doc:
-        text = DOC.read_text()
-        head, _, rest = text.partition(BEGIN)
-        _, _, tail = rest.partition(END)
-        DOC.write_text(head + section + tail)
+        replace_section(DOC, BEGIN, END, section)
     return 0
 
 

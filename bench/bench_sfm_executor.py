@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_batch import commit  # noqa: E402
+from record import commit, replace_section  # noqa: E402
 
 from threeview.executor import Executor  # noqa: E402
 from threeview.sfm.run import SFM_FEATURES  # noqa: E402
@@ -121,12 +121,7 @@ def main() -> int:
     section = "\n".join(lines)
     print(section)
     if not args.no_doc:
-        text = DOC.read_text()
-        if BEGIN not in text:
-            raise SystemExit(f"docs/batch.md has no {BEGIN} marker: add it and {END} where the section belongs")
-        head, _, rest = text.partition(BEGIN)
-        _, _, tail = rest.partition(END)
-        DOC.write_text(head + section + tail)
+        replace_section(DOC, BEGIN, END, section)
     return 0
 
 

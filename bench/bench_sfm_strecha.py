@@ -27,7 +27,6 @@ from __future__ import annotations
 import datetime
 import os
 import shutil
-import subprocess
 import sys
 import tempfile
 import time
@@ -36,9 +35,12 @@ from pathlib import Path
 
 import numpy as np
 
-from threeview.datasets import read_strecha_camera
-from threeview.sfm import SfmOptions, sfm
-from threeview.synthetic import rotation_angle_deg
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from record import commit, replace_section  # noqa: E402
+
+from threeview.datasets import read_strecha_camera  # noqa: E402
+from threeview.sfm import SfmOptions, sfm  # noqa: E402
+from threeview.synthetic import rotation_angle_deg  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 DOC = ROOT / "docs" / "sfm.md"
@@ -135,25 +137,27 @@ def run_pycolmap(image_dir, names, truth, work):
     return inc, glob, times
 
 
-def commit() -> str:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True, check=True).stdout.strip()
-    except (OSError, subprocess.CalledProcessError):
-        return "unknown"
-
-
 def replace_doc_block(script: str, lines, provenance: str) -> None:
     """Put ``lines`` between the markers of ``script`` in docs/sfm.md, stamped with the date and
     ``provenance`` (the commit the run started at: the code it imported)."""
     begin, end = f"<!-- {script}: begin -->", f"<!-- {script}: end -->"
     stamp = f"Written by `bench/{script}.py` on {datetime.date.today().isoformat()}, {provenance}, {os.cpu_count()} cores (shared)."
-    block = "\n".join([begin, stamp, "", *lines, end])
-    text = DOC.read_text() if DOC.exists() else ""
-    if begin in text:
-        text = text[: text.index(begin)] + block + text[text.index(end) + len(end):]
-    else:
-        text = text.rstrip() + "\n\n" + block + "\n"
-    DOC.write_text(text)
+    replace_section(DOC, begin, end, "\n".join([begin, stamp, "", *lines, end]))
+
+
+def scenes_and_keep(args: list[str]) -> tuple[list[str], Path | None, Path]:
+    """``--scenes a,b`` (default fountain-P11), ``--keep DIR`` and the data folder (default
+    ../shared/data) of a command line without its other flags."""
+    scenes, keep, args = ["fountain-P11"], None, list(args)
+    for flag in ("--scenes", "--keep"):
+        if flag in args:
+            k = args.index(flag)
+            if flag == "--scenes":
+                scenes = args[k + 1].split(",")
+            else:
+                keep = Path(args[k + 1])
+            del args[k:k + 2]
+    return scenes, keep, Path(args[0]) if args else ROOT.parent / "shared" / "data"
 
 
 def _kept_rows(scenes, header):
@@ -191,19 +195,8 @@ def write_doc(scenes, rows, calibration_rows):
 
 
 def main():
-    args = sys.argv[1:]
-    scenes, keep = ["fountain-P11"], None
-    with_global = "--with-global" in args
-    args = [a for a in args if a != "--with-global"]
-    for flag in ("--scenes", "--keep"):
-        if flag in args:
-            k = args.index(flag)
-            if flag == "--scenes":
-                scenes = args[k + 1].split(",")
-            else:
-                keep = Path(args[k + 1])
-            del args[k:k + 2]
-    root = Path(args[0]) if args else ROOT.parent / "shared" / "data"
+    with_global = "--with-global" in sys.argv
+    scenes, keep, root = scenes_and_keep([a for a in sys.argv[1:] if a != "--with-global"])
     rows, cal_rows = [], []
     tag = f" {commit()} |"
     for scene in scenes:

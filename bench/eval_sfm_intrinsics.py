@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_sfm_strecha import ROOT, commit, errors, model_cameras, replace_doc_block  # noqa: E402
+from bench_sfm_strecha import commit, errors, model_cameras, replace_doc_block, scenes_and_keep  # noqa: E402
 
 from threeview.datasets import read_strecha_camera  # noqa: E402
 from threeview.export import from_colmap_pixels, to_colmap_pixels  # noqa: E402
@@ -133,17 +133,7 @@ def principal_point_error(model, truth) -> float:
 
 
 def main():
-    args = sys.argv[1:]
-    scenes, keep = ["fountain-P11"], None
-    for flag in ("--scenes", "--keep"):
-        if flag in args:
-            k = args.index(flag)
-            if flag == "--scenes":
-                scenes = args[k + 1].split(",")
-            else:
-                keep = Path(args[k + 1])
-            del args[k:k + 2]
-    root = Path(args[0]) if args else ROOT.parent / "shared" / "data"
+    scenes, keep, root = scenes_and_keep(sys.argv[1:])
     rows = ["| scene | mapping | registered | median focal error | median pair rotation error | median principal point error | "
             "mean reprojection error |", "|---|---|---|---|---|---|---|"]
     tmp = tempfile.TemporaryDirectory(prefix="eval-sfm-intrinsics-")

@@ -94,13 +94,20 @@ def record(section: str, script: str, figures: list[Figure], body_markdown: str,
         results[fig.key] = {"value": fig.value, "unit": fig.unit, "target": fig.target, "label": fig.label} | stamp
     RESULTS.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
     header = f"*Written by `{script}` on {stamp['date']}, commit {stamp['commit']}, {stamp['machine']}.*\n\n"
-    block = f"<!-- generated: {section} -->\n{header}{body_markdown.rstrip()}\n<!-- /generated: {section} -->"
-    text = DOCS.read_text()
-    pattern = re.compile(rf"<!-- generated: {re.escape(section)} -->.*?<!-- /generated: {re.escape(section)} -->", re.S)
-    if not pattern.search(text):
-        raise SystemExit(f"docs/benchmarks.md has no generated section {section!r}: add its two marker lines where it belongs")
-    DOCS.write_text(pattern.sub(lambda _: block, text))
+    begin, end = f"<!-- generated: {section} -->", f"<!-- /generated: {section} -->"
+    replace_section(DOCS, begin, end, f"{begin}\n{header}{body_markdown.rstrip()}\n{end}")
     print(f"  -> {RESULTS.relative_to(ROOT)}, {DOCS.relative_to(ROOT)} section {section!r}")
+
+
+def replace_section(doc: Path, begin: str, end: str, block: str) -> None:
+    """Replace everything from the line ``begin`` to the line ``end`` of ``doc`` by ``block``
+    (which carries the markers again). A doc without them is an error naming them: a section
+    appended at the end of a page would be in the wrong place."""
+    text = doc.read_text()
+    pattern = re.compile(re.escape(begin) + ".*?" + re.escape(end), re.S)
+    if not pattern.search(text):
+        raise SystemExit(f"{doc.relative_to(ROOT)} has no section marked {begin!r} ... {end!r}: add the two marker lines where it belongs")
+    doc.write_text(pattern.sub(lambda _: block, text, count=1))
 
 
 def target_cell(fig: Figure) -> str:

@@ -98,3 +98,23 @@ def test_ctrl_c_stops_a_running_simulate_promptly_and_leaves_no_output(tmp_path)
     assert "Traceback" not in err
     assert waited < 5, waited
     assert list(tmp_path.iterdir()) == []  # neither the folder nor its temporary sibling
+
+
+
+def test_an_interrupted_simulate_closes_its_progress_bar(monkeypatch):
+    from tqdm import tqdm
+
+    real, levels = simulation.run_level, []
+
+    def one_level_then_ctrl_c(*args, **kwargs):
+        if levels:
+            raise KeyboardInterrupt
+        levels.append(real(*args, **kwargs))
+        return levels[-1]
+
+    monkeypatch.setattr(simulation, "run_level", one_level_then_ctrl_c)
+    # The traceback keeps the run's frames, and so its bar, alive (as in an interactive session).
+    with pytest.raises(KeyboardInterrupt) as interrupted:
+        simulation.run([0.5, 1.0, 2.0], 20, peers=False, progress=True)
+    assert len(levels) == 1
+    assert interrupted.traceback and not list(tqdm._instances), "a progress bar was left open"

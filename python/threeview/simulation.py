@@ -12,6 +12,7 @@ from __future__ import annotations
 import csv
 import sys
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -185,13 +186,13 @@ def run(
     scene = scene or SceneParams()
     result = SimulationResult(scene)
     start = time.perf_counter()
-    bar = _progress(len(sigmas), progress)
-    for level, sigma in enumerate(sigmas):
-        lv, peer_seconds = run_level(scene, sigma, trials, seed + 1_000_003 * level, peers=peers, peer_trials=peer_trials, f0=f0,
-                                     executor=executor)
-        result.peer_seconds += peer_seconds
-        result.levels.append(lv)
-        bar(level + 1, f"sigma {sigma:g}: 3view failures {lv.failures['3view']}, 2view02 failures {lv.failures['2view02']}")
+    with _progress(len(sigmas), progress) as bar:
+        for level, sigma in enumerate(sigmas):
+            lv, peer_seconds = run_level(scene, sigma, trials, seed + 1_000_003 * level, peers=peers, peer_trials=peer_trials, f0=f0,
+                                         executor=executor)
+            result.peer_seconds += peer_seconds
+            result.levels.append(lv)
+            bar(level + 1, f"sigma {sigma:g}: 3view failures {lv.failures['3view']}, 2view02 failures {lv.failures['2view02']}")
     result.seconds = time.perf_counter() - start
     return result
 
@@ -225,24 +226,29 @@ def _paper_trials(executor, scene: dict, sigma: float, trials: int, seed: int, k
     return d
 
 
+@contextmanager
 def _progress(total: int, enabled: bool):
+    """An update(n, message) callback; the bar is closed however the run ends (an interrupted
+    run must not leave it drawn over the traceback)."""
     try:
         from tqdm import tqdm
     except ImportError:  # plain text progress
         tqdm = None
     if not enabled:
-        return lambda *_: None
-    if tqdm is not None:
+        yield lambda *_: None
+    elif tqdm is None:
+        yield lambda n, msg: print(f"[{n}/{total}] {msg}", file=sys.stderr)
+    else:
         bar = tqdm(total=total, unit="sigma", file=sys.stderr)
 
         def update(n, msg):
             bar.set_postfix_str(msg)
             bar.update(n - bar.n)
-            if n == total:
-                bar.close()
 
-        return update
-    return lambda n, msg: print(f"[{n}/{total}] {msg}", file=sys.stderr)
+        try:
+            yield update
+        finally:
+            bar.close()
 
 
 def write_outputs(result: SimulationResult, out: Path) -> list[Path]:

@@ -212,24 +212,81 @@ def test_cli_sfm_and_calibrate_report_bad_input(tmp_path, capsys):
     assert "invalid database" in capsys.readouterr().err
 
 
-def test_video_gives_one_camera_and_a_tum_trajectory(tmp_path):
+def _wipe(n_frames=24, size=(160, 120), n_textures=3):
+    """A static camera whose view is replaced, left to right, by one texture after another: no
+    parallax at all, the overlap with earlier frames falling to nothing."""
+    rng = np.random.default_rng(3)
+    textures = [cv2.resize(procedural_texture(rng, size=(256, 256)), size) for _ in range(n_textures)]
+    per_wipe = n_frames // (n_textures - 1)
+    frames = []
+    for k in range(n_frames):
+        t, step = divmod(k, per_wipe)
+        img = textures[t].copy()
+        edge = round(size[0] * step / per_wipe)
+        img[:, :edge] = textures[t + 1][:, :edge]
+        frames.append(img)
+    return frames
+
+
+def test_keyframes_follow_the_overlap_where_the_parallax_stays_small():
+    from threeview.sfm.inputs import KEYFRAME_OVERLAP, KEYFRAME_PARALLAX, select_keyframes, track
+
+    grey = [cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in _wipe()]
+    keep = select_keyframes(grey)
+    assert keep[0] == 0 and len(keep) >= 3
+    diagonal = np.hypot(*grey[0].shape)
+    for a, b in zip(keep, keep[1:] + [len(grey)]):
+        # Each keyframe: the first frame whose overlap with the previous one fell below the fraction.
+        for n in range(a + 1, b):
+            flow, tracked = track(grey[a], grey[n])
+            assert tracked >= KEYFRAME_OVERLAP and flow <= KEYFRAME_PARALLAX * diagonal, (a, n, flow, tracked)
+        if b < len(grey):
+            assert track(grey[a], grey[b])[1] < KEYFRAME_OVERLAP, (a, b)
+
+
+def test_a_static_camera_with_a_changing_view_is_still_no_motion(tmp_path):
+    path = tmp_path / "wipe.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (160, 120))
+    for frame in _wipe():
+        writer.write(frame)
+    writer.release()
+    with pytest.raises(InvalidInputError, match="no motion"):
+        read_inputs(path)
+
+
+def test_slow_video_registers_every_frame_and_writes_its_tum_trajectory(tmp_path):
     from threeview.sfm.synthetic import walk
 
-    images, cameras = walk(8, (256, 192), seed=2)
+    # About 1.5 px of motion a frame: the 1 % parallax (3.2 px) keeps about every other frame.
+    images, cameras = walk(16, (256, 192), seed=2)
     path = tmp_path / "walk.avi"
     writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 5, (256, 192))
     for img in images:
         writer.write(img)
     writer.release()
-    result = sfm(path, tmp_path / "out", SfmOptions(n_features=1500, max_size=None, keyframes=False, verbose=False))
-    assert len(result.calibrations) == 1 and result.camera_of == [0] * len(images)
-    assert sum(result.registered()) == len(images)
+    result = sfm(path, tmp_path / "out", SfmOptions(n_features=1500, max_size=None, verbose=False))
+    n_keyframes = len(result.names)
+    assert 3 <= n_keyframes < len(images)
+    assert len(result.calibrations) == 1 and result.camera_of == [0] * n_keyframes
+    assert all(result.registered())
     mapped = [f for f in result.mapped_focal_lengths() if f is not None]
     assert abs(np.median(mapped) / cameras[0].focal_length - 1) < 0.03
+    frames = result.report["frames"]
+    assert [e["frame"] for e in frames] == list(range(len(images)))
+    assert sum(e["keyframe"] for e in frames) == n_keyframes and all(e["registered"] for e in frames)
+    assert result.report["frames_registered"] == len(images)
+    # The frames between keyframes have poses like the keyframes': relative rotations to the truth.
+    by = {im.name: im for im in result.model.images.values() if im.has_pose}
+    R = [by[e["name"]].cam_from_world().rotation.matrix() for e in frames]
+    from threeview.synthetic import rotation_angle_deg
+
+    errors = [rotation_angle_deg(R[k] @ R[0].T, cameras[k].R @ cameras[0].R.T) for k in range(1, len(images))]
+    assert max(errors) < 0.5, errors
     rows = [line.split() for line in (tmp_path / "out" / "trajectory_tum.txt").read_text().splitlines() if not line.startswith("#")]
     assert len(rows) == len(images) and all(len(r) == 8 for r in rows)
     stamps = [float(r[0]) for r in rows]
     assert stamps == sorted(stamps) and stamps[1] == pytest.approx(0.2)
+    assert len(pycolmap.Reconstruction(str(tmp_path / "out" / "colmap")).images) >= len(images)
 
 
 def test_focal_plot_survives_singular_uncertainties(tmp_path):

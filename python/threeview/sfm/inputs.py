@@ -14,12 +14,23 @@ from ..errors import InvalidInputError
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
 VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg"}
-#: A frame becomes a keyframe when the median displacement of its tracked corners since the
-#: last keyframe exceeds this fraction of the image diagonal (a few pixels of parallax are
-#: not enough for three-view geometry; a static camera never reaches it).
+#: A frame becomes a keyframe when the median displacement of the last keyframe's corners
+#: tracked into it exceeds this fraction of the image diagonal (a few pixels of parallax are
+#: not enough for three-view geometry; a static camera never reaches it) ...
 KEYFRAME_PARALLAX = 0.01
-#: Below this median displacement (fraction of the diagonal) between first and last frame and
-#: between any keyframes, a video counts as static.
+#: ... or when fewer than this fraction of those corners are still tracked into it (forward-
+#: backward consistent): sequential matching and the triplets need what consecutive keyframes
+#: share, and a triplet of them shares about the square of this fraction (a quarter). Slow
+#: motion that blurs or re-lights the view (an endoscope carries its light) loses the overlap
+#: long before it reaches the parallax; without this, keyframes would lose each other.
+KEYFRAME_OVERLAP = 0.5
+#: Forward-backward error (pixels) below which a Lucas-Kanade track counts as consistent
+#: (the test of Kalal, Mikolajczyk and Matas, "Forward-backward error", ICPR 2010).
+FB_ERROR_PX = 1.0
+#: Corners tracked from a keyframe (Shi-Tomasi; at least this many for a usable measure).
+TRACK_CORNERS, MIN_TRACKS = 400, 10
+#: Below this median displacement (fraction of the diagonal) from the first frame to the middle
+#: and the last one and between consecutive keyframes, a video counts as static.
 STATIC_PARALLAX = 0.005
 
 
@@ -33,6 +44,13 @@ class ImageSet:
     #: Frame index in the video of each image (videos only).
     frame_indices: list[int] = field(default_factory=list)
     fps: float | None = None
+    #: The frames (after the frame step) that are not keyframes: (frame index, BGR image),
+    #: registered into the keyframes' model after mapping.
+    between: list[tuple[int, np.ndarray]] = field(default_factory=list)
+
+
+def frame_name(index: int) -> str:
+    return f"frame{index:06d}.png"
 
 
 def read_image(path: Path) -> np.ndarray:
@@ -46,25 +64,41 @@ def read_image(path: Path) -> np.ndarray:
     return img
 
 
-def _median_flow(a: np.ndarray, b: np.ndarray, mask=None) -> float:
-    """Median displacement (pixels) of Shi-Tomasi corners of grey image ``a`` tracked into
-    ``b`` by pyramidal Lucas-Kanade; inf when nothing can be tracked."""
+def track(a: np.ndarray, b: np.ndarray, mask=None) -> tuple[float, float]:
+    """(median displacement in pixels, fraction still tracked) of Shi-Tomasi corners of grey
+    image ``a`` tracked into ``b`` by pyramidal Lucas-Kanade, a track kept when tracking it
+    back lands within ``FB_ERROR_PX``; (inf, 0) when nothing can be tracked."""
     import cv2
 
-    pts = cv2.goodFeaturesToTrack(a, 400, 0.01, 8, mask=mask)
-    if pts is None or len(pts) < 10:
-        return float("inf")
+    pts = cv2.goodFeaturesToTrack(a, TRACK_CORNERS, 0.01, 8, mask=mask)
+    if pts is None or len(pts) < MIN_TRACKS:
+        return float("inf"), 0.0
     moved, status, _ = cv2.calcOpticalFlowPyrLK(a, b, pts, None)
-    ok = status.ravel() == 1
-    if ok.sum() < 10:
-        return float("inf")
-    return float(np.median(np.linalg.norm((moved - pts).reshape(-1, 2)[ok], axis=1)))
+    back, status_back, _ = cv2.calcOpticalFlowPyrLK(b, a, moved, None)
+    ok = (status.ravel() == 1) & (status_back.ravel() == 1) & (np.linalg.norm((back - pts).reshape(-1, 2), axis=1) < FB_ERROR_PX)
+    if ok.sum() < MIN_TRACKS:
+        return float("inf"), float(ok.mean())
+    return float(np.median(np.linalg.norm((moved - pts).reshape(-1, 2)[ok], axis=1))), float(ok.mean())
+
+
+def select_keyframes(grey: list[np.ndarray], mask=None) -> list[int]:
+    """Indices of the keyframes of grey frames: the first, then each frame with enough
+    parallax (``KEYFRAME_PARALLAX``) or too little overlap (``KEYFRAME_OVERLAP``) since the
+    last keyframe."""
+    diagonal = float(np.hypot(*grey[0].shape[:2]))
+    keep = [0]
+    for n in range(1, len(grey)):
+        flow, tracked = track(grey[keep[-1]], grey[n], mask)
+        if flow > KEYFRAME_PARALLAX * diagonal or tracked < KEYFRAME_OVERLAP:
+            keep.append(n)
+    return keep
 
 
 def read_video(path: Path, *, step: int = 1, keyframes: bool = True, mask=None) -> ImageSet:
-    """Every ``step``-th frame of the video; with ``keyframes``, only those whose median corner
-    flow since the previous keyframe exceeds ``KEYFRAME_PARALLAX`` of the diagonal. Raises
-    ``InvalidInputError`` for an unreadable video and for a static one (no motion)."""
+    """Every ``step``-th frame of the video; with ``keyframes``, those chosen by
+    ``select_keyframes`` are the images of the view graph and the others are kept in
+    ``between``. Raises ``InvalidInputError`` for an unreadable video and for a static one
+    (no motion)."""
     import cv2
 
     if step < 1:
@@ -89,20 +123,21 @@ def read_video(path: Path, *, step: int = 1, keyframes: bool = True, mask=None) 
     grey = [cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in frames]
     small_mask = None if mask is None else (np.asarray(mask) > 0).astype(np.uint8)
     diagonal = float(np.hypot(*grey[0].shape))
-    keep = [0]
-    if keyframes:
-        for n in range(1, len(grey)):
-            if _median_flow(grey[keep[-1]], grey[n], small_mask) > KEYFRAME_PARALLAX * diagonal:
-                keep.append(n)
-    else:
-        keep = list(range(len(grey)))
-    largest = max(_median_flow(grey[0], grey[n], small_mask) for n in (len(grey) // 2, len(grey) - 1))
-    if len(keep) < 3 or (np.isfinite(largest) and largest < STATIC_PARALLAX * diagonal):
+    keep = select_keyframes(grey, small_mask) if keyframes else list(range(len(grey)))
+    # Lost tracks are no evidence of motion (a static camera whose view changes loses them
+    # too): the largest motion measured from the first frame or between keyframes.
+    pairs = [(0, len(grey) // 2), (0, len(grey) - 1), *zip(keep, keep[1:])]
+    flows = [track(grey[a], grey[b], small_mask)[0] for a, b in pairs]
+    largest = max((f for f in flows if np.isfinite(f)), default=float("inf"))
+    if len(keep) < 3 or largest < STATIC_PARALLAX * diagonal:
         raise InvalidInputError(
             f"invalid video {path}: no motion (median image motion {largest:.1f} px over {len(frames)} frames; "
-            f"{len(keep)} keyframes with {100 * KEYFRAME_PARALLAX:g} % parallax): a static camera does not determine a reconstruction",
+            f"{len(keep)} keyframes with {100 * KEYFRAME_PARALLAX:g} % parallax or {100 * KEYFRAME_OVERLAP:g} % overlap): "
+            "a static camera does not determine a reconstruction",
             str(path))
-    return ImageSet([frames[n] for n in keep], [f"frame{indices[n]:06d}.png" for n in keep], None, True, [indices[n] for n in keep], fps)
+    kept = set(keep)
+    return ImageSet([frames[n] for n in keep], [frame_name(indices[n]) for n in keep], None, True, [indices[n] for n in keep], fps,
+                    [(indices[n], frames[n]) for n in range(len(frames)) if n not in kept])
 
 
 def read_inputs(source, *, step: int = 1, keyframes: bool | None = None, mask=None) -> ImageSet:

@@ -17,7 +17,8 @@ from ..export import from_colmap_pixels
 from ..pipeline import CONTRAST_THRESHOLD
 from . import colmap as colmap_io
 from .calibration import CameraCalibration, self_calibrate
-from .inputs import ImageSet, read_inputs
+from .frames import register_between
+from .inputs import ImageSet, frame_name, read_inputs
 from .outputs import plot_focal_estimates, write_model_outputs, write_report, write_tum
 from .triplets import PER_IMAGE, TripletEstimate, run_triplets, select_triplets
 from .viewgraph import FeatureSettings, ViewGraph, build_view_graph
@@ -199,7 +200,23 @@ def _image_reports(names, graph, triplets, calibrations, camera_of, model, sizes
     return out
 
 
-def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, stage: _Stages, truth=None) -> SfmResult:
+def _frame_reports(images: ImageSet, names, model, frames):
+    """Per frame of a video (after the frame step): keyframe or not, registered or why not
+    (``frames``: as ``register_between`` wrote them, when it ran)."""
+    if frames is not None:
+        return frames
+    reg = set() if model is None else {im.name for im in model.images.values() if im.has_pose}
+    why = "the mapper found no model" if model is None else "a keyframe the mapper did not register (see images)"
+    out = [{"frame": f, "name": n, "keyframe": True, "registered": n in reg,
+            **({"registration": "mapped as a keyframe"} if n in reg else {"not_registered_because": why})}
+           for f, n in zip(images.frame_indices, names)]
+    out += [{"frame": f, "name": frame_name(f), "keyframe": False, "registered": False,
+             "not_registered_because": "the mapper found no model" if model is None else "no registered keyframe"}
+            for f, _ in images.between]
+    return sorted(out, key=lambda e: e["frame"])
+
+
+def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, stage: _Stages, truth=None, frames=None) -> SfmResult:
     names, graph, triplets, calibrations, camera_of, model = result_parts
     sizes = graph.image_sizes
     files = []
@@ -220,14 +237,21 @@ def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, 
         "points": None if model is None else int(model.num_points3D()),
         "options": {k: v for k, v in asdict(opts).items() if k != "mask"} | {"mask": opts.mask is not None},
     }
+    if images is not None and images.is_video:
+        report["frames"] = _frame_reports(images, names, model, frames)
+        report["frames_registered"] = sum(e["registered"] for e in report["frames"])
     if model is not None:
-        files += write_model_outputs(out, model, names, sizes)
+        if "frames" in report:  # every frame of a video, keyframes or not (one image size)
+            files += write_model_outputs(out, model, [e["name"] for e in report["frames"]], [sizes[0]] * len(report["frames"]))
+        else:
+            files += write_model_outputs(out, model, names, sizes)
         if images is not None and images.is_video:
             by = {im.name: im for im in model.images.values() if im.has_pose}
             fps = images.fps or 1.0
-            keep = [k for k, n in enumerate(names) if n in by]
-            poses = [(by[names[k]].cam_from_world().rotation.matrix(), np.asarray(by[names[k]].cam_from_world().translation)) for k in keep]
-            files.append(write_tum(out / "trajectory_tum.txt", [images.frame_indices[k] / fps for k in keep], poses))
+            keep = [e for e in report["frames"] if e["name"] in by]
+            poses = [(by[e["name"]].cam_from_world().rotation.matrix(), np.asarray(by[e["name"]].cam_from_world().translation))
+                     for e in keep]
+            files.append(write_tum(out / "trajectory_tum.txt", [e["frame"] / fps for e in keep], poses))
     files.append(plot_focal_estimates(out / "focal_estimates.png", names, calibrations, truth))
     report["stage_seconds"] = stage.seconds
     files.append(write_report(out / "report.json", report))
@@ -266,7 +290,7 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
 
         image_dir = out / "images"
         image_dir.mkdir(exist_ok=True)
-        for name, img in zip(images.names, images.images):
+        for name, img in [*zip(images.names, images.images), *((frame_name(f), img) for f, img in images.between)]:
             if not cv2.imwrite(str(image_dir / name), img):
                 raise OSError(f"cannot write {image_dir / name}")
     features = FeatureSettings(n_features=opts.n_features, contrast_threshold=opts.contrast_threshold, max_size=opts.max_size,
@@ -290,7 +314,7 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
         for c in calibrations:
             c.prior, c.prior_source = float(opts.known_focal), "known (given), held"
             c.statement = c.statement.split("; using the")[0] + f"; the given focal length {opts.known_focal:.1f} px is used and held"
-    model = None
+    model, frames = None, None
     if graph.edges:
         db = out / "database.db"
         ids = stage("COLMAP database", colmap_io.write_database, db, graph, images.names, [c.images for c in calibrations],
@@ -303,11 +327,14 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
             model, pp_how = stage("principal point", colmap_io.estimate_principal_points, model, camera_ids)
             for cid, how in pp_how.items():
                 calibrations[cid - 1].principal_point_source = how
+        if model is not None and images.between:
+            frames = stage("frames between keyframes", register_between, model, images, images.names, graph, features,
+                           mask=opts.mask, seed=opts.seed, verbose=opts.verbose)
         if model is not None:
             from ..export import write_colmap
 
             write_colmap(model, out / "colmap")
-    return _finish((images.names, graph, triplets, calibrations, camera_of, model), out, images, opts, stage, truth_focal)
+    return _finish((images.names, graph, triplets, calibrations, camera_of, model), out, images, opts, stage, truth_focal, frames)
 
 
 def calibrate(database, *, single_camera: bool = False, per_image: int | None = PER_IMAGE, focal_prior: float | None = None,

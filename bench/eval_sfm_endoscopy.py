@@ -5,12 +5,15 @@ sequence (the folder of frames in order, and a video file made from them), mask 
   known intrinsics   --known-focal 677.171 --principal-point 872.127 471.918 (held by the mapper)
   unknown            no prior, principal point at the image centre: the report must say whether
                      the focal length is determined, with its uncertainty
-  video, unknown     the frames written into an MJPG video, keyframes by parallax
+  video              the frames written into an MJPG video, keyframes by parallax or lost
+                     overlap, the frames between them registered by absolute pose; with the
+                     known intrinsics and without them
   pycolmap           extract_features (the same CLAHE'd green-channel images, the same mask,
                      SIMPLE_PINHOLE with the known intrinsics, one camera), match_sequential
                      (overlap 8), incremental_mapping with the intrinsics held
 
-Against reference_poses.txt (an earlier SfM run, not ground truth): registered frames, median
+Against reference_poses.txt (an earlier SfM run, not ground truth): registered frames (of the
+17; for the video, keyframes or not), median
 rotation error of consecutive pairs (R_j R_i^T), and the trajectory error: the camera centres
 aligned to the reference by a similarity (Umeyama), RMS residual as % of the reference path length.
 Writes its table into docs/sfm.md (date, commit).
@@ -147,17 +150,25 @@ def main():
         for p in frames:
             writer.write(cv2.imread(str(p)))
         writer.release()
-        t0 = time.perf_counter()
-        res = sfm(video, work / "video", SfmOptions(**{**common, "sequence": False}))
-        dt = time.perf_counter() - t0
-        # Keyframe k is frame index f of the sorted frames.
+        # Frame k of the video is the k-th of the sorted frames.
         stem_of = lambda n: frames[int(n[5:11])].stem  # noqa: E731
-        reg, rot, traj = score(res.model, ref, stem_of)
-        mapped = [f for f in res.mapped_focal_lengths() if f is not None]
-        rows.append(f"| threeview sfm, video, unknown intrinsics | {reg}/{len(res.names)} keyframes of {len(frames)} frames | "
-                    f"{rot:.3f} deg | {traj:.2f} % | {np.median(mapped) if mapped else float('nan'):.0f} px | {dt:.0f} s |")
-        statements.append(f"- video, unknown intrinsics: {res.calibrations[0].statement}; TUM trajectory "
-                          f"{'written' if (work / 'video' / 'trajectory_tum.txt').exists() else 'not written'}")
+        for label, extra in (("known intrinsics", dict(known_focal=F_TRUE, principal_point=PP_TRUE)), ("unknown intrinsics", {})):
+            out = work / ("video_" + label.split()[0])
+            t0 = time.perf_counter()
+            res = sfm(video, out, SfmOptions(**{**common, "sequence": False}, **extra))
+            dt = time.perf_counter() - t0
+            reg, rot, traj = score(res.model, ref, stem_of)
+            per_frame = res.report["frames"]
+            keyframes = [e for e in per_frame if e["keyframe"]]
+            mapped = [f for f in res.mapped_focal_lengths() if f is not None]
+            rows.append(f"| threeview sfm, video, {label} | {reg}/{len(frames)} frames ({sum(e['registered'] for e in keyframes)}/"
+                        f"{len(keyframes)} keyframes mapped, {sum(e['registered'] and not e['keyframe'] for e in per_frame)}/"
+                        f"{len(per_frame) - len(keyframes)} frames between them by absolute pose) | {rot:.3f} deg | {traj:.2f} % | "
+                        f"{np.median(mapped) if mapped else float('nan'):.0f} px{' (held)' if extra else ''} | {dt:.0f} s |")
+            tum = out / "trajectory_tum.txt"
+            poses = sum(1 for line in tum.read_text().splitlines() if not line.startswith("#")) if tum.exists() else 0
+            statements.append(f"- video, {label}: {res.calibrations[0].statement}; TUM trajectory of {poses} frames; keyframes: "
+                              f"{', '.join(str(e['frame']) for e in keyframes)}")
         (reg, rot, traj), dt = run_pycolmap(frames, mask, ref, work)
         rows.append(f"| pycolmap incremental, known intrinsics | {reg}/{len(frames)} | {rot:.3f} deg | {traj:.2f} % | {F_TRUE:.0f} px (held) | {dt:.0f} s |")
     table = ["| run | registered | median rotation error (consecutive) | trajectory error (% of path) | focal length | wall time |",

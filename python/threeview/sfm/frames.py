@@ -44,19 +44,16 @@ def _correspondences(feats, matches, keyframe_images):
 
 def register_between(model, images, names, graph, settings: FeatureSettings, *, mask=None, seed: int = 0,
                      verbose: bool = True) -> list[dict]:
-    """Register ``images.between`` (frames that are not keyframes) into ``model`` in place.
-    Returns one report entry per frame of the video after the frame step, keyframes included,
-    in frame order: its name, whether it is a keyframe, whether it is registered, and how or
-    why not."""
+    """Register ``images.between`` (frames that are not keyframes) into ``model`` in place,
+    each with the camera of its nearest registered keyframe (a video's frames share one).
+    Returns one report entry per frame of ``images.between``: its frame index and name,
+    whether it is registered, and how or why not."""
     import pycolmap
 
     reg_names = {im.name for im in model.images.values() if im.has_pose}
     keyframe_at = {f: v for v, f in enumerate(images.frame_indices)}
     registered_keys = sorted(f for f, v in keyframe_at.items() if names[v] in reg_names)
-    entries = {f: {"frame": f, "name": names[v], "keyframe": True, "registered": names[v] in reg_names,
-                   **({"registration": "mapped as a keyframe"} if names[v] in reg_names
-                      else {"not_registered_because": "a keyframe the mapper did not register (see images)"})}
-               for f, v in keyframe_at.items()}
+    entries = {}
     by_name = {im.name: im for im in model.images.values()}
     next_id = max(model.images) + 1
     est = pycolmap.AbsolutePoseEstimationOptions()
@@ -120,4 +117,4 @@ def register_between(model, images, names, graph, settings: FeatureSettings, *, 
             entry["registered"] = True
             entry["registration"] = (f"absolute pose (pycolmap, camera held): {inliers} inliers of {len(kp)} 2D-3D "
                                      f"correspondences through the keyframes {via}")
-    return [entries[f] for f in sorted(entries)]
+    return [entries[f] for f, _ in images.between]

@@ -200,19 +200,17 @@ def _image_reports(names, graph, triplets, calibrations, camera_of, model, sizes
     return out
 
 
-def _frame_reports(images: ImageSet, names, model, frames):
-    """Per frame of a video (after the frame step): keyframe or not, registered or why not
-    (``frames``: as ``register_between`` wrote them, when it ran)."""
-    if frames is not None:
-        return frames
+def _frame_reports(images: ImageSet, names, model, between):
+    """Per frame of a video (after the frame step), in frame order: keyframe or not,
+    registered, how or why not (``between``: the entries of ``register_between``, when it ran)."""
     reg = set() if model is None else {im.name for im in model.images.values() if im.has_pose}
     why = "the mapper found no model" if model is None else "a keyframe the mapper did not register (see images)"
     out = [{"frame": f, "name": n, "keyframe": True, "registered": n in reg,
             **({"registration": "mapped as a keyframe"} if n in reg else {"not_registered_because": why})}
            for f, n in zip(images.frame_indices, names)]
-    out += [{"frame": f, "name": frame_name(f), "keyframe": False, "registered": False,
-             "not_registered_because": "the mapper found no model" if model is None else "no registered keyframe"}
-            for f, _ in images.between]
+    out += between if between is not None else [
+        {"frame": f, "name": frame_name(f), "keyframe": False, "registered": False,
+         "not_registered_because": "the mapper found no model"} for f, _ in images.between]
     return sorted(out, key=lambda e: e["frame"])
 
 

@@ -64,14 +64,23 @@ def read_image(path: Path) -> np.ndarray:
     return img
 
 
-def track(a: np.ndarray, b: np.ndarray, mask=None) -> tuple[float, float]:
-    """(median displacement in pixels, fraction still tracked) of Shi-Tomasi corners of grey
-    image ``a`` tracked into ``b`` by pyramidal Lucas-Kanade, a track kept when tracking it
-    back lands within ``FB_ERROR_PX``; (inf, 0) when nothing can be tracked."""
+def corners(grey: np.ndarray, mask=None):
+    """The Shi-Tomasi corners that ``track`` follows, or None when there are too few."""
     import cv2
 
-    pts = cv2.goodFeaturesToTrack(a, TRACK_CORNERS, 0.01, 8, mask=mask)
-    if pts is None or len(pts) < MIN_TRACKS:
+    pts = cv2.goodFeaturesToTrack(grey, TRACK_CORNERS, 0.01, 8, mask=mask)
+    return None if pts is None or len(pts) < MIN_TRACKS else pts
+
+
+def track(a: np.ndarray, b: np.ndarray, mask=None, pts=None) -> tuple[float, float]:
+    """(median displacement in pixels, fraction still tracked) of the corners ``pts`` of grey
+    image ``a`` (default: ``corners(a, mask)``) tracked into ``b`` by pyramidal Lucas-Kanade, a
+    track kept when tracking it back lands within ``FB_ERROR_PX``; (inf, 0) when nothing can
+    be tracked."""
+    import cv2
+
+    pts = corners(a, mask) if pts is None else pts
+    if pts is None:
         return float("inf"), 0.0
     moved, status, _ = cv2.calcOpticalFlowPyrLK(a, b, pts, None)
     back, status_back, _ = cv2.calcOpticalFlowPyrLK(b, a, moved, None)
@@ -86,11 +95,12 @@ def select_keyframes(grey: list[np.ndarray], mask=None) -> list[int]:
     parallax (``KEYFRAME_PARALLAX``) or too little overlap (``KEYFRAME_OVERLAP``) since the
     last keyframe."""
     diagonal = float(np.hypot(*grey[0].shape[:2]))
-    keep = [0]
+    keep, pts = [0], corners(grey[0], mask)
     for n in range(1, len(grey)):
-        flow, tracked = track(grey[keep[-1]], grey[n], mask)
+        flow, tracked = track(grey[keep[-1]], grey[n], mask, pts)
         if flow > KEYFRAME_PARALLAX * diagonal or tracked < KEYFRAME_OVERLAP:
             keep.append(n)
+            pts = corners(grey[n], mask)
     return keep
 
 

@@ -289,6 +289,25 @@ def test_slow_video_registers_every_frame_and_writes_its_tum_trajectory(tmp_path
     assert len(pycolmap.Reconstruction(str(tmp_path / "out" / "colmap")).images) >= len(images)
 
 
+def test_a_focal_length_drifted_out_of_range_by_bundle_adjustment_is_flagged():
+    from threeview.sfm.calibration import CameraCalibration
+    from threeview.sfm.run import _flag_drift
+
+    model = pycolmap.Reconstruction()
+    for cid, focal in ((1, 1000.0), (2, 30000.0), (3, 30000.0)):
+        model.add_camera_with_trivial_rig(pycolmap.Camera(model="SIMPLE_PINHOLE", width=1920, height=1080,
+                                                          params=[focal, 960.0, 540.0], camera_id=cid))
+    cals = [CameraCalibration([0], 1200.0, 0.4, False, statement="a"), CameraCalibration([1], 1200.0, 0.4, False, statement="b"),
+            CameraCalibration([2], 1200.0, 0.4, True, statement="c")]
+    _flag_drift(model, cals, held=set())
+    # Within the plausible range, or determined: as it was; 30,000 px undetermined: suspect.
+    assert cals[0].statement == "a" and cals[2].statement == "c"
+    assert "30000 px" in cals[1].statement and "suspect" in cals[1].statement
+    cals[1].statement = "b"
+    _flag_drift(model, cals, held={2})
+    assert cals[1].statement == "b"
+
+
 def test_focal_plot_survives_singular_uncertainties(tmp_path):
     from threeview.sfm.calibration import CameraCalibration, Estimate
     from threeview.sfm.outputs import plot_focal_estimates

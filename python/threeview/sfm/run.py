@@ -16,7 +16,7 @@ from ..errors import InvalidInputError
 from ..export import from_colmap_pixels
 from ..pipeline import CONTRAST_THRESHOLD
 from . import colmap as colmap_io
-from .calibration import CameraCalibration, self_calibrate
+from .calibration import OUTLIER_SIGMAS, PLAUSIBLE_FOCAL, CameraCalibration, self_calibrate
 from .frames import register_between
 from .inputs import ImageSet, frame_name, read_inputs
 from .outputs import plot_focal_estimates, write_model_outputs, write_report, write_tum
@@ -172,6 +172,24 @@ def _mapped(stage: _Stages, opts: SfmOptions, db: Path, image_dir: Path, out: Pa
     return retry, undetermined
 
 
+def _flag_drift(model, calibrations, held) -> None:
+    """Say so in a camera's statement when bundle adjustment moved a focal length the images do
+    not determine out of the plausible range (``PLAUSIBLE_FOCAL`` x the larger image side) and
+    farther from the triplets' estimate than the self-calibration's own outlier rule
+    (``OUTLIER_SIGMAS``): nothing supports the mapped value (on the endoscopy video, 33,000 px
+    for a 677 px endoscope)."""
+    for g, cal in enumerate(calibrations):
+        cid = g + 1
+        if cal.determined or cid in held or cid not in model.cameras or not cal.focal_length or not np.isfinite(cal.rel_std or np.inf):
+            continue
+        cam = model.cameras[cid]
+        mapped, size = float(cam.params[0]), max(cam.width, cam.height)
+        z = abs(np.log(mapped / cal.focal_length)) / cal.rel_std
+        if z > OUTLIER_SIGMAS and not PLAUSIBLE_FOCAL[0] <= mapped / size <= PLAUSIBLE_FOCAL[1]:
+            cal.statement += (f"; bundle adjustment moved it to {mapped:.0f} px ({mapped / size:.1f} x the image size, {z:.0f} "
+                              "standard deviations from the triplets' estimate): not supported by the images, the model is suspect")
+
+
 def _image_reports(names, graph, triplets, calibrations, camera_of, model, sizes):
     reg = {im.name: im for im in model.images.values() if im.has_pose} if model is not None else {}
     out = []
@@ -325,6 +343,8 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
             model, pp_how = stage("principal point", colmap_io.estimate_principal_points, model, camera_ids)
             for cid, how in pp_how.items():
                 calibrations[cid - 1].principal_point_source = how
+        if model is not None and opts.known_focal is None:
+            _flag_drift(model, calibrations, held)
         if model is not None and images.between:
             frames = stage("frames between keyframes", register_between, model, images, images.names, graph, features,
                            mask=opts.mask, seed=opts.seed, verbose=opts.verbose)

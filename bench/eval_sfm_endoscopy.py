@@ -6,8 +6,8 @@ sequence (the folder of frames in order, and a video file made from them), mask 
   unknown            no prior, principal point at the image centre: the report must say whether
                      the focal length is determined, with its uncertainty
   video              the frames written into an MJPG video, keyframes by parallax or lost
-                     overlap, the frames between them registered by absolute pose; with the
-                     known intrinsics and without them
+                     overlap (the triplets), every frame mapped; with the known intrinsics and
+                     without them
   pycolmap           extract_features (the same CLAHE'd green-channel images, the same mask,
                      SIMPLE_PINHOLE with the known intrinsics, one camera), match_sequential
                      (overlap 8), incremental_mapping with the intrinsics held
@@ -162,8 +162,8 @@ def main():
             keyframes = [e for e in per_frame if e["keyframe"]]
             mapped = [f for f in res.mapped_focal_lengths() if f is not None]
             rows.append(f"| threeview sfm, video, {label} | {reg}/{len(frames)} frames ({sum(e['registered'] for e in keyframes)}/"
-                        f"{len(keyframes)} keyframes mapped, {sum(e['registered'] and not e['keyframe'] for e in per_frame)}/"
-                        f"{len(per_frame) - len(keyframes)} frames between them by absolute pose) | {rot:.3f} deg | {traj:.2f} % | "
+                        f"{len(keyframes)} keyframes, {sum(e['registered'] and not e['keyframe'] for e in per_frame)}/"
+                        f"{len(per_frame) - len(keyframes)} frames between them) | {rot:.3f} deg | {traj:.2f} % | "
                         f"{np.median(mapped) if mapped else float('nan'):.0f} px{' (held)' if extra else ''} | {dt:.0f} s |")
             tum = out / "trajectory_tum.txt"
             poses = sum(1 for line in tum.read_text().splitlines() if not line.startswith("#")) if tum.exists() else 0

@@ -483,7 +483,7 @@ def main(argv: list[str] | None = None) -> int:
     sf.add_argument("--sequence", action="store_true", help="the images are a sequence in name order: match each with the next --window")
     sf.add_argument("--window", type=int, default=None, help="match each image with the next N only (default: every pair; videos 8)")
     sf.add_argument("--step", type=int, default=1, help="use every N-th image or video frame (default 1)")
-    sf.add_argument("--all-frames", action="store_true", help="videos: map every frame at --step (default: keyframes by parallax or lost overlap mapped, the frames between them registered into the model)")
+    sf.add_argument("--all-frames", action="store_true", help="videos: every frame at --step a keyframe, in the view graph and its triplets (default: keyframes by parallax or lost overlap; every frame is mapped either way)")
     sf.add_argument("--triplets-per-image", type=int, default=4, help="strongest triplets kept per image (default 4; 0: all)")
     sf.add_argument("--focal-prior", type=float, help="approximate focal length (pixels), used where the images do not determine it")
     sf.add_argument("--known-focal", type=float, help="calibrated focal length (pixels), held by the mapper")

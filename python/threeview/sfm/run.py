@@ -17,7 +17,7 @@ from ..export import from_colmap_pixels
 from ..pipeline import CONTRAST_THRESHOLD
 from . import colmap as colmap_io
 from .calibration import OUTLIER_SIGMAS, PLAUSIBLE_FOCAL, CameraCalibration, self_calibrate
-from .frames import register_between
+from .frames import add_between_frames, nearest_keyframes
 from .inputs import ImageSet, frame_name, read_inputs
 from .outputs import plot_focal_estimates, write_model_outputs, write_report, write_tum
 from .triplets import PER_IMAGE, TripletEstimate, run_triplets, select_triplets
@@ -218,21 +218,25 @@ def _image_reports(names, graph, triplets, calibrations, camera_of, model, sizes
     return out
 
 
-def _frame_reports(images: ImageSet, names, model, between):
+def _frame_reports(images: ImageSet, names, model, mapping: ViewGraph):
     """Per frame of a video (after the frame step), in frame order: keyframe or not,
-    registered, how or why not (``between``: the entries of ``register_between``, when it ran)."""
+    registered or why not (``mapping``: the view graph the mapper had, keyframes first)."""
     reg = set() if model is None else {im.name for im in model.images.values() if im.has_pose}
-    why = "the mapper found no model" if model is None else "a keyframe the mapper did not register (see images)"
-    out = [{"frame": f, "name": n, "keyframe": True, "registered": n in reg,
-            **({"registration": "mapped as a keyframe"} if n in reg else {"not_registered_because": why})}
-           for f, n in zip(images.frame_indices, names)]
-    out += between if between is not None else [
-        {"frame": f, "name": frame_name(f), "keyframe": False, "registered": False,
-         "not_registered_because": "the mapper found no model"} for f, _ in images.between]
+    frames = [*zip(images.frame_indices, names), *((f, frame_name(f)) for f, _ in images.between)]  # mapping's order
+    out = []
+    for v, (f, name) in enumerate(frames):
+        entry = {"frame": f, "name": name, "keyframe": v < len(names), "registered": name in reg}
+        if name not in reg:
+            why = mapping.isolated_reason(v) if v < mapping.n_images else "not matched: the keyframes have no view graph"
+            if why is None:
+                why = ("the mapper found no model" if model is None else "the mapper did not register it (overlaps "
+                       + ", ".join(frames[u][1] for u in mapping.neighbours(v)) + ")")
+            entry["not_registered_because"] = why
+        out.append(entry)
     return sorted(out, key=lambda e: e["frame"])
 
 
-def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, stage: _Stages, truth=None, frames=None) -> SfmResult:
+def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, stage: _Stages, truth=None, mapping=None) -> SfmResult:
     names, graph, triplets, calibrations, camera_of, model = result_parts
     sizes = graph.image_sizes
     files = []
@@ -254,7 +258,7 @@ def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, 
         "options": {k: v for k, v in asdict(opts).items() if k != "mask"} | {"mask": opts.mask is not None},
     }
     if images is not None and images.is_video:
-        report["frames"] = _frame_reports(images, names, model, frames)
+        report["frames"] = _frame_reports(images, names, model, mapping or graph)
         report["frames_registered"] = sum(e["registered"] for e in report["frames"])
     if model is not None:
         if "frames" in report:  # every frame of a video, keyframes or not (one image size)
@@ -330,14 +334,22 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
         for c in calibrations:
             c.prior, c.prior_source = float(opts.known_focal), "known (given), held"
             c.statement = c.statement.split("; using the")[0] + f"; the given focal length {opts.known_focal:.1f} px is used and held"
-    model, frames = None, None
+    model, mapping, names = None, graph, list(images.names)
+    if graph.edges and images.between:
+        mapping = stage("frames between keyframes", add_between_frames, graph, images, features, mask=opts.mask,
+                        threshold=opts.threshold, seed=opts.seed, verbose=opts.verbose)
+        names += [frame_name(f) for f, _ in images.between]
     if graph.edges:
         db = out / "database.db"
-        ids = stage("COLMAP database", colmap_io.write_database, db, graph, images.names, [c.images for c in calibrations],
-                    [c.prior for c in calibrations], pp)
+        # Each frame between keyframes takes the camera of its nearest keyframe.
+        key_of = {f: v for v, f in enumerate(images.frame_indices)}
+        nearest = [key_of[nearest_keyframes(f, images.frame_indices)[0]] for f, _ in images.between]
+        groups = [c.images + [graph.n_images + k for k, v in enumerate(nearest) if v in c.images] for c in calibrations]
+        ids = stage("COLMAP database", colmap_io.write_database, db, mapping, names, groups, [c.prior for c in calibrations],
+                    _principal_points(mapping.image_sizes, opts.principal_point))
         for c in calibrations:
             c.principal_point_source = "given, held" if opts.principal_point is not None else "the image centre, held"
-        model, held = _mapped(stage, opts, db, image_dir, out, triplets, ids, calibrations, graph)
+        model, held = _mapped(stage, opts, db, image_dir, out, triplets, ids, calibrations, mapping)
         camera_ids = {g + 1 for g in range(len(calibrations))} - held
         if model is not None and opts.principal_point is None and opts.known_focal is None:
             model, pp_how = stage("principal point", colmap_io.estimate_principal_points, model, camera_ids)
@@ -345,14 +357,11 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
                 calibrations[cid - 1].principal_point_source = how
         if model is not None and opts.known_focal is None:
             _flag_drift(model, calibrations, held)
-        if model is not None and images.between:
-            frames = stage("frames between keyframes", register_between, model, images, images.names, graph, features,
-                           mask=opts.mask, seed=opts.seed, verbose=opts.verbose)
         if model is not None:
             from ..export import write_colmap
 
             write_colmap(model, out / "colmap")
-    return _finish((images.names, graph, triplets, calibrations, camera_of, model), out, images, opts, stage, truth_focal, frames)
+    return _finish((images.names, graph, triplets, calibrations, camera_of, model), out, images, opts, stage, truth_focal, mapping)
 
 
 def calibrate(database, *, single_camera: bool = False, per_image: int | None = PER_IMAGE, focal_prior: float | None = None,

@@ -115,6 +115,22 @@ def extract_features(task: tuple[str, str, str | None, FeatureSettings]) -> str:
     return out
 
 
+def verify_pair(a: Features, b: Features, threshold: float = 1.0, seed: int = 0):
+    """Ratio-test matches of two images' features and a robust F on them: (matches, F, inlier
+    mask), F and mask None when there are too few matches."""
+    m = match(a, b)
+    if len(m) < max(8, MIN_INLIERS):
+        return m, None, None
+    F, inliers, _ = find_fundamental(a.keypoints[m[:, 0]], b.keypoints[m[:, 1]], threshold, 0.999, 10_000, seed=seed)
+    return m, F, np.asarray(inliers, bool)
+
+
+def is_edge(matches, inliers) -> bool:
+    """Whether a verified pair is an edge: enough F inliers, and a large enough share of the matches."""
+    n_in = 0 if inliers is None else int(inliers.sum())
+    return n_in >= MIN_INLIERS and n_in >= MIN_INLIER_RATIO * len(matches)
+
+
 def build_view_graph(image_files, image_sizes, feature_dir, *, mask=None, settings: FeatureSettings = FeatureSettings(),
                      executor=None, window: int | None = None, threshold: float = 1.0, seed: int = 0, verbose: bool = True) -> ViewGraph:
     """Features, matches and robust F's of the images in ``image_files`` (of sizes
@@ -140,21 +156,14 @@ def build_view_graph(image_files, image_sizes, feature_dir, *, mask=None, settin
     pairs = candidate_pairs(len(feats), window)
 
     def verify(pair):
-        i, j = pair
-        m = match(feats[i], feats[j])
-        if len(m) < max(8, MIN_INLIERS):
-            return pair, m, None, None
-        a, b = feats[i].keypoints[m[:, 0]], feats[j].keypoints[m[:, 1]]
-        F, inliers, _ = find_fundamental(a, b, threshold, 0.999, 10_000, seed=seed)
-        return pair, m, F, np.asarray(inliers, bool)
+        return (pair, *verify_pair(feats[pair[0]], feats[pair[1]], threshold, seed))
 
     edges, tried = {}, {}
     # Matching needs both images' descriptors, all of which are here: threads in this process
     # (the BLAS products and the RANSAC release the GIL).
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
         for (i, j), m, F, inliers in progress(pool.map(verify, pairs), total=len(pairs), desc="matching + F", verbose=verbose):
-            n_in = 0 if inliers is None else int(inliers.sum())
-            tried[(i, j)] = (len(m), n_in)
-            if inliers is not None and n_in >= MIN_INLIERS and n_in >= MIN_INLIER_RATIO * len(m):
+            tried[(i, j)] = (len(m), 0 if inliers is None else int(inliers.sum()))
+            if is_edge(m, inliers):
                 edges[(i, j)] = Edge(i, j, F, m, inliers)
     return ViewGraph([tuple(s) for s in image_sizes], feats, edges, tried, files)

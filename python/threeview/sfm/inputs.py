@@ -45,7 +45,7 @@ class ImageSet:
     frame_indices: list[int] = field(default_factory=list)
     fps: float | None = None
     #: The frames (after the frame step) that are not keyframes: (frame index, BGR image),
-    #: registered into the keyframes' model after mapping.
+    #: mapped with the keyframes but left out of the triplets.
     between: list[tuple[int, np.ndarray]] = field(default_factory=list)
 
 

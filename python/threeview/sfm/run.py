@@ -176,8 +176,8 @@ def _flag_drift(model, calibrations, held) -> None:
     """Say so in a camera's statement when bundle adjustment moved a focal length the images do
     not determine out of the plausible range (``PLAUSIBLE_FOCAL`` x the larger image side) and
     farther from the triplets' estimate than the self-calibration's own outlier rule
-    (``OUTLIER_SIGMAS``): nothing supports the mapped value (on the endoscopy video, 33,000 px
-    for a 677 px endoscope)."""
+    (``OUTLIER_SIGMAS``): nothing supports the mapped value (the endoscopy video's six keyframes
+    mapped alone drove it to 33,000 px for a 677 px endoscope)."""
     for g, cal in enumerate(calibrations):
         cid = g + 1
         if cal.determined or cid in held or cid not in model.cameras or not cal.focal_length or not np.isfinite(cal.rel_std or np.inf):

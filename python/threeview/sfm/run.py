@@ -16,8 +16,9 @@ from ..errors import InvalidInputError
 from ..export import from_colmap_pixels
 from ..pipeline import CONTRAST_THRESHOLD
 from . import colmap as colmap_io
-from .calibration import CameraCalibration, self_calibrate
-from .inputs import ImageSet, read_inputs
+from .calibration import OUTLIER_SIGMAS, PLAUSIBLE_FOCAL, CameraCalibration, self_calibrate
+from .frames import add_between_frames, nearest_keyframes
+from .inputs import ImageSet, frame_name, read_inputs
 from .outputs import plot_focal_estimates, write_model_outputs, write_report, write_tum
 from .triplets import PER_IMAGE, TripletEstimate, run_triplets, select_triplets
 from .viewgraph import FeatureSettings, ViewGraph, build_view_graph
@@ -171,6 +172,24 @@ def _mapped(stage: _Stages, opts: SfmOptions, db: Path, image_dir: Path, out: Pa
     return retry, undetermined
 
 
+def _flag_drift(model, calibrations, held) -> None:
+    """Say so in a camera's statement when bundle adjustment moved a focal length the images do
+    not determine out of the plausible range (``PLAUSIBLE_FOCAL`` x the larger image side) and
+    farther from the triplets' estimate than the self-calibration's own outlier rule
+    (``OUTLIER_SIGMAS``): nothing supports the mapped value (the endoscopy video's six keyframes
+    mapped alone drove it to 33,000 px for a 677 px endoscope)."""
+    for g, cal in enumerate(calibrations):
+        cid = g + 1
+        if cal.determined or cid in held or cid not in model.cameras or not cal.focal_length or not np.isfinite(cal.rel_std or np.inf):
+            continue
+        cam = model.cameras[cid]
+        mapped, size = float(cam.params[0]), max(cam.width, cam.height)
+        z = abs(np.log(mapped / cal.focal_length)) / cal.rel_std
+        if z > OUTLIER_SIGMAS and not PLAUSIBLE_FOCAL[0] <= mapped / size <= PLAUSIBLE_FOCAL[1]:
+            cal.statement += (f"; bundle adjustment moved it to {mapped:.0f} px ({mapped / size:.1f} x the image size, {z:.0f} "
+                              "standard deviations from the triplets' estimate): not supported by the images, the model is suspect")
+
+
 def _image_reports(names, graph, triplets, calibrations, camera_of, model, sizes):
     reg = {im.name: im for im in model.images.values() if im.has_pose} if model is not None else {}
     out = []
@@ -199,7 +218,25 @@ def _image_reports(names, graph, triplets, calibrations, camera_of, model, sizes
     return out
 
 
-def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, stage: _Stages, truth=None) -> SfmResult:
+def _frame_reports(images: ImageSet, names, model, mapping: ViewGraph):
+    """Per frame of a video (after the frame step), in frame order: keyframe or not,
+    registered or why not (``mapping``: the view graph the mapper had, keyframes first)."""
+    reg = set() if model is None else {im.name for im in model.images.values() if im.has_pose}
+    frames = [*zip(images.frame_indices, names), *((f, frame_name(f)) for f, _ in images.between)]  # mapping's order
+    out = []
+    for v, (f, name) in enumerate(frames):
+        entry = {"frame": f, "name": name, "keyframe": v < len(names), "registered": name in reg}
+        if name not in reg:
+            why = mapping.isolated_reason(v) if v < mapping.n_images else "not matched: the keyframes have no view graph"
+            if why is None:
+                why = ("the mapper found no model" if model is None else "the mapper did not register it (overlaps "
+                       + ", ".join(frames[u][1] for u in mapping.neighbours(v)) + ")")
+            entry["not_registered_because"] = why
+        out.append(entry)
+    return sorted(out, key=lambda e: e["frame"])
+
+
+def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, stage: _Stages, truth=None, mapping=None) -> SfmResult:
     names, graph, triplets, calibrations, camera_of, model = result_parts
     sizes = graph.image_sizes
     files = []
@@ -220,14 +257,21 @@ def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, 
         "points": None if model is None else int(model.num_points3D()),
         "options": {k: v for k, v in asdict(opts).items() if k != "mask"} | {"mask": opts.mask is not None},
     }
+    if images is not None and images.is_video:
+        report["frames"] = _frame_reports(images, names, model, mapping or graph)
+        report["frames_registered"] = sum(e["registered"] for e in report["frames"])
     if model is not None:
-        files += write_model_outputs(out, model, names, sizes)
+        if "frames" in report:  # every frame of a video, keyframes or not (one image size)
+            files += write_model_outputs(out, model, [e["name"] for e in report["frames"]], [sizes[0]] * len(report["frames"]))
+        else:
+            files += write_model_outputs(out, model, names, sizes)
         if images is not None and images.is_video:
             by = {im.name: im for im in model.images.values() if im.has_pose}
             fps = images.fps or 1.0
-            keep = [k for k, n in enumerate(names) if n in by]
-            poses = [(by[names[k]].cam_from_world().rotation.matrix(), np.asarray(by[names[k]].cam_from_world().translation)) for k in keep]
-            files.append(write_tum(out / "trajectory_tum.txt", [images.frame_indices[k] / fps for k in keep], poses))
+            keep = [e for e in report["frames"] if e["name"] in by]
+            poses = [(by[e["name"]].cam_from_world().rotation.matrix(), np.asarray(by[e["name"]].cam_from_world().translation))
+                     for e in keep]
+            files.append(write_tum(out / "trajectory_tum.txt", [e["frame"] / fps for e in keep], poses))
     files.append(plot_focal_estimates(out / "focal_estimates.png", names, calibrations, truth))
     report["stage_seconds"] = stage.seconds
     files.append(write_report(out / "report.json", report))
@@ -266,7 +310,7 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
 
         image_dir = out / "images"
         image_dir.mkdir(exist_ok=True)
-        for name, img in zip(images.names, images.images):
+        for name, img in [*zip(images.names, images.images), *((frame_name(f), img) for f, img in images.between)]:
             if not cv2.imwrite(str(image_dir / name), img):
                 raise OSError(f"cannot write {image_dir / name}")
     features = FeatureSettings(n_features=opts.n_features, contrast_threshold=opts.contrast_threshold, max_size=opts.max_size,
@@ -290,24 +334,34 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
         for c in calibrations:
             c.prior, c.prior_source = float(opts.known_focal), "known (given), held"
             c.statement = c.statement.split("; using the")[0] + f"; the given focal length {opts.known_focal:.1f} px is used and held"
-    model = None
+    model, mapping, names = None, graph, list(images.names)
+    if graph.edges and images.between:
+        mapping = stage("frames between keyframes", add_between_frames, graph, images, features, mask=opts.mask,
+                        threshold=opts.threshold, seed=opts.seed, verbose=opts.verbose)
+        names += [frame_name(f) for f, _ in images.between]
     if graph.edges:
         db = out / "database.db"
-        ids = stage("COLMAP database", colmap_io.write_database, db, graph, images.names, [c.images for c in calibrations],
-                    [c.prior for c in calibrations], pp)
+        # Each frame between keyframes takes the camera of its nearest keyframe.
+        key_of = {f: v for v, f in enumerate(images.frame_indices)}
+        nearest = [key_of[nearest_keyframes(f, images.frame_indices)[0]] for f, _ in images.between]
+        groups = [c.images + [graph.n_images + k for k, v in enumerate(nearest) if v in c.images] for c in calibrations]
+        ids = stage("COLMAP database", colmap_io.write_database, db, mapping, names, groups, [c.prior for c in calibrations],
+                    _principal_points(mapping.image_sizes, opts.principal_point))
         for c in calibrations:
             c.principal_point_source = "given, held" if opts.principal_point is not None else "the image centre, held"
-        model, held = _mapped(stage, opts, db, image_dir, out, triplets, ids, calibrations, graph)
+        model, held = _mapped(stage, opts, db, image_dir, out, triplets, ids, calibrations, mapping)
         camera_ids = {g + 1 for g in range(len(calibrations))} - held
         if model is not None and opts.principal_point is None and opts.known_focal is None:
             model, pp_how = stage("principal point", colmap_io.estimate_principal_points, model, camera_ids)
             for cid, how in pp_how.items():
                 calibrations[cid - 1].principal_point_source = how
+        if model is not None and opts.known_focal is None:
+            _flag_drift(model, calibrations, held)
         if model is not None:
             from ..export import write_colmap
 
             write_colmap(model, out / "colmap")
-    return _finish((images.names, graph, triplets, calibrations, camera_of, model), out, images, opts, stage, truth_focal)
+    return _finish((images.names, graph, triplets, calibrations, camera_of, model), out, images, opts, stage, truth_focal, mapping)
 
 
 def calibrate(database, *, single_camera: bool = False, per_image: int | None = PER_IMAGE, focal_prior: float | None = None,

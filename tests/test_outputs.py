@@ -5,6 +5,7 @@ that fails silently, an exception)."""
 import json
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -226,15 +227,22 @@ def test_ctrl_c_leaves_nothing_and_says_so(tmp_path):
     work.mkdir()
     proc = subprocess.Popen(_cli("reconstruct", *map(str, images), "-o", str(work / "out"), "--max-size", "0"),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # Interrupt once the SIFT stage has started (its line is on stderr, without a newline until
+    # it ends): a fixed delay raced the start-up on a loaded machine.
+    chunks: list[str] = []
+    reader = threading.Thread(target=lambda: chunks.extend(iter(lambda: proc.stderr.read(1), "")), daemon=True)
+    reader.start()
     try:
-        deadline = time.time() + 60
-        while not (work / ".out.lock").exists() and proc.poll() is None and time.time() < deadline:
+        deadline = time.time() + 120
+        while "features (SIFT) ..." not in "".join(chunks) and proc.poll() is None and time.time() < deadline:
             time.sleep(0.05)
-        time.sleep(1.0)
+        time.sleep(0.2)
         proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=120)
+        proc.wait(timeout=120)
+        reader.join(timeout=10)
     finally:
         proc.kill()
+    err = "".join(chunks)
     assert proc.returncode == 130, err
     lines = err.rstrip().splitlines()
     assert lines[-1] == "threeview: interrupted; nothing was written" and lines[-2].endswith("... interrupted"), err

@@ -111,6 +111,24 @@ def test_verification_catches_empty_cut_short_and_incomplete_files(tmp_path):
     assert not (tmp_path / "colmap").exists()
 
 
+def test_a_png_cut_short_or_damaged_anywhere_is_refused(tmp_path):
+    """PNGs are checked by their chunks' CRCs and IEND, not decoded: every cut and a flipped bit."""
+    cv2 = pytest.importorskip("cv2")
+    picture = np.random.default_rng(0).integers(0, 255, (40, 60, 3), np.uint8)
+    png = cv2.imencode(".png", picture)[1].tobytes()
+    flipped = bytearray(png)
+    flipped[len(png) // 2] ^= 0x10
+    for k, content in enumerate([png[:cut] for cut in range(1, len(png), 97)] + [png[:-1], bytes(flipped)]):
+        with outputs.OutputFolder(tmp_path / f"bad{k}") as f:
+            (f.path / "p.png").write_bytes(content)
+            with pytest.raises(OutputError, match="p.png is corrupt"):
+                f.commit()
+    with outputs.OutputFolder(tmp_path / "good") as f:
+        (f.path / "p.png").write_bytes(png)
+        f.commit()
+    assert (tmp_path / "good" / "p.png").read_bytes() == png
+
+
 def test_a_silent_colmap_write_failure_is_caught(tmp_path, monkeypatch):
     """The disk-full case of pycolmap: it writes nothing (or empty files) and raises nothing."""
     from threeview import export

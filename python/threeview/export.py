@@ -57,9 +57,13 @@ def _partial(path: Path) -> Path:
 
 
 def atomic_write_text(path: Path, text: str) -> None:
+    atomic_write_bytes(path, text.encode())
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
     tmp = _partial(path)
     try:
-        tmp.write_text(text)
+        tmp.write_bytes(data)
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
@@ -124,7 +128,11 @@ def write_ply(path: Path, xyz: np.ndarray, colors: np.ndarray | None = None) -> 
 
 def read_ply(path: Path) -> tuple[np.ndarray, np.ndarray]:
     """Read back a PLY written by :func:`write_ply`: (xyz float64, rgb uint8)."""
-    data = Path(path).read_bytes()
+    return parse_ply(Path(path).read_bytes())
+
+
+def parse_ply(data: bytes) -> tuple[np.ndarray, np.ndarray]:
+    """The contents of a PLY file written by :func:`write_ply`: (xyz float64, rgb uint8)."""
     end = data.index(b"end_header\n") + len(b"end_header\n")
     n = next(int(line.split()[-1]) for line in data[:end].decode("ascii").splitlines() if line.startswith("element vertex"))
     rows = np.frombuffer(data[end:], dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")], count=n)

@@ -21,7 +21,9 @@ import hashlib
 import json
 import os
 import shutil
+import struct
 import tempfile
+import zlib
 from pathlib import Path
 
 from .errors import InvalidInputError, OutputError
@@ -271,11 +273,11 @@ def verify_folder(root: Path, colmap: dict) -> list[dict]:
     entries = []
     for path in sorted(p for p in root.rglob("*") if p.is_file()):
         relative = path.relative_to(root).as_posix()
-        size = path.stat().st_size
-        if size == 0:
+        data = path.read_bytes()  # once, for the check and the hash
+        if not data:
             raise OutputError(f"the output {relative} is empty; nothing was written")
-        _check_contents(path, relative)
-        entries.append({"path": relative, "size": size, "sha256": sha256(path)})
+        _check_contents(data, path.suffix.lower(), relative)
+        entries.append({"path": relative, "size": len(data), "sha256": hashlib.sha256(data).hexdigest()})
     return entries
 
 
@@ -294,24 +296,44 @@ class StagingFolder:
         return verify_folder(self.path, self.colmap)
 
 
-def _check_contents(path: Path, relative: str) -> None:
+def _check_contents(data: bytes, suffix: str, relative: str) -> None:
     """Parse the formats threeview writes, so that a cut-short file is caught."""
-    suffix = path.suffix.lower()
     try:
         if suffix == ".json":
-            json.loads(path.read_text())
+            json.loads(data)
         elif suffix == ".ply":
-            from .export import read_ply
+            from .export import parse_ply
 
-            data = path.read_bytes()
-            xyz, _ = read_ply(path)
             header = data.index(b"end_header\n") + len(b"end_header\n")
+            xyz, _ = parse_ply(data)
             if len(data) != header + 15 * len(xyz):
                 raise ValueError(f"{len(data)} bytes for {len(xyz)} points")
         elif suffix == ".png":
-            from PIL import Image
-
-            with Image.open(path) as im:
-                im.load()
+            _check_png(data)
     except Exception as exc:  # noqa: BLE001 - any parse failure means the file is cut short or corrupt
         raise OutputError(f"the output {relative} is corrupt ({exc}); nothing was written") from None
+
+
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _check_png(data: bytes) -> None:
+    """A PNG's structure (PNG spec, section 5): the signature, every chunk whole with a matching
+    CRC, IHDR first and IEND last. That catches a cut or damaged file without decoding the
+    pixels (Pillow's decoding took a quarter of the verification)."""
+    if not data.startswith(PNG_SIGNATURE):
+        raise ValueError("not a PNG")
+    at, names = len(PNG_SIGNATURE), []
+    while at < len(data):
+        if at + 12 > len(data):
+            raise ValueError(f"a chunk cut short at byte {at}")
+        length, name = struct.unpack(">I4s", data[at: at + 8])
+        end = at + 8 + length
+        if end + 4 > len(data):
+            raise ValueError(f"chunk {name!r} cut short")
+        if zlib.crc32(data[at + 4: end]) != struct.unpack(">I", data[end: end + 4])[0]:
+            raise ValueError(f"chunk {name!r} fails its CRC")
+        names.append(name)
+        at = end + 4
+    if not names or names[0] != b"IHDR" or names[-1] != b"IEND":
+        raise ValueError("no IHDR first or no IEND last")

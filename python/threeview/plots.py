@@ -11,13 +11,21 @@ from pathlib import Path
 
 import numpy as np
 
-from .export import atomic_write_text
+from .export import atomic_write_bytes, atomic_write_text
 from .points import SOURCE_NAMES, THREE_VIEW
 
 SOURCE_COLOURS = {THREE_VIEW: "#d62728", 0: "#1f77b4", 1: "#2ca02c", 2: "#ff7f0e"}
 MAX_MATCH_LINES = 250
+#: Width of the two images side by side in matches.png (pixels), its titles' size and margin.
+MATCH_WIDTH = 1320
+MATCH_TITLE_PX = 15
+MATCH_MARGIN = 8
+#: Fractional bits of the match lines' end points (sub-pixel drawing, cv2.line's ``shift``).
+LINE_SHIFT = 4
 #: Resolution of the saved pictures (dots per inch).
 DPI = 110
+#: White margin around the drawn part of a figure (matplotlib's ``pad_inches`` 0.1 at ``DPI``).
+CROP_PAD_PX = 11
 
 
 def _figure(*args, **kw):
@@ -26,50 +34,96 @@ def _figure(*args, **kw):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    return plt, plt.subplots(*args, **kw)
+    return plt, plt.subplots(*args, dpi=DPI, **kw)
 
 
 def _save(plt, fig, path: Path) -> Path:
-    path = Path(path)
-    tmp = path.with_name(f".{path.stem}.partial{path.suffix}")
-    # zlib level 1: a third of the default's encoding time for files ~20 % larger.
-    fig.savefig(tmp, dpi=DPI, bbox_inches="tight", pil_kwargs={"compress_level": 1})
+    """The figure as PNG, cropped to what is drawn plus a margin of ``CROP_PAD_PX``. This is the
+    picture of ``savefig(bbox_inches="tight")`` (matplotlib's default margins leave room for the
+    labels), which drew the figure twice and took a third of the plotting."""
+    import cv2
+
+    fig.canvas.draw()
+    rgb = np.asarray(fig.canvas.buffer_rgba())[:, :, :3]
     plt.close(fig)
-    tmp.replace(path)
-    return path
+    inked = np.any(rgb != 255, axis=2)
+    rows, cols = np.flatnonzero(inked.any(axis=1)), np.flatnonzero(inked.any(axis=0))
+    if len(rows):
+        top, bottom = max(rows[0] - CROP_PAD_PX, 0), rows[-1] + 1 + CROP_PAD_PX
+        left, right = max(cols[0] - CROP_PAD_PX, 0), cols[-1] + 1 + CROP_PAD_PX
+        rgb = rgb[top:bottom, left:right]
+    return _write_png(path, cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+
+
+def _write_png(path: Path, bgr: np.ndarray) -> Path:
+    """A BGR picture as PNG, written under a temporary name. zlib level 1 with run-length
+    matching: for matches.png half the time of Pillow's level 1 and an eighth of its default
+    level 6, at the size of level 6."""
+    import cv2
+
+    ok, png = cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE])
+    if not ok:
+        raise OSError(f"cannot encode {path} as PNG")
+    atomic_write_bytes(Path(path), png.tobytes())
+    return Path(path)
 
 
 def plot_matches(images, rec, path: Path, seed: int = 0) -> Path:
-    """The three pairs side by side with (a sample of) their inlier matches."""
+    """The three pairs stacked, each the two images side by side (at most ``MATCH_WIDTH`` pixels
+    wide) under a line of numbers, with (a sample of) their inlier matches. Drawn with OpenCV
+    (lines) and Pillow (text): matplotlib's figure of the same took 3x as long."""
     import cv2
-    from matplotlib.collections import LineCollection
 
-    width_in = 12
-    plt, (fig, axes) = _figure(3, 1, figsize=(width_in, 13))
     rng = np.random.default_rng(seed)
-    for ax, r in zip(axes, rec.pairs):
+    scale = min(1.0, MATCH_WIDTH / max(images[i].shape[1] + images[j].shape[1] for i, j in (r.pair for r in rec.pairs)))
+    small = {}  # each image is in two pairs: resized once (INTER_AREA is most of the drawing)
+    for k in {k for r in rec.pairs for k in r.pair}:
+        im = np.asarray(images[k])
+        im = im if im.ndim == 3 else cv2.cvtColor(im, cv2.COLOR_GRAY2BGR)
+        size = (max(1, round(im.shape[1] * scale)), max(1, round(im.shape[0] * scale)))
+        small[k] = cv2.resize(im, size, interpolation=cv2.INTER_AREA) if scale < 1 else im
+    rows = []
+    for r in rec.pairs:
         i, j = r.pair
-        a, b = (np.asarray(images[k]) for k in (i, j))
-        a, b = (im[:, :, ::-1] if im.ndim == 3 else np.repeat(im[:, :, None], 3, axis=2) for im in (a, b))
-        # Drawn at the resolution the figure shows: matplotlib's resampling of full-size images
-        # took most of the output writing (7 s of a Strecha triplet's 9 s).
-        scale = min(1.0, width_in * DPI / (a.shape[1] + b.shape[1]))
-        a, b = (cv2.resize(im, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA) if scale < 1 else im for im in (a, b))
-        h = max(a.shape[0], b.shape[0])
-        canvas = np.zeros((h, a.shape[1] + b.shape[1], 3), np.uint8)
+        a, b = small[i], small[j]
+        canvas = np.zeros((max(a.shape[0], b.shape[0]), a.shape[1] + b.shape[1], 3), np.uint8)
         canvas[: a.shape[0], : a.shape[1]] = a
         canvas[: b.shape[0], a.shape[1]:] = b
-        ax.imshow(canvas)
         m = r.inlier_matches
         sample = m[rng.choice(len(m), size=min(len(m), MAX_MATCH_LINES), replace=False)]
         p, q = rec.keypoints[i][sample[:, 0]] * scale, rec.keypoints[j][sample[:, 1]] * scale
-        colours = plt.cm.hsv(rng.uniform(size=len(sample)))
-        segments = np.stack([p, q + [a.shape[1], 0.0]], axis=1)
-        ax.add_collection(LineCollection(segments, colors=colours, linewidths=0.6, alpha=0.8))
-        ax.set_title(f"pair {i}-{j}: {r.inliers} inliers of {r.matches} matches ({len(sample)} drawn), "
-                     f"mean Sampson {r.mean_sampson_px:.2f} px; two-view: {r.two_view}", fontsize=9)
-        ax.axis("off")
-    return _save(plt, fig, path)
+        # A random hue per line (full saturation and value), as matplotlib's "hsv" colour map.
+        hues = np.round(rng.uniform(size=len(sample)) * 179).astype(np.uint8)
+        full = np.full_like(hues, 255)
+        colours = cv2.cvtColor(np.stack([hues, full, full], axis=1)[None], cv2.COLOR_HSV2BGR)[0]
+        lines = canvas.copy()
+        ends = np.round(np.c_[p, q + [a.shape[1], 0.0]] * (1 << LINE_SHIFT)).astype(np.int64)
+        for (x0, y0, x1, y1), colour in zip(ends.tolist(), colours.tolist()):
+            cv2.line(lines, (x0, y0), (x1, y1), colour, 1, cv2.LINE_AA, LINE_SHIFT)
+        canvas = cv2.addWeighted(lines, 0.8, canvas, 0.2, 0.0)  # lines at 80 % opacity, the image shows through
+        title = (f"pair {i}-{j}: {r.inliers} inliers of {r.matches} matches ({len(sample)} drawn), "
+                 f"mean Sampson {r.mean_sampson_px:.2f} px; two-view: {r.two_view}")
+        rows.append((title, canvas))
+    width = max(c.shape[1] for _, c in rows) + 2 * MATCH_MARGIN
+    parts = []
+    for title, canvas in rows:
+        parts.append(_title_strip(title, width))
+        x = (width - canvas.shape[1]) // 2
+        parts.append(cv2.copyMakeBorder(canvas, 0, 0, x, width - canvas.shape[1] - x, cv2.BORDER_CONSTANT, value=(255, 255, 255)))
+    parts.append(np.full((MATCH_MARGIN, width, 3), 255, np.uint8))
+    return _write_png(path, np.vstack(parts))
+
+
+def _title_strip(text: str, width: int) -> np.ndarray:
+    """A white band with ``text`` centred in black, DejaVu Sans (matplotlib's font, which it ships)."""
+    import matplotlib
+    from PIL import Image, ImageDraw, ImageFont
+
+    font = ImageFont.truetype(str(Path(matplotlib.get_data_path()) / "fonts" / "ttf" / "DejaVuSans.ttf"), MATCH_TITLE_PX)
+    height = round(2.2 * MATCH_TITLE_PX)
+    strip = Image.new("RGB", (width, height), (255, 255, 255))
+    ImageDraw.Draw(strip).text((width / 2, height / 2), text, fill=(0, 0, 0), font=font, anchor="mm")
+    return np.asarray(strip)  # black on white: the same in RGB and BGR
 
 
 def _limits(xyz: np.ndarray) -> np.ndarray:
@@ -104,7 +158,23 @@ def _views(axes_pair, xyz_sets, cameras, title: str) -> None:
         ax.set_title(f"{title}: {name}", fontsize=10)
         ax.set_xlabel("xyz"[u])
         ax.set_ylabel("xyz"[v])
-    axes_pair[0].legend(markerscale=4, fontsize=8, loc="best")
+    points = np.vstack([s[0] for s in xyz_sets] + [centres])
+    axes_pair[0].legend(markerscale=4, fontsize=8, loc=_emptiest_corner(points[:, 0], points[:, 1], lim[0], lim[1]))
+
+
+def _emptiest_corner(u: np.ndarray, v: np.ndarray, u_lim, v_lim) -> str:
+    """The legend's place in a view (v downwards): the corner with the fewest points in a box
+    of a third by a quarter of the axes. matplotlib's loc="best" searches the drawn points on
+    every draw, a fifth of the time of these figures."""
+    fu = (u - u_lim[0]) / (u_lim[1] - u_lim[0])
+    fv = (v - v_lim[0]) / (v_lim[1] - v_lim[0])  # 0 at the top
+    counts = {}
+    for name, left, top in (("upper right", False, True), ("upper left", True, True),
+                            ("lower left", True, False), ("lower right", False, False)):
+        inside_u = fu < 1 / 3 if left else fu > 2 / 3
+        inside_v = fv < 1 / 4 if top else fv > 3 / 4
+        counts[name] = int(np.sum(inside_u & inside_v & (fu >= 0) & (fu <= 1) & (fv >= 0) & (fv <= 1)))
+    return min(counts, key=counts.get)  # the first of a tie: upper right, as matplotlib prefers
 
 
 def plot_points(cloud, cameras, path: Path, title: str = "initial points") -> Path:
@@ -142,11 +212,14 @@ def plot_refinement(rec, path: Path) -> Path:
     _views(axes[:2], [(init, "#1f77b4", f"initial ({len(init)})"), (r.xyz[kept], "#d62728", "refined")], r.cameras, "initial and refined")
     hi = float(np.percentile(r.errors_before_px, 99)) if len(r.errors_before_px) else 1.0
     bins = np.linspace(0, max(hi, 3 * float(np.percentile(r.errors_after_px, 99))), 60)
-    axes[2].hist(np.clip(r.errors_before_px, 0, bins[-1]), bins=bins, alpha=0.6, label=f"initial, RMS {r.initial_rms_px:.2f} px")
-    axes[2].hist(np.clip(r.errors_after_px, 0, bins[-1]), bins=bins, alpha=0.6, label=f"refined, RMS {r.final_rms_px:.2f} px")
+    # One filled outline per histogram rather than a patch per bar: the same picture, fewer artists.
+    axes[2].hist(np.clip(r.errors_before_px, 0, bins[-1]), bins=bins, alpha=0.6, histtype="stepfilled",
+                 label=f"initial, RMS {r.initial_rms_px:.2f} px")
+    axes[2].hist(np.clip(r.errors_after_px, 0, bins[-1]), bins=bins, alpha=0.6, histtype="stepfilled",
+                 label=f"refined, RMS {r.final_rms_px:.2f} px")
     axes[2].set_xlabel("reprojection error per observation (px)")
     axes[2].set_ylabel("observations")
-    axes[2].legend()
+    axes[2].legend(loc="upper right")  # the errors pile up at the left
     axes[2].set_title(f"bundle adjustment: {r.iterations} iterations, {r.termination}", fontsize=10)
     return _save(plt, fig, path)
 

@@ -111,6 +111,28 @@ def test_verification_catches_empty_cut_short_and_incomplete_files(tmp_path):
     assert not (tmp_path / "colmap").exists()
 
 
+def test_a_failed_fsync_in_any_of_the_sync_threads_fails_the_commit(tmp_path, monkeypatch):
+    import errno
+    import os
+
+    real = os.fsync
+    synced = []
+
+    def fsync(fd):
+        if os.readlink(f"/proc/self/fd/{fd}").endswith("k7.json"):
+            raise OSError(errno.EIO, "I/O error")
+        synced.append(fd)
+        return real(fd)
+
+    monkeypatch.setattr(os, "fsync", fsync)
+    with outputs.OutputFolder(tmp_path / "out") as f:
+        for k in range(20):
+            write_json(f.path / f"k{k}.json", {"k": k})
+        with pytest.raises(OutputError, match="cannot write the outputs .*Input/output error"):
+            f.commit()
+    assert synced and not (tmp_path / "out").exists() and not leftovers(tmp_path, "out")
+
+
 def test_a_png_cut_short_or_damaged_anywhere_is_refused(tmp_path):
     """PNGs are checked by their chunks' CRCs and IEND, not decoded: every cut and a flipped bit."""
     cv2 = pytest.importorskip("cv2")

@@ -55,13 +55,16 @@ def _save(plt, fig, path: Path) -> Path:
     return _write_png(path, cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
 
 
-def _write_png(path: Path, bgr: np.ndarray) -> Path:
-    """A BGR picture as PNG, written under a temporary name. zlib level 1 with run-length
-    matching: for matches.png half the time of Pillow's level 1 and an eighth of its default
-    level 6, at the size of level 6."""
+def _write_png(path: Path, bgr: np.ndarray, *, photo: bool = False) -> Path:
+    """A BGR picture as PNG, written under a temporary name: zlib level 1, run-length matching
+    and one row filter rather than libpng's trial of all five per row (the "sub" filter for
+    photographs, none for figures of flat colours). Against Pillow's level 1, which wrote them
+    before: half the time for matches.png (5 % smaller), a third for a figure (up to 30 % larger)."""
     import cv2
 
-    ok, png = cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE])
+    flt = cv2.IMWRITE_PNG_FILTER_SUB if photo else cv2.IMWRITE_PNG_FILTER_NONE
+    ok, png = cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE,
+                                         cv2.IMWRITE_PNG_FILTER, flt])
     if not ok:
         raise OSError(f"cannot encode {path} as PNG")
     atomic_write_bytes(Path(path), png.tobytes())
@@ -111,7 +114,7 @@ def plot_matches(images, rec, path: Path, seed: int = 0) -> Path:
         x = (width - canvas.shape[1]) // 2
         parts.append(cv2.copyMakeBorder(canvas, 0, 0, x, width - canvas.shape[1] - x, cv2.BORDER_CONSTANT, value=(255, 255, 255)))
     parts.append(np.full((MATCH_MARGIN, width, 3), 255, np.uint8))
-    return _write_png(path, np.vstack(parts))
+    return _write_png(path, np.vstack(parts), photo=True)
 
 
 def _title_strip(text: str, width: int) -> np.ndarray:

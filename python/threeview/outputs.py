@@ -1,9 +1,10 @@
 """Output folders written all at once: a command builds its whole result in a temporary folder
-beside the target, every file is verified (COLMAP models read back with pycolmap, PLY, JSON
-and PNG parsed, no empty file), ``manifest.json`` is written last (files, sizes, SHA-256,
-version, inputs, settings), and one rename puts the folder into place. A failed run leaves
-nothing behind; an existing non-empty target is refused unless ``overwrite``, which replaces
-it whole; a lock file beside the target keeps two runs from writing one folder.
+beside the target, every file is verified (COLMAP models read back with pycolmap, PLY and
+JSON parsed, PNG chunks checked against their CRCs, no empty file), ``manifest.json`` is
+written last (files, sizes, SHA-256, version, inputs, settings), and one rename puts the
+folder into place. A failed run leaves nothing behind; an existing non-empty target is
+refused unless ``overwrite``, which replaces it whole; a lock file beside the target keeps two
+runs from writing one folder.
 
     with OutputFolder(out, overwrite=False, command="reconstruct", inputs=paths, settings=vars(args)) as folder:
         ...                                   # refuses a non-empty target and takes the lock here

@@ -10,7 +10,8 @@ pycolmap: extract / match_exhaustive / incremental_mapping of the same three ima
 options (SIFT at full resolution), once.
 
 Writes the section "stages" of docs/benchmarks.md and bench/results.json (bench/record.py).
-Run: .venv/bin/python bench/bench_stages.py [DATA_DIR] [--repeat 2] [--no-write]
+Run: .venv/bin/python bench/bench_stages.py [DATA_DIR] [--repeat 2] [--no-write] [--only writing]
+(``--only writing``: the output writing alone, printed, nothing recorded.)
 """
 
 from __future__ import annotations
@@ -99,12 +100,20 @@ def main():
     argv = sys.argv[1:]
     write = "--no-write" not in argv
     repeat = int(argv[argv.index("--repeat") + 1]) if "--repeat" in argv else 2
-    args = [a for k, a in enumerate(argv) if not a.startswith("--") and (k == 0 or argv[k - 1] != "--repeat")]
+    only = argv[argv.index("--only") + 1] if "--only" in argv else None
+    if only not in (None, "writing"):
+        sys.exit(f"--only {only}: only 'writing' is supported")
+    args = [a for k, a in enumerate(argv) if not a.startswith("--") and (k == 0 or argv[k - 1] not in ("--repeat", "--only"))]
     root = Path(args[0] if args else os.environ.get("THREEVIEW_DATA", Path(__file__).resolve().parents[2] / "shared" / "data"))
     scene = root / "strecha" / "fountain-P11"
     names = [f"{k:04d}.jpg" for k in (0, 1, 2)]
     images = [cv2.imread(str(scene / "images" / n)) for n in names]
     print(f"fountain-P11 {names}, best of {repeat}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}", flush=True)
+    if only == "writing":
+        rec = pipeline.refine(pipeline.reconstruct(images))
+        t_write, n_files = best(lambda: write_outputs(rec, images), repeat)
+        print(f"  writing {n_files} outputs {t_write:.2f} s (target {TARGETS['writing']} s)")
+        return
 
     t_sift, feats = best(lambda: sift(images), repeat)
     t_match = best(lambda: [pipeline.match(feats[i], feats[j]) for i, j in pipeline.PAIRS], repeat)[0] / 3

@@ -44,6 +44,21 @@ def test_matches_are_drawn_where_the_matches_are(tmp_path, grey):
     assert [p.name for p in tmp_path.iterdir()] == ["m.png"]  # no temporary file left
 
 
+def test_small_images_get_a_picture_wide_enough_for_the_titles(tmp_path):
+    rng = np.random.default_rng(2)
+    rec = _pairs(rng, (64, 48), 5)
+    images = [np.full((48, 64, 3), 128, np.uint8)] * 3
+    picture = cv2.imread(str(plots.plot_matches(images, rec, tmp_path / "m.png")))
+    strip = round(2.2 * plots.MATCH_TITLE_PX)
+    title = picture[:strip]
+    ink = np.flatnonzero((title != 255).any(axis=(0, 2)))
+    assert len(ink) and ink[0] >= plots.MATCH_MARGIN - 1 and ink[-1] <= picture.shape[1] - plots.MATCH_MARGIN
+    assert picture.shape[1] > 2 * 64 + 2 * plots.MATCH_MARGIN  # the images (unscaled) centred below
+    panel = picture[strip: strip + 48]
+    x0 = (picture.shape[1] - 128) // 2
+    assert (panel[:, x0 + 2] == 128).all() and (panel[:, x0 - 2] == 255).all()
+
+
 def test_figures_are_cropped_to_what_is_drawn(tmp_path):
     import matplotlib
 

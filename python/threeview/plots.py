@@ -7,6 +7,7 @@ Views use camera 0's frame (x right, y down, z forward): "front" looks along z, 
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import numpy as np
@@ -107,23 +108,30 @@ def plot_matches(images, rec, path: Path, seed: int = 0) -> Path:
         title = (f"pair {i}-{j}: {r.inliers} inliers of {r.matches} matches ({len(sample)} drawn), "
                  f"mean Sampson {r.mean_sampson_px:.2f} px; two-view: {r.two_view}")
         rows.append((title, canvas))
-    width = max(c.shape[1] for _, c in rows) + 2 * MATCH_MARGIN
+    font = _font(MATCH_TITLE_PX)
+    width = max(max(c.shape[1] for _, c in rows), *(math.ceil(font.getlength(t)) for t, _ in rows)) + 2 * MATCH_MARGIN
     parts = []
     for title, canvas in rows:
-        parts.append(_title_strip(title, width))
+        parts.append(_title_strip(title, width, font))
         x = (width - canvas.shape[1]) // 2
         parts.append(cv2.copyMakeBorder(canvas, 0, 0, x, width - canvas.shape[1] - x, cv2.BORDER_CONSTANT, value=(255, 255, 255)))
     parts.append(np.full((MATCH_MARGIN, width, 3), 255, np.uint8))
     return _write_png(path, np.vstack(parts), photo=True)
 
 
-def _title_strip(text: str, width: int) -> np.ndarray:
-    """A white band with ``text`` centred in black, DejaVu Sans (matplotlib's font, which it ships)."""
+def _font(size: int):
+    """DejaVu Sans, the font of the matplotlib figures (matplotlib ships it)."""
     import matplotlib
-    from PIL import Image, ImageDraw, ImageFont
+    from PIL import ImageFont
 
-    font = ImageFont.truetype(str(Path(matplotlib.get_data_path()) / "fonts" / "ttf" / "DejaVuSans.ttf"), MATCH_TITLE_PX)
-    height = round(2.2 * MATCH_TITLE_PX)
+    return ImageFont.truetype(str(Path(matplotlib.get_data_path()) / "fonts" / "ttf" / "DejaVuSans.ttf"), size)
+
+
+def _title_strip(text: str, width: int, font) -> np.ndarray:
+    """A white band ``width`` pixels wide with ``text`` centred in black."""
+    from PIL import Image, ImageDraw
+
+    height = round(2.2 * font.size)
     strip = Image.new("RGB", (width, height), (255, 255, 255))
     ImageDraw.Draw(strip).text((width / 2, height / 2), text, fill=(0, 0, 0), font=font, anchor="mm")
     return np.asarray(strip)  # black on white: the same in RGB and BGR

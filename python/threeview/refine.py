@@ -181,13 +181,11 @@ def to_pycolmap(cloud: PointCloud, keypoints, image_sizes, *, shared_camera: boo
                                camera_id=1 if shared_camera else v + 1, image_id=v + 1)
         rec.add_image_with_trivial_frame(image, pycolmap.Rigid3d(cams[v].cam_from_world))
     colors = cloud.colors if colors is None else colors
-    colors = np.zeros((len(cloud.xyz), 3), np.uint8) if colors is None else np.asarray(colors)
     point_ids = {}
-    ok = np.flatnonzero(cloud.converged)
-    # Python ints from tolist(): indexing the arrays element by element took a fifth of this function.
-    for n, ids, xyz, colour in zip(ok.tolist(), cloud.keypoint_ids[ok].tolist(), cloud.xyz[ok], colors[ok]):
-        elems = [pycolmap.TrackElement(v + 1, k) for v, k in enumerate(ids) if k >= 0]
-        point_ids[rec.add_point3D(xyz, pycolmap.Track(elems), colour)] = n
+    for n in np.flatnonzero(cloud.converged):
+        elems = [pycolmap.TrackElement(v + 1, int(cloud.keypoint_ids[n, v])) for v in range(3) if cloud.keypoint_ids[n, v] >= 0]
+        colour = colors[n] if colors is not None else np.zeros(3, np.uint8)
+        point_ids[rec.add_point3D(cloud.xyz[n], pycolmap.Track(elems), colour)] = int(n)
     update_point_errors(rec)
     return rec, point_ids
 

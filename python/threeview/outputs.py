@@ -231,7 +231,8 @@ class OutputFolder:
 
     def _sync(self) -> None:
         """Flush files and folders to disk before the rename makes them visible. In threads: the
-        file system commits concurrent fsyncs together (28 outputs: 0.02 s instead of 0.15 s)."""
+        file system commits concurrent fsyncs together (the 28 outputs of a triplet: 0.02 s instead
+        of 0.15 s on the bench machine's ext4)."""
         from concurrent.futures import ThreadPoolExecutor
 
         paths = [*self.path.rglob("*"), self.path]
@@ -331,7 +332,7 @@ PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 def _check_png(data: bytes) -> None:
     """A PNG's structure (PNG spec, section 5): the signature, every chunk whole with a matching
     CRC, IHDR first and IEND last. That catches a cut or damaged file without decoding the
-    pixels (Pillow's decoding took a quarter of the verification)."""
+    pixels (Pillow's decoding took a third of the verification)."""
     if not data.startswith(PNG_SIGNATURE):
         raise ValueError("not a PNG")
     at, names = len(PNG_SIGNATURE), []

@@ -75,7 +75,7 @@ def _write_png(path: Path, bgr: np.ndarray, *, photo: bool = False) -> Path:
 def plot_matches(images, rec, path: Path, seed: int = 0) -> Path:
     """The three pairs stacked, each the two images side by side (at most ``MATCH_WIDTH`` pixels
     wide) under a line of numbers, with (a sample of) their inlier matches. Drawn with OpenCV
-    (lines) and Pillow (text): matplotlib's figure of the same took 3x as long."""
+    (lines) and Pillow (text): matplotlib's figure of the same took 5x the CPU time."""
     import cv2
 
     rng = np.random.default_rng(seed)

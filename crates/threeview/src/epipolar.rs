@@ -426,16 +426,14 @@ fn robust_cost(
     scale: f64,
     prior: Option<&FocalPrior>,
 ) -> f64 {
-    prior_residuals(s, prior).iter().map(|r| 0.5 * r * r).sum::<f64>()
-        + tracks_cost(s, tracks, scale)
-        + PAIRS
-        .iter()
-        .enumerate()
-        .map(|(k, &(i, j))| {
-            let f = s.fundamental(i, j);
-            sel[k].iter().map(|&m| cauchy_cost(sampson(&f, &pairs[k].a[m], &pairs[k].b[m]), scale)).sum::<f64>()
-        })
-        .sum::<f64>()
+    let pair_cost = |k: usize| {
+        let (i, j) = PAIRS[k];
+        let f = s.fundamental(i, j);
+        sel[k].iter().map(|&m| cauchy_cost(sampson(&f, &pairs[k].a[m], &pairs[k].b[m]), scale)).sum::<f64>()
+    };
+    // Concurrent parts, added in one fixed order (as `normal_equations`).
+    let (tracks, pair) = rayon::join(|| tracks_cost(s, tracks, scale), || [0, 1, 2].map(pair_cost));
+    prior_residuals(s, prior).iter().map(|r| 0.5 * r * r).sum::<f64>() + tracks + pair.iter().sum::<f64>()
 }
 
 /// `J^T W J` and `J^T W r` of the Sampson residuals of the selected matches, with the Cauchy
@@ -448,28 +446,27 @@ fn normal_equations(
     tracks: &[[Vector2<f64>; 3]],
     scale: Option<f64>,
 ) -> (DMatrix<f64>, DVector<f64>) {
-    let mut h = SMatrix::<f64, MAX_PARAMETERS, MAX_PARAMETERS>::zeros();
-    let mut g = SVector::<f64, MAX_PARAMETERS>::zeros();
-    if !tracks.is_empty() {
-        let projections = state.projections();
-        let derivatives = layout.projection_derivatives(state);
-        for t in tracks {
-            let Some((r, jac)) = track_jacobian(&projections, &derivatives, t) else { continue };
-            let w = SVector::<f64, 6>::from_fn(|k, _| scale.map_or(1.0, |s| 1.0 / (1.0 + r[k] * r[k] / (s * s))));
-            let weighted = SMatrix::<f64, 6, MAX_PARAMETERS>::from_fn(|k, p| w[k] * jac[(k, p)]);
-            h.gemm_tr(1.0, &jac, &weighted, 1.0);
-            g.gemm_tr(1.0, &weighted, &SVector::<f64, 6>::from_column_slice(&r), 1.0);
+    let track_part = || {
+        let mut h = SMatrix::<f64, MAX_PARAMETERS, MAX_PARAMETERS>::zeros();
+        let mut g = SVector::<f64, MAX_PARAMETERS>::zeros();
+        if !tracks.is_empty() {
+            let projections = state.projections();
+            let derivatives = layout.projection_derivatives(state);
+            for t in tracks {
+                let Some((r, jac)) = track_jacobian(&projections, &derivatives, t) else { continue };
+                let w = SVector::<f64, 6>::from_fn(|k, _| scale.map_or(1.0, |s| 1.0 / (1.0 + r[k] * r[k] / (s * s))));
+                let weighted = SMatrix::<f64, 6, MAX_PARAMETERS>::from_fn(|k, p| w[k] * jac[(k, p)]);
+                h.gemm_tr(1.0, &jac, &weighted, 1.0);
+                g.gemm_tr(1.0, &weighted, &SVector::<f64, 6>::from_column_slice(&r), 1.0);
+            }
         }
-    }
+        (h, g)
+    };
     // A match's row of J is D^T vec(dSampson/dF), D the 9 x n derivatives of F (one per pair),
     // so each pair adds D^T (sum w v v^T) D: a 9 x 9 sum per match instead of n x n.
-    for (k, &(i, j)) in PAIRS.iter().enumerate() {
+    let pair_sums = |k: usize| {
+        let (i, j) = PAIRS[k];
         let f = state.fundamental(i, j);
-        let df = layout.fundamental_derivatives(state, i, j);
-        let mut d = SMatrix::<f64, 9, MAX_PARAMETERS>::zeros();
-        for (p, dp) in df.iter().enumerate() {
-            d.set_column(p, &SVector::<f64, 9>::from_column_slice(dp.as_slice()));
-        }
         let mut m = SMatrix::<f64, 9, 9>::zeros();
         let mut b = SVector::<f64, 9>::zeros();
         for &idx in &sel[k] {
@@ -478,6 +475,22 @@ fn normal_equations(
             let v = SVector::<f64, 9>::from_column_slice(grad.as_slice());
             m.ger(w, &v, &v, 1.0);
             b.axpy(w * r, &v, 1.0);
+        }
+        (m, b)
+    };
+    // The tracks and the pairs' 9 x 9 sums are independent: computed concurrently (a lone fit
+    // would leave a core idle), then added in one fixed order, so the result does not depend
+    // on the threads.
+    let ((mut h, mut g), sums) = rayon::join(track_part, || {
+        let (s0, (s1, s2)) = rayon::join(|| pair_sums(0), || rayon::join(|| pair_sums(1), || pair_sums(2)));
+        [s0, s1, s2]
+    });
+    for (k, (m, b)) in sums.iter().enumerate() {
+        let (i, j) = PAIRS[k];
+        let df = layout.fundamental_derivatives(state, i, j);
+        let mut d = SMatrix::<f64, 9, MAX_PARAMETERS>::zeros();
+        for (p, dp) in df.iter().enumerate() {
+            d.set_column(p, &SVector::<f64, 9>::from_column_slice(dp.as_slice()));
         }
         h += d.transpose() * m * d;
         g += d.transpose() * b;

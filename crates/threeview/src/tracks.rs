@@ -42,20 +42,21 @@ pub fn link(n_keypoints: [usize; 3], matches: [&[[usize; 2]]; 3]) -> Result<Trac
     let total = offset[2] + n_keypoints[2];
     let mut parent: Vec<usize> = (0..total).collect();
     let mut used = vec![false; total];
-    let mut seen = std::collections::HashSet::new();
     let mut duplicates = 0;
     for (k, &(i, j)) in PAIRS.iter().enumerate() {
-        for (row, m) in matches[k].iter().enumerate() {
-            if m[0] >= n_keypoints[i] || m[1] >= n_keypoints[j] {
-                return Err(Error::invalid(
-                    format!("matches{i}{j}"),
-                    format!("row {row} = {m:?} indexes past the {} and {} keypoints", n_keypoints[i], n_keypoints[j]),
-                ));
-            }
-            if !seen.insert((k, m[0], m[1])) {
-                duplicates += 1;
-                continue;
-            }
+        if let Some((row, m)) = matches[k].iter().enumerate().find(|(_, m)| m[0] >= n_keypoints[i] || m[1] >= n_keypoints[j]) {
+            return Err(Error::invalid(
+                format!("matches{i}{j}"),
+                format!("row {row} = {m:?} indexes past the {} and {} keypoints", n_keypoints[i], n_keypoints[j]),
+            ));
+        }
+        // A repeated match joins nodes already joined, so only its count matters. Sorting
+        // (not hashing) finds them: `link` runs once per candidate on every match.
+        let mut sorted = matches[k].to_vec();
+        sorted.sort_unstable();
+        sorted.dedup();
+        duplicates += matches[k].len() - sorted.len();
+        for m in matches[k] {
             let (a, b) = (offset[i] + m[0], offset[j] + m[1]);
             used[a] = true;
             used[b] = true;
@@ -65,21 +66,16 @@ pub fn link(n_keypoints: [usize; 3], matches: [&[[usize; 2]]; 3]) -> Result<Trac
             }
         }
     }
-    // Gather the members of each component.
-    let mut members: std::collections::HashMap<usize, Vec<usize>> = std::collections::HashMap::new();
-    for (node, _) in used.iter().enumerate().filter(|(_, &u)| u) {
-        let r = find(&mut parent, node);
-        members.entry(r).or_default().push(node);
-    }
+    // The members of each component, components in order of their root and members in node
+    // order: (root, node) sorted.
+    let mut by_root: Vec<(usize, usize)> = (0..total).filter(|&n| used[n]).map(|n| (find(&mut parent, n), n)).collect();
+    by_root.sort_unstable();
     let image_of = |node: usize| if node < offset[1] { 0 } else if node < offset[2] { 1 } else { 2 };
-    let mut roots: Vec<usize> = members.keys().copied().collect();
-    roots.sort_unstable();
     let mut out = Tracks { keypoints: Vec::new(), source: Vec::new(), inconsistent: 0, duplicates };
-    for r in roots {
-        let nodes = &members[&r];
+    for component in by_root.chunk_by(|x, y| x.0 == y.0) {
         let mut kp = [None; 3];
         let mut ok = true;
-        for &n in nodes {
+        for &(_, n) in component {
             let img = image_of(n);
             if kp[img].is_some() {
                 ok = false;

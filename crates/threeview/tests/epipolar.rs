@@ -306,3 +306,25 @@ fn a_weak_focal_prior_barely_moves_determined_focal_lengths_and_holds_undetermin
         assert!(matches!(refine_on_matches(&truth, &views(&m), Some(&all), &[], &o), Err(Error::InvalidInput { .. })));
     }
 }
+
+#[test]
+fn the_fit_does_not_depend_on_the_number_of_threads() {
+    // More matches and tracks than one chunk of the parallel sums, so that the chunks and the
+    // order they are added in matter.
+    let mut rng = common::rng(79);
+    let scene = random_scene(&mut rng, &RandomSceneParams { n_points: 2500, ..RandomSceneParams::default() });
+    let truth = gauge(&scene.cameras);
+    let m = matches(&scene, 0.5, &mut rng);
+    let tracks = tracks_of(&scene, 0.5, &mut rng);
+    let start = gauge(&disturbed(&truth, &mut rng, 0.1, 0.02, 0.05));
+    let all = [0, 1, 2].map(|k| vec![true; m[k].0.len()]);
+    let fit_with = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("a thread pool");
+        pool.install(|| refine_on_matches(&start, &views(&m), Some(&all), &tracks, &EpipolarOptions::default())).expect("solvable")
+    };
+    let one = fit_with(1);
+    assert!(one.iterations > 1, "the test needs a fit that iterates");
+    for threads in [2, 3] {
+        assert_eq!(fit_with(threads), one, "{threads} threads");
+    }
+}

@@ -7,7 +7,7 @@ use rand::Rng;
 use threeview::points::{correct_and_triangulate, reconstruct_points, Observation, PointOptions};
 use threeview::tracks::{link, Source};
 use threeview::triangulation::{is_mirrored, mirror_cameras, project};
-use threeview::{Camera, Options};
+use threeview::{Camera, Options, PAIRS};
 
 /// Cameras from the exact decomposition and the true points in the output frame.
 fn exact_setup(seed: u64) -> ([Camera; 3], Vec<Vector3<f64>>, threeview::simulate::Scene) {
@@ -146,6 +146,64 @@ fn tracks_link_pairs_and_drop_inconsistent_components() {
     assert_eq!(t.source, vec![Source::ThreeView, Source::Pair(1)]);
     assert_eq!((t.inconsistent, t.duplicates), (1, 1));
     assert!(matches!(link([3, 4, 3], [&[[3, 0]], m02, m12]), Err(threeview::Error::InvalidInput { .. })));
+}
+
+#[test]
+fn tracks_are_the_consistent_connected_components_of_random_matches() {
+    // Dense random matches among few keypoints: chains, repeats and conflicts. The reference
+    // is a flood fill over the match graph, component by component.
+    let mut r = rng(91);
+    for trial in 0..50 {
+        let n = [r.random_range(1..30), r.random_range(1..30), r.random_range(1..30)];
+        let lists: [Vec<[usize; 2]>; 3] =
+            PAIRS.map(|(i, j)| (0..r.random_range(0..40)).map(|_| [r.random_range(0..n[i]), r.random_range(0..n[j])]).collect());
+        let t = link(n, [&lists[0][..], &lists[1][..], &lists[2][..]]).unwrap();
+        let offset = [0, n[0], n[0] + n[1]];
+        let mut neighbours = vec![Vec::new(); n.iter().sum()];
+        let mut distinct = std::collections::BTreeSet::new();
+        for (k, &(i, j)) in PAIRS.iter().enumerate() {
+            for m in &lists[k] {
+                neighbours[offset[i] + m[0]].push(offset[j] + m[1]);
+                neighbours[offset[j] + m[1]].push(offset[i] + m[0]);
+                distinct.insert((k, *m));
+            }
+        }
+        let (mut seen, mut expected, mut inconsistent) = (vec![false; neighbours.len()], Vec::new(), 0);
+        for start in (0..neighbours.len()).filter(|&v| !neighbours[v].is_empty()) {
+            if seen[start] {
+                continue;
+            }
+            let (mut stack, mut nodes) = (vec![start], Vec::new());
+            seen[start] = true;
+            while let Some(v) = stack.pop() {
+                nodes.push(v);
+                for &w in &neighbours[v] {
+                    if !seen[w] {
+                        seen[w] = true;
+                        stack.push(w);
+                    }
+                }
+            }
+            let mut kp = [None; 3];
+            let image = |v: usize| (0..3).rev().find(|&i| v >= offset[i]).unwrap();
+            if nodes.iter().all(|&v| kp[image(v)].replace(v - offset[image(v)]).is_none()) {
+                expected.push(kp);
+            } else {
+                inconsistent += 1;
+            }
+        }
+        let mut got = t.keypoints.clone();
+        got.sort();
+        expected.sort();
+        assert_eq!(got, expected, "trial {trial}");
+        assert_eq!(t.inconsistent, inconsistent, "trial {trial}");
+        assert_eq!(t.duplicates, lists.iter().map(Vec::len).sum::<usize>() - distinct.len(), "trial {trial}");
+        for (kp, source) in t.keypoints.iter().zip(&t.source) {
+            let seen_in: Vec<usize> = (0..3).filter(|&v| kp[v].is_some()).collect();
+            let want = if seen_in.len() == 3 { Source::ThreeView } else { Source::Pair(PAIRS.iter().position(|&(i, j)| seen_in == [i, j]).unwrap()) };
+            assert_eq!(*source, want, "trial {trial}");
+        }
+    }
 }
 
 #[test]

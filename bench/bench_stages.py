@@ -1,7 +1,7 @@
 """Issue 15's speed targets, stage by stage, with pycolmap's own pipeline in the same run.
 
 On fountain-P11 0-1-2 at 1536 x 1024 (the issue's reference triplet): SIFT of the three images
-(one thread per image, as ``pipeline.reconstruct``), matching and robust F per pair, the robust
+(``pipeline.detect_images``, as ``pipeline.reconstruct``), matching and robust F per pair, the robust
 initialiser from the given matches, bundle adjustment, ``reconstruct`` + ``refine`` end to end
 (images in memory) and the CLI's output writing (JSON, PLY, four COLMAP models, plots, HTML,
 verified and committed by ``OutputFolder``). Each is the best of ``--repeat`` runs. Then the
@@ -20,7 +20,6 @@ import os
 import sys
 import tempfile
 import time
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import cv2
@@ -50,11 +49,6 @@ def best(fn, repeat):
         out = fn()
         times.append(time.perf_counter() - t)
     return min(times), out
-
-
-def sift(images):
-    with ThreadPoolExecutor(len(images)) as pool:
-        return list(pool.map(pipeline.detect, images))
 
 
 def pair_inputs(feats):
@@ -115,7 +109,7 @@ def main():
         print(f"  writing {n_files} outputs {t_write:.2f} s (target {TARGETS['writing']} s)")
         return
 
-    t_sift, feats = best(lambda: sift(images), repeat)
+    t_sift, feats = best(lambda: pipeline.detect_images(images), repeat)
     t_match = best(lambda: [pipeline.match(feats[i], feats[j]) for i, j in pipeline.PAIRS], repeat)[0] / 3
     t_init, t_ba = init_and_ba(images, feats, repeat)
     t_e2e, rec = best(lambda: pipeline.refine(pipeline.reconstruct(images)), repeat)
@@ -133,14 +127,14 @@ def main():
     inits, bas = [], []
     for name, idx in TRIPLETS:
         ims = [cv2.imread(str(root / "strecha" / name / "images" / f"{k:04d}.jpg")) for k in idx]
-        ti, tb = init_and_ba(ims, sift(ims), repeat)
+        ti, tb = init_and_ba(ims, pipeline.detect_images(ims), repeat)
         inits.append(ti)
         bas.append(tb)
         print(f"  {name} {idx}: init {ti:.2f} s, BA {tb:.2f} s", flush=True)
     from threeview.render import corner_scene
 
     demo = list(corner_scene().images)
-    ti, tb = init_and_ba(demo, sift(demo), repeat)
+    ti, tb = init_and_ba(demo, pipeline.detect_images(demo), repeat)
     inits.append(ti)
     bas.append(tb)
     print(f"  demo scene: init {ti:.2f} s, BA {tb:.2f} s", flush=True)

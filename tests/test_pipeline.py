@@ -128,3 +128,65 @@ def test_known_focal_lengths_are_used_by_every_candidate_and_held_in_refinement(
     assert max(rotation_angle_deg(c.R, R) for c, R in zip(rec.points.cameras, rots)) < 0.2
     pipeline.refine(rec, RefineOptions(refine_focal_length=False))
     assert np.allclose(rec.refinement.focal_lengths, focals)
+
+
+def test_detect_images_gives_the_features_of_detect_one_by_one_and_restores_opencv_threads(scene, monkeypatch):
+    import cv2
+
+    images = list(scene.images)
+    masks = [np.ones(im.shape[:2], np.uint8) for im in images]
+    masks[1][:, : images[1].shape[1] // 3] = 0
+    before = cv2.getNumThreads()
+    alone = [pipeline.detect(im, mask=m, max_size=None) for im, m in zip(images, masks)]
+    together = pipeline.detect_images(images, masks=masks, max_size=None)
+    assert cv2.getNumThreads() == before
+    for a, b in zip(alone, together):
+        assert len(a.keypoints) > 100
+        assert np.array_equal(a.keypoints, b.keypoints) and np.array_equal(a.descriptors, b.descriptors)
+    # Inside, OpenCV runs without its own workers; afterwards, and after a failure, the caller's
+    # setting is back.
+    seen = []
+    detect = pipeline.detect
+
+    def spy(image, **kw):
+        seen.append(cv2.getNumThreads())
+        return detect(image, **kw)
+
+    monkeypatch.setattr(pipeline, "detect", spy)
+    pipeline.detect_images(images[:2], max_size=None)
+    assert seen == [1, 1] and cv2.getNumThreads() == before
+    with pytest.raises(pipeline.InvalidInputError):
+        pipeline.detect_images(images, masks=[masks[0], masks[1], masks[2][:10]])
+    assert cv2.getNumThreads() == before
+
+
+def test_concurrent_detect_images_restore_the_callers_opencv_threads(scene):
+    import cv2
+    from concurrent.futures import ThreadPoolExecutor
+
+    images = list(scene.images)
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(3)
+    try:
+        with ThreadPoolExecutor(3) as pool:
+            runs = list(pool.map(lambda _: pipeline.detect_images(images, max_size=None), range(3)))
+        assert cv2.getNumThreads() == 3
+    finally:
+        cv2.setNumThreads(before)
+    for run in runs[1:]:
+        assert all(np.array_equal(a.keypoints, b.keypoints) for a, b in zip(runs[0], run))
+
+
+def test_detect_keypoints_are_opencvs_keypoint_coordinates(scene):
+    import cv2
+
+    image = scene.images[0]
+    grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+    sift = cv2.SIFT_create(nfeatures=pipeline.N_FEATURES, contrastThreshold=pipeline.CONTRAST_THRESHOLD)
+    kps, desc = sift.detectAndCompute(grey, None)
+    # The pixel-centre mapping of detect at scale 1, on each KeyPoint's own (x, y).
+    expected = (np.array([k.pt for k in kps], np.float64) + 0.5) / 1.0 - 0.5
+    feats = pipeline.detect(image, max_size=None)
+    assert len(kps) > 100 and np.array_equal(feats.keypoints, expected) and np.array_equal(feats.descriptors, desc)
+    blank = pipeline.detect(np.zeros((64, 64), np.uint8))
+    assert blank.keypoints.shape == (0, 2) and blank.descriptors.shape == (0, 128)

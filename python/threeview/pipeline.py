@@ -6,6 +6,7 @@ points of all three pairs in one frame, and bundle adjustment (pycolmap).
 from __future__ import annotations
 
 import sys
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
@@ -100,6 +101,34 @@ N_FEATURES = 12000
 CONTRAST_THRESHOLD = 0.02
 
 
+_opencv_lock = threading.Lock()
+_opencv_users = 0
+_opencv_threads = 1
+
+
+@contextmanager
+def _opencv_serial():
+    """OpenCV without its own worker threads while we run one image per thread: beside three
+    concurrent SIFTs its parallel_for only adds workers that spin-wait (``bench/bench_sift.py``).
+    Concurrent uses (batch jobs on threads) share one count, so that the last to leave restores
+    the caller's setting."""
+    import cv2
+
+    global _opencv_users, _opencv_threads
+    with _opencv_lock:
+        if _opencv_users == 0:
+            _opencv_threads = cv2.getNumThreads()
+            cv2.setNumThreads(1)
+        _opencv_users += 1
+    try:
+        yield
+    finally:
+        with _opencv_lock:
+            _opencv_users -= 1
+            if _opencv_users == 0:
+                cv2.setNumThreads(_opencv_threads)
+
+
 def detect(image: np.ndarray, *, n_features: int = N_FEATURES, max_size: int | None = 1536, mask=None, clahe: bool = False,
            contrast_threshold: float | None = None) -> Features:
     """SIFT on the grey (or CLAHE-enhanced green) image, downscaled so that its larger side is at
@@ -124,10 +153,20 @@ def detect(image: np.ndarray, *, n_features: int = N_FEATURES, max_size: int | N
         contrast_threshold = CONTRAST_THRESHOLD
     sift = cv2.SIFT_create(nfeatures=n_features, contrastThreshold=contrast_threshold)
     kps, desc = sift.detectAndCompute(img, None if mask is None else (np.asarray(mask) > 0).astype(np.uint8))
-    pts = np.array([k.pt for k in kps], dtype=np.float64).reshape(-1, 2)
+    # OpenCV's own conversion: the same float32 coordinates as each KeyPoint.pt, without 12,000
+    # Python objects under the GIL (it returns () when there are none).
+    pts = np.asarray(cv2.KeyPoint_convert(kps) if kps else (), dtype=np.float64).reshape(-1, 2)
     # Pixel centres at integers: x_full = (x_small + 0.5) / scale - 0.5.
     pts = (pts + 0.5) / scale - 0.5
     return Features(pts, desc if desc is not None else np.zeros((0, 128), np.float32))
+
+
+def detect_images(images, *, masks=None, **options) -> list[Features]:
+    """:func:`detect` on each image (``masks``: None or one per image), one thread per image with
+    OpenCV's own threading off: OpenCV releases the GIL, so the images share the cores, and the
+    features are those of :func:`detect` called one by one."""
+    with _opencv_serial(), ThreadPoolExecutor(max(1, len(images))) as pool:
+        return list(pool.map(lambda k: detect(images[k], mask=None if masks is None else masks[k], **options), range(len(images))))
 
 
 def match(a: Features, b: Features, ratio: float = 0.8) -> np.ndarray:
@@ -190,12 +229,8 @@ def reconstruct(
     masks = as_masks(masks, sizes)
     stage = Stages(verbose)
     with stage("features (SIFT)"):
-        # One thread per image: OpenCV releases the GIL, and its own threading leaves cores idle
-        # in parts of SIFT (15 % faster on 2 cores; the same features).
-        with ThreadPoolExecutor(len(images)) as pool:
-            feats = list(pool.map(lambda k: detect(images[k], n_features=n_features, max_size=max_size, clahe=clahe,
-                                                   mask=None if masks is None else masks[k], contrast_threshold=contrast_threshold),
-                                  range(len(images))))
+        feats = detect_images(images, masks=masks, n_features=n_features, max_size=max_size, clahe=clahe,
+                              contrast_threshold=contrast_threshold)
     pp = np.array([[(w - 1) / 2.0, (h - 1) / 2.0] for w, h in sizes]) if principal_point is None else np.tile(np.asarray(principal_point, float), (3, 1))
     f0 = float(np.mean([max(s) for s in sizes]))
     reports = []

@@ -102,16 +102,16 @@ CONTRAST_THRESHOLD = 0.02
 
 
 _opencv_lock = threading.Lock()
-_opencv_users = 0
-_opencv_threads = 1
+_opencv_users = 0  # stages inside _opencv_serial now
+_opencv_threads = 0  # the setting they found, restored by the last one out
 
 
 @contextmanager
 def _opencv_serial():
     """OpenCV without its own worker threads while we run one image per thread: beside three
     concurrent SIFTs its parallel_for only adds workers that spin-wait (``bench/bench_sift.py``).
-    Concurrent uses (batch jobs on threads) share one count, so that the last to leave restores
-    the caller's setting."""
+    ``cv2.setNumThreads`` is process-wide: concurrent uses (batch jobs on threads) share one
+    count, so that the last to leave restores the caller's setting."""
     import cv2
 
     global _opencv_users, _opencv_threads

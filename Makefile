@@ -33,6 +33,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/bench_matching.py
 	$(BIN)/python bench/compare_fundamental_real.py
 	$(BIN)/python bench/bench_stages.py
+	$(BIN)/python bench/bench_sift.py
 	$(BIN)/python bench/bench_pipeline_vs_pycolmap.py
 
 clean:

@@ -170,23 +170,31 @@ def main():
         ("keypoints to an array, a list of `KeyPoint.pt` (before)", per_image["list"]),
         ("keypoints to an array, `cv2.KeyPoint_convert` (now)", per_image["convert"]),
     ]
+    # (stage, variant, key, the key it is compared with round by round)
     variants = [
-        ("SIFT", "`detect_images`: one thread per image, OpenCV's threads off (now)", "detect_images"),
-        ("SIFT", "one thread per image, OpenCV's threads on (before)", "threaded"),
-        ("SIFT", "one image after another, OpenCV's threads on", "one_by_one"),
-        ("SIFT + matching + F", "stages in sequence (`reconstruct`)", "sequence"),
-        ("SIFT + matching + F", "overlapped: images 0, 1; then image 2 beside pair 0-1", "overlapped"),
-        ("`reconstruct` + `refine`", "SIFT stage of now", "e2e_now"),
-        ("`reconstruct` + `refine`", "SIFT stage of before", "e2e_before"),
+        ("SIFT", "`detect_images`: one thread per image, OpenCV's threads off (now)", "detect_images", "detect_images"),
+        ("SIFT", "one thread per image, OpenCV's threads on (before)", "threaded", "detect_images"),
+        ("SIFT", "one image after another, OpenCV's threads on", "one_by_one", "detect_images"),
+        ("SIFT + matching + F", "stages in sequence (`reconstruct`)", "sequence", "sequence"),
+        ("SIFT + matching + F", "overlapped: images 0, 1; then image 2 beside pair 0-1", "overlapped", "sequence"),
+        ("`reconstruct` + `refine`", "SIFT stage of now", "e2e_now", "e2e_now"),
+        ("`reconstruct` + `refine`", "SIFT stage of before", "e2e_before", "e2e_now"),
     ]
+    # Same-round ratios: a load that changes between rounds hits both variants of a round alike.
+    ratio = {key: float(np.median(np.array(wall[key]) / np.array(wall[base]))) for _, _, key, base in variants}
+    figs += [Figure("sift.threaded_ratio", "OpenCV's threads on / off, wall, median of the rounds", ratio["threaded"], "x"),
+             Figure("sift.overlapped_ratio", "overlapped / in sequence, wall, median of the rounds", ratio["overlapped"], "x"),
+             Figure("sift.e2e_ratio", "end to end, SIFT stage before / now, wall, median of the rounds", ratio["e2e_before"], "x")]
     body = (f"fountain-P11 0-1-2 at 1536 x 1024. One image's steps: CPU time of the calling thread, OpenCV's "
             f"threads off, best of {repeat}, mean of the three images.\n\n| step | CPU |\n|---|---|\n"
             + "\n".join(f"| {label} | {v * 1000:.1f} ms |" for label, v in rows)
             + f"\n\nThe three images, {repeat} rounds with the variants interleaved (load average "
-            f"{min(loads):.1f}-{max(loads):.1f}); wall time the best round, CPU time of the process the median round; "
+            f"{min(loads):.1f}-{max(loads):.1f}); wall time the best round, CPU time of the process the median "
+            "round; "
             "features, matches, F, inliers and the cameras after BA identical in every variant (asserted).\n\n"
-            "| stage | variant | wall | CPU |\n|---|---|---|---|\n"
-            + "\n".join(f"| {stage} | {label} | {best[key]:.2f} s | {med_cpu[key]:.2f} s |" for stage, label, key in variants))
+            "| stage | variant | wall | wall / the stage's first row, median of the rounds | CPU |\n|---|---|---|---|---|\n"
+            + "\n".join(f"| {stage} | {label} | {best[key]:.2f} s | {ratio[key]:.2f} | {med_cpu[key]:.2f} s |"
+                        for stage, label, key, _ in variants))
     record("sift", "bench/bench_sift.py", figs, body, write=write)
 
 

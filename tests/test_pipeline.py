@@ -153,19 +153,27 @@ def test_detect_images_gives_the_features_of_detect_one_by_one_and_restores_open
         return detect(image, **kw)
 
     monkeypatch.setattr(pipeline, "detect", spy)
+    monkeypatch.setattr(pipeline, "_usable_cores", lambda: 2)
     pipeline.detect_images(images[:2], max_size=None)
     assert seen == [1, 1] and cv2.getNumThreads() == before
+    # More cores than images: OpenCV keeps its threads for the cores ours leave free.
+    monkeypatch.setattr(pipeline, "_usable_cores", lambda: 64)
+    seen.clear()
+    pipeline.detect_images(images[:2], max_size=None)
+    assert seen == [before, before]
+    monkeypatch.setattr(pipeline, "_usable_cores", lambda: 2)
     with pytest.raises(pipeline.InvalidInputError):
         pipeline.detect_images(images, masks=[masks[0], masks[1], masks[2][:10]])
     assert cv2.getNumThreads() == before
 
 
-def test_concurrent_detect_images_restore_the_callers_opencv_threads(scene):
+def test_concurrent_detect_images_restore_the_callers_opencv_threads(scene, monkeypatch):
     import cv2
     from concurrent.futures import ThreadPoolExecutor
 
     images = list(scene.images)
     before = cv2.getNumThreads()
+    monkeypatch.setattr(pipeline, "_usable_cores", lambda: 2)
     cv2.setNumThreads(3)
     try:
         with ThreadPoolExecutor(3) as pool:

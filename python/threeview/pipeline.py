@@ -5,11 +5,12 @@ points of all three pairs in one frame, and bundle adjustment (pycolmap).
 
 from __future__ import annotations
 
+import os
 import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -161,11 +162,16 @@ def detect(image: np.ndarray, *, n_features: int = N_FEATURES, max_size: int | N
     return Features(pts, desc if desc is not None else np.zeros((0, 128), np.float32))
 
 
+def _usable_cores() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+
+
 def detect_images(images, *, masks=None, **options) -> list[Features]:
-    """:func:`detect` on each image (``masks``: None or one per image), one thread per image with
-    OpenCV's own threading off: OpenCV releases the GIL, so the images share the cores, and the
-    features are those of :func:`detect` called one by one."""
-    with _opencv_serial(), ThreadPoolExecutor(max(1, len(images))) as pool:
+    """:func:`detect` on each image (``masks``: None or one per image), one thread per image
+    (OpenCV releases the GIL); OpenCV's own threading is off when these threads already fill
+    the cores. The features are those of :func:`detect` called one by one."""
+    serial = _opencv_serial() if len(images) >= _usable_cores() else nullcontext()
+    with serial, ThreadPoolExecutor(max(1, len(images))) as pool:
         return list(pool.map(lambda k: detect(images[k], mask=None if masks is None else masks[k], **options), range(len(images))))
 
 

@@ -187,7 +187,7 @@ def main():
              Figure("sift.e2e_ratio", "end to end, SIFT stage before / now, wall, median of the rounds", ratio["e2e_before"], "x")]
     body = (f"fountain-P11 0-1-2 at 1536 x 1024. One image's steps: CPU time of the calling thread, OpenCV's "
             f"threads off, best of {repeat}, mean of the three images.\n\n| step | CPU |\n|---|---|\n"
-            + "\n".join(f"| {label} | {v * 1000:.1f} ms |" for label, v in rows)
+            + "\n".join(f"| {label} | {v * 1000:.3g} ms |" for label, v in rows)
             + f"\n\nThe three images, {repeat} rounds with the variants interleaved (load average "
             f"{min(loads):.1f}-{max(loads):.1f}); wall time the best round, CPU time of the process the median "
             "round; "

@@ -97,7 +97,8 @@ class Stages:
 #: SIFT defaults: at most 12,000 features at contrast threshold 0.02 (OpenCV's default is 0.04),
 #: about COLMAP's density. Against 8,000 at 0.04 they take castle-P19 from 2.14 % median focal
 #: error and 13 failed triplets before BA to 0.73 % and 9 (docs/benchmarks.md); the core's exact
-#: matcher (``threeview.matching``) keeps their matching to ~0.3 s per pair.
+#: matcher (``threeview.matching``) keeps their matching under 0.1 s per pair (section
+#: "Descriptor matching" of docs/benchmarks.md).
 N_FEATURES = 12000
 CONTRAST_THRESHOLD = 0.02
 

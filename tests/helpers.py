@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import signal
+
 import numpy as np
 
 import threeview
@@ -38,3 +40,9 @@ def scenes(seed: int, n: int, **kw):
     rng = np.random.default_rng(seed)
     for _ in range(n):
         yield random_scene(rng, **kw), rng
+
+
+def with_default_sigint() -> None:
+    """``preexec_fn`` of a child that a test interrupts: a shell starts background jobs with
+    SIGINT ignored, a child inherits that, and Python then installs no KeyboardInterrupt."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)

@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from helpers import with_default_sigint
 from threeview import outputs, report
 from threeview.errors import InvalidInputError, OutputError
 from threeview.export import write_json, write_ply
@@ -266,7 +267,7 @@ def test_ctrl_c_leaves_nothing_and_says_so(tmp_path):
     work = tmp_path / "work"
     work.mkdir()
     proc = subprocess.Popen(_cli("reconstruct", *map(str, images), "-o", str(work / "out"), "--max-size", "0"),
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=with_default_sigint)
     # Interrupt once the SIFT stage has started (its line is on stderr, without a newline until
     # it ends): a fixed delay raced the start-up on a loaded machine.
     chunks: list[str] = []

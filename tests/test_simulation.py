@@ -10,6 +10,7 @@ import time
 import numpy as np
 import pytest
 
+from helpers import with_default_sigint
 from threeview import _core, simulation
 
 THREE = len(simulation.THREE_VIEW)
@@ -72,19 +73,22 @@ def test_ctrl_c_interrupts_the_trials_inside_one_core_call():
     between its short runs of trials."""
     timer = threading.Timer(0.5, os.kill, (os.getpid(), signal.SIGINT))
     start = time.monotonic()
+    # Python's own handler, even if this process was started with SIGINT ignored (a background job).
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     timer.start()
     try:
         with pytest.raises(KeyboardInterrupt):
             _core.paper_trials(simulation.SceneParams().as_dict(), 1.0, 200_000, 0, 0, 600.0)
     finally:
         timer.cancel()
+        signal.signal(signal.SIGINT, previous)
     assert time.monotonic() - start < 5
 
 
 def test_ctrl_c_stops_a_running_simulate_promptly_and_leaves_no_output(tmp_path):
     out = tmp_path / "simulation"
     proc = subprocess.Popen([sys.executable, "-m", "threeview.cli", "simulate", "-o", str(out), "--trials", "1000000", "--sigmas", "1",
-                             "--no-peers"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             "--no-peers"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=with_default_sigint)
     try:
         assert "simulate on serial" in proc.stderr.readline()  # printed just before the trials start
         time.sleep(1.0)

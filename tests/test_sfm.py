@@ -275,6 +275,17 @@ def test_slow_video_registers_every_frame_and_writes_its_tum_trajectory(tmp_path
     assert [e["frame"] for e in frames] == list(range(len(images)))
     assert sum(e["keyframe"] for e in frames) == n_keyframes and all(e["registered"] for e in frames)
     assert result.report["frames_registered"] == len(images)
+    # Every frame is matched within the sequential window, frames between keyframes with each
+    # other too (not only with their nearest keyframes): consecutive frames share an F.
+    db = pycolmap.Database.open(str(tmp_path / "out" / "database.db"))
+    try:
+        id_of = {im.name: im.image_id for im in db.read_all_images()}
+        has_f = lambda a, b: db.exists_two_view_geometry(id_of[a["name"]], id_of[b["name"]])  # noqa: E731
+        assert all(has_f(a, b) for a, b in zip(frames, frames[1:]))
+        between = [e for e in frames if not e["keyframe"]]
+        assert any(has_f(a, b) for a, b in zip(between, between[1:]))
+    finally:
+        db.close()
     # The frames between keyframes have poses like the keyframes': relative rotations to the truth.
     by = {im.name: im for im in result.model.images.values() if im.has_pose}
     R = [by[e["name"]].cam_from_world().rotation.matrix() for e in frames]

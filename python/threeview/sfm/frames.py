@@ -1,8 +1,9 @@
 """The frames of a video between its keyframes, for the mapper: the keyframes alone carry the
 view graph's triplets (the three-view decomposition needs their baseline), while COLMAP's
-incremental mapping registers every frame, each between-frame matched with its nearest
-keyframes (sequential matching needs only overlap), and its bundle adjustment refines all of
-them jointly."""
+incremental mapping registers every frame and its bundle adjustment refines all of them
+jointly. Every frame is matched with the frames within the run's window, in frame order, as a
+folder given as a sequence is (``candidate_pairs``, COLMAP's sequential matching), and each frame
+between keyframes also with its nearest keyframes (the longer baselines of the triplets)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 from ..pipeline import detect
 from .progress import progress
-from .viewgraph import Edge, FeatureSettings, ViewGraph, is_edge, verify_pair
+from .viewgraph import FeatureSettings, ViewGraph, candidate_pairs, match_pairs
 
 #: Keyframes on each side of a frame (by frame index) that it is matched with.
 NEIGHBOUR_KEYFRAMES = 2
@@ -24,30 +25,34 @@ def nearest_keyframes(frame: int, keyframe_frames) -> list[int]:
     return sorted(before + after, key=lambda k: abs(k - frame))
 
 
-def add_between_frames(graph: ViewGraph, images, settings: FeatureSettings, *, mask=None, threshold: float = 1.0, seed: int = 0,
-                       verbose: bool = True) -> ViewGraph:
+def mapping_pairs(keyframe_frames, between_frames, window: int | None) -> list[tuple[int, int]]:
+    """The pairs (i < j, indices of the mapping: the keyframes, then ``between_frames`` in
+    order) to match: every frame with the next ``window`` frames in frame order (None: every
+    pair), and each frame between keyframes with its ``nearest_keyframes``."""
+    n = len(keyframe_frames)
+    index_of = {f: v for v, f in enumerate(keyframe_frames)} | {f: n + k for k, f in enumerate(between_frames)}
+    order = sorted(index_of)
+    pairs = {tuple(sorted((index_of[order[a]], index_of[order[b]]))) for a, b in candidate_pairs(len(order), window)}
+    pairs |= {(index_of[k], n + b) for b, f in enumerate(between_frames) for k in nearest_keyframes(f, keyframe_frames)}
+    return sorted(pairs)
+
+
+def add_between_frames(graph: ViewGraph, images, settings: FeatureSettings, *, window: int | None, mask=None,
+                       threshold: float = 1.0, seed: int = 0, verbose: bool = True) -> ViewGraph:
     """The view graph of the mapping: ``graph`` (the keyframes) with each frame of
-    ``images.between`` appended (image ``graph.n_images + k``), its features matched with its
-    nearest keyframes and a robust F per pair, edges by the view graph's rule."""
-    n = graph.n_images
-    keyframe_at = {f: v for v, f in enumerate(images.frame_indices)}
+    ``images.between`` appended (image ``graph.n_images + k``), the ``mapping_pairs`` not in
+    ``graph`` matched and a robust F per pair, edges by the view graph's rule."""
 
-    def matched(item):
-        # OpenCV's SIFT, the matcher and the RANSAC release the GIL: threads.
-        f, img = item
-        feats = detect(img, n_features=settings.n_features, max_size=settings.max_size, mask=mask, clahe=settings.clahe,
-                       contrast_threshold=settings.contrast_threshold)
-        return feats, [(keyframe_at[k], *verify_pair(graph.features[keyframe_at[k]], feats, threshold, seed))
-                       for k in nearest_keyframes(f, images.frame_indices)]
+    def detected(item):
+        # OpenCV's SIFT releases the GIL: threads.
+        return detect(item[1], n_features=settings.n_features, max_size=settings.max_size, mask=mask, clahe=settings.clahe,
+                      contrast_threshold=settings.contrast_threshold)
 
-    features, edges, tried = list(graph.features), dict(graph.edges), dict(graph.tried)
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
-        for k, (feats, pairs) in enumerate(progress(pool.map(matched, images.between), total=len(images.between),
-                                                    desc="frames between keyframes", verbose=verbose)):
-            features.append(feats)
-            for v, m, F, inliers in pairs:
-                tried[(v, n + k)] = (len(m), 0 if inliers is None else int(inliers.sum()))
-                if is_edge(m, inliers):
-                    edges[(v, n + k)] = Edge(v, n + k, F, m, inliers)
+        features = list(graph.features) + list(progress(pool.map(detected, images.between), total=len(images.between),
+                                                        desc="features of the frames between keyframes", verbose=verbose))
+    pairs = [p for p in mapping_pairs(images.frame_indices, [f for f, _ in images.between], window) if p not in graph.tried]
+    edges, tried = match_pairs(features, pairs, threshold=threshold, seed=seed, verbose=verbose,
+                               desc="matching + F, frames between keyframes")
     sizes = list(graph.image_sizes) + [graph.image_sizes[0]] * len(images.between)
-    return ViewGraph(sizes, features, edges, tried)
+    return ViewGraph(sizes, features, {**graph.edges, **edges}, {**graph.tried, **tried})

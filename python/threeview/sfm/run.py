@@ -23,7 +23,11 @@ from .outputs import plot_focal_estimates, write_model_outputs, write_report, wr
 from .triplets import PER_IMAGE, TripletEstimate, run_triplets, select_triplets
 from .viewgraph import FeatureSettings, ViewGraph, build_view_graph
 
-#: Matching window of a video (each keyframe with the next ones).
+#: Matching window of a sequence (a video, or a folder with ``sequence``): each image with the
+#: next 8 in order; for a video, the keyframes in the view graph and every frame in the mapping.
+#: COLMAP's sequential matcher matches the next 10 (its default ``overlap``) for video frames;
+#: 8 is near that at fewer pairs, and the overlap of the pycolmap baseline in
+#: bench/eval_sfm_endoscopy.py, so both map the same frame pairs (not tuned on those frames).
 VIDEO_WINDOW = 8
 #: The run's features, one file per image, for the executor's workers (removed at the end).
 FEATURES_DIR = ".features"
@@ -336,7 +340,7 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
             c.statement = c.statement.split("; using the")[0] + f"; the given focal length {opts.known_focal:.1f} px is used and held"
     model, mapping, names = None, graph, list(images.names)
     if graph.edges and images.between:
-        mapping = stage("frames between keyframes", add_between_frames, graph, images, features, mask=opts.mask,
+        mapping = stage("frames between keyframes", add_between_frames, graph, images, features, window=window, mask=opts.mask,
                         threshold=opts.threshold, seed=opts.seed, verbose=opts.verbose)
         names += [frame_name(f) for f, _ in images.between]
     if graph.edges:

@@ -153,7 +153,14 @@ def build_view_graph(image_files, image_sizes, feature_dir, *, mask=None, settin
         if outcome.error is not None:
             raise outcome.error
     feats = [load_features(f) for f in files]
-    pairs = candidate_pairs(len(feats), window)
+    edges, tried = match_pairs(feats, candidate_pairs(len(feats), window), threshold=threshold, seed=seed, verbose=verbose)
+    return ViewGraph([tuple(s) for s in image_sizes], feats, edges, tried, files)
+
+
+def match_pairs(feats: list[Features], pairs, *, threshold: float = 1.0, seed: int = 0, verbose: bool = True,
+                desc: str = "matching + F"):
+    """``verify_pair`` on each pair (i, j) of ``pairs`` (indices into ``feats``): (edges by
+    ``is_edge``, tried: pair -> (matches, F inliers))."""
 
     def verify(pair):
         return (pair, *verify_pair(feats[pair[0]], feats[pair[1]], threshold, seed))
@@ -162,8 +169,8 @@ def build_view_graph(image_files, image_sizes, feature_dir, *, mask=None, settin
     # Matching needs both images' descriptors, all of which are here: threads in this process
     # (the BLAS products and the RANSAC release the GIL).
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
-        for (i, j), m, F, inliers in progress(pool.map(verify, pairs), total=len(pairs), desc="matching + F", verbose=verbose):
+        for (i, j), m, F, inliers in progress(pool.map(verify, pairs), total=len(pairs), desc=desc, verbose=verbose):
             tried[(i, j)] = (len(m), 0 if inliers is None else int(inliers.sum()))
             if is_edge(m, inliers):
                 edges[(i, j)] = Edge(i, j, F, m, inliers)
-    return ViewGraph([tuple(s) for s in image_sizes], feats, edges, tried, files)
+    return edges, tried

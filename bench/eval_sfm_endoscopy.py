@@ -7,7 +7,9 @@ sequence (the folder of frames in order, and a video file made from them), mask 
                      the focal length is determined, with its uncertainty
   video              the frames written into an MJPG video, keyframes by parallax or lost
                      overlap (the triplets), every frame mapped; with the known intrinsics and
-                     without them
+                     without them; the same video with every frame a keyframe (--all-frames:
+                     the folder run's pairs on the decoded frames), and a lossless (FFV1) video
+                     with keyframes: what the MJPG encoding costs, apart from the keyframes
   pycolmap           extract_features (the same CLAHE'd green-channel images, the same mask,
                      SIMPLE_PINHOLE with the known intrinsics, one camera), match_sequential
                      (overlap 8), incremental_mapping with the intrinsics held
@@ -144,18 +146,24 @@ def main():
             rows.append(f"| {label} | {reg}/{len(frames)} | {rot:.3f} deg | {traj:.2f} % | "
                         f"{np.median(mapped) if mapped else float('nan'):.0f} px | {dt:.0f} s |")
             statements.append(f"- {label}: {cam.statement}")
-        video = work / "frames.avi"
         first = cv2.imread(str(frames[0]))
-        writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10, (first.shape[1], first.shape[0]))
-        for p in frames:
-            writer.write(cv2.imread(str(p)))
-        writer.release()
+        videos = {}
+        for codec in ("MJPG", "FFV1"):
+            videos[codec] = work / f"frames_{codec}.avi"
+            writer = cv2.VideoWriter(str(videos[codec]), cv2.VideoWriter_fourcc(*codec), 10, (first.shape[1], first.shape[0]))
+            for p in frames:
+                writer.write(cv2.imread(str(p)))
+            writer.release()
         # Frame k of the video is the k-th of the sorted frames.
         stem_of = lambda n: frames[int(n[5:11])].stem  # noqa: E731
-        for label, extra in (("known intrinsics", dict(known_focal=F_TRUE, principal_point=PP_TRUE)), ("unknown intrinsics", {})):
-            out = work / ("video_" + label.split()[0])
+        known = dict(known_focal=F_TRUE, principal_point=PP_TRUE)
+        for label, codec, extra in (("known intrinsics", "MJPG", known), ("unknown intrinsics", "MJPG", {}),
+                                    ("every frame a keyframe, known intrinsics", "MJPG", {**known, "keyframes": False}),
+                                    ("lossless (FFV1), known intrinsics", "FFV1", known),
+                                    ("lossless (FFV1), unknown intrinsics", "FFV1", {})):
+            out = work / ("video_" + label.replace(" ", "_").replace(",", "").replace("(", "").replace(")", ""))
             t0 = time.perf_counter()
-            res = sfm(video, out, SfmOptions(**{**common, "sequence": False}, **extra))
+            res = sfm(videos[codec], out, SfmOptions(**{**common, "sequence": False}, **extra))
             dt = time.perf_counter() - t0
             reg, rot, traj = score(res.model, ref, stem_of)
             per_frame = res.report["frames"]
@@ -164,7 +172,7 @@ def main():
             rows.append(f"| threeview sfm, video, {label} | {reg}/{len(frames)} frames ({sum(e['registered'] for e in keyframes)}/"
                         f"{len(keyframes)} keyframes, {sum(e['registered'] and not e['keyframe'] for e in per_frame)}/"
                         f"{len(per_frame) - len(keyframes)} frames between them) | {rot:.3f} deg | {traj:.2f} % | "
-                        f"{np.median(mapped) if mapped else float('nan'):.0f} px{' (held)' if extra else ''} | {dt:.0f} s |")
+                        f"{np.median(mapped) if mapped else float('nan'):.0f} px{' (held)' if 'known_focal' in extra else ''} | {dt:.0f} s |")
             tum = out / "trajectory_tum.txt"
             poses = sum(1 for line in tum.read_text().splitlines() if not line.startswith("#")) if tum.exists() else 0
             statements.append(f"- video, {label}: {res.calibrations[0].statement}; TUM trajectory of {poses} frames; keyframes: "

@@ -67,30 +67,51 @@ def write_database(path: Path, graph: ViewGraph, names, camera_groups, focal_pri
 
 
 def map_incremental(database: Path, image_dir: Path, out: Path, *, init_pair=None, refine_focal: bool = True, held_cameras=(),
-                    seed: int = 0, verbose: bool = True):
+                    registrable: int | None = None, seed: int = 0, verbose: bool = True):
     """pycolmap's incremental mapping of the database (its bundle adjustment refines the
     priors unless ``refine_focal`` is False; the cameras ``held_cameras`` (COLMAP ids) are held
-    either way), started from ``init_pair`` (COLMAP image ids) when given. Returns the largest
-    reconstruction, or None."""
+    either way), started from ``init_pair`` (COLMAP image ids) when given. When that pair fails
+    COLMAP's initial-pair checks, or its model registers fewer than ``registrable`` images,
+    COLMAP chooses its own starts, a new model wherever one stalls (its default
+    ``multiple_models``): a start can stall after two images (on the endoscopy frames with an
+    undetermined focal length held, at some values and not at others a few px away, docs/sfm.md).
+    Returns the largest reconstruction, or None; its files are in ``out/0``."""
+    import shutil
+
     import pycolmap
 
-    opts = pycolmap.IncrementalPipelineOptions()
-    opts.min_model_size = 3
-    opts.multiple_models = False
-    opts.random_seed = seed
-    opts.ba_refine_focal_length = refine_focal
-    opts.ba_refine_principal_point = False
-    opts.constant_cameras = set(held_cameras)
-    if init_pair is not None:
-        opts.init_image_id1, opts.init_image_id2 = int(init_pair[0]), int(init_pair[1])
-    out.mkdir(parents=True, exist_ok=True)
-    # COLMAP's per-image INFO lines would bury the progress bars: warnings only (errors only when quiet).
-    with pycolmap_log_level(1 if verbose else 2):
-        recs = pycolmap.incremental_mapping(str(database), str(image_dir), str(out), opts)
-    if not recs and init_pair is not None:
-        # The seed pair can fail COLMAP's own initial-pair checks: let it choose.
-        return map_incremental(database, image_dir, out, refine_focal=refine_focal, held_cameras=held_cameras, seed=seed, verbose=verbose)
-    return max(recs.values(), key=lambda r: r.num_reg_images()) if recs else None
+    def mapped(folder, pair):
+        opts = pycolmap.IncrementalPipelineOptions()
+        opts.min_model_size = 3
+        opts.multiple_models = pair is None
+        opts.random_seed = seed
+        opts.ba_refine_focal_length = refine_focal
+        opts.ba_refine_principal_point = False
+        opts.constant_cameras = set(held_cameras)
+        if pair is not None:
+            opts.init_image_id1, opts.init_image_id2 = int(pair[0]), int(pair[1])
+        folder.mkdir(parents=True, exist_ok=True)
+        # COLMAP's per-image INFO lines would bury the progress bars: warnings only (errors only when quiet).
+        with pycolmap_log_level(1 if verbose else 2):
+            recs = pycolmap.incremental_mapping(str(database), str(image_dir), str(folder), opts)
+        return max(recs.items(), key=lambda kr: kr[1].num_reg_images()) if recs else (None, None)
+
+    out = Path(out)
+    key, model = mapped(out, init_pair) if init_pair is not None else (None, None)
+    if model is not None and (registrable is None or model.num_reg_images() >= registrable):
+        return model
+    starts = out.parent / (out.name + "-starts")
+    shutil.rmtree(starts, ignore_errors=True)
+    other_key, other = mapped(starts, None)
+    if other is not None and (model is None or other.num_reg_images() > model.num_reg_images()):
+        shutil.rmtree(out, ignore_errors=True)
+        out.mkdir(parents=True)
+        (starts / str(other_key)).rename(out / "0")
+        key, model = 0, other
+    shutil.rmtree(starts, ignore_errors=True)
+    if key not in (None, 0):
+        (out / str(key)).rename(out / "0")
+    return model
 
 
 def map_global(database: Path, image_dir: Path, out: Path, *, refine_focal: bool = True, held_cameras=(), seed: int = 0,

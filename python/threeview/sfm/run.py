@@ -145,18 +145,19 @@ def _mapped(stage: _Stages, opts: SfmOptions, db: Path, image_dir: Path, out: Pa
     2400 px and registers 3 of 17): the model registering more images is kept, with the
     reason in the cameras' reports. Returns (model, COLMAP ids of the held cameras)."""
     refine = opts.known_focal is None
+    registrable = sum(graph.isolated_reason(v) is None for v in range(len(graph.image_sizes)))
 
     def run(folder, held):
         if opts.mapper == "global":
             return colmap_io.map_global(db, image_dir, folder, refine_focal=refine, held_cameras=held, seed=opts.seed, verbose=opts.verbose)
         seed = _seed_pair(triplets)
         return colmap_io.map_incremental(db, image_dir, folder, init_pair=None if seed is None else (ids[seed[0]], ids[seed[1]]),
-                                         refine_focal=refine, held_cameras=held, seed=opts.seed, verbose=opts.verbose)
+                                         refine_focal=refine, held_cameras=held, registrable=registrable, seed=opts.seed,
+                                         verbose=opts.verbose)
 
     name = f"mapping (pycolmap {opts.mapper})"
     model = stage(name, run, out / "sparse", set())
     undetermined = {g + 1 for g, c in enumerate(calibrations) if not c.determined}
-    registrable = sum(graph.isolated_reason(v) is None for v in range(len(graph.image_sizes)))
     registered = 0 if model is None else model.num_reg_images()
     if not refine or not undetermined or registered >= registrable:
         return model, set()

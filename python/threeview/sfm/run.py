@@ -142,33 +142,28 @@ def _mapped(stage: _Stages, opts: SfmOptions, db: Path, image_dir: Path, out: Pa
     given. When that leaves registrable images out and some cameras' focal lengths are not
     determined by the images, the mapping is redone with those held at their start (bundle
     adjustment cannot determine them either: on the endoscopy frames it drifts from 941 px to
-    2400 px and registers 3 of 17), a stalled start restarted elsewhere when it stalls again
-    (``colmap.map_incremental``): the model registering more images is kept, with the
+    2400 px and registers 3 of 17): the model registering more images is kept, with the
     reason in the cameras' reports. Returns (model, COLMAP ids of the held cameras)."""
     refine = opts.known_focal is None
     registrable = sum(graph.isolated_reason(v) is None for v in range(len(graph.image_sizes)))
-    undetermined = {g + 1 for g, c in enumerate(calibrations) if not c.determined}
 
-    def run(folder, held, restart):
+    def run(folder, held):
         if opts.mapper == "global":
             return colmap_io.map_global(db, image_dir, folder, refine_focal=refine, held_cameras=held, seed=opts.seed, verbose=opts.verbose)
         seed = _seed_pair(triplets)
         return colmap_io.map_incremental(db, image_dir, folder, init_pair=None if seed is None else (ids[seed[0]], ids[seed[1]]),
-                                         refine_focal=refine, held_cameras=held, registrable=registrable if restart else None,
-                                         seed=opts.seed, verbose=opts.verbose)
+                                         refine_focal=refine, held_cameras=held, registrable=registrable, seed=opts.seed,
+                                         verbose=opts.verbose)
 
     name = f"mapping (pycolmap {opts.mapper})"
-    # With undetermined focal lengths refined, a seeded start that stalls is taken as their drift
-    # and the held mapping below follows, rather than COLMAP's other starts with them still free
-    # (on the endoscopy video those registered every frame with 1046 px drifted to 471 px: 3.8 %
-    # of the path, against 2.6 % held; docs/sfm.md).
-    model = stage(name, run, out / "sparse", set(), not (refine and undetermined))
+    model = stage(name, run, out / "sparse", set())
+    undetermined = {g + 1 for g, c in enumerate(calibrations) if not c.determined}
     registered = 0 if model is None else model.num_reg_images()
     if not refine or not undetermined or registered >= registrable:
         return model, set()
     retry_dir = out / "sparse-held"
     shutil.rmtree(retry_dir, ignore_errors=True)
-    retry = stage(f"{name}, undetermined focal lengths held", run, retry_dir, undetermined, True)
+    retry = stage(f"{name}, undetermined focal lengths held", run, retry_dir, undetermined)
     if retry is None or retry.num_reg_images() <= registered:
         shutil.rmtree(retry_dir, ignore_errors=True)
         return model, set()

@@ -99,6 +99,27 @@ def test_a_two_process_cluster_gives_the_serial_triplets_and_calibrations(run, i
     assert not (tmp_path / ".features").exists() and not (serial_out / ".features").exists()
 
 
+def test_a_seeded_mapping_short_of_the_registrable_images_also_tries_colmaps_own_starts(run, tmp_path, monkeypatch):
+    """Asked for one image more than the seeded model can register, ``map_incremental`` also
+    runs COLMAP's own starts (multiple models) and keeps the largest model, in ``out/0``."""
+    from threeview.sfm import colmap as colmap_io
+
+    _, out = run
+    calls, mapping = [], pycolmap.incremental_mapping
+
+    def counted(database, image_dir, folder, opts):
+        calls.append(opts.multiple_models)
+        return mapping(database, image_dir, folder, opts)
+
+    monkeypatch.setattr(pycolmap, "incremental_mapping", counted)
+    model = colmap_io.map_incremental(out / "database.db", out / "images", tmp_path / "sparse", init_pair=(1, 2),
+                                      registrable=N_VIEWS + 1, verbose=False)
+    assert calls == [False, True]
+    assert model.num_reg_images() == N_VIEWS
+    assert [p.name for p in tmp_path.iterdir()] == ["sparse"] and [p.name for p in (tmp_path / "sparse").iterdir()] == ["0"]
+    assert pycolmap.Reconstruction(str(tmp_path / "sparse" / "0")).num_reg_images() == N_VIEWS
+
+
 def _sampson(F, a, b):
     xa, xb = np.c_[a, np.ones(len(a))], np.c_[b, np.ones(len(b))]
     Fa, Ftb = xa @ F.T, xb @ F

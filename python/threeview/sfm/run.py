@@ -23,7 +23,11 @@ from .outputs import plot_focal_estimates, write_model_outputs, write_report, wr
 from .triplets import PER_IMAGE, TripletEstimate, run_triplets, select_triplets
 from .viewgraph import FeatureSettings, ViewGraph, build_view_graph
 
-#: Matching window of a video (each keyframe with the next ones).
+#: Matching window of a sequence (a video, or a folder with ``sequence``): each image with the
+#: next 8 in order; for a video, the keyframes in the view graph and every frame in the mapping.
+#: COLMAP's sequential matcher matches the next 10 (its default ``overlap``) for video frames;
+#: 8 is near that at fewer pairs, and the overlap of the pycolmap baseline in
+#: bench/eval_sfm_endoscopy.py, so both map the same frame pairs (not tuned on those frames).
 VIDEO_WINDOW = 8
 #: The run's features, one file per image, for the executor's workers (removed at the end).
 FEATURES_DIR = ".features"
@@ -141,18 +145,19 @@ def _mapped(stage: _Stages, opts: SfmOptions, db: Path, image_dir: Path, out: Pa
     2400 px and registers 3 of 17): the model registering more images is kept, with the
     reason in the cameras' reports. Returns (model, COLMAP ids of the held cameras)."""
     refine = opts.known_focal is None
+    registrable = sum(graph.isolated_reason(v) is None for v in range(len(graph.image_sizes)))
 
     def run(folder, held):
         if opts.mapper == "global":
             return colmap_io.map_global(db, image_dir, folder, refine_focal=refine, held_cameras=held, seed=opts.seed, verbose=opts.verbose)
         seed = _seed_pair(triplets)
         return colmap_io.map_incremental(db, image_dir, folder, init_pair=None if seed is None else (ids[seed[0]], ids[seed[1]]),
-                                         refine_focal=refine, held_cameras=held, seed=opts.seed, verbose=opts.verbose)
+                                         refine_focal=refine, held_cameras=held, registrable=registrable, seed=opts.seed,
+                                         verbose=opts.verbose)
 
     name = f"mapping (pycolmap {opts.mapper})"
     model = stage(name, run, out / "sparse", set())
     undetermined = {g + 1 for g, c in enumerate(calibrations) if not c.determined}
-    registrable = sum(graph.isolated_reason(v) is None for v in range(len(graph.image_sizes)))
     registered = 0 if model is None else model.num_reg_images()
     if not refine or not undetermined or registered >= registrable:
         return model, set()
@@ -336,7 +341,7 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
             c.statement = c.statement.split("; using the")[0] + f"; the given focal length {opts.known_focal:.1f} px is used and held"
     model, mapping, names = None, graph, list(images.names)
     if graph.edges and images.between:
-        mapping = stage("frames between keyframes", add_between_frames, graph, images, features, mask=opts.mask,
+        mapping = stage("frames between keyframes", add_between_frames, graph, images, features, window=window, mask=opts.mask,
                         threshold=opts.threshold, seed=opts.seed, verbose=opts.verbose)
         names += [frame_name(f) for f, _ in images.between]
     if graph.edges:

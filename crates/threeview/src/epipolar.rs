@@ -33,7 +33,6 @@ use crate::geometry::{cross_matrix, rotation_exp, rotation_maximising_trace};
 use crate::three_view::{Camera, PairMatches, PAIRS};
 use crate::triangulation::triangulate;
 use nalgebra::{DMatrix, DVector, Matrix3, Matrix3x4, SMatrix, SVector, Vector2, Vector3, Vector4};
-use rayon::prelude::*;
 
 /// Largest `|R^T R - I|` (Frobenius) of a rotation given as input.
 pub const ORTHONORMAL_TOLERANCE: f64 = 1e-3;
@@ -405,20 +404,9 @@ fn track_jacobian(
     Some((r, jac))
 }
 
-/// Tracks (or matches of a pair) per part of the concurrent sums in `normal_equations` and
-/// `robust_cost`: a fixed size, not one part per thread, so that the order of the additions
-/// (hence the result, to the last bit) does not depend on the number of threads.
-const CHUNK: usize = 1024;
-
-/// The sum of `f` over `items`, by chunks of [`CHUNK`] added in order.
-fn chunked_sum<T: Sync>(items: &[T], f: impl Fn(&T) -> f64 + Sync) -> f64 {
-    let parts: Vec<f64> = items.par_chunks(CHUNK).map(|chunk| chunk.iter().map(&f).sum::<f64>()).collect();
-    parts.iter().sum()
-}
-
 fn tracks_cost(s: &State, tracks: &[[Vector2<f64>; 3]], scale: f64) -> f64 {
     let p = s.projections();
-    chunked_sum(tracks, |t| track_residuals(&p, t).map_or(0.0, |r| r.iter().map(|&v| cauchy_cost(v, scale)).sum::<f64>()))
+    tracks.iter().filter_map(|t| track_residuals(&p, t)).map(|r| r.iter().map(|&v| cauchy_cost(v, scale)).sum::<f64>()).sum()
 }
 
 fn cauchy_cost(r: f64, scale: f64) -> f64 {
@@ -441,7 +429,7 @@ fn robust_cost(
     let pair_cost = |k: usize| {
         let (i, j) = PAIRS[k];
         let f = s.fundamental(i, j);
-        chunked_sum(&sel[k], |&m| cauchy_cost(sampson(&f, &pairs[k].a[m], &pairs[k].b[m]), scale))
+        sel[k].iter().map(|&m| cauchy_cost(sampson(&f, &pairs[k].a[m], &pairs[k].b[m]), scale)).sum::<f64>()
     };
     // Concurrent parts, added in one fixed order (as `normal_equations`).
     let (tracks, pair) = rayon::join(|| tracks_cost(s, tracks, scale), || [0, 1, 2].map(pair_cost));
@@ -461,29 +449,16 @@ fn normal_equations(
     let track_part = || {
         let mut h = SMatrix::<f64, MAX_PARAMETERS, MAX_PARAMETERS>::zeros();
         let mut g = SVector::<f64, MAX_PARAMETERS>::zeros();
-        if tracks.is_empty() {
-            return (h, g);
-        }
-        let projections = state.projections();
-        let derivatives = layout.projection_derivatives(state);
-        let chunks: Vec<_> = tracks
-            .par_chunks(CHUNK)
-            .map(|chunk| {
-                let mut h = SMatrix::<f64, MAX_PARAMETERS, MAX_PARAMETERS>::zeros();
-                let mut g = SVector::<f64, MAX_PARAMETERS>::zeros();
-                for t in chunk {
-                    let Some((r, jac)) = track_jacobian(&projections, &derivatives, t) else { continue };
-                    let w = SVector::<f64, 6>::from_fn(|k, _| scale.map_or(1.0, |s| 1.0 / (1.0 + r[k] * r[k] / (s * s))));
-                    let weighted = SMatrix::<f64, 6, MAX_PARAMETERS>::from_fn(|k, p| w[k] * jac[(k, p)]);
-                    h.gemm_tr(1.0, &jac, &weighted, 1.0);
-                    g.gemm_tr(1.0, &weighted, &SVector::<f64, 6>::from_column_slice(&r), 1.0);
-                }
-                (h, g)
-            })
-            .collect();
-        for (hc, gc) in &chunks {
-            h += hc;
-            g += gc;
+        if !tracks.is_empty() {
+            let projections = state.projections();
+            let derivatives = layout.projection_derivatives(state);
+            for t in tracks {
+                let Some((r, jac)) = track_jacobian(&projections, &derivatives, t) else { continue };
+                let w = SVector::<f64, 6>::from_fn(|k, _| scale.map_or(1.0, |s| 1.0 / (1.0 + r[k] * r[k] / (s * s))));
+                let weighted = SMatrix::<f64, 6, MAX_PARAMETERS>::from_fn(|k, p| w[k] * jac[(k, p)]);
+                h.gemm_tr(1.0, &jac, &weighted, 1.0);
+                g.gemm_tr(1.0, &weighted, &SVector::<f64, 6>::from_column_slice(&r), 1.0);
+            }
         }
         (h, g)
     };
@@ -492,26 +467,20 @@ fn normal_equations(
     let pair_sums = |k: usize| {
         let (i, j) = PAIRS[k];
         let f = state.fundamental(i, j);
-        let chunks: Vec<_> = sel[k]
-            .par_chunks(CHUNK)
-            .map(|chunk| {
-                let mut m = SMatrix::<f64, 9, 9>::zeros();
-                let mut b = SVector::<f64, 9>::zeros();
-                for &idx in chunk {
-                    let Some((r, grad)) = sampson_with_gradient(&f, &pairs[k].a[idx], &pairs[k].b[idx]) else { continue };
-                    let w = scale.map_or(1.0, |s| 1.0 / (1.0 + r * r / (s * s)));
-                    let v = SVector::<f64, 9>::from_column_slice(grad.as_slice());
-                    m.ger(w, &v, &v, 1.0);
-                    b.axpy(w * r, &v, 1.0);
-                }
-                (m, b)
-            })
-            .collect();
-        chunks.iter().fold((SMatrix::<f64, 9, 9>::zeros(), SVector::<f64, 9>::zeros()), |(m, b), (mc, bc)| (m + mc, b + bc))
+        let mut m = SMatrix::<f64, 9, 9>::zeros();
+        let mut b = SVector::<f64, 9>::zeros();
+        for &idx in &sel[k] {
+            let Some((r, grad)) = sampson_with_gradient(&f, &pairs[k].a[idx], &pairs[k].b[idx]) else { continue };
+            let w = scale.map_or(1.0, |s| 1.0 / (1.0 + r * r / (s * s)));
+            let v = SVector::<f64, 9>::from_column_slice(grad.as_slice());
+            m.ger(w, &v, &v, 1.0);
+            b.axpy(w * r, &v, 1.0);
+        }
+        (m, b)
     };
-    // Sums over fixed chunks of the tracks and of each pair's matches, computed concurrently
-    // (a lone fit would leave a core idle) and added in one fixed order, so the result does
-    // not depend on the number of threads.
+    // The tracks and the pairs' 9 x 9 sums are independent: computed concurrently (a lone fit
+    // would leave a core idle), then added in one fixed order, so the result does not depend
+    // on the threads.
     let ((mut h, mut g), sums) = rayon::join(track_part, || {
         let (s0, (s1, s2)) = rayon::join(|| pair_sums(0), || rayon::join(|| pair_sums(1), || pair_sums(2)));
         [s0, s1, s2]

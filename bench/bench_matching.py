@@ -8,17 +8,15 @@ Run: .venv/bin/python bench/bench_matching.py [DATA_DIR] [--no-write]"""
 from __future__ import annotations
 
 import sys
-import time
 from pathlib import Path
 
 import cv2
-import numpy as np
 
 from threeview.matching import mutual_ratio_matches
 from threeview.pipeline import detect
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from record import Figure, record  # noqa: E402
+from record import Figure, best, record  # noqa: E402
 
 ARGS = [a for a in sys.argv[1:] if not a.startswith("--")]
 DATA = Path(ARGS[0] if ARGS else Path(__file__).resolve().parents[2] / "shared" / "data")
@@ -32,15 +30,6 @@ def opencv_mutual(matcher, a, b):
             if m.distance < RATIO * n.distance and back.get(m.trainIdx) == m.queryIdx}
 
 
-def best_of(fn, reps=3):
-    best, out = np.inf, None
-    for _ in range(reps):
-        t = time.perf_counter()
-        out = fn()
-        best = min(best, time.perf_counter() - t)
-    return best, out
-
-
 def main() -> None:
     scene = DATA / "strecha" / "fountain-P11" / "images"
     images = [cv2.imread(str(scene / f"000{i}.jpg")) for i in (0, 1)]
@@ -48,9 +37,9 @@ def main() -> None:
     rows, figs = [], []
     for label, n, ct in (("8,000 at contrast 0.04", 8000, 0.04), ("12,000 at contrast 0.02 (default)", 12000, 0.02)):
         a, b = (detect(img, n_features=n, contrast_threshold=ct).descriptors for img in images)
-        t_ours, ours = best_of(lambda: set(map(tuple, mutual_ratio_matches(a, b, RATIO).tolist())))
-        t_bf, bf = best_of(lambda: opencv_mutual(cv2.BFMatcher(cv2.NORM_L2), a, b), reps=1)
-        t_fl, fl = best_of(lambda: opencv_mutual(flann, a, b))
+        t_ours, ours = best(lambda: set(map(tuple, mutual_ratio_matches(a, b, RATIO).tolist())), 3)
+        t_bf, bf = best(lambda: opencv_mutual(cv2.BFMatcher(cv2.NORM_L2), a, b), 1)
+        t_fl, fl = best(lambda: opencv_mutual(flann, a, b), 3)
         assert ours == bf, "threeview's matcher must return the brute-force matches"
         rows.append(f"| {label} | {len(a)} x {len(b)} | {t_ours:.3f} s, {len(ours)} matches | {t_bf:.2f} s ({t_bf / t_ours:.1f}x), same matches "
                     f"| {t_fl:.2f} s ({t_fl / t_ours:.1f}x), {len(fl & ours) / len(ours):.1%} of the exact ones |")

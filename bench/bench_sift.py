@@ -33,33 +33,23 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from record import Figure, record  # noqa: E402
+from record import Figure, best, record  # noqa: E402
 
 from threeview import pipeline  # noqa: E402
 from threeview.fundamental import find_fundamental  # noqa: E402
-
-
-def cpu_best(fn, repeat):
-    """Best CPU time of the calling thread, and the last result."""
-    times, out = [], None
-    for _ in range(repeat):
-        t = time.thread_time()
-        out = fn()
-        times.append(time.thread_time() - t)
-    return min(times), out
 
 
 def breakdown(image, repeat):
     """CPU seconds of one image's steps, OpenCV's threads off."""
     grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
     scale = 1536 / max(grey.shape)
-    t_prep, small = cpu_best(lambda: cv2.resize(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), None, fx=scale, fy=scale,
-                                                interpolation=cv2.INTER_AREA), repeat)
+    t_prep, small = best(lambda: cv2.resize(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), None, fx=scale, fy=scale,
+                                            interpolation=cv2.INTER_AREA), repeat, time.thread_time)
     sift = cv2.SIFT_create(nfeatures=pipeline.N_FEATURES, contrastThreshold=pipeline.CONTRAST_THRESHOLD)
-    t_detect, _ = cpu_best(lambda: sift.detect(small, None), repeat)
-    t_all, (kps, _) = cpu_best(lambda: sift.detectAndCompute(small, None), repeat)
-    t_list, a = cpu_best(lambda: np.array([k.pt for k in kps], np.float64), repeat)
-    t_convert, b = cpu_best(lambda: cv2.KeyPoint_convert(kps), repeat)
+    t_detect, _ = best(lambda: sift.detect(small, None), repeat, time.thread_time)
+    t_all, (kps, _) = best(lambda: sift.detectAndCompute(small, None), repeat, time.thread_time)
+    t_list, a = best(lambda: np.array([k.pt for k in kps], np.float64), repeat, time.thread_time)
+    t_convert, b = best(lambda: cv2.KeyPoint_convert(kps), repeat, time.thread_time)
     assert np.array_equal(a, b.astype(np.float64))
     return {"prep": t_prep, "detect": t_detect, "descriptors": t_all - t_detect, "list": t_list, "convert": t_convert}
 

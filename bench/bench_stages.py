@@ -19,14 +19,13 @@ from __future__ import annotations
 import os
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from record import Figure, record, target_cell  # noqa: E402
+from record import Figure, best, record, target_cell  # noqa: E402
 
 import threeview  # noqa: E402
 from threeview import pipeline  # noqa: E402
@@ -40,15 +39,6 @@ TRIPLETS = [("fountain-P11", (0, 1, 2)), ("fountain-P11", (6, 7, 8)), ("Herz-Jes
 TARGETS = {"sift": 0.8, "match": 0.15, "init": 0.25, "ba": 0.3, "end_to_end": 2.0, "writing": 1.0}
 #: End to end at most this fraction of pycolmap's time.
 RATIO_TARGET = 0.3
-
-
-def best(fn, repeat):
-    times, out = [], None
-    for _ in range(repeat):
-        t = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t)
-    return min(times), out
 
 
 def pair_inputs(feats):

@@ -15,6 +15,7 @@ import os
 import platform
 import re
 import subprocess
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -97,6 +98,17 @@ def record(section: str, script: str, figures: list[Figure], body_markdown: str,
     begin, end = f"<!-- generated: {section} -->", f"<!-- /generated: {section} -->"
     replace_section(DOCS, begin, end, f"{begin}\n{header}{body_markdown.rstrip()}\n{end}")
     print(f"  -> {RESULTS.relative_to(ROOT)}, {DOCS.relative_to(ROOT)} section {section!r}")
+
+
+def best(fn, repeat: int, clock=time.perf_counter):
+    """The smallest time of ``repeat`` calls of ``fn`` by ``clock`` (wall time by default;
+    ``time.thread_time`` for the calling thread's CPU), and the last call's result."""
+    times, out = [], None
+    for _ in range(repeat):
+        start = clock()
+        out = fn()
+        times.append(clock() - start)
+    return min(times), out
 
 
 def replace_section(doc: Path, begin: str, end: str, block: str) -> None:

@@ -309,8 +309,8 @@ fn a_weak_focal_prior_barely_moves_determined_focal_lengths_and_holds_undetermin
 
 #[test]
 fn the_fit_does_not_depend_on_the_number_of_threads() {
-    // More matches and tracks than one chunk of the parallel sums, so that the chunks and the
-    // order they are added in matter.
+    // Enough matches and tracks that the track terms and the pairs' sums run on separate
+    // threads, so that the order they are added in matters.
     let mut rng = common::rng(79);
     let scene = random_scene(&mut rng, &RandomSceneParams { n_points: 2500, ..RandomSceneParams::default() });
     let truth = gauge(&scene.cameras);

@@ -14,6 +14,12 @@ ground-truth cameras; writes its table into docs/sfm.md (date, commit).
   GT f and principal point held  SIMPLE_PINHOLE with the ground truth's mean focal length and
                                  principal point (isolates fx != fy)
   filter 2 px                    as threeview sfm, COLMAP's outlier filter at 2 px instead of 4
+  Cauchy loss                    threeview sfm's model, one more bundle adjustment under a Cauchy
+                                 loss of 1 px (COLMAP's own is the squared error)
+  GT f and pp, then focal freed  the 'GT f and principal point held' model, then one bundle
+                                 adjustment with each image's focal length free (principal
+                                 point held): what one free focal length per image costs even
+                                 when the mapping starts at the truth (worst image named)
   GT poses, points only          the GT-intrinsics model moved onto the ground-truth poses
                                  (similarity of the centres), only the points refined: its
                                  mean reprojection error beside the free model's says whether the
@@ -97,6 +103,28 @@ def with_principal_point_refined(model):
     return refined
 
 
+def adjusted(model, *, loss: str | None = None):
+    """A copy of ``model`` after one global bundle adjustment of the focal lengths, poses and
+    points (principal points held), under pycolmap's loss ``loss`` (1 px) if given."""
+    import pycolmap
+
+    out = pycolmap.Reconstruction(model)
+    opts = pycolmap.BundleAdjustmentOptions()
+    opts.refine_focal_length, opts.refine_principal_point = True, False
+    if loss is not None:
+        opts.ceres.loss_function_type = getattr(pycolmap.LossFunctionType, loss)
+        opts.ceres.loss_function_scale = 1.0
+    pycolmap.bundle_adjustment(out, opts)
+    return out
+
+
+def worst_focal(model, truth) -> str:
+    """The registered image with the largest focal error, and that error."""
+    cams = {im.name: model.cameras[im.camera_id].params[0] for im in model.images.values() if im.has_pose}
+    name = max(cams, key=lambda n: abs(cams[n] / truth[n].K[0, 0] - 1))
+    return f"{name} {100 * (cams[name] / truth[name].K[0, 0] - 1):+.2f} %"
+
+
 def on_ground_truth_poses(model, truth):
     """The model moved onto the ground-truth poses (a similarity of the camera centres, then the
     GT poses themselves), then only its points refined, intrinsics and poses held."""
@@ -134,8 +162,8 @@ def principal_point_error(model, truth) -> float:
 
 def main():
     scenes, keep, root = scenes_and_keep(sys.argv[1:])
-    rows = ["| scene | mapping | registered | median focal error | median pair rotation error | median principal point error | "
-            "mean reprojection error |", "|---|---|---|---|---|---|---|"]
+    rows = ["| scene | mapping | registered | median focal error | largest focal error | median pair rotation error | "
+            "median principal point error | mean reprojection error |", "|---|---|---|---|---|---|---|---|"]
     tmp = tempfile.TemporaryDirectory(prefix="eval-sfm-intrinsics-")
     for scene in scenes:
         sdir = root / "strecha" / scene
@@ -162,14 +190,16 @@ def main():
         gt_model = variants[-2][1]  # PINHOLE
         variants.append(("filter 2 px (principal point at the centre)",
                          mapped(run / "database.db", sdir / "images", work / "filter2", hold_intrinsics=False, filter_px=2.0)))
+        variants.append(("Cauchy loss (1 px), one more bundle adjustment", adjusted(variants[2][1], loss="CAUCHY") if variants[2][1] is not None else None))
+        variants.append(("GT mean f and principal point held, then each focal length freed", adjusted(variants[4][1]) if variants[4][1] is not None else None))
         variants.append(("GT poses and intrinsics, points only", on_ground_truth_poses(gt_model, truth)))
         for label, model in variants:
             if model is None:
-                rows.append(f"| {scene} | {label} | 0/{len(names)} | | | | |")
+                rows.append(f"| {scene} | {label} | 0/{len(names)} | | | | | |")
                 continue
             model.update_point_3d_errors()  # a bundle adjustment leaves the stored ones stale
             n_reg, ferr, rerr = errors(names, *model_cameras(model), truth)
-            rows.append(f"| {scene} | {label} | {n_reg}/{len(names)} | {ferr:.2f} % | {rerr:.3f} deg | "
+            rows.append(f"| {scene} | {label} | {n_reg}/{len(names)} | {ferr:.2f} % | {worst_focal(model, truth)} | {rerr:.3f} deg | "
                         f"{principal_point_error(model, truth):.1f} px | {model.compute_mean_reprojection_error():.3f} px |")
             print(rows[-1], flush=True)
     replace_doc_block("eval_sfm_intrinsics", rows, f"run at commit {commit()}")

@@ -55,6 +55,10 @@ def test_sfm_registers_every_view_with_its_focal_length(run, zoom):
         assert abs(mapped[k] / cam.focal_length - 1) < 0.02, (k, mapped[k], cam.focal_length)
     determined = [c for c in result.calibrations[:N_VIEWS] if c.determined]
     assert len(determined) >= N_VIEWS - 1
+    # The report says per image what its mapped focal length rests on.
+    for entry, cal in zip(result.report["images"][:N_VIEWS], result.calibrations):
+        source = entry["mapped"]["focal_length_source"]
+        assert source.startswith("self-calibrated") if cal.determined else source.startswith("not determined"), source
     for cal in determined:
         truth = cameras[cal.images[0]].focal_length
         assert abs(cal.focal_length / truth - 1) < 0.05, (cal.images, cal.focal_length, truth)
@@ -430,6 +434,19 @@ def test_undetermined_focal_lengths_are_held_when_refining_them_loses_images(tmp
     assert model.num_reg_images() == 5 and held == {1}
     assert (tmp_path / "sparse" / "held").read_text() == "[1]" and not (tmp_path / "sparse-held").exists()
     assert "held by the mapper" in cal.statement and "3 of 5" in cal.statement
+
+
+def test_the_mapped_focal_length_says_what_it_rests_on():
+    from threeview.sfm.calibration import CameraCalibration
+    from threeview.sfm.run import _mapped_focal_source
+
+    determined = CameraCalibration([0], 900.0, 0.01, True, prior=900.0, prior_source="self-calibrated")
+    undetermined = CameraCalibration([1], 700.0, 0.4, False, prior=700.0, prior_source="user prior")
+    assert _mapped_focal_source(determined, known=True, held=False) == "given, held"
+    assert _mapped_focal_source(determined, known=False, held=False).startswith("self-calibrated")
+    assert "held at its start" in _mapped_focal_source(undetermined, known=False, held=True)
+    loose = _mapped_focal_source(undetermined, known=False, held=False)
+    assert loose.startswith("not determined by these images") and "user prior, 700.0 px" in loose
 
 
 def test_global_mapper_registers_the_zoom_set(zoom, tmp_path):

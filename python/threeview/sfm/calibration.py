@@ -58,6 +58,8 @@ class CameraCalibration:
     statement: str = ""
     #: How the mapper's principal point was set (given, the image centre, or estimated).
     principal_point_source: str = ""
+    #: What the mapped focal length rests on (given, self-calibrated, or not determined).
+    mapped_focal_source: str = ""
 
 
 def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:

@@ -195,6 +195,19 @@ def _flag_drift(model, calibrations, held) -> None:
                               "standard deviations from the triplets' estimate): not supported by the images, the model is suspect")
 
 
+def _mapped_focal_source(cal, known: bool, held: bool) -> str:
+    """What a camera's mapped focal length rests on: the model holds a number for every camera,
+    and a reader must know which of them the images do not determine."""
+    if known:
+        return "given, held"
+    if held:
+        return "not determined by these images: held at its start by the mapper"
+    if cal.determined:
+        return "self-calibrated, refined by bundle adjustment"
+    return (f"not determined by these images: bundle adjustment refined it from the {cal.prior_source}, {cal.prior:.1f} px "
+            "(what it moved to is not determined either)")
+
+
 def _image_reports(names, graph, triplets, calibrations, camera_of, model, sizes):
     reg = {im.name: im for im in model.images.values() if im.has_pose} if model is not None else {}
     out = []
@@ -210,7 +223,7 @@ def _image_reports(names, graph, triplets, calibrations, camera_of, model, sizes
             im = reg[name]
             pose = im.cam_from_world()
             cam = model.cameras[im.camera_id]
-            entry["mapped"] = {"focal_length": float(cam.params[0]),
+            entry["mapped"] = {"focal_length": float(cam.params[0]), "focal_length_source": cal.mapped_focal_source,
                                "principal_point": from_colmap_pixels([cam.principal_point_x, cam.principal_point_y]).tolist(),
                                "cam_from_world_R": pose.rotation.matrix().tolist(), "cam_from_world_t": np.asarray(pose.translation).tolist()}
         else:
@@ -251,7 +264,7 @@ def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, 
         "images": _image_reports(names, graph, triplets, calibrations, camera_of, model, sizes),
         "cameras": [{"images": [names[v] for v in c.images], "focal_length": c.focal_length, "rel_std": c.rel_std,
                      "determined": c.determined, "statement": c.statement, "prior_for_mapping": c.prior, "prior_source": c.prior_source,
-                     "principal_point": c.principal_point_source}
+                     "principal_point": c.principal_point_source, "mapped_focal_length": c.mapped_focal_source}
                     for c in calibrations],
         "view_graph": {"pairs_matched": len(graph.tried), "edges": len(graph.edges),
                        "pairs": [{"pair": [names[i], names[j]], "matches": m, "inliers": n, "edge": (i, j) in graph.edges}
@@ -362,6 +375,8 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
                 calibrations[cid - 1].principal_point_source = how
         if model is not None and opts.known_focal is None:
             _flag_drift(model, calibrations, held)
+        for g, c in enumerate(calibrations):
+            c.mapped_focal_source = _mapped_focal_source(c, opts.known_focal is not None, g + 1 in held)
         if model is not None:
             from ..export import write_colmap
 

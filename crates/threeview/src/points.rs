@@ -196,6 +196,26 @@ pub struct Reconstruction {
     pub mirrored: bool,
 }
 
+/// The tracks of pairwise matches and their observations (pixels): linked once when several
+/// reconstructions under different cameras share the matches (the initialiser's candidates).
+#[derive(Debug, Clone)]
+pub struct LinkedTracks {
+    tracks: Tracks,
+    observations: Vec<Observation>,
+}
+
+impl LinkedTracks {
+    /// Tracks from the pairwise matches (index pairs into `keypoints`).
+    pub fn new(keypoints: [&[[f64; 2]]; 3], matches: [&[[usize; 2]]; 3]) -> Result<Self> {
+        for (i, k) in keypoints.iter().enumerate() {
+            crate::frame::check_points(k, &format!("keypoints{i}"))?;
+        }
+        let tracks = link([keypoints[0].len(), keypoints[1].len(), keypoints[2].len()], matches)?;
+        let observations = tracks.keypoints.iter().map(|kp| [0, 1, 2].map(|i| kp[i].map(|k| keypoints[i][k]))).collect();
+        Ok(LinkedTracks { tracks, observations })
+    }
+}
+
 /// Tracks from the pairwise matches (index pairs into `keypoints`), then correction and
 /// triangulation of every track; points that failed are kept with `converged = false`.
 pub fn reconstruct_points(
@@ -204,13 +224,12 @@ pub fn reconstruct_points(
     matches: [&[[usize; 2]]; 3],
     opts: &PointOptions,
 ) -> Result<Reconstruction> {
-    for (i, k) in keypoints.iter().enumerate() {
-        crate::frame::check_points(k, &format!("keypoints{i}"))?;
-    }
-    let tracks = link([keypoints[0].len(), keypoints[1].len(), keypoints[2].len()], matches)?;
-    let obs: Vec<Observation> =
-        tracks.keypoints.iter().map(|kp| [0, 1, 2].map(|i| kp[i].map(|k| keypoints[i][k]))).collect();
-    let mut points = correct_and_triangulate(cameras, &obs, opts)?;
+    reconstruct_linked(cameras, &LinkedTracks::new(keypoints, matches)?, opts)
+}
+
+/// [`reconstruct_points`] of tracks already linked.
+pub fn reconstruct_linked(cameras: &[Camera; 3], linked: &LinkedTracks, opts: &PointOptions) -> Result<Reconstruction> {
+    let mut points = correct_and_triangulate(cameras, &linked.observations, opts)?;
     let mut cams = *cameras;
     let mut mirrored = false;
     if opts.resolve_mirror {
@@ -224,5 +243,5 @@ pub fn reconstruct_points(
             }
         }
     }
-    Ok(Reconstruction { cameras: cams, points, tracks, mirrored })
+    Ok(Reconstruction { cameras: cams, points, tracks: linked.tracks.clone(), mirrored })
 }

@@ -1,8 +1,8 @@
 //! Step 1 of the initialiser: candidate cameras from the F's, each scored on all points.
 
-use super::{points, Candidate, InitInput, InitOptions};
+use super::{linked_points, Candidate, InitInput, InitOptions};
 use crate::error::{Error, Result};
-use crate::points::Reconstruction;
+use crate::points::{LinkedTracks, Reconstruction};
 use crate::scale::rescale_from_tracks;
 use crate::three_view::{decompose, relative_pose, Camera, FocalMode, Options, PairMatches, ThreeViewCameras, PAIRS};
 use crate::triangulation::depth;
@@ -26,6 +26,8 @@ pub(super) struct Search {
     /// Indices of the best (lowest score) in `candidates` and `tried`.
     pub best_index: usize,
     pub best_tried: usize,
+    /// The tracks of the RANSAC inliers, on which every candidate is scored: linked once.
+    pub inlier_tracks: LinkedTracks,
 }
 
 impl Search {
@@ -75,36 +77,43 @@ pub(super) fn three_view_tracks(rec: &Reconstruction, keypoints: &[&[[f64; 2]]; 
         .collect()
 }
 
-fn scored(label: String, cameras: ThreeViewCameras, input: &InitInput<'_>, tau: f64) -> Result<Tried> {
-    let reconstruction = points(&cameras.cameras, input, &input.inlier_matches, false)?;
+fn scored(label: String, cameras: ThreeViewCameras, inlier_tracks: &LinkedTracks, tau: f64) -> Result<Tried> {
+    let reconstruction = linked_points(&cameras.cameras, inlier_tracks, false)?;
     Ok(Tried { score: score(&reconstruction, tau), label, cameras, reconstruction })
 }
 
 /// The cameras of `from` with camera `free`'s distance from `anchor` refitted on its three-view tracks.
-fn rescaled(label: String, from: &Reconstruction, template: &ThreeViewCameras, free: usize, anchor: usize, input: &InitInput<'_>, tau: f64) -> Result<Tried> {
+fn rescaled(
+    label: String,
+    from: &Reconstruction,
+    template: &ThreeViewCameras,
+    (free, anchor): (usize, usize),
+    input: &InitInput<'_>,
+    inlier_tracks: &LinkedTracks,
+    tau: f64,
+) -> Result<Tried> {
     let tracks: Vec<[Vector2<f64>; 3]> =
         three_view_tracks(from, &input.keypoints, true).into_iter().map(|t| t.map(|p| Vector2::new(p[0], p[1]))).collect();
     let (cams, _) = rescale_from_tracks(&from.cameras, free, anchor, &tracks, tau)?;
-    scored(label, ThreeViewCameras { cameras: cams, ..template.clone() }, input, tau)
+    scored(label, ThreeViewCameras { cameras: cams, ..template.clone() }, inlier_tracks, tau)
 }
 
 /// One weighted decomposition and its rescaled twin: (label, outcome) in order.
 fn weighted(
-    label: &str,
-    weights: [f64; 3],
-    (free, anchor): (usize, usize),
-    focal: FocalMode,
+    (label, weights, (free, anchor), focal): &Job,
     input: &InitInput<'_>,
     opts: &InitOptions,
     matches: &[PairMatches<'_>; 3],
+    inlier_tracks: &LinkedTracks,
 ) -> Vec<(String, Result<Tried>)> {
     let tau = opts.score_truncation_px;
-    let mut o = Options { focal_mode: focal, pair_weights: weights, ..Options::default() };
+    let (weights, free, anchor) = (*weights, *free, *anchor);
+    let mut o = Options { focal_mode: *focal, pair_weights: weights, ..Options::default() };
     o.motion.pair_weights = weights.map(|w| if w > 0.0 { w } else { opts.dropped_motion_weight });
-    let first = decompose(input.fundamentals, *matches, &input.geometry, &o).and_then(|cams| scored(label.to_string(), cams, input, tau));
+    let first = decompose(input.fundamentals, *matches, &input.geometry, &o).and_then(|cams| scored(label.to_string(), cams, inlier_tracks, tau));
     let mut out = Vec::with_capacity(2);
     let second_label = format!("{label}, scale from tracks");
-    let second = first.as_ref().map_err(Clone::clone).and_then(|t| rescaled(second_label.clone(), &t.reconstruction, &t.cameras, free, anchor, input, tau));
+    let second = first.as_ref().map_err(Clone::clone).and_then(|t| rescaled(second_label.clone(), &t.reconstruction, &t.cameras, (free, anchor), input, inlier_tracks, tau));
     let failed_first = first.is_err();
     out.push((label.to_string(), first));
     if !failed_first {
@@ -136,10 +145,13 @@ pub(super) fn search(input: &InitInput<'_>, opts: &InitOptions, matches: &[PairM
     if let (Some(prior), false) = (input.focal_prior, known) {
         jobs.push(("focal prior".into(), opts.candidate_weights[0], opts.rescaled_camera[0], FocalMode::Known(prior)));
     }
-    let mut s = Search { candidates: Vec::new(), tried: Vec::new(), best_index: 0, best_tried: 0 };
+    let inlier_tracks = LinkedTracks::new(input.keypoints, input.inlier_matches)?;
+    let mut s = Search { candidates: Vec::new(), tried: Vec::new(), best_index: 0, best_tried: 0, inlier_tracks };
     let mut first_error: Option<Error> = None;
     let mut run = |s: &mut Search, jobs: &[Job]| {
-        let results: Vec<Vec<(String, Result<Tried>)>> = jobs.par_iter().map(|(l, w, rc, fm)| weighted(l, *w, *rc, *fm, input, opts, matches)).collect();
+        let tracks = &s.inlier_tracks;
+        let results: Vec<Vec<(String, Result<Tried>)>> =
+            jobs.par_iter().map(|job| weighted(job, input, opts, matches, tracks)).collect();
         for (label, outcome) in results.into_iter().flatten() {
             if let Err(e) = &outcome {
                 first_error.get_or_insert_with(|| e.clone());
@@ -183,6 +195,7 @@ fn chained(s: &mut Search, input: &InitInput<'_>, opts: &InitOptions, matches: &
     }
     focal_sets.truncate(opts.chained_focal_sets);
     let template = s.tried[s.best_tried].cameras.clone();
+    let tracks = &s.inlier_tracks;
     // (chain name, (free, anchor) rescaled camera)
     const CHAINS: [(&str, (usize, usize)); 3] = [("01+12", (2, 1)), ("01+02", (2, 0)), ("02+12", (1, 2))];
     let jobs: Vec<([f64; 3], usize)> = focal_sets.iter().flat_map(|f| (0..3).map(move |c| (*f, c))).collect();
@@ -192,8 +205,8 @@ fn chained(s: &mut Search, input: &InitInput<'_>, opts: &InitOptions, matches: &
             let (name, (free, anchor)) = CHAINS[c];
             let label = format!("chained {name}, f=({:.0}, {:.0}, {:.0})", f[0], f[1], f[2]);
             let outcome = chain_cameras(c, &f, input, matches).and_then(|cams| {
-                let start = points(&cams, input, &input.inlier_matches, false)?;
-                rescaled(label.clone(), &start, &template, free, anchor, input, tau)
+                let start = linked_points(&cams, tracks, false)?;
+                rescaled(label.clone(), &start, &template, (free, anchor), input, tracks, tau)
             });
             (label, outcome)
         })

@@ -25,7 +25,7 @@ pub mod transfer;
 mod verdict;
 
 use crate::error::{Error, Result};
-use crate::points::{reconstruct_points, PointOptions, Reconstruction};
+use crate::points::{reconstruct_linked, reconstruct_points, LinkedTracks, PointOptions, Reconstruction};
 use crate::three_view::{decompose, FocalMode, ImageGeometry, Options, PairMatches, PairPixels, ThreeViewCameras, PAIRS};
 use crate::motion::SignRule;
 use nalgebra::Matrix3;
@@ -190,7 +190,7 @@ pub fn initialise(input: &InitInput<'_>, opts: &InitOptions) -> Result<Initialis
     if opts.refine {
         if let Some(mut refined) = select::refine_best(input, opts, &mut search)? {
             if let Some(descriptors) = input.descriptors {
-                if let Some(polished) = select::refine_with_transfer(input, opts, &mut search.candidates, &refined, descriptors)? {
+                if let Some(polished) = select::refine_with_transfer(input, opts, &mut search.candidates, &search.inlier_tracks, &refined, descriptors)? {
                     refined = polished;
                 }
             }
@@ -199,7 +199,7 @@ pub fn initialise(input: &InitInput<'_>, opts: &InitOptions) -> Result<Initialis
     }
     let reconstruction = match &inliers {
         Some(m) => points(&cameras.cameras, input, &[&m[0][..], &m[1][..], &m[2][..]], true)?,
-        None => points(&cameras.cameras, input, &input.inlier_matches, true)?,
+        None => linked_points(&cameras.cameras, &search.inlier_tracks, true)?,
     };
     let verdict = Verdict::of_initialisation(&cameras, &search.candidates, chosen, &reconstruction, &input.inlier_matches, input, &opts.verdict);
     Ok(Initialisation { cameras, reconstruction, candidates: search.candidates, chosen: Some(chosen), verdict })
@@ -215,7 +215,16 @@ fn pair_points(kp: &[&[[f64; 2]]; 3], m: &[&[[usize; 2]]; 3]) -> [PairPixels; 3]
 
 /// Points of the pairs' `matches` under `cameras`; `uncorrected_error` only for the returned cloud.
 fn points(cameras: &[crate::Camera; 3], input: &InitInput<'_>, matches: &[&[[usize; 2]]; 3], uncorrected_error: bool) -> Result<Reconstruction> {
-    reconstruct_points(cameras, input.keypoints, *matches, &PointOptions { parallel: true, resolve_mirror: true, uncorrected_error })
+    reconstruct_points(cameras, input.keypoints, *matches, &point_options(uncorrected_error))
+}
+
+/// `points` of tracks linked once (the RANSAC inliers every candidate is scored on).
+fn linked_points(cameras: &[crate::Camera; 3], tracks: &LinkedTracks, uncorrected_error: bool) -> Result<Reconstruction> {
+    reconstruct_linked(cameras, tracks, &point_options(uncorrected_error))
+}
+
+fn point_options(uncorrected_error: bool) -> PointOptions {
+    PointOptions { parallel: true, resolve_mirror: true, uncorrected_error }
 }
 
 fn validate(input: &InitInput<'_>, opts: &InitOptions) -> Result<()> {

@@ -4,9 +4,10 @@
 
 use super::candidates::{score, three_view_tracks, Search};
 use super::transfer::transfer_matches;
-use super::{pair_points, points, Candidate, Descriptors, InitInput, InitOptions};
+use super::{linked_points, pair_points, points, Candidate, Descriptors, InitInput, InitOptions};
 use crate::epipolar::{refine_on_matches, EpipolarFit, EpipolarOptions, FocalFit, FocalPrior};
 use crate::error::Result;
+use crate::points::LinkedTracks;
 use crate::three_view::{Camera, FocalMode, PairMatches, PairPixels, ThreeViewCameras};
 use rayon::prelude::*;
 use std::collections::HashSet;
@@ -108,12 +109,12 @@ fn record(
     template: &ThreeViewCameras,
     fit: Result<EpipolarFit>,
     problem: &Problem,
-    input: &InitInput<'_>,
+    inlier_tracks: &LinkedTracks,
     tau: f64,
 ) -> Option<(f64, Refined)> {
     let outcome = fit.and_then(|fit| {
         let cameras = ThreeViewCameras { cameras: fit.cameras, ..template.clone() };
-        let rec = points(&cameras.cameras, input, &input.inlier_matches, false)?;
+        let rec = linked_points(&cameras.cameras, inlier_tracks, false)?;
         Ok((fit, cameras, score(&rec, tau)))
     });
     match outcome {
@@ -176,7 +177,7 @@ pub(super) fn refine_best(input: &InitInput<'_>, opts: &InitOptions, search: &mu
     for (&k, fit) in picked.iter().zip(fits) {
         let template = search.tried[k].cameras.clone();
         let name = format!("{}, refined on matches", search.tried[k].label);
-        keep(record(&mut search.candidates, name, &template, fit, &problem, input, tau), &mut best);
+        keep(record(&mut search.candidates, name, &template, fit, &problem, &search.inlier_tracks, tau), &mut best);
     }
     if let (Some((_, winner)), false) = (&best, problem.options.focal == FocalFit::Held) {
         // The restarts take the winner's motion (its cameras are the fit's).
@@ -187,7 +188,7 @@ pub(super) fn refine_best(input: &InitInput<'_>, opts: &InitOptions, search: &mu
         let fits = problem.restarts(&starts);
         for (k, fit) in opts.focal_starts.iter().zip(fits) {
             let name = format!("focal start {:.0}, refined on matches", k * f0);
-            keep(record(&mut search.candidates, name, &template, fit, &problem, input, tau), &mut best);
+            keep(record(&mut search.candidates, name, &template, fit, &problem, &search.inlier_tracks, tau), &mut best);
         }
     }
     Ok(best.map(|(_, r)| r))
@@ -200,6 +201,7 @@ pub(super) fn refine_with_transfer(
     input: &InitInput<'_>,
     opts: &InitOptions,
     candidates: &mut Vec<Candidate>,
+    inlier_tracks: &LinkedTracks,
     chosen: &Refined,
     descriptors: [Descriptors<'_>; 3],
 ) -> Result<Option<Refined>> {
@@ -227,5 +229,5 @@ pub(super) fn refine_with_transfer(
     };
     let problem = Problem::new(input, opts, every, &completed_refs, tracks);
     let fit = problem.fit(&chosen.cameras.cameras, problem.options.focal, &problem.initial);
-    Ok(record(candidates, name, &chosen.cameras, fit, &problem, input, opts.score_truncation_px).map(|(_, r)| r))
+    Ok(record(candidates, name, &chosen.cameras, fit, &problem, inlier_tracks, opts.score_truncation_px).map(|(_, r)| r))
 }

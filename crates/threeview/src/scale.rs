@@ -86,8 +86,8 @@ pub fn rescale_from_tracks(cameras: &[Camera; 3], free: usize, anchor: usize, tr
     if seeds.len() < MIN_SCALE_TRACKS {
         return Err(Error::degenerate(format!("only {} tracks triangulate in views {others:?}", seeds.len())));
     }
-    seeds.sort_by(f64::total_cmp);
-    let mut s = seeds[seeds.len() / 2];
+    let mid = seeds.len() / 2;
+    let mut s = *seeds.select_nth_unstable_by(mid, f64::total_cmp).1;
     // Parameters: the distance s and a rotation increment w (R = exp(w) R0); the error of a
     // track is its reprojection in the free view. Gauss-Newton with a numeric 2x4 Jacobian,
     // over the tracks within a threshold that starts at 3x the median error (the distance and
@@ -105,8 +105,8 @@ pub fn rescale_from_tracks(cameras: &[Camera; 3], free: usize, anchor: usize, tr
     };
     let median_error = |e: &[Option<Vector2<f64>>]| {
         let mut v: Vec<f64> = e.iter().flatten().map(|e| e.norm()).collect();
-        v.sort_by(f64::total_cmp);
-        v.get(v.len() / 2).copied().unwrap_or(f64::INFINITY)
+        let mid = v.len() / 2;
+        if v.is_empty() { f64::INFINITY } else { *v.select_nth_unstable_by(mid, f64::total_cmp).1 }
     };
     let mut w = Vector3::zeros();
     for _ in 0..GAUSS_NEWTON_STEPS {

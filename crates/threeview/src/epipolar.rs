@@ -18,7 +18,7 @@
 //! three images are therefore a second term: each is triangulated linearly from its three
 //! observations (Eq. 27) and its reprojection errors count, under the same Cauchy loss. The point
 //! is a function of the cameras, not a parameter (no bundle adjustment); its Jacobian goes
-//! through the triangulation's normal equations (`track_jacobian`).
+//! through the triangulation's normal equations (`track_term.rs`).
 //!
 //! Parameters: log focal lengths (`f = f_start exp(s)`, so a step cannot make a focal length
 //! negative), left rotation increments `R_k <- exp([w_k]x) R_k` for cameras 1 and 2, camera 1's
@@ -31,8 +31,8 @@ use crate::error::{Error, Result};
 use crate::frame::check_points;
 use crate::geometry::{cross_matrix, rotation_exp, rotation_maximising_trace};
 use crate::three_view::{Camera, PairMatches, PAIRS};
-use crate::triangulation::triangulate;
-use nalgebra::{DMatrix, DVector, Matrix3, Matrix3x4, SMatrix, SVector, Vector2, Vector3, Vector4};
+use crate::track_term::{self, ProjectionDerivative, Tracks, MAX_PARAMETERS};
+use nalgebra::{DMatrix, DVector, Matrix3, Matrix3x4, SMatrix, SVector, Vector2, Vector3};
 
 /// Largest `|R^T R - I|` (Frobenius) of a rotation given as input.
 pub const ORTHONORMAL_TOLERANCE: f64 = 1e-3;
@@ -312,101 +312,8 @@ impl Layout {
     }
 }
 
-/// Reprojection errors (pixels, u and v per view) of a three-view track triangulated linearly
-/// from its observations (centred coordinates); `None` when the rays are parallel or the point
-/// is not in front of all three cameras' image planes.
-fn track_residuals(projections: &[Matrix3x4<f64>; 3], track: &[Vector2<f64>; 3]) -> Option<[f64; 6]> {
-    let obs = track.map(|x| Some([x.x, x.y]));
-    let x = triangulate(projections, &obs)?;
-    let mut r = [0.0; 6];
-    for (v, p) in projections.iter().enumerate() {
-        let q = p * x.push(1.0);
-        if !(q.z.abs() > 0.0) {
-            return None;
-        }
-        r[2 * v] = q.x / q.z - track[v].x;
-        r[2 * v + 1] = q.y / q.z - track[v].y;
-    }
-    Some(r)
-}
-
-/// Most parameters a layout has (three focal lengths, two rotations, C1 on the sphere, C2).
-const MAX_PARAMETERS: usize = 14;
-
-/// The derivative of one view's centred projection matrix with respect to one parameter (each
-/// parameter moves a single view, except the shared focal length, which has one entry per view).
-struct ProjectionDerivative {
-    parameter: usize,
-    view: usize,
-    dp: Matrix3x4<f64>,
-}
-
-/// Reprojection errors of a track, as `track_residuals`, and their derivatives with respect to
-/// the parameters. The point solves the normal equations of `triangulate`: with the rows
-/// `a = (a', a4)` of Eq. (27), weights `w = 1/|a'|^2`, `e = a'.X + a4` and `S = sum w a' a'^T`,
-/// `sum w e a' = 0`, so `dX = -S^-1 sum (dw e a' + w e da' + w (da.[X; 1]) a')`.
-fn track_jacobian(
-    projections: &[Matrix3x4<f64>; 3],
-    derivatives: &[ProjectionDerivative],
-    track: &[Vector2<f64>; 3],
-) -> Option<([f64; 6], SMatrix<f64, 6, MAX_PARAMETERS>)> {
-    let mut rows = [Vector4::zeros(); 6];
-    let mut weights = [0.0; 6];
-    let mut s = Matrix3::zeros();
-    let mut rhs = Vector3::zeros();
-    for (v, p) in projections.iter().enumerate() {
-        for (c, coord) in [track[v].x, track[v].y].into_iter().enumerate() {
-            let a: Vector4<f64> = (p.row(2) * coord - p.row(c)).transpose();
-            let a3 = a.xyz();
-            let n2 = a3.norm_squared();
-            if !(n2 > 0.0) {
-                return None;
-            }
-            rows[2 * v + c] = a;
-            weights[2 * v + c] = 1.0 / n2;
-            s += a3 * a3.transpose() / n2;
-            rhs -= a3 * (a.w / n2);
-        }
-    }
-    let s_inv = s.try_inverse()?;
-    let x = s_inv * rhs;
-    let xh = x.push(1.0);
-    let q: [Vector3<f64>; 3] = [0, 1, 2].map(|v| projections[v] * xh);
-    if q.iter().any(|q| !(q.z.abs() > 0.0)) || !x.iter().all(|v| v.is_finite()) {
-        return None;
-    }
-    let mut r = [0.0; 6];
-    for v in 0..3 {
-        r[2 * v] = q[v].x / q[v].z - track[v].x;
-        r[2 * v + 1] = q[v].y / q[v].z - track[v].y;
-    }
-    let mut jac = SMatrix::<f64, 6, MAX_PARAMETERS>::zeros();
-    for d in derivatives {
-        let v = d.view;
-        let mut g = Vector3::zeros();
-        for (c, coord) in [track[v].x, track[v].y].into_iter().enumerate() {
-            let (a, w) = (rows[2 * v + c], weights[2 * v + c]);
-            let da: Vector4<f64> = (d.dp.row(2) * coord - d.dp.row(c)).transpose();
-            let e = a.dot(&xh);
-            let dw = -2.0 * w * w * a.xyz().dot(&da.xyz());
-            g += a.xyz() * (dw * e + w * da.dot(&xh)) + da.xyz() * (w * e);
-        }
-        let dx = -(s_inv * g);
-        for u in 0..3 {
-            let mut dq = projections[u].fixed_view::<3, 3>(0, 0) * dx;
-            if u == v {
-                dq += d.dp * xh;
-            }
-            jac[(2 * u, d.parameter)] += (dq.x * q[u].z - q[u].x * dq.z) / (q[u].z * q[u].z);
-            jac[(2 * u + 1, d.parameter)] += (dq.y * q[u].z - q[u].y * dq.z) / (q[u].z * q[u].z);
-        }
-    }
-    Some((r, jac))
-}
-
-fn tracks_cost(s: &State, tracks: &[[Vector2<f64>; 3]], scale: f64) -> f64 {
-    let p = s.projections();
-    tracks.iter().filter_map(|t| track_residuals(&p, t)).map(|r| r.iter().map(|&v| cauchy_cost(v, scale)).sum::<f64>()).sum()
+fn tracks_cost(s: &State, tracks: &Tracks, scale: f64) -> f64 {
+    track_term::residuals(&s.projections(), tracks).iter().map(|r| r.iter().map(|&v| cauchy_cost(v, scale)).sum::<f64>()).sum()
 }
 
 fn cauchy_cost(r: f64, scale: f64) -> f64 {
@@ -422,7 +329,7 @@ fn robust_cost(
     s: &State,
     pairs: &[CentredPair; 3],
     sel: &[Vec<usize>; 3],
-    tracks: &[[Vector2<f64>; 3]],
+    tracks: &Tracks,
     scale: f64,
     prior: Option<&FocalPrior>,
 ) -> f64 {
@@ -443,24 +350,14 @@ fn normal_equations(
     layout: &Layout,
     pairs: &[CentredPair; 3],
     sel: &[Vec<usize>; 3],
-    tracks: &[[Vector2<f64>; 3]],
+    tracks: &Tracks,
     scale: Option<f64>,
 ) -> (DMatrix<f64>, DVector<f64>) {
     let track_part = || {
-        let mut h = SMatrix::<f64, MAX_PARAMETERS, MAX_PARAMETERS>::zeros();
-        let mut g = SVector::<f64, MAX_PARAMETERS>::zeros();
-        if !tracks.is_empty() {
-            let projections = state.projections();
-            let derivatives = layout.projection_derivatives(state);
-            for t in tracks {
-                let Some((r, jac)) = track_jacobian(&projections, &derivatives, t) else { continue };
-                let w = SVector::<f64, 6>::from_fn(|k, _| scale.map_or(1.0, |s| 1.0 / (1.0 + r[k] * r[k] / (s * s))));
-                let weighted = SMatrix::<f64, 6, MAX_PARAMETERS>::from_fn(|k, p| w[k] * jac[(k, p)]);
-                h.gemm_tr(1.0, &jac, &weighted, 1.0);
-                g.gemm_tr(1.0, &weighted, &SVector::<f64, 6>::from_column_slice(&r), 1.0);
-            }
+        if tracks.is_empty() {
+            return (SMatrix::<f64, MAX_PARAMETERS, MAX_PARAMETERS>::zeros(), SVector::<f64, MAX_PARAMETERS>::zeros());
         }
-        (h, g)
+        track_term::normal_equations(&state.projections(), &layout.projection_derivatives(state), tracks, scale)
     };
     // A match's row of J is D^T vec(dSampson/dF), D the 9 x n derivatives of F (one per pair),
     // so each pair adds D^T (sum w v v^T) D: a 9 x 9 sum per match instead of n x n.
@@ -504,7 +401,7 @@ fn normal_equations(
 /// the inliers. Infinite when the focal lengths are not determined (singular normal equations).
 fn focal_std(state: &State, layout: &Layout, pairs: &[CentredPair; 3], sel: &[Vec<usize>; 3]) -> [f64; 3] {
     // The pairwise matches only: the tracks' residuals are not independent of them.
-    let (h, _) = normal_equations(state, layout, pairs, sel, &[], None);
+    let (h, _) = normal_equations(state, layout, pairs, sel, &Tracks::new(&[]), None);
     let count: usize = sel.iter().map(Vec::len).sum();
     let dof = count.saturating_sub(layout.len()).max(1) as f64;
     let sigma2 = rms(state, pairs, sel).powi(2) * count as f64 / dof;
@@ -526,7 +423,7 @@ fn fit(
     layout: &Layout,
     pairs: &[CentredPair; 3],
     sel: &[Vec<usize>; 3],
-    tracks: &[[Vector2<f64>; 3]],
+    tracks: &Tracks,
     opts: &EpipolarOptions,
 ) -> (State, usize, bool) {
     let n = layout.len();
@@ -724,6 +621,7 @@ pub fn refine_on_matches(
     check_counts(&sel)?;
     let tracks: Vec<[Vector2<f64>; 3]> =
         tracks.iter().map(|t| [0, 1, 2].map(|v| Vector2::new(t[v][0] - pp[v].x, t[v][1] - pp[v].y))).collect();
+    let tracks = Tracks::new(&tracks);
     let layout = Layout { n_focal: match opts.focal { FocalFit::Free => 3, FocalFit::Shared => 1, FocalFit::Held => 0 }, focal: opts.focal };
     let (mut state, mut iterations, mut converged) = fit(start, &layout, &pairs, &sel, &tracks, opts);
     for _ in 0..opts.reselections {

@@ -47,6 +47,7 @@ pub mod robust;
 pub mod scale;
 pub mod simulate;
 pub mod three_view;
+mod track_term;
 pub mod tracks;
 pub mod triangulation;
 pub mod twoview;

@@ -698,6 +698,11 @@ mod tests {
         }
     }
 
+    /// The cost's residuals of one track.
+    fn track_residuals(projections: &[Matrix3x4<f64>; 3], track: &[Vector2<f64>; 3]) -> Option<[f64; 6]> {
+        track_term::residuals(projections, &Tracks::new(&[*track])).first().copied()
+    }
+
     #[test]
     fn the_track_jacobian_matches_central_differences() {
         let s = state();
@@ -710,7 +715,7 @@ mod tests {
         let track = [track[0] + Vector2::new(2.0, -1.0), track[1] + Vector2::new(-3.0, 1.5), track[2] + Vector2::new(0.5, 2.5)];
         for focal in [FocalFit::Free, FocalFit::Shared, FocalFit::Held] {
             let layout = Layout { n_focal: match focal { FocalFit::Free => 3, FocalFit::Shared => 1, FocalFit::Held => 0 }, focal };
-            let (r, jac) = track_jacobian(&s.projections(), &layout.projection_derivatives(&s), &track).unwrap();
+            let (r, jac) = track_term::tests::jacobian_of(&s.projections(), &layout.projection_derivatives(&s), &track).unwrap();
             let reference = track_residuals(&s.projections(), &track).unwrap();
             assert!(r.iter().zip(&reference).all(|(a, b)| (a - b).abs() < 1e-9), "{r:?} against {reference:?}");
             assert!(r.iter().any(|v| v.abs() > 0.1), "the test needs residuals that are not zero");

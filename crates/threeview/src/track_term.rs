@@ -495,27 +495,27 @@ fn normal_equations_lanes(
     let zero = Lanes::splat(0.0);
     let mut h = [[zero; HALVES]; MAX_PARAMETERS];
     let mut g = [zero; HALVES];
+    // Rows past the last parameter any derivative moves are zero (a layout of fewer parameters).
+    let rows = derivatives.iter().map(|d| d.parameter + 1).max().unwrap_or(0);
     for block in &tracks.blocks {
         let bj = block_jacobian(projections, derivatives, block);
         for l in (0..LANES).filter(|&l| bj.valid[l]) {
             let r: [f64; 6] = bj.residuals.map(|r| r.0[l]);
             let w = r.map(|r| scale.map_or(1.0, |s| 1.0 / (1.0 + r * r / (s * s))));
-            // This track's rows of J and of W J, padded with zeros to whole lanes.
-            let mut jac = [[0.0; PADDED]; 6];
+            // This track's rows of W J, padded with zeros to whole lanes.
             let mut weighted = [[zero; HALVES]; 6];
             for k in 0..6 {
                 for p in 0..MAX_PARAMETERS {
-                    jac[k][p] = bj.jacobian[k][p].0[l];
-                    weighted[k][p / LANES].0[p % LANES] = w[k] * jac[k][p];
+                    weighted[k][p / LANES].0[p % LANES] = w[k] * bj.jacobian[k][p].0[l];
                 }
             }
             // `gemm_tr`: entry (i, j) += the dot of columns i of J and j of W J, a dot of six
             // entries (nalgebra's loop: onto zero, one after another), then added to the sum.
-            for (i, hi) in h.iter_mut().enumerate() {
+            for (i, hi) in h.iter_mut().enumerate().take(rows) {
                 for (half, hij) in hi.iter_mut().enumerate() {
                     let mut dot = zero;
                     for k in 0..6 {
-                        dot = dot + jac[k][i] * weighted[k][half];
+                        dot = dot + bj.jacobian[k][i].0[l] * weighted[k][half];
                     }
                     *hij = dot + *hij;
                 }
@@ -530,4 +530,249 @@ fn normal_equations_lanes(
         }
     }
     (SMatrix::from_fn(|i, j| h[i][j / LANES].0[j % LANES]), SVector::from_fn(|j, _| g[j / LANES].0[j % LANES]))
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::geometry::rotation_exp;
+    use crate::triangulation::triangulate;
+    use nalgebra::{Matrix3, Vector3, Vector4};
+    use rand::rngs::StdRng;
+    use rand::{Rng, SeedableRng};
+
+    /// One track's residuals and Jacobian from the block code (for the finite-difference test
+    /// in `epipolar.rs`).
+    pub(crate) fn jacobian_of(
+        projections: &[Matrix3x4<f64>; 3],
+        derivatives: &[ProjectionDerivative],
+        track: &[Vector2<f64>; 3],
+    ) -> Option<([f64; 6], SMatrix<f64, 6, MAX_PARAMETERS>)> {
+        let tracks = Tracks::new(&[*track]);
+        let bj = block_jacobian(projections, derivatives, &tracks.blocks[0]);
+        bj.valid[0].then(|| (bj.residuals.map(|r| r.0[0]), SMatrix::from_fn(|k, p| bj.jacobian[k][p].0[0])))
+    }
+
+    /// The reference: one track at a time on nalgebra, as the refinement computed it before
+    /// the tracks were batched.
+    fn reference_residuals(projections: &[Matrix3x4<f64>; 3], track: &[Vector2<f64>; 3]) -> Option<[f64; 6]> {
+        let x = triangulate(projections, &track.map(|x| Some([x.x, x.y])))?;
+        let mut r = [0.0; 6];
+        for (v, p) in projections.iter().enumerate() {
+            let q = p * x.push(1.0);
+            if !(q.z.abs() > 0.0) {
+                return None;
+            }
+            r[2 * v] = q.x / q.z - track[v].x;
+            r[2 * v + 1] = q.y / q.z - track[v].y;
+        }
+        Some(r)
+    }
+
+    fn reference_jacobian(
+        projections: &[Matrix3x4<f64>; 3],
+        derivatives: &[ProjectionDerivative],
+        track: &[Vector2<f64>; 3],
+    ) -> Option<([f64; 6], SMatrix<f64, 6, MAX_PARAMETERS>)> {
+        let mut rows = [Vector4::zeros(); 6];
+        let mut weights = [0.0; 6];
+        let mut s = Matrix3::zeros();
+        let mut rhs = Vector3::zeros();
+        for (v, p) in projections.iter().enumerate() {
+            for (c, coord) in [track[v].x, track[v].y].into_iter().enumerate() {
+                let a: Vector4<f64> = (p.row(2) * coord - p.row(c)).transpose();
+                let a3 = a.xyz();
+                let n2 = a3.norm_squared();
+                if !(n2 > 0.0) {
+                    return None;
+                }
+                rows[2 * v + c] = a;
+                weights[2 * v + c] = 1.0 / n2;
+                s += a3 * a3.transpose() / n2;
+                rhs -= a3 * (a.w / n2);
+            }
+        }
+        let s_inv = s.try_inverse()?;
+        let x = s_inv * rhs;
+        let xh = x.push(1.0);
+        let q: [Vector3<f64>; 3] = [0, 1, 2].map(|v| projections[v] * xh);
+        if q.iter().any(|q| !(q.z.abs() > 0.0)) || !x.iter().all(|v| v.is_finite()) {
+            return None;
+        }
+        let mut r = [0.0; 6];
+        for v in 0..3 {
+            r[2 * v] = q[v].x / q[v].z - track[v].x;
+            r[2 * v + 1] = q[v].y / q[v].z - track[v].y;
+        }
+        let mut jac = SMatrix::<f64, 6, MAX_PARAMETERS>::zeros();
+        for d in derivatives {
+            let v = d.view;
+            let mut g = Vector3::zeros();
+            for (c, coord) in [track[v].x, track[v].y].into_iter().enumerate() {
+                let (a, w) = (rows[2 * v + c], weights[2 * v + c]);
+                let da: Vector4<f64> = (d.dp.row(2) * coord - d.dp.row(c)).transpose();
+                let e = a.dot(&xh);
+                let dw = -2.0 * w * w * a.xyz().dot(&da.xyz());
+                g += a.xyz() * (dw * e + w * da.dot(&xh)) + da.xyz() * (w * e);
+            }
+            let dx = -(s_inv * g);
+            for u in 0..3 {
+                let mut dq = projections[u].fixed_view::<3, 3>(0, 0) * dx;
+                if u == v {
+                    dq += d.dp * xh;
+                }
+                jac[(2 * u, d.parameter)] += (dq.x * q[u].z - q[u].x * dq.z) / (q[u].z * q[u].z);
+                jac[(2 * u + 1, d.parameter)] += (dq.y * q[u].z - q[u].y * dq.z) / (q[u].z * q[u].z);
+            }
+        }
+        Some((r, jac))
+    }
+
+    fn reference_normal_equations(
+        projections: &[Matrix3x4<f64>; 3],
+        derivatives: &[ProjectionDerivative],
+        tracks: &[[Vector2<f64>; 3]],
+        scale: Option<f64>,
+    ) -> NormalEquations {
+        let mut h = SMatrix::<f64, MAX_PARAMETERS, MAX_PARAMETERS>::zeros();
+        let mut g = SVector::<f64, MAX_PARAMETERS>::zeros();
+        for t in tracks {
+            let Some((r, jac)) = reference_jacobian(projections, derivatives, t) else { continue };
+            let w = SVector::<f64, 6>::from_fn(|k, _| scale.map_or(1.0, |s| 1.0 / (1.0 + r[k] * r[k] / (s * s))));
+            let weighted = SMatrix::<f64, 6, MAX_PARAMETERS>::from_fn(|k, p| w[k] * jac[(k, p)]);
+            h.gemm_tr(1.0, &jac, &weighted, 1.0);
+            g.gemm_tr(1.0, &weighted, &SVector::<f64, 6>::from_column_slice(&r), 1.0);
+        }
+        (h, g)
+    }
+
+    /// `P = diag(f, f, 1) [R | -R C]`.
+    fn camera(f: f64, w: Vector3<f64>, centre: Vector3<f64>) -> Matrix3x4<f64> {
+        let r = rotation_exp(&w);
+        let mut rt = Matrix3x4::zeros();
+        rt.fixed_view_mut::<3, 3>(0, 0).copy_from(&r);
+        rt.set_column(3, &(-(r * centre)));
+        Matrix3::from_diagonal(&Vector3::new(f, f, 1.0)) * rt
+    }
+
+    /// Derivatives in any order, views and parameters (below `parameters`) random, some
+    /// parameters repeated (as the shared focal length is), entries of very different sizes.
+    fn derivatives(rng: &mut StdRng, count: usize, parameters: usize) -> Vec<ProjectionDerivative> {
+        (0..count)
+            .map(|_| ProjectionDerivative {
+                parameter: rng.random_range(0..parameters),
+                view: rng.random_range(0..3),
+                dp: Matrix3x4::from_fn(|_, _| rng.random_range(-1.0..1.0) * 10f64.powi(rng.random_range(-3..4))),
+            })
+            .collect()
+    }
+
+    /// Tracks of points in front of and behind the cameras, with noise, and degenerate ones:
+    /// points at infinity (parallel rays), a coordinate that zeroes a row of Eq. (27) in view 2
+    /// (`zero_row`), observations so large that the sums overflow, NaN.
+    fn tracks(rng: &mut StdRng, projections: &[Matrix3x4<f64>; 3], n: usize, zero_row: Option<f64>) -> Vec<[Vector2<f64>; 3]> {
+        (0..n)
+            .map(|_| {
+                let kind = rng.random_range(0..10);
+                let depth = if kind == 0 { -rng.random_range(1.0..5.0) } else { rng.random_range(1.0..8.0) };
+                let x = Vector4::new(rng.random_range(-1.0..1.0) * depth, rng.random_range(-1.0..1.0) * depth, depth, if kind == 1 { 0.0 } else { 1.0 });
+                let mut t = projections.map(|p| {
+                    let q = p * x;
+                    Vector2::new(q.x / q.z + rng.random_range(-2.0..2.0), q.y / q.z + rng.random_range(-2.0..2.0))
+                });
+                match kind {
+                    2 => t[rng.random_range(0..3)].x = f64::NAN,
+                    3 => t[rng.random_range(0..3)].y = 1e300,
+                    4 => {
+                        if let Some(z) = zero_row {
+                            t[2].x = z;
+                        }
+                    }
+                    _ => {}
+                }
+                t
+            })
+            .collect()
+    }
+
+    fn bits<const R: usize, const C: usize>(m: &SMatrix<f64, R, C>) -> Vec<u64> {
+        m.iter().map(|v| v.to_bits()).collect()
+    }
+
+    /// The batched sums, every instruction-set variant this CPU runs, against the one-track
+    /// reference, compared bit for bit, over block sizes that leave partial blocks.
+    #[test]
+    fn the_batched_track_term_is_bit_identical_to_one_track_at_a_time() {
+        let mut rng = StdRng::seed_from_u64(15);
+        let regular = [
+            camera(900.0, Vector3::zeros(), Vector3::zeros()),
+            camera(1100.0, Vector3::new(0.1, -0.3, 0.05), Vector3::new(0.8, 0.1, 0.2)),
+            camera(1300.0, Vector3::new(-0.2, 0.4, 0.1), Vector3::new(1.5, -0.4, 0.6)),
+        ];
+        // View 2's first row twice its third: an observed x of 2 zeroes its row of Eq. (27).
+        let mut crafted = regular;
+        let third = crafted[2].row(2).into_owned();
+        crafted[2].set_row(0, &(third * 2.0));
+        // Third columns zero: every S is singular (determinant exactly zero).
+        let mut singular = regular;
+        for p in &mut singular {
+            p.set_column(2, &Vector3::zeros());
+        }
+        // View 0's third row zero: every point is on its principal plane (depth zero).
+        let mut flat = regular;
+        flat[0].set_row(2, &nalgebra::RowVector4::zeros());
+        let mut counted = [0usize; 2];
+        // (cameras, cameras that observed the tracks, the coordinate zeroing a row in view 2)
+        let cases = [(regular, regular, None), (crafted, crafted, Some(2.0)), (singular, regular, None), (flat, regular, None)];
+        for (projections, observed, zero_row) in cases {
+            for n in [0, 1, 7, 8, 9, 30, 133] {
+                let tracks = tracks(&mut rng, &observed, n, zero_row);
+                let count = rng.random_range(11..16);
+                let parameters = [11, 12, MAX_PARAMETERS][rng.random_range(0..3)];
+                let derivatives = derivatives(&mut rng, count, parameters);
+                let batched = Tracks::new(&tracks);
+                let reference: Vec<[f64; 6]> = tracks.iter().filter_map(|t| reference_residuals(&projections, t)).collect();
+                let mut variants: Vec<(&str, Vec<[f64; 6]>)> =
+                    vec![("dispatched", residuals(&projections, &batched)), ("baseline", residuals_lanes(&projections, &batched))];
+                #[cfg(target_arch = "x86_64")]
+                {
+                    if is_x86_feature_detected!("avx512f") {
+                        variants.push(("avx512", unsafe { wide::residuals_avx512(&projections, &batched) }));
+                    }
+                    if is_x86_feature_detected!("avx2") {
+                        variants.push(("avx2", unsafe { wide::residuals_avx2(&projections, &batched) }));
+                    }
+                }
+                let as_bits = |r: &[[f64; 6]]| r.iter().flatten().map(|v| v.to_bits()).collect::<Vec<_>>();
+                for (name, r) in &variants {
+                    assert_eq!(as_bits(r), as_bits(&reference), "residuals, {name}, {n} tracks");
+                }
+                counted[0] += reference.len();
+                for scale in [Some(1.0), Some(3.5), None] {
+                    let (h0, g0) = reference_normal_equations(&projections, &derivatives, &tracks, scale);
+                    let mut variants = vec![
+                        ("dispatched", normal_equations(&projections, &derivatives, &batched, scale)),
+                        ("baseline", normal_equations_lanes(&projections, &derivatives, &batched, scale)),
+                    ];
+                    #[cfg(target_arch = "x86_64")]
+                    {
+                        if is_x86_feature_detected!("avx512f") {
+                            variants.push(("avx512", unsafe { wide::normal_equations_avx512(&projections, &derivatives, &batched, scale) }));
+                        }
+                        if is_x86_feature_detected!("avx2") {
+                            variants.push(("avx2", unsafe { wide::normal_equations_avx2(&projections, &derivatives, &batched, scale) }));
+                        }
+                    }
+                    for (name, (h, g)) in &variants {
+                        assert_eq!(bits(h), bits(&h0), "J^T W J, {name}, {n} tracks, scale {scale:?}");
+                        assert_eq!(bits(g), bits(&g0), "J^T W r, {name}, {n} tracks, scale {scale:?}");
+                    }
+                }
+                counted[1] += tracks.iter().filter(|t| reference_jacobian(&projections, &derivatives, t).is_some()).count();
+            }
+        }
+        // The comparison must have covered tracks that count and tracks that do not.
+        let total: usize = 4 * [0, 1, 7, 8, 9, 30, 133].iter().sum::<usize>();
+        assert!(counted.iter().all(|&c| c > total / 4 && c < total), "{counted:?} of {total}");
+    }
 }

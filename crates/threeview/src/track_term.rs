@@ -5,16 +5,20 @@
 //!
 //! Tracks are evaluated [`LANES`] at a time, as structure of arrays: every quantity of the
 //! one-track computation becomes a [`Lanes`] of plain `[f64; LANES]` arithmetic, which LLVM
-//! turns into vector instructions (AVX-512 or AVX2, chosen at run time; SSE2 otherwise).
+//! turns into vector instructions (compiled for AVX-512 and AVX2 and chosen at run time; the
+//! baseline's SSE2 otherwise). Plain arrays rather than `std::arch` intrinsics: one source for
+//! every instruction set, and it reads like the one-track code it must reproduce.
+//!
 //! Each lane performs exactly the IEEE operations, in the same order, that the one-track code
-//! on nalgebra performed before this module existed: its products as `gemv` orders them (left to right over the
-//! columns), its dots (`(a0 b0 + a2 b2) + (a1 b1 + a3 b3)` for four entries), its 3 x 3
-//! `try_inverse` (cofactors) and `cholesky` / `solve`, and the `+=` onto zero of its sums.
-//! Rust does not contract a product and a sum into an FMA, vector or not. Tracks the one-track
-//! code rejected are rejected here too, and the 14 x 14 sums add the tracks one after another
-//! in their order (vectorised over the matrix entries, never across tracks). So every result is
-//! bit for bit that of the track-by-track loop, which the tests keep as their reference: a
-//! change that only altered rounding here once flipped a weakly determined triplet's verdict.
+//! on nalgebra performs: products summed as `gemv` orders them (column after column), dots as
+//! nalgebra's `dot` (`(a0 b0 + a1 b1) + a2 b2` for three entries, `(a0 b0 + a2 b2) +
+//! (a1 b1 + a3 b3)` for four), its 3 x 3 `try_inverse` (cofactors) and `cholesky` / `solve`, and
+//! the `+=` onto zero of its sums (`0 + x` turns -0 into +0). Rust does not contract a product
+//! and a sum into an FMA, vector or not. Tracks the one-track code rejects are rejected here
+//! too, and the 14 x 14 sums add the tracks one after another in their order (vectorised over
+//! the matrix entries, never across tracks). So every result is bit for bit that of the
+//! track-by-track loop, which the tests keep as their reference. Why it matters: a change that
+//! only altered rounding in these sums once flipped a weakly determined triplet's verdict.
 
 use nalgebra::{Matrix3x4, SMatrix, SVector, Vector2};
 use std::ops::{Add, Div, Mul, Neg, Sub};
@@ -37,7 +41,7 @@ pub(crate) struct ProjectionDerivative {
 }
 
 /// One value per track of a block.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy)]
 #[repr(C, align(64))]
 struct Lanes([f64; LANES]);
 
@@ -195,8 +199,8 @@ impl Tracks {
 #[inline(always)]
 fn select(mask: &[bool; LANES], a: Lanes, b: Lanes) -> Lanes {
     let mut out = b;
-    for l in 0..LANES {
-        if mask[l] {
+    for (l, &m) in mask.iter().enumerate() {
+        if m {
             out.0[l] = a.0[l];
         }
     }
@@ -234,10 +238,10 @@ fn block_residuals(projections: &[Matrix3x4<f64>; 3], block: &Block) -> ([Lanes;
     }
     // nalgebra's Cholesky, column by column: each column first takes `-L_jk L_rk` of the
     // previous ones (an axpy), then its diagonal's square root, which fails when it is zero or
-    // not `>= 0`.
+    // not `>= 0` (so also for -0 and NaN).
     let mut positive = |d: &Lanes| {
         for (ok, d) in valid.iter_mut().zip(d.0) {
-            *ok &= d != 0.0 && d >= 0.0;
+            *ok &= d > 0.0;
         }
     };
     positive(&s00);
@@ -264,8 +268,8 @@ fn block_residuals(projections: &[Matrix3x4<f64>; 3], block: &Block) -> ([Lanes;
     let mut residuals = [zero; 6];
     for (v, p) in projections.iter().enumerate() {
         let q = project(p, &x);
-        for l in 0..LANES {
-            valid[l] &= q[2].0[l].abs() > 0.0 && x.iter().all(|x| x.0[l].is_finite());
+        for (l, ok) in valid.iter_mut().enumerate() {
+            *ok &= q[2].0[l].abs() > 0.0 && x.iter().all(|x| x.0[l].is_finite());
         }
         residuals[2 * v] = q[0] / q[2] - block.obs[v][0];
         residuals[2 * v + 1] = q[1] / q[2] - block.obs[v][1];
@@ -340,8 +344,8 @@ fn block_jacobian(projections: &[Matrix3x4<f64>; 3], derivatives: &[ProjectionDe
         *x = row3(inv[i], &rhs);
     }
     let q = [project(&projections[0], &x), project(&projections[1], &x), project(&projections[2], &x)];
-    for l in 0..LANES {
-        valid[l] &= q.iter().all(|q| q[2].0[l].abs() > 0.0) && x.iter().all(|x| x.0[l].is_finite());
+    for (l, ok) in valid.iter_mut().enumerate() {
+        *ok &= q.iter().all(|q| q[2].0[l].abs() > 0.0) && x.iter().all(|x| x.0[l].is_finite());
     }
     let mut residuals = [zero; 6];
     for v in 0..3 {
@@ -504,9 +508,9 @@ fn normal_equations_lanes(
             let w = r.map(|r| scale.map_or(1.0, |s| 1.0 / (1.0 + r * r / (s * s))));
             // This track's rows of W J, padded with zeros to whole lanes.
             let mut weighted = [[zero; HALVES]; 6];
-            for k in 0..6 {
-                for p in 0..MAX_PARAMETERS {
-                    weighted[k][p / LANES].0[p % LANES] = w[k] * bj.jacobian[k][p].0[l];
+            for (row, (jk, wk)) in weighted.iter_mut().zip(bj.jacobian.iter().zip(w)) {
+                for (p, j) in jk.iter().enumerate() {
+                    row[p / LANES].0[p % LANES] = wk * j.0[l];
                 }
             }
             // `gemm_tr`: entry (i, j) += the dot of columns i of J and j of W J, a dot of six
@@ -514,8 +518,8 @@ fn normal_equations_lanes(
             for (i, hi) in h.iter_mut().enumerate().take(rows) {
                 for (half, hij) in hi.iter_mut().enumerate() {
                     let mut dot = zero;
-                    for k in 0..6 {
-                        dot = dot + bj.jacobian[k][i].0[l] * weighted[k][half];
+                    for (jk, wk) in bj.jacobian.iter().zip(&weighted) {
+                        dot = dot + jk[i].0[l] * wk[half];
                     }
                     *hij = dot + *hij;
                 }

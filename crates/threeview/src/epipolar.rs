@@ -363,17 +363,7 @@ fn normal_equations(
     // so each pair adds D^T (sum w v v^T) D: a 9 x 9 sum per match instead of n x n.
     let pair_sums = |k: usize| {
         let (i, j) = PAIRS[k];
-        let f = state.fundamental(i, j);
-        let mut m = SMatrix::<f64, 9, 9>::zeros();
-        let mut b = SVector::<f64, 9>::zeros();
-        for &idx in &sel[k] {
-            let Some((r, grad)) = sampson_with_gradient(&f, &pairs[k].a[idx], &pairs[k].b[idx]) else { continue };
-            let w = scale.map_or(1.0, |s| 1.0 / (1.0 + r * r / (s * s)));
-            let v = SVector::<f64, 9>::from_column_slice(grad.as_slice());
-            m.ger(w, &v, &v, 1.0);
-            b.axpy(w * r, &v, 1.0);
-        }
-        (m, b)
+        pair_normal_sums(&state.fundamental(i, j), &pairs[k], &sel[k], scale)
     };
     // The tracks and the pairs' 9 x 9 sums are independent: computed concurrently (a lone fit
     // would leave a core idle), then added in one fixed order, so the result does not depend
@@ -394,6 +384,65 @@ fn normal_equations(
     }
     let n = layout.len();
     (DMatrix::from_fn(n, n, |r, c| h[(r, c)]), DVector::from_fn(n, |r, _| g[r]))
+}
+
+/// One pair's `sum w v v^T` and `sum w r v` over its selected matches, `v = vec(dSampson/dF)`
+/// (column-major) and `w` the Cauchy weight (1 without `scale`).
+fn pair_normal_sums(f: &Matrix3<f64>, pair: &CentredPair, sel: &[usize], scale: Option<f64>) -> (SMatrix<f64, 9, 9>, SVector<f64, 9>) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has the instructions the function is compiled for.
+            return unsafe { wide::pair_normal_sums_avx512(f, pair, sel, scale) };
+        }
+        if is_x86_feature_detected!("avx2") {
+            // SAFETY: as above.
+            return unsafe { wide::pair_normal_sums_avx2(f, pair, sel, scale) };
+        }
+    }
+    pair_normal_sums_arrays(f, pair, sel, scale)
+}
+
+/// [`pair_normal_sums`] compiled for wider vectors (the same operations).
+#[cfg(target_arch = "x86_64")]
+mod wide {
+    use super::*;
+
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn pair_normal_sums_avx512(f: &Matrix3<f64>, pair: &CentredPair, sel: &[usize], scale: Option<f64>) -> (SMatrix<f64, 9, 9>, SVector<f64, 9>) {
+        pair_normal_sums_arrays(f, pair, sel, scale)
+    }
+
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn pair_normal_sums_avx2(f: &Matrix3<f64>, pair: &CentredPair, sel: &[usize], scale: Option<f64>) -> (SMatrix<f64, 9, 9>, SVector<f64, 9>) {
+        pair_normal_sums_arrays(f, pair, sel, scale)
+    }
+}
+
+/// The sums on plain arrays, which vectorise over a column's nine entries. Each entry takes
+/// nalgebra's `ger` / `axpy` operations, `m_ij = (w v_j) v_i + m_ij` and `b_i = (w r) v_i + b_i`
+/// (their products and sums with 1 are exact, and a sum does not depend on its order of
+/// operands), so the sums are bit for bit theirs (`pair_sums_are_nalgebras_bit_for_bit`).
+#[inline(always)]
+fn pair_normal_sums_arrays(f: &Matrix3<f64>, pair: &CentredPair, sel: &[usize], scale: Option<f64>) -> (SMatrix<f64, 9, 9>, SVector<f64, 9>) {
+    let mut m = [[0.0; 9]; 9]; // m[j][i]: column j
+    let mut b = [0.0; 9];
+    for &idx in sel {
+        let Some((r, grad)) = sampson_with_gradient(f, &pair.a[idx], &pair.b[idx]) else { continue };
+        let w = scale.map_or(1.0, |s| 1.0 / (1.0 + r * r / (s * s)));
+        let v: [f64; 9] = std::array::from_fn(|k| grad[(k % 3, k / 3)]); // column-major, as vec(F)
+        for (column, &vj) in m.iter_mut().zip(&v) {
+            let wv = w * vj;
+            for (mij, &vi) in column.iter_mut().zip(&v) {
+                *mij += wv * vi;
+            }
+        }
+        let wr = w * r;
+        for (bi, &vi) in b.iter_mut().zip(&v) {
+            *bi += wr * vi;
+        }
+    }
+    (SMatrix::from_fn(|i, j| m[j][i]), SVector::from_column_slice(&b))
 }
 
 /// Relative standard deviations of the focal lengths at the solution: the Gauss-Newton
@@ -693,6 +742,46 @@ mod tests {
                     let numeric = (plus - minus) / (2.0 * h);
                     let scale = s.fundamental(i, j).norm();
                     assert!((numeric - analytic[p]).norm() < 1e-8 * scale, "{focal:?} pair ({i},{j}) parameter {p}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn pair_sums_are_nalgebras_bit_for_bit() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        let f = state().fundamental(0, 1);
+        let mut point = |rng: &mut rand::rngs::StdRng| Vector3::new(rng.random_range(-900.0..900.0), rng.random_range(-600.0..600.0), 1.0);
+        let mut pair = CentredPair { a: (0..300).map(|_| point(&mut rng)).collect(), b: (0..300).map(|_| point(&mut rng)).collect() };
+        // Zero coordinates (signed zeros in the products), and a match at the epipoles (a vanishing gradient).
+        pair.a[3] = Vector3::new(0.0, -0.0, 1.0);
+        pair.b[4] = Vector3::new(-0.0, 0.0, 1.0);
+        let svd = f.svd(true, true);
+        let (u, v_t) = (svd.u.unwrap(), svd.v_t.unwrap());
+        pair.a[5] = v_t.row(2).transpose() / v_t[(2, 2)];
+        pair.b[5] = u.column(2) / u[(2, 2)];
+        let sel: Vec<usize> = (0..300).filter(|k| k % 7 != 2).collect();
+        for scale in [None, Some(0.5), Some(2.0)] {
+            let (mut m, mut b) = (SMatrix::<f64, 9, 9>::zeros(), SVector::<f64, 9>::zeros());
+            for &idx in &sel {
+                let Some((r, grad)) = sampson_with_gradient(&f, &pair.a[idx], &pair.b[idx]) else { continue };
+                let w = scale.map_or(1.0, |s| 1.0 / (1.0 + r * r / (s * s)));
+                let v = SVector::<f64, 9>::from_column_slice(grad.as_slice());
+                m.ger(w, &v, &v, 1.0);
+                b.axpy(w * r, &v, 1.0);
+            }
+            let (m2, b2) = pair_normal_sums(&f, &pair, &sel, scale);
+            assert!(m.iter().zip(m2.iter()).chain(b.iter().zip(b2.iter())).all(|(x, y)| x.to_bits() == y.to_bits()), "{scale:?}");
+            #[cfg(target_arch = "x86_64")]
+            {
+                // Every instruction set the machine has gives the same bits.
+                let arrays = pair_normal_sums_arrays(&f, &pair, &sel, scale);
+                assert!(arrays.0.iter().zip(m2.iter()).all(|(x, y)| x.to_bits() == y.to_bits()));
+                if is_x86_feature_detected!("avx2") {
+                    // SAFETY: the CPU has the instructions.
+                    let avx2 = unsafe { wide::pair_normal_sums_avx2(&f, &pair, &sel, scale) };
+                    assert!(avx2.0.iter().zip(m2.iter()).all(|(x, y)| x.to_bits() == y.to_bits()));
                 }
             }
         }

@@ -11,6 +11,7 @@ import os
 from concurrent.futures import ThreadPoolExecutor
 
 from ..pipeline import detect
+from .inputs import frame_name, read_image
 from .progress import progress
 from .viewgraph import FeatureSettings, ViewGraph, candidate_pairs, match_pairs
 
@@ -40,18 +41,18 @@ def mapping_pairs(keyframe_frames, between_frames, window: int | None) -> list[t
 def add_between_frames(graph: ViewGraph, images, settings: FeatureSettings, *, window: int | None, mask=None,
                        threshold: float = 1.0, seed: int = 0, verbose: bool = True) -> ViewGraph:
     """The view graph of the mapping: ``graph`` (the keyframes) with each frame of
-    ``images.between`` appended (image ``graph.n_images + k``), the ``mapping_pairs`` not in
-    ``graph`` matched and a robust F per pair, edges by the view graph's rule."""
+    ``images.between`` appended (image ``graph.n_images + k``, read from ``images.folder``), the
+    ``mapping_pairs`` not in ``graph`` matched and a robust F per pair, edges by the view graph's rule."""
 
-    def detected(item):
-        # OpenCV's SIFT releases the GIL: threads.
-        return detect(item[1], n_features=settings.n_features, max_size=settings.max_size, mask=mask, clahe=settings.clahe,
+    def detected(frame):
+        # OpenCV's imread and SIFT release the GIL: threads, each reading its own frame.
+        return detect(read_image(images.folder / frame_name(frame)), n_features=settings.n_features, max_size=settings.max_size, mask=mask, clahe=settings.clahe,
                       contrast_threshold=settings.contrast_threshold)
 
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
         features = list(graph.features) + list(progress(pool.map(detected, images.between), total=len(images.between),
                                                         desc="features of the frames between keyframes", verbose=verbose))
-    pairs = [p for p in mapping_pairs(images.frame_indices, [f for f, _ in images.between], window) if p not in graph.tried]
+    pairs = [p for p in mapping_pairs(images.frame_indices, images.between, window) if p not in graph.tried]
     edges, tried = match_pairs(features, pairs, threshold=threshold, seed=seed, verbose=verbose,
                                desc="matching + F, frames between keyframes")
     sizes = list(graph.image_sizes) + [graph.image_sizes[0]] * len(images.between)

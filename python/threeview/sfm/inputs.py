@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import glob as globmod
 import os
+import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -36,17 +37,29 @@ STATIC_PARALLAX = 0.005
 
 @dataclass
 class ImageSet:
-    images: list[np.ndarray]  # BGR uint8
+    #: BGR uint8 images given in memory (``sfm`` writes them to ``OUT/images/``); empty when the
+    #: images are the files ``names`` in ``folder``, as a folder, a glob and a video's frames are.
+    images: list[np.ndarray]
     names: list[str]  # relative to ``folder``
-    #: Where the named image files are (None: frames of a video, not on disk).
+    #: Where the named image files are (None: ``images`` in memory, not on disk).
     folder: Path | None = None
     is_video: bool = False
     #: Frame index in the video of each image (videos only).
     frame_indices: list[int] = field(default_factory=list)
     fps: float | None = None
-    #: The frames (after the frame step) that are not keyframes: (frame index, BGR image),
-    #: mapped with the keyframes but left out of the triplets.
-    between: list[tuple[int, np.ndarray]] = field(default_factory=list)
+    #: The frame indices of the frames (after the frame step) that are not keyframes, the files
+    #: ``frame_name(f)`` in ``folder``: mapped with the keyframes but left out of the triplets.
+    between: list[int] = field(default_factory=list)
+    #: (width, height) of each image (default: those of ``images``).
+    sizes: list[tuple[int, int]] = field(default_factory=list)
+    #: The temporary folder holding a video's frames when the caller gave none: removed with the set.
+    scratch: tempfile.TemporaryDirectory | None = field(default=None, repr=False, compare=False)
+
+    def __post_init__(self):
+        if not self.sizes:
+            self.sizes = [(im.shape[1], im.shape[0]) for im in self.images]
+        if len(self.sizes) != len(self.names):
+            raise InvalidInputError(f"invalid image set: {len(self.names)} names for {len(self.sizes)} images", "images")
 
 
 def frame_name(index: int) -> str:
@@ -90,25 +103,41 @@ def track(a: np.ndarray, b: np.ndarray, mask=None, pts=None) -> tuple[float, flo
     return float(np.median(np.linalg.norm((moved - pts).reshape(-1, 2)[ok], axis=1))), float(ok.mean())
 
 
+class KeyframeSelector:
+    """The keyframe rule, online: it sees each grey frame once after the first and keeps only
+    the last keyframe and its corners."""
+
+    def __init__(self, first: np.ndarray, mask=None):
+        self.mask, self.diagonal = mask, float(np.hypot(*first.shape[:2]))
+        self.last, self.pts = first, corners(first, mask)
+        #: The median motion (pixels) from each keyframe to the next (the static-video test's).
+        self.flows: list[float] = []
+
+    def offer(self, grey: np.ndarray) -> bool:
+        """Whether ``grey`` is the next keyframe: enough parallax (``KEYFRAME_PARALLAX``) or too
+        little overlap (``KEYFRAME_OVERLAP``) since the last one."""
+        flow, tracked = track(self.last, grey, self.mask, self.pts)
+        if flow > KEYFRAME_PARALLAX * self.diagonal or tracked < KEYFRAME_OVERLAP:
+            self.last, self.pts = grey, corners(grey, self.mask)
+            self.flows.append(flow)
+            return True
+        return False
+
+
 def select_keyframes(grey: list[np.ndarray], mask=None) -> list[int]:
-    """Indices of the keyframes of grey frames: the first, then each frame with enough
-    parallax (``KEYFRAME_PARALLAX``) or too little overlap (``KEYFRAME_OVERLAP``) since the
-    last keyframe."""
-    diagonal = float(np.hypot(*grey[0].shape[:2]))
-    keep, pts = [0], corners(grey[0], mask)
-    for n in range(1, len(grey)):
-        flow, tracked = track(grey[keep[-1]], grey[n], mask, pts)
-        if flow > KEYFRAME_PARALLAX * diagonal or tracked < KEYFRAME_OVERLAP:
-            keep.append(n)
-            pts = corners(grey[n], mask)
-    return keep
+    """Indices of the keyframes of grey frames: the first, then each that ``KeyframeSelector``
+    takes."""
+    selector = KeyframeSelector(grey[0], mask)
+    return [0] + [n for n in range(1, len(grey)) if selector.offer(grey[n])]
 
 
-def read_video(path: Path, *, step: int = 1, keyframes: bool = True, mask=None) -> ImageSet:
+def read_video(path: Path, *, step: int = 1, keyframes: bool = True, mask=None, folder: Path | None = None) -> ImageSet:
     """Every ``step``-th frame of the video; with ``keyframes``, those chosen by
-    ``select_keyframes`` are the images of the view graph and the others are kept in
-    ``between``. Raises ``InvalidInputError`` for an unreadable video and for a static one
-    (no motion)."""
+    ``KeyframeSelector`` are the images of the view graph and the others are kept in
+    ``between``. Each frame is written to ``folder`` (default: a temporary folder the set
+    owns) as the lossless PNG ``frame_name(index)`` as it is read, then dropped: the set holds
+    names, and memory does not grow with the video's length. Raises ``InvalidInputError`` for
+    an unreadable video and for a static one (no motion)."""
     import cv2
 
     if step < 1:
@@ -116,44 +145,78 @@ def read_video(path: Path, *, step: int = 1, keyframes: bool = True, mask=None) 
     cap = cv2.VideoCapture(str(path))
     if not cap.isOpened():
         raise InvalidInputError(f"invalid video {path}: OpenCV cannot open it", str(path))
+    scratch = tempfile.TemporaryDirectory(prefix="threeview-frames-") if folder is None else None
+    try:
+        return _stream_video(cap, Path(path), step, keyframes, mask, Path(scratch.name if scratch else folder), scratch)
+    except BaseException:
+        if scratch is not None:
+            scratch.cleanup()
+        raise
+    finally:
+        cap.release()
+
+
+def _stream_video(cap, path: Path, step: int, keyframes: bool, mask, folder: Path, scratch) -> ImageSet:
+    import cv2
+
+    folder.mkdir(parents=True, exist_ok=True)
     fps = cap.get(cv2.CAP_PROP_FPS) or None
-    frames, indices = [], []
+    small_mask = None if mask is None else (np.asarray(mask) > 0).astype(np.uint8)
+    indices: list[int] = []  # frame index of each frame after the step
+    keep: list[int] = []  # positions in ``indices`` of the keyframes
+    every_flow: list[float] = []  # without keyframes: the motion between consecutive frames
+    first = previous = selector = None
     k = 0
     while True:
         ok, frame = cap.read()
         if not ok:
             break
         if k % step == 0:
-            frames.append(frame)
+            name = folder / frame_name(k)
+            if not cv2.imwrite(str(name), frame):
+                raise OSError(f"cannot write {name}")
+            grey = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
+            n = len(indices)
             indices.append(k)
+            if n == 0:
+                first, size = grey, (frame.shape[1], frame.shape[0])
+                selector = KeyframeSelector(grey, small_mask) if keyframes else None
+                is_keyframe = True
+            elif keyframes:
+                is_keyframe = selector.offer(grey)
+            else:
+                every_flow.append(track(previous, grey, small_mask)[0])
+                is_keyframe = True
+            if is_keyframe:
+                keep.append(n)
+            previous = grey
         k += 1
-    cap.release()
-    if len(frames) < 3:
-        raise InvalidInputError(f"invalid video {path}: {len(frames)} frames at step {step}, at least 3 are needed", str(path))
-    grey = [cv2.cvtColor(f, cv2.COLOR_BGR2GRAY) for f in frames]
-    small_mask = None if mask is None else (np.asarray(mask) > 0).astype(np.uint8)
-    diagonal = float(np.hypot(*grey[0].shape))
-    keep = select_keyframes(grey, small_mask) if keyframes else list(range(len(grey)))
+    if len(indices) < 3:
+        raise InvalidInputError(f"invalid video {path}: {len(indices)} frames at step {step}, at least 3 are needed", str(path))
+    # The middle frame is known only at the end: read back from its PNG (lossless, so the grey
+    # is the decoded frame's) rather than holding half of the video.
+    middle = cv2.cvtColor(cv2.imread(str(folder / frame_name(indices[len(indices) // 2])), cv2.IMREAD_COLOR), cv2.COLOR_BGR2GRAY)
+    diagonal = float(np.hypot(*first.shape))
     # Lost tracks are no evidence of motion (a static camera whose view changes loses them
-    # too): the largest motion measured from the first frame or between keyframes.
-    pairs = [(0, len(grey) // 2), (0, len(grey) - 1), *zip(keep, keep[1:])]
-    flows = [track(grey[a], grey[b], small_mask)[0] for a, b in pairs]
+    # too): the largest motion measured from the first frame or between keyframes (the
+    # selector measured those when it took each keyframe).
+    flows = [track(first, middle, small_mask)[0], track(first, previous, small_mask)[0], *(selector.flows if keyframes else every_flow)]
     largest = max((f for f in flows if np.isfinite(f)), default=float("inf"))
     if len(keep) < 3 or largest < STATIC_PARALLAX * diagonal:
         raise InvalidInputError(
-            f"invalid video {path}: no motion (median image motion {largest:.1f} px over {len(frames)} frames; "
+            f"invalid video {path}: no motion (median image motion {largest:.1f} px over {len(indices)} frames; "
             f"{len(keep)} keyframes with {100 * KEYFRAME_PARALLAX:g} % parallax or {100 * KEYFRAME_OVERLAP:g} % overlap): "
             "a static camera does not determine a reconstruction",
             str(path))
     kept = set(keep)
-    return ImageSet([frames[n] for n in keep], [frame_name(indices[n]) for n in keep], None, True, [indices[n] for n in keep], fps,
-                    [(indices[n], frames[n]) for n in range(len(frames)) if n not in kept])
+    return ImageSet([], [frame_name(indices[n]) for n in keep], folder, True, [indices[n] for n in keep], fps,
+                    [indices[n] for n in range(len(indices)) if n not in kept], [size] * len(keep), scratch)
 
 
-def read_inputs(source, *, step: int = 1, keyframes: bool | None = None, mask=None) -> ImageSet:
+def read_inputs(source, *, step: int = 1, keyframes: bool | None = None, mask=None, frames_dir: Path | None = None) -> ImageSet:
     """``source``: a folder of images (sorted by name), a glob pattern, a list of image files, or
     one video file. Photo sets keep every image; ``keyframes`` (default: on for videos) selects
-    frames by parallax."""
+    frames by parallax. A video's frames are written to ``frames_dir`` (``read_video``)."""
     if isinstance(source, (list, tuple)):
         paths = [Path(p) for p in source]
     else:
@@ -161,7 +224,7 @@ def read_inputs(source, *, step: int = 1, keyframes: bool | None = None, mask=No
         if src.is_dir():
             paths = sorted(p for p in src.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
         elif src.is_file() and src.suffix.lower() in VIDEO_SUFFIXES:
-            return read_video(src, step=step, keyframes=True if keyframes is None else keyframes, mask=mask)
+            return read_video(src, step=step, keyframes=True if keyframes is None else keyframes, mask=mask, folder=frames_dir)
         elif src.is_file():
             paths = [src]
         else:
@@ -178,4 +241,6 @@ def read_inputs(source, *, step: int = 1, keyframes: bool | None = None, mask=No
             raise InvalidInputError(f"invalid image {p}: no such file", str(p))
     paths = [p.resolve() for p in paths]
     folder = Path(os.path.commonpath([p.parent for p in paths]))
-    return ImageSet([read_image(p) for p in paths], [p.relative_to(folder).as_posix() for p in paths], folder)
+    # Each image read once to check it, then only its size kept: the stages read the files.
+    sizes = [(img.shape[1], img.shape[0]) for img in map(read_image, paths)]
+    return ImageSet([], [p.relative_to(folder).as_posix() for p in paths], folder, sizes=sizes)

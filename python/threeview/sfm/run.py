@@ -240,7 +240,7 @@ def _frame_reports(images: ImageSet, names, model, mapping: ViewGraph):
     """Per frame of a video (after the frame step), in frame order: keyframe or not,
     registered or why not (``mapping``: the view graph the mapper had, keyframes first)."""
     reg = set() if model is None else {im.name for im in model.images.values() if im.has_pose}
-    frames = [*zip(images.frame_indices, names), *((f, frame_name(f)) for f, _ in images.between)]  # mapping's order
+    frames = [*zip(images.frame_indices, names), *((f, frame_name(f)) for f in images.between)]  # mapping's order
     out = []
     for v, (f, name) in enumerate(frames):
         entry = {"frame": f, "name": name, "keyframe": v < len(names), "registered": name in reg}
@@ -314,28 +314,29 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     stage = _Stages(opts.verbose)
+    # A video's frames are streamed into OUT/images/, where the feature tasks and the mapper read them.
     images = source if isinstance(source, ImageSet) else stage("read images", read_inputs, source, step=opts.step,
-                                                               keyframes=opts.keyframes, mask=opts.mask)
+                                                               keyframes=opts.keyframes, mask=opts.mask, frames_dir=out / "images")
     camera = opts.camera or ("single" if images.is_video else "per-image")
     window = opts.window if opts.window is not None else (VIDEO_WINDOW if images.is_video or opts.sequence else None)
-    if opts.mask is not None and any(opts.mask.shape[:2] != im.shape[:2] for im in images.images):
+    if opts.mask is not None and any(opts.mask.shape[:2] != (h, w) for w, h in images.sizes):
         raise InvalidInputError(f"invalid mask: {opts.mask.shape[1]}x{opts.mask.shape[0]} does not match the images", "mask")
-    if camera == "single" and len({im.shape[:2] for im in images.images}) != 1:
+    if camera == "single" and len(set(images.sizes)) != 1:
         raise InvalidInputError("invalid camera: 'single' needs images of one size", "camera")
     image_dir = images.folder
-    if image_dir is None:  # video frames or arrays: written for the feature tasks and the mapper
+    if image_dir is None:  # arrays: written for the feature tasks and the mapper
         import cv2
 
         image_dir = out / "images"
         image_dir.mkdir(exist_ok=True)
-        for name, img in [*zip(images.names, images.images), *((frame_name(f), img) for f, img in images.between)]:
+        for name, img in zip(images.names, images.images):
             if not cv2.imwrite(str(image_dir / name), img):
                 raise OSError(f"cannot write {image_dir / name}")
     features = FeatureSettings(n_features=opts.n_features, contrast_threshold=opts.contrast_threshold, max_size=opts.max_size,
                                clahe=opts.clahe)
     try:
         graph = stage("view graph", build_view_graph, [image_dir / n for n in images.names],
-                      [(im.shape[1], im.shape[0]) for im in images.images], out / FEATURES_DIR, mask=opts.mask, settings=features,
+                      images.sizes, out / FEATURES_DIR, mask=opts.mask, settings=features,
                       executor=executor, window=window, threshold=opts.threshold, seed=opts.seed, verbose=opts.verbose)
         sizes = graph.image_sizes
         pp = _principal_points(sizes, opts.principal_point)
@@ -356,12 +357,12 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
     if graph.edges and images.between:
         mapping = stage("frames between keyframes", add_between_frames, graph, images, features, window=window, mask=opts.mask,
                         threshold=opts.threshold, seed=opts.seed, verbose=opts.verbose)
-        names += [frame_name(f) for f, _ in images.between]
+        names += [frame_name(f) for f in images.between]
     if graph.edges:
         db = out / "database.db"
         # Each frame between keyframes takes the camera of its nearest keyframe.
         key_of = {f: v for v, f in enumerate(images.frame_indices)}
-        nearest = [key_of[nearest_keyframes(f, images.frame_indices)[0]] for f, _ in images.between]
+        nearest = [key_of[nearest_keyframes(f, images.frame_indices)[0]] for f in images.between]
         groups = [c.images + [graph.n_images + k for k, v in enumerate(nearest) if v in c.images] for c in calibrations]
         ids = stage("COLMAP database", colmap_io.write_database, db, mapping, names, groups, [c.prior for c in calibrations],
                     _principal_points(mapping.image_sizes, opts.principal_point))

@@ -200,7 +200,8 @@ def _stream_video(cap, path: Path, step: int, keyframes: bool, mask, folder: Pat
     # Lost tracks are no evidence of motion (a static camera whose view changes loses them
     # too): the largest motion measured from the first frame or between keyframes (the
     # selector measured those when it took each keyframe).
-    flows = [track(first, middle, small_mask)[0], track(first, previous, small_mask)[0], *(selector.flows if keyframes else every_flow)]
+    flows = [track(first, middle, small_mask)[0], track(first, previous, small_mask)[0],
+             *(selector.flows if keyframes else every_flow)]
     largest = max((f for f in flows if np.isfinite(f)), default=float("inf"))
     if len(keep) < 3 or largest < STATIC_PARALLAX * diagonal:
         raise InvalidInputError(

@@ -120,3 +120,27 @@ def test_per_image_cameras_on_a_video_are_one_per_keyframe(tmp_path):
         nearest = e["frame"] if e["keyframe"] else nearest_keyframes(e["frame"], key_frames)[0]
         assert by[e["name"]].camera_id == key_frames.index(nearest) + 1, e
     assert result.model.num_cameras() == len(keyframes)
+
+
+def test_a_video_that_pauses_is_mapped(tmp_path):
+    from threeview.sfm.synthetic import walk
+
+    # The camera stops for three frames (a phone's repeated frames, an endoscope held still):
+    # identical frames match with no motion at all, which determines no F; the pair is no edge,
+    # and the run goes on (it stopped at the degenerate F).
+    images, _ = walk(12, (256, 192), seed=2)
+    path = tmp_path / "pause.avi"
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 5, (256, 192))
+    for img in [*images[:6], images[6], images[6], *images[6:]]:
+        writer.write(img)
+    writer.release()
+    result = sfm(path, tmp_path / "out", SfmOptions(n_features=1500, max_size=None, verbose=False))
+    frames = result.report["frames"]
+    assert len(frames) == len(images) + 2 and all(e["registered"] for e in frames)
+    db = pycolmap.Database.open(str(tmp_path / "out" / "database.db"))
+    try:
+        id_of = {im.name: im.image_id for im in db.read_all_images()}
+        assert not any(db.exists_two_view_geometry(id_of[frame_name(a)], id_of[frame_name(b)]) for a, b in ((6, 7), (6, 8), (7, 8)))
+        assert db.exists_two_view_geometry(id_of[frame_name(5)], id_of[frame_name(6)])
+    finally:
+        db.close()

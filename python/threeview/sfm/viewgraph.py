@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import DegenerateConfigurationError
 from ..fundamental import find_fundamental
 from ..pipeline import Features, detect, match
 from .inputs import read_image
@@ -117,11 +118,15 @@ def extract_features(task: tuple[str, str, str | None, FeatureSettings]) -> str:
 
 def verify_pair(a: Features, b: Features, threshold: float = 1.0, seed: int = 0):
     """Ratio-test matches of two images' features and a robust F on them: (matches, F, inlier
-    mask), F and mask None when there are too few matches."""
+    mask), F and mask None when there are too few matches or they determine no F (a video's
+    repeated frames: every match in place)."""
     m = match(a, b)
     if len(m) < max(8, MIN_INLIERS):
         return m, None, None
-    F, inliers, _ = find_fundamental(a.keypoints[m[:, 0]], b.keypoints[m[:, 1]], threshold, 0.999, 10_000, seed=seed)
+    try:
+        F, inliers, _ = find_fundamental(a.keypoints[m[:, 0]], b.keypoints[m[:, 1]], threshold, 0.999, 10_000, seed=seed)
+    except DegenerateConfigurationError:
+        return m, None, None
     return m, F, np.asarray(inliers, bool)
 
 

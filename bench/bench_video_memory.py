@@ -7,8 +7,10 @@ frames), with the eroded mask of that benchmark:
               counts numpy's arrays, the frames among them) and the process's peak resident
               memory (VmHWM) above its resident memory just before (VmRSS)
   sfm         the video run with the known intrinsics (eval_sfm_endoscopy.py's "video, known
-              intrinsics"): registered frames, median consecutive rotation error, trajectory
-              error against reference_poses.txt, wall time
+              intrinsics"): registered frames, on the 17 frames the median consecutive rotation
+              error and the trajectory error against reference_poses.txt, the process's peak
+              resident memory (ru_maxrss: the whole run's, the features of every frame, which the
+              matching and the COLMAP database keep, among it), wall time
 
 With ``--baseline DIR LABEL`` (the ``python/`` folder of another checkout, e.g. main's, and a
 name for it), the same measurements of that code, interleaved with this one's over
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -62,18 +65,28 @@ def child_read(video: str, root: str) -> dict:
 
 
 def child_sfm(video: str, root: str, out: str) -> dict:
+    import resource
+
     from eval_sfm_endoscopy import F_TRUE, PP_TRUE, prepared, reference, score
 
+    from threeview.errors import ThreeViewError
     from threeview.sfm import SfmOptions, sfm
 
     frames, mask = prepared(Path(root))
     t0 = time.perf_counter()
-    res = sfm(Path(video), Path(out), SfmOptions(clahe=True, mask=mask, camera="single", verbose=False, known_focal=F_TRUE,
-                                                 principal_point=PP_TRUE))
+    try:
+        res = sfm(Path(video), Path(out), SfmOptions(clahe=True, mask=mask, camera="single", verbose=False, known_focal=F_TRUE,
+                                                     principal_point=PP_TRUE))
+    except ThreeViewError as e:  # the baseline stops on the longer video's repeated frames
+        return {"error": f"{type(e).__name__}: {e}"}
     seconds = time.perf_counter() - t0
-    reg, rot, traj = score(res.model, reference(Path(root) / "reference_poses.txt"), lambda n: frames[int(n[5:11])].stem)
-    return {"seconds": seconds, "registered": reg, "rotation_deg": rot, "trajectory_pct": traj,
-            "keyframes": [e["frame"] for e in res.report["frames"] if e["keyframe"]]}
+    per_frame = res.report["frames"]
+    # The reference has the 17 frames once each: scored on the 17-frame video only.
+    reg, rot, traj = (score(res.model, reference(Path(root) / "reference_poses.txt"), lambda n: frames[int(n[5:11])].stem)
+                      if len(per_frame) == len(frames) else (None, float("nan"), float("nan")))
+    return {"seconds": seconds, "registered": res.report["frames_registered"], "frames": len(per_frame), "rotation_deg": rot,
+            "trajectory_pct": traj, "keyframes": [e["frame"] for e in per_frame if e["keyframe"]],
+            "maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 1e6}
 
 
 def _run_child(pythonpath: str | None, *args) -> dict:
@@ -127,23 +140,33 @@ def main(argv: list[str]) -> None:
             for label, path in order:
                 for video_label, video in videos.items():
                     reads.setdefault((label, video_label), []).append(_run_child(path, "read", video, root))
-                runs.setdefault(label, []).append(_run_child(path, "sfm", videos["17 frames"], root, work / f"out{r}"))
-                print(label, reads[(label, "17 frames")][-1], runs[label][-1], file=sys.stderr, flush=True)
+                    out = work / f"out{r}_{list(codes).index(label)}_{video.stem}"
+                    runs.setdefault((label, video_label), []).append(_run_child(path, "sfm", video, root, out))
+                    shutil.rmtree(out, ignore_errors=True)  # its frames: 65 PNG files of 1920x1080
+                    print(label, video_label, reads[(label, video_label)][-1], runs[(label, video_label)][-1], file=sys.stderr,
+                          flush=True)
     table = ["| code | video | frames | keyframes | read: tracemalloc peak | read: VmHWM above VmRSS before |", "|---|---|---|---|---|---|"]
     for (label, video_label), rs in reads.items():
         assert all(x["keyframes"] == rs[0]["keyframes"] for x in rs)
         table.append(f"| {label} | {video_label} | {rs[0]['frames']} | {len(rs[0]['keyframes'])} | "
                      f"{np.median([x['tracemalloc_mb'] for x in rs]):.1f} MB | {np.median([x['hwm_growth_mb'] for x in rs]):.0f} MB |")
     table += ["", f"The video run with the known intrinsics, {repeat} round(s), the codes interleaved:", "",
-              "| code | registered | keyframes | median rotation error (consecutive) | trajectory error (% of path) | wall time (median) |",
-              "|---|---|---|---|---|---|"]
-    for label, rs in runs.items():
-        table.append(f"| {label} | {rs[0]['registered']}/17 | {', '.join(map(str, rs[0]['keyframes']))} | {rs[0]['rotation_deg']:.3f} deg | "
-                     f"{rs[0]['trajectory_pct']:.2f} % | {np.median([x['seconds'] for x in rs]):.1f} s |")
-    if len(runs) == 2:
-        (a, ra), (b, rb) = runs.items()
+              "| code | video | registered | keyframes | median rotation error (consecutive) | trajectory error (% of path) "
+              "| peak resident memory (median) | wall time (median) |", "|---|---|---|---|---|---|---|---|"]
+    for (label, video_label), rs in runs.items():
+        if "error" in rs[0]:
+            table.append(f"| {label} | {video_label} | stops: {rs[0]['error'].splitlines()[0]} | | | | | |")
+            continue
+        assert all(x["keyframes"] == rs[0]["keyframes"] and x["registered"] == rs[0]["registered"] for x in rs)
+        table.append(f"| {label} | {video_label} | {rs[0]['registered']}/{rs[0]['frames']} | {', '.join(map(str, rs[0]['keyframes']))} | "
+                     f"{rs[0]['rotation_deg']:.3f} deg | {rs[0]['trajectory_pct']:.2f} % | {np.median([x['maxrss_mb'] for x in rs]):.0f} MB | "
+                     f"{np.median([x['seconds'] for x in rs]):.1f} s |")
+    if len(codes) == 2:
+        a, b = codes
+        ra, rb = runs[(a, "17 frames")], runs[(b, "17 frames")]
         ratios = [x["seconds"] / y["seconds"] for x, y in zip(ra, rb)]
-        table += ["", f"Wall time of {a} / {b} per round: {', '.join(f'{q:.2f}' for q in ratios)} (median {np.median(ratios):.2f})."]
+        table += ["", f"Wall time on the 17 frames, {a} / {b}, per round: {', '.join(f'{q:.2f}' for q in ratios)} "
+                      f"(median {np.median(ratios):.2f})."]
     print("\n".join(table))
     replace_doc_block("bench_video_memory", table, f"run at commit {started_at}")
 

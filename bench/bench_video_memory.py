@@ -158,9 +158,10 @@ def main(argv: list[str]) -> None:
             table.append(f"| {label} | {video_label} | stops: {rs[0]['error'].splitlines()[0]} | | | | | |")
             continue
         assert all(x["keyframes"] == rs[0]["keyframes"] and x["registered"] == rs[0]["registered"] for x in rs)
+        scored = np.isfinite(rs[0]["rotation_deg"])
+        errors = f"{rs[0]['rotation_deg']:.3f} deg | {rs[0]['trajectory_pct']:.2f} %" if scored else "not scored (frames repeat) | "
         table.append(f"| {label} | {video_label} | {rs[0]['registered']}/{rs[0]['frames']} | {', '.join(map(str, rs[0]['keyframes']))} | "
-                     f"{rs[0]['rotation_deg']:.3f} deg | {rs[0]['trajectory_pct']:.2f} % | {np.median([x['maxrss_mb'] for x in rs]):.0f} MB | "
-                     f"{np.median([x['seconds'] for x in rs]):.1f} s |")
+                     f"{errors} | {np.median([x['maxrss_mb'] for x in rs]):.0f} MB | {np.median([x['seconds'] for x in rs]):.1f} s |")
     if len(codes) == 2:
         a, b = codes
         ra, rb = runs[(a, "17 frames")], runs[(b, "17 frames")]

@@ -5,6 +5,7 @@ grow with its length, the same keyframes as the rule on the decoded frames held 
 from __future__ import annotations
 
 import gc
+import tempfile
 import tracemalloc
 
 import numpy as np
@@ -13,6 +14,7 @@ import pytest
 cv2 = pytest.importorskip("cv2")
 pycolmap = pytest.importorskip("pycolmap")
 
+from threeview.errors import InvalidInputError  # noqa: E402
 from threeview.render import procedural_texture  # noqa: E402
 from threeview.sfm import SfmOptions, read_inputs, sfm  # noqa: E402
 from threeview.sfm.frames import nearest_keyframes  # noqa: E402
@@ -61,13 +63,19 @@ def test_streamed_frames_are_on_disk_with_the_keyframes_of_the_rule_on_all_frame
     assert len(list((tmp_path / "frames").iterdir())) == len(decoded)
 
 
-def test_without_a_folder_the_frames_live_as_long_as_the_set(tmp_path):
+def test_without_a_folder_the_frames_live_as_long_as_the_set(tmp_path, monkeypatch):
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
     images = read_inputs(_pan(tmp_path / "pan.avi", 12))
     folder = images.folder
-    assert (folder / images.names[0]).is_file()
+    assert folder.parent == tmp_path / "tmp" and (folder / images.names[0]).is_file()
     del images
     gc.collect()
     assert not folder.exists()
+    # A video rejected after its frames were written leaves none behind.
+    with pytest.raises(InvalidInputError, match="no motion"):
+        read_inputs(_pan(tmp_path / "still.avi", 12, speed=0))
+    assert list((tmp_path / "tmp").iterdir()) == []
 
 
 def _peak_bytes(path, folder):

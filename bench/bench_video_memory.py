@@ -14,8 +14,9 @@ frames), with the eroded mask of that benchmark:
 
 With ``--baseline DIR LABEL`` (the ``python/`` folder of another checkout, e.g. main's, and a
 name for it), the same measurements of that code, interleaved with this one's over
-``--repeat`` rounds (the order alternating), each in its own process: the machine is shared, so
-only the ratio within a round means anything. Writes its tables into docs/sfm.md.
+``--repeat`` rounds (the order alternating; the run on the longer video once, after them), each
+in its own process: the machine is shared, so only the ratio within a round means anything
+(wall and CPU time). Writes its tables into docs/sfm.md.
 
 Run: nice -n 10 .venv/bin/python bench/bench_video_memory.py [--baseline DIR LABEL] [--repeat N] [DATA_DIR]
 """
@@ -80,13 +81,14 @@ def child_sfm(video: str, root: str, out: str) -> dict:
     except ThreeViewError as e:  # the baseline stops on the longer video's repeated frames
         return {"error": f"{type(e).__name__}: {e}"}
     seconds = time.perf_counter() - t0
+    usage = resource.getrusage(resource.RUSAGE_SELF)
     per_frame = res.report["frames"]
     # The reference has the 17 frames once each: scored on the 17-frame video only.
     reg, rot, traj = (score(res.model, reference(Path(root) / "reference_poses.txt"), lambda n: frames[int(n[5:11])].stem)
                       if len(per_frame) == len(frames) else (None, float("nan"), float("nan")))
     return {"seconds": seconds, "registered": res.report["frames_registered"], "frames": len(per_frame), "rotation_deg": rot,
             "trajectory_pct": traj, "keyframes": [e["frame"] for e in per_frame if e["keyframe"]],
-            "maxrss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024 / 1e6}
+            "maxrss_mb": usage.ru_maxrss * 1024 / 1e6, "cpu_seconds": usage.ru_utime + usage.ru_stime}
 
 
 def _run_child(pythonpath: str | None, *args) -> dict:
@@ -135,16 +137,21 @@ def main(argv: list[str]) -> None:
     with tempfile.TemporaryDirectory(prefix="bench-video-") as tmp:
         work = Path(tmp)
         videos = write_videos(root, work)
-        for r in range(repeat):
+        # Each round: every code's reading of both videos, then its run on the 17 frames, the
+        # codes' runs next to each other (their ratio is the comparison); the longer run once,
+        # after the rounds (its memory, not its time, is the point).
+        jobs = [job for r in range(repeat) for job in [*((r, v, "read") for v in videos), (r, "17 frames", "sfm")]]
+        jobs.append((repeat, "65 frames (forth and back)", "sfm"))
+        for r, video_label, kind in jobs:
             order = list(codes.items()) if r % 2 == 0 else list(codes.items())[::-1]
             for label, path in order:
-                for video_label, video in videos.items():
-                    reads.setdefault((label, video_label), []).append(_run_child(path, "read", video, root))
-                    out = work / f"out{r}_{list(codes).index(label)}_{video.stem}"
-                    runs.setdefault((label, video_label), []).append(_run_child(path, "sfm", video, root, out))
-                    shutil.rmtree(out, ignore_errors=True)  # its frames: 65 PNG files of 1920x1080
-                    print(label, video_label, reads[(label, video_label)][-1], runs[(label, video_label)][-1], file=sys.stderr,
-                          flush=True)
+                if kind == "read":
+                    reads.setdefault((label, video_label), []).append(_run_child(path, "read", videos[video_label], root))
+                    continue
+                out = work / f"out{r}_{list(codes).index(label)}"
+                runs.setdefault((label, video_label), []).append(_run_child(path, "sfm", videos[video_label], root, out))
+                shutil.rmtree(out, ignore_errors=True)  # its frames: up to 65 PNG files of 1920x1080
+                print(label, video_label, runs[(label, video_label)][-1], file=sys.stderr, flush=True)
     table = ["| code | video | frames | keyframes | read: tracemalloc peak | read: VmHWM above VmRSS before |", "|---|---|---|---|---|---|"]
     for (label, video_label), rs in reads.items():
         assert all(x["keyframes"] == rs[0]["keyframes"] for x in rs)
@@ -152,22 +159,24 @@ def main(argv: list[str]) -> None:
                      f"{np.median([x['tracemalloc_mb'] for x in rs]):.1f} MB | {np.median([x['hwm_growth_mb'] for x in rs]):.0f} MB |")
     table += ["", f"The video run with the known intrinsics, {repeat} round(s), the codes interleaved:", "",
               "| code | video | registered | keyframes | median rotation error (consecutive) | trajectory error (% of path) "
-              "| peak resident memory (median) | wall time (median) |", "|---|---|---|---|---|---|---|---|"]
+              "| peak resident memory (median) | wall time (median) | CPU time (median) |", "|---|---|---|---|---|---|---|---|---|"]
     for (label, video_label), rs in runs.items():
         if "error" in rs[0]:
-            table.append(f"| {label} | {video_label} | stops: {rs[0]['error'].splitlines()[0]} | | | | | |")
+            table.append(f"| {label} | {video_label} | stops: {rs[0]['error'].splitlines()[0]} | | | | | | |")
             continue
         assert all(x["keyframes"] == rs[0]["keyframes"] and x["registered"] == rs[0]["registered"] for x in rs)
         scored = np.isfinite(rs[0]["rotation_deg"])
         errors = f"{rs[0]['rotation_deg']:.3f} deg | {rs[0]['trajectory_pct']:.2f} %" if scored else "not scored (frames repeat) | "
         table.append(f"| {label} | {video_label} | {rs[0]['registered']}/{rs[0]['frames']} | {', '.join(map(str, rs[0]['keyframes']))} | "
-                     f"{errors} | {np.median([x['maxrss_mb'] for x in rs]):.0f} MB | {np.median([x['seconds'] for x in rs]):.1f} s |")
+                     f"{errors} | {np.median([x['maxrss_mb'] for x in rs]):.0f} MB | {np.median([x['seconds'] for x in rs]):.1f} s | "
+                     f"{np.median([x['cpu_seconds'] for x in rs]):.1f} s |")
     if len(codes) == 2:
         a, b = codes
         ra, rb = runs[(a, "17 frames")], runs[(b, "17 frames")]
-        ratios = [x["seconds"] / y["seconds"] for x, y in zip(ra, rb)]
-        table += ["", f"Wall time on the 17 frames, {a} / {b}, per round: {', '.join(f'{q:.2f}' for q in ratios)} "
-                      f"(median {np.median(ratios):.2f})."]
+        for what, key in (("Wall", "seconds"), ("CPU", "cpu_seconds")):
+            ratios = [x[key] / y[key] for x, y in zip(ra, rb)]
+            table += ["", f"{what} time on the 17 frames, {a} / {b}, per round: {', '.join(f'{q:.2f}' for q in ratios)} "
+                          f"(median {np.median(ratios):.2f})."]
     print("\n".join(table))
     replace_doc_block("bench_video_memory", table, f"run at commit {started_at}")
 

@@ -459,3 +459,22 @@ def test_global_mapper_registers_the_zoom_set(zoom, tmp_path):
         assert abs(mapped / cam.focal_length - 1) < 0.03, (mapped, cam.focal_length)
     with pytest.raises(InvalidInputError, match="mapper"):
         sfm(ImageSet(list(images), [f"view{k}.png" for k in range(N_VIEWS)]), tmp_path / "bad", SfmOptions(mapper="glomap"))
+
+
+def test_features_keep_byte_valued_descriptors_as_bytes():
+    from threeview.pipeline import Features
+    from threeview.sfm.viewgraph import compact
+
+    kp = np.zeros((3, 2))
+    whole = np.array([[0, 17, 255], [3, 4, 5], [9, 8, 7]], np.float32)
+    small = compact(Features(kp, whole))
+    assert small.descriptors.dtype == np.uint8 and np.array_equal(small.descriptors, whole)
+    for not_bytes in (whole + 0.5, whole * 2, whole - 1):  # fractions, 510, -1: kept as they are
+        assert compact(Features(kp, not_bytes)).descriptors is not_bytes
+    # Matching bytes gives the matches of the floats they came from.
+    rng = np.random.default_rng(3)
+    a = rng.integers(0, 256, (40, 128)).astype(np.float32)
+    b = np.clip(a[::-1] + rng.integers(-3, 4, a.shape), 0, 255).astype(np.float32)
+    from threeview.pipeline import match
+    assert np.array_equal(match(compact(Features(np.zeros((40, 2)), a)), compact(Features(np.zeros((40, 2)), b))),
+                          match(Features(np.zeros((40, 2)), a), Features(np.zeros((40, 2)), b)))

@@ -13,7 +13,7 @@ from concurrent.futures import ThreadPoolExecutor
 from ..pipeline import detect
 from .inputs import frame_name, read_image
 from .progress import progress
-from .viewgraph import FeatureSettings, ViewGraph, candidate_pairs, match_pairs
+from .viewgraph import FeatureSettings, ViewGraph, candidate_pairs, compact, match_pairs
 
 #: Keyframes on each side of a frame (by frame index) that it is matched with.
 NEIGHBOUR_KEYFRAMES = 2
@@ -46,8 +46,8 @@ def add_between_frames(graph: ViewGraph, images, settings: FeatureSettings, *, w
 
     def detected(frame):
         # OpenCV's imread and SIFT release the GIL: threads, each reading its own frame.
-        return detect(read_image(images.folder / frame_name(frame)), n_features=settings.n_features, max_size=settings.max_size,
-                      mask=mask, clahe=settings.clahe, contrast_threshold=settings.contrast_threshold)
+        return compact(detect(read_image(images.folder / frame_name(frame)), n_features=settings.n_features, max_size=settings.max_size,
+                              mask=mask, clahe=settings.clahe, contrast_threshold=settings.contrast_threshold))
 
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
         features = list(graph.features) + list(progress(pool.map(detected, images.between), total=len(images.between),

@@ -97,6 +97,16 @@ class FeatureSettings:
     clahe: bool = False
 
 
+def compact(feats: Features) -> Features:
+    """``feats`` with its descriptors as bytes when that loses nothing (OpenCV's SIFT values are
+    whole numbers 0-255 held as float32): a long video keeps every frame's features, now a
+    quarter of the memory; the matcher and the initialiser take them as they are."""
+    d = feats.descriptors
+    if d.dtype == np.uint8 or not np.array_equal(d, as_bytes := d.astype(np.uint8)):
+        return feats
+    return Features(feats.keypoints, as_bytes)
+
+
 def save_features(path, feats: Features) -> None:
     np.savez(path, keypoints=feats.keypoints, descriptors=feats.descriptors)
 
@@ -112,7 +122,7 @@ def extract_features(task: tuple[str, str, str | None, FeatureSettings]) -> str:
     image, out, mask, settings = task
     feats = detect(read_image(Path(image)), n_features=settings.n_features, max_size=settings.max_size,
                    mask=None if mask is None else np.load(mask), clahe=settings.clahe, contrast_threshold=settings.contrast_threshold)
-    save_features(out, feats)
+    save_features(out, compact(feats))
     return out
 
 

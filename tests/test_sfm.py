@@ -478,3 +478,21 @@ def test_features_keep_byte_valued_descriptors_as_bytes():
     from threeview.pipeline import match
     assert np.array_equal(match(compact(Features(np.zeros((40, 2)), a)), compact(Features(np.zeros((40, 2)), b))),
                           match(Features(np.zeros((40, 2)), a), Features(np.zeros((40, 2)), b)))
+
+
+def test_agreeing_estimates_of_nearly_collinear_unreliable_triplets_do_not_determine_a_focal_length():
+    """castle-P19's 0015: four unreliable triplets of nearly collinear centres agreed on a focal
+    length 3.7 % off the truth at +-0.9 %; such agreement is no evidence, one other estimate is."""
+    def est(f, angle, reliable=False):
+        e = _estimate((0, 1, 2), (f, 900, 800), (0.002, 0.01, 0.01), reliable=reliable)
+        e.min_centre_angle_deg = angle
+        return e
+
+    collinear = [est(1000 * (1 + d), 0.4) for d in (-0.003, 0.0, 0.002, 0.004)]
+    cal = self_calibrate(collinear, [(1000, 800)] * 3)[0]
+    assert not cal.determined and "nearly collinear" in cal.statement
+    assert cal.prior == pytest.approx(cal.focal_length)  # still the mapper's start
+    assert self_calibrate(collinear + [est(1001, 20.0)], [(1000, 800)] * 3)[0].determined
+    assert self_calibrate(collinear + [est(1001, 0.4, reliable=True)], [(1000, 800)] * 3)[0].determined
+    # Angles at or above the initialiser's warning are not collinear; a missing angle is not either.
+    assert self_calibrate([est(1000, 10.0), est(1002, None)], [(1000, 800)] * 3)[0].determined

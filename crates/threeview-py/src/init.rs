@@ -138,6 +138,7 @@ pub(crate) fn init_options(py: Python<'_>) -> PyResult<Bound<'_, PyDict>> {
     d.set_item("equally_good", v.equally_good)?;
     d.set_item("focal_ambiguity", v.focal_ambiguity)?;
     d.set_item("focal_range", v.focal_range)?;
+    d.set_item("collinear_angle_deg", threeview::reliability::COLLINEAR_ANGLE_WARNING_DEG)?;
     Ok(d)
 }
 

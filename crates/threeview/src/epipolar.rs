@@ -752,7 +752,7 @@ mod tests {
         use rand::{Rng, SeedableRng};
         let mut rng = rand::rngs::StdRng::seed_from_u64(5);
         let f = state().fundamental(0, 1);
-        let mut point = |rng: &mut rand::rngs::StdRng| Vector3::new(rng.random_range(-900.0..900.0), rng.random_range(-600.0..600.0), 1.0);
+        let point = |rng: &mut rand::rngs::StdRng| Vector3::new(rng.random_range(-900.0..900.0), rng.random_range(-600.0..600.0), 1.0);
         let mut pair = CentredPair { a: (0..300).map(|_| point(&mut rng)).collect(), b: (0..300).map(|_| point(&mut rng)).collect() };
         // Zero coordinates (signed zeros in the products), and a match at the epipoles (a vanishing gradient).
         pair.a[3] = Vector3::new(0.0, -0.0, 1.0);

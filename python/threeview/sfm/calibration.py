@@ -41,6 +41,8 @@ class Estimate:
     rel_std: float
     reliable: bool
     used: bool = False
+    #: From an unreliable triplet whose camera centres are nearly collinear.
+    collinear: bool = False
 
 
 @dataclass
@@ -111,13 +113,19 @@ def self_calibrate(triplets: list[TripletEstimate], image_sizes, *, groups=None,
                     # over a range: half of it counts as a standard deviation.
                     spread = 0.0 if t.ambiguity is None else 0.5 * t.ambiguity[k]
                     std = float(np.hypot(std, spread)) * (1.0 if t.reliable else UNRELIABLE_INFLATION)
-                    ests.append(Estimate(t.views, t.focal_lengths[k], std, t.reliable))
+                    angle = t.min_centre_angle_deg
+                    collinear = not t.reliable and angle is not None and angle < OPTIONS["collinear_angle_deg"]
+                    ests.append(Estimate(t.views, t.focal_lengths[k], std, t.reliable, collinear=collinear))
                     if shared_in_triplets:
                         break  # one shared focal length per triplet
         focal, std = combine(ests)
         used = [e for e in ests if e.used]
-        # One estimate alone must come from a reliable triplet; two or more must agree (Birge ratio).
-        determined = std is not None and std <= OPTIONS["focal_std"] and (len(used) >= 2 or any(e.reliable for e in used))
+        # One estimate alone must come from a reliable triplet; two or more must agree (Birge
+        # ratio), and not all come from unreliable triplets of nearly collinear centres: those
+        # leave the baselines' ratio to the tracks, and neighbouring ones share that weakness
+        # (castle-P19's 13-16: four agreeing estimates each, 1.6-3.7 % off the truth).
+        determined = std is not None and std <= OPTIONS["focal_std"] and (
+            any(e.reliable for e in used) or (len(used) >= 2 and not all(e.collinear for e in used)))
         size = max(max(image_sizes[v]) for v in images)
         cal = CameraCalibration(images, focal, std, determined, estimates=ests)
         if determined:
@@ -132,6 +140,9 @@ def self_calibrate(triplets: list[TripletEstimate], image_sizes, *, groups=None,
                 cal.prior, cal.prior_source = DEFAULT_FOCAL_FACTOR * size, f"default guess {DEFAULT_FOCAL_FACTOR} x image size"
             if not ests:
                 why = "no triplet containing it could be initialised"
+            elif std <= OPTIONS["focal_std"] and len(used) >= 2:
+                why = (f"its {len(used)} agreeing estimates, f = {focal:.1f} px +- {100 * std:.2g} %, all come from unreliable "
+                       "triplets of nearly collinear camera centres")
             elif std <= OPTIONS["focal_std"]:
                 why = f"one estimate, f = {focal:.1f} px +- {100 * std:.2g} %, from an unreliable triplet"
             else:

@@ -42,6 +42,8 @@ class TripletEstimate:
     reliable: bool = False
     reasons: list[str] = field(default_factory=list)
     error: str | None = None
+    #: Smallest angle of the triangle of the camera centres (degrees).
+    min_centre_angle_deg: float | None = None
 
 
 class TripletInit(NamedTuple):
@@ -51,6 +53,7 @@ class TripletInit(NamedTuple):
     cameras: tuple
     reliable: bool
     reasons: list[str]
+    min_centre_angle_deg: float
 
 
 def initialise_triplet(Fs, keypoints, inlier_matches, matches, descriptors, *, image_sizes, principal_points, inlier_px: float = 1.0,
@@ -73,7 +76,7 @@ def initialise_triplet(Fs, keypoints, inlier_matches, matches, descriptors, *, i
         ambiguity = np.ptp(near, axis=0) / np.median(near, axis=0)
     focal_std = tuple(float(s) for s in chosen.focal_std) if chosen is not None and chosen.focal_std is not None else None
     return TripletInit(tuple(float(f) for f in focal), focal_std, tuple(float(a) for a in ambiguity), tuple(cloud.cameras),
-                       bool(reliable), list(reasons))
+                       bool(reliable), list(reasons), float(cams.min_centre_angle_deg))
 
 
 def triangles(graph: ViewGraph) -> list[tuple[tuple[int, int, int], int]]:
@@ -131,6 +134,7 @@ def run_triplet(task: TripletTask) -> TripletEstimate:
         return est
     est.focal_lengths, est.focal_std, est.ambiguity = init.focal_lengths, init.focal_std, init.ambiguity
     est.cameras, est.reliable, est.reasons = init.cameras, init.reliable, init.reasons
+    est.min_centre_angle_deg = init.min_centre_angle_deg
     return est
 
 

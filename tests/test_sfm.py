@@ -113,6 +113,8 @@ def test_a_seeded_mapping_short_of_the_registrable_images_also_tries_colmaps_own
 
     def counted(database, image_dir, folder, opts):
         calls.append(opts.multiple_models)
+        # A seed pair COLMAP cannot start from is retried a few times, not its default 200.
+        assert opts.init_num_trials == (colmap_io.SEEDED_INIT_TRIALS if not opts.multiple_models else 200)
         return mapping(database, image_dir, folder, opts)
 
     monkeypatch.setattr(pycolmap, "incremental_mapping", counted)
@@ -120,6 +122,18 @@ def test_a_seeded_mapping_short_of_the_registrable_images_also_tries_colmaps_own
                                       registrable=N_VIEWS + 1, verbose=False)
     assert calls == [False, True]
     assert model.num_reg_images() == N_VIEWS
+    # The stranger image (no matches) as a seed: COLMAP's own starts take over.
+    calls.clear()
+    stranger = pycolmap.Database.open(str(out / "database.db"))
+    try:
+        ids = {im.name: im.image_id for im in stranger.read_all_images()}
+    finally:
+        stranger.close()
+    fallback = colmap_io.map_incremental(out / "database.db", out / "images", tmp_path / "fallback", init_pair=(ids["stranger.png"], ids["view0.png"]),
+                                         registrable=N_VIEWS, verbose=False)
+    assert calls == [False, True] and fallback.num_reg_images() == N_VIEWS
+    import shutil
+    shutil.rmtree(tmp_path / "fallback")
     assert [p.name for p in tmp_path.iterdir()] == ["sparse"] and [p.name for p in (tmp_path / "sparse").iterdir()] == ["0"]
     assert pycolmap.Reconstruction(str(tmp_path / "sparse" / "0")).num_reg_images() == N_VIEWS
 

@@ -66,6 +66,10 @@ def write_database(path: Path, graph: ViewGraph, names, camera_groups, focal_pri
     return image_ids
 
 
+#: Initialisations COLMAP tries from the seed pair before the mapping falls back to its own starts.
+SEEDED_INIT_TRIALS = 10
+
+
 def map_incremental(database: Path, image_dir: Path, out: Path, *, init_pair=None, refine_focal: bool = True, held_cameras=(),
                     registrable: int | None = None, seed: int = 0, verbose: bool = True):
     """pycolmap's incremental mapping of the database (its bundle adjustment refines the
@@ -90,6 +94,10 @@ def map_incremental(database: Path, image_dir: Path, out: Path, *, init_pair=Non
         opts.constant_cameras = set(held_cameras)
         if pair is not None:
             opts.init_image_id1, opts.init_image_id2 = int(pair[0]), int(pair[1])
+            # COLMAP retries a given pair that fails its checks init_num_trials times (200:
+            # 17 s on the 32-view zoom set before COLMAP's own starts took over); a few
+            # trials cover its RANSAC's chance failures.
+            opts.init_num_trials = SEEDED_INIT_TRIALS
         folder.mkdir(parents=True, exist_ok=True)
         # COLMAP's per-image INFO lines would bury the progress bars: warnings only (errors only when quiet).
         with pycolmap_log_level(1 if verbose else 2):

@@ -46,3 +46,15 @@ def with_default_sigint() -> None:
     """``preexec_fn`` of a child that a test interrupts: a shell starts background jobs with
     SIGINT ignored, a child inherits that, and Python then installs no KeyboardInterrupt."""
     signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def write_video(path, frames, size, fps: float = 10):
+    """``frames`` (BGR images of ``size`` (w, h), any iterable) as an MJPG video at ``path``."""
+    import cv2
+
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, size)
+    assert writer.isOpened()
+    for frame in frames:
+        writer.write(frame)
+    writer.release()
+    return path

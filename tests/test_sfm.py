@@ -18,6 +18,8 @@ from threeview.sfm.calibration import DEFAULT_FOCAL_FACTOR  # noqa: E402
 from threeview.sfm.synthetic import zoom_set  # noqa: E402
 from threeview.sfm.triplets import TripletEstimate  # noqa: E402
 
+from helpers import write_video  # noqa: E402
+
 SIZE = (320, 240)
 N_VIEWS = 6
 
@@ -224,11 +226,8 @@ def test_static_video_is_rejected(tmp_path):
     rng = np.random.default_rng(0)
     frame = cv2.resize(procedural_texture(rng, size=(256, 256)), (160, 120))
     path = tmp_path / "static.avi"
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (160, 120))
-    assert writer.isOpened()
-    for _ in range(12):
-        writer.write(np.clip(frame + rng.normal(scale=1.0, size=frame.shape), 0, 255).astype(np.uint8))
-    writer.release()
+    write_video(path, (np.clip(frame + rng.normal(scale=1.0, size=frame.shape), 0, 255).astype(np.uint8) for _ in range(12)),
+                (160, 120))
     with pytest.raises(InvalidInputError, match="no motion"):
         read_inputs(path)
 
@@ -285,10 +284,7 @@ def test_keyframes_follow_the_overlap_where_the_parallax_stays_small():
 
 def test_a_static_camera_with_a_changing_view_is_still_no_motion(tmp_path):
     path = tmp_path / "wipe.avi"
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, (160, 120))
-    for frame in _wipe():
-        writer.write(frame)
-    writer.release()
+    write_video(path, _wipe(), (160, 120))
     with pytest.raises(InvalidInputError, match="no motion"):
         read_inputs(path)
 
@@ -299,10 +295,7 @@ def test_slow_video_registers_every_frame_and_writes_its_tum_trajectory(tmp_path
     # About 1.5 px of motion a frame: the 1 % parallax (3.2 px) keeps about every other frame.
     images, cameras = walk(16, (256, 192), seed=2)
     path = tmp_path / "walk.avi"
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 5, (256, 192))
-    for img in images:
-        writer.write(img)
-    writer.release()
+    write_video(path, images, (256, 192), fps=5)
     result = sfm(path, tmp_path / "out", SfmOptions(n_features=1500, max_size=None, verbose=False))
     n_keyframes = len(result.names)
     assert 3 <= n_keyframes < len(images)

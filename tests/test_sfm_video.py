@@ -20,6 +20,8 @@ from threeview.sfm import SfmOptions, read_inputs, sfm  # noqa: E402
 from threeview.sfm.frames import nearest_keyframes  # noqa: E402
 from threeview.sfm.inputs import frame_name, read_video, select_keyframes  # noqa: E402
 
+from helpers import write_video  # noqa: E402
+
 SIZE = (320, 240)
 
 
@@ -27,13 +29,9 @@ def _pan(path, n_frames, speed=3):
     """A camera panning across a flat texture, ``speed`` px a frame, back and forth (any length
     keeps moving and stays on the texture); MJPG."""
     texture = procedural_texture(np.random.default_rng(5), size=(SIZE[0] + 150, SIZE[1]))
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10, SIZE)
-    assert writer.isOpened()
-    for k in range(n_frames):
-        x = abs((speed * k) % 300 - 150)  # a triangle wave over 0..150
-        writer.write(np.ascontiguousarray(texture[:, x:x + SIZE[0]]))
-    writer.release()
-    return path
+    # x: a triangle wave over 0..150
+    frames = (np.ascontiguousarray(texture[:, x:x + SIZE[0]]) for x in (abs((speed * k) % 300 - 150) for k in range(n_frames)))
+    return write_video(path, frames, SIZE)
 
 
 def _decoded(path):
@@ -108,10 +106,7 @@ def test_per_image_cameras_on_a_video_are_one_per_keyframe(tmp_path):
 
     images, cameras = walk(16, (256, 192), seed=2)
     path = tmp_path / "walk.avi"
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 5, (256, 192))
-    for img in images:
-        writer.write(img)
-    writer.release()
+    write_video(path, images, (256, 192), fps=5)
     result = sfm(path, tmp_path / "out", SfmOptions(camera="per-image", n_features=1500, max_size=None, verbose=False))
     keyframes = result.names
     assert 3 <= len(keyframes) < len(images)
@@ -138,10 +133,7 @@ def test_a_video_that_pauses_is_mapped(tmp_path):
     # and the run goes on (it stopped at the degenerate F).
     images, _ = walk(12, (256, 192), seed=2)
     path = tmp_path / "pause.avi"
-    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 5, (256, 192))
-    for img in [*images[:6], images[6], images[6], *images[6:]]:
-        writer.write(img)
-    writer.release()
+    write_video(path, [*images[:6], images[6], images[6], *images[6:]], (256, 192), fps=5)
     result = sfm(path, tmp_path / "out", SfmOptions(n_features=1500, max_size=None, verbose=False))
     frames = result.report["frames"]
     assert len(frames) == len(images) + 2 and all(e["registered"] for e in frames)

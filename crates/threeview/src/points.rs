@@ -224,12 +224,17 @@ pub fn reconstruct_points(
     matches: [&[[usize; 2]]; 3],
     opts: &PointOptions,
 ) -> Result<Reconstruction> {
-    reconstruct_linked(cameras, &LinkedTracks::new(keypoints, matches)?, opts)
+    let LinkedTracks { tracks, observations } = LinkedTracks::new(keypoints, matches)?;
+    reconstruct_tracks(cameras, tracks, &observations, opts)
 }
 
 /// [`reconstruct_points`] of tracks already linked.
 pub fn reconstruct_linked(cameras: &[Camera; 3], linked: &LinkedTracks, opts: &PointOptions) -> Result<Reconstruction> {
-    let mut points = correct_and_triangulate(cameras, &linked.observations, opts)?;
+    reconstruct_tracks(cameras, linked.tracks.clone(), &linked.observations, opts)
+}
+
+fn reconstruct_tracks(cameras: &[Camera; 3], tracks: Tracks, observations: &[Observation], opts: &PointOptions) -> Result<Reconstruction> {
+    let mut points = correct_and_triangulate(cameras, observations, opts)?;
     let mut cams = *cameras;
     let mut mirrored = false;
     if opts.resolve_mirror {
@@ -243,5 +248,5 @@ pub fn reconstruct_linked(cameras: &[Camera; 3], linked: &LinkedTracks, opts: &P
             }
         }
     }
-    Ok(Reconstruction { cameras: cams, points, tracks: linked.tracks.clone(), mirrored })
+    Ok(Reconstruction { cameras: cams, points, tracks, mirrored })
 }

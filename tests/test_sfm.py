@@ -180,6 +180,16 @@ def test_calibrate_writes_priors_into_a_pycolmap_database(zoom, tmp_path):
     pycolmap.extract_features(db, folder, image_names=names, camera_mode=pycolmap.CameraMode.PER_IMAGE, reader_options=reader,
                               device=pycolmap.Device.cpu)
     pycolmap.match_exhaustive(db, device=pycolmap.Device.cpu)
+    # One camera with a prior of its own (as COLMAP sets from EXIF): 3 % off its truth.
+    database = pycolmap.Database.open(str(db))
+    try:
+        own = database.read_all_cameras()[0]
+        own_name = next(im.name for im in database.read_all_images() if im.camera_id == own.camera_id)
+        own.params = [1.03 * cameras[names.index(own_name)].focal_length, *own.params[1:]]
+        own.has_prior_focal_length = True
+        database.update_camera(own)
+    finally:
+        database.close()
     cals, _, read_names, camera_ids = calibrate(db, verbose=False)
     assert sorted(read_names) == names and len(cals) == N_VIEWS  # COLMAP numbers images as its threads finish them
     database = pycolmap.Database.open(str(db))
@@ -188,8 +198,15 @@ def test_calibrate_writes_priors_into_a_pycolmap_database(zoom, tmp_path):
     finally:
         database.close()
     for cal, cid in zip(cals, camera_ids):
-        assert written[cid].has_prior_focal_length
+        # Flagged only where it is to be trusted: an undetermined start stays for COLMAP to estimate.
+        assert written[cid].has_prior_focal_length == (cal.determined or cid == own.camera_id)
         assert written[cid].params[0] == pytest.approx(cal.prior)
+    mine = cals[camera_ids.index(own.camera_id)]
+    assert mine.image_prior == pytest.approx(own.params[0])
+    if mine.determined:
+        assert "database's prior focal length is" in mine.statement
+    else:
+        assert mine.prior == pytest.approx(own.params[0]) and "database's prior" in mine.prior_source
     good = [c for c in cals if c.determined]
     assert len(good) >= N_VIEWS // 2
     for cal in good:
@@ -503,3 +520,46 @@ def test_agreeing_estimates_of_nearly_collinear_unreliable_triplets_do_not_deter
     assert self_calibrate(collinear + [est(1001, 0.4, reliable=True)], [(1000, 800)] * 3)[0].determined
     # Angles at or above the initialiser's warning are not collinear; a missing angle is not either.
     assert self_calibrate([est(1000, 10.0), est(1002, None)], [(1000, 800)] * 3)[0].determined
+
+
+def _exif_jpeg(path, size, focal_35mm=None):
+    """A textured JPEG of ``size`` carrying a 35 mm-equivalent focal length in its EXIF."""
+    from PIL import Image
+
+    w, h = size
+    img = Image.fromarray(cv2.cvtColor(cv2.resize(procedural_texture(np.random.default_rng(5), size=(256, 256)), (w, h)),
+                                       cv2.COLOR_BGR2RGB))
+    exif = Image.Exif()
+    if focal_35mm is not None:
+        exif.get_ifd(0x8769)[0xA405] = focal_35mm
+    img.save(path, exif=exif)
+
+
+def test_exif_focal_length_is_read_as_colmap_reads_it(tmp_path):
+    from threeview.sfm.inputs import exif_focal_length
+
+    for k in range(3):
+        _exif_jpeg(tmp_path / f"{k}.jpg", (640, 480), focal_35mm=28)
+    cv2.imwrite(str(tmp_path / "3.png"), cv2.imread(str(tmp_path / "0.jpg")))
+    _exif_jpeg(tmp_path / "4.jpg", (640, 480))
+    # COLMAP: the 35 mm-equivalent focal length over the 36 x 24 mm film's diagonal, 43.27 mm.
+    expected = 28 * np.hypot(640, 480) / 43.27
+    assert exif_focal_length(tmp_path / "0.jpg") == pytest.approx(expected, rel=1e-9)
+    assert exif_focal_length(tmp_path / "3.png") is None and exif_focal_length(tmp_path / "4.jpg") is None
+    images = read_inputs(tmp_path)
+    assert images.exif_focal[:3] == [pytest.approx(expected)] * 3 and images.exif_focal[3:] == [None, None]
+    assert read_inputs(tmp_path, exif=False).exif_focal == [None] * 5
+
+
+def test_self_calibration_uses_the_images_prior_only_where_they_do_not_determine_it():
+    good = [_estimate((0, 1, 2), (1000 * (1 + d), 9000, 800), (0.005, 0.5, 0.5), reliable=d != 0) for d in (-0.002, 0.0, 0.002)]
+    determined, undetermined, without = self_calibrate(good, [(1000, 800)] * 3, image_priors=[1100.0, 950.0, None])
+    assert determined.determined and determined.prior == pytest.approx(1000, rel=0.01)
+    assert "EXIF focal length is 1100.0 px (+10.0 %)" in determined.statement and determined.prior_is_trusted
+    assert not undetermined.determined and undetermined.prior == 950.0 and undetermined.prior_source == "EXIF focal length"
+    assert "using the EXIF focal length, 950.0 px" in undetermined.statement and undetermined.prior_is_trusted
+    assert without.image_prior is None and without.prior_source != "EXIF focal length" and not without.prior_is_trusted
+    # The user's prior comes first; one camera of several images takes the median of theirs.
+    assert self_calibrate(good, [(1000, 800)] * 3, focal_prior=870.0, image_priors=[None, 950.0, None])[1].prior == 870.0
+    shared = self_calibrate(good, [(1000, 800)] * 3, groups=[[1, 2]], image_priors=[None, 950.0, 990.0])[0]
+    assert shared.image_prior == pytest.approx(970.0)

@@ -354,8 +354,8 @@ def _sfm(args: argparse.Namespace) -> int:
             raise InvalidInputError(f"invalid mask {args.mask}: not found or not an image file", "mask")
     _check_writable(args.out)
     options = sfm.SfmOptions(camera=args.camera, window=args.window, sequence=args.sequence, per_image=args.triplets_per_image or None,
-                             focal_prior=args.focal_prior, known_focal=args.known_focal, principal_point=args.principal_point,
-                             n_features=args.features, contrast_threshold=args.contrast_threshold, max_size=args.max_size or None,
+                             focal_prior=args.focal_prior, use_exif=not args.ignore_exif, known_focal=args.known_focal,
+                             principal_point=args.principal_point, n_features=args.features, contrast_threshold=args.contrast_threshold, max_size=args.max_size or None,
                              threshold=args.threshold, clahe=args.clahe, mask=mask, step=args.step,
                              keyframes=False if args.all_frames else None, mapper=args.mapper, seed=args.seed)
     from .sfm.run import LOCAL_THREADS
@@ -388,7 +388,10 @@ def _calibrate(args: argparse.Namespace) -> int:
     for cal in cals:
         who = ", ".join(names[v] for v in cal.images[:3]) + (" ..." if len(cal.images) > 3 else "")
         print(f"{who}: {cal.statement}")
-    print("dry run: the database is unchanged" if args.dry_run else f"wrote the focal lengths as priors into {args.database}")
+    trusted = sum(c.prior_is_trusted for c in cals)
+    print("dry run: the database is unchanged" if args.dry_run else
+          f"wrote the focal lengths into {args.database}: {trusted} of {len(cals)} flagged as priors (the others are starts "
+          "that COLMAP's mapper estimates)")
     return 0
 
 
@@ -485,7 +488,9 @@ def main(argv: list[str] | None = None) -> int:
     sf.add_argument("--step", type=int, default=1, help="use every N-th image or video frame (default 1)")
     sf.add_argument("--all-frames", action="store_true", help="videos: every frame at --step a keyframe, in the view graph and its triplets (default: keyframes by parallax or lost overlap; every frame is mapped either way)")
     sf.add_argument("--triplets-per-image", type=int, default=4, help="strongest triplets kept per image (default 4; 0: all)")
-    sf.add_argument("--focal-prior", type=float, help="approximate focal length (pixels), used where the images do not determine it")
+    sf.add_argument("--focal-prior", type=float, help="approximate focal length (pixels), used where the images do not determine it "
+                                                      "(default: the images' EXIF focal length, else 1.2 x the image size)")
+    sf.add_argument("--ignore-exif", action="store_true", help="do not use the images' EXIF focal lengths (e.g. cropped images)")
     sf.add_argument("--known-focal", type=float, help="calibrated focal length (pixels), held by the mapper")
     sf.add_argument("--principal-point", type=float, nargs=2, metavar=("CX", "CY"),
                     help="held (default: the image centres, then estimated where the images determine it, docs/sfm.md)")
@@ -506,7 +511,7 @@ def main(argv: list[str] | None = None) -> int:
                      help="one focal length for all images (default: one per camera of the database)")
     cal.add_argument("--triplets-per-image", type=int, default=4, help="strongest triplets kept per image (default 4; 0: all)")
     cal.add_argument("--focal-prior", type=float, help="written where the images do not determine the focal length "
-                                                       "(default: 1.2 x the image size, COLMAP's guess)")
+                                                       "(default: the camera's own prior, e.g. its EXIF focal length, is kept)")
     cal.add_argument("--dry-run", action="store_true", help="print the focal lengths, leave the database unchanged")
     args = parser.parse_args(argv)
     try:

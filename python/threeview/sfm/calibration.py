@@ -1,8 +1,10 @@
 """N-view self-calibration: the triplets' focal lengths combined per camera (one per image, or
 one for all images) by a robust weighted mean of their logarithms, with an uncertainty; a
 camera whose uncertainty stays above ``OPTIONS["focal_std"]`` is "not determined by these images" and
-gets the user's prior instead, else its estimate as a mere start for bundle adjustment when
-plausible (``PLAUSIBLE_FOCAL``), else COLMAP's default guess; never a confident wrong number."""
+gets the user's prior instead, else its images' own prior (their EXIF focal length, or a COLMAP
+database's prior), else its estimate as a mere start for bundle adjustment when plausible
+(``PLAUSIBLE_FOCAL``), else COLMAP's default guess; never a confident wrong number. A determined
+camera's statement says how its images' prior compares."""
 
 from __future__ import annotations
 
@@ -62,6 +64,16 @@ class CameraCalibration:
     principal_point_source: str = ""
     #: What the mapped focal length rests on (given, self-calibrated, or not determined).
     mapped_focal_source: str = ""
+    #: The focal length its images carry (pixels; the median over them), e.g. from EXIF, or None.
+    image_prior: float | None = None
+    image_prior_source: str = ""
+
+    @property
+    def prior_is_trusted(self) -> bool:
+        """Whether ``prior`` is a focal length to trust (self-calibrated, known, the user's or the
+        images' own), not a start value or a guess."""
+        return (self.determined or self.prior_source.startswith("known") or
+                self.prior_source in ("user prior", self.image_prior_source or "user prior"))
 
 
 def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:
@@ -93,12 +105,16 @@ def combine(estimates: list[Estimate]) -> tuple[float | None, float | None]:
 
 
 def self_calibrate(triplets: list[TripletEstimate], image_sizes, *, groups=None, focal_prior=None,
-                   shared_in_triplets: bool = False) -> list[CameraCalibration]:
+                   shared_in_triplets: bool = False, image_priors=None, image_prior_source: str = "EXIF focal length"
+                   ) -> list[CameraCalibration]:
     """One ``CameraCalibration`` per group of images sharing a camera (default: one per
     image). ``shared_in_triplets``: the triplets were initialised with one focal length, so
     each counts once. Each estimate's standard deviation is that of the matches combined with
-    the candidates' ambiguity, inflated for an unreliable triplet (``UNRELIABLE_INFLATION``)."""
+    the candidates' ambiguity, inflated for an unreliable triplet (``UNRELIABLE_INFLATION``).
+    ``image_priors``: per image, the focal length its file carries (None where it has none),
+    named by ``image_prior_source``; below the user's ``focal_prior``, above every guess."""
     groups = [[v] for v in range(len(image_sizes))] if groups is None else groups
+    image_priors = [None] * len(image_sizes) if image_priors is None else list(image_priors)
     out = []
     for images in groups:
         members = set(images)
@@ -128,12 +144,19 @@ def self_calibrate(triplets: list[TripletEstimate], image_sizes, *, groups=None,
             any(e.reliable for e in used) or (len(used) >= 2 and not all(e.collinear for e in used)))
         size = max(max(image_sizes[v]) for v in images)
         cal = CameraCalibration(images, focal, std, determined, estimates=ests)
+        carried = [image_priors[v] for v in images if image_priors[v] is not None]
+        if carried:
+            cal.image_prior, cal.image_prior_source = float(np.median(carried)), image_prior_source
         if determined:
             cal.prior, cal.prior_source = focal, "self-calibrated"
             cal.statement = f"f = {focal:.1f} px +- {100 * std:.2g} % from {sum(e.used for e in ests)} triplet estimates"
+            if cal.image_prior is not None:
+                cal.statement += f"; the {image_prior_source} is {cal.image_prior:.1f} px ({100 * (cal.image_prior / focal - 1):+.1f} %)"
         else:
             if focal_prior is not None:
                 cal.prior, cal.prior_source = float(focal_prior), "user prior"
+            elif cal.image_prior is not None:
+                cal.prior, cal.prior_source = cal.image_prior, image_prior_source
             elif focal is not None and PLAUSIBLE_FOCAL[0] <= focal / size <= PLAUSIBLE_FOCAL[1]:
                 cal.prior, cal.prior_source = focal, "undetermined estimate, a start for bundle adjustment only"
             else:

@@ -263,7 +263,9 @@ _USABLE = ("CALIBRATED", "UNCALIBRATED", "PLANAR", "PLANAR_OR_PANORAMIC")
 def read_database(path: Path):
     """The view graph of a COLMAP database (keypoints, descriptors, matches and verified
     two-view geometries, each F re-estimated by threeview's maximum-likelihood fit on its
-    inliers). Returns (graph, names, COLMAP image ids, camera groups, principal points)."""
+    inliers). Returns (graph, names, COLMAP image ids, camera groups, principal points, and per
+    image its camera's focal length where the database flags it as a prior, e.g. from EXIF,
+    else None)."""
     import pycolmap
 
     path = Path(path)
@@ -279,7 +281,7 @@ def read_database(path: Path):
             raise InvalidInputError(f"invalid database {path}: {len(images)} images, at least 3 are needed", "database")
         cameras = {c.camera_id: c for c in db.read_all_cameras()}
         index = {im.image_id: k for k, im in enumerate(images)}
-        feats, sizes, pp = [], [], []
+        feats, sizes, pp, priors = [], [], [], []
         for im in images:
             kp = from_colmap_pixels(np.asarray(db.read_keypoints(im.image_id), np.float64)[:, :2])
             desc = np.asarray(db.read_descriptors(im.image_id).data, np.float32) if db.exists_descriptors(im.image_id) else np.zeros((0, 128), np.float32)
@@ -289,6 +291,7 @@ def read_database(path: Path):
             cam = cameras[im.camera_id]
             sizes.append((int(cam.width), int(cam.height)))
             pp.append(from_colmap_pixels([cam.principal_point_x, cam.principal_point_y]))
+            priors.append(float(np.asarray(cam.params)[cam.focal_length_idxs()].mean()) if cam.has_prior_focal_length else None)
         pair_ids, all_matches = db.read_all_matches()
         matches = {int(p): np.asarray(m, np.int64) for p, m in zip(pair_ids, all_matches)}
         edges, tried = {}, {}
@@ -312,21 +315,23 @@ def read_database(path: Path):
     finally:
         db.close()
     graph = ViewGraph(sizes, feats, edges, tried)
-    return graph, [im.name for im in images], [im.image_id for im in images], groups, np.array(pp)
+    return graph, [im.name for im in images], [im.image_id for im in images], groups, np.array(pp), priors
 
 
-def write_focal_priors(path: Path, camera_ids, focal_lengths) -> None:
-    """Set the focal length of each COLMAP camera and flag it as a prior."""
+def write_focal_priors(path: Path, camera_ids, focal_lengths, flagged) -> None:
+    """Set the focal length of each COLMAP camera, flagged as a prior where ``flagged`` (COLMAP
+    then trusts it; unflagged, its mapper estimates the focal length when it registers the
+    first image of the camera)."""
     import pycolmap
 
     db = pycolmap.Database.open(str(path))
     try:
-        for cid, f in zip(camera_ids, focal_lengths):
+        for cid, f, prior in zip(camera_ids, focal_lengths, flagged):
             cam = db.read_camera(int(cid))
             params = np.asarray(cam.params, float).copy()
             params[cam.focal_length_idxs()] = f
             cam.params = params
-            cam.has_prior_focal_length = True
+            cam.has_prior_focal_length = bool(prior)
             db.update_camera(cam)
     finally:
         db.close()

@@ -52,6 +52,9 @@ class ImageSet:
     between: list[int] = field(default_factory=list)
     #: (width, height) of each image (default: those of ``images``).
     sizes: list[tuple[int, int]] = field(default_factory=list)
+    #: Each image's focal length (pixels) from its EXIF tags, None where it has none (videos and
+    #: images in memory have none): the prior where the images do not determine it.
+    exif_focal: list[float | None] = field(default_factory=list)
     #: The temporary folder holding a video's frames when the caller gave none: removed with the set.
     scratch: tempfile.TemporaryDirectory | None = field(default=None, repr=False, compare=False)
 
@@ -60,6 +63,10 @@ class ImageSet:
             self.sizes = [(im.shape[1], im.shape[0]) for im in self.images]
         if len(self.sizes) != len(self.names):
             raise InvalidInputError(f"invalid image set: {len(self.names)} names for {len(self.sizes)} images", "images")
+        if not self.exif_focal:
+            self.exif_focal = [None] * len(self.names)
+        if len(self.exif_focal) != len(self.names):
+            raise InvalidInputError(f"invalid image set: {len(self.exif_focal)} EXIF focal lengths for {len(self.names)} images", "images")
 
 
 def frame_name(index: int) -> str:
@@ -75,6 +82,32 @@ def read_image(path: Path) -> np.ndarray:
     if min(img.shape[:2]) < 32:
         raise InvalidInputError(f"invalid image {path}: {img.shape[1]}x{img.shape[0]} pixels is too small", str(path))
     return img
+
+
+#: EXIF tags that give a focal length (Exif IFD): FocalLength (mm) and FocalLengthIn35mmFilm.
+_EXIF_IFD, _EXIF_FOCAL_TAGS = 0x8769, (0x920A, 0xA405)
+
+
+def exif_focal_length(path: Path) -> float | None:
+    """The focal length in pixels that COLMAP reads from an image file's EXIF (its
+    35 mm-equivalent focal length over the film's 43.27 mm diagonal, times the image's, or the focal length in mm
+    over the sensor width of its camera database or of the focal plane resolution), None when
+    the file has no usable tag. Pillow reads only the header, so pycolmap decodes just the files
+    that have a focal length tag."""
+    try:
+        from PIL import Image
+
+        with Image.open(path) as im:
+            tags = im.getexif().get_ifd(_EXIF_IFD)
+        if not any(tags.get(t) for t in _EXIF_FOCAL_TAGS):
+            return None
+        import pycolmap
+
+        bitmap = pycolmap.Bitmap.read(str(path), False)
+        f = None if bitmap is None else bitmap.exif_focal_length()
+    except (OSError, ValueError, SyntaxError):  # no header Pillow can read, or a malformed EXIF block
+        return None
+    return float(f) if f is not None and np.isfinite(f) and f > 0 else None
 
 
 def corners(grey: np.ndarray, mask=None):
@@ -214,10 +247,12 @@ def _stream_video(cap, path: Path, step: int, keyframes: bool, mask, folder: Pat
                     [indices[n] for n in range(len(indices)) if n not in kept], [size] * len(keep), scratch)
 
 
-def read_inputs(source, *, step: int = 1, keyframes: bool | None = None, mask=None, frames_dir: Path | None = None) -> ImageSet:
+def read_inputs(source, *, step: int = 1, keyframes: bool | None = None, mask=None, frames_dir: Path | None = None,
+                exif: bool = True) -> ImageSet:
     """``source``: a folder of images (sorted by name), a glob pattern, a list of image files, or
     one video file. Photo sets keep every image; ``keyframes`` (default: on for videos) selects
-    frames by parallax. A video's frames are written to ``frames_dir`` (``read_video``)."""
+    frames by parallax. A video's frames are written to ``frames_dir`` (``read_video``).
+    ``exif``: read each image file's EXIF focal length (``exif_focal_length``)."""
     if isinstance(source, (list, tuple)):
         paths = [Path(p) for p in source]
     else:
@@ -244,4 +279,5 @@ def read_inputs(source, *, step: int = 1, keyframes: bool | None = None, mask=No
     folder = Path(os.path.commonpath([p.parent for p in paths]))
     # Each image read once to check it, then only its size kept: the stages read the files.
     sizes = [(img.shape[1], img.shape[0]) for img in map(read_image, paths)]
-    return ImageSet([], [p.relative_to(folder).as_posix() for p in paths], folder, sizes=sizes)
+    return ImageSet([], [p.relative_to(folder).as_posix() for p in paths], folder, sizes=sizes,
+                    exif_focal=[exif_focal_length(p) if exif else None for p in paths])

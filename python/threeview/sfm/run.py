@@ -50,6 +50,8 @@ class SfmOptions:
     sequence: bool = False  # photo set in order: match with a window like a video
     per_image: int | None = PER_IMAGE  # triplets kept per image (None: every triangle)
     focal_prior: float | None = None  # pixels: used where the images do not determine the focal length
+    #: The images' EXIF focal lengths as the prior where the images do not determine it (below ``focal_prior``).
+    use_exif: bool = True
     known_focal: float | None = None  # pixels: a calibration, held by the mapper
     principal_point: tuple[float, float] | None = None
     n_features: int = SFM_FEATURES
@@ -218,7 +220,8 @@ def _image_reports(names, graph, triplets, calibrations, camera_of, model, sizes
                  "view_graph_neighbours": [names[n] for n in graph.neighbours(v)],
                  "triplets": len(in_triplets), "reliable_triplets": sum(t.reliable for t in in_triplets),
                  "self_calibration": {"focal_length": cal.focal_length, "rel_std": cal.rel_std, "determined": cal.determined,
-                                      "statement": cal.statement, "prior_for_mapping": cal.prior, "prior_source": cal.prior_source}}
+                                      "statement": cal.statement, "prior_for_mapping": cal.prior, "prior_source": cal.prior_source,
+                                      "image_prior": cal.image_prior, "image_prior_source": cal.image_prior_source or None}}
         if name in reg:
             im = reg[name]
             pose = im.cam_from_world()
@@ -264,7 +267,8 @@ def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, 
         "images": _image_reports(names, graph, triplets, calibrations, camera_of, model, sizes),
         "cameras": [{"images": [names[v] for v in c.images], "focal_length": c.focal_length, "rel_std": c.rel_std,
                      "determined": c.determined, "statement": c.statement, "prior_for_mapping": c.prior, "prior_source": c.prior_source,
-                     "principal_point": c.principal_point_source, "mapped_focal_length": c.mapped_focal_source}
+                     "principal_point": c.principal_point_source, "mapped_focal_length": c.mapped_focal_source,
+                     "image_prior": c.image_prior, "image_prior_source": c.image_prior_source or None}
                     for c in calibrations],
         "view_graph": {"pairs_matched": len(graph.tried), "edges": len(graph.edges),
                        "pairs": [{"pair": [names[i], names[j]], "matches": m, "inliers": n, "edge": (i, j) in graph.edges}
@@ -316,7 +320,8 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
     stage = _Stages(opts.verbose)
     # A video's frames are streamed into OUT/images/, where the feature tasks and the mapper read them.
     images = source if isinstance(source, ImageSet) else stage("read images", read_inputs, source, step=opts.step,
-                                                               keyframes=opts.keyframes, mask=opts.mask, frames_dir=out / "images")
+                                                               keyframes=opts.keyframes, mask=opts.mask, frames_dir=out / "images",
+                                                               exif=opts.use_exif)
     camera = opts.camera or ("single" if images.is_video else "per-image")
     window = opts.window if opts.window is not None else (VIDEO_WINDOW if images.is_video or opts.sequence else None)
     if opts.mask is not None and any(opts.mask.shape[:2] != (h, w) for w, h in images.sizes):
@@ -347,7 +352,7 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
         shutil.rmtree(out / FEATURES_DIR, ignore_errors=True)
     groups = [list(range(len(sizes)))] if camera == "single" else None
     calibrations = stage("self-calibration", self_calibrate, triplets, sizes, groups=groups, focal_prior=opts.focal_prior,
-                         shared_in_triplets=camera == "single")
+                         shared_in_triplets=camera == "single", image_priors=images.exif_focal if opts.use_exif else None)
     camera_of = [0] * len(sizes) if camera == "single" else list(range(len(sizes)))
     if opts.known_focal is not None:
         for c in calibrations:
@@ -389,16 +394,20 @@ def calibrate(database, *, single_camera: bool = False, per_image: int | None = 
               write: bool = True, verbose: bool = True, threshold: float = 1.0):
     """``threeview calibrate``: the view graph of a COLMAP database -> triplet initialisations
     -> one self-calibrated focal length per camera of the database (``single_camera``: one for
-    all of them) -> written into its cameras as priors (``write``). Returns (calibrations,
-    triplets, image names, COLMAP camera ids)."""
-    graph, names, _, groups, pp = colmap_io.read_database(Path(database))
+    all of them) -> written into its cameras (``write``). A determined focal length, or the
+    user's ``focal_prior``, is flagged as a prior; an undetermined camera keeps the prior the
+    database already has (COLMAP's EXIF focal length), else gets its start value unflagged, so
+    that COLMAP's mapper still estimates it. Returns (calibrations, triplets, image names,
+    COLMAP camera ids)."""
+    graph, names, _, groups, pp, db_priors = colmap_io.read_database(Path(database))
     camera_ids = list(groups)
     single = single_camera or len(camera_ids) == 1
     group_list = [list(range(len(names)))] if single else [groups[c] for c in camera_ids]
     triplets = run_triplets(graph, select_triplets(graph, per_image), pp, inlier_px=threshold, verbose=verbose,
                             focal_mode="equal-project" if single else "free")
-    cals = self_calibrate(triplets, graph.image_sizes, groups=group_list, focal_prior=focal_prior, shared_in_triplets=single)
+    cals = self_calibrate(triplets, graph.image_sizes, groups=group_list, focal_prior=focal_prior, shared_in_triplets=single,
+                          image_priors=db_priors, image_prior_source="database's prior focal length")
     if write:
-        priors = [cals[0].prior] * len(camera_ids) if single else [c.prior for c in cals]
-        colmap_io.write_focal_priors(Path(database), camera_ids, priors)
+        chosen = [cals[0]] * len(camera_ids) if single else cals
+        colmap_io.write_focal_priors(Path(database), camera_ids, [c.prior for c in chosen], [c.prior_is_trusted for c in chosen])
     return cals, triplets, names, camera_ids

@@ -21,10 +21,10 @@ def _sift_uint8(descriptors: np.ndarray) -> np.ndarray:
     return np.clip(np.round(descriptors), 0, 255).astype(np.uint8)
 
 
-def write_database(path: Path, graph: ViewGraph, names, camera_groups, focal_priors, principal_points) -> dict[int, int]:
+def write_database(path: Path, graph: ViewGraph, names, camera_groups, focal_priors, principal_points, trusted=None) -> dict[int, int]:
     """A new COLMAP database at ``path`` (an existing file is replaced) holding one
     SIMPLE_PINHOLE camera per group of ``camera_groups`` (focal length ``focal_priors[g]``,
-    flagged as a prior), the images, keypoints, descriptors, every match and the F inliers as
+    flagged as a prior where ``trusted[g]``, default everywhere), the images, keypoints, descriptors, every match and the F inliers as
     UNCALIBRATED two-view geometries. Returns image index -> COLMAP image id."""
     import pycolmap
 
@@ -36,7 +36,7 @@ def write_database(path: Path, graph: ViewGraph, names, camera_groups, focal_pri
         w, h = graph.image_sizes[images[0]]
         cx, cy = to_colmap_pixels(principal_points[images[0]])
         cam = pycolmap.Camera(model="SIMPLE_PINHOLE", width=int(w), height=int(h), params=[float(focal_priors[g]), cx, cy], camera_id=g + 1)
-        cam.has_prior_focal_length = True
+        cam.has_prior_focal_length = True if trusted is None else bool(trusted[g])
         rec.add_camera_with_trivial_rig(cam)
         for v in images:
             image_ids[v] = v + 1

@@ -52,11 +52,11 @@ class ImageSet:
     between: list[int] = field(default_factory=list)
     #: (width, height) of each image (default: those of ``images``).
     sizes: list[tuple[int, int]] = field(default_factory=list)
+    #: The temporary folder holding a video's frames when the caller gave none: removed with the set.
+    scratch: tempfile.TemporaryDirectory | None = field(default=None, repr=False, compare=False)
     #: Each image's focal length (pixels) from its EXIF tags, None where it has none (videos and
     #: images in memory have none): the prior where the images do not determine it.
     exif_focal: list[float | None] = field(default_factory=list)
-    #: The temporary folder holding a video's frames when the caller gave none: removed with the set.
-    scratch: tempfile.TemporaryDirectory | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self):
         if not self.sizes:

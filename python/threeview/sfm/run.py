@@ -370,7 +370,7 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
         nearest = [key_of[nearest_keyframes(f, images.frame_indices)[0]] for f in images.between]
         groups = [c.images + [graph.n_images + k for k, v in enumerate(nearest) if v in c.images] for c in calibrations]
         ids = stage("COLMAP database", colmap_io.write_database, db, mapping, names, groups, [c.prior for c in calibrations],
-                    _principal_points(mapping.image_sizes, opts.principal_point))
+                    _principal_points(mapping.image_sizes, opts.principal_point), [c.prior_is_trusted for c in calibrations])
         for c in calibrations:
             c.principal_point_source = "given, held" if opts.principal_point is not None else "the image centre, held"
         model, held = _mapped(stage, opts, db, image_dir, out, triplets, ids, calibrations, mapping)

@@ -198,8 +198,7 @@ def test_calibrate_writes_priors_into_a_pycolmap_database(zoom, tmp_path):
     finally:
         database.close()
     for cal, cid in zip(cals, camera_ids):
-        # Flagged only where it is to be trusted: an undetermined start stays for COLMAP to estimate.
-        assert written[cid].has_prior_focal_length == (cal.determined or cid == own.camera_id)
+        assert written[cid].has_prior_focal_length
         assert written[cid].params[0] == pytest.approx(cal.prior)
     mine = cals[camera_ids.index(own.camera_id)]
     assert mine.image_prior == pytest.approx(own.params[0])
@@ -555,10 +554,10 @@ def test_self_calibration_uses_the_images_prior_only_where_they_do_not_determine
     good = [_estimate((0, 1, 2), (1000 * (1 + d), 9000, 800), (0.005, 0.5, 0.5), reliable=d != 0) for d in (-0.002, 0.0, 0.002)]
     determined, undetermined, without = self_calibrate(good, [(1000, 800)] * 3, image_priors=[1100.0, 950.0, None])
     assert determined.determined and determined.prior == pytest.approx(1000, rel=0.01)
-    assert "EXIF focal length is 1100.0 px (+10.0 %)" in determined.statement and determined.prior_is_trusted
+    assert "EXIF focal length is 1100.0 px (+10.0 %)" in determined.statement
     assert not undetermined.determined and undetermined.prior == 950.0 and undetermined.prior_source == "EXIF focal length"
-    assert "using the EXIF focal length, 950.0 px" in undetermined.statement and undetermined.prior_is_trusted
-    assert without.image_prior is None and without.prior_source != "EXIF focal length" and not without.prior_is_trusted
+    assert "using the EXIF focal length, 950.0 px" in undetermined.statement
+    assert without.image_prior is None and without.prior_source != "EXIF focal length"
     # The user's prior comes first; one camera of several images takes the median of theirs.
     assert self_calibrate(good, [(1000, 800)] * 3, focal_prior=870.0, image_priors=[None, 950.0, None])[1].prior == 870.0
     shared = self_calibrate(good, [(1000, 800)] * 3, groups=[[1, 2]], image_priors=[None, 950.0, 990.0])[0]

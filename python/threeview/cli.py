@@ -388,10 +388,7 @@ def _calibrate(args: argparse.Namespace) -> int:
     for cal in cals:
         who = ", ".join(names[v] for v in cal.images[:3]) + (" ..." if len(cal.images) > 3 else "")
         print(f"{who}: {cal.statement}")
-    trusted = sum(c.prior_is_trusted for c in cals)
-    print("dry run: the database is unchanged" if args.dry_run else
-          f"wrote the focal lengths into {args.database}: {trusted} of {len(cals)} flagged as priors (the others are starts "
-          "that COLMAP's mapper estimates)")
+    print("dry run: the database is unchanged" if args.dry_run else f"wrote the focal lengths as priors into {args.database}")
     return 0
 
 

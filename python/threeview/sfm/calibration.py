@@ -68,13 +68,6 @@ class CameraCalibration:
     image_prior: float | None = None
     image_prior_source: str = ""
 
-    @property
-    def prior_is_trusted(self) -> bool:
-        """Whether ``prior`` is a focal length to trust (self-calibrated, known, the user's or the
-        images' own), not a start value or a guess."""
-        return (self.determined or self.prior_source.startswith("known") or
-                self.prior_source in ("user prior", self.image_prior_source or "user prior"))
-
 
 def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:
     order = np.argsort(x)

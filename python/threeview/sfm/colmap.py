@@ -21,10 +21,10 @@ def _sift_uint8(descriptors: np.ndarray) -> np.ndarray:
     return np.clip(np.round(descriptors), 0, 255).astype(np.uint8)
 
 
-def write_database(path: Path, graph: ViewGraph, names, camera_groups, focal_priors, principal_points, trusted=None) -> dict[int, int]:
+def write_database(path: Path, graph: ViewGraph, names, camera_groups, focal_priors, principal_points) -> dict[int, int]:
     """A new COLMAP database at ``path`` (an existing file is replaced) holding one
     SIMPLE_PINHOLE camera per group of ``camera_groups`` (focal length ``focal_priors[g]``,
-    flagged as a prior where ``trusted[g]``, default everywhere), the images, keypoints, descriptors, every match and the F inliers as
+    flagged as a prior, an undetermined start too: docs/sfm.md), the images, keypoints, descriptors, every match and the F inliers as
     UNCALIBRATED two-view geometries. Returns image index -> COLMAP image id."""
     import pycolmap
 
@@ -36,7 +36,7 @@ def write_database(path: Path, graph: ViewGraph, names, camera_groups, focal_pri
         w, h = graph.image_sizes[images[0]]
         cx, cy = to_colmap_pixels(principal_points[images[0]])
         cam = pycolmap.Camera(model="SIMPLE_PINHOLE", width=int(w), height=int(h), params=[float(focal_priors[g]), cx, cy], camera_id=g + 1)
-        cam.has_prior_focal_length = True if trusted is None else bool(trusted[g])
+        cam.has_prior_focal_length = True
         rec.add_camera_with_trivial_rig(cam)
         for v in images:
             image_ids[v] = v + 1
@@ -318,20 +318,18 @@ def read_database(path: Path):
     return graph, [im.name for im in images], [im.image_id for im in images], groups, np.array(pp), priors
 
 
-def write_focal_priors(path: Path, camera_ids, focal_lengths, flagged) -> None:
-    """Set the focal length of each COLMAP camera, flagged as a prior where ``flagged`` (COLMAP
-    then trusts it; unflagged, its mapper estimates the focal length when it registers the
-    first image of the camera)."""
+def write_focal_priors(path: Path, camera_ids, focal_lengths) -> None:
+    """Set the focal length of each COLMAP camera and flag it as a prior."""
     import pycolmap
 
     db = pycolmap.Database.open(str(path))
     try:
-        for cid, f, prior in zip(camera_ids, focal_lengths, flagged):
+        for cid, f in zip(camera_ids, focal_lengths):
             cam = db.read_camera(int(cid))
             params = np.asarray(cam.params, float).copy()
             params[cam.focal_length_idxs()] = f
             cam.params = params
-            cam.has_prior_focal_length = bool(prior)
+            cam.has_prior_focal_length = True
             db.update_camera(cam)
     finally:
         db.close()

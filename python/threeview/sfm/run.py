@@ -370,7 +370,7 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
         nearest = [key_of[nearest_keyframes(f, images.frame_indices)[0]] for f in images.between]
         groups = [c.images + [graph.n_images + k for k, v in enumerate(nearest) if v in c.images] for c in calibrations]
         ids = stage("COLMAP database", colmap_io.write_database, db, mapping, names, groups, [c.prior for c in calibrations],
-                    _principal_points(mapping.image_sizes, opts.principal_point), [c.prior_is_trusted for c in calibrations])
+                    _principal_points(mapping.image_sizes, opts.principal_point))
         for c in calibrations:
             c.principal_point_source = "given, held" if opts.principal_point is not None else "the image centre, held"
         model, held = _mapped(stage, opts, db, image_dir, out, triplets, ids, calibrations, mapping)
@@ -394,11 +394,11 @@ def calibrate(database, *, single_camera: bool = False, per_image: int | None = 
               write: bool = True, verbose: bool = True, threshold: float = 1.0):
     """``threeview calibrate``: the view graph of a COLMAP database -> triplet initialisations
     -> one self-calibrated focal length per camera of the database (``single_camera``: one for
-    all of them) -> written into its cameras (``write``). A determined focal length, or the
-    user's ``focal_prior``, is flagged as a prior; an undetermined camera keeps the prior the
-    database already has (COLMAP's EXIF focal length), else gets its start value unflagged, so
-    that COLMAP's mapper still estimates it. Returns (calibrations, triplets, image names,
-    COLMAP camera ids)."""
+    all of them) -> written into its cameras as priors (``write``). A camera that the images
+    do not determine keeps the prior the database already has (COLMAP's EXIF focal length),
+    else gets the user's ``focal_prior`` or its start value. Every written focal length is
+    flagged as a prior, as ``sfm``'s database does (docs/sfm.md says why). Returns
+    (calibrations, triplets, image names, COLMAP camera ids)."""
     graph, names, _, groups, pp, db_priors = colmap_io.read_database(Path(database))
     camera_ids = list(groups)
     single = single_camera or len(camera_ids) == 1
@@ -409,5 +409,5 @@ def calibrate(database, *, single_camera: bool = False, per_image: int | None = 
                           image_priors=db_priors, image_prior_source="database's prior focal length")
     if write:
         chosen = [cals[0]] * len(camera_ids) if single else cals
-        colmap_io.write_focal_priors(Path(database), camera_ids, [c.prior for c in chosen], [c.prior_is_trusted for c in chosen])
+        colmap_io.write_focal_priors(Path(database), camera_ids, [c.prior for c in chosen])
     return cals, triplets, names, camera_ids

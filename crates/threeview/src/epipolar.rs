@@ -31,6 +31,7 @@ use crate::error::{Error, Result};
 use crate::frame::check_points;
 use crate::geometry::{cross_matrix, rotation_exp, rotation_maximising_trace};
 use crate::three_view::{Camera, PairMatches, PAIRS};
+use crate::simd::wide_variants;
 use crate::track_term::{self, ProjectionDerivative, Tracks, MAX_PARAMETERS};
 use nalgebra::{DMatrix, DVector, Matrix3, Matrix3x4, SMatrix, SVector, Vector2, Vector3};
 
@@ -386,37 +387,11 @@ fn normal_equations(
     (DMatrix::from_fn(n, n, |r, c| h[(r, c)]), DVector::from_fn(n, |r, _| g[r]))
 }
 
-/// One pair's `sum w v v^T` and `sum w r v` over its selected matches, `v = vec(dSampson/dF)`
-/// (column-major) and `w` the Cauchy weight (1 without `scale`).
-fn pair_normal_sums(f: &Matrix3<f64>, pair: &CentredPair, sel: &[usize], scale: Option<f64>) -> (SMatrix<f64, 9, 9>, SVector<f64, 9>) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU has the instructions the function is compiled for.
-            return unsafe { wide::pair_normal_sums_avx512(f, pair, sel, scale) };
-        }
-        if is_x86_feature_detected!("avx2") {
-            // SAFETY: as above.
-            return unsafe { wide::pair_normal_sums_avx2(f, pair, sel, scale) };
-        }
-    }
-    pair_normal_sums_arrays(f, pair, sel, scale)
-}
-
-/// [`pair_normal_sums`] compiled for wider vectors (the same operations).
-#[cfg(target_arch = "x86_64")]
-mod wide {
-    use super::*;
-
-    #[target_feature(enable = "avx512f")]
-    pub(super) unsafe fn pair_normal_sums_avx512(f: &Matrix3<f64>, pair: &CentredPair, sel: &[usize], scale: Option<f64>) -> (SMatrix<f64, 9, 9>, SVector<f64, 9>) {
-        pair_normal_sums_arrays(f, pair, sel, scale)
-    }
-
-    #[target_feature(enable = "avx2")]
-    pub(super) unsafe fn pair_normal_sums_avx2(f: &Matrix3<f64>, pair: &CentredPair, sel: &[usize], scale: Option<f64>) -> (SMatrix<f64, 9, 9>, SVector<f64, 9>) {
-        pair_normal_sums_arrays(f, pair, sel, scale)
-    }
+wide_variants! {
+    /// One pair's `sum w v v^T` and `sum w r v` over its selected matches, `v = vec(dSampson/dF)`
+    /// (column-major) and `w` the Cauchy weight (1 without `scale`).
+    fn pair_normal_sums / pair_normal_sums_at(f: &Matrix3<f64>, pair: &CentredPair, sel: &[usize], scale: Option<f64>)
+        -> (SMatrix<f64, 9, 9>, SVector<f64, 9>) = pair_normal_sums_arrays;
 }
 
 /// The sums on plain arrays, which vectorise over a column's nine entries. Each entry takes
@@ -716,6 +691,7 @@ pub fn refine_on_matches(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::simd::Width;
 
     fn state() -> State {
         State {
@@ -773,16 +749,10 @@ mod tests {
             }
             let (m2, b2) = pair_normal_sums(&f, &pair, &sel, scale);
             assert!(m.iter().zip(m2.iter()).chain(b.iter().zip(b2.iter())).all(|(x, y)| x.to_bits() == y.to_bits()), "{scale:?}");
-            #[cfg(target_arch = "x86_64")]
-            {
-                // Every instruction set the machine has gives the same bits.
-                let arrays = pair_normal_sums_arrays(&f, &pair, &sel, scale);
-                assert!(arrays.0.iter().zip(m2.iter()).all(|(x, y)| x.to_bits() == y.to_bits()));
-                if is_x86_feature_detected!("avx2") {
-                    // SAFETY: the CPU has the instructions.
-                    let avx2 = unsafe { wide::pair_normal_sums_avx2(&f, &pair, &sel, scale) };
-                    assert!(avx2.0.iter().zip(m2.iter()).all(|(x, y)| x.to_bits() == y.to_bits()));
-                }
+            // Every instruction set this CPU runs gives the same bits.
+            for w in Width::all().into_iter().filter(|w| w.runs_here()) {
+                let (mw, bw) = pair_normal_sums_at(w, &f, &pair, &sel, scale);
+                assert!(mw.iter().zip(m2.iter()).chain(bw.iter().zip(b2.iter())).all(|(x, y)| x.to_bits() == y.to_bits()), "{w:?}");
             }
         }
     }

@@ -46,6 +46,7 @@ pub mod reliability;
 pub mod robust;
 pub mod scale;
 pub mod simulate;
+mod simd;
 pub mod three_view;
 mod track_term;
 pub mod tracks;

@@ -20,6 +20,7 @@
 //! track-by-track loop, which the tests keep as their reference. Why it matters: a change that
 //! only altered rounding in these sums once flipped a weakly determined triplet's verdict.
 
+use crate::simd::wide_variants;
 use nalgebra::{Matrix3x4, SMatrix, SVector, Vector2};
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
@@ -397,80 +398,21 @@ fn block_jacobian(projections: &[Matrix3x4<f64>; 3], derivatives: &[ProjectionDe
 
 type NormalEquations = (SMatrix<f64, MAX_PARAMETERS, MAX_PARAMETERS>, SVector<f64, MAX_PARAMETERS>);
 
-/// The reprojection errors of the tracks that count, in their order (what the cost sums).
-pub(crate) fn residuals(projections: &[Matrix3x4<f64>; 3], tracks: &Tracks) -> Vec<[f64; 6]> {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU has the instructions the function is compiled for.
-            return unsafe { wide::residuals_avx512(projections, tracks) };
-        }
-        if is_x86_feature_detected!("avx2") {
-            // SAFETY: as above.
-            return unsafe { wide::residuals_avx2(projections, tracks) };
-        }
-    }
-    residuals_lanes(projections, tracks)
+wide_variants! {
+    /// The reprojection errors of the tracks that count, in their order (what the cost sums).
+    pub(crate) fn residuals / residuals_at(projections: &[Matrix3x4<f64>; 3], tracks: &Tracks) -> Vec<[f64; 6]> = residuals_lanes;
 }
 
-/// `J^T W J` and `J^T W r` of the tracks' residuals, with the Cauchy weights
-/// `1 / (1 + r^2/s^2)` of the iteratively reweighted problem (`None`: unweighted). Rows and
-/// columns past the layout's parameters are zero.
-pub(crate) fn normal_equations(
-    projections: &[Matrix3x4<f64>; 3],
-    derivatives: &[ProjectionDerivative],
-    tracks: &Tracks,
-    scale: Option<f64>,
-) -> NormalEquations {
-    #[cfg(target_arch = "x86_64")]
-    {
-        if is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU has the instructions the function is compiled for.
-            return unsafe { wide::normal_equations_avx512(projections, derivatives, tracks, scale) };
-        }
-        if is_x86_feature_detected!("avx2") {
-            // SAFETY: as above.
-            return unsafe { wide::normal_equations_avx2(projections, derivatives, tracks, scale) };
-        }
-    }
-    normal_equations_lanes(projections, derivatives, tracks, scale)
-}
-
-/// The lane code compiled for wider vectors. The variants differ in the instructions only, not
-/// in the operations: their results are the same.
-#[cfg(target_arch = "x86_64")]
-mod wide {
-    use super::*;
-
-    #[target_feature(enable = "avx512f")]
-    pub(super) unsafe fn residuals_avx512(projections: &[Matrix3x4<f64>; 3], tracks: &Tracks) -> Vec<[f64; 6]> {
-        residuals_lanes(projections, tracks)
-    }
-
-    #[target_feature(enable = "avx2")]
-    pub(super) unsafe fn residuals_avx2(projections: &[Matrix3x4<f64>; 3], tracks: &Tracks) -> Vec<[f64; 6]> {
-        residuals_lanes(projections, tracks)
-    }
-
-    #[target_feature(enable = "avx512f")]
-    pub(super) unsafe fn normal_equations_avx512(
+wide_variants! {
+    /// `J^T W J` and `J^T W r` of the tracks' residuals, with the Cauchy weights
+    /// `1 / (1 + r^2/s^2)` of the iteratively reweighted problem (`None`: unweighted). Rows and
+    /// columns past the layout's parameters are zero.
+    pub(crate) fn normal_equations / normal_equations_at(
         projections: &[Matrix3x4<f64>; 3],
         derivatives: &[ProjectionDerivative],
         tracks: &Tracks,
         scale: Option<f64>,
-    ) -> NormalEquations {
-        normal_equations_lanes(projections, derivatives, tracks, scale)
-    }
-
-    #[target_feature(enable = "avx2")]
-    pub(super) unsafe fn normal_equations_avx2(
-        projections: &[Matrix3x4<f64>; 3],
-        derivatives: &[ProjectionDerivative],
-        tracks: &Tracks,
-        scale: Option<f64>,
-    ) -> NormalEquations {
-        normal_equations_lanes(projections, derivatives, tracks, scale)
-    }
+    ) -> NormalEquations = normal_equations_lanes;
 }
 
 /// [`residuals`] for the instruction set of the caller (inlined into each variant).
@@ -540,6 +482,7 @@ fn normal_equations_lanes(
 pub(crate) mod tests {
     use super::*;
     use crate::geometry::rotation_exp;
+    use crate::simd::Width;
     use crate::triangulation::triangulate;
     use nalgebra::{Matrix3, Vector3, Vector4};
     use rand::rngs::StdRng;
@@ -736,16 +679,10 @@ pub(crate) mod tests {
                 let derivatives = derivatives(&mut rng, count, parameters);
                 let batched = Tracks::new(&tracks);
                 let reference: Vec<[f64; 6]> = tracks.iter().filter_map(|t| reference_residuals(&projections, t)).collect();
-                let mut variants: Vec<(&str, Vec<[f64; 6]>)> =
-                    vec![("dispatched", residuals(&projections, &batched)), ("baseline", residuals_lanes(&projections, &batched))];
-                #[cfg(target_arch = "x86_64")]
-                {
-                    if is_x86_feature_detected!("avx512f") {
-                        variants.push(("avx512", unsafe { wide::residuals_avx512(&projections, &batched) }));
-                    }
-                    if is_x86_feature_detected!("avx2") {
-                        variants.push(("avx2", unsafe { wide::residuals_avx2(&projections, &batched) }));
-                    }
+                // The dispatched function and every instruction set this CPU runs.
+                let mut variants: Vec<(String, Vec<[f64; 6]>)> = vec![("dispatched".into(), residuals(&projections, &batched))];
+                for w in Width::all().into_iter().filter(|w| w.runs_here()) {
+                    variants.push((format!("{w:?}"), residuals_at(w, &projections, &batched)));
                 }
                 let as_bits = |r: &[[f64; 6]]| r.iter().flatten().map(|v| v.to_bits()).collect::<Vec<_>>();
                 for (name, r) in &variants {
@@ -754,18 +691,9 @@ pub(crate) mod tests {
                 counted[0] += reference.len();
                 for scale in [Some(1.0), Some(3.5), None] {
                     let (h0, g0) = reference_normal_equations(&projections, &derivatives, &tracks, scale);
-                    let mut variants = vec![
-                        ("dispatched", normal_equations(&projections, &derivatives, &batched, scale)),
-                        ("baseline", normal_equations_lanes(&projections, &derivatives, &batched, scale)),
-                    ];
-                    #[cfg(target_arch = "x86_64")]
-                    {
-                        if is_x86_feature_detected!("avx512f") {
-                            variants.push(("avx512", unsafe { wide::normal_equations_avx512(&projections, &derivatives, &batched, scale) }));
-                        }
-                        if is_x86_feature_detected!("avx2") {
-                            variants.push(("avx2", unsafe { wide::normal_equations_avx2(&projections, &derivatives, &batched, scale) }));
-                        }
+                    let mut variants = vec![("dispatched".to_string(), normal_equations(&projections, &derivatives, &batched, scale))];
+                    for w in Width::all().into_iter().filter(|w| w.runs_here()) {
+                        variants.push((format!("{w:?}"), normal_equations_at(w, &projections, &derivatives, &batched, scale)));
                     }
                     for (name, (h, g)) in &variants {
                         assert_eq!(bits(h), bits(&h0), "J^T W J, {name}, {n} tracks, scale {scale:?}");

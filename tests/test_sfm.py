@@ -12,6 +12,7 @@ cv2 = pytest.importorskip("cv2")
 pycolmap = pytest.importorskip("pycolmap")
 
 from threeview.errors import InvalidInputError  # noqa: E402
+from threeview.pipeline import Features, detect  # noqa: E402
 from threeview.render import procedural_texture  # noqa: E402
 from threeview.sfm import ImageSet, SfmOptions, calibrate, read_inputs, self_calibrate, sfm  # noqa: E402
 from threeview.sfm.calibration import DEFAULT_FOCAL_FACTOR  # noqa: E402
@@ -150,6 +151,10 @@ def test_database_keypoints_and_fs_are_in_colmap_pixels(run):
     """The database holds the keypoints and F's converted together (threeview.export): each
     inlier's epipolar residual there is the one threeview measured."""
     result, out = run
+    detected = {}
+    for i in {v for pair in result.graph.edges for v in pair}:
+        img = cv2.imread(str(out / "images" / result.names[i]))
+        detected[i] = detect(img, n_features=OPTIONS.n_features, max_size=OPTIONS.max_size, contrast_threshold=OPTIONS.contrast_threshold).keypoints
     db = pycolmap.Database.open(str(out / "database.db"))
     try:
         checked = 0
@@ -157,7 +162,7 @@ def test_database_keypoints_and_fs_are_in_colmap_pixels(run):
             tvg = db.read_two_view_geometry(i + 1, j + 1)
             kp_i, kp_j = (np.asarray(db.read_keypoints(v + 1), np.float64)[:, :2] for v in (i, j))
             inl = edge.inlier_matches
-            assert np.allclose(kp_i[inl[:, 0]], result.graph.features[i].keypoints[inl[:, 0]] + 0.5, atol=1e-3)
+            assert np.allclose(kp_i[inl[:, 0]], detected[i][inl[:, 0]] + 0.5, atol=1e-3)
             ours = _sampson(edge.F, result.graph.features[i].keypoints[inl[:, 0]], result.graph.features[j].keypoints[inl[:, 1]])
             theirs = _sampson(np.asarray(tvg.F), kp_i[inl[:, 0]], kp_j[inl[:, 1]])
             assert np.allclose(theirs, ours, atol=1e-3), (i, j)
@@ -562,3 +567,30 @@ def test_self_calibration_uses_the_images_prior_only_where_they_do_not_determine
     assert self_calibrate(good, [(1000, 800)] * 3, focal_prior=870.0, image_priors=[None, 950.0, None])[1].prior == 870.0
     shared = self_calibrate(good, [(1000, 800)] * 3, groups=[[1, 2]], image_priors=[None, 950.0, 990.0])[0]
     assert shared.image_prior == pytest.approx(970.0)
+
+
+def test_feature_store_reads_each_images_features_from_its_file_and_keeps_a_window(tmp_path):
+    from threeview.sfm.viewgraph import FeatureStore, save_features
+
+    rng = np.random.default_rng(3)
+    feats = [Features(rng.random((20 + k, 2)), rng.integers(0, 256, (20 + k, 128)).astype(np.uint8)) for k in range(6)]
+    files = [tmp_path / f"{k}.npz" for k in range(6)]
+    for f, x in zip(files, feats):
+        save_features(f, x)
+    store = FeatureStore(files, cached=2)
+    for k in [0, 1, 2, 5, 0, -1]:
+        assert np.array_equal(store[k].keypoints, feats[k].keypoints) and np.array_equal(store[k].descriptors, feats[k].descriptors)
+        assert len(store._cache) <= 2
+    assert [len(x.keypoints) for x in store[1:4]] == [21, 22, 23] and len(store) == 6
+    with pytest.raises(IndexError):
+        store[6]
+
+
+def test_after_the_run_the_graph_reads_its_features_from_the_database(run):
+    result, out = run
+    assert not (out / ".features").exists()
+    for i in range(N_VIEWS):
+        img = cv2.imread(str(out / "images" / result.names[i]))
+        fresh = detect(img, n_features=OPTIONS.n_features, max_size=OPTIONS.max_size, contrast_threshold=OPTIONS.contrast_threshold)
+        stored = result.graph.features[i]
+        assert np.allclose(stored.keypoints, fresh.keypoints, atol=1e-3) and np.array_equal(stored.descriptors, fresh.descriptors)

@@ -6,6 +6,7 @@ COLMAP's convention by ``threeview.export``."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -64,6 +65,32 @@ def write_database(path: Path, graph: ViewGraph, names, camera_groups, focal_pri
     finally:
         db.close()
     return image_ids
+
+
+class DatabaseFeatures(Sequence):
+    """Each image's features as a COLMAP database holds them, read when asked for (threeview
+    pixels; keypoints rounded to float32 as COLMAP stores them, descriptors as bytes): a run's
+    features once its own files are gone."""
+
+    def __init__(self, path: Path, image_ids):
+        self.path, self.image_ids = Path(path), [int(i) for i in image_ids]
+
+    def __len__(self) -> int:
+        return len(self.image_ids)
+
+    def __getitem__(self, v):
+        if isinstance(v, slice):
+            return [self[k] for k in range(*v.indices(len(self)))]
+        import pycolmap
+
+        image_id = self.image_ids[v]
+        db = pycolmap.Database.open(str(self.path))
+        try:
+            keypoints = from_colmap_pixels(np.asarray(db.read_keypoints(image_id), np.float64)[:, :2])
+            descriptors = np.asarray(db.read_descriptors(image_id).data, np.uint8)
+        finally:
+            db.close()
+        return Features(keypoints, descriptors)
 
 
 #: Initialisations COLMAP tries from the seed pair before the mapping falls back to its own starts.

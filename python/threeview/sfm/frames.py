@@ -10,10 +10,12 @@ from __future__ import annotations
 import os
 from concurrent.futures import ThreadPoolExecutor
 
+from pathlib import Path
+
 from ..pipeline import detect
 from .inputs import frame_name, read_image
 from .progress import progress
-from .viewgraph import FeatureSettings, ViewGraph, candidate_pairs, compact, match_pairs
+from .viewgraph import FeatureSettings, FeatureStore, ViewGraph, cache_size, candidate_pairs, compact, match_pairs, save_features
 
 #: Keyframes on each side of a frame (by frame index) that it is matched with.
 NEIGHBOUR_KEYFRAMES = 2
@@ -40,20 +42,31 @@ def mapping_pairs(keyframe_frames, between_frames, window: int | None) -> list[t
 
 def add_between_frames(graph: ViewGraph, images, settings: FeatureSettings, *, window: int | None, mask=None,
                        threshold: float = 1.0, seed: int = 0, verbose: bool = True) -> ViewGraph:
-    """The view graph of the mapping: ``graph`` (the keyframes) with each frame of
-    ``images.between`` appended (image ``graph.n_images + k``, read from ``images.folder``), the
-    ``mapping_pairs`` not in ``graph`` matched and a robust F per pair, edges by the view graph's rule."""
+    """The view graph of the mapping: ``graph`` (the keyframes, its features in files) with each
+    frame of ``images.between`` appended (image ``graph.n_images + k``, read from
+    ``images.folder``, its features written beside the keyframes'), the ``mapping_pairs`` not in
+    ``graph`` matched and a robust F per pair, edges by the view graph's rule."""
+    folder = Path(graph.feature_files[0]).parent
+    files = [str(folder / f"{graph.n_images + k:05d}.npz") for k in range(len(images.between))]
 
-    def detected(frame):
+    def detected(k):
         # OpenCV's imread and SIFT release the GIL: threads, each reading its own frame.
-        return compact(detect(read_image(images.folder / frame_name(frame)), n_features=settings.n_features, max_size=settings.max_size,
-                              mask=mask, clahe=settings.clahe, contrast_threshold=settings.contrast_threshold))
+        save_features(files[k], compact(detect(read_image(images.folder / frame_name(images.between[k])), n_features=settings.n_features,
+                                               max_size=settings.max_size, mask=mask, clahe=settings.clahe,
+                                               contrast_threshold=settings.contrast_threshold)))
 
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
-        features = list(graph.features) + list(progress(pool.map(detected, images.between), total=len(images.between),
-                                                        desc="features of the frames between keyframes", verbose=verbose))
-    pairs = [p for p in mapping_pairs(images.frame_indices, images.between, window) if p not in graph.tried]
+        list(progress(pool.map(detected, range(len(files))), total=len(files), desc="features of the frames between keyframes",
+                      verbose=verbose))
+    every = list(graph.feature_files) + files
+    features = FeatureStore(every, cache_size(None if window is None else window + 2 * NEIGHBOUR_KEYFRAMES))
+    frame_of = list(images.frame_indices) + list(images.between)
+    # Matched in frame order, so that the store's window of features serves the pairs in flight;
+    # kept in the pairs' order.
+    pairs = sorted((p for p in mapping_pairs(images.frame_indices, images.between, window) if p not in graph.tried),
+                   key=lambda p: sorted((frame_of[p[0]], frame_of[p[1]])))
     edges, tried = match_pairs(features, pairs, threshold=threshold, seed=seed, verbose=verbose,
                                desc="matching + F, frames between keyframes")
+    edges, tried = dict(sorted(edges.items())), dict(sorted(tried.items()))
     sizes = list(graph.image_sizes) + [graph.image_sizes[0]] * len(images.between)
-    return ViewGraph(sizes, features, {**graph.edges, **edges}, {**graph.tried, **tried})
+    return ViewGraph(sizes, features, {**graph.edges, **edges}, {**graph.tried, **tried}, every)

@@ -339,6 +339,8 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
                 raise OSError(f"cannot write {image_dir / name}")
     features = FeatureSettings(n_features=opts.n_features, contrast_threshold=opts.contrast_threshold, max_size=opts.max_size,
                                clahe=opts.clahe)
+    # The features live in OUT/.features until the database holds them (FeatureStore reads them
+    # a window at a time); afterwards the graphs read them from the database.
     try:
         graph = stage("view graph", build_view_graph, [image_dir / n for n in images.names],
                       images.sizes, out / FEATURES_DIR, mask=opts.mask, settings=features,
@@ -348,29 +350,35 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
         selected = select_triplets(graph, opts.per_image)
         triplets = stage("triplets", run_triplets, graph, selected, pp, focal_mode="equal-project" if camera == "single" else "free",
                          inlier_px=opts.threshold, executor=executor, verbose=opts.verbose)
+        groups = [list(range(len(sizes)))] if camera == "single" else None
+        calibrations = stage("self-calibration", self_calibrate, triplets, sizes, groups=groups, focal_prior=opts.focal_prior,
+                             shared_in_triplets=camera == "single", image_priors=images.exif_focal if opts.use_exif else None)
+        camera_of = [0] * len(sizes) if camera == "single" else list(range(len(sizes)))
+        if opts.known_focal is not None:
+            for c in calibrations:
+                c.prior, c.prior_source = float(opts.known_focal), "known (given), held"
+                c.statement = c.statement.split("; using the")[0] + f"; the given focal length {opts.known_focal:.1f} px is used and held"
+        model, mapping, names = None, graph, list(images.names)
+        if graph.edges and images.between:
+            mapping = stage("frames between keyframes", add_between_frames, graph, images, features, window=window, mask=opts.mask,
+                            threshold=opts.threshold, seed=opts.seed, verbose=opts.verbose)
+            names += [frame_name(f) for f in images.between]
+        db = out / "database.db"
+        if graph.edges:
+            # Each frame between keyframes takes the camera of its nearest keyframe.
+            key_of = {f: v for v, f in enumerate(images.frame_indices)}
+            nearest = [key_of[nearest_keyframes(f, images.frame_indices)[0]] for f in images.between]
+            groups = [c.images + [graph.n_images + k for k, v in enumerate(nearest) if v in c.images] for c in calibrations]
+            ids = stage("COLMAP database", colmap_io.write_database, db, mapping, names, groups, [c.prior for c in calibrations],
+                        _principal_points(mapping.image_sizes, opts.principal_point))
+            graph.features = colmap_io.DatabaseFeatures(db, [ids[v] for v in range(graph.n_images)])
+            mapping.features = colmap_io.DatabaseFeatures(db, [ids[v] for v in range(mapping.n_images)])
+            graph.feature_files = mapping.feature_files = None
+        else:  # no database to read them from afterwards (and no model): kept in memory
+            graph.features, graph.feature_files = list(graph.features), None
     finally:
         shutil.rmtree(out / FEATURES_DIR, ignore_errors=True)
-    groups = [list(range(len(sizes)))] if camera == "single" else None
-    calibrations = stage("self-calibration", self_calibrate, triplets, sizes, groups=groups, focal_prior=opts.focal_prior,
-                         shared_in_triplets=camera == "single", image_priors=images.exif_focal if opts.use_exif else None)
-    camera_of = [0] * len(sizes) if camera == "single" else list(range(len(sizes)))
-    if opts.known_focal is not None:
-        for c in calibrations:
-            c.prior, c.prior_source = float(opts.known_focal), "known (given), held"
-            c.statement = c.statement.split("; using the")[0] + f"; the given focal length {opts.known_focal:.1f} px is used and held"
-    model, mapping, names = None, graph, list(images.names)
-    if graph.edges and images.between:
-        mapping = stage("frames between keyframes", add_between_frames, graph, images, features, window=window, mask=opts.mask,
-                        threshold=opts.threshold, seed=opts.seed, verbose=opts.verbose)
-        names += [frame_name(f) for f in images.between]
     if graph.edges:
-        db = out / "database.db"
-        # Each frame between keyframes takes the camera of its nearest keyframe.
-        key_of = {f: v for v, f in enumerate(images.frame_indices)}
-        nearest = [key_of[nearest_keyframes(f, images.frame_indices)[0]] for f in images.between]
-        groups = [c.images + [graph.n_images + k for k, v in enumerate(nearest) if v in c.images] for c in calibrations]
-        ids = stage("COLMAP database", colmap_io.write_database, db, mapping, names, groups, [c.prior for c in calibrations],
-                    _principal_points(mapping.image_sizes, opts.principal_point))
         for c in calibrations:
             c.principal_point_source = "given, held" if opts.principal_point is not None else "the image centre, held"
         model, held = _mapped(stage, opts, db, image_dir, out, triplets, ids, calibrations, mapping)

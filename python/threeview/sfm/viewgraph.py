@@ -6,6 +6,9 @@ in this process; the pairs with enough F inliers are its edges."""
 from __future__ import annotations
 
 import os
+import threading
+from collections import OrderedDict
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,10 +45,47 @@ class Edge:
         return int(self.inliers.sum())
 
 
+class FeatureStore(Sequence):
+    """Each image's features in its file (``save_features``), read when asked for, the
+    ``cached`` most recently used kept (None: all): a long video's run then holds a window's
+    features, not every frame's (0.7 MB each at 5,000 SIFT features). Safe for threads."""
+
+    def __init__(self, files, cached: int | None = None):
+        self.files = [str(f) for f in files]
+        self.cached = cached
+        self._cache: OrderedDict[int, Features] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def __getitem__(self, v):
+        if isinstance(v, slice):
+            return [self[k] for k in range(*v.indices(len(self)))]
+        v = range(len(self))[v]
+        with self._lock:
+            if v in self._cache:
+                self._cache.move_to_end(v)
+                return self._cache[v]
+        feats = load_features(self.files[v])
+        with self._lock:
+            self._cache[v] = feats
+            while self.cached is not None and len(self._cache) > self.cached:
+                self._cache.popitem(last=False)
+        return feats
+
+
+def cache_size(window: int | None) -> int | None:
+    """Features a store keeps for matching each image with the next ``window`` (None: every
+    pair, all kept): the pairs in flight on the threads span a few windows."""
+    return None if window is None else 4 * (window + 1) + 2 * (os.cpu_count() or 1)
+
+
 @dataclass
 class ViewGraph:
     image_sizes: list[tuple[int, int]]
-    features: list[Features]
+    #: Per image (a ``FeatureStore`` over ``feature_files`` while a run has them, a list otherwise).
+    features: Sequence[Features]
     edges: dict[tuple[int, int], Edge]
     #: Every pair that was matched, with its match and inlier counts (edge or not).
     tried: dict[tuple[int, int], tuple[int, int]] = field(default_factory=dict)
@@ -167,12 +207,12 @@ def build_view_graph(image_files, image_sizes, feature_dir, *, mask=None, settin
                             desc="features", verbose=verbose):
         if outcome.error is not None:
             raise outcome.error
-    feats = [load_features(f) for f in files]
+    feats = FeatureStore(files, cache_size(window))
     edges, tried = match_pairs(feats, candidate_pairs(len(feats), window), threshold=threshold, seed=seed, verbose=verbose)
     return ViewGraph([tuple(s) for s in image_sizes], feats, edges, tried, files)
 
 
-def match_pairs(feats: list[Features], pairs, *, threshold: float = 1.0, seed: int = 0, verbose: bool = True,
+def match_pairs(feats: Sequence[Features], pairs, *, threshold: float = 1.0, seed: int = 0, verbose: bool = True,
                 desc: str = "matching + F"):
     """``verify_pair`` on each pair (i, j) of ``pairs`` (indices into ``feats``): (edges by
     ``is_edge``, tried: pair -> (matches, F inliers))."""
@@ -181,8 +221,8 @@ def match_pairs(feats: list[Features], pairs, *, threshold: float = 1.0, seed: i
         return (pair, *verify_pair(feats[pair[0]], feats[pair[1]], threshold, seed))
 
     edges, tried = {}, {}
-    # Matching needs both images' descriptors, all of which are here: threads in this process
-    # (the BLAS products and the RANSAC release the GIL).
+    # Matching needs both images' descriptors: threads in this process (the BLAS products and the
+    # RANSAC release the GIL), in the pairs' order, so that a store's window of features serves them.
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
         for (i, j), m, F, inliers in progress(pool.map(verify, pairs), total=len(pairs), desc=desc, verbose=verbose):
             tried[(i, j)] = (len(m), 0 if inliers is None else int(inliers.sum()))

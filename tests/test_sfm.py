@@ -594,3 +594,31 @@ def test_after_the_run_the_graph_reads_its_features_from_the_database(run):
         fresh = detect(img, n_features=OPTIONS.n_features, max_size=OPTIONS.max_size, contrast_threshold=OPTIONS.contrast_threshold)
         stored = result.graph.features[i]
         assert np.allclose(stored.keypoints, fresh.keypoints, atol=1e-3) and np.array_equal(stored.descriptors, fresh.descriptors)
+
+
+def test_cli_sfm_on_photos_with_exif_reports_the_exif_focal_lengths(zoom, tmp_path, capsys):
+    """JPEGs carrying a 35 mm-equivalent focal length: the report, the table and the plot show
+    it beside each camera's self-calibration, which a determined camera keeps."""
+    from PIL import Image
+
+    from threeview.cli import main
+    from threeview.sfm.inputs import exif_focal_length
+
+    images, cameras = zoom
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    for k, (img, cam) in enumerate(zip(images, cameras)):
+        exif = Image.Exif()
+        exif.get_ifd(0x8769)[0xA405] = round(cam.focal_length * 43.27 / np.hypot(*SIZE))
+        Image.fromarray(cv2.cvtColor(img, cv2.COLOR_BGR2RGB)).save(folder / f"view{k}.jpg", exif=exif, quality=95)
+    out = tmp_path / "out"
+    assert main(["sfm", str(folder), "-o", str(out), "--features", "1500", "--max-size", "0", "--triplets-per-image", "3"]) == 0
+    assert "f EXIF" in capsys.readouterr().out
+    report = json.loads((out / "report.json").read_text())
+    for k, cam in enumerate(report["cameras"]):
+        assert cam["image_prior"] == pytest.approx(exif_focal_length(folder / f"view{k}.jpg"))
+        assert abs(cam["image_prior"] / cameras[k].focal_length - 1) < 0.05  # the 35 mm value is rounded to whole mm
+        if cam["determined"]:
+            assert "the EXIF focal length is" in cam["statement"]
+        else:
+            assert cam["prior_source"] == "EXIF focal length"

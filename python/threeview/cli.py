@@ -363,13 +363,15 @@ def _sfm(args: argparse.Namespace) -> int:
     with _executor(args, threads=LOCAL_THREADS) as executor:
         print(f"threeview {__version__} sfm: {args.input}, features and triplets on {executor.describe()}", file=sys.stderr)
         result = sfm.sfm(args.input, args.out, options, executor=executor)
-    print(f"\n{'image':<28} {'registered':>10} {'f self-cal':>11} {'+-':>7} {'f mapped':>10}")
+    exif = any(e["self_calibration"]["image_prior"] is not None for e in result.report["images"])
+    print(f"\n{'image':<28} {'registered':>10} {'f self-cal':>11} {'+-':>7} {'f mapped':>10}" + (f" {'f EXIF':>10}" if exif else ""))
     for entry in result.report["images"]:
         cal = entry["self_calibration"]
         f = f"{cal['focal_length']:.1f}" if cal["focal_length"] else "-"
         sd = f"{100 * cal['rel_std']:.2g}%" if cal["rel_std"] is not None else "-"
         mapped = f"{entry['mapped']['focal_length']:.1f}" if entry["registered"] else "-"
-        print(f"{entry['name'][-28:]:<28} {'yes' if entry['registered'] else 'NO':>10} {f:>11} {sd:>7} {mapped:>10}")
+        carried = f" {cal['image_prior']:>10.1f}" if cal["image_prior"] is not None else f" {'-':>10}" if exif else ""
+        print(f"{entry['name'][-28:]:<28} {'yes' if entry['registered'] else 'NO':>10} {f:>11} {sd:>7} {mapped:>10}{carried}")
         if not entry["registered"]:
             print(f"    not registered: {entry['not_registered_because']}")
     for cam in result.report["cameras"]:

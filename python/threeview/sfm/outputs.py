@@ -47,7 +47,8 @@ def write_tum(path: Path, timestamps, poses) -> Path:
 
 def plot_focal_estimates(path: Path, names, calibrations, truth=None) -> Path:
     """Each image's focal estimates across its triplets (dots, error bars: one standard
-    deviation; hollow: not used), the combined value and its band, and the truth if given."""
+    deviation; hollow: not used), the combined value and its band, the images' own prior (EXIF,
+    dashed) where they carry one, and the truth if given."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -69,9 +70,14 @@ def plot_focal_estimates(path: Path, names, calibrations, truth=None) -> Path:
             ax.hlines(cal.focal_length, lo, hi, color=colour, lw=1.5)
             sd = min(cal.rel_std, PLOT_SD_CAP)
             ax.fill_between([lo, hi], cal.focal_length * np.exp(-sd), cal.focal_length * np.exp(sd), color=colour, alpha=0.12)
+    carried = [c for c in calibrations if c.image_prior is not None]
+    for k, c in enumerate(carried):
+        ax.hlines(c.image_prior, min(c.images) - 0.4, max(c.images) + 0.4, color="tab:purple", lw=1.2, ls="--",
+                  label=c.image_prior_source if k == 0 else None)
     if truth is not None:
         ax.plot(range(len(truth)), truth, "g_", ms=18, mew=2, label="truth")
-        ax.legend(loc="best")
+    if truth is not None or carried:
+        ax.legend(loc="best", fontsize=7)
     ax.set_xticks(range(len(names)))
     ax.set_xticklabels(names, rotation=60, ha="right", fontsize=7)
     ax.set_yscale("log")

@@ -68,12 +68,13 @@ def main():
             results = {}
             for cached_all in (False, True):
                 results[cached_all] = graph_of(files, sizes, folder / ("all" if cached_all else "window"), cached_all)
+            store = results[False][0].features
+            per_frame = np.mean([store[v].keypoints.nbytes + store[v].descriptors.nbytes for v in range(n)]) / 2**20
         (now, peak_now, wall_now), (before, peak_before, wall_before) = results[False], results[True]
         assert now.edges.keys() == before.edges.keys() and now.tried == before.tried
         for key, e in now.edges.items():
             b = before.edges[key]
             assert np.array_equal(e.matches, b.matches) and np.array_equal(e.inliers, b.inliers) and np.array_equal(e.F, b.F)
-        per_frame = np.mean([now.features[v].keypoints.nbytes + now.features[v].descriptors.nbytes for v in range(n)]) / 2**20
         rows.append(f"| {n} | {len(now.tried)} | {len(now.edges)} | {per_frame:.2f} MB | {peak_before:.0f} MB | {peak_now:.0f} MB | "
                     f"{wall_before:.1f} s | {wall_now:.1f} s |")
         print(rows[-1], flush=True)

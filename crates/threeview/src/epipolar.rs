@@ -44,6 +44,19 @@ pub const LOSS_SCALE_RANGE: (f64, f64) = (1e-6, 1e6);
 /// Inliers a pair needs (the fundamental matrix has 7 degrees of freedom).
 pub const MIN_PAIR_INLIERS: usize = 8;
 
+/// A fit stops when a step lowers the robust cost by less than this fraction of it (Ceres's
+/// default `function_tolerance`). The cost's own statistical spread over thousands of matches
+/// is many orders larger, and on real and forward-moving triplets the focal lengths then stand
+/// within about 1e-5 of their values at a 1e-11 tolerance, far inside their standard
+/// deviations (1e-3 and more), at half the iterations: the Gauss-Newton model of the Sampson
+/// errors near in-image epipoles is poor, and LM creeps along such valleys for tens of steps
+/// that change the cost by 1e-6 to 1e-10 of itself. Exact data still converge fully: there each
+/// step divides the cost by a large factor, until the step itself is negligible.
+pub const FUNCTION_TOLERANCE: f64 = 1e-6;
+
+/// A fit also stops when the step's norm (log focal lengths, radians, unit baseline) is below this.
+const STEP_TOLERANCE: f64 = 1e-11;
+
 /// Which focal lengths the refinement fits.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum FocalFit {
@@ -485,7 +498,7 @@ fn fit(
                 cost = trial_cost;
                 lambda = (lambda * 0.1).max(1e-12);
                 improved = true;
-                if decrease < 1e-11 || delta.norm() < 1e-11 {
+                if decrease < FUNCTION_TOLERANCE || delta.norm() < STEP_TOLERANCE {
                     return (state, iteration + 1, true);
                 }
                 break;

@@ -126,11 +126,16 @@ fn noisy_matches_lead_from_a_disturbed_start_to_the_minimum_reached_from_the_tru
         let start = gauge(&disturbed(&truth, &mut rng, 0.05, 0.01, 0.03));
         let fit = refine_on_matches(&start, &views(&m), Some(&all), &[], &opts).expect("solvable");
         let from_truth = refine_on_matches(&truth, &views(&m), Some(&all), &[], &opts).expect("solvable");
+        // The same minimum, to within what the fits' stopping rule leaves: a small fraction of
+        // the focal lengths' standard deviations (about 2 % at most here), rotations and
+        // centres within 1e-3 (radians, baselines).
         let (fe, re, ce) = errors(&fit.cameras, &from_truth.cameras);
-        assert!(fe < 1e-6 && re < 1e-6 && ce < 1e-6, "trial {trial}: {fe:e} {re:e} {ce:e}\n{fit:?}\n{from_truth:?}");
+        let sd = fit.focal_std.iter().copied().fold(f64::INFINITY, f64::min);
+        assert!(fe < 0.1 * sd && re < 1e-3 && ce < 1e-3, "trial {trial}: {fe:e} (sd {sd:e}) {re:e} {ce:e}\n{fit:?}\n{from_truth:?}");
         assert!(fit.converged && from_truth.converged);
-        // One minimum, one cost: what multi-start selection compares.
-        assert!(fit.cost > 0.0 && (fit.cost - from_truth.cost).abs() < 1e-9 * fit.cost, "{} against {}", fit.cost, from_truth.cost);
+        // One minimum, one cost (to the stopping rule's tolerance): what multi-start selection compares.
+        let tolerance = threeview::epipolar::FUNCTION_TOLERANCE;
+        assert!(fit.cost > 0.0 && (fit.cost - from_truth.cost).abs() < tolerance * fit.cost, "{} against {}", fit.cost, from_truth.cost);
     }
 }
 

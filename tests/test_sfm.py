@@ -622,3 +622,18 @@ def test_cli_sfm_on_photos_with_exif_reports_the_exif_focal_lengths(zoom, tmp_pa
             assert "the EXIF focal length is" in cam["statement"]
         else:
             assert cam["prior_source"] == "EXIF focal length"
+
+
+def test_one_mapper_thread_gives_the_same_model_every_time(run, tmp_path):
+    from threeview.sfm import colmap as colmap_io
+
+    _, out = run
+    models = [colmap_io.map_incremental(out / "database.db", out / "images", tmp_path / f"m{k}", threads=1, verbose=False)
+              for k in range(2)]
+    poses = [{im.name: (np.asarray(im.cam_from_world().matrix()), m.cameras[im.camera_id].params.copy())
+              for im in m.images.values() if im.has_pose} for m in models]
+    assert poses[0].keys() == poses[1].keys() and len(poses[0]) >= N_VIEWS
+    for name, (pose, params) in poses[0].items():
+        assert np.array_equal(pose, poses[1][name][0]) and np.array_equal(params, poses[1][name][1]), name
+    with pytest.raises(InvalidInputError, match="mapper_threads"):
+        sfm(ImageSet([], ["a.png"] * 3, tmp_path, sizes=[(64, 64)] * 3), tmp_path / "o", SfmOptions(mapper_threads=-1))

@@ -357,7 +357,8 @@ def _sfm(args: argparse.Namespace) -> int:
                              focal_prior=args.focal_prior, use_exif=not args.ignore_exif, known_focal=args.known_focal,
                              principal_point=args.principal_point, n_features=args.features, contrast_threshold=args.contrast_threshold, max_size=args.max_size or None,
                              threshold=args.threshold, clahe=args.clahe, mask=mask, step=args.step,
-                             keyframes=False if args.all_frames else None, mapper=args.mapper, seed=args.seed)
+                             keyframes=False if args.all_frames else None, mapper=args.mapper, seed=args.seed,
+                             mapper_threads=args.mapper_threads)
     from .sfm.run import LOCAL_THREADS
 
     with _executor(args, threads=LOCAL_THREADS) as executor:
@@ -502,6 +503,8 @@ def main(argv: list[str] | None = None) -> int:
     sf.add_argument("--mapper", choices=["incremental", "global"], default="incremental",
                     help="pycolmap's incremental mapping seeded with the best triplet (default), or its global mapping (GLOMAP)")
     sf.add_argument("--seed", type=int, default=0)
+    sf.add_argument("--mapper-threads", type=int, default=0,
+                    help="COLMAP's threads in the mapping (default 0: every core; 1: the same model from run to run)")
     _add_executor_options(sf, 0, "0: this process, one thread per core, faster than a local cluster here: docs/batch.md")
     cal = sub.add_parser("calibrate", help="self-calibrate the cameras of a COLMAP database from its two-view geometries; "
                                            "write the focal lengths into it as priors")

@@ -98,7 +98,7 @@ SEEDED_INIT_TRIALS = 10
 
 
 def map_incremental(database: Path, image_dir: Path, out: Path, *, init_pair=None, refine_focal: bool = True, held_cameras=(),
-                    registrable: int | None = None, seed: int = 0, verbose: bool = True):
+                    registrable: int | None = None, seed: int = 0, threads: int = 0, verbose: bool = True):
     """pycolmap's incremental mapping of the database (its bundle adjustment refines the
     priors unless ``refine_focal`` is False; the cameras ``held_cameras`` (COLMAP ids) are held
     either way), started from ``init_pair`` (COLMAP image ids) when given. When that pair fails
@@ -106,7 +106,9 @@ def map_incremental(database: Path, image_dir: Path, out: Path, *, init_pair=Non
     COLMAP chooses its own starts, a new model wherever one stalls (its default
     ``multiple_models``): a start can stall after two images (on the endoscopy frames with an
     undetermined focal length held, at some values and not at others a few px away, docs/sfm.md).
-    Returns the largest reconstruction, or None; its files are in ``out/0``."""
+    ``threads``: COLMAP's threads (0: every core; 1: the same model from run to run, see
+    ``SfmOptions.mapper_threads``). Returns the largest reconstruction, or None; its files are in
+    ``out/0``."""
     import shutil
 
     import pycolmap
@@ -116,6 +118,7 @@ def map_incremental(database: Path, image_dir: Path, out: Path, *, init_pair=Non
         opts.min_model_size = 3
         opts.multiple_models = pair is None
         opts.random_seed = seed
+        opts.num_threads = threads or -1
         opts.ba_refine_focal_length = refine_focal
         opts.ba_refine_principal_point = False
         opts.constant_cameras = set(held_cameras)
@@ -150,7 +153,7 @@ def map_incremental(database: Path, image_dir: Path, out: Path, *, init_pair=Non
 
 
 def map_global(database: Path, image_dir: Path, out: Path, *, refine_focal: bool = True, held_cameras=(), seed: int = 0,
-               verbose: bool = True):
+               threads: int = 0, verbose: bool = True):
     """pycolmap's global mapping (GLOMAP: rotation averaging, global positioning, bundle
     adjustment) of the database, from its two-view geometries decomposed with the cameras'
     priors; its bundle adjustment refines the focal lengths unless ``refine_focal`` is False or
@@ -162,6 +165,7 @@ def map_global(database: Path, image_dir: Path, out: Path, *, refine_focal: bool
     opts.min_model_size = 3
     opts.multiple_models = False
     opts.random_seed = seed
+    opts.num_threads = threads or -1
     opts.mapper.bundle_adjustment.refine_focal_length = refine_focal and not held_cameras
     opts.mapper.bundle_adjustment.refine_principal_point = False
     out.mkdir(parents=True, exist_ok=True)

@@ -65,6 +65,11 @@ class SfmOptions:
     #: "incremental" (pycolmap's incremental mapping seeded with the best triplet) or "global" (GLOMAP).
     mapper: str = "incremental"
     seed: int = 0
+    #: COLMAP's threads in the mapping (0: every core, its default). Its threads change the last
+    #: digits of a model from run to run, which an incremental mapping can amplify (the zoom set:
+    #: largest focal error 0.67 or 1.15 %); 1 gives the same model every time, and on 2 cores
+    #: was no slower (docs/sfm.md).
+    mapper_threads: int = 0
     verbose: bool = True
 
 
@@ -120,6 +125,8 @@ def _validate(opts: SfmOptions) -> None:
         raise InvalidInputError(f"invalid per_image: {opts.per_image}, expected at least 1", "per_image")
     if opts.n_features < 8:
         raise InvalidInputError(f"invalid n_features: {opts.n_features}, at least 8 are needed", "n_features")
+    if isinstance(opts.mapper_threads, bool) or not isinstance(opts.mapper_threads, int) or opts.mapper_threads < 0:
+        raise InvalidInputError(f"invalid mapper_threads: {opts.mapper_threads!r}, expected 0 (every core) or more", "mapper_threads")
 
 
 def _principal_points(sizes, given):
@@ -151,10 +158,12 @@ def _mapped(stage: _Stages, opts: SfmOptions, db: Path, image_dir: Path, out: Pa
 
     def run(folder, held):
         if opts.mapper == "global":
-            return colmap_io.map_global(db, image_dir, folder, refine_focal=refine, held_cameras=held, seed=opts.seed, verbose=opts.verbose)
+            return colmap_io.map_global(db, image_dir, folder, refine_focal=refine, held_cameras=held, seed=opts.seed,
+                                        threads=opts.mapper_threads, verbose=opts.verbose)
         seed = _seed_pair(triplets)
         return colmap_io.map_incremental(db, image_dir, folder, init_pair=None if seed is None else (ids[seed[0]], ids[seed[1]]),
                                          refine_focal=refine, held_cameras=held, registrable=registrable, seed=opts.seed,
+                                         threads=opts.mapper_threads,
                                          verbose=opts.verbose)
 
     name = f"mapping (pycolmap {opts.mapper})"

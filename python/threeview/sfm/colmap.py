@@ -189,16 +189,17 @@ SAME_CAMERA_SHARE = 0.75
 MAX_PRINCIPAL_POINT_SHIFT = 0.1
 
 
-def _bundle_adjust(model, camera_ids, *, refine_principal_point: bool) -> bool:
+def _bundle_adjust(model, camera_ids, *, refine_principal_point: bool, threads: int = 0) -> bool:
     """One global bundle adjustment of ``model`` in place, the focal lengths of ``camera_ids``
     refined (and their principal points with ``refine_principal_point``), every other camera
-    held. Returns whether Ceres found a usable solution."""
+    held, on ``threads`` (0: every core). Returns whether Ceres found a usable solution."""
     import pycolmap
 
     opts = pycolmap.BundleAdjustmentOptions()
     opts.refine_focal_length = True
     opts.refine_principal_point = refine_principal_point
     opts.refine_extra_params = False
+    opts.ceres.solver_options.num_threads = threads or -1
     config = pycolmap.BundleAdjustmentConfig()
     for image_id in model.reg_image_ids():
         config.add_image(image_id)
@@ -209,7 +210,7 @@ def _bundle_adjust(model, camera_ids, *, refine_principal_point: bool) -> bool:
     return pycolmap.create_default_bundle_adjuster(opts, config, model).solve().is_solution_usable()
 
 
-def _one_camera_principal_point(model, camera_ids):
+def _one_camera_principal_point(model, camera_ids, threads: int = 0):
     """The principal point a bundle adjustment gives the registered images of ``camera_ids``
     (one image size) when they share one camera (their median focal length to start)."""
     import pycolmap
@@ -228,12 +229,12 @@ def _one_camera_principal_point(model, camera_ids):
         track = [el for el in point.track.elements if el.image_id in set(kept)]
         if len(track) >= 2:
             one.add_point3D(point.xyz, pycolmap.Track(track), point.color)
-    if not _bundle_adjust(one, {1}, refine_principal_point=True):
+    if not _bundle_adjust(one, {1}, refine_principal_point=True, threads=threads):
         return None
     return np.array([one.cameras[1].principal_point_x, one.cameras[1].principal_point_y])
 
 
-def estimate_principal_points(model, camera_ids):
+def estimate_principal_points(model, camera_ids, threads: int = 0):
     """The principal point of the cameras ``camera_ids`` (COLMAP ids) estimated by a final
     global bundle adjustment, one shared by all the registered images of one size, when at
     least ``MIN_IMAGES_FOR_PRINCIPAL_POINT`` of them, and ``SAME_CAMERA_SHARE`` of them, have
@@ -262,7 +263,7 @@ def estimate_principal_points(model, camera_ids):
             why = (f"only {n_alike} of the {n} images of its size have focal lengths within {SAME_FOCAL:.0%} of their median: "
                    "one principal point each is not pinned down")
         else:
-            shared = _one_camera_principal_point(model, alike)
+            shared = _one_camera_principal_point(model, alike, threads)
             why = "the bundle adjustment freeing it failed"
         if shared is not None:
             shift = float(np.linalg.norm(shared - np.median([[model.cameras[c].principal_point_x, model.cameras[c].principal_point_y]
@@ -279,7 +280,7 @@ def estimate_principal_points(model, camera_ids):
                    f"{w} x {h} with focal lengths alike, shared by all {n}" for c in cids}
     if not estimated:
         return model, how
-    if not _bundle_adjust(shared_model, estimated, refine_principal_point=False):
+    if not _bundle_adjust(shared_model, estimated, refine_principal_point=False, threads=threads):
         return model, how | {c: "held at the start (the bundle adjustment with the shared estimate failed)" for c in estimated}
     shared_model.update_point_3d_errors()  # the points' stored errors, as the written model reports them
     return shared_model, how

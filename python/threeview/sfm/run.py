@@ -65,7 +65,8 @@ class SfmOptions:
     #: "incremental" (pycolmap's incremental mapping seeded with the best triplet) or "global" (GLOMAP).
     mapper: str = "incremental"
     seed: int = 0
-    #: COLMAP's threads in the mapping (0: every core, its default). Its threads change the last
+    #: COLMAP's threads in the mapping and the principal point's bundle adjustment (0: every
+    #: core, its default). Its threads change the last
     #: digits of a model from run to run, which an incremental mapping can amplify (the zoom set:
     #: largest focal error 0.67 or 1.15 %); 1 gives the same model every time, and on 2 cores
     #: was no slower (docs/sfm.md).
@@ -393,7 +394,8 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
         model, held = _mapped(stage, opts, db, image_dir, out, triplets, ids, calibrations, mapping)
         camera_ids = {g + 1 for g in range(len(calibrations))} - held
         if model is not None and opts.principal_point is None and opts.known_focal is None:
-            model, pp_how = stage("principal point", colmap_io.estimate_principal_points, model, camera_ids)
+            model, pp_how = stage("principal point", colmap_io.estimate_principal_points, model, camera_ids,
+                                  threads=opts.mapper_threads)
             for cid, how in pp_how.items():
                 calibrations[cid - 1].principal_point_source = how
         if model is not None and opts.known_focal is None:

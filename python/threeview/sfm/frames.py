@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import os
 from concurrent.futures import ThreadPoolExecutor
-
 from pathlib import Path
 
 from ..pipeline import detect
@@ -62,7 +61,7 @@ def add_between_frames(graph: ViewGraph, images, settings: FeatureSettings, *, w
     features = FeatureStore(every, cache_size(None if window is None else window + 2 * NEIGHBOUR_KEYFRAMES))
     frame_of = list(images.frame_indices) + list(images.between)
     # Matched in frame order, so that the store's window of features serves the pairs in flight;
-    # kept in the pairs' order.
+    # the edges are then kept in the pairs' order, as before the store.
     pairs = sorted((p for p in mapping_pairs(images.frame_indices, images.between, window) if p not in graph.tried),
                    key=lambda p: sorted((frame_of[p[0]], frame_of[p[1]])))
     edges, tried = match_pairs(features, pairs, threshold=threshold, seed=seed, verbose=verbose,

@@ -89,11 +89,10 @@ _EXIF_IFD, _EXIF_FOCAL_TAGS = 0x8769, (0x920A, 0xA405)
 
 
 def exif_focal_length(path: Path) -> float | None:
-    """The focal length in pixels that COLMAP reads from an image file's EXIF (its
-    35 mm-equivalent focal length over the film's 43.27 mm diagonal, times the image's, or the focal length in mm
-    over the sensor width of its camera database or of the focal plane resolution), None when
-    the file has no usable tag. Pillow reads only the header, so pycolmap decodes just the files
-    that have a focal length tag."""
+    """The focal length in pixels that COLMAP reads from an image file's EXIF (the 35 mm-equivalent
+    focal length times the image's diagonal over the film's 43.27 mm, or the focal length in mm
+    over the sensor width from its camera database), None when the file has no usable tag.
+    Pillow reads only the header, so pycolmap decodes just the files that have a focal length tag."""
     try:
         from PIL import Image
 

@@ -550,6 +550,18 @@ def test_exif_focal_length_is_read_as_colmap_reads_it(tmp_path):
     expected = 28 * np.hypot(640, 480) / 43.27
     assert exif_focal_length(tmp_path / "0.jpg") == pytest.approx(expected, rel=1e-9)
     assert exif_focal_length(tmp_path / "3.png") is None and exif_focal_length(tmp_path / "4.jpg") is None
+    # The same as pycolmap's reading, which decodes the file; and without the 35 mm tag, the focal
+    # length in mm over the sensor width of COLMAP's camera database (a 36 mm wide sensor).
+    assert exif_focal_length(tmp_path / "0.jpg") == pytest.approx(pycolmap.Bitmap.read(str(tmp_path / "0.jpg"), False).exif_focal_length())
+    from PIL import Image
+    from PIL.TiffImagePlugin import IFDRational
+
+    exif = Image.Exif()
+    exif[0x010F], exif[0x0110] = "Canon", "Canon EOS 5D Mark II"
+    exif.get_ifd(0x8769)[0x920A] = IFDRational(50, 1)
+    Image.open(tmp_path / "4.jpg").save(tmp_path / "mm.jpg", exif=exif)
+    assert exif_focal_length(tmp_path / "mm.jpg") == pytest.approx(50 / 36 * 640)
+    (tmp_path / "mm.jpg").unlink()
     images = read_inputs(tmp_path)
     assert images.exif_focal[:3] == [pytest.approx(expected)] * 3 and images.exif_focal[3:] == [None, None]
     assert read_inputs(tmp_path, exif=False).exif_focal == [None] * 5

@@ -84,27 +84,33 @@ def read_image(path: Path) -> np.ndarray:
     return img
 
 
-#: EXIF tags that give a focal length (Exif IFD): FocalLength (mm) and FocalLengthIn35mmFilm.
-_EXIF_IFD, _EXIF_FOCAL_TAGS = 0x8769, (0x920A, 0xA405)
+#: EXIF tags that give a focal length (Exif IFD): FocalLengthIn35mmFilm and FocalLength (mm).
+_EXIF_IFD, _FOCAL_35MM, _FOCAL_MM = 0x8769, 0xA405, 0x920A
+#: COLMAP's diagonal of the 36 x 24 mm film, over which it scales a 35 mm-equivalent focal length.
+_FILM_DIAGONAL_MM = 43.27
 
 
 def exif_focal_length(path: Path) -> float | None:
-    """The focal length in pixels that COLMAP reads from an image file's EXIF (the 35 mm-equivalent
-    focal length times the image's diagonal over the film's 43.27 mm, or the focal length in mm
-    over the sensor width from its camera database), None when the file has no usable tag.
-    Pillow reads only the header, so pycolmap decodes just the files that have a focal length tag."""
+    """The focal length in pixels that COLMAP reads from an image file's EXIF, None when the file
+    has no usable tag. As COLMAP (`Bitmap::ExifFocalLength`): the 35 mm-equivalent focal length
+    times the image's diagonal over the film's, first; else the focal length in mm over the sensor
+    width of COLMAP's camera database. The first needs only the header (Pillow reads just that);
+    for the second pycolmap decodes the file (0.1 s for 6 megapixels)."""
     try:
         from PIL import Image
 
         with Image.open(path) as im:
-            tags = im.getexif().get_ifd(_EXIF_IFD)
-        if not any(tags.get(t) for t in _EXIF_FOCAL_TAGS):
+            tags, (w, h) = im.getexif().get_ifd(_EXIF_IFD), im.size
+        f35 = float(tags.get(_FOCAL_35MM) or 0)
+        if f35 > 0:
+            return f35 * float(np.hypot(w, h)) / _FILM_DIAGONAL_MM
+        if not tags.get(_FOCAL_MM):
             return None
         import pycolmap
 
         bitmap = pycolmap.Bitmap.read(str(path), False)
         f = None if bitmap is None else bitmap.exif_focal_length()
-    except (OSError, ValueError, SyntaxError):  # no header Pillow can read, or a malformed EXIF block
+    except (OSError, ValueError, TypeError, SyntaxError):  # no header Pillow can read, or a malformed EXIF block
         return None
     return float(f) if f is not None and np.isfinite(f) and f > 0 else None
 

@@ -489,7 +489,8 @@ def main(argv: list[str] | None = None) -> int:
     sf.add_argument("--all-frames", action="store_true", help="videos: every frame at --step a keyframe, in the view graph and its triplets (default: keyframes by parallax or lost overlap; every frame is mapped either way)")
     sf.add_argument("--triplets-per-image", type=int, default=4, help="strongest triplets kept per image (default 4; 0: all)")
     sf.add_argument("--focal-prior", type=float, help="approximate focal length (pixels), used where the images do not determine it "
-                                                      "(default: the images' EXIF focal length, else 1.2 x the image size)")
+                                                      "(default: the images' EXIF focal length, else the triplets' estimate as a mere start, "
+                                                      "else 1.2 x the image size)")
     sf.add_argument("--ignore-exif", action="store_true", help="do not use the images' EXIF focal lengths (e.g. cropped images)")
     sf.add_argument("--known-focal", type=float, help="calibrated focal length (pixels), held by the mapper")
     sf.add_argument("--principal-point", type=float, nargs=2, metavar=("CX", "CY"),

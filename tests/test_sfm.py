@@ -87,7 +87,7 @@ def test_sfm_model_loads_in_pycolmap(run):
         assert (out / name).stat().st_size > 0
 
 
-def test_a_two_process_cluster_gives_the_serial_triplets_and_calibrations(run, image_set, tmp_path):
+def test_a_two_process_cluster_gives_the_serial_view_graph_triplets_and_calibrations(run, image_set, tmp_path):
     from dataclasses import asdict
 
     from distributed import get_task_stream
@@ -99,7 +99,10 @@ def test_a_two_process_cluster_gives_the_serial_triplets_and_calibrations(run, i
         spread = sfm(image_set, tmp_path, OPTIONS, executor=cluster)
         workers = set(cluster.client.scheduler_info()["workers"])
     ran = {(task["key"].split("-")[0], task["worker"]) for task in stream.data}
-    assert {k for k, _ in ran} == {"features", "triplet"} and {w for _, w in ran} == workers  # both stages, both workers
+    assert {k for k, _ in ran} == {"features", "matching", "triplet"} and {w for _, w in ran} == workers  # every stage, both workers
+    assert spread.graph.tried == serial.graph.tried and spread.graph.edges.keys() == serial.graph.edges.keys()
+    for key, edge in serial.graph.edges.items():
+        assert np.array_equal(spread.graph.edges[key].F, edge.F) and np.array_equal(spread.graph.edges[key].inliers, edge.inliers)
     assert len(spread.triplets) == len(serial.triplets) > 3
     np.testing.assert_equal([asdict(t) for t in spread.triplets], [asdict(t) for t in serial.triplets])
     np.testing.assert_equal([asdict(c) for c in spread.calibrations], [asdict(c) for c in serial.calibrations])

@@ -362,7 +362,7 @@ def _sfm(args: argparse.Namespace) -> int:
     from .sfm.run import LOCAL_THREADS
 
     with _executor(args, threads=LOCAL_THREADS) as executor:
-        print(f"threeview {__version__} sfm: {args.input}, features and triplets on {executor.describe()}", file=sys.stderr)
+        print(f"threeview {__version__} sfm: {args.input}, features, matching and triplets on {executor.describe()}", file=sys.stderr)
         result = sfm.sfm(args.input, args.out, options, executor=executor)
     exif = any(e["self_calibration"]["image_prior"] is not None for e in result.report["images"])
     print(f"\n{'image':<28} {'registered':>10} {'f self-cal':>11} {'+-':>7} {'f mapped':>10}" + (f" {'f EXIF':>10}" if exif else ""))

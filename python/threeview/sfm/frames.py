@@ -40,11 +40,12 @@ def mapping_pairs(keyframe_frames, between_frames, window: int | None) -> list[t
 
 
 def add_between_frames(graph: ViewGraph, images, settings: FeatureSettings, *, window: int | None, mask=None,
-                       threshold: float = 1.0, seed: int = 0, verbose: bool = True) -> ViewGraph:
+                       threshold: float = 1.0, seed: int = 0, executor=None, verbose: bool = True) -> ViewGraph:
     """The view graph of the mapping: ``graph`` (the keyframes, its features in files) with each
     frame of ``images.between`` appended (image ``graph.n_images + k``, read from
     ``images.folder``, its features written beside the keyframes'), the ``mapping_pairs`` not in
-    ``graph`` matched and a robust F per pair, edges by the view graph's rule."""
+    ``graph`` matched and a robust F per pair (on a cluster ``executor``, as ``match_pairs``),
+    edges by the view graph's rule."""
     folder = Path(graph.feature_files[0]).parent
     files = [str(folder / f"{graph.n_images + k:05d}.npz") for k in range(len(images.between))]
 
@@ -65,7 +66,7 @@ def add_between_frames(graph: ViewGraph, images, settings: FeatureSettings, *, w
     pairs = sorted((p for p in mapping_pairs(images.frame_indices, images.between, window) if p not in graph.tried),
                    key=lambda p: sorted((frame_of[p[0]], frame_of[p[1]])))
     edges, tried = match_pairs(features, pairs, threshold=threshold, seed=seed, verbose=verbose,
-                               desc="matching + F, frames between keyframes")
+                               desc="matching + F, frames between keyframes", executor=executor, files=every)
     edges, tried = dict(sorted(edges.items())), dict(sorted(tried.items()))
     sizes = list(graph.image_sizes) + [graph.image_sizes[0]] * len(images.between)
     return ViewGraph(sizes, features, {**graph.edges, **edges}, {**graph.tried, **tried}, every)

@@ -371,7 +371,7 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
         model, mapping, names = None, graph, list(images.names)
         if graph.edges and images.between:
             mapping = stage("frames between keyframes", add_between_frames, graph, images, features, window=window, mask=opts.mask,
-                            threshold=opts.threshold, seed=opts.seed, verbose=opts.verbose)
+                            threshold=opts.threshold, seed=opts.seed, executor=executor, verbose=opts.verbose)
             names += [frame_name(f) for f in images.between]
         db = out / "database.db"
         if graph.edges:

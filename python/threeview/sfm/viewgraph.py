@@ -1,7 +1,8 @@
 """The view graph: SIFT once per image (one executor task each: the worker reads the image file
 and writes its features into a folder of the run), matching of the chosen pairs (every
-pair, or a sliding window for a sequence) and a robust F per pair (``threeview.find_fundamental``)
-in this process; the pairs with enough F inliers are its edges."""
+pair, or a sliding window for a sequence) and a robust F per pair (``threeview.find_fundamental``),
+on threads in this process or, on a cluster, in executor tasks that read the features' files;
+the pairs with enough F inliers are its edges."""
 
 from __future__ import annotations
 
@@ -191,8 +192,8 @@ def build_view_graph(image_files, image_sizes, feature_dir, *, mask=None, settin
     """Features, matches and robust F's of the images in ``image_files`` (of sizes
     ``image_sizes``, (w, h)); ``window`` None matches every pair, otherwise each image with the
     next ``window`` (videos). The features are extracted on ``executor`` (default serial) into
-    ``feature_dir``, which its workers must see at the same path; ``mask`` (one array for every
-    image) is written there for them."""
+    ``feature_dir``, which its workers must see at the same path (on a cluster they match the
+    pairs from there too); ``mask`` (one array for every image) is written there for them."""
     from ..executor import Executor
 
     feature_dir = Path(feature_dir)
@@ -208,24 +209,62 @@ def build_view_graph(image_files, image_sizes, feature_dir, *, mask=None, settin
         if outcome.error is not None:
             raise outcome.error
     feats = FeatureStore(files, cache_size(window))
-    edges, tried = match_pairs(feats, candidate_pairs(len(feats), window), threshold=threshold, seed=seed, verbose=verbose)
+    edges, tried = match_pairs(feats, candidate_pairs(len(feats), window), threshold=threshold, seed=seed, verbose=verbose,
+                               executor=executor, files=files)
     return ViewGraph([tuple(s) for s in image_sizes], feats, edges, tried, files)
 
 
+#: Pairs per matching task on a cluster: enough work (~0.1 s a pair) to amortise a task's
+#: scheduling and its feature files' reading, few enough to spread over the workers.
+PAIRS_PER_TASK = 16
+
+
 def match_pairs(feats: Sequence[Features], pairs, *, threshold: float = 1.0, seed: int = 0, verbose: bool = True,
-                desc: str = "matching + F"):
+                desc: str = "matching + F", executor=None, files=None):
     """``verify_pair`` on each pair (i, j) of ``pairs`` (indices into ``feats``): (edges by
-    ``is_edge``, tried: pair -> (matches, F inliers))."""
+    ``is_edge``, tried: pair -> (matches, F inliers)). On a cluster ``executor`` (with the
+    features' ``files``, which its workers must see) in tasks of ``PAIRS_PER_TASK`` pairs; else
+    on threads here. The results are the same either way."""
+    pairs = list(pairs)
+    if executor is not None and executor.client is not None and files is not None:
+        chunks = [pairs[k:k + PAIRS_PER_TASK] for k in range(0, len(pairs), PAIRS_PER_TASK)]
+        tasks = [([(files[i], files[j]) for i, j in chunk], threshold, seed) for chunk in chunks]
+        found: dict = {}
+        for outcome in progress(executor.map(verify_file_pairs, tasks, name="matching"), total=len(tasks), desc=desc,
+                                verbose=verbose):
+            if outcome.error is not None:
+                raise outcome.error
+            found.update(zip(chunks[outcome.index], outcome.value))
+        return _edges((pair, *found[pair]) for pair in pairs)
 
     def verify(pair):
         return (pair, *verify_pair(feats[pair[0]], feats[pair[1]], threshold, seed))
 
-    edges, tried = {}, {}
-    # Matching needs both images' descriptors: threads in this process (the BLAS products and the
-    # RANSAC release the GIL), in the pairs' order, so that a store's window of features serves them.
+    # Threads in this process (the BLAS products and the RANSAC release the GIL), in the pairs'
+    # order, so that a store's window of features serves them.
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
-        for (i, j), m, F, inliers in progress(pool.map(verify, pairs), total=len(pairs), desc=desc, verbose=verbose):
-            tried[(i, j)] = (len(m), 0 if inliers is None else int(inliers.sum()))
-            if is_edge(m, inliers):
-                edges[(i, j)] = Edge(i, j, F, m, inliers)
+        return _edges(progress(pool.map(verify, pairs), total=len(pairs), desc=desc, verbose=verbose))
+
+
+def _edges(verified):
+    """(edges, tried) of ``((i, j), matches, F, inliers)`` in the pairs' order."""
+    edges, tried = {}, {}
+    for (i, j), m, F, inliers in verified:
+        tried[(i, j)] = (len(m), 0 if inliers is None else int(inliers.sum()))
+        if is_edge(m, inliers):
+            edges[(i, j)] = Edge(i, j, F, m, inliers)
     return edges, tried
+
+
+def verify_file_pairs(task) -> list:
+    """One executor task: ([(features file i, features file j), ...], threshold, seed) ->
+    ``verify_pair`` of each pair, (matches, F, inliers). Runs on a worker, which reads the files."""
+    file_pairs, threshold, seed = task
+    loaded: dict[str, Features] = {}
+
+    def feats(path):
+        if path not in loaded:
+            loaded[path] = load_features(path)
+        return loaded[path]
+
+    return [verify_pair(feats(a), feats(b), threshold, seed) for a, b in file_pairs]

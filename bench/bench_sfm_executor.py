@@ -118,7 +118,7 @@ def main() -> int:
     serial, two = runs[0], runs[2]
     lines += ["",
               f"2 workers against serial: {serial['features'] / two['features']:.2f}x the images per minute, "
-              f"{serial['matching'] / two['matching']:.2f}x the pairs per minute ({n_pairs} pairs, tasks of {PAIRS_PER_TASK}), "
+              f"{serial['matching'] / two['matching']:.2f}x the pairs per minute ({n_pairs} pairs, tasks of up to {PAIRS_PER_TASK}), "
               f"{serial['triplets'] / two['triplets']:.2f}x the triplets per minute, before the cluster's start-up of "
               f"{two['startup']:.1f} s. A triplet task pickles to {task_kb:.0f} kB (median), its three images' keypoints "
               f"and descriptors, which the worker reads from the run's feature files instead, are {features_mb:.1f} MB. Serially, OpenCV's SIFT threads and the core's rayon threads already spread one image or "

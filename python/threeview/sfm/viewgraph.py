@@ -214,20 +214,22 @@ def build_view_graph(image_files, image_sizes, feature_dir, *, mask=None, settin
     return ViewGraph([tuple(s) for s in image_sizes], feats, edges, tried, files)
 
 
-#: Pairs per matching task on a cluster: enough work (~0.1 s a pair) to amortise a task's
-#: scheduling and its feature files' reading, few enough to spread over the workers.
-PAIRS_PER_TASK = 16
+#: Pairs per matching task on a cluster, at most: enough work (~0.1 s a pair) to amortise a
+#: task's scheduling and its feature files' reading; fewer when that would leave a worker fewer
+#: than ``TASKS_PER_WORKER`` tasks, so that the last ones still spread over the workers.
+PAIRS_PER_TASK, TASKS_PER_WORKER = 16, 4
 
 
 def match_pairs(feats: Sequence[Features], pairs, *, threshold: float = 1.0, seed: int = 0, verbose: bool = True,
                 desc: str = "matching + F", executor=None, files=None):
     """``verify_pair`` on each pair (i, j) of ``pairs`` (indices into ``feats``): (edges by
     ``is_edge``, tried: pair -> (matches, F inliers)). On a cluster ``executor`` (with the
-    features' ``files``, which its workers must see) in tasks of ``PAIRS_PER_TASK`` pairs; else
-    on threads here. The results are the same either way."""
+    features' ``files``, which its workers must see) in tasks of up to ``PAIRS_PER_TASK`` pairs;
+    else on threads here. The results are the same either way."""
     pairs = list(pairs)
     if executor is not None and executor.client is not None and files is not None:
-        chunks = [pairs[k:k + PAIRS_PER_TASK] for k in range(0, len(pairs), PAIRS_PER_TASK)]
+        size = max(1, min(PAIRS_PER_TASK, len(pairs) // (TASKS_PER_WORKER * executor.workers)))
+        chunks = [pairs[k:k + size] for k in range(0, len(pairs), size)]
         tasks = [([(files[i], files[j]) for i, j in chunk], threshold, seed) for chunk in chunks]
         found: dict = {}
         for outcome in progress(executor.map(verify_file_pairs, tasks, name="matching"), total=len(tasks), desc=desc,

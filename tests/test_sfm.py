@@ -208,6 +208,13 @@ def test_calibrate_writes_priors_into_a_pycolmap_database(zoom, tmp_path):
     for cal, cid in zip(cals, camera_ids):
         assert written[cid].has_prior_focal_length
         assert written[cid].params[0] == pytest.approx(cal.prior)
+    # The same triplets on a two-process cluster, from the database's features written beside it for the run.
+    from threeview.executor import Executor
+
+    with Executor(workers=2, dashboard_address=None) as cluster:
+        spread, _, _, _ = calibrate(db, verbose=False, write=False, executor=cluster)
+    assert [(c.focal_length, c.rel_std, c.determined) for c in spread] == [(c.focal_length, c.rel_std, c.determined) for c in cals]
+    assert not any(p.name.startswith("threeview-features-") for p in tmp_path.iterdir())
     mine = cals[camera_ids.index(own.camera_id)]
     assert mine.image_prior == pytest.approx(own.params[0])
     if mine.determined:

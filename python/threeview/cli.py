@@ -385,8 +385,12 @@ def _sfm(args: argparse.Namespace) -> int:
 def _calibrate(args: argparse.Namespace) -> int:
     from . import sfm
 
-    cals, triplets, names, _ = sfm.calibrate(args.database, single_camera=args.single_camera, per_image=args.triplets_per_image or None,
-                                             focal_prior=args.focal_prior, write=not args.dry_run)
+    from .sfm.run import LOCAL_THREADS
+
+    with _executor(args, threads=LOCAL_THREADS) as executor:
+        cals, triplets, names, _ = sfm.calibrate(args.database, single_camera=args.single_camera,
+                                                 per_image=args.triplets_per_image or None, focal_prior=args.focal_prior,
+                                                 write=not args.dry_run, executor=executor)
     print(f"{len(triplets)} triplets, {sum(t.reliable for t in triplets)} reliable")
     for cal in cals:
         who = ", ".join(names[v] for v in cal.images[:3]) + (" ..." if len(cal.images) > 3 else "")
@@ -516,6 +520,7 @@ def main(argv: list[str] | None = None) -> int:
     cal.add_argument("--focal-prior", type=float, help="written where the images do not determine the focal length "
                                                        "(default: the camera's own prior, e.g. its EXIF focal length, is kept)")
     cal.add_argument("--dry-run", action="store_true", help="print the focal lengths, leave the database unchanged")
+    _add_executor_options(cal, 0, "0: this process, one thread per core")
     args = parser.parse_args(argv)
     try:
         if args.command == "sfm":

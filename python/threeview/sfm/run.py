@@ -410,20 +410,27 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
 
 
 def calibrate(database, *, single_camera: bool = False, per_image: int | None = PER_IMAGE, focal_prior: float | None = None,
-              write: bool = True, verbose: bool = True, threshold: float = 1.0):
+              write: bool = True, verbose: bool = True, threshold: float = 1.0, executor=None):
     """``threeview calibrate``: the view graph of a COLMAP database -> triplet initialisations
     -> one self-calibrated focal length per camera of the database (``single_camera``: one for
     all of them) -> written into its cameras as priors (``write``). A camera that the images
     do not determine keeps the prior the database already has (COLMAP's EXIF focal length),
     else gets the user's ``focal_prior`` or its start value. Every written focal length is
-    flagged as a prior, as ``sfm``'s database does (docs/sfm.md says why). Returns
-    (calibrations, triplets, image names, COLMAP camera ids)."""
+    flagged as a prior, as ``sfm``'s database does (docs/sfm.md says why). The triplets run on
+    ``executor`` (default: this process, one thread per core); for a cluster's workers the
+    database's features are written beside it for the run. Returns (calibrations, triplets,
+    image names, COLMAP camera ids)."""
     graph, names, _, groups, pp, db_priors = colmap_io.read_database(Path(database))
     camera_ids = list(groups)
     single = single_camera or len(camera_ids) == 1
     group_list = [list(range(len(names)))] if single else [groups[c] for c in camera_ids]
+    if executor is None:
+        from ..executor import Executor
+
+        executor = Executor(workers=0, threads=LOCAL_THREADS)
     triplets = run_triplets(graph, select_triplets(graph, per_image), pp, inlier_px=threshold, verbose=verbose,
-                            focal_mode="equal-project" if single else "free")
+                            focal_mode="equal-project" if single else "free", executor=executor,
+                            feature_folder=Path(database).resolve().parent)
     cals = self_calibrate(triplets, graph.image_sizes, groups=group_list, focal_prior=focal_prior, shared_in_triplets=single,
                           image_priors=db_priors, image_prior_source="database's prior focal length")
     if write:

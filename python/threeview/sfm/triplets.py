@@ -139,13 +139,13 @@ def run_triplet(task: TripletTask) -> TripletEstimate:
 
 
 @contextlib.contextmanager
-def _feature_files(graph: ViewGraph):
+def _feature_files(graph: ViewGraph, folder=None):
     """The graph's feature files, or (a graph read from a database) its features written into a
-    temporary folder of this machine for the duration."""
+    temporary folder inside ``folder`` (default: the system's) for the duration."""
     if graph.feature_files is not None:
         yield graph.feature_files
         return
-    with tempfile.TemporaryDirectory(prefix="threeview-features-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="threeview-features-", dir=folder) as tmp:
         files = [str(Path(tmp) / f"{v:05d}.npz") for v in range(graph.n_images)]
         for f, feats in zip(files, graph.features):
             save_features(f, feats)
@@ -165,13 +165,15 @@ def triplet_tasks(graph: ViewGraph, selected, principal_points, feature_files, *
 
 
 def run_triplets(graph: ViewGraph, selected, principal_points, *, focal_mode: str = "free", inlier_px: float = 1.0,
-                 executor=None, verbose: bool = True) -> list[TripletEstimate]:
+                 executor=None, feature_folder=None, verbose: bool = True) -> list[TripletEstimate]:
     """The three-view initialisation of each selected triplet on ``executor`` (default serial;
-    a cluster's workers must see the graph's feature files), in the order of ``selected``. A
-    failed initialisation, or a triplet whose workers kept dying, is recorded, not raised."""
+    a cluster's workers must see the graph's feature files: a graph read from a database has
+    none, and its features are written into ``feature_folder`` for the run), in the order of
+    ``selected``. A failed initialisation, or a triplet whose workers kept dying, is recorded,
+    not raised."""
     from ..executor import Executor
 
-    with _feature_files(graph) as files:
+    with _feature_files(graph, feature_folder) as files:
         tasks = triplet_tasks(graph, selected, principal_points, files, focal_mode=focal_mode, inlier_px=inlier_px)
         estimates: list = [None] * len(tasks)
         outcomes = (executor or Executor(workers=0)).map(run_triplet, tasks, name="triplet")

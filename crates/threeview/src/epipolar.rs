@@ -31,7 +31,7 @@ use crate::error::{Error, Result};
 use crate::frame::check_points;
 use crate::geometry::{cross_matrix, rotation_exp, rotation_maximising_trace};
 use crate::three_view::{Camera, PairMatches, PAIRS};
-use crate::simd::wide_variants;
+use crate::pair_term::{pair_normal_sums, sampson, CentredPair};
 use crate::track_term::{self, ProjectionDerivative, Tracks, MAX_PARAMETERS};
 use nalgebra::{DMatrix, DVector, Matrix3, Matrix3x4, SMatrix, SVector, Vector2, Vector3};
 
@@ -170,36 +170,6 @@ impl State {
 /// `diag(1/fr, 1/fr, 1) M diag(1/fc, 1/fc, 1)`.
 fn scale_rows_cols(m: &Matrix3<f64>, fr: f64, fc: f64) -> Matrix3<f64> {
     Matrix3::from_fn(|r, c| m[(r, c)] * if r < 2 { 1.0 / fr } else { 1.0 } * if c < 2 { 1.0 / fc } else { 1.0 })
-}
-
-/// Matches of one pair as homogeneous vectors centred on the principal points.
-struct CentredPair {
-    a: Vec<Vector3<f64>>,
-    b: Vec<Vector3<f64>>,
-}
-
-/// Sampson error `b^T F a / sqrt(g1^2 + g2^2 + h1^2 + h2^2)`, `g = F a`, `h = F^T b`, and its
-/// gradient with respect to F: `b a^T / n - (e / n^3) (P g a^T + b (P h)^T)`, `P = diag(1, 1, 0)`.
-fn sampson_with_gradient(f: &Matrix3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) -> Option<(f64, Matrix3<f64>)> {
-    let g = f * a;
-    let h = f.transpose() * b;
-    let n2 = g.x * g.x + g.y * g.y + h.x * h.x + h.y * h.y;
-    if !(n2 > 0.0) {
-        return None;
-    }
-    let n = n2.sqrt();
-    let e = b.dot(&g);
-    let pg = Vector3::new(g.x, g.y, 0.0);
-    let ph = Vector3::new(h.x, h.y, 0.0);
-    let grad = (b * a.transpose()) / n - (pg * a.transpose() + b * ph.transpose()) * (e / (n2 * n));
-    Some((e / n, grad))
-}
-
-fn sampson(f: &Matrix3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
-    let g = f * a;
-    let h = f.transpose() * b;
-    let n2 = g.x * g.x + g.y * g.y + h.x * h.x + h.y * h.y;
-    if n2 > 0.0 { b.dot(&g) / n2.sqrt() } else { f64::INFINITY }
 }
 
 /// An orthonormal basis of the plane orthogonal to the unit vector `u`.
@@ -398,39 +368,6 @@ fn normal_equations(
     }
     let n = layout.len();
     (DMatrix::from_fn(n, n, |r, c| h[(r, c)]), DVector::from_fn(n, |r, _| g[r]))
-}
-
-wide_variants! {
-    /// One pair's `sum w v v^T` and `sum w r v` over its selected matches, `v = vec(dSampson/dF)`
-    /// (column-major) and `w` the Cauchy weight (1 without `scale`).
-    fn pair_normal_sums / pair_normal_sums_at(f: &Matrix3<f64>, pair: &CentredPair, sel: &[usize], scale: Option<f64>)
-        -> (SMatrix<f64, 9, 9>, SVector<f64, 9>) = pair_normal_sums_arrays;
-}
-
-/// The sums on plain arrays, which vectorise over a column's nine entries. Each entry takes
-/// nalgebra's `ger` / `axpy` operations, `m_ij = (w v_j) v_i + m_ij` and `b_i = (w r) v_i + b_i`
-/// (their products and sums with 1 are exact, and a sum does not depend on its order of
-/// operands), so the sums are bit for bit theirs (`pair_sums_are_nalgebras_bit_for_bit`).
-#[inline(always)]
-fn pair_normal_sums_arrays(f: &Matrix3<f64>, pair: &CentredPair, sel: &[usize], scale: Option<f64>) -> (SMatrix<f64, 9, 9>, SVector<f64, 9>) {
-    let mut m = [[0.0; 9]; 9]; // m[j][i]: column j
-    let mut b = [0.0; 9];
-    for &idx in sel {
-        let Some((r, grad)) = sampson_with_gradient(f, &pair.a[idx], &pair.b[idx]) else { continue };
-        let w = scale.map_or(1.0, |s| 1.0 / (1.0 + r * r / (s * s)));
-        let v: [f64; 9] = std::array::from_fn(|k| grad[(k % 3, k / 3)]); // column-major, as vec(F)
-        for (column, &vj) in m.iter_mut().zip(&v) {
-            let wv = w * vj;
-            for (mij, &vi) in column.iter_mut().zip(&v) {
-                *mij += wv * vi;
-            }
-        }
-        let wr = w * r;
-        for (bi, &vi) in b.iter_mut().zip(&v) {
-            *bi += wr * vi;
-        }
-    }
-    (SMatrix::from_fn(|i, j| m[j][i]), SVector::from_column_slice(&b))
 }
 
 /// Relative standard deviations of the focal lengths at the solution: the Gauss-Newton
@@ -704,7 +641,6 @@ pub fn refine_on_matches(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::simd::Width;
 
     fn state() -> State {
         State {
@@ -732,40 +668,6 @@ mod tests {
                     let scale = s.fundamental(i, j).norm();
                     assert!((numeric - analytic[p]).norm() < 1e-8 * scale, "{focal:?} pair ({i},{j}) parameter {p}");
                 }
-            }
-        }
-    }
-
-    #[test]
-    fn pair_sums_are_nalgebras_bit_for_bit() {
-        use rand::{Rng, SeedableRng};
-        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
-        let f = state().fundamental(0, 1);
-        let point = |rng: &mut rand::rngs::StdRng| Vector3::new(rng.random_range(-900.0..900.0), rng.random_range(-600.0..600.0), 1.0);
-        let mut pair = CentredPair { a: (0..300).map(|_| point(&mut rng)).collect(), b: (0..300).map(|_| point(&mut rng)).collect() };
-        // Zero coordinates (signed zeros in the products), and a match at the epipoles (a vanishing gradient).
-        pair.a[3] = Vector3::new(0.0, -0.0, 1.0);
-        pair.b[4] = Vector3::new(-0.0, 0.0, 1.0);
-        let svd = f.svd(true, true);
-        let (u, v_t) = (svd.u.unwrap(), svd.v_t.unwrap());
-        pair.a[5] = v_t.row(2).transpose() / v_t[(2, 2)];
-        pair.b[5] = u.column(2) / u[(2, 2)];
-        let sel: Vec<usize> = (0..300).filter(|k| k % 7 != 2).collect();
-        for scale in [None, Some(0.5), Some(2.0)] {
-            let (mut m, mut b) = (SMatrix::<f64, 9, 9>::zeros(), SVector::<f64, 9>::zeros());
-            for &idx in &sel {
-                let Some((r, grad)) = sampson_with_gradient(&f, &pair.a[idx], &pair.b[idx]) else { continue };
-                let w = scale.map_or(1.0, |s| 1.0 / (1.0 + r * r / (s * s)));
-                let v = SVector::<f64, 9>::from_column_slice(grad.as_slice());
-                m.ger(w, &v, &v, 1.0);
-                b.axpy(w * r, &v, 1.0);
-            }
-            let (m2, b2) = pair_normal_sums(&f, &pair, &sel, scale);
-            assert!(m.iter().zip(m2.iter()).chain(b.iter().zip(b2.iter())).all(|(x, y)| x.to_bits() == y.to_bits()), "{scale:?}");
-            // Every instruction set this CPU runs gives the same bits.
-            for w in Width::all().into_iter().filter(|w| w.runs_here()) {
-                let (mw, bw) = pair_normal_sums_at(w, &f, &pair, &sel, scale);
-                assert!(mw.iter().zip(m2.iter()).chain(bw.iter().zip(b2.iter())).all(|(x, y)| x.to_bits() == y.to_bits()), "{w:?}");
             }
         }
     }
@@ -805,25 +707,6 @@ mod tests {
                 }
             }
             assert!(jac.columns(layout.len(), MAX_PARAMETERS - layout.len()).iter().all(|&v| v == 0.0));
-        }
-    }
-
-    #[test]
-    fn the_sampson_gradient_matches_central_differences() {
-        let f = state().fundamental(0, 2);
-        let (a, b) = (Vector3::new(120.0, -40.0, 1.0), Vector3::new(-75.0, 210.0, 1.0));
-        let (_, grad) = sampson_with_gradient(&f, &a, &b).unwrap();
-        for r in 0..3 {
-            for c in 0..3 {
-                // Entries differ by orders of magnitude (1/f^2 against 1): a relative step each.
-                let h = 1e-6 * f[(r, c)].abs();
-                let mut fp = f;
-                fp[(r, c)] += h;
-                let mut fm = f;
-                fm[(r, c)] -= h;
-                let numeric = (sampson(&fp, &a, &b) - sampson(&fm, &a, &b)) / (2.0 * h);
-                assert!((numeric - grad[(r, c)]).abs() < 1e-6 * grad[(r, c)].abs(), "entry ({r},{c}): {numeric} against {}", grad[(r, c)]);
-            }
         }
     }
 }

@@ -41,6 +41,7 @@ pub mod init;
 pub mod matching;
 pub mod monte_carlo;
 pub mod motion;
+mod pair_term;
 pub mod points;
 pub mod reliability;
 pub mod robust;

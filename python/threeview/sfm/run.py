@@ -111,6 +111,13 @@ class _Stages:
         return out
 
 
+def _local_executor():
+    """The default executor: this process, ``LOCAL_THREADS`` tasks at a time."""
+    from ..executor import Executor
+
+    return Executor(workers=0, threads=LOCAL_THREADS)
+
+
 def _validate(opts: SfmOptions) -> None:
     if opts.camera not in (None, "per-image", "single"):
         raise InvalidInputError(f"invalid camera: {opts.camera!r}, expected 'per-image' or 'single'", "camera")
@@ -321,10 +328,7 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
     ``truth_focal`` (pixels per image) only adds the truth to the focal-estimate plot."""
     opts = options or SfmOptions()
     _validate(opts)
-    if executor is None:
-        from ..executor import Executor
-
-        executor = Executor(workers=0, threads=LOCAL_THREADS)
+    executor = executor or _local_executor()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     stage = _Stages(opts.verbose)
@@ -424,16 +428,12 @@ def calibrate(database, *, single_camera: bool = False, per_image: int | None = 
     camera_ids = list(groups)
     single = single_camera or len(camera_ids) == 1
     group_list = [list(range(len(names)))] if single else [groups[c] for c in camera_ids]
-    if executor is None:
-        from ..executor import Executor
-
-        executor = Executor(workers=0, threads=LOCAL_THREADS)
     triplets = run_triplets(graph, select_triplets(graph, per_image), pp, inlier_px=threshold, verbose=verbose,
-                            focal_mode="equal-project" if single else "free", executor=executor,
+                            focal_mode="equal-project" if single else "free", executor=executor or _local_executor(),
                             feature_folder=Path(database).resolve().parent)
     cals = self_calibrate(triplets, graph.image_sizes, groups=group_list, focal_prior=focal_prior, shared_in_triplets=single,
                           image_priors=db_priors, image_prior_source="database's prior focal length")
     if write:
-        chosen = [cals[0]] * len(camera_ids) if single else cals
-        colmap_io.write_focal_priors(Path(database), camera_ids, [c.prior for c in chosen])
+        priors = [cals[0].prior] * len(camera_ids) if single else [c.prior for c in cals]
+        colmap_io.write_focal_priors(Path(database), camera_ids, priors)
     return cals, triplets, names, camera_ids

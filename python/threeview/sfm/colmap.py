@@ -96,6 +96,20 @@ class DatabaseFeatures(Sequence):
 #: Initialisations COLMAP tries from the seed pair before the mapping falls back to its own starts.
 SEEDED_INIT_TRIALS = 10
 
+#: Times COLMAP's incremental mapping halves its initial pair's minimum inlier count and then its
+#: minimum triangulation angle before it gives up (each, in turn: IncrementalPipeline::Run).
+INIT_RELAXATIONS = 2
+
+
+def seed_pair_acceptable(median_angle_deg: float, forward_motion: float) -> bool:
+    """Whether COLMAP's initial-pair checks, at the limits its relaxations reach from its
+    defaults, would accept a pair whose points' median triangulation angle and whose forward
+    motion (the unit baseline's component along the second camera's axis) are these."""
+    import pycolmap
+
+    mapper = pycolmap.IncrementalPipelineOptions().mapper
+    return median_angle_deg >= mapper.init_min_tri_angle / 2**INIT_RELAXATIONS and forward_motion < mapper.init_max_forward_motion
+
 
 def map_incremental(database: Path, image_dir: Path, out: Path, *, init_pair=None, refine_focal: bool = True, held_cameras=(),
                     registrable: int | None = None, seed: int = 0, threads: int = 0, verbose: bool = True):

@@ -14,7 +14,7 @@ import numpy as np
 
 from ..errors import InvalidInputError
 from ..export import from_colmap_pixels
-from ..pipeline import CONTRAST_THRESHOLD
+from ..pipeline import CONTRAST_THRESHOLD, PAIRS
 from . import colmap as colmap_io
 from .calibration import OUTLIER_SIGMAS, PLAUSIBLE_FOCAL, CameraCalibration, self_calibrate
 from .frames import add_between_frames, nearest_keyframes
@@ -144,14 +144,23 @@ def _principal_points(sizes, given):
 
 
 def _seed_pair(triplets: list[TripletEstimate]):
-    """The two images of the strongest reliable triplet farthest apart (in its own frame)."""
-    good = [t for t in triplets if t.reliable and t.cameras is not None]
-    if not good:
-        return None
-    best = max(good, key=lambda t: t.strength)
-    c = [cam.centre for cam in best.cameras]
-    a, b = max(((0, 1), (0, 2), (1, 2)), key=lambda p: np.linalg.norm(c[p[0]] - c[p[1]]))
-    return best.views[a], best.views[b]
+    """The seed of the incremental mapping: the two images farthest apart (in the triplet's frame)
+    of the strongest reliable triplet among the pairs that COLMAP's initial-pair checks would pass
+    once relaxed (either order), predicted from the triplet's points and cameras. None when no
+    pair would: a seed COLMAP rejects costs its trials (1-2 s on the zoom set) before its own
+    starts take over. (Preferring pairs that pass COLMAP's strict limits moved castle-P19's seed
+    from a 15.9 deg pair to a weaker triplet, and its mapping from 0.120 to 0.124 deg.)"""
+    good = sorted((t for t in triplets if t.reliable and t.cameras is not None and t.pair_angle_deg is not None),
+                  key=lambda t: -t.strength)
+    for t in good:
+        c = [cam.centre for cam in t.cameras]
+        for (a, b), angle in sorted(zip(PAIRS, t.pair_angle_deg), key=lambda pa: -np.linalg.norm(c[pa[0][0]] - c[pa[0][1]])):
+            baseline = (c[b] - c[a]) / np.linalg.norm(c[b] - c[a])
+            # COLMAP's forward motion: the unit baseline along its second camera's axis.
+            for first, second in ((a, b), (b, a)):
+                if colmap_io.seed_pair_acceptable(angle, abs(t.cameras[second].R[2] @ baseline)):
+                    return t.views[first], t.views[second]
+    return None
 
 
 def _mapped(stage: _Stages, opts: SfmOptions, db: Path, image_dir: Path, out: Path, triplets, ids, calibrations, graph):

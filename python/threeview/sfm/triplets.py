@@ -44,6 +44,8 @@ class TripletEstimate:
     error: str | None = None
     #: Smallest angle of the triangle of the camera centres (degrees).
     min_centre_angle_deg: float | None = None
+    #: Median triangulation angle of the points each pair sees, pairs (0, 1), (0, 2), (1, 2) (degrees).
+    pair_angle_deg: tuple[float, float, float] | None = None
 
 
 class TripletInit(NamedTuple):
@@ -54,6 +56,23 @@ class TripletInit(NamedTuple):
     reliable: bool
     reasons: list[str]
     min_centre_angle_deg: float
+    pair_angle_deg: tuple[float, float, float]
+
+
+def median_triangulation_angles(cloud) -> tuple[float, float, float]:
+    """Median angle (degrees) between the two rays of each point seen in both views of each pair
+    (0, 1), (0, 2), (1, 2); 0 for a pair that sees no point."""
+    seen = cloud.views
+    out = []
+    for a, b in pipeline.PAIRS:
+        x = cloud.xyz[seen[:, a] & seen[:, b]]
+        if len(x) == 0:
+            out.append(0.0)
+            continue
+        ra, rb = x - cloud.cameras[a].centre, x - cloud.cameras[b].centre
+        cos = np.einsum("ij,ij->i", ra, rb) / (np.linalg.norm(ra, axis=1) * np.linalg.norm(rb, axis=1))
+        out.append(float(np.degrees(np.median(np.arccos(np.clip(cos, -1.0, 1.0))))))
+    return tuple(out)
 
 
 def initialise_triplet(Fs, keypoints, inlier_matches, matches, descriptors, *, image_sizes, principal_points, inlier_px: float = 1.0,
@@ -76,7 +95,7 @@ def initialise_triplet(Fs, keypoints, inlier_matches, matches, descriptors, *, i
         ambiguity = np.ptp(near, axis=0) / np.median(near, axis=0)
     focal_std = tuple(float(s) for s in chosen.focal_std) if chosen is not None and chosen.focal_std is not None else None
     return TripletInit(tuple(float(f) for f in focal), focal_std, tuple(float(a) for a in ambiguity), tuple(cloud.cameras),
-                       bool(reliable), list(reasons), float(cams.min_centre_angle_deg))
+                       bool(reliable), list(reasons), float(cams.min_centre_angle_deg), median_triangulation_angles(cloud))
 
 
 def triangles(graph: ViewGraph) -> list[tuple[tuple[int, int, int], int]]:
@@ -134,7 +153,7 @@ def run_triplet(task: TripletTask) -> TripletEstimate:
         return est
     est.focal_lengths, est.focal_std, est.ambiguity = init.focal_lengths, init.focal_std, init.ambiguity
     est.cameras, est.reliable, est.reasons = init.cameras, init.reliable, init.reasons
-    est.min_centre_angle_deg = init.min_centre_angle_deg
+    est.min_centre_angle_deg, est.pair_angle_deg = init.min_centre_angle_deg, init.pair_angle_deg
     return est
 
 

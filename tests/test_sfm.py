@@ -604,3 +604,27 @@ def test_the_seed_pair_is_one_colmaps_initial_pair_checks_would_pass():
     unreliable = TripletEstimate((9, 10, 11), 1000, cameras=sideways.cameras, reliable=False, pair_angle_deg=(20.0, 20.0, 20.0))
     assert _seed_pair([unreliable, forward, narrow, sideways]) == (6, 8)  # the farthest apart of the triplet
     assert _seed_pair([unreliable, forward, narrow]) is None
+
+
+def test_a_databases_features_are_read_one_image_at_a_time_with_zeros_for_missing_descriptors(run, tmp_path):
+    """``calibrate`` reads a database's features per image (``DatabaseFeatures``): the run's own
+    features to COLMAP's float32 keypoints and byte descriptors; an image whose descriptors
+    were deleted gets zero descriptors, one per keypoint."""
+    import shutil
+    import sqlite3
+
+    from threeview.sfm.colmap import DatabaseFeatures, read_database
+
+    result, out = run
+    db = tmp_path / "database.db"
+    shutil.copy(out / "database.db", db)
+    graph, names, image_ids, *_ = read_database(db)
+    assert isinstance(graph.features, DatabaseFeatures) and len(graph.features) == len(names)
+    for v in range(N_VIEWS):
+        ours, read = result.graph.features[v], graph.features[v]
+        np.testing.assert_allclose(read.keypoints, ours.keypoints, atol=1e-3)  # float32 in the database
+        assert read.descriptors.dtype == np.uint8 and read.descriptors.shape == (len(ours.keypoints), 128)
+    with sqlite3.connect(db) as con:
+        con.execute("DELETE FROM descriptors WHERE image_id = ?", (image_ids[1],))
+    missing = DatabaseFeatures(db, image_ids)[1]
+    assert missing.descriptors.shape == (len(missing.keypoints), 128) and not missing.descriptors.any()

@@ -69,8 +69,10 @@ def write_database(path: Path, graph: ViewGraph, names, camera_groups, focal_pri
 
 class DatabaseFeatures(Sequence):
     """Each image's features as a COLMAP database holds them, read when asked for (threeview
-    pixels; keypoints rounded to float32 as COLMAP stores them, descriptors as bytes): a run's
-    features once its own files are gone."""
+    pixels; keypoints rounded to float32 as COLMAP stores them, descriptors as bytes; zeros for
+    an image whose descriptors are missing or do not match its keypoints): a run's features once
+    its own files are gone, and a database's for ``calibrate`` (which so holds one image's
+    descriptors at a time, not every image's)."""
 
     def __init__(self, path: Path, image_ids):
         self.path, self.image_ids = Path(path), [int(i) for i in image_ids]
@@ -87,9 +89,11 @@ class DatabaseFeatures(Sequence):
         db = pycolmap.Database.open(str(self.path))
         try:
             keypoints = from_colmap_pixels(np.asarray(db.read_keypoints(image_id), np.float64)[:, :2])
-            descriptors = np.asarray(db.read_descriptors(image_id).data, np.uint8)
+            descriptors = np.asarray(db.read_descriptors(image_id).data, np.uint8) if db.exists_descriptors(image_id) else None
         finally:
             db.close()
+        if descriptors is None or len(descriptors) != len(keypoints):
+            descriptors = np.zeros((len(keypoints), 128), np.uint8)
         return Features(keypoints, descriptors)
 
 
@@ -307,9 +311,9 @@ _USABLE = ("CALIBRATED", "UNCALIBRATED", "PLANAR", "PLANAR_OR_PANORAMIC")
 
 
 def read_database(path: Path):
-    """The view graph of a COLMAP database (keypoints, descriptors, matches and verified
-    two-view geometries, each F re-estimated by threeview's maximum-likelihood fit on its
-    inliers). Returns (graph, names, COLMAP image ids, camera groups, principal points, and per
+    """The view graph of a COLMAP database (matches and verified two-view geometries, each F
+    re-estimated by threeview's maximum-likelihood fit on its inliers; the features read from
+    the database when asked for, ``DatabaseFeatures``). Returns (graph, names, COLMAP image ids, camera groups, principal points, and per
     image its camera's focal length where the database flags it as a prior, e.g. from EXIF,
     else None)."""
     import pycolmap
@@ -327,13 +331,9 @@ def read_database(path: Path):
             raise InvalidInputError(f"invalid database {path}: {len(images)} images, at least 3 are needed", "database")
         cameras = {c.camera_id: c for c in db.read_all_cameras()}
         index = {im.image_id: k for k, im in enumerate(images)}
-        feats, sizes, pp, priors = [], [], [], []
+        keypoints, sizes, pp, priors = [], [], [], []
         for im in images:
-            kp = from_colmap_pixels(np.asarray(db.read_keypoints(im.image_id), np.float64)[:, :2])
-            desc = np.asarray(db.read_descriptors(im.image_id).data, np.float32) if db.exists_descriptors(im.image_id) else np.zeros((0, 128), np.float32)
-            if len(desc) != len(kp):
-                desc = np.zeros((len(kp), 128), np.float32)
-            feats.append(Features(kp, desc))
+            keypoints.append(from_colmap_pixels(np.asarray(db.read_keypoints(im.image_id), np.float64)[:, :2]))
             cam = cameras[im.camera_id]
             sizes.append((int(cam.width), int(cam.height)))
             pp.append(from_colmap_pixels([cam.principal_point_x, cam.principal_point_y]))
@@ -351,7 +351,7 @@ def read_database(path: Path):
             tried[(i, j)] = (len(every), len(inl))
             if pycolmap.TwoViewGeometryConfiguration(tvg.config).name not in _USABLE or len(inl) < MIN_INLIERS:
                 continue
-            a, b = feats[i].keypoints[inl[:, 0]], feats[j].keypoints[inl[:, 1]]
+            a, b = keypoints[i][inl[:, 0]], keypoints[j][inl[:, 1]]
             F = fundamental_optimal(a, b).F
             key = lambda m: m[:, 0] * (1 << 32) + m[:, 1]  # noqa: E731
             edges[(i, j)] = Edge(i, j, F, every, np.isin(key(every), key(inl)))
@@ -360,7 +360,7 @@ def read_database(path: Path):
             groups.setdefault(im.camera_id, []).append(k)
     finally:
         db.close()
-    graph = ViewGraph(sizes, feats, edges, tried)
+    graph = ViewGraph(sizes, DatabaseFeatures(path, [im.image_id for im in images]), edges, tried)
     return graph, [im.name for im in images], [im.image_id for im in images], groups, np.array(pp), priors
 
 

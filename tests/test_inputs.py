@@ -53,6 +53,30 @@ def test_images_as_uint16_rgba_and_paths_are_read(tmp_path):
     assert names == ["a.png"] * 3 and arrays[0].shape == (120, 160, 3)
 
 
+def test_image_files_are_read_in_their_stored_pixel_order_as_colmap_reads_them(tmp_path):
+    """A JPEG tagged EXIF orientation 6 (shown rotated by a quarter turn): threeview's readers,
+    the three-view one and sfm's, keep the stored 400 x 300 pixels, as pycolmap's Bitmap does,
+    not OpenCV's default upright 300 x 400."""
+    import cv2
+    from PIL import Image
+
+    pycolmap = pytest.importorskip("pycolmap")
+    from threeview.sfm.inputs import read_image as read_sfm_image
+
+    stored = np.zeros((300, 400, 3), np.uint8)
+    stored[:, :100] = 255
+    image = Image.fromarray(stored)
+    exif = image.getexif()
+    exif[0x0112] = 6
+    path = tmp_path / "portrait.jpg"
+    image.save(path, exif=exif.tobytes())
+    assert cv2.imread(str(path)).shape == (400, 300, 3)  # OpenCV's default turns it
+    bitmap = pycolmap.Bitmap.read(str(path), as_rgb=True)
+    for img in (inputs.read_image(path), read_sfm_image(path)):
+        assert img.shape == (bitmap.height, bitmap.width, 3) == (300, 400, 3)
+        assert img[:, :100].mean() > 200 and img[:, 200:].mean() < 50
+
+
 def test_truncated_and_corrupt_files_are_refused(tmp_path):
     import cv2
 

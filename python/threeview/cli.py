@@ -349,7 +349,7 @@ def _sfm(args: argparse.Namespace) -> int:
 
     mask = None
     if args.mask is not None:
-        mask = cv2.imread(str(args.mask), cv2.IMREAD_GRAYSCALE)
+        mask = cv2.imread(str(args.mask), cv2.IMREAD_GRAYSCALE | cv2.IMREAD_IGNORE_ORIENTATION)
         if mask is None:
             raise InvalidInputError(f"invalid mask {args.mask}: not found or not an image file", "mask")
     _check_writable(args.out)

@@ -32,9 +32,11 @@ def _is_path(x) -> bool:
 
 
 def read_image(path, argument: str = "image") -> np.ndarray:
-    """An image file as a BGR uint8 array (OpenCV's decoder, EXIF orientation applied). A file
-    that is cut short or corrupt is refused: OpenCV returns whatever part it could decode, so
-    the file is first decoded strictly with Pillow."""
+    """An image file as a BGR uint8 array (OpenCV's decoder) in the file's stored pixel order:
+    its EXIF orientation is not applied, as COLMAP does not apply it, so that keypoints, cameras
+    and models refer to the pixels COLMAP's tools read from the same file (docs/conventions.md).
+    A file that is cut short or corrupt is refused: OpenCV returns whatever part it could
+    decode, so the file is first decoded strictly with Pillow."""
     import cv2
     from PIL import Image, UnidentifiedImageError
 
@@ -48,7 +50,7 @@ def read_image(path, argument: str = "image") -> np.ndarray:
         pass  # a format Pillow does not know: OpenCV's decoder decides alone
     except (OSError, SyntaxError, ValueError) as exc:
         raise InvalidInputError(f"invalid {argument} {path}: the file is truncated or corrupt ({exc})", argument) from None
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
     if img is None:
         raise InvalidInputError(f"invalid {argument} {path}: not an image file OpenCV can read", argument)
     return as_image(img, f"{argument} {path}", argument)
@@ -120,7 +122,7 @@ def as_masks(masks, sizes) -> list[np.ndarray] | None:
 
             if not Path(m).is_file():
                 raise InvalidInputError(f"invalid masks {m}: no such file", "masks")
-            arr = cv2.imread(str(m), cv2.IMREAD_GRAYSCALE)
+            arr = cv2.imread(str(m), cv2.IMREAD_GRAYSCALE | cv2.IMREAD_IGNORE_ORIENTATION)
             if arr is None:
                 raise InvalidInputError(f"invalid masks {m}: not an image file OpenCV can read", "masks")
         else:

@@ -74,9 +74,10 @@ def frame_name(index: int) -> str:
 
 
 def read_image(path: Path) -> np.ndarray:
+    """An image file in its stored pixel order (EXIF orientation not applied, as COLMAP reads it)."""
     import cv2
 
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
     if img is None:
         raise InvalidInputError(f"invalid image {path}: not an image file OpenCV can read", str(path))
     if min(img.shape[:2]) < 32:

@@ -628,3 +628,18 @@ def test_a_databases_features_are_read_one_image_at_a_time_with_zeros_for_missin
         con.execute("DELETE FROM descriptors WHERE image_id = ?", (image_ids[1],))
     missing = DatabaseFeatures(db, image_ids)[1]
     assert missing.descriptors.shape == (len(missing.keypoints), 128) and not missing.descriptors.any()
+
+
+def test_a_folder_with_an_unreadable_or_tiny_image_is_refused_naming_the_first(tmp_path):
+    """The images are checked in parallel, the error is still the first bad file's, in order."""
+    for k in range(3):
+        cv2.imwrite(str(tmp_path / f"a{k}.png"), np.full((64, 64, 3), 40 * k, np.uint8))
+    (tmp_path / "b_broken.jpg").write_text("not a JPEG")
+    cv2.imwrite(str(tmp_path / "c_tiny.png"), np.zeros((10, 10, 3), np.uint8))
+    with pytest.raises(InvalidInputError, match=r"b_broken\.jpg: not an image file OpenCV can read"):
+        read_inputs(tmp_path)
+    (tmp_path / "b_broken.jpg").unlink()
+    with pytest.raises(InvalidInputError, match=r"c_tiny\.png: 10x10 pixels is too small"):
+        read_inputs(tmp_path)
+    (tmp_path / "c_tiny.png").unlink()
+    assert read_inputs(tmp_path).sizes == [(64, 64)] * 3

@@ -6,12 +6,14 @@ from __future__ import annotations
 import glob as globmod
 import os
 import tempfile
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from ..errors import InvalidInputError
+from ..pipeline import _usable_cores
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
 VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg"}
@@ -284,6 +286,8 @@ def read_inputs(source, *, step: int = 1, keyframes: bool | None = None, mask=No
     paths = [p.resolve() for p in paths]
     folder = Path(os.path.commonpath([p.parent for p in paths]))
     # Each image read once to check it, then only its size kept: the stages read the files.
-    sizes = [(img.shape[1], img.shape[0]) for img in map(read_image, paths)]
-    return ImageSet([], [p.relative_to(folder).as_posix() for p in paths], folder, sizes=sizes,
-                    exif_focal=[exif_focal_length(p) if exif else None for p in paths])
+    # The decoders release the GIL: one thread per core (the first bad file still raises).
+    with ThreadPoolExecutor(_usable_cores()) as pool:
+        sizes = [(img.shape[1], img.shape[0]) for img in pool.map(read_image, paths)]
+        exif_focal = list(pool.map(exif_focal_length, paths)) if exif else [None] * len(paths)
+    return ImageSet([], [p.relative_to(folder).as_posix() for p in paths], folder, sizes=sizes, exif_focal=exif_focal)

@@ -76,6 +76,12 @@ def test_sfm_says_which_image_does_not_overlap_and_why(run):
     assert "does not overlap" in entry["not_registered_because"]
     assert not report["cameras"][N_VIEWS]["determined"]
     assert report["cameras"][N_VIEWS]["prior_for_mapping"] == pytest.approx(DEFAULT_FOCAL_FACTOR * max(SIZE))
+    # The seed: two images of a reliable triplet whose points' angle passes COLMAP's relaxed check.
+    seed = report["seed_pair"]
+    seeded = [t for t in report["triplets"] if t["reliable"] and set(seed) <= set(t["images"])]
+    assert "stranger.png" not in seed and seeded
+    pair = sorted(seeded[0]["images"].index(n) for n in seed)
+    assert seeded[0]["pair_triangulation_angle_deg"][[[0, 1], [0, 2], [1, 2]].index(pair)] >= 4.0
 
 
 def test_sfm_model_loads_in_pycolmap(run):

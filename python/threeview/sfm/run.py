@@ -300,7 +300,10 @@ def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, 
                        "pairs": [{"pair": [names[i], names[j]], "matches": m, "inliers": n, "edge": (i, j) in graph.edges}
                                  for (i, j), (m, n) in sorted(graph.tried.items())]},
         "triplets": [{"images": [names[v] for v in t.views], "strength": t.strength, "focal_lengths": t.focal_lengths,
-                      "focal_rel_std": t.focal_std, "reliable": t.reliable, "reasons": t.reasons, "error": t.error} for t in triplets],
+                      "focal_rel_std": t.focal_std, "reliable": t.reliable, "reasons": t.reasons, "error": t.error,
+                      "pair_triangulation_angle_deg": t.pair_angle_deg} for t in triplets],
+        # The incremental mapping's seed (None: COLMAP's own starts from the outset).
+        "seed_pair": None if opts.mapper != "incremental" or (seed := _seed_pair(triplets)) is None else [names[v] for v in seed],
         "registered": None if model is None else int(sum(1 for im in model.images.values() if im.has_pose)),
         "points": None if model is None else int(model.num_points3D()),
         "options": {k: v for k, v in asdict(opts).items() if k != "mask"} | {"mask": opts.mask is not None},

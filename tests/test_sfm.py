@@ -77,7 +77,8 @@ def test_sfm_says_which_image_does_not_overlap_and_why(run):
     assert not report["cameras"][N_VIEWS]["determined"]
     assert report["cameras"][N_VIEWS]["prior_for_mapping"] == pytest.approx(DEFAULT_FOCAL_FACTOR * max(SIZE))
     # The seed: two images of a reliable triplet whose points' angle passes COLMAP's relaxed check.
-    seed = report["seed_pair"]
+    assert report["seed_pair"]["model_started_from_it"]
+    seed = report["seed_pair"]["images"]
     seeded = [t for t in report["triplets"] if t["reliable"] and set(seed) <= set(t["images"])]
     assert "stranger.png" not in seed and seeded
     pair = sorted(seeded[0]["images"].index(n) for n in seed)
@@ -130,9 +131,9 @@ def test_a_seeded_mapping_short_of_the_registrable_images_also_tries_colmaps_own
         return mapping(database, image_dir, folder, opts)
 
     monkeypatch.setattr(pycolmap, "incremental_mapping", counted)
-    model = colmap_io.map_incremental(out / "database.db", out / "images", tmp_path / "sparse", init_pair=(1, 2),
-                                      registrable=N_VIEWS + 1, verbose=False)
-    assert calls == [False, True]
+    model, seeded = colmap_io.map_incremental(out / "database.db", out / "images", tmp_path / "sparse", init_pair=(1, 2),
+                                              registrable=N_VIEWS + 1, verbose=False)
+    assert calls == [False, True] and seeded  # COLMAP's own starts registered no more
     assert model.num_reg_images() == N_VIEWS
     # The stranger image (no matches) as a seed: COLMAP's own starts take over.
     calls.clear()
@@ -141,9 +142,9 @@ def test_a_seeded_mapping_short_of_the_registrable_images_also_tries_colmaps_own
         ids = {im.name: im.image_id for im in stranger.read_all_images()}
     finally:
         stranger.close()
-    fallback = colmap_io.map_incremental(out / "database.db", out / "images", tmp_path / "fallback", init_pair=(ids["stranger.png"], ids["view0.png"]),
-                                         registrable=N_VIEWS, verbose=False)
-    assert calls == [False, True] and fallback.num_reg_images() == N_VIEWS
+    fallback, seeded = colmap_io.map_incremental(out / "database.db", out / "images", tmp_path / "fallback",
+                                                 init_pair=(ids["stranger.png"], ids["view0.png"]), registrable=N_VIEWS, verbose=False)
+    assert calls == [False, True] and fallback.num_reg_images() == N_VIEWS and not seeded
     import shutil
     shutil.rmtree(tmp_path / "fallback")
     assert [p.name for p in tmp_path.iterdir()] == ["sparse"] and [p.name for p in (tmp_path / "sparse").iterdir()] == ["0"]
@@ -442,15 +443,15 @@ def test_undetermined_focal_lengths_are_held_when_refining_them_loses_images(tmp
     def fake_incremental(db, image_dir, folder, *, held_cameras, **_):
         folder.mkdir(parents=True)
         (folder / "held").write_text(str(sorted(held_cameras)))
-        return Model(5 if held_cameras else 3)
+        return Model(5 if held_cameras else 3), True
 
     monkeypatch.setattr(sfm_run.colmap_io, "map_incremental", fake_incremental)
     edges = {(i, i + 1): None for i in range(4)}
     graph = ViewGraph([(100, 100)] * 5, [None] * 5, edges, {})
     cal = CameraCalibration(list(range(5)), 900.0, 0.4, False, prior=900.0, prior_source="undetermined estimate")
     stage = sfm_run._Stages(verbose=False)
-    model, held = sfm_run._mapped(stage, SfmOptions(verbose=False), tmp_path / "db", tmp_path, tmp_path, [], {}, [cal], graph)
-    assert model.num_reg_images() == 5 and held == {1}
+    model, held, seed, _ = sfm_run._mapped(stage, SfmOptions(verbose=False), tmp_path / "db", tmp_path, tmp_path, [], {}, [cal], graph)
+    assert model.num_reg_images() == 5 and held == {1} and seed is None  # no reliable triplet: no seed
     assert (tmp_path / "sparse" / "held").read_text() == "[1]" and not (tmp_path / "sparse-held").exists()
     assert "held by the mapper" in cal.statement and "3 of 5" in cal.statement
 
@@ -558,7 +559,7 @@ def test_one_mapper_thread_gives_the_same_model_every_time(run, tmp_path):
     from threeview.sfm import colmap as colmap_io
 
     _, out = run
-    models = [colmap_io.map_incremental(out / "database.db", out / "images", tmp_path / f"m{k}", threads=1, verbose=False)
+    models = [colmap_io.map_incremental(out / "database.db", out / "images", tmp_path / f"m{k}", threads=1, verbose=False)[0]
               for k in range(2)]
     poses = [{im.name: (np.asarray(im.cam_from_world().matrix()), m.cameras[im.camera_id].params.copy())
               for im in m.images.values() if im.has_pose} for m in models]

@@ -125,8 +125,8 @@ def map_incremental(database: Path, image_dir: Path, out: Path, *, init_pair=Non
     ``multiple_models``): a start can stall after two images (on the endoscopy frames with an
     undetermined focal length held, at some values and not at others a few px away, docs/sfm.md).
     ``threads``: COLMAP's threads (0: every core; 1: the same model from run to run, see
-    ``SfmOptions.mapper_threads``). Returns the largest reconstruction, or None; its files are in
-    ``out/0``."""
+    ``SfmOptions.mapper_threads``). Returns (the largest reconstruction or None, whether it is
+    the one started from ``init_pair``); its files are in ``out/0``."""
     import shutil
 
     import pycolmap
@@ -155,7 +155,8 @@ def map_incremental(database: Path, image_dir: Path, out: Path, *, init_pair=Non
     out = Path(out)
     key, model = mapped(out, init_pair) if init_pair is not None else (None, None)
     if model is not None and (registrable is None or model.num_reg_images() >= registrable):
-        return model
+        return model, True
+    seeded = model is not None
     starts = out.parent / (out.name + "-starts")
     shutil.rmtree(starts, ignore_errors=True)
     other_key, other = mapped(starts, None)
@@ -163,11 +164,11 @@ def map_incremental(database: Path, image_dir: Path, out: Path, *, init_pair=Non
         shutil.rmtree(out, ignore_errors=True)
         out.mkdir(parents=True)
         (starts / str(other_key)).rename(out / "0")
-        key, model = 0, other
+        key, model, seeded = 0, other, False
     shutil.rmtree(starts, ignore_errors=True)
     if key not in (None, 0):
         (out / str(key)).rename(out / "0")
-    return model
+    return model, seeded
 
 
 def map_global(database: Path, image_dir: Path, out: Path, *, refine_focal: bool = True, held_cameras=(), seed: int = 0,

@@ -169,32 +169,34 @@ def _mapped(stage: _Stages, opts: SfmOptions, db: Path, image_dir: Path, out: Pa
     determined by the images, the mapping is redone with those held at their start (bundle
     adjustment cannot determine them either: on the endoscopy frames it drifts from 941 px to
     2400 px and registers 3 of 17): the model registering more images is kept, with the
-    reason in the cameras' reports. Returns (model, COLMAP ids of the held cameras)."""
+    reason in the cameras' reports. Returns (model, COLMAP ids of the held cameras, the seed
+    pair of an incremental mapping or None, whether the model grew from it)."""
     refine = opts.known_focal is None
     registrable = sum(graph.isolated_reason(v) is None for v in range(len(graph.image_sizes)))
+
+    seed = _seed_pair(triplets) if opts.mapper == "incremental" else None
 
     def run(folder, held):
         if opts.mapper == "global":
             return colmap_io.map_global(db, image_dir, folder, refine_focal=refine, held_cameras=held, seed=opts.seed,
-                                        threads=opts.mapper_threads, verbose=opts.verbose)
-        seed = _seed_pair(triplets)
+                                        threads=opts.mapper_threads, verbose=opts.verbose), False
         return colmap_io.map_incremental(db, image_dir, folder, init_pair=None if seed is None else (ids[seed[0]], ids[seed[1]]),
                                          refine_focal=refine, held_cameras=held, registrable=registrable, seed=opts.seed,
                                          threads=opts.mapper_threads,
                                          verbose=opts.verbose)
 
     name = f"mapping (pycolmap {opts.mapper})"
-    model = stage(name, run, out / "sparse", set())
+    model, seeded = stage(name, run, out / "sparse", set())
     undetermined = {g + 1 for g, c in enumerate(calibrations) if not c.determined}
     registered = 0 if model is None else model.num_reg_images()
     if not refine or not undetermined or registered >= registrable:
-        return model, set()
+        return model, set(), seed, seeded
     retry_dir = out / "sparse-held"
     shutil.rmtree(retry_dir, ignore_errors=True)
-    retry = stage(f"{name}, undetermined focal lengths held", run, retry_dir, undetermined)
+    retry, retry_seeded = stage(f"{name}, undetermined focal lengths held", run, retry_dir, undetermined)
     if retry is None or retry.num_reg_images() <= registered:
         shutil.rmtree(retry_dir, ignore_errors=True)
-        return model, set()
+        return model, set(), seed, seeded
     shutil.rmtree(out / "sparse", ignore_errors=True)
     retry_dir.rename(out / "sparse")
     for cid in undetermined:
@@ -202,7 +204,7 @@ def _mapped(stage: _Stages, opts: SfmOptions, db: Path, image_dir: Path, out: Pa
         cal.prior_source += (f"; held by the mapper (with it refined, bundle adjustment registered {registered} of "
                              f"{registrable} images, held {retry.num_reg_images()})")
         cal.statement += f"; held by the mapper (refined, it registered only {registered} of {registrable} images)"
-    return retry, undetermined
+    return retry, undetermined, seed, retry_seeded
 
 
 def _flag_drift(model, calibrations, held) -> None:
@@ -283,7 +285,8 @@ def _frame_reports(images: ImageSet, names, model, mapping: ViewGraph):
     return sorted(out, key=lambda e: e["frame"])
 
 
-def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, stage: _Stages, truth=None, mapping=None) -> SfmResult:
+def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, stage: _Stages, truth=None, mapping=None,
+            seed_report=None) -> SfmResult:
     names, graph, triplets, calibrations, camera_of, model = result_parts
     sizes = graph.image_sizes
     files = []
@@ -302,8 +305,7 @@ def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, 
         "triplets": [{"images": [names[v] for v in t.views], "strength": t.strength, "focal_lengths": t.focal_lengths,
                       "focal_rel_std": t.focal_std, "reliable": t.reliable, "reasons": t.reasons, "error": t.error,
                       "pair_triangulation_angle_deg": t.pair_angle_deg} for t in triplets],
-        # The incremental mapping's seed (None: COLMAP's own starts from the outset).
-        "seed_pair": None if opts.mapper != "incremental" or (seed := _seed_pair(triplets)) is None else [names[v] for v in seed],
+        "seed_pair": seed_report,
         "registered": None if model is None else int(sum(1 for im in model.images.values() if im.has_pose)),
         "points": None if model is None else int(model.num_points3D()),
         "options": {k: v for k, v in asdict(opts).items() if k != "mask"} | {"mask": opts.mask is not None},
@@ -404,10 +406,13 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
             graph.features, graph.feature_files = list(graph.features), None
     finally:
         shutil.rmtree(out / FEATURES_DIR, ignore_errors=True)
+    seed_report = None  # the incremental mapping's seed pair, and whether COLMAP started from it
     if graph.edges:
         for c in calibrations:
             c.principal_point_source = "given, held" if opts.principal_point is not None else "the image centre, held"
-        model, held = _mapped(stage, opts, db, image_dir, out, triplets, ids, calibrations, mapping)
+        model, held, seed, seeded = _mapped(stage, opts, db, image_dir, out, triplets, ids, calibrations, mapping)
+        if seed is not None:
+            seed_report = {"images": [images.names[v] for v in seed], "model_started_from_it": bool(seeded)}
         camera_ids = {g + 1 for g in range(len(calibrations))} - held
         if model is not None and opts.principal_point is None and opts.known_focal is None:
             model, pp_how = stage("principal point", colmap_io.estimate_principal_points, model, camera_ids,
@@ -422,7 +427,8 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
             from ..export import write_colmap
 
             write_colmap(model, out / "colmap")
-    return _finish((images.names, graph, triplets, calibrations, camera_of, model), out, images, opts, stage, truth_focal, mapping)
+    return _finish((images.names, graph, triplets, calibrations, camera_of, model), out, images, opts, stage, truth_focal, mapping,
+                   seed_report)
 
 
 def calibrate(database, *, single_camera: bool = False, per_image: int | None = PER_IMAGE, focal_prior: float | None = None,

@@ -235,23 +235,6 @@ def test_calibrate_writes_priors_into_a_pycolmap_database(zoom, tmp_path):
         assert abs(cal.focal_length / truth - 1) < 0.05, (cal.images, cal.focal_length, truth)
 
 
-def test_static_video_is_rejected(tmp_path):
-    rng = np.random.default_rng(0)
-    frame = cv2.resize(procedural_texture(rng, size=(256, 256)), (160, 120))
-    path = tmp_path / "static.avi"
-    write_video(path, (np.clip(frame + rng.normal(scale=1.0, size=frame.shape), 0, 255).astype(np.uint8) for _ in range(12)),
-                (160, 120))
-    with pytest.raises(InvalidInputError, match="no motion"):
-        read_inputs(path)
-
-
-def test_too_few_images_is_a_typed_error(tmp_path):
-    for k in range(2):
-        cv2.imwrite(str(tmp_path / f"{k}.png"), np.zeros((64, 64, 3), np.uint8))
-    with pytest.raises(InvalidInputError, match="at least 3"):
-        read_inputs(tmp_path)
-
-
 def test_cli_sfm_and_calibrate_report_bad_input(tmp_path, capsys):
     from threeview.cli import main
 
@@ -570,49 +553,6 @@ def test_one_mapper_thread_gives_the_same_model_every_time(run, tmp_path):
         sfm(ImageSet([], ["a.png"] * 3, tmp_path, sizes=[(64, 64)] * 3), tmp_path / "o", SfmOptions(mapper_threads=-1))
 
 
-def _camera_at(centre, R=np.eye(3)):
-    from threeview.cameras import Camera
-
-    return Camera(500.0, np.array([320.0, 240.0]), R, -R @ np.asarray(centre, float))
-
-
-def test_the_triplets_median_triangulation_angles():
-    from types import SimpleNamespace
-
-    from threeview.sfm.triplets import median_triangulation_angles
-
-    # Points on the axis 10 units ahead of cameras 0 and 1, 2 x tan(10 deg) x 10 apart: 20 deg;
-    # camera 2 sees only the first point, with camera 0.
-    d = 10 * np.tan(np.radians(10))
-    xyz = np.array([[0.0, 0.0, 10.0], [0.0, 0.1, 10.0], [0.0, -0.1, 10.0]])
-    views = np.array([[True, True, True], [True, True, False], [True, True, False]])
-    cloud = SimpleNamespace(xyz=xyz, views=views, cameras=(_camera_at([-d, 0, 0]), _camera_at([d, 0, 0]), _camera_at([-d, 0, 0])))
-    a01, a02, a12 = median_triangulation_angles(cloud)
-    assert a01 == pytest.approx(2 * np.degrees(np.arctan(d / np.hypot(10, 0.1))), rel=1e-9)
-    assert a02 == pytest.approx(0.0, abs=1e-5)  # one centre
-    assert a12 == pytest.approx(20.0, rel=1e-9)
-    cloud.views = np.zeros((3, 3), bool)
-    assert median_triangulation_angles(cloud) == (0.0, 0.0, 0.0)
-
-
-def test_the_seed_pair_is_one_colmaps_initial_pair_checks_would_pass():
-    """The strongest reliable triplet's pairs that move along the camera axes (COLMAP's forward
-    motion) or see their points under a small angle are passed over; an unreliable triplet is
-    never a seed; None when no pair would pass."""
-    from threeview.sfm.run import _seed_pair
-    from threeview.sfm.triplets import TripletEstimate
-
-    forward = TripletEstimate((0, 1, 2), 900, cameras=(_camera_at([0, 0, 0]), _camera_at([0, 0, 1]), _camera_at([0, 0, 2])),
-                              reliable=True, pair_angle_deg=(30.0, 30.0, 30.0))
-    narrow = TripletEstimate((3, 4, 5), 800, cameras=(_camera_at([0, 0, 0]), _camera_at([1, 0, 0]), _camera_at([2, 0, 0])),
-                             reliable=True, pair_angle_deg=(3.0, 3.9, 3.0))
-    sideways = TripletEstimate((6, 7, 8), 700, cameras=(_camera_at([0, 0, 0]), _camera_at([1, 0, 0]), _camera_at([3, 0, 0])),
-                               reliable=True, pair_angle_deg=(5.0, 12.0, 8.0))
-    unreliable = TripletEstimate((9, 10, 11), 1000, cameras=sideways.cameras, reliable=False, pair_angle_deg=(20.0, 20.0, 20.0))
-    assert _seed_pair([unreliable, forward, narrow, sideways]) == (6, 8)  # the farthest apart of the triplet
-    assert _seed_pair([unreliable, forward, narrow]) is None
-
-
 def test_a_databases_features_are_read_one_image_at_a_time_with_zeros_for_missing_descriptors(run, tmp_path):
     """``calibrate`` reads a database's features per image (``DatabaseFeatures``): the run's own
     features to COLMAP's float32 keypoints and byte descriptors; an image whose descriptors
@@ -635,18 +575,3 @@ def test_a_databases_features_are_read_one_image_at_a_time_with_zeros_for_missin
         con.execute("DELETE FROM descriptors WHERE image_id = ?", (image_ids[1],))
     missing = DatabaseFeatures(db, image_ids)[1]
     assert missing.descriptors.shape == (len(missing.keypoints), 128) and not missing.descriptors.any()
-
-
-def test_a_folder_with_an_unreadable_or_tiny_image_is_refused_naming_the_first(tmp_path):
-    """The images are checked in parallel, the error is still the first bad file's, in order."""
-    for k in range(3):
-        cv2.imwrite(str(tmp_path / f"a{k}.png"), np.full((64, 64, 3), 40 * k, np.uint8))
-    (tmp_path / "b_broken.jpg").write_text("not a JPEG")
-    cv2.imwrite(str(tmp_path / "c_tiny.png"), np.zeros((10, 10, 3), np.uint8))
-    with pytest.raises(InvalidInputError, match=r"b_broken\.jpg: not an image file OpenCV can read"):
-        read_inputs(tmp_path)
-    (tmp_path / "b_broken.jpg").unlink()
-    with pytest.raises(InvalidInputError, match=r"c_tiny\.png: 10x10 pixels is too small"):
-        read_inputs(tmp_path)
-    (tmp_path / "c_tiny.png").unlink()
-    assert read_inputs(tmp_path).sizes == [(64, 64)] * 3

@@ -105,14 +105,14 @@ SEEDED_INIT_TRIALS = 10
 INIT_RELAXATIONS = 2
 
 
-def seed_pair_acceptable(median_angle_deg: float, forward_motion: float) -> bool:
-    """Whether COLMAP's initial-pair checks, at the limits its relaxations reach from its
-    defaults, would accept a pair whose points' median triangulation angle and whose forward
-    motion (the unit baseline's component along the second camera's axis) are these."""
+def seed_pair_limits() -> tuple[float, float]:
+    """The limits of COLMAP's initial-pair checks that its relaxations reach from its defaults:
+    (smallest median triangulation angle of the pair's points in degrees, largest forward
+    motion, the unit baseline's component along the second camera's axis, excluded)."""
     import pycolmap
 
     mapper = pycolmap.IncrementalPipelineOptions().mapper
-    return median_angle_deg >= mapper.init_min_tri_angle / 2**INIT_RELAXATIONS and forward_motion < mapper.init_max_forward_motion
+    return mapper.init_min_tri_angle / 2**INIT_RELAXATIONS, mapper.init_max_forward_motion
 
 
 def map_incremental(database: Path, image_dir: Path, out: Path, *, init_pair=None, refine_focal: bool = True, held_cameras=(),

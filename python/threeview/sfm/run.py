@@ -152,13 +152,14 @@ def _seed_pair(triplets: list[TripletEstimate]):
     from a 15.9 deg pair to a weaker triplet, and its mapping from 0.120 to 0.124 deg.)"""
     good = sorted((t for t in triplets if t.reliable and t.cameras is not None and t.pair_angle_deg is not None),
                   key=lambda t: -t.strength)
+    min_angle, max_forward = colmap_io.seed_pair_limits()
     for t in good:
         c = [cam.centre for cam in t.cameras]
         for (a, b), angle in sorted(zip(PAIRS, t.pair_angle_deg), key=lambda pa: -np.linalg.norm(c[pa[0][0]] - c[pa[0][1]])):
             baseline = (c[b] - c[a]) / np.linalg.norm(c[b] - c[a])
             # COLMAP's forward motion: the unit baseline along its second camera's axis.
             for first, second in ((a, b), (b, a)):
-                if colmap_io.seed_pair_acceptable(angle, abs(t.cameras[second].R[2] @ baseline)):
+                if angle >= min_angle and abs(t.cameras[second].R[2] @ baseline) < max_forward:
                     return t.views[first], t.views[second]
     return None
 

@@ -21,7 +21,7 @@ demo: $(STAMP)
 test: test-rust test-python
 
 test-rust:
-	cargo test --release -p threeview
+	cargo test --profile test-opt -p threeview
 
 test-python: $(STAMP)
 	$(BIN)/python -m pytest -q

@@ -1,7 +1,6 @@
 //! Robust F: outliers, planes, seeds, the real-focal check.
 
-mod common;
-use common::*;
+use crate::common::*;
 use nalgebra::Matrix3;
 use rand::Rng;
 use threeview::fundamental::{optimal_fundamental, OptimalOptions};

@@ -1,8 +1,7 @@
 //! Exact synthetic data: the three-view decomposition recovers the truth to rounding (worst of
 //! 1,000 random scenes 6.5e-12 when written; asserted to 1e-10).
 
-mod common;
-use common::*;
+use crate::common::*;
 use threeview::simulate::{random_scene, RandomSceneParams};
 use threeview::Options;
 

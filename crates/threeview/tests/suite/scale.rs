@@ -1,6 +1,5 @@
 //! The baselines' relative scale from three-view tracks (`scale::rescale_from_tracks`).
 
-mod common;
 
 use nalgebra::{Vector2, Vector3};
 use threeview::geometry::rotation_exp;
@@ -30,7 +29,7 @@ fn moved(cameras: &[Camera; 3], free: usize, anchor: usize, factor: f64, turn: V
 
 #[test]
 fn a_wrong_distance_and_rotation_are_recovered_exactly_from_exact_tracks() {
-    let mut rng = common::rng(41);
+    let mut rng = crate::common::rng(41);
     for trial in 0..50 {
         let scene = random_scene(&mut rng, &RandomSceneParams::default());
         let truth = gauge(&scene.cameras);
@@ -52,7 +51,7 @@ fn a_wrong_distance_and_rotation_are_recovered_exactly_from_exact_tracks() {
 
 #[test]
 fn bad_arguments_are_typed_errors() {
-    let mut rng = common::rng(42);
+    let mut rng = crate::common::rng(42);
     let scene = random_scene(&mut rng, &RandomSceneParams::default());
     let tracks: Vec<[Vector2<f64>; 3]> = scene.points.iter().map(|x| [0, 1, 2].map(|v| Vector2::from(scene.project(v, x)))).collect();
     let cams = gauge(&scene.cameras);

@@ -2,8 +2,7 @@
 //! configurations, noise levels and corruptions, every public entry point returns a typed
 //! error or a finite result, never panics, and every loop ends.
 
-mod common;
-use common::*;
+use crate::common::*;
 use nalgebra::{Vector2, Vector3};
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngSeed};

@@ -1,7 +1,6 @@
 //! Checks of the paper's equations against independent forms.
 
-mod common;
-use common::*;
+use crate::common::*;
 use nalgebra::{Matrix3, Vector3};
 use rand::Rng;
 use threeview::focal::{minimise_equal, FocalCost, PairPolynomial};

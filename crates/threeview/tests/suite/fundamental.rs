@@ -1,7 +1,6 @@
 //! Fundamental matrices from matches: 8-point and the optimal (EFNS + ML) estimator.
 
-mod common;
-use common::*;
+use crate::common::*;
 use nalgebra::Matrix3;
 use threeview::correction::correct_two_view;
 use threeview::fundamental::{eight_point, optimal_fundamental, OptimalOptions};

@@ -1,8 +1,7 @@
 //! The robust initialiser end to end: keypoints of three synthetic views with noise, pairwise
 //! matches with outliers, robust F per pair, then `init::initialise`.
 
-mod common;
-use common::*;
+use crate::common::*;
 use rand::rngs::StdRng;
 use rand::Rng;
 use rand_distr::StandardNormal;

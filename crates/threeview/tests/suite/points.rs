@@ -1,7 +1,6 @@
 //! Secs. 8-9: optimal correction, triangulation, tracks, mirror.
 
-mod common;
-use common::*;
+use crate::common::*;
 use nalgebra::Vector3;
 use rand::Rng;
 use threeview::points::{correct_and_triangulate, reconstruct_points, Observation, PointOptions};

@@ -1,6 +1,5 @@
 //! Joint refinement of the three cameras on the pairwise matches (`epipolar::refine_on_matches`).
 
-mod common;
 
 use nalgebra::Vector3;
 use rand::Rng;
@@ -49,7 +48,7 @@ fn errors(got: &[Camera; 3], truth: &[Camera; 3]) -> (f64, f64, f64) {
     let mut out = (0.0f64, 0.0f64, 0.0f64);
     for (g, t) in got.iter().zip(truth) {
         out.0 = out.0.max((g.focal_length / t.focal_length - 1.0).abs());
-        out.1 = out.1.max(common::rot_err(&g.rotation, &t.rotation));
+        out.1 = out.1.max(crate::common::rot_err(&g.rotation, &t.rotation));
         out.2 = out.2.max((g.centre() - t.centre()).norm());
     }
     out
@@ -57,7 +56,7 @@ fn errors(got: &[Camera; 3], truth: &[Camera; 3]) -> (f64, f64, f64) {
 
 #[test]
 fn exact_matches_give_the_true_cameras_from_a_disturbed_start() {
-    let mut rng = common::rng(71);
+    let mut rng = crate::common::rng(71);
     for trial in 0..30 {
         let scene = random_scene(&mut rng, &RandomSceneParams::default());
         let truth = gauge(&scene.cameras);
@@ -74,7 +73,7 @@ fn exact_matches_give_the_true_cameras_from_a_disturbed_start() {
 
 #[test]
 fn noisy_matches_with_outliers_are_refined_towards_the_truth_and_the_outliers_rejected() {
-    let mut rng = common::rng(72);
+    let mut rng = crate::common::rng(72);
     let (mut start_err, mut fit_err, mut outliers_kept, mut outliers) = (vec![], vec![], 0, 0);
     for _ in 0..20 {
         let scene = random_scene(&mut rng, &RandomSceneParams { n_points: 200, ..RandomSceneParams::default() });
@@ -115,7 +114,7 @@ fn noisy_matches_with_outliers_are_refined_towards_the_truth_and_the_outliers_re
 
 #[test]
 fn noisy_matches_lead_from_a_disturbed_start_to_the_minimum_reached_from_the_truth() {
-    let mut rng = common::rng(75);
+    let mut rng = crate::common::rng(75);
     for trial in 0..20 {
         let scene = random_scene(&mut rng, &RandomSceneParams { n_points: 200, ..RandomSceneParams::default() });
         let truth = gauge(&scene.cameras);
@@ -141,7 +140,7 @@ fn noisy_matches_lead_from_a_disturbed_start_to_the_minimum_reached_from_the_tru
 
 #[test]
 fn held_and_shared_focal_lengths() {
-    let mut rng = common::rng(73);
+    let mut rng = crate::common::rng(73);
     let scene = random_scene(&mut rng, &RandomSceneParams { focal_range: (1.0, 1.0), ..RandomSceneParams::default() });
     let truth = gauge(&scene.cameras);
     let m = matches(&scene, 0.0, &mut rng);
@@ -161,7 +160,7 @@ fn held_and_shared_focal_lengths() {
 
 #[test]
 fn bad_arguments_are_typed_errors() {
-    let mut rng = common::rng(74);
+    let mut rng = crate::common::rng(74);
     let scene = random_scene(&mut rng, &RandomSceneParams::default());
     let truth = gauge(&scene.cameras);
     let m = matches(&scene, 0.0, &mut rng);
@@ -189,7 +188,7 @@ fn bad_arguments_are_typed_errors() {
 
 #[test]
 fn the_focal_standard_deviation_predicts_the_spread_over_noise_draws() {
-    let mut rng = common::rng(76);
+    let mut rng = crate::common::rng(76);
     let scene = random_scene(&mut rng, &RandomSceneParams { n_points: 150, ..RandomSceneParams::default() });
     let truth = gauge(&scene.cameras);
     let opts = EpipolarOptions { reselections: 0, ..EpipolarOptions::default() };
@@ -226,7 +225,7 @@ fn tracks_of(scene: &Scene, sigma: f64, rng: &mut impl Rng) -> Vec<[[f64; 2]; 3]
 
 #[test]
 fn exact_tracks_keep_the_true_cameras_the_minimum() {
-    let mut rng = common::rng(77);
+    let mut rng = crate::common::rng(77);
     for trial in 0..20 {
         let scene = random_scene(&mut rng, &RandomSceneParams::default());
         let truth = gauge(&scene.cameras);
@@ -243,7 +242,7 @@ fn exact_tracks_keep_the_true_cameras_the_minimum() {
 #[test]
 fn tracks_determine_nearly_collinear_centres_better_than_pairwise_matches() {
     use threeview::simulate::camera_looking_at;
-    let mut rng = common::rng(78);
+    let mut rng = crate::common::rng(78);
     let pp = nalgebra::Vector2::new(511.5, 383.5);
     let (mut pairwise, mut with_tracks) = (vec![], vec![]);
     for _ in 0..20 {
@@ -277,7 +276,7 @@ fn tracks_determine_nearly_collinear_centres_better_than_pairwise_matches() {
 #[test]
 fn a_weak_focal_prior_barely_moves_determined_focal_lengths_and_holds_undetermined_ones() {
     use threeview::epipolar::FocalPrior;
-    let mut rng = common::rng(91);
+    let mut rng = crate::common::rng(91);
     let scene = random_scene(&mut rng, &RandomSceneParams { n_points: 1000, ..RandomSceneParams::default() });
     let truth = gauge(&scene.cameras);
     let m = matches(&scene, 0.3, &mut rng);
@@ -316,7 +315,7 @@ fn a_weak_focal_prior_barely_moves_determined_focal_lengths_and_holds_undetermin
 fn the_fit_does_not_depend_on_the_number_of_threads() {
     // Enough matches and tracks that the track terms and the pairs' sums run on separate
     // threads, so that the order they are added in matters.
-    let mut rng = common::rng(79);
+    let mut rng = crate::common::rng(79);
     let scene = random_scene(&mut rng, &RandomSceneParams { n_points: 2500, ..RandomSceneParams::default() });
     let truth = gauge(&scene.cameras);
     let m = matches(&scene, 0.5, &mut rng);

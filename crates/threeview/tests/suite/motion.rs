@@ -1,7 +1,6 @@
 //! The motion stage: fixation, acceleration, sign rules, noise.
 
-mod common;
-use common::*;
+use crate::common::*;
 use nalgebra::{Vector2, Vector3};
 use rand::rngs::StdRng;
 use rand::Rng;

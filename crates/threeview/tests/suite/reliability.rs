@@ -1,8 +1,7 @@
 //! Degenerate configurations are flagged by the diagnostics and reported unreliable; generic
 //! scenes are not.
 
-mod common;
-use common::*;
+use crate::common::*;
 use nalgebra::{Vector2, Vector3};
 use rand::rngs::StdRng;
 use rand::Rng;

@@ -1,7 +1,6 @@
 //! Every error path of the public API returns a typed error naming the problem.
 
-mod common;
-use common::*;
+use crate::common::*;
 use nalgebra::{Matrix3, Vector2};
 use rand::Rng;
 use threeview::{decompose, two_view_focal_lengths, Error, ImageGeometry, Options, PairMatches};

@@ -1,0 +1,17 @@
+//! The integration tests, one binary: each module was its own test target, and linking thirteen
+//! optimised binaries took longer than running them.
+
+mod common;
+mod epipolar;
+mod errors;
+mod exact;
+mod fundamental;
+mod init;
+mod motion;
+mod paper_equations;
+mod points;
+mod properties;
+mod reliability;
+mod robust;
+mod scale;
+mod simulate;

@@ -31,7 +31,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 STRECHA = ROOT.parent / "shared" / "data" / "strecha" / "fountain-P11"
 # Keys whose values measure the run, not its result.
-VOLATILE = re.compile(r"(time|seconds|elapsed|duration|sha256|size_bytes|bytes|path|folder|date|version|created|host|cpu|load)",
+VOLATILE = re.compile(r"(time|seconds|elapsed|duration|sha256|size_bytes|bytes|path|folder|date|version|created|host|cpu|load|worker)",
                       re.IGNORECASE)
 
 

@@ -63,7 +63,28 @@ def test_ml_estimate_is_the_brute_force_constrained_minimum():
             q = (P @ np.c_[Xs, np.ones(len(Xs))].T).T
             return np.r_[(p1 - a).ravel(), (q[:, :2] / q[:, 2:3] - b).ravel()]
 
-        best = optimize.least_squares(residuals, np.r_[P2.ravel(), X.ravel()], method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=20000)
+        def jacobian(z):
+            # Analytic: MINPACK's forward differences took 16 s a scene for the same minimum.
+            P = z[:12].reshape(3, 4)
+            Xs = z[12:].reshape(-1, 3)
+            n = len(Xs)
+            h = np.c_[Xs, np.ones(n)]
+            q = h @ P.T
+            J = np.zeros((4 * n, 12 + 3 * n))
+            for i in range(n):
+                X, Y, Z = Xs[i]
+                cols = slice(12 + 3 * i, 15 + 3 * i)
+                J[2 * i:2 * i + 2, cols] = [[1 / Z, 0, -X / Z**2], [0, 1 / Z, -Y / Z**2]]
+                q0, q1, q2 = q[i]
+                for k, qk in ((0, q0), (1, q1)):
+                    row = 2 * n + 2 * i + k
+                    J[row, 4 * k:4 * k + 4] = h[i] / q2
+                    J[row, 8:12] = -qk * h[i] / q2**2
+                    J[row, cols] = (P[k, :3] * q2 - qk * P[2, :3]) / q2**2
+            return J
+
+        best = optimize.least_squares(residuals, np.r_[P2.ravel(), X.ravel()], jac=jacobian, method="lm", xtol=1e-15, ftol=1e-15,
+                                      gtol=1e-15, max_nfev=20000)
         e_gold = float(np.sum(best.fun ** 2))
         assert e_ours <= e_gold * (1 + 1e-6), (seed, e_ours, e_gold)
 

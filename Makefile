@@ -7,7 +7,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 SOURCES := $(shell find crates python -name '*.rs' -o -name '*.py' -o -name 'Cargo.toml') pyproject.toml Cargo.toml
 
-.PHONY: demo test test-rust test-python bench clean
+.PHONY: demo test build-tests test-rust test-python bench clean
 
 $(STAMP): $(SOURCES)
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -18,13 +18,22 @@ $(STAMP): $(SOURCES)
 demo: $(STAMP)
 	$(BIN)/threeview demo --overwrite
 
-test: test-rust test-python
+# The virtual environment and the Rust tests build side by side (pip's downloads beside cargo's
+# compiling), then the tests run one suite after the other so that their reports stay whole.
+test:
+	$(MAKE) -j2 $(STAMP) build-tests
+	$(MAKE) test-rust test-python
+
+build-tests:
+	cargo test --profile test-opt -p threeview --no-run
 
 test-rust:
 	cargo test --profile test-opt -p threeview
 
+# One pytest process per core; a file's tests stay in one process, so that its module-scoped
+# fixtures (a reconstruction, an sfm run) are computed once.
 test-python: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --dist loadfile
 
 bench: $(STAMP)
 	cargo bench -p threeview --bench points --bench fundamental

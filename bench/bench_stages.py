@@ -68,15 +68,13 @@ def init_and_ba(images, feats, repeat):
 
 
 def write_outputs(rec, images):
-    from argparse import Namespace
-
-    from threeview.cli import _progress, _write
     from threeview.outputs import OutputFolder
+    from threeview.pipeline import Stages
+    from threeview.report import write_reconstruction
 
     with tempfile.TemporaryDirectory(prefix="bench-out-") as tmp:
-        args = Namespace(quiet=True, json=False)
         with OutputFolder(Path(tmp) / "out", command="bench") as folder:
-            _write(rec, images, folder, _progress(args))
+            write_reconstruction(rec, images, folder, Stages(verbose=False))
             return len(folder.commit())
 
 

@@ -58,3 +58,19 @@ def write_video(path, frames, size, fps: float = 10):
         writer.write(frame)
     writer.release()
     return path
+
+
+def small_reconstruction():
+    """A pipeline.Reconstruction of a synthetic scene (no images), enough to write outputs."""
+    from threeview import pipeline, points
+
+    rng = np.random.default_rng(3)
+    scene = random_scene(rng, n_points=60)
+    Fs, matches = observe(scene, rng)
+    res = solve(scene, Fs, matches)
+    kp = [scene.project(v) for v in range(3)]
+    ids = np.c_[np.arange(60), np.arange(60)]
+    cloud = points.reconstruct_points(res, kp, [ids] * 3)
+    reports = [pipeline.PairReport(p, 60, 60, 0.0, F, ids, "") for p, F in zip(pipeline.PAIRS, Fs)]
+    feats = [pipeline.Features(k, np.zeros((60, 128), np.float32)) for k in kp]
+    return pipeline.Reconstruction([scene.image_size] * 3, reports, res, cloud, feats)

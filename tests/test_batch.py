@@ -163,7 +163,9 @@ def test_simulation_through_a_scheduler_address_is_the_serial_one(cluster, monke
     whole = _core.paper_trials(simulation.SceneParams().as_dict(), 0.5, 200, 0, 0, 600.0)
     for a, b in zip(serial.levels, spread.levels):
         assert (a.failures, a.rms_f, a.rms_t, a.rms_r, a.peer_trials) == (b.failures, b.rms_f, b.rms_t, b.rms_r, b.peer_trials)
-    assert serial.levels[0].rms_f["3view"] == simulation._rms(whole["focal"][:, 0, :])  # the chunks are the unsplit trials
+    focal = whole["focal"][:, 0, :]
+    focal = focal[np.isfinite(focal)]
+    assert serial.levels[0].rms_f["3view"] == float(np.sqrt(np.mean(focal ** 2)))  # the chunks are the unsplit trials
     assert serial.levels[0].failures["2view02"] == int(whole["failed"][:, 4].sum())
 
 

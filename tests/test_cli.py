@@ -153,9 +153,9 @@ def test_strict_exits_with_its_own_status_when_unreliable(demo, tmp_path, monkey
 
     from threeview import cli, pipeline
 
-    from test_outputs import _small_reconstruction
+    from helpers import small_reconstruction
 
-    rec = replace(_small_reconstruction(), initial_reliable=False, unreliable_reasons=["a reason"])
+    rec = replace(small_reconstruction(), initial_reliable=False, unreliable_reasons=["a reason"])
     monkeypatch.setattr(pipeline, "reconstruct", lambda *a, **k: rec)
     images = [str(demo[1] / f"image{k}.png") for k in range(3)]
     assert cli.main(["reconstruct", *images, "-o", str(tmp_path / "a"), "--no-refine"]) == 0

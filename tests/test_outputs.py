@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from helpers import with_default_sigint
+from helpers import small_reconstruction, with_default_sigint
 from threeview import outputs, report
 from threeview.errors import InvalidInputError, OutputError
 from threeview.export import write_json, write_ply
@@ -166,31 +166,12 @@ def test_a_silent_colmap_write_failure_is_caught(tmp_path, monkeypatch):
         return folder
 
     monkeypatch.setattr(report, "write_colmap", silently_failing)
-    rec = _small_reconstruction()
+    rec = small_reconstruction()
     with outputs.OutputFolder(tmp_path / "out") as f:
         report.write_outputs(rec, f.path, verify=f.expect_colmap)
         with pytest.raises(OutputError, match="colmap/initial"):
             f.commit()
     assert not (tmp_path / "out").exists() and not leftovers(tmp_path, "out")
-
-
-def _small_reconstruction():
-    """A pipeline.Reconstruction of a synthetic scene (no images), enough to write outputs."""
-    from threeview import pipeline, points
-    from threeview.synthetic import random_scene
-
-    from helpers import observe, solve
-
-    rng = np.random.default_rng(3)
-    scene = random_scene(rng, n_points=60)
-    Fs, matches = observe(scene, rng)
-    res = solve(scene, Fs, matches)
-    kp = [scene.project(v) for v in range(3)]
-    ids = np.c_[np.arange(60), np.arange(60)]
-    cloud = points.reconstruct_points(res, kp, [ids] * 3)
-    reports = [pipeline.PairReport(p, 60, 60, 0.0, F, ids, "") for p, F in zip(pipeline.PAIRS, Fs)]
-    feats = [pipeline.Features(k, np.zeros((60, 128), np.float32)) for k in kp]
-    return pipeline.Reconstruction([scene.image_size] * 3, reports, res, cloud, feats)
 
 
 def _cli(*args):

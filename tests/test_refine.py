@@ -156,7 +156,7 @@ def test_a_diverged_adjustment_keeps_the_initial_cameras(monkeypatch):
 
     rng = np.random.default_rng(6)
     scene, kps, res, cloud = noisy_initialisation(rng, 0.5)
-    real = refine._adjust
+    real = refine.adjust_once
 
     def spoiled(rec, options, refine_pp):
         summary = real(rec, options, refine_pp)
@@ -164,7 +164,7 @@ def test_a_diverged_adjustment_keeps_the_initial_cameras(monkeypatch):
             cam.params = [cam.params[0] * 3, *cam.params[1:]]
         return summary
 
-    monkeypatch.setattr(refine, "_adjust", spoiled)
+    monkeypatch.setattr(refine, "adjust_once", spoiled)
     ref = bundle_adjust(cloud, kps, [scene.image_size] * 3, RefineOptions(outlier_px=None))
     assert ref.kept_initial and "diverged" in ref.warnings[-1] and "initial cameras are kept" in ref.warnings[-1]
     rms = [float(x) for x in __import__("re").findall(r"RMS ([\d.]+) px initial, ([\d.e+]+) px refined", ref.warnings[-1])[0]]
@@ -173,11 +173,11 @@ def test_a_diverged_adjustment_keeps_the_initial_cameras(monkeypatch):
         assert c.focal_length == c0.focal_length and np.array_equal(c.R, c0.R)
     assert ref.final_rms_px == ref.initial_rms_px and ref.reconstruction.num_points3D() == int(cloud.converged.sum())
     # A focal length no camera can have is divergence too, whatever the residuals say.
-    monkeypatch.setattr(refine, "_adjust", lambda rec, o, p: [setattr(c, "params", [1e-9, *c.params[1:]]) for c in rec.cameras.values()]
+    monkeypatch.setattr(refine, "adjust_once", lambda rec, o, p: [setattr(c, "params", [1e-9, *c.params[1:]]) for c in rec.cameras.values()]
                         and real(rec, RefineOptions(refine_focal_length=False, outlier_px=None), p))
     ref = bundle_adjust(cloud, kps, [scene.image_size] * 3, RefineOptions(outlier_px=None))
     assert ref.kept_initial and "focal length went to 1e-09 px" in ref.warnings[-1]
-    monkeypatch.setattr(refine, "_adjust", real)
+    monkeypatch.setattr(refine, "adjust_once", real)
     assert not bundle_adjust(cloud, kps, [scene.image_size] * 3).kept_initial
 
 

@@ -330,7 +330,7 @@ def test_slow_video_registers_every_frame_and_writes_its_tum_trajectory(tmp_path
 
 def test_a_focal_length_drifted_out_of_range_by_bundle_adjustment_is_flagged():
     from threeview.sfm.calibration import CameraCalibration
-    from threeview.sfm.run import _flag_drift
+    from threeview.sfm.run import flag_drift
 
     model = pycolmap.Reconstruction()
     for cid, focal in ((1, 1000.0), (2, 30000.0), (3, 30000.0)):
@@ -338,12 +338,12 @@ def test_a_focal_length_drifted_out_of_range_by_bundle_adjustment_is_flagged():
                                                           params=[focal, 960.0, 540.0], camera_id=cid))
     cals = [CameraCalibration([0], 1200.0, 0.4, False, statement="a"), CameraCalibration([1], 1200.0, 0.4, False, statement="b"),
             CameraCalibration([2], 1200.0, 0.4, True, statement="c")]
-    _flag_drift(model, cals, held=set())
+    flag_drift(model, cals, held=set())
     # Within the plausible range, or determined: as it was; 30,000 px undetermined: suspect.
     assert cals[0].statement == "a" and cals[2].statement == "c"
     assert "30000 px" in cals[1].statement and "suspect" in cals[1].statement
     cals[1].statement = "b"
-    _flag_drift(model, cals, held={2})
+    flag_drift(model, cals, held={2})
     assert cals[1].statement == "b"
 
 
@@ -432,8 +432,10 @@ def test_undetermined_focal_lengths_are_held_when_refining_them_loses_images(tmp
     edges = {(i, i + 1): None for i in range(4)}
     graph = ViewGraph([(100, 100)] * 5, [None] * 5, edges, {})
     cal = CameraCalibration(list(range(5)), 900.0, 0.4, False, prior=900.0, prior_source="undetermined estimate")
-    stage = sfm_run._Stages(verbose=False)
-    model, held, seed, _ = sfm_run._mapped(stage, SfmOptions(verbose=False), tmp_path / "db", tmp_path, tmp_path, [], {}, [cal], graph)
+    from threeview.sfm.progress import StageTimer
+
+    stage = StageTimer(verbose=False)
+    model, held, seed, _ = sfm_run.map_images(stage, SfmOptions(verbose=False), tmp_path / "db", tmp_path, tmp_path, [], {}, [cal], graph)
     assert model.num_reg_images() == 5 and held == {1} and seed is None  # no reliable triplet: no seed
     assert (tmp_path / "sparse" / "held").read_text() == "[1]" and not (tmp_path / "sparse-held").exists()
     assert "held by the mapper" in cal.statement and "3 of 5" in cal.statement
@@ -441,14 +443,14 @@ def test_undetermined_focal_lengths_are_held_when_refining_them_loses_images(tmp
 
 def test_the_mapped_focal_length_says_what_it_rests_on():
     from threeview.sfm.calibration import CameraCalibration
-    from threeview.sfm.run import _mapped_focal_source
+    from threeview.sfm.run import mapped_focal_source
 
     determined = CameraCalibration([0], 900.0, 0.01, True, prior=900.0, prior_source="self-calibrated")
     undetermined = CameraCalibration([1], 700.0, 0.4, False, prior=700.0, prior_source="user prior")
-    assert _mapped_focal_source(determined, known=True, held=False) == "given, held"
-    assert _mapped_focal_source(determined, known=False, held=False).startswith("self-calibrated")
-    assert "held at its start" in _mapped_focal_source(undetermined, known=False, held=True)
-    loose = _mapped_focal_source(undetermined, known=False, held=False)
+    assert mapped_focal_source(determined, known=True, held=False) == "given, held"
+    assert mapped_focal_source(determined, known=False, held=False).startswith("self-calibrated")
+    assert "held at its start" in mapped_focal_source(undetermined, known=False, held=True)
+    loose = mapped_focal_source(undetermined, known=False, held=False)
     assert loose.startswith("not determined by these images") and "user prior, 700.0 px" in loose
 
 

@@ -38,7 +38,7 @@ def test_the_seed_pair_is_one_colmaps_initial_pair_checks_would_pass():
     """The strongest reliable triplet's pairs that move along the camera axes (COLMAP's forward
     motion) or see their points under a small angle are passed over; an unreliable triplet is
     never a seed; None when no pair would pass."""
-    from threeview.sfm.run import _seed_pair
+    from threeview.sfm.run import seed_pair
     from threeview.sfm.triplets import TripletEstimate
 
     forward = TripletEstimate((0, 1, 2), 900, cameras=(_camera_at([0, 0, 0]), _camera_at([0, 0, 1]), _camera_at([0, 0, 2])),
@@ -48,5 +48,5 @@ def test_the_seed_pair_is_one_colmaps_initial_pair_checks_would_pass():
     sideways = TripletEstimate((6, 7, 8), 700, cameras=(_camera_at([0, 0, 0]), _camera_at([1, 0, 0]), _camera_at([3, 0, 0])),
                                reliable=True, pair_angle_deg=(5.0, 12.0, 8.0))
     unreliable = TripletEstimate((9, 10, 11), 1000, cameras=sideways.cameras, reliable=False, pair_angle_deg=(20.0, 20.0, 20.0))
-    assert _seed_pair([unreliable, forward, narrow, sideways]) == (6, 8)  # the farthest apart of the triplet
-    assert _seed_pair([unreliable, forward, narrow]) is None
+    assert seed_pair([unreliable, forward, narrow, sideways]) == (6, 8)  # the farthest apart of the triplet
+    assert seed_pair([unreliable, forward, narrow]) is None

@@ -228,11 +228,11 @@ def _result_fields(rec) -> dict:
 def _fill_outputs(rec, images, row: dict, start: float, folder: Path) -> None:
     from contextlib import nullcontext
 
-    from .cli import _write
     from .outputs import StagingFolder
+    from .report import write_reconstruction
 
     staging = StagingFolder(folder)
-    _write(rec, images, staging, lambda _: nullcontext())  # the outputs of `threeview reconstruct`
+    write_reconstruction(rec, images, staging, lambda _: nullcontext())
     staging.verify()
     _fill_record(row, start, folder)
 

@@ -12,7 +12,6 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .cameras import two_view
 from .errors import InvalidInputError, ThreeViewError
 from .outputs import OutputFolder
 from .pipeline import CONTRAST_THRESHOLD, N_FEATURES
@@ -96,7 +95,7 @@ def _output_folder(args, command: str, inputs=()) -> OutputFolder:
 def _demo(args: argparse.Namespace) -> int:
     import cv2
 
-    from . import pipeline
+    from . import pipeline, report
 
     print(f"threeview {__version__} demo: rendering three views of a textured room corner (cameras 0 and 2 fixate one point)",
           file=sys.stderr)
@@ -117,7 +116,7 @@ def _demo(args: argparse.Namespace) -> int:
         print()
         _print_cameras("refined cameras (bundle adjustment) against the truth", rec.refinement.cameras, truth)
         print(f"\n{rec.refinement!r}".splitlines()[1])
-        _write(rec, list(scene.images), folder, _progress(args))
+        report.write_reconstruction(rec, list(scene.images), folder, _progress(args))
         files = folder.commit()
     ef, er = _errors(rec.refinement.cameras, truth)
     ok = ef < 0.01 and er < 0.2
@@ -125,29 +124,6 @@ def _demo(args: argparse.Namespace) -> int:
           f"{'within' if ok else 'NOT within'} the 1 % / 0.2 deg target")
     print(f"wrote {len(files)} outputs to {args.out}/ (open reconstruction.html in a browser)")
     return 0 if ok else 1
-
-
-def _write(rec, images, folder: OutputFolder, stage, *, compare_two_view: bool = False) -> None:
-    """Every output of a reconstruction into the (temporary) folder, one progress line each."""
-    from . import plots, report
-
-    out = folder.path
-    report.write_outputs(rec, out, stage=stage, verify=folder.expect_colmap)
-    with stage("plotting matches.png, points_initial.png"):
-        plots.plot_matches(images, rec, out / "matches.png")
-        plots.plot_points(rec.points, rec.points.cameras, out / "points_initial.png")
-    if rec.refinement is not None:
-        with stage("plotting refinement.png, writing reconstruction.html"):
-            plots.plot_refinement(rec, out / "refinement.png")
-            plots.write_html(out / "reconstruction.html", rec.refinement.xyz, rec.points.colors, rec.refinement.cameras, rec.image_sizes)
-    else:
-        with stage("writing reconstruction.html"):
-            ok = rec.points.converged
-            plots.write_html(out / "reconstruction.html", np.where(ok[:, None], rec.points.xyz, np.nan),
-                             rec.points.colors, rec.points.cameras, rec.image_sizes)
-    if compare_two_view:
-        with stage("plotting two_view.png"):
-            _compare_two_view(rec, out / "two_view.png")
 
 
 #: API argument -> the CLI option that sets it, where the names differ.
@@ -223,7 +199,7 @@ def _reconstruct(args: argparse.Namespace) -> int:
                 print(f"{rec.refinement!r}".splitlines()[0])
                 for w in rec.refinement.warnings:
                     print(f"warning: {w}")
-        _write(rec, images, folder, stage, compare_two_view=args.compare_two_view)
+        report.write_reconstruction(rec, images, folder, stage, compare_two_view=args.compare_two_view)
         files = folder.commit()
     reliable = report.reliable(rec)
     status = EXIT_UNRELIABLE if args.strict and not reliable else 0
@@ -237,32 +213,6 @@ def _reconstruct(args: argparse.Namespace) -> int:
         if status:
             print(f"the result is unreliable: exit status {status} (--strict)")
     return status
-
-
-def _compare_two_view(rec, path: Path) -> Path:
-    """Each pair reconstructed alone (two-view self-calibration), as in the paper's Fig. 12(b)-(d)."""
-    from . import plots
-    from .cameras import Camera
-    from .points import triangulate
-
-    panels = []
-    pp = [c.principal_point for c in rec.cameras.cameras]
-    for r in rec.pairs:
-        i, j = r.pair
-        p, q = rec.keypoints[i][r.inlier_matches[:, 0]], rec.keypoints[j][r.inlier_matches[:, 1]]
-        try:
-            tv = two_view(r.F, p, q, principal_points=[pp[i], pp[j]], f0=rec.cameras.f0, cameras=(i, j))
-        except ThreeViewError as exc:
-            panels.append(((i, j), None, None, f"two-view fails: {exc}"))
-            continue
-        ci = Camera(tv.focal_lengths[0], pp[i], np.eye(3), np.zeros(3))
-        cj = Camera(tv.focal_lengths[1], pp[j], tv.R, tv.t)
-        obs = np.full((len(p), 3, 2), np.nan)
-        obs[:, 0], obs[:, 1] = p, q
-        cloud = triangulate((ci, cj, ci), obs)
-        panels.append(((i, j), cloud.xyz[cloud.converged], (ci, cj), f"f{i}={tv.focal_lengths[0]:.0f}, f{j}={tv.focal_lengths[1]:.0f}, "
-                       f"{int(cloud.converged.sum())} points"))
-    return plots.plot_two_view(panels, path)
 
 
 def _simulate(args: argparse.Namespace) -> int:

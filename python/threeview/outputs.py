@@ -216,7 +216,7 @@ class OutputFolder:
         return verify_folder(self.path, self._colmap)
 
     def _write_manifest(self, entries) -> None:
-        from . import __version__
+        from ._core import __version__  # not the package: its __init__ imports this module
 
         inputs = []
         for p in self.inputs:

@@ -243,7 +243,7 @@ def _adjusted_points(rec, point_ids: dict, keypoint_ids: np.ndarray):
     return xyz, kept, list(zip(n.tolist(), v.tolist(), keypoint_ids[n, v].tolist()))
 
 
-def _adjust(rec, options: RefineOptions, refine_pp: bool):
+def adjust_once(rec, options: RefineOptions, refine_pp: bool):
     import pycolmap
 
     ba = pycolmap.BundleAdjustmentOptions()
@@ -339,7 +339,7 @@ def bundle_adjust(cloud: PointCloud, keypoints, image_sizes, options: RefineOpti
     def run(refine_pp: bool, refine_focal: bool):
         opts = replace(options, refine_focal_length=refine_focal)
         rec, point_ids = to_pycolmap(cloud, keypoints, image_sizes, shared_camera=options.shared_camera, colors=colors, names=names)
-        summary, adjuster = _adjust(rec, opts, refine_pp)
+        summary, adjuster = adjust_once(rec, opts, refine_pp)
         iterations = summary.ceres_summary.num_successful_steps + summary.ceres_summary.num_unsuccessful_steps
         # Taken before the deletion, which frees points the adjuster's problem still refers to.
         covariances = _focal_covariances(rec, adjuster, options.shared_camera) if refine_focal else None
@@ -349,7 +349,7 @@ def bundle_adjust(cloud: PointCloud, keypoints, image_sizes, options: RefineOpti
             _delete_outliers(rec, options.outlier_px)
             removed = before - rec.compute_num_observations()
             if removed > RESOLVE_FRACTION * before:
-                summary, adjuster = _adjust(rec, opts, refine_pp)
+                summary, adjuster = adjust_once(rec, opts, refine_pp)
                 iterations += summary.ceres_summary.num_successful_steps + summary.ceres_summary.num_unsuccessful_steps
                 covariances = _focal_covariances(rec, adjuster, options.shared_camera) if refine_focal else None
         xyz, kept, remaining = _adjusted_points(rec, point_ids, cloud.keypoint_ids)

@@ -1,5 +1,6 @@
 """A reconstruction as files and as a summary: ``reconstruction.json`` (``to_json``), the PLY
-point clouds and COLMAP models (``write_outputs``), and the short machine-readable summary of a
+point clouds and COLMAP models (``write_outputs``), with the plots every output of
+``threeview reconstruct`` (``write_reconstruction``), and the short machine-readable summary of a
 run (``summary``) that ``threeview reconstruct --json`` prints."""
 
 from __future__ import annotations
@@ -8,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .cameras import Camera, two_view
+from .errors import ThreeViewError
 from .export import write_colmap, write_json, write_ply
 from .points import SOURCE_NAMES
 from .refine import to_pycolmap
@@ -115,3 +118,53 @@ def write_outputs(rec, out: Path, *, colmap: bool = True, stage=None, verify=Non
                     if verify is not None:
                         verify(relative, model)
     return files
+
+
+def write_reconstruction(rec, images, folder, stage, *, compare_two_view: bool = False) -> None:
+    """Every output of ``threeview reconstruct`` into ``folder`` (an ``outputs.OutputFolder``
+    being filled), one progress line each (``stage``: a ``pipeline.Stages``, or any callable
+    giving a context manager per message)."""
+    from . import plots
+
+    out = folder.path
+    write_outputs(rec, out, stage=stage, verify=folder.expect_colmap)
+    with stage("plotting matches.png, points_initial.png"):
+        plots.plot_matches(images, rec, out / "matches.png")
+        plots.plot_points(rec.points, rec.points.cameras, out / "points_initial.png")
+    if rec.refinement is not None:
+        with stage("plotting refinement.png, writing reconstruction.html"):
+            plots.plot_refinement(rec, out / "refinement.png")
+            plots.write_html(out / "reconstruction.html", rec.refinement.xyz, rec.points.colors, rec.refinement.cameras, rec.image_sizes)
+    else:
+        with stage("writing reconstruction.html"):
+            ok = rec.points.converged
+            plots.write_html(out / "reconstruction.html", np.where(ok[:, None], rec.points.xyz, np.nan),
+                             rec.points.colors, rec.points.cameras, rec.image_sizes)
+    if compare_two_view:
+        with stage("plotting two_view.png"):
+            plot_two_view_comparison(rec, out / "two_view.png")
+
+
+def plot_two_view_comparison(rec, path: Path) -> Path:
+    """Each pair reconstructed alone (two-view self-calibration), as in the paper's Fig. 12(b)-(d)."""
+    from . import plots
+    from .points import triangulate
+
+    panels = []
+    pp = [c.principal_point for c in rec.cameras.cameras]
+    for r in rec.pairs:
+        i, j = r.pair
+        p, q = rec.keypoints[i][r.inlier_matches[:, 0]], rec.keypoints[j][r.inlier_matches[:, 1]]
+        try:
+            tv = two_view(r.F, p, q, principal_points=[pp[i], pp[j]], f0=rec.cameras.f0, cameras=(i, j))
+        except ThreeViewError as exc:
+            panels.append(((i, j), None, None, f"two-view fails: {exc}"))
+            continue
+        ci = Camera(tv.focal_lengths[0], pp[i], np.eye(3), np.zeros(3))
+        cj = Camera(tv.focal_lengths[1], pp[j], tv.R, tv.t)
+        obs = np.full((len(p), 3, 2), np.nan)
+        obs[:, 0], obs[:, 1] = p, q
+        cloud = triangulate((ci, cj, ci), obs)
+        panels.append(((i, j), cloud.xyz[cloud.converged], (ci, cj), f"f{i}={tv.focal_lengths[0]:.0f}, f{j}={tv.focal_lengths[1]:.0f}, "
+                       f"{int(cloud.converged.sum())} points"))
+    return plots.plot_two_view(panels, path)

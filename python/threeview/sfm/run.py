@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import os
 import shutil
-import sys
-import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -19,6 +17,7 @@ from . import colmap as colmap_io
 from .calibration import OUTLIER_SIGMAS, PLAUSIBLE_FOCAL, CameraCalibration, self_calibrate
 from .frames import add_between_frames, nearest_keyframes
 from .inputs import ImageSet, frame_name, read_inputs
+from .progress import StageTimer
 from .outputs import plot_focal_estimates, write_model_outputs, write_report, write_tum
 from .triplets import PER_IMAGE, TripletEstimate, run_triplets, select_triplets
 from .viewgraph import FeatureSettings, ViewGraph, build_view_graph
@@ -98,19 +97,6 @@ class SfmResult:
         return [float(self.model.cameras[by[n].camera_id].params[0]) if n in by else None for n in self.names]
 
 
-class _Stages:
-    def __init__(self, verbose):
-        self.seconds, self.verbose = {}, verbose
-
-    def __call__(self, name, fn, *a, **k):
-        if self.verbose:
-            print(f"threeview sfm: {name}", file=sys.stderr, flush=True)
-        t0 = time.perf_counter()
-        out = fn(*a, **k)
-        self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0
-        return out
-
-
 def _local_executor():
     """The default executor: this process, ``LOCAL_THREADS`` tasks at a time."""
     from ..executor import Executor
@@ -143,7 +129,7 @@ def _principal_points(sizes, given):
     return np.array([[(w - 1) / 2.0, (h - 1) / 2.0] for w, h in sizes])
 
 
-def _seed_pair(triplets: list[TripletEstimate]):
+def seed_pair(triplets: list[TripletEstimate]):
     """The seed of the incremental mapping: the two images farthest apart (in the triplet's frame)
     of the strongest reliable triplet among the pairs that COLMAP's initial-pair checks would pass
     once relaxed (either order), predicted from the triplet's points and cameras. None when no
@@ -164,7 +150,7 @@ def _seed_pair(triplets: list[TripletEstimate]):
     return None
 
 
-def _mapped(stage: _Stages, opts: SfmOptions, db: Path, image_dir: Path, out: Path, triplets, ids, calibrations, graph):
+def map_images(stage: StageTimer, opts: SfmOptions, db: Path, image_dir: Path, out: Path, triplets, ids, calibrations, graph):
     """pycolmap's mapping of the database, its bundle adjustment refining every focal length not
     given. When that leaves registrable images out and some cameras' focal lengths are not
     determined by the images, the mapping is redone with those held at their start (bundle
@@ -175,7 +161,7 @@ def _mapped(stage: _Stages, opts: SfmOptions, db: Path, image_dir: Path, out: Pa
     refine = opts.known_focal is None
     registrable = sum(graph.isolated_reason(v) is None for v in range(len(graph.image_sizes)))
 
-    seed = _seed_pair(triplets) if opts.mapper == "incremental" else None
+    seed = seed_pair(triplets) if opts.mapper == "incremental" else None
 
     def run(folder, held):
         if opts.mapper == "global":
@@ -208,7 +194,7 @@ def _mapped(stage: _Stages, opts: SfmOptions, db: Path, image_dir: Path, out: Pa
     return retry, undetermined, seed, retry_seeded
 
 
-def _flag_drift(model, calibrations, held) -> None:
+def flag_drift(model, calibrations, held) -> None:
     """Say so in a camera's statement when bundle adjustment moved a focal length the images do
     not determine out of the plausible range (``PLAUSIBLE_FOCAL`` x the larger image side) and
     farther from the triplets' estimate than the self-calibration's own outlier rule
@@ -226,7 +212,7 @@ def _flag_drift(model, calibrations, held) -> None:
                               "standard deviations from the triplets' estimate): not supported by the images, the model is suspect")
 
 
-def _mapped_focal_source(cal, known: bool, held: bool) -> str:
+def mapped_focal_source(cal, known: bool, held: bool) -> str:
     """What a camera's mapped focal length rests on: the model holds a number for every camera,
     and a reader must know which of them the images do not determine."""
     if known:
@@ -286,7 +272,7 @@ def _frame_reports(images: ImageSet, names, model, mapping: ViewGraph):
     return sorted(out, key=lambda e: e["frame"])
 
 
-def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, stage: _Stages, truth=None, mapping=None,
+def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, stage: StageTimer, truth=None, mapping=None,
             seed_report=None) -> SfmResult:
     names, graph, triplets, calibrations, camera_of, model = result_parts
     sizes = graph.image_sizes
@@ -346,7 +332,7 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
     executor = executor or _local_executor()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    stage = _Stages(opts.verbose)
+    stage = StageTimer(opts.verbose)
     # A video's frames are streamed into OUT/images/, where the feature tasks and the mapper read them.
     images = source if isinstance(source, ImageSet) else stage("read images", read_inputs, source, step=opts.step,
                                                                keyframes=opts.keyframes, mask=opts.mask, frames_dir=out / "images",
@@ -411,7 +397,7 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
     if graph.edges:
         for c in calibrations:
             c.principal_point_source = "given, held" if opts.principal_point is not None else "the image centre, held"
-        model, held, seed, seeded = _mapped(stage, opts, db, image_dir, out, triplets, ids, calibrations, mapping)
+        model, held, seed, seeded = map_images(stage, opts, db, image_dir, out, triplets, ids, calibrations, mapping)
         if seed is not None:
             seed_report = {"images": [images.names[v] for v in seed], "model_started_from_it": bool(seeded)}
         camera_ids = {g + 1 for g in range(len(calibrations))} - held
@@ -421,9 +407,9 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
             for cid, how in pp_how.items():
                 calibrations[cid - 1].principal_point_source = how
         if model is not None and opts.known_focal is None:
-            _flag_drift(model, calibrations, held)
+            flag_drift(model, calibrations, held)
         for g, c in enumerate(calibrations):
-            c.mapped_focal_source = _mapped_focal_source(c, opts.known_focal is not None, g + 1 in held)
+            c.mapped_focal_source = mapped_focal_source(c, opts.known_focal is not None, g + 1 in held)
         if model is not None:
             from ..export import write_colmap
 

@@ -65,7 +65,7 @@ def model_cameras(model):
 
 def run_threeview(image_dir, names, truth, work, mapper="incremental"):
     t0 = time.perf_counter()
-    res = sfm(image_dir, work, SfmOptions(mapper=mapper, verbose=False))
+    res = sfm(image_dir, work, SfmOptions(mapper=mapper, verbose=False), overwrite=True)  # a --keep folder of an earlier run
     total = time.perf_counter() - t0
     focal, rot = model_cameras(res.model) if res.model is not None else ({}, {})
     cal = {res.names[c.images[0]]: c for c in res.calibrations}

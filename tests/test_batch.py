@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from threeview import _core, batch, cli, executor, simulation
+from threeview.export import write_folder
 from threeview.errors import InvalidInputError
 from threeview.executor import Executor
 from threeview.render import corner_scene
@@ -135,8 +136,8 @@ def test_rerun_skips_finished_jobs_and_retries_failed_ones_on_request(serial_run
 
 def test_a_second_attempt_of_a_finished_job_writes_nothing(tmp_path):
     target = tmp_path / "jobs" / "a"
-    assert batch.commit_folder(target, lambda tmp: (tmp / "job.json").write_text("first"))
-    assert not batch.commit_folder(target, lambda tmp: (tmp / "job.json").write_text("second"))
+    assert write_folder(target, lambda tmp: (tmp / "job.json").write_text("first"), replace=False)
+    assert not write_folder(target, lambda tmp: (tmp / "job.json").write_text("second"), replace=False)
     assert (target / "job.json").read_text() == "first"
     assert sorted(p.name for p in target.parent.iterdir()) == ["a"]
 

@@ -17,7 +17,6 @@ writes nothing. ``OUT/summary.csv`` and ``OUT/summary.json`` list every job of t
 from __future__ import annotations
 
 import csv
-import errno
 import io
 import json
 import math
@@ -27,12 +26,12 @@ import shutil
 import socket
 import sys
 import time
-import uuid
 from dataclasses import dataclass
 from functools import partial
 from pathlib import Path
 
 from .errors import InvalidInputError
+from .export import atomic_write_text, write_folder
 from .pipeline import CONTRAST_THRESHOLD, N_FEATURES
 
 JOB_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
@@ -156,31 +155,12 @@ def _numbers(value, field: str, counts: tuple[int, ...], *, positive: bool) -> t
     return numbers
 
 
-def commit_folder(target: Path, fill) -> bool:
-    """Write the folder ``target`` by calling ``fill(tmp)`` on a temporary folder beside it and
-    renaming that into place in one step. False when ``target`` already exists (an earlier
-    attempt of the same job finished first): then nothing is written."""
-    tmp = target.with_name(f".{target.name}.{uuid.uuid4().hex[:8]}.partial")
-    tmp.mkdir(parents=True)
-    try:
-        fill(tmp)
-        if target.exists():
-            return False
-        try:
-            os.rename(tmp, target)  # fails on an existing folder, which is never empty (it has job.json)
-        except OSError as exc:
-            if exc.errno in (errno.EEXIST, errno.ENOTEMPTY):
-                return False
-            raise
-        return True
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-
-
 def run_job(job: Job, settings: Settings, out: str) -> dict:
     """One job, on a worker: read the images, reconstruct and refine, write the outputs of
-    ``reconstruct`` and ``job.json``. Every error is recorded in the returned row (its type and
-    message), never raised; the row of the attempt that wrote the folder is returned."""
+    ``reconstruct`` and ``job.json`` into the job's folder, all at once (``export.write_folder``;
+    one that exists already is an earlier attempt's, finished first: then nothing is written).
+    Every error is recorded in the returned row (its type and message), never raised; the row
+    of the attempt that wrote the folder is returned."""
     start = time.perf_counter()
     target = Path(out) / "jobs" / job.name
     row = {"job": job.name, "worker": f"{socket.gethostname()}:{os.getpid()}"}
@@ -188,10 +168,10 @@ def run_job(job: Job, settings: Settings, out: str) -> dict:
         rec, images = _reconstruct(job, settings)
         row.update(_result_fields(rec), status="done")
         fill = partial(_fill_outputs, rec, images, row, start)
-        written = commit_folder(target, fill)
+        written = write_folder(target, fill, replace=False)
     except Exception as exc:  # recorded: one job's failure never stops the batch
         row = {"job": job.name, "worker": row["worker"], "status": "failed", "error": type(exc).__name__, "message": str(exc)}
-        written = commit_folder(target, partial(_fill_record, row, start))
+        written = write_folder(target, partial(_fill_record, row, start), replace=False)
     if not written:
         return json.loads((target / "job.json").read_text())
     return row
@@ -296,8 +276,6 @@ def run_batch(jobs: list[Job], out: Path, settings: Settings, executor, *, retry
 def write_summary(rows: list[dict], out: Path) -> list[Path]:
     """``summary.json`` (the rows as they are) and ``summary.csv`` (lists joined by ' | '),
     each written under a temporary name and renamed."""
-    from .export import atomic_write_text
-
     out = Path(out)
     atomic_write_text(out / "summary.json", json.dumps(rows, indent=2, allow_nan=False))
     fields = SUMMARY_FIELDS + ("skipped",)

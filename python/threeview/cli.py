@@ -252,7 +252,8 @@ def _executor(args: argparse.Namespace, threads: int = 1):
 
 
 def _check_writable(out: Path) -> None:
-    """A batch writes job by job into OUT (each job folder all at once): OUT must be writable."""
+    """A batch writes job by job into OUT (each job folder all at once, its summary updated at
+    the end of every run): OUT must be writable."""
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / ".threeview-write-test"
@@ -302,7 +303,6 @@ def _sfm(args: argparse.Namespace) -> int:
         mask = cv2.imread(str(args.mask), cv2.IMREAD_GRAYSCALE | cv2.IMREAD_IGNORE_ORIENTATION)
         if mask is None:
             raise InvalidInputError(f"invalid mask {args.mask}: not found or not an image file", "mask")
-    _check_writable(args.out)
     options = sfm.SfmOptions(camera=args.camera, window=args.window, sequence=args.sequence, per_image=args.triplets_per_image or None,
                              focal_prior=args.focal_prior, use_exif=not args.ignore_exif, known_focal=args.known_focal,
                              principal_point=args.principal_point, n_features=args.features, contrast_threshold=args.contrast_threshold, max_size=args.max_size or None,
@@ -313,7 +313,7 @@ def _sfm(args: argparse.Namespace) -> int:
 
     with _executor(args, threads=LOCAL_THREADS) as executor:
         print(f"threeview {__version__} sfm: {args.input}, features, matching and triplets on {executor.describe()}", file=sys.stderr)
-        result = sfm.sfm(args.input, args.out, options, executor=executor)
+        result = sfm.sfm(args.input, args.out, options, executor=executor, overwrite=args.overwrite)
     exif = any(e["self_calibration"]["image_prior"] is not None for e in result.report["images"])
     print(f"\n{'image':<28} {'registered':>10} {'f self-cal':>11} {'+-':>7} {'f mapped':>10}" + (f" {'f EXIF':>10}" if exif else ""))
     for entry in result.report["images"]:
@@ -428,13 +428,12 @@ def main(argv: list[str] | None = None) -> int:
     bat.add_argument("--clahe", action="store_true", help="CLAHE on the green channel (endoscopy)")
     bat.add_argument("--initialiser", choices=["robust", "paper"], default="robust", help="robust (default) or the paper's method exactly")
     bat.add_argument("--no-refine", action="store_true", help="skip bundle adjustment")
-    for command in (demo, sim, rec):
-        command.add_argument("--overwrite", action="store_true", help="replace an existing output folder whole")
     from .sfm.run import SFM_FEATURES
 
     sf = sub.add_parser("sfm", help="a photo set or a video: self-calibrated from its triplets, then mapped by pycolmap")
     sf.add_argument("input", help="a folder of images, a glob pattern in quotes, or a video file")
-    sf.add_argument("-o", "--out", type=Path, required=True, help="output folder")
+    sf.add_argument("-o", "--out", type=Path, required=True,
+                    help="output folder: written complete or not at all; an existing non-empty one is refused (see --overwrite)")
     sf.add_argument("--camera", choices=["per-image", "single"], default=None,
                     help="one focal length per image (default for photo sets) or one for all (default for videos)")
     sf.add_argument("--sequence", action="store_true", help="the images are a sequence in name order: match each with the next --window")
@@ -461,6 +460,8 @@ def main(argv: list[str] | None = None) -> int:
     sf.add_argument("--mapper-threads", type=int, default=0,
                     help="COLMAP's threads in the mapping (default 0: every core; 1: the same model from run to run)")
     _add_executor_options(sf, 0, "0: this process, one thread per core, faster than a local cluster here: docs/batch.md")
+    for command in (demo, sim, rec, sf):
+        command.add_argument("--overwrite", action="store_true", help="replace an existing output folder whole")
     cal = sub.add_parser("calibrate", help="self-calibrate the cameras of a COLMAP database from its two-view geometries; "
                                            "write the focal lengths into it as priors")
     cal.add_argument("database", type=Path, help="a COLMAP database.db with features, matches and two-view geometries")

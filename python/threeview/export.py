@@ -1,13 +1,17 @@
 """Writing reconstructions: COLMAP models (binary and text, written by pycolmap), coloured PLY
 point clouds and JSON. Every file and folder is written under a temporary name and renamed
-into place, so an interrupted run never leaves an output that looks complete. Also the one
+into place, so an interrupted run never leaves an output that looks complete; the folder
+primitives (``staging_folder``, ``move_into_place``, ``write_folder``) are those under every
+output folder (``outputs.OutputFolder``, ``batch``'s job folders). Also the one
 place that converts between threeview's pixels and COLMAP's."""
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import shutil
+import tempfile
 import uuid
 from contextlib import contextmanager
 from pathlib import Path
@@ -69,30 +73,71 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         tmp.unlink(missing_ok=True)
 
 
-def atomic_write_dir(path: Path, fill) -> None:
-    """Create the folder ``path`` by calling ``fill(tmp_folder)`` and renaming the result into
-    place (an existing folder of that name is replaced only once the new one is complete)."""
-    tmp = _partial(path)
-    tmp.mkdir(parents=True)
-    try:
-        fill(tmp)
-        if path.exists():
-            old = _partial(path)
-            os.replace(path, old)
-            os.replace(tmp, path)
-            shutil.rmtree(old, ignore_errors=True)
+def staging_prefix(target: Path) -> str:
+    """The name start of ``target``'s staging folders (``.NAME.threeview-``): with the suffix
+    ``.partial`` or ``.old`` and mkdtemp's 8 random characters, what a killed run leaves."""
+    return f".{Path(target).name}.threeview-"
+
+
+def staging_folder(target: Path) -> Path:
+    """A new empty folder beside ``target`` (the same file system, so one rename moves it into
+    place), with the permissions of a folder made by ``mkdir``."""
+    target = Path(target)
+    path = Path(tempfile.mkdtemp(prefix=staging_prefix(target), suffix=".partial", dir=target.parent))
+    path.chmod(0o777 & ~_umask())  # mkdtemp's 0700 would make the result private
+    return path
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def move_into_place(staging: Path, target: Path, *, replace: bool) -> bool:
+    """Rename the folder ``staging`` to ``target`` in one step: an empty ``target`` is taken, a
+    non-empty one is replaced whole with ``replace`` (moved aside first, removed after), else
+    kept: False, and ``staging`` stays where it is for its caller to remove."""
+    staging, target = Path(staging), Path(target)
+    old = None
+    if target.exists():
+        if any(target.iterdir()):
+            if not replace:
+                return False
+            old = Path(tempfile.mkdtemp(prefix=staging_prefix(target), suffix=".old", dir=target.parent))
+            os.replace(target, old / "replaced")
         else:
-            os.replace(tmp, path)
+            target.rmdir()
+    try:
+        os.rename(staging, target)
+    except OSError as exc:
+        if exc.errno in (errno.EEXIST, errno.ENOTEMPTY):  # filled since the check, by another writer
+            return False
+        raise
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+    return True
+
+
+def write_folder(target: Path, fill, *, replace: bool = True) -> bool:
+    """Create the folder ``target`` by calling ``fill(staging)`` on a staging folder beside it and
+    moving that into place (:func:`move_into_place`), its parents made as needed; nothing is left
+    of a failed ``fill``. False when ``target`` was kept (not empty and not ``replace``): nothing
+    was written."""
+    Path(target).parent.mkdir(parents=True, exist_ok=True)
+    staging = staging_folder(target)
+    try:
+        fill(staging)
+        return move_into_place(staging, target, replace=replace)
     finally:
-        shutil.rmtree(tmp, ignore_errors=True)
+        shutil.rmtree(staging, ignore_errors=True)
 
 
 def write_colmap(reconstruction, folder: Path, *, text: bool = False) -> Path:
     """A pycolmap.Reconstruction as a COLMAP model folder (``*.bin``, or ``*.txt`` with
     ``text``), readable by ``pycolmap.Reconstruction(folder)`` and the COLMAP GUI."""
     folder = Path(folder)
-    folder.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_dir(folder, lambda tmp: reconstruction.write_text(str(tmp)) if text else reconstruction.write_binary(str(tmp)))
+    write_folder(folder, lambda tmp: reconstruction.write_text(str(tmp)) if text else reconstruction.write_binary(str(tmp)))
     return folder
 
 

@@ -23,11 +23,11 @@ import json
 import os
 import shutil
 import struct
-import tempfile
 import zlib
 from pathlib import Path
 
 from .errors import InvalidInputError, OutputError
+from .export import move_into_place, parse_ply, staging_folder, staging_prefix
 
 MANIFEST = "manifest.json"
 #: Errors of the disk rather than of the run, reported as an ``OutputError`` naming the target.
@@ -46,12 +46,6 @@ def sha256(path: Path) -> str:
 
 def _describe(exc: OSError) -> str:
     return os.strerror(exc.errno) if exc.errno else str(exc)
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
 
 
 def _jsonable(value):
@@ -123,7 +117,6 @@ class OutputFolder:
         self.progress = progress or (lambda message: None)
         self.argument = argument
         self.path: Path | None = None
-        self._temp_prefix = f".{self.target.name}.threeview-"
         self._lock = _Lock(self.target.parent / f".{self.target.name}.lock", self.target)
         self._created: list[Path] = []
         self._colmap: dict[str, object] = {}
@@ -155,10 +148,9 @@ class OutputFolder:
             # Temporary folders of a run that was killed (SIGKILL, power loss): only the lock
             # holder makes them, so under the lock they are stale.
             for suffix in (".partial", ".old"):
-                for stale in target.parent.glob(f"{self._temp_prefix}{'?' * 8}{suffix}"):  # mkdtemp: 8 random characters
+                for stale in target.parent.glob(f"{staging_prefix(target)}{'?' * 8}{suffix}"):  # mkdtemp: 8 random characters
                     shutil.rmtree(stale, ignore_errors=True)
-            self.path = Path(tempfile.mkdtemp(prefix=self._temp_prefix, suffix=".partial", dir=target.parent))
-            self.path.chmod(0o777 & ~_umask())  # mkdtemp's 0700 would make the result private
+            self.path = staging_folder(target)
         except OSError as exc:
             self.close()
             raise InvalidInputError(f"invalid --{self.argument} {target}: cannot write there ({_describe(exc)})",
@@ -172,6 +164,10 @@ class OutputFolder:
         if self.target.is_dir() and any(self.target.iterdir()) and not self.overwrite:
             raise InvalidInputError(f"invalid --{self.argument} {self.target}: the folder exists and is not empty "
                                     "(give --overwrite to replace it whole)", self.argument)
+        inside = [p for p in self.inputs if self.target == p.absolute() or self.target in p.absolute().parents]
+        if inside and self.overwrite:  # replacing the folder whole would delete them
+            raise InvalidInputError(f"invalid --{self.argument} {self.target}: it holds the input {inside[0]}; "
+                                    "--overwrite would delete it", self.argument)
 
     # -- during the work -------------------------------------------------------------------
     def expect_colmap(self, relative: str, model) -> None:
@@ -241,18 +237,9 @@ class OutputFolder:
 
     def _move_into_place(self) -> None:
         self.progress(f"moving the outputs into place: {self.target}")
-        old = None
-        if self.target.exists():
-            if any(self.target.iterdir()):
-                if not self.overwrite:  # under the lock, only something other than threeview can have filled it
-                    raise OutputError(f"{self.target} was filled by something else during the run; nothing was written")
-                old = Path(tempfile.mkdtemp(prefix=self._temp_prefix, suffix=".old", dir=self.target.parent))
-                os.replace(self.target, old / "replaced")
-            else:
-                self.target.rmdir()
-        os.replace(self.path, self.target)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
+        # Under the lock, only something other than threeview can have filled it.
+        if not move_into_place(self.path, self.target, replace=self.overwrite):
+            raise OutputError(f"{self.target} was filled by something else during the run; nothing was written")
 
 
 def _fsync(path: Path) -> None:
@@ -314,8 +301,6 @@ def _check_contents(data: bytes, suffix: str, relative: str) -> None:
         if suffix == ".json":
             json.loads(data)
         elif suffix == ".ply":
-            from .export import parse_ply
-
             header = data.index(b"end_header\n") + len(b"end_header\n")
             xyz, _ = parse_ply(data)
             if len(data) != header + 15 * len(xyz):

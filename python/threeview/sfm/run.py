@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -17,8 +18,8 @@ from . import colmap as colmap_io
 from .calibration import OUTLIER_SIGMAS, PLAUSIBLE_FOCAL, CameraCalibration, self_calibrate
 from .frames import add_between_frames, nearest_keyframes
 from .inputs import ImageSet, frame_name, read_inputs
-from .progress import StageTimer
 from .outputs import plot_focal_estimates, write_model_outputs, write_report, write_tum
+from .progress import StageTimer
 from .triplets import PER_IMAGE, TripletEstimate, run_triplets, select_triplets
 from .viewgraph import FeatureSettings, ViewGraph, build_view_graph
 
@@ -121,6 +122,11 @@ def _validate(opts: SfmOptions) -> None:
         raise InvalidInputError(f"invalid n_features: {opts.n_features}, at least 8 are needed", "n_features")
     if isinstance(opts.mapper_threads, bool) or not isinstance(opts.mapper_threads, int) or opts.mapper_threads < 0:
         raise InvalidInputError(f"invalid mapper_threads: {opts.mapper_threads!r}, expected 0 (every core) or more", "mapper_threads")
+
+
+def _options_report(opts: SfmOptions) -> dict:
+    """The options as the report and the manifest record them (the mask: whether one was given)."""
+    return {k: v for k, v in asdict(opts).items() if k != "mask"} | {"mask": opts.mask is not None}
 
 
 def _principal_points(sizes, given):
@@ -295,7 +301,7 @@ def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, 
         "seed_pair": seed_report,
         "registered": None if model is None else int(sum(1 for im in model.images.values() if im.has_pose)),
         "points": None if model is None else int(model.num_points3D()),
-        "options": {k: v for k, v in asdict(opts).items() if k != "mask"} | {"mask": opts.mask is not None},
+        "options": _options_report(opts),
     }
     if images is not None and images.is_video:
         report["frames"] = _frame_reports(images, names, model, mapping or graph)
@@ -319,19 +325,39 @@ def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, 
     return SfmResult(names, graph, triplets, calibrations, camera_of, model, report, stage.seconds)
 
 
-def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, executor=None) -> SfmResult:
+def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, executor=None, overwrite: bool = False) -> SfmResult:
     """Images (folder, glob, list of files, a video file, or an ``ImageSet``) -> view graph ->
     triplet initialisations -> self-calibrated cameras -> COLMAP database and pycolmap's
     incremental mapping -> outputs in ``out`` (see the README). The per-image features and the
     per-triplet initialisations run on ``executor`` (a :class:`threeview.executor.Executor`,
     default this process with one thread per core; a cluster's workers must see the images and
-    ``out`` at the same paths).
-    ``truth_focal`` (pixels per image) only adds the truth to the focal-estimate plot."""
+    ``out``'s parent folder at the same paths).
+    ``out`` is written all at once (``outputs.OutputFolder``): the run builds it in a folder
+    beside it, which is verified and renamed into place when complete; a failed run leaves
+    nothing. An existing non-empty ``out`` is refused unless ``overwrite``, which replaces it
+    whole. ``truth_focal`` (pixels per image) only adds the truth to the focal-estimate plot."""
+    from ..outputs import OutputFolder
+
     opts = options or SfmOptions()
     _validate(opts)
     executor = executor or _local_executor()
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    say = (lambda message: print(f"threeview sfm: {message}", file=sys.stderr, flush=True)) if opts.verbose else None
+    inputs = [source] if isinstance(source, (str, Path)) else list(source) if isinstance(source, (list, tuple)) else []
+    with OutputFolder(out, overwrite=overwrite, command="sfm", inputs=inputs, settings=_options_report(opts), progress=say) as folder:
+        work = folder.path
+        result = _run(source, work, opts, executor, truth_focal, folder.expect_colmap)
+        folder.commit()
+    # What the result refers to inside the run's folder, at its place.
+    result.report["files"] = [str(out / Path(f).relative_to(work)) for f in result.report["files"]]
+    if isinstance(result.graph.features, colmap_io.DatabaseFeatures):
+        result.graph.features.path = out / result.graph.features.path.relative_to(work)
+    return result
+
+
+def _run(source, out: Path, opts: SfmOptions, executor, truth_focal, expect_colmap) -> SfmResult:
+    """The stages of :func:`sfm`, writing into ``out`` (the folder being built); ``expect_colmap``:
+    called with the COLMAP model written (``OutputFolder.expect_colmap``)."""
     stage = StageTimer(opts.verbose)
     # A video's frames are streamed into OUT/images/, where the feature tasks and the mapper read them.
     images = source if isinstance(source, ImageSet) else stage("read images", read_inputs, source, step=opts.step,
@@ -414,6 +440,7 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
             from ..export import write_colmap
 
             write_colmap(model, out / "colmap")
+            expect_colmap("colmap", model)
     return _finish((images.names, graph, triplets, calibrations, camera_of, model), out, images, opts, stage, truth_focal, mapping,
                    seed_report)
 

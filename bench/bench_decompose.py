@@ -22,11 +22,11 @@ import numpy as np
 
 import threeview
 from threeview.synthetic import random_scene
+from threeview.views import PAIRS
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from record import ROOT, Figure, record, target_cell  # noqa: E402
 
-PAIRS = ((0, 1), (0, 2), (1, 2))
 #: Targets of issue 20 (microseconds).
 TARGETS = {"rust.exact": 20.0, "rust.noisy": 30.0, "python.exact": 40.0, "python.noisy": 40.0}
 CASES = (("exact", "exact F", 0.0), ("noisy", "noisy F (0.5 px, 8-point)", 0.5))

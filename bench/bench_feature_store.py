@@ -27,7 +27,8 @@ from bench_sfm_strecha import commit, replace_doc_block  # noqa: E402
 
 from threeview.executor import Executor  # noqa: E402
 from threeview.sfm import viewgraph  # noqa: E402
-from threeview.sfm.run import LOCAL_THREADS, SFM_FEATURES  # noqa: E402
+from threeview.sfm.options import SFM_FEATURES  # noqa: E402
+from threeview.sfm.run import LOCAL_THREADS  # noqa: E402
 from threeview.sfm.synthetic import walk  # noqa: E402
 
 WINDOW = 8

@@ -28,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from record import commit, replace_section  # noqa: E402
 
 from threeview.executor import Executor  # noqa: E402
-from threeview.sfm.run import SFM_FEATURES  # noqa: E402
+from threeview.sfm.options import SFM_FEATURES  # noqa: E402
 from threeview.sfm.synthetic import zoom_set  # noqa: E402
 from threeview.sfm.triplets import PER_IMAGE, run_triplets, select_triplets, triplet_tasks  # noqa: E402
 from threeview.sfm.viewgraph import (PAIRS_PER_TASK, FeatureSettings, build_view_graph, candidate_pairs,  # noqa: E402

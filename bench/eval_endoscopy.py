@@ -35,7 +35,9 @@ from typing import NamedTuple
 import numpy as np
 
 import threeview
-from threeview.pipeline import CONTRAST_THRESHOLD, N_FEATURES, PAIRS, Features, detect, match
+from threeview.options import CONTRAST_THRESHOLD, N_FEATURES
+from threeview.pipeline import Features, detect, match
+from threeview.views import PAIRS
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from eval_strecha_all import pair_errors, rel_errors  # noqa: E402

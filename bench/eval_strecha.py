@@ -13,8 +13,9 @@ import numpy as np
 
 import threeview
 from threeview.datasets import read_strecha_camera
-from threeview.pipeline import PAIRS, detect, match
+from threeview.pipeline import detect, match
 from threeview.synthetic import rotation_angle_deg
+from threeview.views import PAIRS
 
 SCALE = 0.5
 # --real-focal: reject RANSAC hypotheses with imaginary two-view focal lengths.

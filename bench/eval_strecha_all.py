@@ -61,7 +61,8 @@ import numpy as np
 import threeview
 from threeview.datasets import fundamental_from_cameras, read_strecha_camera
 from threeview import pipeline
-from threeview.pipeline import PAIRS, Features, detect, match
+from threeview.pipeline import Features, detect, match
+from threeview.views import PAIRS
 from threeview.synthetic import rotation_angle_deg
 
 SCALE = 0.5

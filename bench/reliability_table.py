@@ -17,8 +17,8 @@ import numpy as np
 
 import threeview
 from threeview.synthetic import Scene, TrueCamera, look_at, random_scene
+from threeview.views import PAIRS
 
-PAIRS = ((0, 1), (0, 2), (1, 2))
 SIZE = (1024, 768)
 PP = np.array([(SIZE[0] - 1) / 2, (SIZE[1] - 1) / 2])
 HANG_S = 10.0

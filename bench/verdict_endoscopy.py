@@ -15,7 +15,8 @@ from pathlib import Path
 
 
 import threeview
-from threeview.pipeline import PAIRS, initialise
+from threeview.pipeline import initialise
+from threeview.views import PAIRS
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from eval_endoscopy import F_TRUE, Data  # noqa: E402

@@ -38,7 +38,8 @@ from pathlib import Path
 import numpy as np
 
 import threeview
-from threeview.pipeline import PAIRS, chosen_candidate, initialise, match
+from threeview.pipeline import chosen_candidate, initialise, match
+from threeview.views import PAIRS
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from eval_endoscopy import F_TRUE, Data  # noqa: E402

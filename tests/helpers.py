@@ -8,8 +8,7 @@ import numpy as np
 
 import threeview
 from threeview.synthetic import Scene, random_scene, rotation_angle_deg
-
-PAIRS = ((0, 1), (0, 2), (1, 2))
+from threeview.views import PAIRS
 
 
 def observe(scene: Scene, rng: np.random.Generator, sigma: float = 0.0):
@@ -71,6 +70,6 @@ def small_reconstruction():
     kp = [scene.project(v) for v in range(3)]
     ids = np.c_[np.arange(60), np.arange(60)]
     cloud = points.reconstruct_points(res, kp, [ids] * 3)
-    reports = [pipeline.PairReport(p, 60, 60, 0.0, F, ids, "") for p, F in zip(pipeline.PAIRS, Fs)]
+    reports = [pipeline.PairReport(p, 60, 60, 0.0, F, ids, "") for p, F in zip(PAIRS, Fs)]
     feats = [pipeline.Features(k, np.zeros((60, 128), np.float32)) for k in kp]
     return pipeline.Reconstruction([scene.image_size] * 3, reports, res, cloud, feats)

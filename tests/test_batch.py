@@ -14,11 +14,12 @@ import pytest
 
 from threeview import _core, batch, cli, executor, simulation
 from threeview.export import write_folder
+from threeview.options import ReconstructOptions
 from threeview.errors import InvalidInputError
 from threeview.executor import Executor
 from threeview.render import corner_scene
 
-SETTINGS = batch.Settings(features=1500, max_size=None)
+SETTINGS = batch.Settings(ReconstructOptions(n_features=1500, max_size=None))
 SIZE = (400, 300)
 
 

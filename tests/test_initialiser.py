@@ -6,8 +6,7 @@ import pytest
 import threeview
 from threeview.initialiser import OPTIONS, chosen_candidate, initialise
 from threeview.synthetic import random_scene
-
-PAIRS = ((0, 1), (0, 2), (1, 2))
+from threeview.views import PAIRS
 
 
 def synthetic(seed=3, n=300, outliers=0.3):

@@ -8,11 +8,11 @@ from threeview.export import read_ply, write_colmap, write_ply
 from threeview import refine
 from threeview.refine import RefineOptions, bundle_adjust, reprojection_errors, to_pycolmap
 from threeview.synthetic import random_scene
+from threeview.views import PAIRS
 
 from helpers import errors
 
 pycolmap = pytest.importorskip("pycolmap")
-PAIRS = ((0, 1), (0, 2), (1, 2))
 
 
 def noisy_initialisation(rng, sigma, n=200, **kw):
@@ -88,10 +88,10 @@ def test_bad_options_and_input_are_typed_errors():
     rng = np.random.default_rng(4)
     scene, kps, res, cloud = noisy_initialisation(rng, 0.5)
     sizes = [scene.image_size] * 3
-    for opts, arg in ((RefineOptions(loss="l2"), "loss"), (RefineOptions(loss_scale_px=-1), "loss_scale_px"),
-                      (RefineOptions(max_iterations=0), "max_iterations"), (RefineOptions(outlier_px=float("nan")), "outlier_px")):
-        with pytest.raises(threeview.InvalidInputError) as e:
-            bundle_adjust(cloud, kps, sizes, opts)
+    for bad, arg in (({"loss": "l2"}, "loss"), ({"loss_scale_px": -1}, "loss_scale_px"), ({"max_iterations": 0}, "max_iterations"),
+                     ({"outlier_px": float("nan")}, "outlier_px")):
+        with pytest.raises(threeview.InvalidInputError) as e:  # when made: no adjustment can get them
+            RefineOptions(**bad)
         assert e.value.argument == arg
     with pytest.raises(threeview.InvalidInputError, match="shared_camera"):
         bundle_adjust(cloud, kps, [(100, 100), (100, 100), (200, 100)], RefineOptions(shared_camera=True))

@@ -9,6 +9,7 @@ import math
 import numpy as np
 
 from .errors import InvalidInputError
+from .views import image_centres
 
 
 def as_float_array(a, name: str) -> np.ndarray:
@@ -102,7 +103,7 @@ def _finite_number(v) -> bool:
 def _centres(n_images: int, w: float, h: float) -> np.ndarray:
     """Image centres ((w-1)/2, (h-1)/2) of n images of one size, read-only: cached, since
     building the small array was a tenth of a decomposition's Python overhead."""
-    pp = np.tile([(w - 1.0) / 2.0, (h - 1.0) / 2.0], (n_images, 1))
+    pp = np.tile(image_centres([(w, h)]), (n_images, 1))
     pp.flags.writeable = False
     return pp
 
@@ -127,7 +128,7 @@ def image_geometry(n_images: int, image_size, principal_points, f0) -> tuple[np.
     if principal_points is None:
         if sizes is None:
             raise InvalidInputError("invalid image_size: give image_size or principal_points", "image_size")
-        pp = (sizes - 1.0) / 2.0
+        pp = image_centres(sizes)
     else:
         pp = as_float_array(principal_points, "principal_points")
         if pp.shape == (2,):

@@ -26,13 +26,13 @@ import shutil
 import socket
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 from pathlib import Path
 
 from .errors import InvalidInputError
 from .export import atomic_write_text, write_folder
-from .pipeline import CONTRAST_THRESHOLD, N_FEATURES
+from .options import ReconstructOptions
 
 JOB_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
 KNOWN_FIELDS = {"job", "image0", "image1", "image2", "images", "mask", "cx", "cy", "principal_point", "focal_prior", "known_focal"}
@@ -52,16 +52,11 @@ class Job:
 
 @dataclass(frozen=True)
 class Settings:
-    """The options of ``reconstruct`` that apply to every job of a batch."""
+    """The options of ``reconstruct`` that apply to every job of a batch: ``options`` (whose
+    principal point and focal lengths each job's own replace) and whether to bundle-adjust."""
 
+    options: ReconstructOptions = ReconstructOptions()
     refine: bool = True
-    same_camera: bool = False
-    max_size: int | None = 1536
-    threshold: float = 1.0
-    features: int = N_FEATURES
-    contrast_threshold: float = CONTRAST_THRESHOLD
-    clahe: bool = False
-    initialiser: str = "robust"
 
 
 def read_manifest(path: Path) -> list[Job]:
@@ -184,13 +179,10 @@ def _reconstruct(job: Job, settings: Settings):
 
     images, names = as_images([Path(p) for p in job.images])
     masks = None if job.mask is None else as_masks(Path(job.mask), [(im.shape[1], im.shape[0]) for im in images])
-    rec = pipeline.reconstruct(images, principal_point=job.principal_point, same_camera=settings.same_camera,
-                               threshold=settings.threshold, max_size=settings.max_size or None, clahe=settings.clahe, masks=masks,
-                               n_features=settings.features, contrast_threshold=settings.contrast_threshold,
-                               names=names, mode=settings.initialiser,
-                               focal_prior=job.focal_prior, known_focal=job.known_focal)
+    options = replace(settings.options, principal_point=job.principal_point, focal_prior=job.focal_prior, known_focal=job.known_focal)
+    rec = pipeline.reconstruct(images, options, masks=masks, names=names)
     if settings.refine:
-        rec = pipeline.refine(rec, RefineOptions(refine_focal_length=job.known_focal is None, shared_camera=settings.same_camera))
+        rec = pipeline.refine(rec, RefineOptions(refine_focal_length=job.known_focal is None, shared_camera=options.same_camera))
     return rec, images
 
 

@@ -7,17 +7,17 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from contextlib import contextmanager
+from dataclasses import fields as dataclass_fields
 from pathlib import Path
 
 import numpy as np
 
 from . import __version__
 from .errors import InvalidInputError, ThreeViewError
+from .options import CONTRAST_THRESHOLD, N_FEATURES, ReconstructOptions
 from .outputs import OutputFolder
-from .pipeline import CONTRAST_THRESHOLD, N_FEATURES
 from .synthetic import rotation_angle_deg
-
-PAIRS = ((0, 1), (0, 2), (1, 2))
 #: Exit status of ``reconstruct --strict`` when the result is unreliable (0 done, 1 the demo missed
 #: its target, 2 an error, 130 interrupted).
 EXIT_UNRELIABLE = 3
@@ -127,7 +127,8 @@ def _demo(args: argparse.Namespace) -> int:
 
 
 #: API argument -> the CLI option that sets it, where the names differ.
-OPTION_OF = {"n_features": "--features", "mode": "--initialiser"}
+OPTION_OF = {"n_features": "--features", "mode": "--initialiser", "loss_scale_px": "--loss-scale", "max_iterations": "--iterations",
+             "per_image": "--triplets-per-image"}
 
 
 def _cli_option(exc: InvalidInputError) -> InvalidInputError:
@@ -136,59 +137,67 @@ def _cli_option(exc: InvalidInputError) -> InvalidInputError:
     return InvalidInputError(str(exc).replace(f"invalid {exc.argument}", f"invalid {option}", 1), exc.argument)
 
 
-def _check_reconstruct_args(args, sizes=None) -> None:
-    """The options: those that do not depend on the images before anything is read, the rest
-    (principal point inside the images, plausible focal lengths) again given the images' ``sizes``."""
-    from .inputs import check_options
+OPTION_FIELDS = {f.name for f in dataclass_fields(ReconstructOptions)}
 
-    if args.quiet and args.verbose:
-        raise InvalidInputError("invalid --quiet: give either --quiet or --verbose, not both", "quiet")
+
+@contextmanager
+def _as_cli_options(fields=None):
+    """Errors of the options objects made in the block named by their CLI options; with
+    ``fields``, only errors of those arguments (the rest are not options)."""
+    try:
+        yield
+    except InvalidInputError as exc:
+        if fields is not None and exc.argument not in fields:
+            raise
+        raise _cli_option(exc) from None
+
+
+def _reconstruct_options(args, principal_point=None, focal_prior=None, known_focal=None) -> ReconstructOptions:
+    """``reconstruct``'s and ``batch``'s options from the command line (--max-size 0: full size)."""
     if args.max_size < 0:
         raise InvalidInputError(f"invalid --max-size: {args.max_size}, expected a size in pixels or 0 for full size", "max_size")
-    if not (np.isfinite(args.loss_scale) and args.loss_scale > 0):
-        raise InvalidInputError(f"invalid --loss-scale: {args.loss_scale}, expected a positive number", "loss_scale")
+    with _as_cli_options():
+        return ReconstructOptions(principal_point=principal_point, same_camera=args.same_camera, threshold=args.threshold,
+                                  n_features=args.features, contrast_threshold=args.contrast_threshold,
+                                  max_size=args.max_size or None, clahe=args.clahe, mode=args.initialiser,
+                                  focal_prior=focal_prior, known_focal=known_focal)
+
+
+def _refine_options(args):
+    """Bundle adjustment's options from the command line (--outlier-px 0: keep every observation)."""
+    from .refine import RefineOptions
+
     if not (np.isfinite(args.outlier_px) and args.outlier_px >= 0):
         raise InvalidInputError(f"invalid --outlier-px: {args.outlier_px}, expected a positive number (0: keep all)", "outlier_px")
-    if args.iterations < 1:
-        raise InvalidInputError(f"invalid --iterations: {args.iterations}, at least 1", "iterations")
-    focal = [None if v is None else (v[0] if len(v) == 1 else v) for v in (args.focal_prior, args.known_focal)]
-    try:
-        check_options(principal_point=args.principal_point, same_camera=args.same_camera, threshold=args.threshold,
-                      n_features=args.features, contrast_threshold=args.contrast_threshold, max_size=args.max_size or None,
-                      mode=args.initialiser, focal_prior=focal[0], known_focal=focal[1], sizes=sizes)
-    except InvalidInputError as exc:
-        raise _cli_option(exc) from None
+    with _as_cli_options():
+        return RefineOptions(refine_focal_length=args.known_focal is None, refine_principal_point=args.refine_principal_point,
+                             shared_camera=args.same_camera, loss=args.loss, loss_scale_px=args.loss_scale,
+                             max_iterations=args.iterations, outlier_px=None if args.outlier_px <= 0 else args.outlier_px)
 
 
 def _reconstruct(args: argparse.Namespace) -> int:
     from . import pipeline, report
     from .inputs import as_images, as_masks
-    from .refine import RefineOptions
 
-    _check_reconstruct_args(args)
+    if args.quiet and args.verbose:
+        raise InvalidInputError("invalid --quiet: give either --quiet or --verbose, not both", "quiet")
+    options = _reconstruct_options(args, args.principal_point, args.focal_prior, args.known_focal)
+    refine_options = _refine_options(args)
     human = not args.json
     stage = _progress(args)
     with _output_folder(args, "reconstruct", inputs=[*args.images, *([args.mask] if args.mask else [])]) as folder:
         images, _ = as_images(args.images)
         sizes = [(im.shape[1], im.shape[0]) for im in images]
-        _check_reconstruct_args(args, sizes)
         try:
             masks = as_masks(args.mask, sizes)
         except InvalidInputError as exc:
             raise _cli_option(InvalidInputError(str(exc).replace("invalid masks", "invalid mask", 1), "mask")) from None
         if stage.verbose:
             print(f"threeview {__version__} reconstruct: {', '.join(str(p) for p in args.images)}", file=sys.stderr)
-        rec = pipeline.reconstruct(images, principal_point=args.principal_point, same_camera=args.same_camera,
-                                   threshold=args.threshold, max_size=args.max_size or None, clahe=args.clahe, masks=masks,
-                                   n_features=args.features, contrast_threshold=args.contrast_threshold,
-                                   names=[p.name for p in args.images], mode=args.initialiser,
-                                   focal_prior=args.focal_prior, known_focal=args.known_focal, verbose=stage.verbose)
+        with _as_cli_options(OPTION_FIELDS):  # the checks that need the images (ReconstructOptions.check_images)
+            rec = pipeline.reconstruct(images, options, masks=masks, names=[p.name for p in args.images], verbose=stage.verbose)
         if not args.no_refine:
-            options = RefineOptions(refine_focal_length=args.known_focal is None,
-                                    refine_principal_point=args.refine_principal_point, shared_camera=args.same_camera,
-                                    loss=args.loss, loss_scale_px=args.loss_scale, max_iterations=args.iterations,
-                                    outlier_px=None if args.outlier_px <= 0 else args.outlier_px)
-            rec = pipeline.refine(rec, options, verbose=stage.verbose)
+            rec = pipeline.refine(rec, refine_options, verbose=stage.verbose)
         if human and not args.quiet:
             _report(rec, args.verbose)
             print()
@@ -266,15 +275,9 @@ def _check_writable(out: Path) -> None:
 def _batch(args: argparse.Namespace) -> int:
     from . import batch
 
-    if args.features < 8:
-        raise InvalidInputError(f"invalid --features: {args.features}, at least 8 are needed", "features")
-    if not 0 < args.contrast_threshold < 1:
-        raise InvalidInputError(f"invalid --contrast-threshold: {args.contrast_threshold}, expected a value in (0, 1)", "contrast_threshold")
+    settings = batch.Settings(_reconstruct_options(args), refine=not args.no_refine)
     jobs = batch.read_manifest(args.manifest)
     _check_writable(args.out)
-    settings = batch.Settings(refine=not args.no_refine, same_camera=args.same_camera, max_size=args.max_size or None,
-                              threshold=args.threshold, features=args.features, contrast_threshold=args.contrast_threshold,
-                              clahe=args.clahe, initialiser=args.initialiser)
     with _executor(args) as executor:
         print(f"threeview {__version__} batch: {len(jobs)} jobs on {executor.describe()}", file=sys.stderr)
         rows = batch.run_batch(jobs, args.out, settings, executor, retry_failed=args.retry_failed)
@@ -303,12 +306,13 @@ def _sfm(args: argparse.Namespace) -> int:
         mask = cv2.imread(str(args.mask), cv2.IMREAD_GRAYSCALE | cv2.IMREAD_IGNORE_ORIENTATION)
         if mask is None:
             raise InvalidInputError(f"invalid mask {args.mask}: not found or not an image file", "mask")
-    options = sfm.SfmOptions(camera=args.camera, window=args.window, sequence=args.sequence, per_image=args.triplets_per_image or None,
-                             focal_prior=args.focal_prior, use_exif=not args.ignore_exif, known_focal=args.known_focal,
-                             principal_point=args.principal_point, n_features=args.features, contrast_threshold=args.contrast_threshold, max_size=args.max_size or None,
-                             threshold=args.threshold, clahe=args.clahe, mask=mask, step=args.step,
-                             keyframes=False if args.all_frames else None, mapper=args.mapper, seed=args.seed,
-                             mapper_threads=args.mapper_threads)
+    with _as_cli_options():
+        options = sfm.SfmOptions(camera=args.camera, window=args.window, sequence=args.sequence, per_image=args.triplets_per_image or None,
+                                 focal_prior=args.focal_prior, use_exif=not args.ignore_exif, known_focal=args.known_focal,
+                                 principal_point=args.principal_point, n_features=args.features, contrast_threshold=args.contrast_threshold, max_size=args.max_size or None,
+                                 threshold=args.threshold, clahe=args.clahe, mask=mask, step=args.step,
+                                 keyframes=False if args.all_frames else None, mapper=args.mapper, seed=args.seed,
+                                 mapper_threads=args.mapper_threads)
     from .sfm.run import LOCAL_THREADS
 
     with _executor(args, threads=LOCAL_THREADS) as executor:
@@ -337,10 +341,11 @@ def _calibrate(args: argparse.Namespace) -> int:
 
     from .sfm.run import LOCAL_THREADS
 
+    with _as_cli_options():
+        options = sfm.CalibrateOptions(single_camera=args.single_camera, per_image=args.triplets_per_image or None,
+                                       focal_prior=args.focal_prior, write=not args.dry_run)
     with _executor(args, threads=LOCAL_THREADS) as executor:
-        cals, triplets, names, _ = sfm.calibrate(args.database, single_camera=args.single_camera,
-                                                 per_image=args.triplets_per_image or None, focal_prior=args.focal_prior,
-                                                 write=not args.dry_run, executor=executor)
+        cals, triplets, names, _ = sfm.calibrate(args.database, options, executor=executor)
     print(f"{len(triplets)} triplets, {sum(t.reliable for t in triplets)} reliable")
     for cal in cals:
         who = ", ".join(names[v] for v in cal.images[:3]) + (" ..." if len(cal.images) > 3 else "")
@@ -428,7 +433,7 @@ def main(argv: list[str] | None = None) -> int:
     bat.add_argument("--clahe", action="store_true", help="CLAHE on the green channel (endoscopy)")
     bat.add_argument("--initialiser", choices=["robust", "paper"], default="robust", help="robust (default) or the paper's method exactly")
     bat.add_argument("--no-refine", action="store_true", help="skip bundle adjustment")
-    from .sfm.run import SFM_FEATURES
+    from .sfm.options import SFM_FEATURES
 
     sf = sub.add_parser("sfm", help="a photo set or a video: self-calibrated from its triplets, then mapped by pycolmap")
     sf.add_argument("input", help="a folder of images, a glob pattern in quotes, or a video file")

@@ -19,12 +19,12 @@ from . import initialiser
 from .cameras import ThreeViewResult, two_view
 from .errors import InvalidInputError, ThreeViewError, TooFewMatchesError
 from .fundamental import find_fundamental
-from .inputs import as_image, as_images, as_masks, check_focal_lengths, check_inlier_support, check_options
+from .inputs import as_image, as_images, as_masks, check_focal_lengths, check_inlier_support
 from .matching import mutual_ratio_matches
+from .options import CONTRAST_THRESHOLD, N_FEATURES, ReconstructOptions, reconstruct_call
 from .points import PointCloud
 from .refine import Refinement, RefineOptions, bundle_adjust
-
-PAIRS = ((0, 1), (0, 2), (1, 2))
+from .views import PAIRS, principal_points
 
 
 @dataclass
@@ -92,15 +92,6 @@ class Stages:
         self.seconds[name] = self.seconds.get(name, 0.0) + dt
         if self.verbose:
             print(f" {dt:.2f} s", file=sys.stderr, flush=True)
-
-
-#: SIFT defaults: at most 12,000 features at contrast threshold 0.02 (OpenCV's default is 0.04),
-#: about COLMAP's density. Against 8,000 at 0.04 they take castle-P19 from 2.14 % median focal
-#: error and 13 failed triplets before BA to 0.73 % and 9 (docs/benchmarks.md); the core's exact
-#: matcher (``threeview.matching``) keeps their matching under 0.1 s per pair (section
-#: "Descriptor matching" of docs/benchmarks.md).
-N_FEATURES = 12000
-CONTRAST_THRESHOLD = 0.02
 
 
 _opencv_lock = threading.Lock()
@@ -195,50 +186,33 @@ def _percent(fraction: float) -> str:
     return f"{100 * fraction:.2g}" if fraction < 10 else ">1000"
 
 
-def reconstruct(
-    images,
-    *,
-    principal_point=None,
-    same_camera: bool = False,
-    threshold: float = 1.0,
-    n_features: int = N_FEATURES,
-    contrast_threshold: float | None = None,
-    max_size: int | None = 1536,
-    masks=None,
-    clahe: bool = False,
-    seed: int = 0,
-    names=None,
-    mode: str = "robust",
-    focal_prior=None,
-    known_focal=None,
-    verbose: bool = False,
-) -> Reconstruction:
+def reconstruct(images, options: ReconstructOptions | None = None, *, masks=None, names=None, verbose: bool = False,
+                **option_values) -> Reconstruction:
     """Three images (numpy arrays, BGR or grey, uint8 or uint16; or image file paths) -> the
-    three-view initialisation (no bundle adjustment: see :func:`refine`). ``masks``: one mask for
-    all images or three, arrays or paths of the images' size (non-zero = use). ``mode``: the
-    initialiser, "robust" or "paper" (see :func:`initialise`); ``focal_prior`` adds candidates
+    three-view initialisation (no bundle adjustment: see :func:`refine`). ``options``: a
+    :class:`~threeview.options.ReconstructOptions`, whose fields may also be given as keywords
+    (``reconstruct(images, max_size=None)``; they replace those of ``options``): the initialiser's
+    ``mode``, "robust" or "paper" (see :func:`initialise`); ``focal_prior`` adds candidates
     with known focal lengths (pixels); ``known_focal`` (a calibration, pixels) is used by every
-    candidate.
+    candidate. ``masks``: one mask for all images or three, arrays or paths of the images' size
+    (non-zero = use).
 
     Every argument is checked before any work (``InvalidInputError`` naming it; see
-    ``threeview.inputs``). Raises ``TooFewMatchesError`` naming the pair when a pair's matches
+    ``threeview.options``). Raises ``TooFewMatchesError`` naming the pair when a pair's matches
     do not support a fundamental matrix (the images do not overlap), ``DegenerateConfigurationError``
     when the initialisation's focal lengths lie outside ``inputs.FOCAL_RANGE`` x the image size,
     and the core's typed errors when the cameras cannot be determined."""
-    check_options(principal_point=principal_point, same_camera=same_camera, threshold=threshold, n_features=n_features,
-                  contrast_threshold=contrast_threshold, max_size=max_size, seed=seed, names=names, mode=mode,
-                  focal_prior=focal_prior, known_focal=known_focal, clahe=clahe, verbose=verbose)
+    opts = reconstruct_call(options, option_values, names=names, verbose=verbose)
     images, file_names = as_images(images)
     names = names or file_names
     sizes = [(int(im.shape[1]), int(im.shape[0])) for im in images]
-    check_options(principal_point=principal_point, same_camera=same_camera, focal_prior=focal_prior, known_focal=known_focal,
-                  sizes=sizes)
+    opts.check_images(sizes)
     masks = as_masks(masks, sizes)
     stage = Stages(verbose)
     with stage("features (SIFT)"):
-        feats = detect_images(images, masks=masks, n_features=n_features, max_size=max_size, clahe=clahe,
-                              contrast_threshold=contrast_threshold)
-    pp = np.array([[(w - 1) / 2.0, (h - 1) / 2.0] for w, h in sizes]) if principal_point is None else np.tile(np.asarray(principal_point, float), (3, 1))
+        feats = detect_images(images, masks=masks, n_features=opts.n_features, max_size=opts.max_size, clahe=opts.clahe,
+                              contrast_threshold=opts.contrast_threshold)
+    pp = principal_points(sizes, opts.principal_point)
     f0 = float(np.mean([max(s) for s in sizes]))
     reports = []
     for i, j in PAIRS:
@@ -248,7 +222,7 @@ def reconstruct(
             raise TooFewMatchesError(f"pair ({i}, {j}) has {len(m)} matches, at least 8 are needed", pair=(i, j), got=len(m), needed=8)
         a, b = feats[i].keypoints[m[:, 0]], feats[j].keypoints[m[:, 1]]
         with stage(f"fundamental matrix {i}-{j}"):
-            F, mask, info = find_fundamental(a, b, threshold, 0.999, 10_000, seed=seed)
+            F, mask, info = find_fundamental(a, b, opts.threshold, 0.999, 10_000, seed=opts.seed)
         check_inlier_support((i, j), len(m), int(info.num_inliers))
         try:
             tv = two_view(F, a[mask], b[mask], principal_points=pp[[i, j]], f0=f0, cameras=(i, j))
@@ -257,12 +231,12 @@ def reconstruct(
             tv_text = f"fails: {exc}"
         reports.append(PairReport((i, j), len(m), int(info.num_inliers), info.mean_sampson_px, F, m[mask], tv_text, all_matches=m))
     colour_images = [np.asarray(im)[:, :, ::-1] if np.asarray(im).ndim == 3 else np.asarray(im) for im in images]
-    with stage(f"three-view initialisation ({mode}) and points"):
+    with stage(f"three-view initialisation ({opts.mode}) and points"):
         cams, cloud, candidates = initialise([r.F for r in reports], [f.keypoints for f in feats], [r.inlier_matches for r in reports],
-                                             image_sizes=sizes, principal_points=pp, mode=mode, focal_prior=focal_prior,
-                                             known_focal=known_focal, matches=[r.all_matches for r in reports], inlier_px=threshold,
+                                             image_sizes=sizes, principal_points=pp, mode=opts.mode, focal_prior=opts.focal_prior,
+                                             known_focal=opts.known_focal, matches=[r.all_matches for r in reports], inlier_px=opts.threshold,
                                              descriptors=[f.descriptors for f in feats],
-                                             focal_mode="equal-project" if same_camera else "free", images=colour_images)
+                                             focal_mode="equal-project" if opts.same_camera else "free", images=colour_images)
     check_focal_lengths(cams.cameras, sizes)
     # The initialiser's one verdict: the cameras' reliable flag and warnings.
     reliable, reasons = bool(cams.reliable), list(cams.warnings)

@@ -63,7 +63,8 @@ class RefineOptions:
 
     ``loss`` and ``loss_scale_px`` set Ceres's robust loss on the reprojection residuals
     (pixels); ``outlier_px`` is the reprojection error above which observations are deleted
-    after the first pass (``None``: one pass, nothing deleted)."""
+    after the first pass (``None``: one pass, nothing deleted). Checked once, when made
+    (``validate`` in ``__post_init__``): an options object that exists is valid."""
 
     refine_focal_length: bool = True
     refine_principal_point: bool = False
@@ -76,6 +77,9 @@ class RefineOptions:
     #: Hold the focal lengths at the initial ones when the adjustment's covariance says nothing
     #: of their size (``HOLD_FOCAL_STD``), and adjust again; off: return where Ceres stopped.
     hold_undetermined_focal: bool = True
+
+    def __post_init__(self) -> None:
+        self.validate()
 
     def validate(self) -> None:
         if self.loss not in LOSSES:
@@ -321,7 +325,6 @@ def bundle_adjust(cloud: PointCloud, keypoints, image_sizes, options: RefineOpti
         colors, names: optional point colours and image names for the pycolmap model.
     Raises ``InvalidInputError`` for a cloud without keypoint ids or too few points, and
     ``ConvergenceError`` when Ceres reports an unusable solution."""
-    options.validate()
     if cloud.keypoint_ids is None:
         raise InvalidInputError("invalid cloud: needs keypoint_ids (use reconstruct_points)", "cloud")
     if len(keypoints) != 3 or len(image_sizes) != 3:

@@ -19,12 +19,12 @@ from pathlib import Path
 import numpy as np
 
 from . import _core
+from .views import PAIRS
 
 METHODS = ("3view", "3view-paper", "3view-eq7", "3view-eq8", "2view01", "2view02", "2view12")
 THREE_VIEW = METHODS[:4]
 TWO_VIEW = METHODS[4:]
 PEERS = ("poselib-iter01", "poselib-iter02", "poselib-iter12", "poselib-shared01", "poselib-shared02", "poselib-shared12")
-PAIRS = ((0, 1), (0, 2), (1, 2))
 # Which pairs' translations and rotations enter a method's E_t and E_R (Eq. 29): the paper's
 # three-view quantities are t1, t2, R1, R2 (pairs 01 and 02); a pair's own for two-view.
 POSE_PAIRS = {**{m: (0, 1) for m in THREE_VIEW}, "2view01": (0,), "2view02": (1,), "2view12": (2,)}

@@ -5,6 +5,7 @@ COLMAP database). Stages: ``inputs`` -> ``viewgraph`` -> ``triplets`` -> ``calib
 
 from .calibration import CameraCalibration, self_calibrate
 from .inputs import ImageSet, read_inputs
-from .run import SfmOptions, SfmResult, calibrate, sfm
+from .options import CalibrateOptions, SfmOptions
+from .run import SfmResult, calibrate, sfm
 
-__all__ = ["CameraCalibration", "ImageSet", "SfmOptions", "SfmResult", "calibrate", "read_inputs", "self_calibrate", "sfm"]
+__all__ = ["CalibrateOptions", "CameraCalibration", "ImageSet", "SfmOptions", "SfmResult", "calibrate", "read_inputs", "self_calibrate", "sfm"]

@@ -13,14 +13,15 @@ import numpy as np
 
 from ..errors import InvalidInputError
 from ..export import from_colmap_pixels
-from ..pipeline import CONTRAST_THRESHOLD, PAIRS
+from ..views import PAIRS, principal_points
 from . import colmap as colmap_io
 from .calibration import OUTLIER_SIGMAS, PLAUSIBLE_FOCAL, CameraCalibration, self_calibrate
 from .frames import add_between_frames, nearest_keyframes
 from .inputs import ImageSet, frame_name, read_inputs
+from .options import CalibrateOptions, SfmOptions, calibrate_call
 from .outputs import plot_focal_estimates, write_model_outputs, write_report, write_tum
 from .progress import StageTimer
-from .triplets import PER_IMAGE, TripletEstimate, run_triplets, select_triplets
+from .triplets import TripletEstimate, run_triplets, select_triplets
 from .viewgraph import FeatureSettings, ViewGraph, build_view_graph
 
 #: Matching window of a sequence (a video, or a folder with ``sequence``): each image with the
@@ -34,46 +35,6 @@ FEATURES_DIR = ".features"
 #: Tasks at a time in this process by default: the features (OpenCV) and the triplets (the Rust
 #: core) release the GIL, and an initialisation leaves a core idle in its single-threaded steps.
 LOCAL_THREADS = os.cpu_count() or 1
-#: SIFT features per image: COLMAP's default (``max_num_features``). Exhaustive matching grows
-#: with its square; the three-image pipeline's 12,000 made fountain-P11's view graph take
-#: twice pycolmap's extraction and matching (docs/sfm.md).
-SFM_FEATURES = 8192
-MAPPERS = ("incremental", "global")
-
-
-@dataclass
-class SfmOptions:
-    #: "per-image" (default for photo sets) or "single" (default for videos).
-    camera: str | None = None
-    #: Each image matched with the next ``window`` (None: every pair; default for videos VIDEO_WINDOW).
-    window: int | None = None
-    sequence: bool = False  # photo set in order: match with a window like a video
-    per_image: int | None = PER_IMAGE  # triplets kept per image (None: every triangle)
-    focal_prior: float | None = None  # pixels: used where the images do not determine the focal length
-    #: The images' EXIF focal lengths as the prior where the images do not determine it (below ``focal_prior``).
-    use_exif: bool = True
-    known_focal: float | None = None  # pixels: a calibration, held by the mapper
-    principal_point: tuple[float, float] | None = None
-    n_features: int = SFM_FEATURES
-    contrast_threshold: float = CONTRAST_THRESHOLD
-    max_size: int | None = 1536
-    threshold: float = 1.0
-    clahe: bool = False
-    mask: np.ndarray | None = None
-    step: int = 1
-    keyframes: bool | None = None
-    #: "incremental" (pycolmap's incremental mapping seeded with the best triplet) or "global" (GLOMAP).
-    mapper: str = "incremental"
-    seed: int = 0
-    #: COLMAP's threads in the mapping and the principal point's bundle adjustment (0: every
-    #: core, its default). Its threads change the last
-    #: digits of a model from run to run, which an incremental mapping can amplify (the zoom set:
-    #: largest focal error 0.67 or 1.15 %); 1 gives the same model every time, and on 2 cores
-    #: was no slower (docs/sfm.md).
-    mapper_threads: int = 0
-    verbose: bool = True
-
-
 @dataclass
 class SfmResult:
     names: list[str]
@@ -105,34 +66,9 @@ def _local_executor():
     return Executor(workers=0, threads=LOCAL_THREADS)
 
 
-def _validate(opts: SfmOptions) -> None:
-    if opts.camera not in (None, "per-image", "single"):
-        raise InvalidInputError(f"invalid camera: {opts.camera!r}, expected 'per-image' or 'single'", "camera")
-    if opts.mapper not in MAPPERS:
-        raise InvalidInputError(f"invalid mapper: {opts.mapper!r}, expected 'incremental' or 'global'", "mapper")
-    for name in ("focal_prior", "known_focal"):
-        v = getattr(opts, name)
-        if v is not None and not (np.isfinite(v) and v > 0):
-            raise InvalidInputError(f"invalid {name}: {v}, expected a positive focal length in pixels", name)
-    if opts.window is not None and opts.window < 2:
-        raise InvalidInputError(f"invalid window: {opts.window}, at least 2 are needed for triplets", "window")
-    if opts.per_image is not None and opts.per_image < 1:
-        raise InvalidInputError(f"invalid per_image: {opts.per_image}, expected at least 1", "per_image")
-    if opts.n_features < 8:
-        raise InvalidInputError(f"invalid n_features: {opts.n_features}, at least 8 are needed", "n_features")
-    if isinstance(opts.mapper_threads, bool) or not isinstance(opts.mapper_threads, int) or opts.mapper_threads < 0:
-        raise InvalidInputError(f"invalid mapper_threads: {opts.mapper_threads!r}, expected 0 (every core) or more", "mapper_threads")
-
-
 def _options_report(opts: SfmOptions) -> dict:
     """The options as the report and the manifest record them (the mask: whether one was given)."""
     return {k: v for k, v in asdict(opts).items() if k != "mask"} | {"mask": opts.mask is not None}
-
-
-def _principal_points(sizes, given):
-    if given is not None:
-        return np.tile(np.asarray(given, float), (len(sizes), 1))
-    return np.array([[(w - 1) / 2.0, (h - 1) / 2.0] for w, h in sizes])
 
 
 def seed_pair(triplets: list[TripletEstimate]):
@@ -339,7 +275,6 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
     from ..outputs import OutputFolder
 
     opts = options or SfmOptions()
-    _validate(opts)
     executor = executor or _local_executor()
     out = Path(out)
     say = (lambda message: print(f"threeview sfm: {message}", file=sys.stderr, flush=True)) if opts.verbose else None
@@ -387,7 +322,7 @@ def _run(source, out: Path, opts: SfmOptions, executor, truth_focal, expect_colm
                       images.sizes, out / FEATURES_DIR, mask=opts.mask, settings=features,
                       executor=executor, window=window, threshold=opts.threshold, seed=opts.seed, verbose=opts.verbose)
         sizes = graph.image_sizes
-        pp = _principal_points(sizes, opts.principal_point)
+        pp = principal_points(sizes, opts.principal_point)
         selected = select_triplets(graph, opts.per_image)
         triplets = stage("triplets", run_triplets, graph, selected, pp, focal_mode="equal-project" if camera == "single" else "free",
                          inlier_px=opts.threshold, executor=executor, verbose=opts.verbose)
@@ -411,7 +346,7 @@ def _run(source, out: Path, opts: SfmOptions, executor, truth_focal, expect_colm
             nearest = [key_of[nearest_keyframes(f, images.frame_indices)[0]] for f in images.between]
             groups = [c.images + [graph.n_images + k for k, v in enumerate(nearest) if v in c.images] for c in calibrations]
             ids = stage("COLMAP database", colmap_io.write_database, db, mapping, names, groups, [c.prior for c in calibrations],
-                        _principal_points(mapping.image_sizes, opts.principal_point))
+                        principal_points(mapping.image_sizes, opts.principal_point))
             graph.features = colmap_io.DatabaseFeatures(db, [ids[v] for v in range(graph.n_images)])
             mapping.features = colmap_io.DatabaseFeatures(db, [ids[v] for v in range(mapping.n_images)])
             graph.feature_files = mapping.feature_files = None
@@ -445,27 +380,31 @@ def _run(source, out: Path, opts: SfmOptions, executor, truth_focal, expect_colm
                    seed_report)
 
 
-def calibrate(database, *, single_camera: bool = False, per_image: int | None = PER_IMAGE, focal_prior: float | None = None,
-              write: bool = True, verbose: bool = True, threshold: float = 1.0, executor=None):
+def calibrate(database, options: CalibrateOptions | None = None, *, executor=None, **option_values):
     """``threeview calibrate``: the view graph of a COLMAP database -> triplet initialisations
     -> one self-calibrated focal length per camera of the database (``single_camera``: one for
-    all of them) -> written into its cameras as priors (``write``). A camera that the images
+    all of them) -> written into its cameras as priors (``write``). ``options``: a
+    :class:`~threeview.sfm.options.CalibrateOptions`, whose fields may also be given as keywords
+    (they replace those of ``options``). A camera that the images
     do not determine keeps the prior the database already has (COLMAP's EXIF focal length),
     else gets the user's ``focal_prior`` or its start value. Every written focal length is
-    flagged as a prior, as ``sfm``'s database does (docs/sfm.md says why). The triplets run on
+    flagged as a prior, as ``sfm``'s database does (docs/sfm.md says why). The database is
+    changed in place, its contract, only once every triplet and the self-calibration are done
+    (nothing before: a failed run leaves it as it was). The triplets run on
     ``executor`` (default: this process, one thread per core); for a cluster's workers the
     database's features are written beside it for the run. Returns (calibrations, triplets,
     image names, COLMAP camera ids)."""
+    opts = calibrate_call(options, option_values)
     graph, names, _, groups, pp, db_priors = colmap_io.read_database(Path(database))
     camera_ids = list(groups)
-    single = single_camera or len(camera_ids) == 1
+    single = opts.single_camera or len(camera_ids) == 1
     group_list = [list(range(len(names)))] if single else [groups[c] for c in camera_ids]
-    triplets = run_triplets(graph, select_triplets(graph, per_image), pp, inlier_px=threshold, verbose=verbose,
+    triplets = run_triplets(graph, select_triplets(graph, opts.per_image), pp, inlier_px=opts.threshold, verbose=opts.verbose,
                             focal_mode="equal-project" if single else "free", executor=executor or _local_executor(),
                             feature_folder=Path(database).resolve().parent)
-    cals = self_calibrate(triplets, graph.image_sizes, groups=group_list, focal_prior=focal_prior, shared_in_triplets=single,
+    cals = self_calibrate(triplets, graph.image_sizes, groups=group_list, focal_prior=opts.focal_prior, shared_in_triplets=single,
                           image_priors=db_priors, image_prior_source="database's prior focal length")
-    if write:
+    if opts.write:
         priors = [cals[0].prior] * len(camera_ids) if single else [c.prior for c in cals]
         colmap_io.write_focal_priors(Path(database), camera_ids, priors)
     return cals, triplets, names, camera_ids

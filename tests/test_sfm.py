@@ -336,15 +336,17 @@ def test_a_focal_length_drifted_out_of_range_by_bundle_adjustment_is_flagged():
     for cid, focal in ((1, 1000.0), (2, 30000.0), (3, 30000.0)):
         model.add_camera_with_trivial_rig(pycolmap.Camera(model="SIMPLE_PINHOLE", width=1920, height=1080,
                                                           params=[focal, 960.0, 540.0], camera_id=cid))
-    cals = [CameraCalibration([0], 1200.0, 0.4, False, statement="a"), CameraCalibration([1], 1200.0, 0.4, False, statement="b"),
-            CameraCalibration([2], 1200.0, 0.4, True, statement="c")]
+    cals = [CameraCalibration([0], 1200.0, 0.4, False), CameraCalibration([1], 1200.0, 0.4, False),
+            CameraCalibration([2], 1200.0, 0.4, True)]
+    before = [c.statement for c in cals]
     flag_drift(model, cals, held=set())
     # Within the plausible range, or determined: as it was; 30,000 px undetermined: suspect.
-    assert cals[0].statement == "a" and cals[2].statement == "c"
-    assert "30000 px" in cals[1].statement and "suspect" in cals[1].statement
-    cals[1].statement = "b"
+    assert cals[0].drift is None and cals[2].drift is None and [cals[0].statement, cals[2].statement] == before[::2]
+    assert cals[1].drift.mapped == 30000.0 and cals[1].statement.startswith(before[1])
+    assert "moved it to 30000 px (15.6 x the image size, 8 standard deviations" in cals[1].statement and "suspect" in cals[1].statement
+    cals[1].drift = None
     flag_drift(model, cals, held={2})
-    assert cals[1].statement == "b"
+    assert cals[1].drift is None and cals[1].statement == before[1]
 
 
 def test_focal_plot_survives_singular_uncertainties(tmp_path):

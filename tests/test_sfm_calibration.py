@@ -112,3 +112,27 @@ def test_self_calibration_uses_the_images_prior_only_where_they_do_not_determine
     assert self_calibrate(good, [(1000, 800)] * 3, focal_prior=870.0, image_priors=[None, 950.0, None])[1].prior == 870.0
     shared = self_calibrate(good, [(1000, 800)] * 3, groups=[[1, 2]], image_priors=[None, 950.0, 990.0])[0]
     assert shared.image_prior == pytest.approx(970.0)
+
+
+def test_the_statement_is_composed_from_the_fields():
+    """Known focal length, the mapper's hold: fields the statement says in words, never edits."""
+    from dataclasses import replace
+
+    from threeview.sfm.calibration import CameraCalibration, Estimate, MapperHold
+
+    weak = Estimate((0, 1, 2), 900.0, 0.4, False, used=True)
+    cal = CameraCalibration([0], 900.0, 0.4, False, prior=1200.0, prior_source="default guess 1.2 x image size", estimates=[weak])
+    why = "focal length not determined by these images (its 1 triplet estimates give f = 900.0 px only to +- 40 %)"
+    assert cal.statement == why + "; using the default guess 1.2 x image size, 1200.0 px"
+    cal.held_by_mapper = MapperHold(3, 5, 5)
+    assert cal.statement == why + ("; using the default guess 1.2 x image size, 1200.0 px; "
+                                   "held by the mapper (refined, it registered only 3 of 5 images)")
+    assert cal.prior_statement == ("default guess 1.2 x image size; held by the mapper (with it refined, bundle adjustment "
+                                   "registered 3 of 5 images, held 5)")
+    known = replace(cal, held_by_mapper=None, known_focal=800.0, prior=800.0, prior_source="known (given), held")
+    assert known.statement == why + "; the given focal length 800.0 px is used and held"
+    strong = Estimate((0, 1, 2), 900.0, 0.01, True, used=True)
+    determined = CameraCalibration([0], 900.0, 0.01, True, estimates=[strong, strong], image_prior=990.0,
+                                   image_prior_source="EXIF focal length", known_focal=900.0)
+    assert determined.statement == ("f = 900.0 px +- 1 % from 2 triplet estimates; the EXIF focal length is 990.0 px (+10.0 %); "
+                                    "the given focal length 900.0 px is used and held")

@@ -9,6 +9,7 @@ camera's statement says how its images' prior compares."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -47,6 +48,22 @@ class Estimate:
     collinear: bool = False
 
 
+class MapperHold(NamedTuple):
+    """The mapping redone with a camera's focal length held: what each registered."""
+
+    registered_refined: int  # images registered with the focal length refined
+    registrable: int  # images the view graph could register
+    registered_held: int  # images registered with it held
+
+
+class FocalDrift(NamedTuple):
+    """Bundle adjustment moved an undetermined focal length where nothing supports it."""
+
+    mapped: float  # pixels
+    image_side: int  # the larger image side, pixels
+    sigmas: float  # its distance from the triplets' estimate, in their standard deviations
+
+
 @dataclass
 class CameraCalibration:
     images: list[int]  # the images sharing this camera
@@ -59,7 +76,6 @@ class CameraCalibration:
     prior: float = 0.0
     prior_source: str = ""
     estimates: list[Estimate] = field(default_factory=list)
-    statement: str = ""
     #: How the mapper's principal point was set (given, the image centre, or estimated).
     principal_point_source: str = ""
     #: What the mapped focal length rests on (given, self-calibrated, or not determined).
@@ -67,6 +83,62 @@ class CameraCalibration:
     #: The focal length its images carry (pixels; the median over them), e.g. from EXIF, or None.
     image_prior: float | None = None
     image_prior_source: str = ""
+    #: The user's calibrated focal length (pixels), used and held instead of the estimate.
+    known_focal: float | None = None
+    #: Set when the mapping kept this focal length at its start because refining it lost images.
+    held_by_mapper: MapperHold | None = None
+    #: Set when bundle adjustment moved it out of the plausible range (``sfm.run.flag_drift``).
+    drift: FocalDrift | None = None
+
+    @property
+    def used_estimates(self) -> list[Estimate]:
+        return [e for e in self.estimates if e.used]
+
+    @property
+    def statement(self) -> str:
+        """The camera's focal length in words: the estimate or why there is none, the prior or
+        the given value used, and what the mapping did with it."""
+        if self.determined:
+            text = (f"f = {self.focal_length:.1f} px +- {100 * self.rel_std:.2g} % from {len(self.used_estimates)} "
+                    "triplet estimates")
+            if self.image_prior is not None:
+                text += (f"; the {self.image_prior_source} is {self.image_prior:.1f} px "
+                         f"({100 * (self.image_prior / self.focal_length - 1):+.1f} %)")
+        else:
+            text = f"focal length not determined by these images ({self._undetermined_because()})"
+            if self.known_focal is None:
+                text += f"; using the {self.prior_source}, {self.prior:.1f} px"
+        if self.known_focal is not None:
+            text += f"; the given focal length {self.known_focal:.1f} px is used and held"
+        if self.held_by_mapper is not None:
+            hold = self.held_by_mapper
+            text += f"; held by the mapper (refined, it registered only {hold.registered_refined} of {hold.registrable} images)"
+        if self.drift is not None:
+            d = self.drift
+            text += (f"; bundle adjustment moved it to {d.mapped:.0f} px ({d.mapped / d.image_side:.1f} x the image size, "
+                     f"{d.sigmas:.0f} standard deviations from the triplets' estimate): not supported by the images, "
+                     "the model is suspect")
+        return text
+
+    @property
+    def prior_statement(self) -> str:
+        """Where the mapper's prior comes from, and whether the mapper held it."""
+        if self.held_by_mapper is None:
+            return self.prior_source
+        hold = self.held_by_mapper
+        return (f"{self.prior_source}; held by the mapper (with it refined, bundle adjustment registered "
+                f"{hold.registered_refined} of {hold.registrable} images, held {hold.registered_held})")
+
+    def _undetermined_because(self) -> str:
+        used, std = self.used_estimates, self.rel_std
+        if not self.estimates:
+            return "no triplet containing it could be initialised"
+        if std <= OPTIONS["focal_std"] and len(used) >= 2:
+            return (f"its {len(used)} agreeing estimates, f = {self.focal_length:.1f} px +- {100 * std:.2g} %, all come from "
+                    "unreliable triplets of nearly collinear camera centres")
+        if std <= OPTIONS["focal_std"]:
+            return f"one estimate, f = {self.focal_length:.1f} px +- {100 * std:.2g} %, from an unreliable triplet"
+        return f"its {len(self.estimates)} triplet estimates give f = {self.focal_length:.1f} px only to +- {100 * std:.2g} %"
 
 
 def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:
@@ -142,27 +214,13 @@ def self_calibrate(triplets: list[TripletEstimate], image_sizes, *, groups=None,
             cal.image_prior, cal.image_prior_source = float(np.median(carried)), image_prior_source
         if determined:
             cal.prior, cal.prior_source = focal, "self-calibrated"
-            cal.statement = f"f = {focal:.1f} px +- {100 * std:.2g} % from {sum(e.used for e in ests)} triplet estimates"
-            if cal.image_prior is not None:
-                cal.statement += f"; the {image_prior_source} is {cal.image_prior:.1f} px ({100 * (cal.image_prior / focal - 1):+.1f} %)"
+        elif focal_prior is not None:
+            cal.prior, cal.prior_source = float(focal_prior), "user prior"
+        elif cal.image_prior is not None:
+            cal.prior, cal.prior_source = cal.image_prior, image_prior_source
+        elif focal is not None and PLAUSIBLE_FOCAL[0] <= focal / size <= PLAUSIBLE_FOCAL[1]:
+            cal.prior, cal.prior_source = focal, "undetermined estimate, a start for bundle adjustment only"
         else:
-            if focal_prior is not None:
-                cal.prior, cal.prior_source = float(focal_prior), "user prior"
-            elif cal.image_prior is not None:
-                cal.prior, cal.prior_source = cal.image_prior, image_prior_source
-            elif focal is not None and PLAUSIBLE_FOCAL[0] <= focal / size <= PLAUSIBLE_FOCAL[1]:
-                cal.prior, cal.prior_source = focal, "undetermined estimate, a start for bundle adjustment only"
-            else:
-                cal.prior, cal.prior_source = DEFAULT_FOCAL_FACTOR * size, f"default guess {DEFAULT_FOCAL_FACTOR} x image size"
-            if not ests:
-                why = "no triplet containing it could be initialised"
-            elif std <= OPTIONS["focal_std"] and len(used) >= 2:
-                why = (f"its {len(used)} agreeing estimates, f = {focal:.1f} px +- {100 * std:.2g} %, all come from unreliable "
-                       "triplets of nearly collinear camera centres")
-            elif std <= OPTIONS["focal_std"]:
-                why = f"one estimate, f = {focal:.1f} px +- {100 * std:.2g} %, from an unreliable triplet"
-            else:
-                why = f"its {len(ests)} triplet estimates give f = {focal:.1f} px only to +- {100 * std:.2g} %"
-            cal.statement = f"focal length not determined by these images ({why}); using the {cal.prior_source}, {cal.prior:.1f} px"
+            cal.prior, cal.prior_source = DEFAULT_FOCAL_FACTOR * size, f"default guess {DEFAULT_FOCAL_FACTOR} x image size"
         out.append(cal)
     return out

@@ -15,7 +15,7 @@ from ..errors import InvalidInputError
 from ..export import from_colmap_pixels
 from ..views import PAIRS, principal_points
 from . import colmap as colmap_io
-from .calibration import OUTLIER_SIGMAS, PLAUSIBLE_FOCAL, CameraCalibration, self_calibrate
+from .calibration import OUTLIER_SIGMAS, PLAUSIBLE_FOCAL, CameraCalibration, FocalDrift, MapperHold, self_calibrate
 from .frames import add_between_frames, nearest_keyframes
 from .inputs import ImageSet, frame_name, read_inputs
 from .options import CalibrateOptions, SfmOptions, calibrate_call
@@ -129,17 +129,14 @@ def map_images(stage: StageTimer, opts: SfmOptions, db: Path, image_dir: Path, o
     shutil.rmtree(out / "sparse", ignore_errors=True)
     retry_dir.rename(out / "sparse")
     for cid in undetermined:
-        cal = calibrations[cid - 1]
-        cal.prior_source += (f"; held by the mapper (with it refined, bundle adjustment registered {registered} of "
-                             f"{registrable} images, held {retry.num_reg_images()})")
-        cal.statement += f"; held by the mapper (refined, it registered only {registered} of {registrable} images)"
+        calibrations[cid - 1].held_by_mapper = MapperHold(registered, registrable, retry.num_reg_images())
     return retry, undetermined, seed, retry_seeded
 
 
 def flag_drift(model, calibrations, held) -> None:
-    """Say so in a camera's statement when bundle adjustment moved a focal length the images do
-    not determine out of the plausible range (``PLAUSIBLE_FOCAL`` x the larger image side) and
-    farther from the triplets' estimate than the self-calibration's own outlier rule
+    """Record in a camera's ``drift`` (its statement says so) when bundle adjustment moved a
+    focal length the images do not determine out of the plausible range (``PLAUSIBLE_FOCAL`` x
+    the larger image side) and farther from the triplets' estimate than the self-calibration's own outlier rule
     (``OUTLIER_SIGMAS``): nothing supports the mapped value (the endoscopy video's six keyframes
     mapped alone drove it to 33,000 px for a 677 px endoscope)."""
     for g, cal in enumerate(calibrations):
@@ -150,8 +147,7 @@ def flag_drift(model, calibrations, held) -> None:
         mapped, size = float(cam.params[0]), max(cam.width, cam.height)
         z = abs(np.log(mapped / cal.focal_length)) / cal.rel_std
         if z > OUTLIER_SIGMAS and not PLAUSIBLE_FOCAL[0] <= mapped / size <= PLAUSIBLE_FOCAL[1]:
-            cal.statement += (f"; bundle adjustment moved it to {mapped:.0f} px ({mapped / size:.1f} x the image size, {z:.0f} "
-                              "standard deviations from the triplets' estimate): not supported by the images, the model is suspect")
+            cal.drift = FocalDrift(mapped, size, float(z))
 
 
 def mapped_focal_source(cal, known: bool, held: bool) -> str:
@@ -177,7 +173,7 @@ def _image_reports(names, graph, triplets, calibrations, camera_of, model, sizes
                  "view_graph_neighbours": [names[n] for n in graph.neighbours(v)],
                  "triplets": len(in_triplets), "reliable_triplets": sum(t.reliable for t in in_triplets),
                  "self_calibration": {"focal_length": cal.focal_length, "rel_std": cal.rel_std, "determined": cal.determined,
-                                      "statement": cal.statement, "prior_for_mapping": cal.prior, "prior_source": cal.prior_source,
+                                      "statement": cal.statement, "prior_for_mapping": cal.prior, "prior_source": cal.prior_statement,
                                       "image_prior": cal.image_prior, "image_prior_source": cal.image_prior_source or None}}
         if name in reg:
             im = reg[name]
@@ -224,7 +220,7 @@ def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, 
                       "(centre of the first pixel at 0; the COLMAP model's at 0.5)",
         "images": _image_reports(names, graph, triplets, calibrations, camera_of, model, sizes),
         "cameras": [{"images": [names[v] for v in c.images], "focal_length": c.focal_length, "rel_std": c.rel_std,
-                     "determined": c.determined, "statement": c.statement, "prior_for_mapping": c.prior, "prior_source": c.prior_source,
+                     "determined": c.determined, "statement": c.statement, "prior_for_mapping": c.prior, "prior_source": c.prior_statement,
                      "principal_point": c.principal_point_source, "mapped_focal_length": c.mapped_focal_source,
                      "image_prior": c.image_prior, "image_prior_source": c.image_prior_source or None}
                     for c in calibrations],
@@ -332,8 +328,7 @@ def _run(source, out: Path, opts: SfmOptions, executor, truth_focal, expect_colm
         camera_of = [0] * len(sizes) if camera == "single" else list(range(len(sizes)))
         if opts.known_focal is not None:
             for c in calibrations:
-                c.prior, c.prior_source = float(opts.known_focal), "known (given), held"
-                c.statement = c.statement.split("; using the")[0] + f"; the given focal length {opts.known_focal:.1f} px is used and held"
+                c.prior, c.prior_source, c.known_focal = float(opts.known_focal), "known (given), held", float(opts.known_focal)
         model, mapping, names = None, graph, list(images.names)
         if graph.edges and images.between:
             mapping = stage("frames between keyframes", add_between_frames, graph, images, features, window=window, mask=opts.mask,

@@ -109,3 +109,12 @@ def test_the_cli_names_its_flag_before_any_work(argv, flag, tmp_path, capsys):
     assert cli.main(argv) == 2
     assert f"invalid {flag}" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_the_cli_names_its_flag_for_the_checks_that_need_the_images(tmp_path, capsys):
+    paths = write_images(tmp_path)
+    assert cli.main(["reconstruct", *paths, "-o", str(tmp_path / "out"), "--principal-point", "500", "10"]) == 2
+    assert "invalid --principal-point: (500.0, 10.0) lies outside the images" in capsys.readouterr().err
+    assert cli.main(["reconstruct", *paths, "-o", str(tmp_path / "out"), "--known-focal", "1e6"]) == 2
+    assert "invalid --known-focal: [1000000.0] px is outside" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()

@@ -360,24 +360,7 @@ def truth_points(scene) -> np.ndarray:
     return (c0.R @ (scene.points - c0.centre).T).T / np.linalg.norm(c1.centre - c0.centre)
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="threeview", description="3-D reconstruction from three uncalibrated views")
-    parser.add_argument("--version", action="version", version=f"threeview {__version__}")
-    sub = parser.add_subparsers(dest="command", required=True)
-    demo = sub.add_parser("demo", help="render three views of a textured synthetic scene, reconstruct them, compare with the truth")
-    demo.add_argument("-o", "--out", type=Path, default=Path("threeview-demo"), help="output folder (default threeview-demo)")
-    demo.add_argument("--seed", type=int, default=0, help="texture seed")
-    demo.add_argument("--noise", type=float, default=1.5, help="grey-level noise added to the images (default 1.5)")
-    sim = sub.add_parser("simulate", help="reproduce the paper's simulation (Sec. 10, Figs. 7-10)")
-    sim.add_argument("-o", "--out", type=Path, default=Path("simulation"), help="output folder (CSV, PNG, summary.md)")
-    sim.add_argument("--trials", type=int, default=10_000, help="trials per noise level (the paper: 10,000)")
-    sim.add_argument("--sigmas", type=float, nargs="+", default=None, help="noise levels in pixels (default 0.25 ... 3 in steps of 0.25)")
-    sim.add_argument("--seed", type=int, default=0)
-    sim.add_argument("--no-peers", action="store_true", help="skip the PoseLib peers")
-    sim.add_argument("--peer-trials", type=int, default=500, help="trials per noise level for the PoseLib peers")
-    sim.add_argument("--scene", nargs="*", default=[], metavar="KEY=VALUE",
-                     help="scene parameters, e.g. fixation_offset=0 curvature=1 (see threeview.simulation.SceneParams)")
-    _add_executor_options(sim, 0, "0: the Rust core already uses every core")
+def _add_reconstruct_parser(sub) -> argparse.ArgumentParser:
     rec = sub.add_parser("reconstruct", help="three images -> cameras, points, bundle adjustment, COLMAP model and plots",
                          description="Three images -> the three focal lengths and poses (Kanazawa et al. 2014, robust "
                                      "initialiser), the points of all three pairs, bundle adjustment (pycolmap).",
@@ -416,23 +399,10 @@ def main(argv: list[str] | None = None) -> int:
     rec.add_argument("--outlier-px", type=float, default=4.0, help="delete observations above this error after the first pass (0: keep all)")
     rec.add_argument("--iterations", type=int, default=100, help="bundle adjustment iterations per pass (default 100)")
     rec.add_argument("--compare-two-view", action="store_true", help="also plot each pair's own two-view reconstruction (two_view.png)")
-    bat = sub.add_parser("batch", help="many triplets from a manifest (CSV or JSON lines), on this machine or a Dask cluster",
-                         description="Reconstructs every job of MANIFEST (columns image0, image1, image2 and optionally job, "
-                                     "mask, cx, cy, focal_prior, known_focal) into OUT/jobs/JOB/ with the outputs of "
-                                     "`reconstruct`; OUT/summary.csv and summary.json list them. Jobs finished in OUT are "
-                                     "skipped. Exit status 1 when a job failed.")
-    bat.add_argument("manifest", type=Path, metavar="MANIFEST")
-    bat.add_argument("-o", "--out", type=Path, required=True, help="output folder")
-    _add_executor_options(bat, None, "one per core")
-    bat.add_argument("--retry-failed", action="store_true", help="also rerun the jobs that failed in an earlier run")
-    bat.add_argument("--same-camera", action="store_true", help="one camera for the three images of each job")
-    bat.add_argument("--max-size", type=int, default=1536, help="features on images downscaled to this size (default 1536; 0: full size)")
-    bat.add_argument("--threshold", type=float, default=1.0, help="RANSAC threshold, pixels of the full image")
-    bat.add_argument("--features", type=int, default=N_FEATURES, help=f"most SIFT features per image (default {N_FEATURES})")
-    bat.add_argument("--contrast-threshold", type=float, default=CONTRAST_THRESHOLD, help=f"OpenCV SIFT contrast threshold (default {CONTRAST_THRESHOLD})")
-    bat.add_argument("--clahe", action="store_true", help="CLAHE on the green channel (endoscopy)")
-    bat.add_argument("--initialiser", choices=["robust", "paper"], default="robust", help="robust (default) or the paper's method exactly")
-    bat.add_argument("--no-refine", action="store_true", help="skip bundle adjustment")
+    return rec
+
+
+def _add_sfm_parser(sub) -> argparse.ArgumentParser:
     from .sfm.options import SFM_FEATURES
 
     sf = sub.add_parser("sfm", help="a photo set or a video: self-calibrated from its triplets, then mapped by pycolmap")
@@ -465,6 +435,46 @@ def main(argv: list[str] | None = None) -> int:
     sf.add_argument("--mapper-threads", type=int, default=0,
                     help="COLMAP's threads in the mapping (default 0: every core; 1: the same model from run to run)")
     _add_executor_options(sf, 0, "0: this process, one thread per core, faster than a local cluster here: docs/batch.md")
+    return sf
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="threeview", description="3-D reconstruction from three uncalibrated views")
+    parser.add_argument("--version", action="version", version=f"threeview {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+    demo = sub.add_parser("demo", help="render three views of a textured synthetic scene, reconstruct them, compare with the truth")
+    demo.add_argument("-o", "--out", type=Path, default=Path("threeview-demo"), help="output folder (default threeview-demo)")
+    demo.add_argument("--seed", type=int, default=0, help="texture seed")
+    demo.add_argument("--noise", type=float, default=1.5, help="grey-level noise added to the images (default 1.5)")
+    sim = sub.add_parser("simulate", help="reproduce the paper's simulation (Sec. 10, Figs. 7-10)")
+    sim.add_argument("-o", "--out", type=Path, default=Path("simulation"), help="output folder (CSV, PNG, summary.md)")
+    sim.add_argument("--trials", type=int, default=10_000, help="trials per noise level (the paper: 10,000)")
+    sim.add_argument("--sigmas", type=float, nargs="+", default=None, help="noise levels in pixels (default 0.25 ... 3 in steps of 0.25)")
+    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("--no-peers", action="store_true", help="skip the PoseLib peers")
+    sim.add_argument("--peer-trials", type=int, default=500, help="trials per noise level for the PoseLib peers")
+    sim.add_argument("--scene", nargs="*", default=[], metavar="KEY=VALUE",
+                     help="scene parameters, e.g. fixation_offset=0 curvature=1 (see threeview.simulation.SceneParams)")
+    _add_executor_options(sim, 0, "0: the Rust core already uses every core")
+    rec = _add_reconstruct_parser(sub)
+    bat = sub.add_parser("batch", help="many triplets from a manifest (CSV or JSON lines), on this machine or a Dask cluster",
+                         description="Reconstructs every job of MANIFEST (columns image0, image1, image2 and optionally job, "
+                                     "mask, cx, cy, focal_prior, known_focal) into OUT/jobs/JOB/ with the outputs of "
+                                     "`reconstruct`; OUT/summary.csv and summary.json list them. Jobs finished in OUT are "
+                                     "skipped. Exit status 1 when a job failed.")
+    bat.add_argument("manifest", type=Path, metavar="MANIFEST")
+    bat.add_argument("-o", "--out", type=Path, required=True, help="output folder")
+    _add_executor_options(bat, None, "one per core")
+    bat.add_argument("--retry-failed", action="store_true", help="also rerun the jobs that failed in an earlier run")
+    bat.add_argument("--same-camera", action="store_true", help="one camera for the three images of each job")
+    bat.add_argument("--max-size", type=int, default=1536, help="features on images downscaled to this size (default 1536; 0: full size)")
+    bat.add_argument("--threshold", type=float, default=1.0, help="RANSAC threshold, pixels of the full image")
+    bat.add_argument("--features", type=int, default=N_FEATURES, help=f"most SIFT features per image (default {N_FEATURES})")
+    bat.add_argument("--contrast-threshold", type=float, default=CONTRAST_THRESHOLD, help=f"OpenCV SIFT contrast threshold (default {CONTRAST_THRESHOLD})")
+    bat.add_argument("--clahe", action="store_true", help="CLAHE on the green channel (endoscopy)")
+    bat.add_argument("--initialiser", choices=["robust", "paper"], default="robust", help="robust (default) or the paper's method exactly")
+    bat.add_argument("--no-refine", action="store_true", help="skip bundle adjustment")
+    sf = _add_sfm_parser(sub)
     for command in (demo, sim, rec, sf):
         command.add_argument("--overwrite", action="store_true", help="replace an existing output folder whole")
     cal = sub.add_parser("calibrate", help="self-calibrate the cameras of a COLMAP database from its two-view geometries; "
@@ -477,7 +487,11 @@ def main(argv: list[str] | None = None) -> int:
                                                        "(default: the camera's own prior, e.g. its EXIF focal length, is kept)")
     cal.add_argument("--dry-run", action="store_true", help="print the focal lengths, leave the database unchanged")
     _add_executor_options(cal, 0, "0: this process, one thread per core")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
     try:
         if args.command == "sfm":
             return _sfm(args)

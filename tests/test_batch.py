@@ -13,11 +13,13 @@ import numpy as np
 import pytest
 
 from threeview import _core, batch, cli, executor, simulation
+from threeview.export import write_folder
+from threeview.options import ReconstructOptions
 from threeview.errors import InvalidInputError
 from threeview.executor import Executor
 from threeview.render import corner_scene
 
-SETTINGS = batch.Settings(features=1500, max_size=None)
+SETTINGS = batch.Settings(ReconstructOptions(n_features=1500, max_size=None))
 SIZE = (400, 300)
 
 
@@ -135,8 +137,8 @@ def test_rerun_skips_finished_jobs_and_retries_failed_ones_on_request(serial_run
 
 def test_a_second_attempt_of_a_finished_job_writes_nothing(tmp_path):
     target = tmp_path / "jobs" / "a"
-    assert batch.commit_folder(target, lambda tmp: (tmp / "job.json").write_text("first"))
-    assert not batch.commit_folder(target, lambda tmp: (tmp / "job.json").write_text("second"))
+    assert write_folder(target, lambda tmp: (tmp / "job.json").write_text("first"), replace=False)
+    assert not write_folder(target, lambda tmp: (tmp / "job.json").write_text("second"), replace=False)
     assert (target / "job.json").read_text() == "first"
     assert sorted(p.name for p in target.parent.iterdir()) == ["a"]
 
@@ -163,7 +165,9 @@ def test_simulation_through_a_scheduler_address_is_the_serial_one(cluster, monke
     whole = _core.paper_trials(simulation.SceneParams().as_dict(), 0.5, 200, 0, 0, 600.0)
     for a, b in zip(serial.levels, spread.levels):
         assert (a.failures, a.rms_f, a.rms_t, a.rms_r, a.peer_trials) == (b.failures, b.rms_f, b.rms_t, b.rms_r, b.peer_trials)
-    assert serial.levels[0].rms_f["3view"] == simulation._rms(whole["focal"][:, 0, :])  # the chunks are the unsplit trials
+    focal = whole["focal"][:, 0, :]
+    focal = focal[np.isfinite(focal)]
+    assert serial.levels[0].rms_f["3view"] == float(np.sqrt(np.mean(focal ** 2)))  # the chunks are the unsplit trials
     assert serial.levels[0].failures["2view02"] == int(whole["failed"][:, 4].sum())
 
 

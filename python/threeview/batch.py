@@ -17,7 +17,6 @@ writes nothing. ``OUT/summary.csv`` and ``OUT/summary.json`` list every job of t
 from __future__ import annotations
 
 import csv
-import errno
 import io
 import json
 import math
@@ -27,13 +26,13 @@ import shutil
 import socket
 import sys
 import time
-import uuid
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import partial
 from pathlib import Path
 
 from .errors import InvalidInputError
-from .pipeline import CONTRAST_THRESHOLD, N_FEATURES
+from .export import atomic_write_text, write_folder
+from .options import ReconstructOptions
 
 JOB_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
 KNOWN_FIELDS = {"job", "image0", "image1", "image2", "images", "mask", "cx", "cy", "principal_point", "focal_prior", "known_focal"}
@@ -53,16 +52,11 @@ class Job:
 
 @dataclass(frozen=True)
 class Settings:
-    """The options of ``reconstruct`` that apply to every job of a batch."""
+    """The options of ``reconstruct`` that apply to every job of a batch: ``options`` (whose
+    principal point and focal lengths each job's own replace) and whether to bundle-adjust."""
 
+    options: ReconstructOptions = ReconstructOptions()
     refine: bool = True
-    same_camera: bool = False
-    max_size: int | None = 1536
-    threshold: float = 1.0
-    features: int = N_FEATURES
-    contrast_threshold: float = CONTRAST_THRESHOLD
-    clahe: bool = False
-    initialiser: str = "robust"
 
 
 def read_manifest(path: Path) -> list[Job]:
@@ -156,31 +150,12 @@ def _numbers(value, field: str, counts: tuple[int, ...], *, positive: bool) -> t
     return numbers
 
 
-def commit_folder(target: Path, fill) -> bool:
-    """Write the folder ``target`` by calling ``fill(tmp)`` on a temporary folder beside it and
-    renaming that into place in one step. False when ``target`` already exists (an earlier
-    attempt of the same job finished first): then nothing is written."""
-    tmp = target.with_name(f".{target.name}.{uuid.uuid4().hex[:8]}.partial")
-    tmp.mkdir(parents=True)
-    try:
-        fill(tmp)
-        if target.exists():
-            return False
-        try:
-            os.rename(tmp, target)  # fails on an existing folder, which is never empty (it has job.json)
-        except OSError as exc:
-            if exc.errno in (errno.EEXIST, errno.ENOTEMPTY):
-                return False
-            raise
-        return True
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-
-
 def run_job(job: Job, settings: Settings, out: str) -> dict:
     """One job, on a worker: read the images, reconstruct and refine, write the outputs of
-    ``reconstruct`` and ``job.json``. Every error is recorded in the returned row (its type and
-    message), never raised; the row of the attempt that wrote the folder is returned."""
+    ``reconstruct`` and ``job.json`` into the job's folder, all at once (``export.write_folder``;
+    one that exists already is an earlier attempt's, finished first: then nothing is written).
+    Every error is recorded in the returned row (its type and message), never raised; the row
+    of the attempt that wrote the folder is returned."""
     start = time.perf_counter()
     target = Path(out) / "jobs" / job.name
     row = {"job": job.name, "worker": f"{socket.gethostname()}:{os.getpid()}"}
@@ -188,10 +163,10 @@ def run_job(job: Job, settings: Settings, out: str) -> dict:
         rec, images = _reconstruct(job, settings)
         row.update(_result_fields(rec), status="done")
         fill = partial(_fill_outputs, rec, images, row, start)
-        written = commit_folder(target, fill)
+        written = write_folder(target, fill, replace=False)
     except Exception as exc:  # recorded: one job's failure never stops the batch
         row = {"job": job.name, "worker": row["worker"], "status": "failed", "error": type(exc).__name__, "message": str(exc)}
-        written = commit_folder(target, partial(_fill_record, row, start))
+        written = write_folder(target, partial(_fill_record, row, start), replace=False)
     if not written:
         return json.loads((target / "job.json").read_text())
     return row
@@ -204,13 +179,10 @@ def _reconstruct(job: Job, settings: Settings):
 
     images, names = as_images([Path(p) for p in job.images])
     masks = None if job.mask is None else as_masks(Path(job.mask), [(im.shape[1], im.shape[0]) for im in images])
-    rec = pipeline.reconstruct(images, principal_point=job.principal_point, same_camera=settings.same_camera,
-                               threshold=settings.threshold, max_size=settings.max_size or None, clahe=settings.clahe, masks=masks,
-                               n_features=settings.features, contrast_threshold=settings.contrast_threshold,
-                               names=names, mode=settings.initialiser,
-                               focal_prior=job.focal_prior, known_focal=job.known_focal)
+    options = replace(settings.options, principal_point=job.principal_point, focal_prior=job.focal_prior, known_focal=job.known_focal)
+    rec = pipeline.reconstruct(images, options, masks=masks, names=names)
     if settings.refine:
-        rec = pipeline.refine(rec, RefineOptions(refine_focal_length=job.known_focal is None, shared_camera=settings.same_camera))
+        rec = pipeline.refine(rec, RefineOptions(refine_focal_length=job.known_focal is None, shared_camera=options.same_camera))
     return rec, images
 
 
@@ -228,11 +200,11 @@ def _result_fields(rec) -> dict:
 def _fill_outputs(rec, images, row: dict, start: float, folder: Path) -> None:
     from contextlib import nullcontext
 
-    from .cli import _write
     from .outputs import StagingFolder
+    from .report import write_reconstruction
 
     staging = StagingFolder(folder)
-    _write(rec, images, staging, lambda _: nullcontext())  # the outputs of `threeview reconstruct`
+    write_reconstruction(rec, images, staging, lambda _: nullcontext())
     staging.verify()
     _fill_record(row, start, folder)
 
@@ -296,8 +268,6 @@ def run_batch(jobs: list[Job], out: Path, settings: Settings, executor, *, retry
 def write_summary(rows: list[dict], out: Path) -> list[Path]:
     """``summary.json`` (the rows as they are) and ``summary.csv`` (lists joined by ' | '),
     each written under a temporary name and renamed."""
-    from .export import atomic_write_text
-
     out = Path(out)
     atomic_write_text(out / "summary.json", json.dumps(rows, indent=2, allow_nan=False))
     fields = SUMMARY_FIELDS + ("skipped",)

@@ -7,18 +7,17 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from contextlib import contextmanager
+from dataclasses import fields as dataclass_fields
 from pathlib import Path
 
 import numpy as np
 
 from . import __version__
-from .cameras import two_view
 from .errors import InvalidInputError, ThreeViewError
+from .options import CONTRAST_THRESHOLD, N_FEATURES, ReconstructOptions
 from .outputs import OutputFolder
-from .pipeline import CONTRAST_THRESHOLD, N_FEATURES
 from .synthetic import rotation_angle_deg
-
-PAIRS = ((0, 1), (0, 2), (1, 2))
 #: Exit status of ``reconstruct --strict`` when the result is unreliable (0 done, 1 the demo missed
 #: its target, 2 an error, 130 interrupted).
 EXIT_UNRELIABLE = 3
@@ -96,7 +95,7 @@ def _output_folder(args, command: str, inputs=()) -> OutputFolder:
 def _demo(args: argparse.Namespace) -> int:
     import cv2
 
-    from . import pipeline
+    from . import pipeline, report
 
     print(f"threeview {__version__} demo: rendering three views of a textured room corner (cameras 0 and 2 fixate one point)",
           file=sys.stderr)
@@ -117,7 +116,7 @@ def _demo(args: argparse.Namespace) -> int:
         print()
         _print_cameras("refined cameras (bundle adjustment) against the truth", rec.refinement.cameras, truth)
         print(f"\n{rec.refinement!r}".splitlines()[1])
-        _write(rec, list(scene.images), folder, _progress(args))
+        report.write_reconstruction(rec, list(scene.images), folder, _progress(args))
         files = folder.commit()
     ef, er = _errors(rec.refinement.cameras, truth)
     ok = ef < 0.01 and er < 0.2
@@ -127,31 +126,9 @@ def _demo(args: argparse.Namespace) -> int:
     return 0 if ok else 1
 
 
-def _write(rec, images, folder: OutputFolder, stage, *, compare_two_view: bool = False) -> None:
-    """Every output of a reconstruction into the (temporary) folder, one progress line each."""
-    from . import plots, report
-
-    out = folder.path
-    report.write_outputs(rec, out, stage=stage, verify=folder.expect_colmap)
-    with stage("plotting matches.png, points_initial.png"):
-        plots.plot_matches(images, rec, out / "matches.png")
-        plots.plot_points(rec.points, rec.points.cameras, out / "points_initial.png")
-    if rec.refinement is not None:
-        with stage("plotting refinement.png, writing reconstruction.html"):
-            plots.plot_refinement(rec, out / "refinement.png")
-            plots.write_html(out / "reconstruction.html", rec.refinement.xyz, rec.points.colors, rec.refinement.cameras, rec.image_sizes)
-    else:
-        with stage("writing reconstruction.html"):
-            ok = rec.points.converged
-            plots.write_html(out / "reconstruction.html", np.where(ok[:, None], rec.points.xyz, np.nan),
-                             rec.points.colors, rec.points.cameras, rec.image_sizes)
-    if compare_two_view:
-        with stage("plotting two_view.png"):
-            _compare_two_view(rec, out / "two_view.png")
-
-
 #: API argument -> the CLI option that sets it, where the names differ.
-OPTION_OF = {"n_features": "--features", "mode": "--initialiser"}
+OPTION_OF = {"n_features": "--features", "mode": "--initialiser", "loss_scale_px": "--loss-scale", "max_iterations": "--iterations",
+             "per_image": "--triplets-per-image"}
 
 
 def _cli_option(exc: InvalidInputError) -> InvalidInputError:
@@ -160,59 +137,67 @@ def _cli_option(exc: InvalidInputError) -> InvalidInputError:
     return InvalidInputError(str(exc).replace(f"invalid {exc.argument}", f"invalid {option}", 1), exc.argument)
 
 
-def _check_reconstruct_args(args, sizes=None) -> None:
-    """The options: those that do not depend on the images before anything is read, the rest
-    (principal point inside the images, plausible focal lengths) again given the images' ``sizes``."""
-    from .inputs import check_options
+OPTION_FIELDS = {f.name for f in dataclass_fields(ReconstructOptions)}
 
-    if args.quiet and args.verbose:
-        raise InvalidInputError("invalid --quiet: give either --quiet or --verbose, not both", "quiet")
+
+@contextmanager
+def _as_cli_options(fields=None):
+    """Errors of the options objects made in the block named by their CLI options; with
+    ``fields``, only errors of those arguments (the rest are not options)."""
+    try:
+        yield
+    except InvalidInputError as exc:
+        if fields is not None and exc.argument not in fields:
+            raise
+        raise _cli_option(exc) from None
+
+
+def _reconstruct_options(args, principal_point=None, focal_prior=None, known_focal=None) -> ReconstructOptions:
+    """``reconstruct``'s and ``batch``'s options from the command line (--max-size 0: full size)."""
     if args.max_size < 0:
         raise InvalidInputError(f"invalid --max-size: {args.max_size}, expected a size in pixels or 0 for full size", "max_size")
-    if not (np.isfinite(args.loss_scale) and args.loss_scale > 0):
-        raise InvalidInputError(f"invalid --loss-scale: {args.loss_scale}, expected a positive number", "loss_scale")
+    with _as_cli_options():
+        return ReconstructOptions(principal_point=principal_point, same_camera=args.same_camera, threshold=args.threshold,
+                                  n_features=args.features, contrast_threshold=args.contrast_threshold,
+                                  max_size=args.max_size or None, clahe=args.clahe, mode=args.initialiser,
+                                  focal_prior=focal_prior, known_focal=known_focal)
+
+
+def _refine_options(args):
+    """Bundle adjustment's options from the command line (--outlier-px 0: keep every observation)."""
+    from .refine import RefineOptions
+
     if not (np.isfinite(args.outlier_px) and args.outlier_px >= 0):
         raise InvalidInputError(f"invalid --outlier-px: {args.outlier_px}, expected a positive number (0: keep all)", "outlier_px")
-    if args.iterations < 1:
-        raise InvalidInputError(f"invalid --iterations: {args.iterations}, at least 1", "iterations")
-    focal = [None if v is None else (v[0] if len(v) == 1 else v) for v in (args.focal_prior, args.known_focal)]
-    try:
-        check_options(principal_point=args.principal_point, same_camera=args.same_camera, threshold=args.threshold,
-                      n_features=args.features, contrast_threshold=args.contrast_threshold, max_size=args.max_size or None,
-                      mode=args.initialiser, focal_prior=focal[0], known_focal=focal[1], sizes=sizes)
-    except InvalidInputError as exc:
-        raise _cli_option(exc) from None
+    with _as_cli_options():
+        return RefineOptions(refine_focal_length=args.known_focal is None, refine_principal_point=args.refine_principal_point,
+                             shared_camera=args.same_camera, loss=args.loss, loss_scale_px=args.loss_scale,
+                             max_iterations=args.iterations, outlier_px=None if args.outlier_px <= 0 else args.outlier_px)
 
 
 def _reconstruct(args: argparse.Namespace) -> int:
     from . import pipeline, report
     from .inputs import as_images, as_masks
-    from .refine import RefineOptions
 
-    _check_reconstruct_args(args)
+    if args.quiet and args.verbose:
+        raise InvalidInputError("invalid --quiet: give either --quiet or --verbose, not both", "quiet")
+    options = _reconstruct_options(args, args.principal_point, args.focal_prior, args.known_focal)
+    refine_options = _refine_options(args)
     human = not args.json
     stage = _progress(args)
     with _output_folder(args, "reconstruct", inputs=[*args.images, *([args.mask] if args.mask else [])]) as folder:
         images, _ = as_images(args.images)
         sizes = [(im.shape[1], im.shape[0]) for im in images]
-        _check_reconstruct_args(args, sizes)
         try:
             masks = as_masks(args.mask, sizes)
         except InvalidInputError as exc:
             raise _cli_option(InvalidInputError(str(exc).replace("invalid masks", "invalid mask", 1), "mask")) from None
         if stage.verbose:
             print(f"threeview {__version__} reconstruct: {', '.join(str(p) for p in args.images)}", file=sys.stderr)
-        rec = pipeline.reconstruct(images, principal_point=args.principal_point, same_camera=args.same_camera,
-                                   threshold=args.threshold, max_size=args.max_size or None, clahe=args.clahe, masks=masks,
-                                   n_features=args.features, contrast_threshold=args.contrast_threshold,
-                                   names=[p.name for p in args.images], mode=args.initialiser,
-                                   focal_prior=args.focal_prior, known_focal=args.known_focal, verbose=stage.verbose)
+        with _as_cli_options(OPTION_FIELDS):  # the checks that need the images (ReconstructOptions.check_images)
+            rec = pipeline.reconstruct(images, options, masks=masks, names=[p.name for p in args.images], verbose=stage.verbose)
         if not args.no_refine:
-            options = RefineOptions(refine_focal_length=args.known_focal is None,
-                                    refine_principal_point=args.refine_principal_point, shared_camera=args.same_camera,
-                                    loss=args.loss, loss_scale_px=args.loss_scale, max_iterations=args.iterations,
-                                    outlier_px=None if args.outlier_px <= 0 else args.outlier_px)
-            rec = pipeline.refine(rec, options, verbose=stage.verbose)
+            rec = pipeline.refine(rec, refine_options, verbose=stage.verbose)
         if human and not args.quiet:
             _report(rec, args.verbose)
             print()
@@ -223,7 +208,7 @@ def _reconstruct(args: argparse.Namespace) -> int:
                 print(f"{rec.refinement!r}".splitlines()[0])
                 for w in rec.refinement.warnings:
                     print(f"warning: {w}")
-        _write(rec, images, folder, stage, compare_two_view=args.compare_two_view)
+        report.write_reconstruction(rec, images, folder, stage, compare_two_view=args.compare_two_view)
         files = folder.commit()
     reliable = report.reliable(rec)
     status = EXIT_UNRELIABLE if args.strict and not reliable else 0
@@ -237,32 +222,6 @@ def _reconstruct(args: argparse.Namespace) -> int:
         if status:
             print(f"the result is unreliable: exit status {status} (--strict)")
     return status
-
-
-def _compare_two_view(rec, path: Path) -> Path:
-    """Each pair reconstructed alone (two-view self-calibration), as in the paper's Fig. 12(b)-(d)."""
-    from . import plots
-    from .cameras import Camera
-    from .points import triangulate
-
-    panels = []
-    pp = [c.principal_point for c in rec.cameras.cameras]
-    for r in rec.pairs:
-        i, j = r.pair
-        p, q = rec.keypoints[i][r.inlier_matches[:, 0]], rec.keypoints[j][r.inlier_matches[:, 1]]
-        try:
-            tv = two_view(r.F, p, q, principal_points=[pp[i], pp[j]], f0=rec.cameras.f0, cameras=(i, j))
-        except ThreeViewError as exc:
-            panels.append(((i, j), None, None, f"two-view fails: {exc}"))
-            continue
-        ci = Camera(tv.focal_lengths[0], pp[i], np.eye(3), np.zeros(3))
-        cj = Camera(tv.focal_lengths[1], pp[j], tv.R, tv.t)
-        obs = np.full((len(p), 3, 2), np.nan)
-        obs[:, 0], obs[:, 1] = p, q
-        cloud = triangulate((ci, cj, ci), obs)
-        panels.append(((i, j), cloud.xyz[cloud.converged], (ci, cj), f"f{i}={tv.focal_lengths[0]:.0f}, f{j}={tv.focal_lengths[1]:.0f}, "
-                       f"{int(cloud.converged.sum())} points"))
-    return plots.plot_two_view(panels, path)
 
 
 def _simulate(args: argparse.Namespace) -> int:
@@ -302,7 +261,8 @@ def _executor(args: argparse.Namespace, threads: int = 1):
 
 
 def _check_writable(out: Path) -> None:
-    """A batch writes job by job into OUT (each job folder all at once): OUT must be writable."""
+    """A batch writes job by job into OUT (each job folder all at once, its summary updated at
+    the end of every run): OUT must be writable."""
     try:
         out.mkdir(parents=True, exist_ok=True)
         probe = out / ".threeview-write-test"
@@ -315,15 +275,9 @@ def _check_writable(out: Path) -> None:
 def _batch(args: argparse.Namespace) -> int:
     from . import batch
 
-    if args.features < 8:
-        raise InvalidInputError(f"invalid --features: {args.features}, at least 8 are needed", "features")
-    if not 0 < args.contrast_threshold < 1:
-        raise InvalidInputError(f"invalid --contrast-threshold: {args.contrast_threshold}, expected a value in (0, 1)", "contrast_threshold")
+    settings = batch.Settings(_reconstruct_options(args), refine=not args.no_refine)
     jobs = batch.read_manifest(args.manifest)
     _check_writable(args.out)
-    settings = batch.Settings(refine=not args.no_refine, same_camera=args.same_camera, max_size=args.max_size or None,
-                              threshold=args.threshold, features=args.features, contrast_threshold=args.contrast_threshold,
-                              clahe=args.clahe, initialiser=args.initialiser)
     with _executor(args) as executor:
         print(f"threeview {__version__} batch: {len(jobs)} jobs on {executor.describe()}", file=sys.stderr)
         rows = batch.run_batch(jobs, args.out, settings, executor, retry_failed=args.retry_failed)
@@ -352,18 +306,18 @@ def _sfm(args: argparse.Namespace) -> int:
         mask = cv2.imread(str(args.mask), cv2.IMREAD_GRAYSCALE | cv2.IMREAD_IGNORE_ORIENTATION)
         if mask is None:
             raise InvalidInputError(f"invalid mask {args.mask}: not found or not an image file", "mask")
-    _check_writable(args.out)
-    options = sfm.SfmOptions(camera=args.camera, window=args.window, sequence=args.sequence, per_image=args.triplets_per_image or None,
-                             focal_prior=args.focal_prior, use_exif=not args.ignore_exif, known_focal=args.known_focal,
-                             principal_point=args.principal_point, n_features=args.features, contrast_threshold=args.contrast_threshold, max_size=args.max_size or None,
-                             threshold=args.threshold, clahe=args.clahe, mask=mask, step=args.step,
-                             keyframes=False if args.all_frames else None, mapper=args.mapper, seed=args.seed,
-                             mapper_threads=args.mapper_threads)
+    with _as_cli_options():
+        options = sfm.SfmOptions(camera=args.camera, window=args.window, sequence=args.sequence, per_image=args.triplets_per_image or None,
+                                 focal_prior=args.focal_prior, use_exif=not args.ignore_exif, known_focal=args.known_focal,
+                                 principal_point=args.principal_point, n_features=args.features, contrast_threshold=args.contrast_threshold, max_size=args.max_size or None,
+                                 threshold=args.threshold, clahe=args.clahe, mask=mask, step=args.step,
+                                 keyframes=False if args.all_frames else None, mapper=args.mapper, seed=args.seed,
+                                 mapper_threads=args.mapper_threads)
     from .sfm.run import LOCAL_THREADS
 
     with _executor(args, threads=LOCAL_THREADS) as executor:
         print(f"threeview {__version__} sfm: {args.input}, features, matching and triplets on {executor.describe()}", file=sys.stderr)
-        result = sfm.sfm(args.input, args.out, options, executor=executor)
+        result = sfm.sfm(args.input, args.out, options, executor=executor, overwrite=args.overwrite)
     exif = any(e["self_calibration"]["image_prior"] is not None for e in result.report["images"])
     print(f"\n{'image':<28} {'registered':>10} {'f self-cal':>11} {'+-':>7} {'f mapped':>10}" + (f" {'f EXIF':>10}" if exif else ""))
     for entry in result.report["images"]:
@@ -387,10 +341,11 @@ def _calibrate(args: argparse.Namespace) -> int:
 
     from .sfm.run import LOCAL_THREADS
 
+    with _as_cli_options():
+        options = sfm.CalibrateOptions(single_camera=args.single_camera, per_image=args.triplets_per_image or None,
+                                       focal_prior=args.focal_prior, write=not args.dry_run)
     with _executor(args, threads=LOCAL_THREADS) as executor:
-        cals, triplets, names, _ = sfm.calibrate(args.database, single_camera=args.single_camera,
-                                                 per_image=args.triplets_per_image or None, focal_prior=args.focal_prior,
-                                                 write=not args.dry_run, executor=executor)
+        cals, triplets, names, _ = sfm.calibrate(args.database, options, executor=executor)
     print(f"{len(triplets)} triplets, {sum(t.reliable for t in triplets)} reliable")
     for cal in cals:
         who = ", ".join(names[v] for v in cal.images[:3]) + (" ..." if len(cal.images) > 3 else "")
@@ -405,24 +360,7 @@ def truth_points(scene) -> np.ndarray:
     return (c0.R @ (scene.points - c0.centre).T).T / np.linalg.norm(c1.centre - c0.centre)
 
 
-def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="threeview", description="3-D reconstruction from three uncalibrated views")
-    parser.add_argument("--version", action="version", version=f"threeview {__version__}")
-    sub = parser.add_subparsers(dest="command", required=True)
-    demo = sub.add_parser("demo", help="render three views of a textured synthetic scene, reconstruct them, compare with the truth")
-    demo.add_argument("-o", "--out", type=Path, default=Path("threeview-demo"), help="output folder (default threeview-demo)")
-    demo.add_argument("--seed", type=int, default=0, help="texture seed")
-    demo.add_argument("--noise", type=float, default=1.5, help="grey-level noise added to the images (default 1.5)")
-    sim = sub.add_parser("simulate", help="reproduce the paper's simulation (Sec. 10, Figs. 7-10)")
-    sim.add_argument("-o", "--out", type=Path, default=Path("simulation"), help="output folder (CSV, PNG, summary.md)")
-    sim.add_argument("--trials", type=int, default=10_000, help="trials per noise level (the paper: 10,000)")
-    sim.add_argument("--sigmas", type=float, nargs="+", default=None, help="noise levels in pixels (default 0.25 ... 3 in steps of 0.25)")
-    sim.add_argument("--seed", type=int, default=0)
-    sim.add_argument("--no-peers", action="store_true", help="skip the PoseLib peers")
-    sim.add_argument("--peer-trials", type=int, default=500, help="trials per noise level for the PoseLib peers")
-    sim.add_argument("--scene", nargs="*", default=[], metavar="KEY=VALUE",
-                     help="scene parameters, e.g. fixation_offset=0 curvature=1 (see threeview.simulation.SceneParams)")
-    _add_executor_options(sim, 0, "0: the Rust core already uses every core")
+def _add_reconstruct_parser(sub) -> argparse.ArgumentParser:
     rec = sub.add_parser("reconstruct", help="three images -> cameras, points, bundle adjustment, COLMAP model and plots",
                          description="Three images -> the three focal lengths and poses (Kanazawa et al. 2014, robust "
                                      "initialiser), the points of all three pairs, bundle adjustment (pycolmap).",
@@ -461,30 +399,16 @@ def main(argv: list[str] | None = None) -> int:
     rec.add_argument("--outlier-px", type=float, default=4.0, help="delete observations above this error after the first pass (0: keep all)")
     rec.add_argument("--iterations", type=int, default=100, help="bundle adjustment iterations per pass (default 100)")
     rec.add_argument("--compare-two-view", action="store_true", help="also plot each pair's own two-view reconstruction (two_view.png)")
-    bat = sub.add_parser("batch", help="many triplets from a manifest (CSV or JSON lines), on this machine or a Dask cluster",
-                         description="Reconstructs every job of MANIFEST (columns image0, image1, image2 and optionally job, "
-                                     "mask, cx, cy, focal_prior, known_focal) into OUT/jobs/JOB/ with the outputs of "
-                                     "`reconstruct`; OUT/summary.csv and summary.json list them. Jobs finished in OUT are "
-                                     "skipped. Exit status 1 when a job failed.")
-    bat.add_argument("manifest", type=Path, metavar="MANIFEST")
-    bat.add_argument("-o", "--out", type=Path, required=True, help="output folder")
-    _add_executor_options(bat, None, "one per core")
-    bat.add_argument("--retry-failed", action="store_true", help="also rerun the jobs that failed in an earlier run")
-    bat.add_argument("--same-camera", action="store_true", help="one camera for the three images of each job")
-    bat.add_argument("--max-size", type=int, default=1536, help="features on images downscaled to this size (default 1536; 0: full size)")
-    bat.add_argument("--threshold", type=float, default=1.0, help="RANSAC threshold, pixels of the full image")
-    bat.add_argument("--features", type=int, default=N_FEATURES, help=f"most SIFT features per image (default {N_FEATURES})")
-    bat.add_argument("--contrast-threshold", type=float, default=CONTRAST_THRESHOLD, help=f"OpenCV SIFT contrast threshold (default {CONTRAST_THRESHOLD})")
-    bat.add_argument("--clahe", action="store_true", help="CLAHE on the green channel (endoscopy)")
-    bat.add_argument("--initialiser", choices=["robust", "paper"], default="robust", help="robust (default) or the paper's method exactly")
-    bat.add_argument("--no-refine", action="store_true", help="skip bundle adjustment")
-    for command in (demo, sim, rec):
-        command.add_argument("--overwrite", action="store_true", help="replace an existing output folder whole")
-    from .sfm.run import SFM_FEATURES
+    return rec
+
+
+def _add_sfm_parser(sub) -> argparse.ArgumentParser:
+    from .sfm.options import SFM_FEATURES
 
     sf = sub.add_parser("sfm", help="a photo set or a video: self-calibrated from its triplets, then mapped by pycolmap")
     sf.add_argument("input", help="a folder of images, a glob pattern in quotes, or a video file")
-    sf.add_argument("-o", "--out", type=Path, required=True, help="output folder")
+    sf.add_argument("-o", "--out", type=Path, required=True,
+                    help="output folder: written complete or not at all; an existing non-empty one is refused (see --overwrite)")
     sf.add_argument("--camera", choices=["per-image", "single"], default=None,
                     help="one focal length per image (default for photo sets) or one for all (default for videos)")
     sf.add_argument("--sequence", action="store_true", help="the images are a sequence in name order: match each with the next --window")
@@ -511,6 +435,48 @@ def main(argv: list[str] | None = None) -> int:
     sf.add_argument("--mapper-threads", type=int, default=0,
                     help="COLMAP's threads in the mapping (default 0: every core; 1: the same model from run to run)")
     _add_executor_options(sf, 0, "0: this process, one thread per core, faster than a local cluster here: docs/batch.md")
+    return sf
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="threeview", description="3-D reconstruction from three uncalibrated views")
+    parser.add_argument("--version", action="version", version=f"threeview {__version__}")
+    sub = parser.add_subparsers(dest="command", required=True)
+    demo = sub.add_parser("demo", help="render three views of a textured synthetic scene, reconstruct them, compare with the truth")
+    demo.add_argument("-o", "--out", type=Path, default=Path("threeview-demo"), help="output folder (default threeview-demo)")
+    demo.add_argument("--seed", type=int, default=0, help="texture seed")
+    demo.add_argument("--noise", type=float, default=1.5, help="grey-level noise added to the images (default 1.5)")
+    sim = sub.add_parser("simulate", help="reproduce the paper's simulation (Sec. 10, Figs. 7-10)")
+    sim.add_argument("-o", "--out", type=Path, default=Path("simulation"), help="output folder (CSV, PNG, summary.md)")
+    sim.add_argument("--trials", type=int, default=10_000, help="trials per noise level (the paper: 10,000)")
+    sim.add_argument("--sigmas", type=float, nargs="+", default=None, help="noise levels in pixels (default 0.25 ... 3 in steps of 0.25)")
+    sim.add_argument("--seed", type=int, default=0)
+    sim.add_argument("--no-peers", action="store_true", help="skip the PoseLib peers")
+    sim.add_argument("--peer-trials", type=int, default=500, help="trials per noise level for the PoseLib peers")
+    sim.add_argument("--scene", nargs="*", default=[], metavar="KEY=VALUE",
+                     help="scene parameters, e.g. fixation_offset=0 curvature=1 (see threeview.simulation.SceneParams)")
+    _add_executor_options(sim, 0, "0: the Rust core already uses every core")
+    rec = _add_reconstruct_parser(sub)
+    bat = sub.add_parser("batch", help="many triplets from a manifest (CSV or JSON lines), on this machine or a Dask cluster",
+                         description="Reconstructs every job of MANIFEST (columns image0, image1, image2 and optionally job, "
+                                     "mask, cx, cy, focal_prior, known_focal) into OUT/jobs/JOB/ with the outputs of "
+                                     "`reconstruct`; OUT/summary.csv and summary.json list them. Jobs finished in OUT are "
+                                     "skipped. Exit status 1 when a job failed.")
+    bat.add_argument("manifest", type=Path, metavar="MANIFEST")
+    bat.add_argument("-o", "--out", type=Path, required=True, help="output folder")
+    _add_executor_options(bat, None, "one per core")
+    bat.add_argument("--retry-failed", action="store_true", help="also rerun the jobs that failed in an earlier run")
+    bat.add_argument("--same-camera", action="store_true", help="one camera for the three images of each job")
+    bat.add_argument("--max-size", type=int, default=1536, help="features on images downscaled to this size (default 1536; 0: full size)")
+    bat.add_argument("--threshold", type=float, default=1.0, help="RANSAC threshold, pixels of the full image")
+    bat.add_argument("--features", type=int, default=N_FEATURES, help=f"most SIFT features per image (default {N_FEATURES})")
+    bat.add_argument("--contrast-threshold", type=float, default=CONTRAST_THRESHOLD, help=f"OpenCV SIFT contrast threshold (default {CONTRAST_THRESHOLD})")
+    bat.add_argument("--clahe", action="store_true", help="CLAHE on the green channel (endoscopy)")
+    bat.add_argument("--initialiser", choices=["robust", "paper"], default="robust", help="robust (default) or the paper's method exactly")
+    bat.add_argument("--no-refine", action="store_true", help="skip bundle adjustment")
+    sf = _add_sfm_parser(sub)
+    for command in (demo, sim, rec, sf):
+        command.add_argument("--overwrite", action="store_true", help="replace an existing output folder whole")
     cal = sub.add_parser("calibrate", help="self-calibrate the cameras of a COLMAP database from its two-view geometries; "
                                            "write the focal lengths into it as priors")
     cal.add_argument("database", type=Path, help="a COLMAP database.db with features, matches and two-view geometries")
@@ -521,7 +487,11 @@ def main(argv: list[str] | None = None) -> int:
                                                        "(default: the camera's own prior, e.g. its EXIF focal length, is kept)")
     cal.add_argument("--dry-run", action="store_true", help="print the focal lengths, leave the database unchanged")
     _add_executor_options(cal, 0, "0: this process, one thread per core")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
     try:
         if args.command == "sfm":
             return _sfm(args)

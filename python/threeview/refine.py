@@ -63,7 +63,8 @@ class RefineOptions:
 
     ``loss`` and ``loss_scale_px`` set Ceres's robust loss on the reprojection residuals
     (pixels); ``outlier_px`` is the reprojection error above which observations are deleted
-    after the first pass (``None``: one pass, nothing deleted)."""
+    after the first pass (``None``: one pass, nothing deleted). Checked once, when made
+    (``validate`` in ``__post_init__``): an options object that exists is valid."""
 
     refine_focal_length: bool = True
     refine_principal_point: bool = False
@@ -76,6 +77,9 @@ class RefineOptions:
     #: Hold the focal lengths at the initial ones when the adjustment's covariance says nothing
     #: of their size (``HOLD_FOCAL_STD``), and adjust again; off: return where Ceres stopped.
     hold_undetermined_focal: bool = True
+
+    def __post_init__(self) -> None:
+        self.validate()
 
     def validate(self) -> None:
         if self.loss not in LOSSES:
@@ -243,7 +247,7 @@ def _adjusted_points(rec, point_ids: dict, keypoint_ids: np.ndarray):
     return xyz, kept, list(zip(n.tolist(), v.tolist(), keypoint_ids[n, v].tolist()))
 
 
-def _adjust(rec, options: RefineOptions, refine_pp: bool):
+def adjust_once(rec, options: RefineOptions, refine_pp: bool):
     import pycolmap
 
     ba = pycolmap.BundleAdjustmentOptions()
@@ -321,7 +325,6 @@ def bundle_adjust(cloud: PointCloud, keypoints, image_sizes, options: RefineOpti
         colors, names: optional point colours and image names for the pycolmap model.
     Raises ``InvalidInputError`` for a cloud without keypoint ids or too few points, and
     ``ConvergenceError`` when Ceres reports an unusable solution."""
-    options.validate()
     if cloud.keypoint_ids is None:
         raise InvalidInputError("invalid cloud: needs keypoint_ids (use reconstruct_points)", "cloud")
     if len(keypoints) != 3 or len(image_sizes) != 3:
@@ -339,7 +342,7 @@ def bundle_adjust(cloud: PointCloud, keypoints, image_sizes, options: RefineOpti
     def run(refine_pp: bool, refine_focal: bool):
         opts = replace(options, refine_focal_length=refine_focal)
         rec, point_ids = to_pycolmap(cloud, keypoints, image_sizes, shared_camera=options.shared_camera, colors=colors, names=names)
-        summary, adjuster = _adjust(rec, opts, refine_pp)
+        summary, adjuster = adjust_once(rec, opts, refine_pp)
         iterations = summary.ceres_summary.num_successful_steps + summary.ceres_summary.num_unsuccessful_steps
         # Taken before the deletion, which frees points the adjuster's problem still refers to.
         covariances = _focal_covariances(rec, adjuster, options.shared_camera) if refine_focal else None
@@ -349,7 +352,7 @@ def bundle_adjust(cloud: PointCloud, keypoints, image_sizes, options: RefineOpti
             _delete_outliers(rec, options.outlier_px)
             removed = before - rec.compute_num_observations()
             if removed > RESOLVE_FRACTION * before:
-                summary, adjuster = _adjust(rec, opts, refine_pp)
+                summary, adjuster = adjust_once(rec, opts, refine_pp)
                 iterations += summary.ceres_summary.num_successful_steps + summary.ceres_summary.num_unsuccessful_steps
                 covariances = _focal_covariances(rec, adjuster, options.shared_camera) if refine_focal else None
         xyz, kept, remaining = _adjusted_points(rec, point_ids, cloud.keypoint_ids)

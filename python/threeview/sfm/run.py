@@ -6,7 +6,6 @@ from __future__ import annotations
 import os
 import shutil
 import sys
-import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -14,13 +13,15 @@ import numpy as np
 
 from ..errors import InvalidInputError
 from ..export import from_colmap_pixels
-from ..pipeline import CONTRAST_THRESHOLD, PAIRS
+from ..views import PAIRS, principal_points
 from . import colmap as colmap_io
-from .calibration import OUTLIER_SIGMAS, PLAUSIBLE_FOCAL, CameraCalibration, self_calibrate
+from .calibration import OUTLIER_SIGMAS, PLAUSIBLE_FOCAL, CameraCalibration, FocalDrift, MapperHold, self_calibrate
 from .frames import add_between_frames, nearest_keyframes
 from .inputs import ImageSet, frame_name, read_inputs
+from .options import CalibrateOptions, SfmOptions, calibrate_call
 from .outputs import plot_focal_estimates, write_model_outputs, write_report, write_tum
-from .triplets import PER_IMAGE, TripletEstimate, run_triplets, select_triplets
+from .progress import StageTimer
+from .triplets import TripletEstimate, run_triplets, select_triplets
 from .viewgraph import FeatureSettings, ViewGraph, build_view_graph
 
 #: Matching window of a sequence (a video, or a folder with ``sequence``): each image with the
@@ -34,46 +35,6 @@ FEATURES_DIR = ".features"
 #: Tasks at a time in this process by default: the features (OpenCV) and the triplets (the Rust
 #: core) release the GIL, and an initialisation leaves a core idle in its single-threaded steps.
 LOCAL_THREADS = os.cpu_count() or 1
-#: SIFT features per image: COLMAP's default (``max_num_features``). Exhaustive matching grows
-#: with its square; the three-image pipeline's 12,000 made fountain-P11's view graph take
-#: twice pycolmap's extraction and matching (docs/sfm.md).
-SFM_FEATURES = 8192
-MAPPERS = ("incremental", "global")
-
-
-@dataclass
-class SfmOptions:
-    #: "per-image" (default for photo sets) or "single" (default for videos).
-    camera: str | None = None
-    #: Each image matched with the next ``window`` (None: every pair; default for videos VIDEO_WINDOW).
-    window: int | None = None
-    sequence: bool = False  # photo set in order: match with a window like a video
-    per_image: int | None = PER_IMAGE  # triplets kept per image (None: every triangle)
-    focal_prior: float | None = None  # pixels: used where the images do not determine the focal length
-    #: The images' EXIF focal lengths as the prior where the images do not determine it (below ``focal_prior``).
-    use_exif: bool = True
-    known_focal: float | None = None  # pixels: a calibration, held by the mapper
-    principal_point: tuple[float, float] | None = None
-    n_features: int = SFM_FEATURES
-    contrast_threshold: float = CONTRAST_THRESHOLD
-    max_size: int | None = 1536
-    threshold: float = 1.0
-    clahe: bool = False
-    mask: np.ndarray | None = None
-    step: int = 1
-    keyframes: bool | None = None
-    #: "incremental" (pycolmap's incremental mapping seeded with the best triplet) or "global" (GLOMAP).
-    mapper: str = "incremental"
-    seed: int = 0
-    #: COLMAP's threads in the mapping and the principal point's bundle adjustment (0: every
-    #: core, its default). Its threads change the last
-    #: digits of a model from run to run, which an incremental mapping can amplify (the zoom set:
-    #: largest focal error 0.67 or 1.15 %); 1 gives the same model every time, and on 2 cores
-    #: was no slower (docs/sfm.md).
-    mapper_threads: int = 0
-    verbose: bool = True
-
-
 @dataclass
 class SfmResult:
     names: list[str]
@@ -98,19 +59,6 @@ class SfmResult:
         return [float(self.model.cameras[by[n].camera_id].params[0]) if n in by else None for n in self.names]
 
 
-class _Stages:
-    def __init__(self, verbose):
-        self.seconds, self.verbose = {}, verbose
-
-    def __call__(self, name, fn, *a, **k):
-        if self.verbose:
-            print(f"threeview sfm: {name}", file=sys.stderr, flush=True)
-        t0 = time.perf_counter()
-        out = fn(*a, **k)
-        self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0
-        return out
-
-
 def _local_executor():
     """The default executor: this process, ``LOCAL_THREADS`` tasks at a time."""
     from ..executor import Executor
@@ -118,32 +66,12 @@ def _local_executor():
     return Executor(workers=0, threads=LOCAL_THREADS)
 
 
-def _validate(opts: SfmOptions) -> None:
-    if opts.camera not in (None, "per-image", "single"):
-        raise InvalidInputError(f"invalid camera: {opts.camera!r}, expected 'per-image' or 'single'", "camera")
-    if opts.mapper not in MAPPERS:
-        raise InvalidInputError(f"invalid mapper: {opts.mapper!r}, expected 'incremental' or 'global'", "mapper")
-    for name in ("focal_prior", "known_focal"):
-        v = getattr(opts, name)
-        if v is not None and not (np.isfinite(v) and v > 0):
-            raise InvalidInputError(f"invalid {name}: {v}, expected a positive focal length in pixels", name)
-    if opts.window is not None and opts.window < 2:
-        raise InvalidInputError(f"invalid window: {opts.window}, at least 2 are needed for triplets", "window")
-    if opts.per_image is not None and opts.per_image < 1:
-        raise InvalidInputError(f"invalid per_image: {opts.per_image}, expected at least 1", "per_image")
-    if opts.n_features < 8:
-        raise InvalidInputError(f"invalid n_features: {opts.n_features}, at least 8 are needed", "n_features")
-    if isinstance(opts.mapper_threads, bool) or not isinstance(opts.mapper_threads, int) or opts.mapper_threads < 0:
-        raise InvalidInputError(f"invalid mapper_threads: {opts.mapper_threads!r}, expected 0 (every core) or more", "mapper_threads")
+def _options_report(opts: SfmOptions) -> dict:
+    """The options as the report and the manifest record them (the mask: whether one was given)."""
+    return {k: v for k, v in asdict(opts).items() if k != "mask"} | {"mask": opts.mask is not None}
 
 
-def _principal_points(sizes, given):
-    if given is not None:
-        return np.tile(np.asarray(given, float), (len(sizes), 1))
-    return np.array([[(w - 1) / 2.0, (h - 1) / 2.0] for w, h in sizes])
-
-
-def _seed_pair(triplets: list[TripletEstimate]):
+def seed_pair(triplets: list[TripletEstimate]):
     """The seed of the incremental mapping: the two images farthest apart (in the triplet's frame)
     of the strongest reliable triplet among the pairs that COLMAP's initial-pair checks would pass
     once relaxed (either order), predicted from the triplet's points and cameras. None when no
@@ -164,7 +92,7 @@ def _seed_pair(triplets: list[TripletEstimate]):
     return None
 
 
-def _mapped(stage: _Stages, opts: SfmOptions, db: Path, image_dir: Path, out: Path, triplets, ids, calibrations, graph):
+def map_images(stage: StageTimer, opts: SfmOptions, db: Path, image_dir: Path, out: Path, triplets, ids, calibrations, graph):
     """pycolmap's mapping of the database, its bundle adjustment refining every focal length not
     given. When that leaves registrable images out and some cameras' focal lengths are not
     determined by the images, the mapping is redone with those held at their start (bundle
@@ -175,7 +103,7 @@ def _mapped(stage: _Stages, opts: SfmOptions, db: Path, image_dir: Path, out: Pa
     refine = opts.known_focal is None
     registrable = sum(graph.isolated_reason(v) is None for v in range(len(graph.image_sizes)))
 
-    seed = _seed_pair(triplets) if opts.mapper == "incremental" else None
+    seed = seed_pair(triplets) if opts.mapper == "incremental" else None
 
     def run(folder, held):
         if opts.mapper == "global":
@@ -201,17 +129,14 @@ def _mapped(stage: _Stages, opts: SfmOptions, db: Path, image_dir: Path, out: Pa
     shutil.rmtree(out / "sparse", ignore_errors=True)
     retry_dir.rename(out / "sparse")
     for cid in undetermined:
-        cal = calibrations[cid - 1]
-        cal.prior_source += (f"; held by the mapper (with it refined, bundle adjustment registered {registered} of "
-                             f"{registrable} images, held {retry.num_reg_images()})")
-        cal.statement += f"; held by the mapper (refined, it registered only {registered} of {registrable} images)"
+        calibrations[cid - 1].held_by_mapper = MapperHold(registered, registrable, retry.num_reg_images())
     return retry, undetermined, seed, retry_seeded
 
 
-def _flag_drift(model, calibrations, held) -> None:
-    """Say so in a camera's statement when bundle adjustment moved a focal length the images do
-    not determine out of the plausible range (``PLAUSIBLE_FOCAL`` x the larger image side) and
-    farther from the triplets' estimate than the self-calibration's own outlier rule
+def flag_drift(model, calibrations, held) -> None:
+    """Record in a camera's ``drift`` (its statement says so) when bundle adjustment moved a
+    focal length the images do not determine out of the plausible range (``PLAUSIBLE_FOCAL`` x
+    the larger image side) and farther from the triplets' estimate than the self-calibration's own outlier rule
     (``OUTLIER_SIGMAS``): nothing supports the mapped value (the endoscopy video's six keyframes
     mapped alone drove it to 33,000 px for a 677 px endoscope)."""
     for g, cal in enumerate(calibrations):
@@ -222,11 +147,10 @@ def _flag_drift(model, calibrations, held) -> None:
         mapped, size = float(cam.params[0]), max(cam.width, cam.height)
         z = abs(np.log(mapped / cal.focal_length)) / cal.rel_std
         if z > OUTLIER_SIGMAS and not PLAUSIBLE_FOCAL[0] <= mapped / size <= PLAUSIBLE_FOCAL[1]:
-            cal.statement += (f"; bundle adjustment moved it to {mapped:.0f} px ({mapped / size:.1f} x the image size, {z:.0f} "
-                              "standard deviations from the triplets' estimate): not supported by the images, the model is suspect")
+            cal.drift = FocalDrift(mapped, size, float(z))
 
 
-def _mapped_focal_source(cal, known: bool, held: bool) -> str:
+def mapped_focal_source(cal, known: bool, held: bool) -> str:
     """What a camera's mapped focal length rests on: the model holds a number for every camera,
     and a reader must know which of them the images do not determine."""
     if known:
@@ -249,7 +173,7 @@ def _image_reports(names, graph, triplets, calibrations, camera_of, model, sizes
                  "view_graph_neighbours": [names[n] for n in graph.neighbours(v)],
                  "triplets": len(in_triplets), "reliable_triplets": sum(t.reliable for t in in_triplets),
                  "self_calibration": {"focal_length": cal.focal_length, "rel_std": cal.rel_std, "determined": cal.determined,
-                                      "statement": cal.statement, "prior_for_mapping": cal.prior, "prior_source": cal.prior_source,
+                                      "statement": cal.statement, "prior_for_mapping": cal.prior, "prior_source": cal.prior_statement,
                                       "image_prior": cal.image_prior, "image_prior_source": cal.image_prior_source or None}}
         if name in reg:
             im = reg[name]
@@ -286,7 +210,7 @@ def _frame_reports(images: ImageSet, names, model, mapping: ViewGraph):
     return sorted(out, key=lambda e: e["frame"])
 
 
-def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, stage: _Stages, truth=None, mapping=None,
+def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, stage: StageTimer, truth=None, mapping=None,
             seed_report=None) -> SfmResult:
     names, graph, triplets, calibrations, camera_of, model = result_parts
     sizes = graph.image_sizes
@@ -296,7 +220,7 @@ def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, 
                       "(centre of the first pixel at 0; the COLMAP model's at 0.5)",
         "images": _image_reports(names, graph, triplets, calibrations, camera_of, model, sizes),
         "cameras": [{"images": [names[v] for v in c.images], "focal_length": c.focal_length, "rel_std": c.rel_std,
-                     "determined": c.determined, "statement": c.statement, "prior_for_mapping": c.prior, "prior_source": c.prior_source,
+                     "determined": c.determined, "statement": c.statement, "prior_for_mapping": c.prior, "prior_source": c.prior_statement,
                      "principal_point": c.principal_point_source, "mapped_focal_length": c.mapped_focal_source,
                      "image_prior": c.image_prior, "image_prior_source": c.image_prior_source or None}
                     for c in calibrations],
@@ -309,7 +233,7 @@ def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, 
         "seed_pair": seed_report,
         "registered": None if model is None else int(sum(1 for im in model.images.values() if im.has_pose)),
         "points": None if model is None else int(model.num_points3D()),
-        "options": {k: v for k, v in asdict(opts).items() if k != "mask"} | {"mask": opts.mask is not None},
+        "options": _options_report(opts),
     }
     if images is not None and images.is_video:
         report["frames"] = _frame_reports(images, names, model, mapping or graph)
@@ -333,20 +257,39 @@ def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, 
     return SfmResult(names, graph, triplets, calibrations, camera_of, model, report, stage.seconds)
 
 
-def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, executor=None) -> SfmResult:
+def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, executor=None, overwrite: bool = False) -> SfmResult:
     """Images (folder, glob, list of files, a video file, or an ``ImageSet``) -> view graph ->
     triplet initialisations -> self-calibrated cameras -> COLMAP database and pycolmap's
     incremental mapping -> outputs in ``out`` (see the README). The per-image features and the
     per-triplet initialisations run on ``executor`` (a :class:`threeview.executor.Executor`,
     default this process with one thread per core; a cluster's workers must see the images and
-    ``out`` at the same paths).
-    ``truth_focal`` (pixels per image) only adds the truth to the focal-estimate plot."""
+    ``out``'s parent folder at the same paths).
+    ``out`` is written all at once (``outputs.OutputFolder``): the run builds it in a folder
+    beside it, which is verified and renamed into place when complete; a failed run leaves
+    nothing. An existing non-empty ``out`` is refused unless ``overwrite``, which replaces it
+    whole. ``truth_focal`` (pixels per image) only adds the truth to the focal-estimate plot."""
+    from ..outputs import OutputFolder
+
     opts = options or SfmOptions()
-    _validate(opts)
     executor = executor or _local_executor()
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    stage = _Stages(opts.verbose)
+    say = (lambda message: print(f"threeview sfm: {message}", file=sys.stderr, flush=True)) if opts.verbose else None
+    inputs = [source] if isinstance(source, (str, Path)) else list(source) if isinstance(source, (list, tuple)) else []
+    with OutputFolder(out, overwrite=overwrite, command="sfm", inputs=inputs, settings=_options_report(opts), progress=say) as folder:
+        work = folder.path
+        result = _run(source, work, opts, executor, truth_focal, folder.expect_colmap)
+        folder.commit()
+    # What the result refers to inside the run's folder, at its place.
+    result.report["files"] = [str(out / Path(f).relative_to(work)) for f in result.report["files"]]
+    if isinstance(result.graph.features, colmap_io.DatabaseFeatures):
+        result.graph.features.path = out / result.graph.features.path.relative_to(work)
+    return result
+
+
+def _run(source, out: Path, opts: SfmOptions, executor, truth_focal, expect_colmap) -> SfmResult:
+    """The stages of :func:`sfm`, writing into ``out`` (the folder being built); ``expect_colmap``:
+    called with the COLMAP model written (``OutputFolder.expect_colmap``)."""
+    stage = StageTimer(opts.verbose)
     # A video's frames are streamed into OUT/images/, where the feature tasks and the mapper read them.
     images = source if isinstance(source, ImageSet) else stage("read images", read_inputs, source, step=opts.step,
                                                                keyframes=opts.keyframes, mask=opts.mask, frames_dir=out / "images",
@@ -375,7 +318,7 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
                       images.sizes, out / FEATURES_DIR, mask=opts.mask, settings=features,
                       executor=executor, window=window, threshold=opts.threshold, seed=opts.seed, verbose=opts.verbose)
         sizes = graph.image_sizes
-        pp = _principal_points(sizes, opts.principal_point)
+        pp = principal_points(sizes, opts.principal_point)
         selected = select_triplets(graph, opts.per_image)
         triplets = stage("triplets", run_triplets, graph, selected, pp, focal_mode="equal-project" if camera == "single" else "free",
                          inlier_px=opts.threshold, executor=executor, verbose=opts.verbose)
@@ -385,8 +328,7 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
         camera_of = [0] * len(sizes) if camera == "single" else list(range(len(sizes)))
         if opts.known_focal is not None:
             for c in calibrations:
-                c.prior, c.prior_source = float(opts.known_focal), "known (given), held"
-                c.statement = c.statement.split("; using the")[0] + f"; the given focal length {opts.known_focal:.1f} px is used and held"
+                c.prior, c.prior_source, c.known_focal = float(opts.known_focal), "known (given), held", float(opts.known_focal)
         model, mapping, names = None, graph, list(images.names)
         if graph.edges and images.between:
             mapping = stage("frames between keyframes", add_between_frames, graph, images, features, window=window, mask=opts.mask,
@@ -399,7 +341,7 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
             nearest = [key_of[nearest_keyframes(f, images.frame_indices)[0]] for f in images.between]
             groups = [c.images + [graph.n_images + k for k, v in enumerate(nearest) if v in c.images] for c in calibrations]
             ids = stage("COLMAP database", colmap_io.write_database, db, mapping, names, groups, [c.prior for c in calibrations],
-                        _principal_points(mapping.image_sizes, opts.principal_point))
+                        principal_points(mapping.image_sizes, opts.principal_point))
             graph.features = colmap_io.DatabaseFeatures(db, [ids[v] for v in range(graph.n_images)])
             mapping.features = colmap_io.DatabaseFeatures(db, [ids[v] for v in range(mapping.n_images)])
             graph.feature_files = mapping.feature_files = None
@@ -411,7 +353,7 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
     if graph.edges:
         for c in calibrations:
             c.principal_point_source = "given, held" if opts.principal_point is not None else "the image centre, held"
-        model, held, seed, seeded = _mapped(stage, opts, db, image_dir, out, triplets, ids, calibrations, mapping)
+        model, held, seed, seeded = map_images(stage, opts, db, image_dir, out, triplets, ids, calibrations, mapping)
         if seed is not None:
             seed_report = {"images": [images.names[v] for v in seed], "model_started_from_it": bool(seeded)}
         camera_ids = {g + 1 for g in range(len(calibrations))} - held
@@ -421,38 +363,43 @@ def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, exe
             for cid, how in pp_how.items():
                 calibrations[cid - 1].principal_point_source = how
         if model is not None and opts.known_focal is None:
-            _flag_drift(model, calibrations, held)
+            flag_drift(model, calibrations, held)
         for g, c in enumerate(calibrations):
-            c.mapped_focal_source = _mapped_focal_source(c, opts.known_focal is not None, g + 1 in held)
+            c.mapped_focal_source = mapped_focal_source(c, opts.known_focal is not None, g + 1 in held)
         if model is not None:
             from ..export import write_colmap
 
             write_colmap(model, out / "colmap")
+            expect_colmap("colmap", model)
     return _finish((images.names, graph, triplets, calibrations, camera_of, model), out, images, opts, stage, truth_focal, mapping,
                    seed_report)
 
 
-def calibrate(database, *, single_camera: bool = False, per_image: int | None = PER_IMAGE, focal_prior: float | None = None,
-              write: bool = True, verbose: bool = True, threshold: float = 1.0, executor=None):
+def calibrate(database, options: CalibrateOptions | None = None, *, executor=None, **option_values):
     """``threeview calibrate``: the view graph of a COLMAP database -> triplet initialisations
     -> one self-calibrated focal length per camera of the database (``single_camera``: one for
-    all of them) -> written into its cameras as priors (``write``). A camera that the images
+    all of them) -> written into its cameras as priors (``write``). ``options``: a
+    :class:`~threeview.sfm.options.CalibrateOptions`, whose fields may also be given as keywords
+    (they replace those of ``options``). A camera that the images
     do not determine keeps the prior the database already has (COLMAP's EXIF focal length),
     else gets the user's ``focal_prior`` or its start value. Every written focal length is
-    flagged as a prior, as ``sfm``'s database does (docs/sfm.md says why). The triplets run on
+    flagged as a prior, as ``sfm``'s database does (docs/sfm.md says why). The database is
+    changed in place, its contract, only once every triplet and the self-calibration are done
+    (nothing before: a failed run leaves it as it was). The triplets run on
     ``executor`` (default: this process, one thread per core); for a cluster's workers the
     database's features are written beside it for the run. Returns (calibrations, triplets,
     image names, COLMAP camera ids)."""
+    opts = calibrate_call(options, option_values)
     graph, names, _, groups, pp, db_priors = colmap_io.read_database(Path(database))
     camera_ids = list(groups)
-    single = single_camera or len(camera_ids) == 1
+    single = opts.single_camera or len(camera_ids) == 1
     group_list = [list(range(len(names)))] if single else [groups[c] for c in camera_ids]
-    triplets = run_triplets(graph, select_triplets(graph, per_image), pp, inlier_px=threshold, verbose=verbose,
+    triplets = run_triplets(graph, select_triplets(graph, opts.per_image), pp, inlier_px=opts.threshold, verbose=opts.verbose,
                             focal_mode="equal-project" if single else "free", executor=executor or _local_executor(),
                             feature_folder=Path(database).resolve().parent)
-    cals = self_calibrate(triplets, graph.image_sizes, groups=group_list, focal_prior=focal_prior, shared_in_triplets=single,
+    cals = self_calibrate(triplets, graph.image_sizes, groups=group_list, focal_prior=opts.focal_prior, shared_in_triplets=single,
                           image_priors=db_priors, image_prior_source="database's prior focal length")
-    if write:
+    if opts.write:
         priors = [cals[0].prior] * len(camera_ids) if single else [c.prior for c in cals]
         colmap_io.write_focal_priors(Path(database), camera_ids, priors)
     return cals, triplets, names, camera_ids

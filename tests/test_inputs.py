@@ -1,4 +1,4 @@
-"""Inputs checked before any work: images as arrays or paths, corrupt and truncated files,
+"""Inputs checked before any work: three images as arrays or paths (read by threeview.images),
 masks, every option of pipeline.reconstruct and of the CLI, images that do not overlap, and
 focal lengths no camera can have."""
 
@@ -40,61 +40,6 @@ def test_bad_images_are_refused_with_the_argument_named():
     refused("images[0]", images=[np.zeros((20, 200), np.uint8), GREY, GREY])
     refused("images[1]", images=[GREY, np.zeros((4, 120, 160), np.uint8), GREY])
     assert "no such file" in refused("images[0]", images=["/nonexistent.jpg", GREY, GREY])
-
-
-def test_images_as_uint16_rgba_and_paths_are_read(tmp_path):
-    import cv2
-
-    assert inputs.as_image(GREY.astype(np.uint16) * 257, "x", "x").dtype == np.uint8
-    assert np.array_equal(inputs.as_image(np.dstack([GREY] * 4), "x", "x"), np.dstack([GREY] * 3))
-    path = tmp_path / "a.png"
-    cv2.imwrite(str(path), GREY)
-    arrays, names = inputs.as_images([path, str(path), path])
-    assert names == ["a.png"] * 3 and arrays[0].shape == (120, 160, 3)
-
-
-def test_image_files_are_read_in_their_stored_pixel_order_as_colmap_reads_them(tmp_path):
-    """A JPEG tagged EXIF orientation 6 (shown rotated by a quarter turn): threeview's readers,
-    the three-view one and sfm's, keep the stored 400 x 300 pixels, as pycolmap's Bitmap does,
-    not OpenCV's default upright 300 x 400."""
-    import cv2
-    from PIL import Image
-
-    pycolmap = pytest.importorskip("pycolmap")
-    from threeview.sfm.inputs import read_image as read_sfm_image
-
-    stored = np.zeros((300, 400, 3), np.uint8)
-    stored[:, :100] = 255
-    image = Image.fromarray(stored)
-    exif = image.getexif()
-    exif[0x0112] = 6
-    path = tmp_path / "portrait.jpg"
-    image.save(path, exif=exif.tobytes())
-    assert cv2.imread(str(path)).shape == (400, 300, 3)  # OpenCV's default turns it
-    bitmap = pycolmap.Bitmap.read(str(path), as_rgb=True)
-    for img in (inputs.read_image(path), read_sfm_image(path)):
-        assert img.shape == (bitmap.height, bitmap.width, 3) == (300, 400, 3)
-        assert img[:, :100].mean() > 200 and img[:, 200:].mean() < 50
-
-
-def test_truncated_and_corrupt_files_are_refused(tmp_path):
-    import cv2
-
-    rng = np.random.default_rng(1)
-    big = cv2.GaussianBlur(rng.integers(0, 255, (600, 800, 3), dtype=np.uint8), (5, 5), 0)
-    for suffix in (".jpg", ".png"):
-        whole = tmp_path / f"whole{suffix}"
-        cv2.imwrite(str(whole), big)
-        cut = tmp_path / f"cut{suffix}"
-        cut.write_bytes(whole.read_bytes()[: whole.stat().st_size // 2])
-        assert cv2.imread(str(cut)) is not None or suffix == ".png"  # OpenCV alone returns a partial JPEG
-        with pytest.raises(InvalidInputError, match="truncated or corrupt"):
-            inputs.read_image(cut)
-        assert inputs.read_image(whole).shape == big.shape
-    text = tmp_path / "t.jpg"
-    text.write_text("hello")
-    with pytest.raises(InvalidInputError, match="not an image file"):
-        inputs.read_image(text)
 
 
 def test_masks_must_be_one_or_three_of_the_image_size(tmp_path):

@@ -343,15 +343,10 @@ def _add_executor_options(parser: argparse.ArgumentParser, workers: int | None, 
     where.add_argument("--scheduler", metavar="ADDRESS",
                        help="an existing Dask cluster, e.g. tcp://host:8786 (its workers need this threeview and the same paths)")
 def _sfm(args: argparse.Namespace) -> int:
-    import cv2
-
     from . import sfm
+    from .images import read_mask
 
-    mask = None
-    if args.mask is not None:
-        mask = cv2.imread(str(args.mask), cv2.IMREAD_GRAYSCALE | cv2.IMREAD_IGNORE_ORIENTATION)
-        if mask is None:
-            raise InvalidInputError(f"invalid mask {args.mask}: not found or not an image file", "mask")
+    mask = None if args.mask is None else read_mask(args.mask, "mask", "mask")
     _check_writable(args.out)
     options = sfm.SfmOptions(camera=args.camera, window=args.window, sequence=args.sequence, per_image=args.triplets_per_image or None,
                              focal_prior=args.focal_prior, use_exif=not args.ignore_exif, known_focal=args.known_focal,

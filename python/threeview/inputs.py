@@ -1,6 +1,6 @@
-"""The pipeline's inputs, checked before any work: images (arrays or paths; corrupt and
-truncated files detected), masks, the options of ``pipeline.reconstruct`` and of the CLI, and
-the plausibility of the focal lengths a reconstruction returns. Every failure is an
+"""The pipeline's inputs, checked before any work: three images and their masks (arrays or
+paths, read by ``threeview.images``), the options of ``pipeline.reconstruct`` and of the CLI,
+and the plausibility of the focal lengths a reconstruction returns. Every failure is an
 ``InvalidInputError`` naming the argument (or a ``DegenerateConfigurationError`` for focal
 lengths the images cannot have)."""
 
@@ -12,9 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from .errors import DegenerateConfigurationError, InvalidInputError
+from .images import MIN_IMAGE_SIDE, as_image, read_image, read_mask
 
-#: Smallest image side (pixels) SIFT and the initialiser can work with.
-MIN_IMAGE_SIDE = 32
 #: Plausible focal lengths as a multiple of the image's larger side: 0.05 is a ~170 deg field of
 #: view, 50 a ~1 deg one. A focal length outside is never returned as a result.
 FOCAL_RANGE = (0.05, 50.0)
@@ -29,53 +28,6 @@ MAX_FEATURES = 2**31 - 1
 
 def _is_path(x) -> bool:
     return isinstance(x, (str, Path))
-
-
-def read_image(path, argument: str = "image") -> np.ndarray:
-    """An image file as a BGR uint8 array (OpenCV's decoder) in the file's stored pixel order:
-    its EXIF orientation is not applied, as COLMAP does not apply it, so that keypoints, cameras
-    and models refer to the pixels COLMAP's tools read from the same file (docs/conventions.md).
-    A file that is cut short or corrupt is refused: OpenCV returns whatever part it could
-    decode, so the file is first decoded strictly with Pillow."""
-    import cv2
-    from PIL import Image, UnidentifiedImageError
-
-    path = Path(path)
-    if not path.is_file():
-        raise InvalidInputError(f"invalid {argument} {path}: no such file", argument)
-    try:
-        with Image.open(path) as im:
-            im.load()
-    except UnidentifiedImageError:
-        pass  # a format Pillow does not know: OpenCV's decoder decides alone
-    except (OSError, SyntaxError, ValueError) as exc:
-        raise InvalidInputError(f"invalid {argument} {path}: the file is truncated or corrupt ({exc})", argument) from None
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
-    if img is None:
-        raise InvalidInputError(f"invalid {argument} {path}: not an image file OpenCV can read", argument)
-    return as_image(img, f"{argument} {path}", argument)
-
-
-def as_image(img, what: str, argument: str) -> np.ndarray:
-    """A grey (H, W) or BGR (H, W, 3) uint8 array; uint16 is scaled to 8 bits and an alpha
-    channel dropped."""
-    try:
-        arr = np.asarray(img)
-    except Exception as exc:  # noqa: BLE001 - any conversion failure is the caller's input
-        raise InvalidInputError(f"invalid {what}: cannot be converted to an array ({exc})", argument) from None
-    if arr.ndim == 3 and arr.shape[2] in (1, 4):
-        arr = arr[:, :, 0] if arr.shape[2] == 1 else arr[:, :, :3]
-    if not (arr.ndim == 2 or (arr.ndim == 3 and arr.shape[2] == 3)):
-        raise InvalidInputError(f"invalid {what}: expected a grey (H, W) or colour (H, W, 3) image, got shape {arr.shape}", argument)
-    if arr.dtype == np.uint16:
-        arr = (arr // 257).astype(np.uint8)
-    elif arr.dtype != np.uint8:
-        raise InvalidInputError(f"invalid {what}: pixels must be uint8 (or uint16), got {arr.dtype}; "
-                                "convert e.g. with np.clip(255 * img, 0, 255).astype(np.uint8)", argument)
-    if min(arr.shape[:2]) < MIN_IMAGE_SIDE:
-        raise InvalidInputError(f"invalid {what}: {arr.shape[1]}x{arr.shape[0]} pixels is too small "
-                                f"(at least {MIN_IMAGE_SIDE} on each side)", argument)
-    return np.ascontiguousarray(arr)
 
 
 def as_images(images) -> tuple[list[np.ndarray], list[str] | None]:
@@ -115,28 +67,7 @@ def as_masks(masks, sizes) -> list[np.ndarray] | None:
             masks = masks * 3
         if len(masks) != 3:
             raise InvalidInputError(f"invalid masks: give one mask (for all images) or three, got {len(masks)}", "masks")
-    out = []
-    for k, (m, (w, h)) in enumerate(zip(masks, sizes)):
-        if _is_path(m):
-            import cv2
-
-            if not Path(m).is_file():
-                raise InvalidInputError(f"invalid masks {m}: no such file", "masks")
-            arr = cv2.imread(str(m), cv2.IMREAD_GRAYSCALE | cv2.IMREAD_IGNORE_ORIENTATION)
-            if arr is None:
-                raise InvalidInputError(f"invalid masks {m}: not an image file OpenCV can read", "masks")
-        else:
-            arr = np.asarray(m)
-            if arr.dtype.kind not in "biuf" or arr.ndim != 2:
-                raise InvalidInputError(f"invalid masks[{k}]: expected an (H, W) numeric array, got shape {arr.shape}, "
-                                        f"dtype {arr.dtype}", "masks")
-        if arr.shape != (h, w):
-            raise InvalidInputError(f"invalid masks[{k}]: {arr.shape[1]}x{arr.shape[0]} does not match image {k} ({w}x{h})", "masks")
-        valid = np.nan_to_num(arr) > 0
-        if not valid.any():
-            raise InvalidInputError(f"invalid masks[{k}]: no pixel is marked usable (non-zero)", "masks")
-        out.append(valid.astype(np.uint8))
-    return out
+    return [read_mask(m, f"masks[{k}]", "masks", size=size, image=f"image {k}") for k, (m, size) in enumerate(zip(masks, sizes))]
 
 
 def _positive(value, name: str, *, integer: bool = False, upper: float = math.inf, allow_none: bool = False):

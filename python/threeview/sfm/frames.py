@@ -11,8 +11,9 @@ import os
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+from ..images import read_image
 from ..pipeline import detect
-from .inputs import frame_name, read_image
+from .inputs import frame_name
 from .progress import progress
 from .viewgraph import FeatureSettings, FeatureStore, ViewGraph, cache_size, candidate_pairs, compact, match_pairs, save_features
 
@@ -50,10 +51,11 @@ def add_between_frames(graph: ViewGraph, images, settings: FeatureSettings, *, w
     files = [str(folder / f"{graph.n_images + k:05d}.npz") for k in range(len(images.between))]
 
     def detected(k):
-        # OpenCV's imread and SIFT release the GIL: threads, each reading its own frame.
-        save_features(files[k], compact(detect(read_image(images.folder / frame_name(images.between[k])), n_features=settings.n_features,
-                                               max_size=settings.max_size, mask=mask, clahe=settings.clahe,
-                                               contrast_threshold=settings.contrast_threshold)))
+        # OpenCV's imread and SIFT release the GIL: threads, each reading its own frame (a PNG the
+        # run wrote: not decoded strictly).
+        frame = read_image(images.folder / frame_name(images.between[k]), strict=False)
+        save_features(files[k], compact(detect(frame, n_features=settings.n_features, max_size=settings.max_size, mask=mask,
+                                               clahe=settings.clahe, contrast_threshold=settings.contrast_threshold)))
 
     with ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
         list(progress(pool.map(detected, range(len(files))), total=len(files), desc="features of the frames between keyframes",

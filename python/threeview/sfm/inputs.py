@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InvalidInputError
+from ..images import pixel_digest, read_image
 from ..pipeline import _usable_cores
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
@@ -73,18 +74,6 @@ class ImageSet:
 
 def frame_name(index: int) -> str:
     return f"frame{index:06d}.png"
-
-
-def read_image(path: Path) -> np.ndarray:
-    """An image file in its stored pixel order (EXIF orientation not applied, as COLMAP reads it)."""
-    import cv2
-
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
-    if img is None:
-        raise InvalidInputError(f"invalid image {path}: not an image file OpenCV can read", str(path))
-    if min(img.shape[:2]) < 32:
-        raise InvalidInputError(f"invalid image {path}: {img.shape[1]}x{img.shape[0]} pixels is too small", str(path))
-    return img
 
 
 #: EXIF tags that give a focal length (Exif IFD): FocalLengthIn35mmFilm and FocalLength (mm).
@@ -285,9 +274,30 @@ def read_inputs(source, *, step: int = 1, keyframes: bool | None = None, mask=No
             raise InvalidInputError(f"invalid image {p}: no such file", str(p))
     paths = [p.resolve() for p in paths]
     folder = Path(os.path.commonpath([p.parent for p in paths]))
-    # Each image read once to check it, then only its size kept: the stages read the files.
-    # The decoders release the GIL: one thread per core (the first bad file still raises).
+    # Each image read once to check it, then only its size and its pixels' digest kept: the
+    # stages read the files. The decoders release the GIL: one thread per core (the first bad
+    # file still raises).
     with ThreadPoolExecutor(_usable_cores()) as pool:
-        sizes = [(img.shape[1], img.shape[0]) for img in pool.map(read_image, paths)]
+        sizes, digests = zip(*pool.map(_size_and_digest, paths))
         exif_focal = list(pool.map(exif_focal_length, paths)) if exif else [None] * len(paths)
-    return ImageSet([], [p.relative_to(folder).as_posix() for p in paths], folder, sizes=sizes, exif_focal=exif_focal)
+    names = [p.relative_to(folder).as_posix() for p in paths]
+    _refuse_repeated_images(names, digests)
+    return ImageSet([], names, folder, sizes=list(sizes), exif_focal=exif_focal)
+
+
+def _size_and_digest(path: Path) -> tuple[tuple[int, int], str]:
+    img = read_image(path)
+    return (img.shape[1], img.shape[0]), pixel_digest(img)
+
+
+def _refuse_repeated_images(names, digests) -> None:
+    """Files that hold the same image (identical pixels) are one view, not several: two views
+    with no baseline, which no triplet or model can use (such a set used to end in a report
+    and no model)."""
+    files: dict[str, list[str]] = {}
+    for name, digest in zip(names, digests):
+        files.setdefault(digest, []).append(name)
+    repeated = [group for group in files.values() if len(group) > 1]
+    if repeated:
+        raise InvalidInputError("invalid input: " + "; ".join(", ".join(group) for group in repeated)
+                                + " hold the same image (identical pixels); give each view once", "input")

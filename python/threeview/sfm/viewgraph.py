@@ -18,8 +18,8 @@ import numpy as np
 
 from ..errors import DegenerateConfigurationError
 from ..fundamental import find_fundamental
+from ..images import read_image
 from ..pipeline import Features, detect, match
-from .inputs import read_image
 from .progress import progress
 
 #: A pair with fewer F inliers than this is not an edge (COLMAP's default is 15; a three-view
@@ -161,7 +161,8 @@ def extract_features(task: tuple[str, str, str | None, FeatureSettings]) -> str:
     """One executor task: (image file, features file to write, mask ``.npy`` file or None,
     settings) -> the features file. Runs on a worker, which reads its own inputs."""
     image, out, mask, settings = task
-    feats = detect(read_image(Path(image)), n_features=settings.n_features, max_size=settings.max_size,
+    # Not strict: ``read_inputs`` decoded the run's files strictly, or the run wrote them.
+    feats = detect(read_image(Path(image), strict=False), n_features=settings.n_features, max_size=settings.max_size,
                    mask=None if mask is None else np.load(mask), clahe=settings.clahe, contrast_threshold=settings.contrast_threshold)
     save_features(out, compact(feats))
     return out

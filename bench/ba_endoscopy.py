@@ -35,7 +35,7 @@ from pathlib import Path
 
 import numpy as np
 
-from threeview import pipeline
+from threeview.initialiser import PAIRS, initialise
 from threeview.errors import ThreeViewError
 from threeview.refine import RefineOptions, bundle_adjust
 
@@ -105,10 +105,10 @@ def strecha(k: int, extra: list[str], lines: list[str]) -> None:
     lines += ["", "| Strecha triplet | focal std | held | largest change against free, no hold | seconds (default / no hold) |", "|---|---|---|---|---|"]
     for sc, tri in picked:
         cache: dict = {}
-        prs = [strecha_pair(sc, cache, tri[a], tri[b]) for a, b in pipeline.PAIRS]
+        prs = [strecha_pair(sc, cache, tri[a], tri[b]) for a, b in PAIRS]
         kps = [sc.features(v).keypoints for v in tri]
         pp = [((sc.size[0] - 1) / 2.0, (sc.size[1] - 1) / 2.0)] * 3
-        _, cloud, _ = pipeline.initialise([p["F"] for p in prs], kps, [p["idx"] for p in prs], image_sizes=[sc.size] * 3, principal_points=pp,
+        _, cloud, _ = initialise([p["F"] for p in prs], kps, [p["idx"] for p in prs], image_sizes=[sc.size] * 3, principal_points=pp,
                                           matches=[p["all_idx"] for p in prs], descriptors=[sc.features(v).descriptors for v in tri])
         a, ta = adjust(cloud, kps, [sc.size] * 3, RefineOptions(), True)
         b, tb = adjust(cloud, kps, [sc.size] * 3, RefineOptions(), False)

@@ -13,7 +13,7 @@ from pathlib import Path
 import cv2
 
 from threeview.matching import mutual_ratio_matches
-from threeview.pipeline import detect
+from threeview.features import detect
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from record import Figure, best, record  # noqa: E402

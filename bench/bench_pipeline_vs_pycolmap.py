@@ -29,7 +29,8 @@ from pathlib import Path
 import numpy as np
 
 import threeview
-from threeview import pipeline
+from threeview import features
+from threeview.initialiser import PAIRS, initialise
 from threeview.refine import bundle_adjust
 from threeview.datasets import read_strecha_camera
 
@@ -61,13 +62,13 @@ def run_threeview(paths, truth, max_size):
     T = Timer()
     imgs = [T("image read", cv2.imread, str(p), cv2.IMREAD_COLOR) for p in paths]
     sizes = [(im.shape[1], im.shape[0]) for im in imgs]
-    feats = [T("detect (SIFT)", pipeline.detect, im, max_size=max_size) for im in imgs]
+    feats = [T("detect (SIFT)", features.detect, im, max_size=max_size) for im in imgs]
     pp = np.array([[(w - 1) / 2.0, (h - 1) / 2.0] for w, h in sizes])
     Fs, inl, ms, counts, every = [], [], [], [], []
-    for i, j in pipeline.PAIRS:
-        m = T("match", pipeline.match, feats[i], feats[j])
+    for i, j in PAIRS:
+        m = T("match", features.match, feats[i], feats[j])
         a, b = feats[i].keypoints[m[:, 0]], feats[j].keypoints[m[:, 1]]
-        F, mask, info = T("robust F", threeview.find_fundamental, a, b, 1.0, 0.999, 10_000, seed=0)
+        F, mask, info = T("robust F", features.pair_fundamental, feats[i], feats[j], m)
         try:
             T("two-view report", threeview.two_view, F, a[mask], b[mask], principal_points=pp[[i, j]],
               f0=float(np.mean([max(s) for s in sizes])), cameras=(i, j))
@@ -80,7 +81,7 @@ def run_threeview(paths, truth, max_size):
         counts.append((len(m), int(info.num_inliers)))
     colour = [im[:, :, ::-1] for im in imgs]
     kps = [f.keypoints for f in feats]
-    res, cloud, _ = T("robust initialisation (incl. points)", pipeline.initialise, Fs, kps, inl, image_sizes=sizes,
+    res, cloud, _ = T("robust initialisation (incl. points)", initialise, Fs, kps, inl, image_sizes=sizes,
                       principal_points=pp, images=colour, matches=every, descriptors=[f.descriptors for f in feats])
     cams = cloud.cameras
     acc_init = accuracy([c.focal_length for c in cams], [c.R for c in cams], [c.t for c in cams], truth)

@@ -6,7 +6,7 @@ On fountain-P11 0-1-2 at 1536 x 1024 (as ``bench/bench_stages.py``):
   orientations), the descriptors (``detectAndCompute`` minus ``detect``), and the keypoints'
   conversion to an array (a list of ``KeyPoint.pt`` against ``cv2.KeyPoint_convert``);
 - the three images' SIFT three ways, interleaved round by round so that the shared machine's
-  load hits each alike: ``pipeline.detect_images`` (one thread per image, OpenCV's threads
+  load hits each alike: ``features.detect_images`` (one thread per image, OpenCV's threads
   off), the same with OpenCV's threads on (the stage before 2026-12-16), one image after
   another with OpenCV's threads;
 - SIFT + matching + robust F of the three pairs two ways: the stages in sequence (as
@@ -35,8 +35,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from record import Figure, best, record  # noqa: E402
 
-from threeview import pipeline  # noqa: E402
-from threeview.fundamental import find_fundamental  # noqa: E402
+from threeview import features, pipeline  # noqa: E402
+from threeview.initialiser import PAIRS  # noqa: E402
 
 
 def breakdown(image, repeat):
@@ -45,7 +45,7 @@ def breakdown(image, repeat):
     scale = 1536 / max(grey.shape)
     t_prep, small = best(lambda: cv2.resize(cv2.cvtColor(image, cv2.COLOR_BGR2GRAY), None, fx=scale, fy=scale,
                                             interpolation=cv2.INTER_AREA), repeat, time.thread_time)
-    sift = cv2.SIFT_create(nfeatures=pipeline.N_FEATURES, contrastThreshold=pipeline.CONTRAST_THRESHOLD)
+    sift = cv2.SIFT_create(nfeatures=features.N_FEATURES, contrastThreshold=features.CONTRAST_THRESHOLD)
     t_detect, _ = best(lambda: sift.detect(small, None), repeat, time.thread_time)
     t_all, (kps, _) = best(lambda: sift.detectAndCompute(small, None), repeat, time.thread_time)
     t_list, a = best(lambda: np.array([k.pt for k in kps], np.float64), repeat, time.thread_time)
@@ -57,28 +57,28 @@ def breakdown(image, repeat):
 def opencv_threaded(images):
     """The SIFT stage before 2026-12-16: one thread per image, OpenCV's own threads on."""
     with ThreadPoolExecutor(len(images)) as pool:
-        return list(pool.map(pipeline.detect, images))
+        return list(pool.map(features.detect, images))
 
 
 def one_by_one(images):
-    return [pipeline.detect(im) for im in images]
+    return [features.detect(im) for im in images]
 
 
 def pair(feats, i, j):
-    m = pipeline.match(feats[i], feats[j])
-    F, mask, _ = find_fundamental(feats[i].keypoints[m[:, 0]], feats[j].keypoints[m[:, 1]], 1.0, 0.999, 10_000, seed=0)
+    m = features.match(feats[i], feats[j])
+    F, mask, _ = features.pair_fundamental(feats[i], feats[j], m)
     return m, F, mask
 
 
 def in_sequence(images):
-    feats = pipeline.detect_images(images)
-    return feats, [pair(feats, i, j) for i, j in pipeline.PAIRS]
+    feats = features.detect_images(images)
+    return feats, [pair(feats, i, j) for i, j in PAIRS]
 
 
 def overlapped(images):
     """Images 0 and 1 on the two workers; then image 2's SIFT beside pair 0-1's matching and F."""
-    with pipeline._opencv_serial(), ThreadPoolExecutor(2) as pool:
-        futures = [pool.submit(pipeline.detect, im) for im in images]
+    with features.opencv_serial(), ThreadPoolExecutor(2) as pool:
+        futures = [pool.submit(features.detect, im) for im in images]
         feats = [futures[0].result(), futures[1].result(), None]
         first = pair(feats, 0, 1)
         feats[2] = futures[2].result()
@@ -104,14 +104,14 @@ def main():
     loads = [os.getloadavg()[0]]
     print(f"fountain-P11 {names}, {repeat} rounds, {os.cpu_count()} cores, load {loads[0]:.1f}", flush=True)
 
-    with pipeline._opencv_serial():
+    with features.opencv_serial():
         parts = [breakdown(im, repeat) for im in images]
     per_image = {k: float(np.mean([p[k] for p in parts])) for k in parts[0]}
     print("  per image (CPU s): " + ", ".join(f"{k} {v:.4f}" for k, v in per_image.items()), flush=True)
 
-    sift_variants = {"detect_images": pipeline.detect_images, "threaded": opencv_threaded, "one_by_one": one_by_one}
+    sift_variants = {"detect_images": features.detect_images, "threaded": opencv_threaded, "one_by_one": one_by_one}
     front_variants = {"sequence": in_sequence, "overlapped": overlapped}
-    e2e_variants = {"before": opencv_threaded, "now": pipeline.detect_images}
+    e2e_variants = {"before": opencv_threaded, "now": features.detect_images}
     wall = {k: [] for k in [*sift_variants, *front_variants, *(f"e2e_{k}" for k in e2e_variants)]}
     cpu = {k: [] for k in wall}
     reference = {}
@@ -156,7 +156,7 @@ def main():
     rows = [
         ("grey conversion and resize to 1536 px", per_image["prep"]),
         ("`detect`: Gaussian pyramid (first octave doubled), extrema, orientations", per_image["detect"]),
-        (f"descriptors of the {pipeline.N_FEATURES} keypoints kept", per_image["descriptors"]),
+        (f"descriptors of the {features.N_FEATURES} keypoints kept", per_image["descriptors"]),
         ("keypoints to an array, a list of `KeyPoint.pt` (before)", per_image["list"]),
         ("keypoints to an array, `cv2.KeyPoint_convert` (now)", per_image["convert"]),
     ]
@@ -189,7 +189,7 @@ def main():
 
 
 def _reconstruct_with(images, stage):
-    """``pipeline.reconstruct`` with ``stage`` in place of ``detect_images`` (the A/B of the SIFT stage)."""
+    """``pipeline.reconstruct`` with ``stage`` in place of the ``detect_images`` it calls (the A/B of the SIFT stage)."""
     real = pipeline.detect_images
     pipeline.detect_images = lambda ims, **_: stage(ims)
     try:

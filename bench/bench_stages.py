@@ -1,7 +1,7 @@
 """Issue 15's speed targets, stage by stage, with pycolmap's own pipeline in the same run.
 
 On fountain-P11 0-1-2 at 1536 x 1024 (the issue's reference triplet): SIFT of the three images
-(``pipeline.detect_images``, as ``pipeline.reconstruct``), matching and robust F per pair, the robust
+(``features.detect_images``, as ``pipeline.reconstruct``), matching and robust F per pair, the robust
 initialiser from the given matches, bundle adjustment, ``reconstruct`` + ``refine`` end to end
 (images in memory) and the CLI's output writing (JSON, PLY, four COLMAP models, plots, HTML,
 verified and committed by ``OutputFolder``). Each is the best of ``--repeat`` runs. Then the
@@ -27,9 +27,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from record import Figure, best, record, target_cell  # noqa: E402
 
-import threeview  # noqa: E402
-from threeview import pipeline  # noqa: E402
+from threeview import features, pipeline  # noqa: E402
 from threeview.datasets import read_strecha_camera  # noqa: E402
+from threeview.initialiser import PAIRS, initialise  # noqa: E402
 from threeview.refine import bundle_adjust  # noqa: E402
 
 #: (scene, images) of the medians: two triplets per Strecha scene, spread over the sequence.
@@ -44,9 +44,9 @@ RATIO_TARGET = 0.3
 def pair_inputs(feats):
     """Every match, the RANSAC inliers and F of each pair."""
     Fs, inliers, every = [], [], []
-    for i, j in pipeline.PAIRS:
-        m = pipeline.match(feats[i], feats[j])
-        F, mask, _ = threeview.find_fundamental(feats[i].keypoints[m[:, 0]], feats[j].keypoints[m[:, 1]], 1.0, 0.999, 10_000, seed=0)
+    for i, j in PAIRS:
+        m = features.match(feats[i], feats[j])
+        F, mask, _ = features.pair_fundamental(feats[i], feats[j], m)
         Fs.append(F)
         inliers.append(m[mask])
         every.append(m)
@@ -59,8 +59,8 @@ def init_and_ba(images, feats, repeat):
     kps = [f.keypoints for f in feats]
 
     def init():
-        return pipeline.initialise(Fs, kps, inliers, image_sizes=sizes, images=[im[:, :, ::-1] for im in images],
-                                   matches=every, descriptors=[f.descriptors for f in feats])
+        return initialise(Fs, kps, inliers, image_sizes=sizes, images=[im[:, :, ::-1] for im in images],
+                          matches=every, descriptors=[f.descriptors for f in feats])
 
     t_init, (_, cloud, _) = best(init, repeat)
     t_ba, _ = best(lambda: bundle_adjust(cloud, kps, sizes), repeat)
@@ -99,8 +99,8 @@ def main():
         print(f"  writing {n_files} outputs {t_write:.2f} s (target {TARGETS['writing']} s)")
         return
 
-    t_sift, feats = best(lambda: pipeline.detect_images(images), repeat)
-    t_match = best(lambda: [pipeline.match(feats[i], feats[j]) for i, j in pipeline.PAIRS], repeat)[0] / 3
+    t_sift, feats = best(lambda: features.detect_images(images), repeat)
+    t_match = best(lambda: [features.match(feats[i], feats[j]) for i, j in PAIRS], repeat)[0] / 3
     t_init, t_ba = init_and_ba(images, feats, repeat)
     t_e2e, rec = best(lambda: pipeline.refine(pipeline.reconstruct(images)), repeat)
     t_write, n_files = best(lambda: write_outputs(rec, images), repeat)
@@ -117,14 +117,14 @@ def main():
     inits, bas = [], []
     for name, idx in TRIPLETS:
         ims = [cv2.imread(str(root / "strecha" / name / "images" / f"{k:04d}.jpg")) for k in idx]
-        ti, tb = init_and_ba(ims, pipeline.detect_images(ims), repeat)
+        ti, tb = init_and_ba(ims, features.detect_images(ims), repeat)
         inits.append(ti)
         bas.append(tb)
         print(f"  {name} {idx}: init {ti:.2f} s, BA {tb:.2f} s", flush=True)
     from threeview.render import corner_scene
 
     demo = list(corner_scene().images)
-    ti, tb = init_and_ba(demo, pipeline.detect_images(demo), repeat)
+    ti, tb = init_and_ba(demo, features.detect_images(demo), repeat)
     inits.append(ti)
     bas.append(tb)
     print(f"  demo scene: init {ti:.2f} s, BA {tb:.2f} s", flush=True)

@@ -35,7 +35,8 @@ from typing import NamedTuple
 import numpy as np
 
 import threeview
-from threeview.pipeline import CONTRAST_THRESHOLD, N_FEATURES, PAIRS, Features, detect, match
+from threeview.features import CONTRAST_THRESHOLD, N_FEATURES, Features, detect, match
+from threeview.initialiser import PAIRS
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from eval_strecha_all import pair_errors, rel_errors  # noqa: E402
@@ -198,7 +199,7 @@ PRIOR_FACTOR = 1.3
 def robust(d: Data, tri, pp, focal_prior=None):
     """threeview reconstruct's initialiser (candidates, joint refinement, transfer tracks) and its
     verdict; with ``focal_prior`` as ``threeview reconstruct --focal-prior``."""
-    from threeview.pipeline import initialise
+    from threeview.initialiser import initialise
 
     prs = [d.pair(tri[i], tri[j]) for i, j in PAIRS]
     if any("error" in p for p in prs):

@@ -15,7 +15,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import eval_strecha_all as E  # noqa: E402
-from threeview.pipeline import initialise  # noqa: E402
+from threeview.initialiser import initialise  # noqa: E402
 from threeview.refine import RefineOptions, bundle_adjust  # noqa: E402
 
 VARIANTS = (("held at the image centre", RefineOptions(), False), ("refined", RefineOptions(refine_principal_point=True), False),

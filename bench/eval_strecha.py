@@ -13,7 +13,8 @@ import numpy as np
 
 import threeview
 from threeview.datasets import read_strecha_camera
-from threeview.pipeline import PAIRS, detect, match
+from threeview.features import detect, match
+from threeview.initialiser import PAIRS
 from threeview.synthetic import rotation_angle_deg
 
 SCALE = 0.5

@@ -60,8 +60,8 @@ import numpy as np
 
 import threeview
 from threeview.datasets import fundamental_from_cameras, read_strecha_camera
-from threeview import pipeline
-from threeview.pipeline import PAIRS, Features, detect, match
+from threeview.features import CONTRAST_THRESHOLD, N_FEATURES, Features, detect, match
+from threeview.initialiser import PAIRS
 from threeview.synthetic import rotation_angle_deg
 
 SCALE = 0.5
@@ -70,7 +70,7 @@ CACHE = Path("/tmp/threeview-eval-cache")
 #: `pipeline.detect` settings: the defaults, or `--sparse` (OpenCV's contrast threshold, the
 #: defaults before 2026-12-13). Cached features are named by them, so a change of settings
 #: never reuses stale ones.
-DETECT = {"n_features": pipeline.N_FEATURES, "contrast_threshold": pipeline.CONTRAST_THRESHOLD}
+DETECT = {"n_features": N_FEATURES, "contrast_threshold": CONTRAST_THRESHOLD}
 SPARSE = {"n_features": 8000, "contrast_threshold": 0.04}
 
 
@@ -229,7 +229,7 @@ def three_view_row(sc: Scene, tri, Fs, ms, paper: bool = False):
 def robust_rows(sc: Scene, tri, Fs, pr, same_camera: bool = False, refine_matches: bool = True):
     """The robust initialiser, and bundle adjustment from it (with wall times); with
     ``same_camera`` the user's "one camera" prior: Eq. (8) and one shared camera in BA."""
-    from threeview.pipeline import chosen_candidate, initialise
+    from threeview.initialiser import chosen_candidate, initialise
     from threeview.refine import RefineOptions, bundle_adjust
 
     truth = [sc.cams[k] for k in tri]

@@ -15,7 +15,7 @@ from pathlib import Path
 
 
 import threeview
-from threeview.pipeline import PAIRS, initialise
+from threeview.initialiser import PAIRS, initialise
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from eval_endoscopy import F_TRUE, Data  # noqa: E402

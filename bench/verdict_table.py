@@ -38,7 +38,8 @@ from pathlib import Path
 import numpy as np
 
 import threeview
-from threeview.pipeline import PAIRS, chosen_candidate, initialise, match
+from threeview.features import match, pair_fundamental
+from threeview.initialiser import PAIRS, chosen_candidate, initialise
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from eval_endoscopy import F_TRUE, Data  # noqa: E402
@@ -130,7 +131,7 @@ def strecha_pair(sc: Scene, cache: dict, i: int, j: int) -> dict:
     if (i, j) not in cache:
         fi, fj = sc.features(i), sc.features(j)
         m = match(fi, fj)
-        F, mask, _ = threeview.find_fundamental(fi.keypoints[m[:, 0]], fj.keypoints[m[:, 1]], 1.0, 0.999, 10000)
+        F, mask, _ = pair_fundamental(fi, fj, m)
         cache[(i, j)] = {"F": F, "idx": m[mask], "all_idx": m}
     return cache[(i, j)]
 

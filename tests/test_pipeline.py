@@ -6,7 +6,7 @@ import pytest
 pytest.importorskip("cv2")
 
 from threeview import pipeline  # noqa: E402
-from threeview.initialiser import OPTIONS  # noqa: E402
+from threeview.initialiser import OPTIONS, PAIRS, chosen_candidate, initialise  # noqa: E402
 from threeview.render import corner_scene  # noqa: E402
 from threeview.synthetic import rotation_angle_deg  # noqa: E402
 
@@ -43,7 +43,7 @@ def test_robust_initialisation_beats_the_inconsistent_pair(scene):
     assert max(rotation_angle_deg(c.R, R) for c, R in zip(robust.cameras.cameras, rots)) < 0.2
     assert np.linalg.norm(robust.cameras.cameras[2].centre - centres[2]) < 0.05
     scores = np.array([c.score for c in robust.candidates])
-    chosen = pipeline.chosen_candidate(robust.candidates)
+    chosen = chosen_candidate(robust.candidates)
     assert "without pair 02" in [c.label for c in robust.candidates]
     assert np.isfinite(scores).sum() >= 8 and chosen.score < 0.5 < scores[0]
     assert any(n.endswith(f"chosen: {chosen.label}") for n in robust.notes)
@@ -62,7 +62,7 @@ def test_the_best_candidates_are_refined_on_the_matches_and_the_lowest_cost_wins
     assert len(refined) == OPTIONS["refined_candidates"] + len(OPTIONS["focal_starts"])
     assert all(c.focal_std is not None and np.isfinite(c.cost) for c in refined)
     assert sum(c.label.startswith("focal start") for c in refined) == len(OPTIONS["focal_starts"])
-    chosen = pipeline.chosen_candidate(rec.candidates)
+    chosen = chosen_candidate(rec.candidates)
     assert sum(c.chosen for c in rec.candidates) == 1
     # The lowest-cost refinement wins, refined once more with the tracks transfer matching adds.
     winner = min(refined, key=lambda c: c.cost)
@@ -89,7 +89,7 @@ def test_focal_prior_is_a_candidate_and_reported(scene):
     prior = rec.candidates[labels.index("focal prior")]
     assert np.allclose(prior.focal_lengths, focals * 1.2)
     # A 20 % wrong prior explains the matches worse than the data's own focal lengths.
-    assert not pipeline.chosen_candidate(rec.candidates).label.startswith("focal prior")
+    assert not chosen_candidate(rec.candidates).label.startswith("focal prior")
     assert focal_error(rec.cameras.cameras, scene) < 0.01
 
 
@@ -102,13 +102,13 @@ def test_inconsistent_fundamental_matrices_fall_back_to_the_focal_sweep_and_say_
     n = len(scene.points)
     kps = [scene.project(i) + rng.normal(scale=0.5, size=(n, 2)) for i in range(3)]
     links = [np.c_[np.arange(n), np.arange(n)]] * 3
-    Fs = [threeview.fundamental_8point(kps[i], kps[j]) for i, j in pipeline.PAIRS]
+    Fs = [threeview.fundamental_8point(kps[i], kps[j]) for i, j in PAIRS]
     # Two of the three F's replaced by the F of an unrelated motion: no two pairs agree.
     for k in (0, 2):
         other = random_scene(rng, n_points=300)
-        Fs[k] = other.fundamental(*pipeline.PAIRS[k])
+        Fs[k] = other.fundamental(*PAIRS[k])
     pp = [((scene.image_size[0] - 1) / 2, (scene.image_size[1] - 1) / 2)] * 3
-    cams, cloud, cands = pipeline.initialise(Fs, kps, links, image_sizes=[scene.image_size] * 3, principal_points=pp)
+    cams, cloud, cands = initialise(Fs, kps, links, image_sizes=[scene.image_size] * 3, principal_points=pp)
     labels = [c.label for c in cands]
     assert any(label.startswith("focal sweep") for label in labels)
     reliable, reasons = cams.reliable, cams.warnings
@@ -128,73 +128,3 @@ def test_known_focal_lengths_are_used_by_every_candidate_and_held_in_refinement(
     assert max(rotation_angle_deg(c.R, R) for c, R in zip(rec.points.cameras, rots)) < 0.2
     pipeline.refine(rec, RefineOptions(refine_focal_length=False))
     assert np.allclose(rec.refinement.focal_lengths, focals)
-
-
-def test_detect_images_gives_the_features_of_detect_one_by_one_and_restores_opencv_threads(scene, monkeypatch):
-    import cv2
-
-    images = list(scene.images)
-    masks = [np.ones(im.shape[:2], np.uint8) for im in images]
-    masks[1][:, : images[1].shape[1] // 3] = 0
-    before = cv2.getNumThreads()
-    alone = [pipeline.detect(im, mask=m, max_size=None) for im, m in zip(images, masks)]
-    together = pipeline.detect_images(images, masks=masks, max_size=None)
-    assert cv2.getNumThreads() == before
-    for a, b in zip(alone, together):
-        assert len(a.keypoints) > 100
-        assert np.array_equal(a.keypoints, b.keypoints) and np.array_equal(a.descriptors, b.descriptors)
-    # Inside, OpenCV runs without its own workers; afterwards, and after a failure, the caller's
-    # setting is back.
-    seen = []
-    detect = pipeline.detect
-
-    def spy(image, **kw):
-        seen.append(cv2.getNumThreads())
-        return detect(image, **kw)
-
-    monkeypatch.setattr(pipeline, "detect", spy)
-    monkeypatch.setattr(pipeline, "_usable_cores", lambda: 2)
-    pipeline.detect_images(images[:2], max_size=None)
-    assert seen == [1, 1] and cv2.getNumThreads() == before
-    # More cores than images: OpenCV keeps its threads for the cores ours leave free.
-    monkeypatch.setattr(pipeline, "_usable_cores", lambda: 64)
-    seen.clear()
-    pipeline.detect_images(images[:2], max_size=None)
-    assert seen == [before, before]
-    monkeypatch.setattr(pipeline, "_usable_cores", lambda: 2)
-    with pytest.raises(pipeline.InvalidInputError):
-        pipeline.detect_images(images, masks=[masks[0], masks[1], masks[2][:10]])
-    assert cv2.getNumThreads() == before
-
-
-def test_concurrent_detect_images_restore_the_callers_opencv_threads(scene, monkeypatch):
-    import cv2
-    from concurrent.futures import ThreadPoolExecutor
-
-    images = list(scene.images)
-    before = cv2.getNumThreads()
-    monkeypatch.setattr(pipeline, "_usable_cores", lambda: 2)
-    cv2.setNumThreads(3)
-    try:
-        with ThreadPoolExecutor(3) as pool:
-            runs = list(pool.map(lambda _: pipeline.detect_images(images, max_size=None), range(3)))
-        assert cv2.getNumThreads() == 3
-    finally:
-        cv2.setNumThreads(before)
-    for run in runs[1:]:
-        assert all(np.array_equal(a.keypoints, b.keypoints) for a, b in zip(runs[0], run))
-
-
-def test_detect_keypoints_are_opencvs_keypoint_coordinates(scene):
-    import cv2
-
-    image = scene.images[0]
-    grey = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
-    sift = cv2.SIFT_create(nfeatures=pipeline.N_FEATURES, contrastThreshold=pipeline.CONTRAST_THRESHOLD)
-    kps, desc = sift.detectAndCompute(grey, None)
-    # The pixel-centre mapping of detect at scale 1, on each KeyPoint's own (x, y).
-    expected = (np.array([k.pt for k in kps], np.float64) + 0.5) / 1.0 - 0.5
-    feats = pipeline.detect(image, max_size=None)
-    assert len(kps) > 100 and np.array_equal(feats.keypoints, expected) and np.array_equal(feats.descriptors, desc)
-    blank = pipeline.detect(np.zeros((64, 64), np.uint8))
-    assert blank.keypoints.shape == (0, 2) and blank.descriptors.shape == (0, 128)

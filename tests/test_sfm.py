@@ -13,7 +13,7 @@ cv2 = pytest.importorskip("cv2")
 pycolmap = pytest.importorskip("pycolmap")
 
 from threeview.errors import InvalidInputError  # noqa: E402
-from threeview.pipeline import Features, detect  # noqa: E402
+from threeview.features import Features, detect  # noqa: E402
 from threeview.render import procedural_texture  # noqa: E402
 from threeview.sfm import ImageSet, SfmOptions, calibrate, read_inputs, sfm  # noqa: E402
 from threeview.sfm.calibration import DEFAULT_FOCAL_FACTOR  # noqa: E402
@@ -465,7 +465,7 @@ def test_global_mapper_registers_the_zoom_set(zoom, tmp_path):
 
 
 def test_features_keep_byte_valued_descriptors_as_bytes():
-    from threeview.pipeline import Features
+    from threeview.features import Features
     from threeview.sfm.viewgraph import compact
 
     kp = np.zeros((3, 2))
@@ -478,7 +478,7 @@ def test_features_keep_byte_valued_descriptors_as_bytes():
     rng = np.random.default_rng(3)
     a = rng.integers(0, 256, (40, 128)).astype(np.float32)
     b = np.clip(a[::-1] + rng.integers(-3, 4, a.shape), 0, 255).astype(np.float32)
-    from threeview.pipeline import match
+    from threeview.features import match
     assert np.array_equal(match(compact(Features(np.zeros((40, 2)), a)), compact(Features(np.zeros((40, 2)), b))),
                           match(Features(np.zeros((40, 2)), a), Features(np.zeros((40, 2)), b)))
 

@@ -33,7 +33,7 @@ from functools import partial
 from pathlib import Path
 
 from .errors import InvalidInputError
-from .pipeline import CONTRAST_THRESHOLD, N_FEATURES
+from .features import CONTRAST_THRESHOLD, N_FEATURES
 
 JOB_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
 KNOWN_FIELDS = {"job", "image0", "image1", "image2", "images", "mask", "cx", "cy", "principal_point", "focal_prior", "known_focal"}

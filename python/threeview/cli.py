@@ -15,7 +15,7 @@ from . import __version__
 from .cameras import two_view
 from .errors import InvalidInputError, ThreeViewError
 from .outputs import OutputFolder
-from .pipeline import CONTRAST_THRESHOLD, N_FEATURES
+from .features import CONTRAST_THRESHOLD, N_FEATURES
 from .synthetic import rotation_angle_deg
 
 PAIRS = ((0, 1), (0, 2), (1, 2))

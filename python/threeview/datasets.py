@@ -1,6 +1,6 @@
-"""Readers of the test data sets (Strecha multi-view scenes) and a plain SIFT matcher for
-them. The data are read from where they are (``../shared/data`` in this repository's layout);
-nothing is copied."""
+"""Readers of the test data sets (Strecha multi-view scenes) and their SIFT matches (the
+feature stage, ``threeview.features``). The data are read from where they are
+(``../shared/data`` in this repository's layout); nothing is copied."""
 
 from __future__ import annotations
 
@@ -9,8 +9,11 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .matching import mutual_ratio_matches
+from .features import detect, match
 from .synthetic import skew
+
+#: OpenCV's default SIFT contrast threshold.
+OPENCV_CONTRAST_THRESHOLD = 0.04
 
 
 class StrechaCamera(NamedTuple):
@@ -42,16 +45,9 @@ def fundamental_from_cameras(a: StrechaCamera, b: StrechaCamera) -> np.ndarray:
 
 
 def sift_matches(img1: np.ndarray, img2: np.ndarray, n_features: int = 8000, ratio: float = 0.8):
-    """SIFT keypoints (OpenCV) matched by mutual nearest neighbours with Lowe's ratio test.
-    Returns (points1, points2) in pixels."""
-    import cv2
-
-    sift = cv2.SIFT_create(nfeatures=n_features)
-    k1, d1 = sift.detectAndCompute(img1, None)
-    k2, d2 = sift.detectAndCompute(img2, None)
-    if d1 is None or d2 is None:
-        return np.zeros((0, 2)), np.zeros((0, 2))
-    pairs = mutual_ratio_matches(d1, d2, ratio)
-    p1 = np.array([k1[i].pt for i, _ in pairs], dtype=np.float64).reshape(-1, 2)
-    p2 = np.array([k2[j].pt for _, j in pairs], dtype=np.float64).reshape(-1, 2)
-    return p1, p2
+    """The feature stage at full size with OpenCV's default contrast threshold (the settings the
+    real-data checks were measured with): keypoints matched by mutual nearest neighbours with
+    Lowe's ratio test. Returns (points1, points2) in pixels."""
+    a, b = (detect(img, n_features=n_features, max_size=None, contrast_threshold=OPENCV_CONTRAST_THRESHOLD) for img in (img1, img2))
+    m = match(a, b, ratio)
+    return a.keypoints[m[:, 0]], b.keypoints[m[:, 1]]

@@ -21,6 +21,8 @@ from .points import PointCloud, _as_index_pairs, _cameras_like, sample_colors
 
 #: The initialiser's constants (``threeview::init::InitOptions`` defaults), read-only.
 OPTIONS: dict = _core.init_options()
+#: The image pairs of the three F's and matches, in the order ``initialise`` takes them.
+PAIRS = ((0, 1), (0, 2), (1, 2))
 
 
 class Candidate(NamedTuple):

@@ -1,36 +1,26 @@
-"""From three images to a reconstruction: SIFT features (OpenCV), mutual ratio-test matching
-with keypoint indices kept, robust optimal F per pair, the three-view decomposition, the
-points of all three pairs in one frame, and bundle adjustment (pycolmap).
+"""From three images to a reconstruction, composed of the shared stages: the images read and
+checked (``threeview.inputs``), the feature stage (``threeview.features``: SIFT, mutual
+ratio-test matching with keypoint indices kept, robust optimal F per pair), the robust
+three-view initialiser with the points of all three pairs in one frame (``threeview.initialiser``),
+and bundle adjustment (pycolmap, ``threeview.refine``).
 """
 
 from __future__ import annotations
 
-import os
 import sys
-import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
-from contextlib import contextmanager, nullcontext
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import initialiser
 from .cameras import ThreeViewResult, two_view
-from .errors import InvalidInputError, ThreeViewError, TooFewMatchesError
-from .fundamental import find_fundamental
-from .inputs import as_image, as_images, as_masks, check_focal_lengths, check_inlier_support, check_options
-from .matching import mutual_ratio_matches
+from .errors import ThreeViewError, TooFewMatchesError
+from .features import N_FEATURES, Features, detect_images, match, pair_fundamental
+from .initialiser import PAIRS, chosen_candidate, initialise
+from .inputs import as_images, as_masks, check_focal_lengths, check_inlier_support, check_options
 from .points import PointCloud
 from .refine import Refinement, RefineOptions, bundle_adjust
-
-PAIRS = ((0, 1), (0, 2), (1, 2))
-
-
-@dataclass
-class Features:
-    keypoints: np.ndarray  # (N, 2) pixels of the full-resolution image
-    descriptors: np.ndarray
 
 
 @dataclass
@@ -94,100 +84,6 @@ class Stages:
             print(f" {dt:.2f} s", file=sys.stderr, flush=True)
 
 
-#: SIFT defaults: at most 12,000 features at contrast threshold 0.02 (OpenCV's default is 0.04),
-#: about COLMAP's density. Against 8,000 at 0.04 they take castle-P19 from 2.14 % median focal
-#: error and 13 failed triplets before BA to 0.73 % and 9 (docs/benchmarks.md); the core's exact
-#: matcher (``threeview.matching``) keeps their matching under 0.1 s per pair (section
-#: "Descriptor matching" of docs/benchmarks.md).
-N_FEATURES = 12000
-CONTRAST_THRESHOLD = 0.02
-
-
-_opencv_lock = threading.Lock()
-_opencv_users = 0  # stages inside _opencv_serial now
-_opencv_threads = 0  # the setting they found, restored by the last one out
-
-
-@contextmanager
-def _opencv_serial():
-    """OpenCV without its own worker threads while we run one image per thread: beside three
-    concurrent SIFTs its parallel_for only adds workers that spin-wait (``bench/bench_sift.py``).
-    ``cv2.setNumThreads`` is process-wide: concurrent uses (batch jobs on threads) share one
-    count, so that the last to leave restores the caller's setting."""
-    import cv2
-
-    global _opencv_users, _opencv_threads
-    with _opencv_lock:
-        if _opencv_users == 0:
-            _opencv_threads = cv2.getNumThreads()
-            cv2.setNumThreads(1)
-        _opencv_users += 1
-    try:
-        yield
-    finally:
-        with _opencv_lock:
-            _opencv_users -= 1
-            if _opencv_users == 0:
-                cv2.setNumThreads(_opencv_threads)
-
-
-def detect(image: np.ndarray, *, n_features: int = N_FEATURES, max_size: int | None = 1536, mask=None, clahe: bool = False,
-           contrast_threshold: float | None = None) -> Features:
-    """SIFT on the grey (or CLAHE-enhanced green) image, downscaled so that its larger side is at
-    most ``max_size``; keypoints are mapped back to full-resolution pixels. ``contrast_threshold``
-    is OpenCV's SIFT parameter (default ``CONTRAST_THRESHOLD``)."""
-    import cv2
-
-    img = as_image(image, "image", "image")
-    if mask is not None and np.shape(mask) != img.shape[:2]:
-        raise InvalidInputError(f"invalid mask: shape {np.shape(mask)} does not match the image {img.shape[:2]}", "mask")
-    if img.ndim == 3:
-        img = img[:, :, 1] if clahe else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-    if clahe:
-        img = cv2.createCLAHE(clipLimit=3.0, tileGridSize=(8, 8)).apply(img)
-    scale = 1.0
-    if max_size and max(img.shape) > max_size:
-        scale = max_size / max(img.shape)
-        img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-        if mask is not None:
-            mask = cv2.resize(np.asarray(mask, np.uint8), (img.shape[1], img.shape[0]), interpolation=cv2.INTER_NEAREST)
-    if contrast_threshold is None:
-        contrast_threshold = CONTRAST_THRESHOLD
-    sift = cv2.SIFT_create(nfeatures=n_features, contrastThreshold=contrast_threshold)
-    kps, desc = sift.detectAndCompute(img, None if mask is None else (np.asarray(mask) > 0).astype(np.uint8))
-    # OpenCV's own conversion: the same float32 coordinates as each KeyPoint.pt, without 12,000
-    # Python objects under the GIL (it returns () when there are none).
-    pts = np.asarray(cv2.KeyPoint_convert(kps) if kps else (), dtype=np.float64).reshape(-1, 2)
-    # Pixel centres at integers: x_full = (x_small + 0.5) / scale - 0.5.
-    pts = (pts + 0.5) / scale - 0.5
-    return Features(pts, desc if desc is not None else np.zeros((0, 128), np.float32))
-
-
-def _usable_cores() -> int:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-
-
-def detect_images(images, *, masks=None, **options) -> list[Features]:
-    """:func:`detect` on each image (``masks``: None or one per image), one thread per image
-    (OpenCV releases the GIL); OpenCV's own threading is off when these threads already fill
-    the cores. The features are those of :func:`detect` called one by one."""
-    serial = _opencv_serial() if len(images) >= _usable_cores() else nullcontext()
-    with serial, ThreadPoolExecutor(max(1, len(images))) as pool:
-        return list(pool.map(lambda k: detect(images[k], mask=None if masks is None else masks[k], **options), range(len(images))))
-
-
-def match(a: Features, b: Features, ratio: float = 0.8) -> np.ndarray:
-    """Mutual nearest neighbours passing Lowe's ratio test: (K, 2) index pairs (exact, see
-    ``threeview.matching``)."""
-    return mutual_ratio_matches(a.descriptors, b.descriptors, ratio)
-
-
-#: The robust initialiser is one call into the Rust core (``threeview.initialiser``).
-initialise = initialiser.initialise
-chosen_candidate = initialiser.chosen_candidate
-Candidate = initialiser.Candidate
-
-
 def _percent(fraction: float) -> str:
     """A relative standard deviation as a percentage for a note: '0.31', '12', '>1000', 'undetermined'."""
     if not np.isfinite(fraction):
@@ -248,7 +144,7 @@ def reconstruct(
             raise TooFewMatchesError(f"pair ({i}, {j}) has {len(m)} matches, at least 8 are needed", pair=(i, j), got=len(m), needed=8)
         a, b = feats[i].keypoints[m[:, 0]], feats[j].keypoints[m[:, 1]]
         with stage(f"fundamental matrix {i}-{j}"):
-            F, mask, info = find_fundamental(a, b, threshold, 0.999, 10_000, seed=seed)
+            F, mask, info = pair_fundamental(feats[i], feats[j], m, threshold, seed)
         check_inlier_support((i, j), len(m), int(info.num_inliers))
         try:
             tv = two_view(F, a[mask], b[mask], principal_points=pp[[i, j]], f0=f0, cameras=(i, j))
@@ -296,7 +192,3 @@ def refine(rec: Reconstruction, options: RefineOptions = RefineOptions(), *, ver
         rec.refinement = bundle_adjust(rec.points, rec.keypoints, rec.image_sizes, options, names=rec.names)
     rec.stage_seconds.update(stage.seconds)
     return rec
-
-
-# Moved to ``threeview.report``; kept importable from here for existing callers.
-from .report import to_json, write_outputs  # noqa: E402,F401

@@ -11,8 +11,8 @@ import os
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+from ..features import detect
 from ..images import read_image
-from ..pipeline import detect
 from .inputs import frame_name
 from .progress import progress
 from .viewgraph import FeatureSettings, FeatureStore, ViewGraph, cache_size, candidate_pairs, compact, match_pairs, save_features

@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InvalidInputError
+from ..features import usable_cores
 from ..images import pixel_digest, read_image
-from ..pipeline import _usable_cores
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
 VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg"}
@@ -277,7 +277,7 @@ def read_inputs(source, *, step: int = 1, keyframes: bool | None = None, mask=No
     # Each image read once to check it, then only its size and its pixels' digest kept: the
     # stages read the files. The decoders release the GIL: one thread per core (the first bad
     # file still raises).
-    with ThreadPoolExecutor(_usable_cores()) as pool:
+    with ThreadPoolExecutor(usable_cores()) as pool:
         sizes, digests = zip(*pool.map(_size_and_digest, paths))
         exif_focal = list(pool.map(exif_focal_length, paths)) if exif else [None] * len(paths)
     names = [p.relative_to(folder).as_posix() for p in paths]

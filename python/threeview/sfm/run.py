@@ -14,7 +14,8 @@ import numpy as np
 
 from ..errors import InvalidInputError
 from ..export import from_colmap_pixels
-from ..pipeline import CONTRAST_THRESHOLD, PAIRS
+from ..features import CONTRAST_THRESHOLD
+from ..initialiser import PAIRS
 from . import colmap as colmap_io
 from .calibration import OUTLIER_SIGMAS, PLAUSIBLE_FOCAL, CameraCalibration, self_calibrate
 from .frames import add_between_frames, nearest_keyframes

@@ -18,8 +18,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .. import pipeline
-from ..initialiser import OPTIONS
+from ..initialiser import OPTIONS, PAIRS, chosen_candidate, initialise
 from ..errors import ThreeViewError
 from .progress import progress
 from .viewgraph import ViewGraph, load_features, save_features
@@ -64,7 +63,7 @@ def median_triangulation_angles(cloud) -> tuple[float, float, float]:
     (0, 1), (0, 2), (1, 2); 0 for a pair that sees no point."""
     seen = cloud.views
     out = []
-    for a, b in pipeline.PAIRS:
+    for a, b in PAIRS:
         x = cloud.xyz[seen[:, a] & seen[:, b]]
         if len(x) == 0:
             out.append(0.0)
@@ -78,13 +77,12 @@ def median_triangulation_angles(cloud) -> tuple[float, float, float]:
 def initialise_triplet(Fs, keypoints, inlier_matches, matches, descriptors, *, image_sizes, principal_points, inlier_px: float = 1.0,
                        focal_mode: str = "free") -> TripletInit:
     """The robust three-view initialiser on one triplet, pairs ordered (0, 1), (0, 2), (1, 2)
-    with ``x_j^T F_ij x_i = 0``: the single adaptor to ``threeview.pipeline``."""
-    cams, cloud, candidates = pipeline.initialise(Fs, keypoints, inlier_matches, image_sizes=image_sizes,
-                                                  principal_points=principal_points, matches=matches, descriptors=descriptors,
-                                                  inlier_px=inlier_px, focal_mode=focal_mode)
+    with ``x_j^T F_ij x_i = 0``: the single adaptor to ``threeview.initialiser``."""
+    cams, cloud, candidates = initialise(Fs, keypoints, inlier_matches, image_sizes=image_sizes, principal_points=principal_points,
+                                         matches=matches, descriptors=descriptors, inlier_px=inlier_px, focal_mode=focal_mode)
     # The initialiser's one verdict is the cameras' reliable flag and warnings.
     reliable, reasons = cams.reliable, list(cams.warnings)
-    chosen = pipeline.chosen_candidate(candidates)
+    chosen = chosen_candidate(candidates)
     focal = np.array([c.focal_length for c in cloud.cameras])
     # The initialiser's own ambiguity test (its verdict's "equally good" rule), per camera.
     found = [c for c in candidates if np.isfinite(c.score) and c.focal_lengths is not None]
@@ -176,7 +174,7 @@ def triplet_tasks(graph: ViewGraph, selected, principal_points, feature_files, *
     pp = np.asarray(principal_points, float)
     tasks = []
     for views, strength in selected:
-        edges = [graph.edge(views[a], views[b]) for a, b in pipeline.PAIRS]
+        edges = [graph.edge(views[a], views[b]) for a, b in PAIRS]
         tasks.append(TripletTask(tuple(views), int(strength), tuple(feature_files[v] for v in views), tuple(e[0] for e in edges),
                                  tuple(e[1] for e in edges), tuple(e[2] for e in edges), tuple(graph.image_sizes[v] for v in views),
                                  pp[list(views)], float(inlier_px), focal_mode))

@@ -1,6 +1,6 @@
 """The view graph: SIFT once per image (one executor task each: the worker reads the image file
 and writes its features into a folder of the run), matching of the chosen pairs (every
-pair, or a sliding window for a sequence) and a robust F per pair (``threeview.find_fundamental``),
+pair, or a sliding window for a sequence) and a robust F per pair (``features.pair_fundamental``),
 on threads in this process or, on a cluster, in executor tasks that read the features' files;
 the pairs with enough F inliers are its edges."""
 
@@ -17,9 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DegenerateConfigurationError
-from ..fundamental import find_fundamental
+from ..features import Features, detect, match, pair_fundamental
 from ..images import read_image
-from ..pipeline import Features, detect, match
 from .progress import progress
 
 #: A pair with fewer F inliers than this is not an edge (COLMAP's default is 15; a three-view
@@ -176,7 +175,7 @@ def verify_pair(a: Features, b: Features, threshold: float = 1.0, seed: int = 0)
     if len(m) < max(8, MIN_INLIERS):
         return m, None, None
     try:
-        F, inliers, _ = find_fundamental(a.keypoints[m[:, 0]], b.keypoints[m[:, 1]], threshold, 0.999, 10_000, seed=seed)
+        F, inliers, _ = pair_fundamental(a, b, m, threshold, seed)
     except DegenerateConfigurationError:
         return m, None, None
     return m, F, np.asarray(inliers, bool)

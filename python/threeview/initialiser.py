@@ -16,7 +16,8 @@ from . import _core
 from ._validate import as_matrix3, as_points, image_geometry
 from .cameras import ThreeViewResult
 from .errors import InvalidInputError
-from .points import PointCloud, _as_index_pairs, _cameras_like, sample_colors
+from .matching import as_descriptors
+from .points import PointCloud, as_index_pairs, cameras_with_poses, sample_colors
 
 
 #: The initialiser's constants (``threeview::init::InitOptions`` defaults), read-only.
@@ -93,20 +94,9 @@ def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points=N
         raise InvalidInputError("give three F's, the keypoints of three images and the inlier matches of three pairs", "Fs")
     F = [as_matrix3(f, n) for f, n in zip(Fs, ("F01", "F02", "F12"))]
     kps = [as_points(k, f"keypoints{v}") for v, k in enumerate(keypoints)]
-    inl = [_as_index_pairs(m, f"inlier_matches{n}") for m, n in zip(inlier_matches, ("01", "02", "12"))]
-    all_matches = None if matches is None else tuple(_as_index_pairs(m, f"matches{n}") for m, n in zip(matches, ("01", "02", "12")))
-    desc = None
-    if descriptors is not None:
-        if len(descriptors) != 3:
-            raise InvalidInputError("invalid descriptors: give one array per image", "descriptors")
-        desc = []
-        for v, (d, k) in enumerate(zip(descriptors, kps)):
-            d = np.asarray(d)
-            if d.ndim != 2 or len(d) != len(k) or d.dtype.kind not in "fiu":
-                raise InvalidInputError(f"invalid descriptors{v}: need one numeric row per keypoint ({len(k)}), got shape "
-                                        f"{d.shape} of {d.dtype}", f"descriptors{v}")
-            desc.append(np.ascontiguousarray(d, dtype=np.float32))
-        desc = tuple(desc)
+    inl = [as_index_pairs(m, f"inlier_matches{n}") for m, n in zip(inlier_matches, ("01", "02", "12"))]
+    all_matches = None if matches is None else tuple(as_index_pairs(m, f"matches{n}") for m, n in zip(matches, ("01", "02", "12")))
+    desc = None if descriptors is None else as_descriptors(descriptors, kps)
     pp, f0 = image_geometry(3, tuple(image_sizes) if np.ndim(image_sizes) == 1 else image_sizes, principal_points, None)
     if not np.isfinite(inlier_px) or inlier_px <= 0:
         raise InvalidInputError(f"invalid inlier_px: {inlier_px}, must be positive", "inlier_px")
@@ -116,6 +106,6 @@ def initialise(Fs, keypoints, inlier_matches, *, image_sizes, principal_points=N
         mode=mode, refine=bool(refine_matches), inlier_px=float(inlier_px))
     colors = sample_colors(images, d["keypoint_ids"], kps) if images is not None else None
     cloud = PointCloud(d["xyz"], d["corrected"], d["error_px"], d["error_uncorrected_px"], d["source"], d["converged"],
-                       _cameras_like(cams, d["rotations"], d["translations"]), d["keypoint_ids"], colors, d["mirrored"],
+                       cameras_with_poses(cams, d["rotations"], d["translations"]), d["keypoint_ids"], colors, d["mirrored"],
                        d["inconsistent_tracks"])
     return cams, cloud, candidates

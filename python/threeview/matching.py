@@ -27,6 +27,21 @@ def mutual_ratio_matches(desc_a: np.ndarray, desc_b: np.ndarray, ratio: float = 
     return _core.mutual_ratio_matches(a, b, float(ratio))
 
 
+def as_descriptors(descriptors, keypoints) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Three images' descriptors, one numeric row per keypoint of ``keypoints``, as the core
+    takes them (float32); ``InvalidInputError`` naming the image's array otherwise."""
+    if len(descriptors) != 3:
+        raise InvalidInputError("invalid descriptors: give one array per image", "descriptors")
+    out = []
+    for v, (d, k) in enumerate(zip(descriptors, keypoints)):
+        d = np.asarray(d)
+        if d.ndim != 2 or len(d) != len(k) or d.dtype.kind not in "fiu":
+            raise InvalidInputError(f"invalid descriptors{v}: need one numeric row per keypoint ({len(k)}), got shape "
+                                    f"{d.shape} of {d.dtype}", f"descriptors{v}")
+        out.append(np.ascontiguousarray(d, dtype=np.float32))
+    return tuple(out)  # type: ignore[return-value]
+
+
 _OPTIONS = _core.init_options()
 #: Transfer matching (the core's ``init::transfer``): search radius around a pair match's
 #: predicted position in the third image (x the inlier threshold), the ratio of the nearest
@@ -49,18 +64,13 @@ def transfer_matches(cameras, keypoints, descriptors, matches, *, inlier_px: flo
     index pairs to add (none conflicts with a given match of that pair or with another added one).
     """
     from ._validate import as_points
-    from .points import _as_index_pairs, _camera_arrays
+    from .points import as_index_pairs, camera_arrays
 
     if len(keypoints) != 3 or len(descriptors) != 3 or len(matches) != 3:
         raise InvalidInputError("give the keypoints and descriptors of three images and the matches of three pairs", "keypoints")
     kps = [as_points(k, f"keypoints{v}") for v, k in enumerate(keypoints)]
-    desc = []
-    for v, (d, k) in enumerate(zip(descriptors, kps)):
-        d = np.asarray(d)
-        if d.ndim != 2 or len(d) != len(k) or d.dtype.kind not in "fiu":
-            raise InvalidInputError(f"invalid descriptors{v}: need one numeric row per keypoint ({len(k)}), got shape {d.shape}", f"descriptors{v}")
-        desc.append(np.ascontiguousarray(d, dtype=np.float32))
+    desc = as_descriptors(descriptors, kps)
     if not (np.isfinite(inlier_px) and inlier_px > 0):
         raise InvalidInputError(f"invalid inlier_px: {inlier_px}, must be positive", "inlier_px")
-    ms = [_as_index_pairs(m, f"matches{n}") for m, n in zip(matches, ("01", "02", "12"))]
-    return _core.transfer_matches(_camera_arrays(cameras), tuple(kps), tuple(desc), tuple(ms), float(inlier_px))
+    ms = [as_index_pairs(m, f"matches{n}") for m, n in zip(matches, ("01", "02", "12"))]
+    return _core.transfer_matches(camera_arrays(cameras), tuple(kps), desc, tuple(ms), float(inlier_px))

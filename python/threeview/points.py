@@ -53,7 +53,9 @@ class PointCloud:
         return f"PointCloud({len(self)} points ({counts}); median error {med:.3f} px; mirrored={self.mirrored})"
 
 
-def _camera_arrays(cameras) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def camera_arrays(cameras) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Three cameras (a ``ThreeViewResult`` or three ``Camera`` objects) as the core takes them:
+    (focal lengths (3,), principal points (3, 2), rotations (3, 3, 3), translations (3, 3))."""
     if isinstance(cameras, ThreeViewResult):
         cameras = cameras.cameras
     if len(cameras) != 3:
@@ -66,7 +68,8 @@ def _camera_arrays(cameras) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndar
     )
 
 
-def _cameras_like(cameras, rotations, translations) -> tuple[Camera, Camera, Camera]:
+def cameras_with_poses(cameras, rotations, translations) -> tuple[Camera, Camera, Camera]:
+    """The intrinsics of ``cameras`` with the poses the core returned (cam_from_world)."""
     cams = cameras.cameras if isinstance(cameras, ThreeViewResult) else cameras
     return tuple(Camera(c.focal_length, c.principal_point, rotations[i], translations[i]) for i, c in enumerate(cams))  # type: ignore[return-value]
 
@@ -84,12 +87,14 @@ def triangulate(cameras, observations, *, parallel: bool = True, uncorrected_err
     obs = as_float_array(observations, "observations")
     if obs.ndim != 3 or obs.shape[1:] != (3, 2):
         raise InvalidInputError(f"invalid observations: must have shape (N, 3, 2), got {obs.shape}", "observations")
-    d = _core.correct_and_triangulate(_camera_arrays(cameras), obs, parallel=bool(parallel), uncorrected_error=bool(uncorrected_error))
+    d = _core.correct_and_triangulate(camera_arrays(cameras), obs, parallel=bool(parallel), uncorrected_error=bool(uncorrected_error))
     cams = cameras.cameras if isinstance(cameras, ThreeViewResult) else tuple(cameras)
     return PointCloud(d["xyz"], d["corrected"], d["error_px"], d["error_uncorrected_px"], d["source"], d["converged"], cams)
 
 
-def _as_index_pairs(m, name: str) -> np.ndarray:
+def as_index_pairs(m, name: str) -> np.ndarray:
+    """Matches as a contiguous (M, 2) int64 array of keypoint indices; ``InvalidInputError``
+    naming ``name`` otherwise."""
     arr = np.asarray(m)
     if arr.size == 0:
         return np.zeros((0, 2), dtype=np.int64)
@@ -131,12 +136,12 @@ def reconstruct_points(cameras, keypoints, matches, *, images=None, parallel: bo
         images: optional three images to colour the points.
     """
     kps = [as_points(k, f"keypoints{i}") for i, k in enumerate(keypoints)]
-    ms = [_as_index_pairs(m, n) for m, n in zip(matches, ("matches01", "matches02", "matches12"))]
-    d = _core.reconstruct_points(_camera_arrays(cameras), tuple(kps), tuple(ms), parallel=bool(parallel), resolve_mirror=bool(resolve_mirror))
+    ms = [as_index_pairs(m, n) for m, n in zip(matches, ("matches01", "matches02", "matches12"))]
+    d = _core.reconstruct_points(camera_arrays(cameras), tuple(kps), tuple(ms), parallel=bool(parallel), resolve_mirror=bool(resolve_mirror))
     colors = sample_colors(images, d["keypoint_ids"], kps) if images is not None else None
     return PointCloud(
         d["xyz"], d["corrected"], d["error_px"], d["error_uncorrected_px"], d["source"], d["converged"],
-        _cameras_like(cameras, d["rotations"], d["translations"]), d["keypoint_ids"], colors, d["mirrored"], d["inconsistent_tracks"],
+        cameras_with_poses(cameras, d["rotations"], d["translations"]), d["keypoint_ids"], colors, d["mirrored"], d["inconsistent_tracks"],
     )
 
 
@@ -151,9 +156,9 @@ def rescale_from_tracks(cameras, tracks, *, free: int, anchor: int, inlier_px: f
     t = as_float_array(tracks, "tracks")
     if t.ndim != 3 or t.shape[1:] != (3, 2):
         raise InvalidInputError(f"invalid tracks: must have shape (N, 3, 2), got {t.shape}", "tracks")
-    d = _core.rescale_from_tracks(_camera_arrays(cameras), t, int(free), int(anchor), inlier_px=float(inlier_px))
+    d = _core.rescale_from_tracks(camera_arrays(cameras), t, int(free), int(anchor), inlier_px=float(inlier_px))
     fit = {k: d[k] for k in ("distance", "previous_distance", "inliers", "rms_px")}
-    return _cameras_like(cameras, d["rotations"], d["translations"]), fit
+    return cameras_with_poses(cameras, d["rotations"], d["translations"]), fit
 
 
 @dataclass(frozen=True)
@@ -221,7 +226,7 @@ def refine_on_matches(cameras, matches, *, initial_inliers=None, tracks=None, fo
         prior = np.broadcast_to(as_float_array(focal_prior, "focal_prior").reshape(-1), (3,)).copy() if np.size(focal_prior) in (1, 3) else None
         if prior is None:
             raise InvalidInputError(f"invalid focal_prior: give one or three focal lengths, got {np.size(focal_prior)}", "focal_prior")
-    d = _core.refine_on_matches(_camera_arrays(cameras), tuple(tuple(p) for p in pts), initial_inliers=flags, tracks=tr, focal_fit=focal,
+    d = _core.refine_on_matches(camera_arrays(cameras), tuple(tuple(p) for p in pts), initial_inliers=flags, tracks=tr, focal_fit=focal,
                                 loss_scale_px=float(loss_scale_px), inlier_px=float(inlier_px), reselections=int(reselections),
                                 max_iterations=int(max_iterations), focal_prior=prior, focal_prior_log_sigma=float(focal_prior_log_sigma))
     cams = cameras.cameras if isinstance(cameras, ThreeViewResult) else cameras

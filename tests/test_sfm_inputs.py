@@ -1,5 +1,5 @@
 """Bad input to ``threeview.sfm.read_inputs``: too few images, an unreadable or tiny file, a
-static video."""
+static video, a video of tiny frames."""
 
 from __future__ import annotations
 
@@ -45,3 +45,11 @@ def test_a_folder_with_an_unreadable_or_tiny_image_is_refused_naming_the_first(t
         read_inputs(tmp_path)
     (tmp_path / "c_tiny.png").unlink()
     assert read_inputs(tmp_path).sizes == [(64, 64)] * 3
+
+
+def test_a_video_of_frames_too_small_for_sift_is_refused_naming_it(tmp_path):
+    rng = np.random.default_rng(0)
+    path = write_video(tmp_path / "tiny.avi", (rng.integers(0, 255, (24, 40, 3), dtype=np.uint8) for _ in range(6)), (40, 24))
+    with pytest.raises(InvalidInputError, match=r"invalid video .*tiny\.avi: 40x24 pixels is too small") as info:
+        read_inputs(path)
+    assert info.value.argument == str(path)

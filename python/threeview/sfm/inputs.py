@@ -14,7 +14,7 @@ import numpy as np
 
 from ..errors import InvalidInputError
 from ..features import usable_cores
-from ..images import pixel_digest, read_image
+from ..images import as_image, pixel_digest, read_image
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
 VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg"}
@@ -201,6 +201,8 @@ def _stream_video(cap, path: Path, step: int, keyframes: bool, mask, folder: Pat
         ok, frame = cap.read()
         if not ok:
             break
+        if k == 0:  # frames the stages cannot use are refused at the first, not after the video
+            as_image(frame, f"video {path}", str(path))
         if k % step == 0:
             name = folder / frame_name(k)
             if not cv2.imwrite(str(name), frame):
@@ -225,7 +227,7 @@ def _stream_video(cap, path: Path, step: int, keyframes: bool, mask, folder: Pat
         raise InvalidInputError(f"invalid video {path}: {len(indices)} frames at step {step}, at least 3 are needed", str(path))
     # The middle frame is known only at the end: read back from its PNG (lossless, so the grey
     # is the decoded frame's) rather than holding half of the video.
-    middle = cv2.cvtColor(cv2.imread(str(folder / frame_name(indices[len(indices) // 2])), cv2.IMREAD_COLOR), cv2.COLOR_BGR2GRAY)
+    middle = cv2.cvtColor(read_image(folder / frame_name(indices[len(indices) // 2]), strict=False), cv2.COLOR_BGR2GRAY)
     diagonal = float(np.hypot(*first.shape))
     # Lost tracks are no evidence of motion (a static camera whose view changes loses them
     # too): the largest motion measured from the first frame or between keyframes (the

@@ -13,8 +13,8 @@ import numpy as np
 
 from ..errors import InvalidInputError
 from ..export import from_colmap_pixels, fundamental_to_colmap, pycolmap_log_level, to_colmap_pixels
-from ..fundamental import fundamental_optimal
 from ..features import Features
+from ..fundamental import fundamental_optimal
 from .viewgraph import MIN_INLIERS, Edge, ViewGraph
 
 def _sift_uint8(descriptors: np.ndarray) -> np.ndarray:

@@ -59,12 +59,12 @@ def test_agreeing_estimates_of_nearly_collinear_unreliable_triplets_do_not_deter
     assert self_calibrate([est(1000, 10.0), est(1002, None)], [(1000, 800)] * 3)[0].determined
 
 
-def _exif_jpeg(path, size, focal_35mm=None):
-    """A textured JPEG of ``size`` carrying a 35 mm-equivalent focal length in its EXIF."""
+def _exif_jpeg(path, size, focal_35mm=None, seed=5):
+    """A JPEG of ``size`` textured by ``seed`` carrying a 35 mm-equivalent focal length in its EXIF."""
     from PIL import Image
 
     w, h = size
-    img = Image.fromarray(cv2.cvtColor(cv2.resize(procedural_texture(np.random.default_rng(5), size=(256, 256)), (w, h)),
+    img = Image.fromarray(cv2.cvtColor(cv2.resize(procedural_texture(np.random.default_rng(seed), size=(256, 256)), (w, h)),
                                        cv2.COLOR_BGR2RGB))
     exif = Image.Exif()
     if focal_35mm is not None:
@@ -75,10 +75,11 @@ def _exif_jpeg(path, size, focal_35mm=None):
 def test_exif_focal_length_is_read_as_colmap_reads_it(tmp_path):
     from threeview.sfm.inputs import exif_focal_length
 
+    # Five different images: a photo set holding one image twice is refused.
     for k in range(3):
-        _exif_jpeg(tmp_path / f"{k}.jpg", (640, 480), focal_35mm=28)
-    cv2.imwrite(str(tmp_path / "3.png"), cv2.imread(str(tmp_path / "0.jpg")))
-    _exif_jpeg(tmp_path / "4.jpg", (640, 480))
+        _exif_jpeg(tmp_path / f"{k}.jpg", (640, 480), focal_35mm=28, seed=5 + k)
+    cv2.imwrite(str(tmp_path / "3.png"), cv2.flip(cv2.imread(str(tmp_path / "0.jpg")), 1))
+    _exif_jpeg(tmp_path / "4.jpg", (640, 480), seed=9)
     # COLMAP: the 35 mm-equivalent focal length over the 36 x 24 mm film's diagonal, 43.27 mm.
     expected = 28 * np.hypot(640, 480) / 43.27
     assert exif_focal_length(tmp_path / "0.jpg") == pytest.approx(expected, rel=1e-9)

@@ -5,7 +5,7 @@ castle-P19 at 1536 x 1024, five methods in one run, errors against the ground-tr
   three-view paper  the paper's method exactly: decompose(..., sign_rule="paper",
                     multi_start=False, accelerate=False) (one focal start at f0, Rules 1-2)
   three-view, real-focal F   default decompose on F from find_fundamental(real_focal_check=True)
-  robust            threeview.pipeline.initialise (the robust initialiser: candidates leaving
+  robust            threeview.initialiser.initialise (the robust initialiser: candidates leaving
                     each pair out, scale from three-view tracks, scored by reprojection error)
   robust + BA       the same, then threeview.refine.bundle_adjust (pycolmap's Ceres adjuster)
   ..., same camera  the same with the user prior "one camera": Eq. (8) and a shared BA camera
@@ -67,7 +67,7 @@ from threeview.synthetic import rotation_angle_deg
 SCALE = 0.5
 SCENES = ("fountain-P11", "Herz-Jesus-P8", "castle-P19")
 CACHE = Path("/tmp/threeview-eval-cache")
-#: `pipeline.detect` settings: the defaults, or `--sparse` (OpenCV's contrast threshold, the
+#: `features.detect` settings: the defaults, or `--sparse` (OpenCV's contrast threshold, the
 #: defaults before 2026-12-13). Cached features are named by them, so a change of settings
 #: never reuses stale ones.
 DETECT = {"n_features": N_FEATURES, "contrast_threshold": CONTRAST_THRESHOLD}

@@ -1,7 +1,7 @@
 """Three-view initialisation on the sinus endoscopy frames (/work/shared/data/endoscopy-sinus),
 the paper's hard case (mostly forward motion, ~1 deg rotation between frames, weak texture).
 
-Triplets (i, i+s, i+2s), spacing s = 1..6, every start i. Features: the pipeline's detect() with
+Triplets (i, i+s, i+2s), spacing s = 1..6, every start i. Features: threeview.features.detect() with
 clahe=True (green channel, CLAHE, contrast threshold 0.02) inside the circular field of view
 (mask.bmp eroded by 5 px), at the pipeline's default max_size=1536 (--full-res: 1920 x 1080;
 --compare-features prints the match counts of the alternatives: CLAHE gives ~10x the matches

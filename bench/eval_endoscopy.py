@@ -1,7 +1,7 @@
 """Three-view initialisation on the sinus endoscopy frames (/work/shared/data/endoscopy-sinus),
 the paper's hard case (mostly forward motion, ~1 deg rotation between frames, weak texture).
 
-Triplets (i, i+s, i+2s), spacing s = 1..6, every start i. Features: the pipeline's detect() with
+Triplets (i, i+s, i+2s), spacing s = 1..6, every start i. Features: threeview.features.detect() with
 clahe=True (green channel, CLAHE, contrast threshold 0.02) inside the circular field of view
 (mask.bmp eroded by 5 px), at the pipeline's default max_size=1536 (--full-res: 1920 x 1080;
 --compare-features prints the match counts of the alternatives: CLAHE gives ~10x the matches
@@ -35,8 +35,7 @@ from typing import NamedTuple
 import numpy as np
 
 import threeview
-from threeview.options import CONTRAST_THRESHOLD, N_FEATURES
-from threeview.pipeline import Features, detect, match
+from threeview.features import CONTRAST_THRESHOLD, N_FEATURES, Features, detect, match
 from threeview.views import PAIRS
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -200,7 +199,7 @@ PRIOR_FACTOR = 1.3
 def robust(d: Data, tri, pp, focal_prior=None):
     """threeview reconstruct's initialiser (candidates, joint refinement, transfer tracks) and its
     verdict; with ``focal_prior`` as ``threeview reconstruct --focal-prior``."""
-    from threeview.pipeline import initialise
+    from threeview.initialiser import initialise
 
     prs = [d.pair(tri[i], tri[j]) for i, j in PAIRS]
     if any("error" in p for p in prs):

@@ -13,7 +13,7 @@ import numpy as np
 
 import threeview
 from threeview.datasets import read_strecha_camera
-from threeview.pipeline import detect, match
+from threeview.features import detect, match
 from threeview.synthetic import rotation_angle_deg
 from threeview.views import PAIRS
 

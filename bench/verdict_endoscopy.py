@@ -15,7 +15,7 @@ from pathlib import Path
 
 
 import threeview
-from threeview.pipeline import initialise
+from threeview.initialiser import initialise
 from threeview.views import PAIRS
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

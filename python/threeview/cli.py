@@ -15,7 +15,8 @@ import numpy as np
 
 from . import __version__
 from .errors import InvalidInputError, ThreeViewError
-from .options import CONTRAST_THRESHOLD, N_FEATURES, ReconstructOptions
+from .features import CONTRAST_THRESHOLD, N_FEATURES
+from .options import ReconstructOptions
 from .outputs import OutputFolder
 from .synthetic import rotation_angle_deg
 #: Exit status of ``reconstruct --strict`` when the result is unreliable (0 done, 1 the demo missed
@@ -297,15 +298,10 @@ def _add_executor_options(parser: argparse.ArgumentParser, workers: int | None, 
     where.add_argument("--scheduler", metavar="ADDRESS",
                        help="an existing Dask cluster, e.g. tcp://host:8786 (its workers need this threeview and the same paths)")
 def _sfm(args: argparse.Namespace) -> int:
-    import cv2
-
     from . import sfm
+    from .images import read_mask
 
-    mask = None
-    if args.mask is not None:
-        mask = cv2.imread(str(args.mask), cv2.IMREAD_GRAYSCALE | cv2.IMREAD_IGNORE_ORIENTATION)
-        if mask is None:
-            raise InvalidInputError(f"invalid mask {args.mask}: not found or not an image file", "mask")
+    mask = None if args.mask is None else read_mask(args.mask, "mask", "mask")
     with _as_cli_options():
         options = sfm.SfmOptions(camera=args.camera, window=args.window, sequence=args.sequence, per_image=args.triplets_per_image or None,
                                  focal_prior=args.focal_prior, use_exif=not args.ignore_exif, known_focal=args.known_focal,

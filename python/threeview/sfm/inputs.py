@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InvalidInputError
-from ..pipeline import _usable_cores
+from ..features import usable_cores
+from ..images import as_image, pixel_digest, read_image
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff", ".webp"}
 VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".m4v", ".webm", ".mpg", ".mpeg"}
@@ -73,18 +74,6 @@ class ImageSet:
 
 def frame_name(index: int) -> str:
     return f"frame{index:06d}.png"
-
-
-def read_image(path: Path) -> np.ndarray:
-    """An image file in its stored pixel order (EXIF orientation not applied, as COLMAP reads it)."""
-    import cv2
-
-    img = cv2.imread(str(path), cv2.IMREAD_COLOR | cv2.IMREAD_IGNORE_ORIENTATION)
-    if img is None:
-        raise InvalidInputError(f"invalid image {path}: not an image file OpenCV can read", str(path))
-    if min(img.shape[:2]) < 32:
-        raise InvalidInputError(f"invalid image {path}: {img.shape[1]}x{img.shape[0]} pixels is too small", str(path))
-    return img
 
 
 #: EXIF tags that give a focal length (Exif IFD): FocalLengthIn35mmFilm and FocalLength (mm).
@@ -212,6 +201,8 @@ def _stream_video(cap, path: Path, step: int, keyframes: bool, mask, folder: Pat
         ok, frame = cap.read()
         if not ok:
             break
+        if k == 0:  # frames the stages cannot use are refused at the first, not after the video
+            as_image(frame, f"video {path}", str(path))
         if k % step == 0:
             name = folder / frame_name(k)
             if not cv2.imwrite(str(name), frame):
@@ -236,7 +227,7 @@ def _stream_video(cap, path: Path, step: int, keyframes: bool, mask, folder: Pat
         raise InvalidInputError(f"invalid video {path}: {len(indices)} frames at step {step}, at least 3 are needed", str(path))
     # The middle frame is known only at the end: read back from its PNG (lossless, so the grey
     # is the decoded frame's) rather than holding half of the video.
-    middle = cv2.cvtColor(cv2.imread(str(folder / frame_name(indices[len(indices) // 2])), cv2.IMREAD_COLOR), cv2.COLOR_BGR2GRAY)
+    middle = cv2.cvtColor(read_image(folder / frame_name(indices[len(indices) // 2]), strict=False), cv2.COLOR_BGR2GRAY)
     diagonal = float(np.hypot(*first.shape))
     # Lost tracks are no evidence of motion (a static camera whose view changes loses them
     # too): the largest motion measured from the first frame or between keyframes (the
@@ -285,9 +276,30 @@ def read_inputs(source, *, step: int = 1, keyframes: bool | None = None, mask=No
             raise InvalidInputError(f"invalid image {p}: no such file", str(p))
     paths = [p.resolve() for p in paths]
     folder = Path(os.path.commonpath([p.parent for p in paths]))
-    # Each image read once to check it, then only its size kept: the stages read the files.
-    # The decoders release the GIL: one thread per core (the first bad file still raises).
-    with ThreadPoolExecutor(_usable_cores()) as pool:
-        sizes = [(img.shape[1], img.shape[0]) for img in pool.map(read_image, paths)]
+    # Each image read once to check it, then only its size and its pixels' digest kept: the
+    # stages read the files. The decoders release the GIL: one thread per core (the first bad
+    # file still raises).
+    with ThreadPoolExecutor(usable_cores()) as pool:
+        sizes, digests = zip(*pool.map(_size_and_digest, paths))
         exif_focal = list(pool.map(exif_focal_length, paths)) if exif else [None] * len(paths)
-    return ImageSet([], [p.relative_to(folder).as_posix() for p in paths], folder, sizes=sizes, exif_focal=exif_focal)
+    names = [p.relative_to(folder).as_posix() for p in paths]
+    _refuse_repeated_images(names, digests)
+    return ImageSet([], names, folder, sizes=list(sizes), exif_focal=exif_focal)
+
+
+def _size_and_digest(path: Path) -> tuple[tuple[int, int], str]:
+    img = read_image(path)
+    return (img.shape[1], img.shape[0]), pixel_digest(img)
+
+
+def _refuse_repeated_images(names, digests) -> None:
+    """Files that hold the same image (identical pixels) are one view, not several: two views
+    with no baseline, which no triplet or model can use (such a set used to end in a report
+    and no model)."""
+    files: dict[str, list[str]] = {}
+    for name, digest in zip(names, digests):
+        files.setdefault(digest, []).append(name)
+    repeated = [group for group in files.values() if len(group) > 1]
+    if repeated:
+        raise InvalidInputError("invalid input: " + "; ".join(", ".join(group) for group in repeated)
+                                + " hold the same image (identical pixels); give each view once", "input")

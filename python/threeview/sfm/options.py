@@ -10,7 +10,8 @@ from dataclasses import dataclass, fields, replace
 import numpy as np
 
 from ..errors import InvalidInputError
-from ..options import CONTRAST_THRESHOLD, positive_number
+from ..features import CONTRAST_THRESHOLD
+from ..options import positive_number
 from .triplets import PER_IMAGE
 
 #: SIFT features per image: COLMAP's default (``max_num_features``). Exhaustive matching grows

@@ -1,6 +1,6 @@
 """The view graph: SIFT once per image (one executor task each: the worker reads the image file
 and writes its features into a folder of the run), matching of the chosen pairs (every
-pair, or a sliding window for a sequence) and a robust F per pair (``threeview.find_fundamental``),
+pair, or a sliding window for a sequence) and a robust F per pair (``features.pair_fundamental``),
 on threads in this process or, on a cluster, in executor tasks that read the features' files;
 the pairs with enough F inliers are its edges."""
 
@@ -17,9 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DegenerateConfigurationError
-from ..fundamental import find_fundamental
-from ..pipeline import Features, detect, match
-from .inputs import read_image
+from ..features import Features, detect, match, pair_fundamental
+from ..images import read_image
 from .progress import progress
 
 #: A pair with fewer F inliers than this is not an edge (COLMAP's default is 15; a three-view
@@ -161,7 +160,8 @@ def extract_features(task: tuple[str, str, str | None, FeatureSettings]) -> str:
     """One executor task: (image file, features file to write, mask ``.npy`` file or None,
     settings) -> the features file. Runs on a worker, which reads its own inputs."""
     image, out, mask, settings = task
-    feats = detect(read_image(Path(image)), n_features=settings.n_features, max_size=settings.max_size,
+    # Not strict: ``read_inputs`` decoded the run's files strictly, or the run wrote them.
+    feats = detect(read_image(Path(image), strict=False), n_features=settings.n_features, max_size=settings.max_size,
                    mask=None if mask is None else np.load(mask), clahe=settings.clahe, contrast_threshold=settings.contrast_threshold)
     save_features(out, compact(feats))
     return out
@@ -175,7 +175,7 @@ def verify_pair(a: Features, b: Features, threshold: float = 1.0, seed: int = 0)
     if len(m) < max(8, MIN_INLIERS):
         return m, None, None
     try:
-        F, inliers, _ = find_fundamental(a.keypoints[m[:, 0]], b.keypoints[m[:, 1]], threshold, 0.999, 10_000, seed=seed)
+        F, inliers, _ = pair_fundamental(a, b, m, threshold, seed)
     except DegenerateConfigurationError:
         return m, None, None
     return m, F, np.asarray(inliers, bool)

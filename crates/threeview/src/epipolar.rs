@@ -31,7 +31,7 @@ use crate::cauchy;
 use crate::error::{Error, Result};
 use crate::frame::check_points;
 use crate::geometry::{cross_matrix, rotation_exp, rotation_maximising_trace};
-use crate::three_view::{Camera, PairMatches, PAIRS};
+use crate::views::{Camera, PairMatches, PAIRS};
 use crate::pair_term::{pair_normal_sums, sampson, CentredPair};
 use crate::track_term::{self, ProjectionDerivative, Tracks, MAX_PARAMETERS};
 use nalgebra::{DMatrix, DVector, Matrix3, Matrix3x4, SMatrix, SVector, Vector2, Vector3};

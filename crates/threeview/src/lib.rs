@@ -14,6 +14,7 @@
 //! - [`tracks`], [`points`]: pairwise matches -> tracks -> reconstructed points
 //! - [`scale`]: the baselines' relative scale from three-view tracks (robust initialiser)
 //! - [`epipolar`]: the three cameras refined jointly on the pairwise matches (robust initialiser)
+//! - [`views`]: the vocabulary every stage shares: pairs, matches, cameras
 //! - [`frame`]: OpenCV pixel convention <-> the paper's frame (Eq. 1)
 //! - [`three_view`]: the public entry points in pixels
 //! - [`matching`]: exact mutual nearest-neighbour descriptor matching with the ratio test
@@ -54,12 +55,12 @@ mod track_term;
 pub mod tracks;
 pub mod triangulation;
 pub mod twoview;
+pub mod views;
 
 pub use error::{Error, Result};
 pub use motion::SignRule;
-pub use reliability::{PairDiagnostics, Warning};
+pub use reliability::{Diagnostics, PairDiagnostics, Warning};
 pub use three_view::{
-    decompose, relative_pose, two_view, two_view_focal_lengths, Camera, Diagnostics, FocalMode, ImageGeometry, Options, PairMatches,
-    PairPixels,
-    ThreeViewCameras, TwoViewCameras, PAIRS,
+    decompose, relative_pose, two_view, two_view_focal_lengths, FocalMode, ImageGeometry, Options, ThreeViewCameras, TwoViewCameras,
 };
+pub use views::{Camera, PairMatches, PairPixels, PAIRS};

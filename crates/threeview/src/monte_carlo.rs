@@ -8,7 +8,8 @@ use crate::fundamental::{optimal_fundamental, OptimalOptions};
 use crate::motion::{MotionOptions, SignRule};
 use crate::geometry::{angle_between, rotation_angle};
 use crate::simulate::Scene;
-use crate::three_view::{decompose, two_view, Camera, FocalMode, ImageGeometry, Options, PairMatches, PAIRS};
+use crate::three_view::{decompose, two_view, FocalMode, ImageGeometry, Options};
+use crate::views::{Camera, PairMatches, PAIRS};
 use nalgebra::{Matrix3, Vector3};
 use rand::rngs::StdRng;
 use rand::SeedableRng;
@@ -33,7 +34,7 @@ pub struct MethodErrors {
     pub failed: bool,
 }
 
-pub use crate::three_view::PairPixels;
+pub use crate::views::PairPixels;
 
 /// One trial: the errors of every method, the fundamental matrices, and (optionally) the noisy
 /// matches they came from.

@@ -5,7 +5,7 @@ use crate::correction::{correct_three_view, correct_two_view};
 use crate::error::{Error, Result};
 use crate::frame::{check_pixel, paper_point, pixel_from_paper};
 use crate::geometry::cross_matrix;
-use crate::three_view::{Camera, PAIRS};
+use crate::views::{Camera, PAIRS};
 use crate::tracks::{link, Source, Tracks};
 use crate::triangulation::{is_mirrored, mirror_cameras, project, triangulate};
 use nalgebra::{Matrix3, Vector3};

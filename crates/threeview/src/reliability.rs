@@ -3,8 +3,10 @@
 //! Every threshold below is documented with its reason in `docs/reliability.md`. A result is
 //! [`reliable`](crate::ThreeViewCameras::reliable) when none of the [`Warning`]s applies.
 
+use crate::focal::FocalSolution;
 use crate::geometry::{angle_between, rotation_angle, smallest_symmetric_eigenpair};
-use crate::three_view::{Camera, PairMatches, PAIRS};
+use crate::motion::Motion;
+use crate::views::{Camera, PairMatches, PAIRS};
 use nalgebra::{Matrix3, SMatrix, Vector3};
 use std::fmt;
 
@@ -41,6 +43,21 @@ pub const MISMATCH_RMS: f64 = 0.01;
 /// Residual floor in units of f0, so that exact data (both residuals ~1e-12 px) are judged by
 /// the homography residual alone.
 const RESIDUAL_FLOOR: f64 = 1e-9;
+
+/// Everything a caller needs to judge the result (thresholds below).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Diagnostics {
+    pub f0: f64,
+    /// The focal-length minimum and its Hessian (conditioning of the focal problem).
+    pub focal: FocalSolution,
+    /// The motion alternation: iterations, convergence, G's eigenvalues, sign margins.
+    pub motion: Motion,
+    /// Smallest angle (degrees) of the triangle of the camera centres: near 0 the centres are
+    /// nearly collinear and |t2|/|t1| is poorly determined by the fundamental matrices.
+    pub min_centre_angle_deg: f64,
+    /// Fixation, rotation and parallax of the pairs (0,1), (0,2), (1,2).
+    pub pairs: [PairDiagnostics; 3],
+}
 
 /// Diagnostics of one pair (i, j) of the result.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -163,7 +180,7 @@ pub fn pair_diagnostics(ci: &Camera, cj: &Camera, f: &Matrix3<f64>, m: &PairMatc
 
 /// Reasons not to trust a result, from its diagnostics. With `focal_known` (the caller gave the
 /// focal lengths) the two warnings about determining them do not apply.
-pub fn warnings(d: &crate::three_view::Diagnostics, focal_known: bool) -> Vec<Warning> {
+pub fn warnings(d: &Diagnostics, focal_known: bool) -> Vec<Warning> {
     let mut out = Vec::new();
     let focal = &d.focal;
     if !focal_known && !(focal.condition < FOCAL_CONDITION_WARNING) {

@@ -14,7 +14,7 @@
 //! errors in (s, rotation).
 
 use crate::error::{Error, Result};
-use crate::three_view::Camera;
+use crate::views::Camera;
 use crate::triangulation::triangulate;
 use crate::geometry::rotation_exp;
 use nalgebra::{Matrix2x4, Matrix4, Vector2, Vector3, Vector4};

@@ -4,7 +4,7 @@
 //! poses, `x_j^T F_ij x_i = 0`), so a scene exercises the whole public path.
 
 use crate::geometry::cross_matrix;
-use crate::three_view::{Camera, PAIRS};
+use crate::views::{Camera, PAIRS};
 use nalgebra::{Matrix3, Vector2, Vector3};
 use rand::Rng;
 use rand_distr::StandardNormal;

@@ -1,31 +1,20 @@
 //! The public entry points in pixels: three-view cameras from three fundamental matrices
 //! (Secs. 2-7) and the two-view baseline, with OpenCV's conventions at the boundary (see
-//! `docs/conventions.md` and [`crate::frame`]).
+//! `docs/conventions.md` and [`crate::frame`]), and their options and results. The types they
+//! share with the other stages are in [`crate::views`].
 //!
 //! Output pose convention: `cam_from_world` as pycolmap uses it (`X_cam = R X_world + t`),
 //! camera 0 is the world frame, and the scale is fixed by `|C1 - C0| = 1`.
 
 use crate::error::{Error, Result};
-use crate::focal::{known as known_focal, minimise_equal, minimise_free, project_equal, FocalCost, FocalOptions, FocalSolution};
-use crate::frame::{check_points, paper_fundamental, paper_point, points_in_range};
-use crate::motion::{solve_motion, Motion, MotionOptions, PairPoints};
-use crate::reliability::{min_triangle_angle, pair_diagnostics, warnings, PairDiagnostics, Warning};
+use crate::focal::{known as known_focal, minimise_equal, minimise_free, project_equal, FocalCost, FocalOptions};
+use crate::frame::{check_pixel, check_points, paper_fundamental, paper_point, points_in_range};
+use crate::motion::{solve_motion, MotionOptions, PairPoints};
+use crate::reliability::{min_triangle_angle, pair_diagnostics, warnings, Diagnostics, Warning};
 use crate::twoview::MIN_SIGN_MATCHES;
 use crate::twoview::{bougnoux_x, pair_motion};
-use nalgebra::{Matrix3, Matrix3x4, Vector2, Vector3};
-
-/// The image pairs in the order used everywhere: (0,1), (0,2), (1,2).
-pub const PAIRS: [(usize, usize); 3] = [(0, 1), (0, 2), (1, 2)];
-
-/// Point matches of one pair (i, j) in pixels: `points_i[a]` in image i matches `points_j[a]`.
-#[derive(Debug, Clone, Copy)]
-pub struct PairMatches<'a> {
-    pub points_i: &'a [[f64; 2]],
-    pub points_j: &'a [[f64; 2]],
-}
-
-/// Pixel matches of one pair, owned: (points in image i, points in image j).
-pub type PairPixels = (Vec<[f64; 2]>, Vec<[f64; 2]>);
+use crate::views::{Camera, PairMatches, PAIRS};
+use nalgebra::{Matrix3, Vector2, Vector3};
 
 /// Principal points and the scaling constant f0 of Eq. (1).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -54,7 +43,7 @@ impl ImageGeometry {
             return Err(Error::invalid("f0", format!("{} is not a positive finite number", self.f0)));
         }
         for (i, pp) in self.principal_points.iter().enumerate() {
-            crate::frame::check_pixel(&[pp.x, pp.y]).map_err(|problem| Error::invalid(format!("principal_points[{i}]"), problem))?;
+            check_pixel(&[pp.x, pp.y]).map_err(|problem| Error::invalid(format!("principal_points[{i}]"), problem))?;
         }
         Ok(())
     }
@@ -87,50 +76,6 @@ impl Default for Options {
     fn default() -> Self {
         Options { focal_mode: FocalMode::default(), focal: FocalOptions::default(), motion: MotionOptions::default(), pair_weights: [1.0; 3] }
     }
-}
-
-/// One pinhole camera (square pixels, no skew) with its pose `X_cam = R X_world + t`.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Camera {
-    pub focal_length: f64,
-    pub principal_point: Vector2<f64>,
-    pub rotation: Matrix3<f64>,
-    pub translation: Vector3<f64>,
-}
-
-impl Camera {
-    pub fn calibration(&self) -> Matrix3<f64> {
-        let (f, c) = (self.focal_length, self.principal_point);
-        Matrix3::new(f, 0.0, c.x, 0.0, f, c.y, 0.0, 0.0, 1.0)
-    }
-
-    /// Centre in world coordinates, `-R^T t`.
-    pub fn centre(&self) -> Vector3<f64> {
-        -(self.rotation.transpose() * self.translation)
-    }
-
-    /// `P = K [R | t]`, pixels from homogeneous world points.
-    pub fn projection(&self) -> Matrix3x4<f64> {
-        let mut rt = Matrix3x4::zeros();
-        rt.fixed_view_mut::<3, 3>(0, 0).copy_from(&self.rotation);
-        rt.set_column(3, &self.translation);
-        self.calibration() * rt
-    }
-}
-
-/// Everything a caller needs to judge the result (thresholds in [`crate::reliability`]).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Diagnostics {
-    pub f0: f64,
-    /// The focal-length minimum and its Hessian (conditioning of the focal problem).
-    pub focal: FocalSolution,
-    /// The motion alternation: iterations, convergence, G's eigenvalues, sign margins.
-    pub motion: Motion,
-    /// Smallest angle (degrees) of the triangle of the camera centres: near 0 the centres are
-    /// nearly collinear and |t2|/|t1| is poorly determined by the fundamental matrices.
-    pub min_centre_angle_deg: f64,
-    /// Fixation, rotation and parallax of the pairs (0,1), (0,2), (1,2).
-    pub pairs: [PairDiagnostics; 3],
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -273,7 +218,7 @@ pub fn two_view(
 ) -> Result<TwoViewCameras> {
     check_matches(&matches, cameras)?;
     for (k, p) in pp.iter().enumerate() {
-        crate::frame::check_pixel(&[p.x, p.y]).map_err(|problem| Error::invalid(format!("principal_points[{k}]"), problem))?;
+        check_pixel(&[p.x, p.y]).map_err(|problem| Error::invalid(format!("principal_points[{k}]"), problem))?;
     }
     let focal = two_view_focal_lengths(f, &pp[0], &pp[1], f0).map_err(|err| match err {
         Error::ImaginaryFocalLength { camera, x } => {

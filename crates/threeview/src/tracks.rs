@@ -7,7 +7,7 @@
 //! matcher linked one keypoint to two others); it is dropped and counted, never merged.
 
 use crate::error::{Error, Result};
-use crate::three_view::PAIRS;
+use crate::views::PAIRS;
 
 /// Where a point comes from: all three views, or one pair (index into [`PAIRS`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -14,7 +14,7 @@
 //! then `R_k (-X - (-C_k)) = -R_k (X - C_k)` projects to the same pixel). [`mirror_cameras`]
 //! does that.
 
-use crate::three_view::Camera;
+use crate::views::Camera;
 use nalgebra::{Matrix3, Matrix3x4, Vector3};
 
 /// Least-squares point from the views where `points[k]` is `Some`, or `None` when the

@@ -1,10 +1,11 @@
 //! Step 1 of the initialiser: candidate cameras from the F's, each scored on all points.
 
-use super::{linked_points, Candidate, InitInput, InitOptions};
+use super::input::{linked_points, Candidate, InitInput, InitOptions};
 use crate::error::{Error, Result};
 use crate::points::{LinkedTracks, Reconstruction};
 use crate::scale::rescale_from_tracks;
-use crate::three_view::{decompose, relative_pose, Camera, FocalMode, Options, PairMatches, ThreeViewCameras, PAIRS};
+use crate::three_view::{decompose, relative_pose, FocalMode, Options, ThreeViewCameras};
+use crate::views::{Camera, PairMatches, PAIRS};
 use crate::triangulation::depth;
 use nalgebra::{Matrix3, Vector2, Vector3};
 use rayon::prelude::*;

@@ -8,9 +8,9 @@
 //! defeats the unguided ratio test between the views, but rarely within a few pixels of a
 //! predicted position.
 
-use super::Descriptors;
+use super::input::Descriptors;
 use crate::error::{Error, Result};
-use crate::three_view::{Camera, PAIRS};
+use crate::views::{Camera, PAIRS};
 use crate::triangulation::{depth, project, triangulate};
 use std::collections::{HashMap, HashSet};
 

@@ -1,54 +1,12 @@
 //! Step 3 of the initialiser: one verdict, whether the result can be trusted, with its reasons
 //! in plain words. Thresholds and the measurements behind them: `docs/reliability.md`.
 
-use super::{Candidate, InitInput};
+use super::input::{Candidate, InitInput, VerdictThresholds};
 use crate::points::Reconstruction;
 use crate::reliability::Warning;
-use crate::three_view::{ThreeViewCameras, PAIRS};
+use crate::three_view::ThreeViewCameras;
+use crate::views::PAIRS;
 use std::collections::HashSet;
-
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct VerdictThresholds {
-    /// Best score (px^2) above which the initialisation does not explain the matches (RMS ~1 px).
-    pub reliable_score: f64,
-    /// Fewer three-view tracks leave the joint refinement with little three-view evidence (and
-    /// leave the baseline ratio of nearly collinear centres to the F's).
-    pub min_tracks: usize,
-    /// A three-view track disagrees when it reprojects farther than this (pixels) ...
-    pub track_outlier_px: f64,
-    /// ... and above this fraction of disagreeing tracks the views are not consistent with one
-    /// set of cameras (on the Strecha triplets that are right: at most 1.2 % on fountain-P11
-    /// and Herz-Jesus-P8, 5.1 % on castle-P19).
-    pub track_disagreement: f64,
-    /// Relative standard deviation of a focal length above which it is not determined.
-    pub focal_std: f64,
-    /// A pair whose RANSAC inliers the refined cameras keep less of disagrees with the other
-    /// two (on the Strecha triplets that are right: at least 0.87).
-    pub pair_kept: f64,
-    /// Candidates scoring within this factor of the best explain the matches as well.
-    pub equally_good: f64,
-    /// Relative spread of the focal lengths among equally good candidates above which the
-    /// focal lengths are not determined by the data.
-    pub focal_ambiguity: f64,
-    /// Plausible focal lengths, as multiples of f0 (the image size): outside, no camera.
-    pub focal_range: (f64, f64),
-}
-
-impl Default for VerdictThresholds {
-    fn default() -> Self {
-        VerdictThresholds {
-            reliable_score: 1.0,
-            min_tracks: 50,
-            track_outlier_px: 2.0,
-            track_disagreement: 0.06,
-            focal_std: 0.05,
-            pair_kept: 0.85,
-            equally_good: 1.5,
-            focal_ambiguity: 0.05,
-            focal_range: (0.05, 50.0),
-        }
-    }
-}
 
 /// Whether the initialisation can be trusted, and why not.
 #[derive(Debug, Clone, PartialEq, Eq, Default)]

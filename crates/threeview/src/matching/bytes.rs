@@ -14,7 +14,7 @@
 //! panels of 16 columns, four consecutive values of a column per lane, the layout `vpdpbusd`
 //! reads; rows of `a` are broadcast four values at a time.
 
-use super::Nearest;
+use super::nearest::Nearest;
 use rayon::prelude::*;
 use std::arch::x86_64::*;
 

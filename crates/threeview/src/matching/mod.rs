@@ -16,6 +16,9 @@ use std::cell::RefCell;
 
 #[cfg(target_arch = "x86_64")]
 mod bytes;
+mod nearest;
+
+use nearest::Nearest;
 
 /// Rows of `a` per matrix product: 256 x 12,000 columns is 12 MB per thread, large enough for
 /// the product to run at its packed speed, small enough to stay out of the way of the caller.
@@ -99,14 +102,6 @@ fn float_nearest(a: &[f32], b: &[f32], dim: usize) -> (Vec<Nearest>, Vec<f32>) {
         column_min.iter_mut().zip(mins).for_each(|(c, v)| *c = c.min(*v));
     }
     (blocks.into_iter().flat_map(|(rows, _)| rows).collect(), column_min)
-}
-
-/// One row's nearest column, its squared distance and the second smallest distance.
-#[derive(Debug, Clone, Copy)]
-struct Nearest {
-    index: usize,
-    first: f32,
-    second: f32,
 }
 
 thread_local! {

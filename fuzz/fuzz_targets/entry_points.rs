@@ -5,10 +5,10 @@
 use libfuzzer_sys::fuzz_target;
 use nalgebra::{Matrix3, Vector2, Vector3};
 use rand::SeedableRng;
-use threeview::epipolar::{refine_on_matches, EpipolarOptions, FocalFit, FocalPrior};
+use threeview::refine::{refine_on_matches, EpipolarOptions, FocalFit, FocalPrior};
 use threeview::init::{initialise, Descriptors, InitInput, InitMode, InitOptions};
 use threeview::points::{correct_and_triangulate, reconstruct_points, Observation, PointOptions};
-use threeview::robust::{find_fundamental, RansacOptions, RealFocalCheck};
+use threeview::ransac::{find_fundamental, RansacOptions, RealFocalCheck};
 use threeview::simulate::{random_scene, RandomSceneParams};
 use threeview::{decompose, Camera, FocalMode, ImageGeometry, Options, PairMatches, SignRule, PAIRS};
 

@@ -61,11 +61,11 @@ pub(crate) fn find_fundamental<'py>(
     let pi = points(py, &points_i, "points1")?;
     let pj = points(py, &points_j, "points2")?;
     let check = match real_focal_pp {
-        Some(pp) => Some(threeview::robust::RealFocalCheck { principal_points: principal_points(py, &pp)?, f0 }),
+        Some(pp) => Some(threeview::ransac::RealFocalCheck { principal_points: principal_points(py, &pp)?, f0 }),
         None => None,
     };
-    let opts = threeview::robust::RansacOptions { threshold, confidence, max_iterations, seed, real_focal_check: check, refine };
-    let r = run(py, || threeview::robust::find_fundamental(&pi, &pj, &opts))?;
+    let opts = threeview::ransac::RansacOptions { threshold, confidence, max_iterations, seed, real_focal_check: check, refine };
+    let r = run(py, || threeview::ransac::find_fundamental(&pi, &pj, &opts))?;
     let info = (r.num_inliers, r.mean_sampson_px, r.iterations, r.degenerate_samples, r.imaginary_rejected, r.local_optimisations, r.refined);
     let info = named_tuple(py, python_class(py, &INFO, "threeview.fundamental", "FundamentalInfo")?, info)?;
     let fields = (matrix3_to_py(py, &r.f), Array1::from_vec(r.inliers).into_pyarray(py), info);

@@ -1,5 +1,5 @@
 //! Binding of the points and the cameras' refinements on them (`threeview::points`,
-//! `threeview::scale`, `threeview::epipolar`).
+//! `threeview::scale`, `threeview::refine`).
 
 use nalgebra::Vector2;
 use numpy::ndarray::{Array1, Array2, Array3};
@@ -103,7 +103,7 @@ pub(crate) fn rescale_from_tracks<'py>(
     Ok(out)
 }
 
-/// The three cameras refined jointly on the pairwise matches (`threeview::epipolar`).
+/// The three cameras refined jointly on the pairwise matches (`threeview::refine`).
 #[pyfunction]
 #[pyo3(signature = (cameras, matches,
                     initial_inliers = None, tracks = None, focal_fit = "free", loss_scale_px = 1.0, inlier_px = 1.0,
@@ -123,7 +123,7 @@ pub(crate) fn refine_on_matches<'py>(
     focal_prior: Option<PyReadonlyArray1<'py, f64>>,
     focal_prior_log_sigma: f64,
 ) -> PyResult<Bound<'py, PyDict>> {
-    use threeview::epipolar::{EpipolarOptions, FocalFit, FocalPrior};
+    use threeview::refine::{EpipolarOptions, FocalFit, FocalPrior};
     let cams = cameras.cameras(py)?;
     let focal = match focal_fit {
         "free" => FocalFit::Free,
@@ -156,7 +156,7 @@ pub(crate) fn refine_on_matches<'py>(
     };
     let fit = run(py, || {
         let views = [0, 1, 2].map(|k| PairMatches { points_i: &pts[k].0, points_j: &pts[k].1 });
-        threeview::epipolar::refine_on_matches(&cams, &views, flags.as_ref(), &track_rows, &opts)
+        threeview::refine::refine_on_matches(&cams, &views, flags.as_ref(), &track_rows, &opts)
     })?;
     let out = PyDict::new(py);
     out.set_item("focal", Array1::from_iter(fit.cameras.iter().map(|c| c.focal_length)).into_pyarray(py))?;

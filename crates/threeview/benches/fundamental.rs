@@ -6,7 +6,7 @@ use std::time::Instant;
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
 use threeview::fundamental::{optimal_fundamental, OptimalOptions};
-use threeview::robust::{find_fundamental, RansacOptions};
+use threeview::ransac::{find_fundamental, RansacOptions};
 use threeview::simulate::{random_scene, RandomSceneParams};
 
 fn main() {

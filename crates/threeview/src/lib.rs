@@ -8,12 +8,12 @@
 //! - [`twoview`]: the two-view baseline (Bougnoux's formula) and per-pair motion
 //! - [`motion`]: translations and rotations, sign selection (Secs. 4-7, Eqs. 9-20)
 //! - [`fundamental`]: fundamental matrices from inlier matches (8-point, EFNS maximum likelihood)
-//! - [`robust`]: LO-RANSAC for F with DEGENSAC and the real-focal check
+//! - [`ransac`]: robust F: LO-RANSAC with DEGENSAC and the real-focal check
 //! - [`correction`]: optimal correction of matched points (Sec. 8, Eqs. 21-24, corrected)
 //! - [`triangulation`]: 3-D points and the mirror test (Sec. 9, Eqs. 25-28)
 //! - [`tracks`], [`points`]: pairwise matches -> tracks -> reconstructed points
 //! - [`scale`]: the baselines' relative scale from three-view tracks (robust initialiser)
-//! - [`epipolar`]: the three cameras refined jointly on the pairwise matches (robust initialiser)
+//! - [`refine`]: the three cameras refined jointly on the pairwise matches and tracks (robust initialiser)
 //! - [`views`]: the vocabulary every stage shares: pairs, matches, cameras
 //! - [`frame`]: OpenCV pixel convention <-> the paper's frame (Eq. 1)
 //! - [`three_view`]: the public entry points in pixels
@@ -31,9 +31,7 @@
 // `!(x > 0.0)` is deliberate throughout: unlike `x <= 0.0` it is also true for NaN.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-mod cauchy;
 pub mod correction;
-pub mod epipolar;
 pub mod error;
 pub mod focal;
 pub mod frame;
@@ -43,15 +41,14 @@ pub mod init;
 pub mod matching;
 pub mod monte_carlo;
 pub mod motion;
-mod pair_term;
 pub mod points;
+pub mod ransac;
+pub mod refine;
 pub mod reliability;
-pub mod robust;
 pub mod scale;
 pub mod simulate;
 mod simd;
 pub mod three_view;
-mod track_term;
 pub mod tracks;
 pub mod triangulation;
 pub mod twoview;

@@ -211,7 +211,7 @@ fn sampson_rms(f: &Matrix3<f64>, pi: &[[f64; 2]], pj: &[[f64; 2]]) -> f64 {
     let f = f / f.norm();
     let (mut s, mut n) = (0.0, 0usize);
     for (a, b) in pi.iter().zip(pj) {
-        let d2 = crate::robust::sampson_sq(&f, a, b);
+        let d2 = crate::ransac::sampson_sq(&f, a, b);
         if d2.is_finite() {
             s += d2;
             n += 1;

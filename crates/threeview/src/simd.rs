@@ -1,6 +1,6 @@
 //! One function compiled for several x86-64 instruction sets and chosen at run time.
 //!
-//! The hot sums (`track_term`, the pairs' sums in `epipolar`) are written on plain arrays that
+//! The hot sums (`refine::track_term`, `refine::pair_term`) are written on plain arrays that
 //! the compiler vectorises; compiled with AVX-512 or AVX2 enabled they run on wider registers.
 //! The copies run the same IEEE operations in the same order (no fast-math, no reassociation),
 //! so they return the same bits: only the instructions differ, and the tests check it.

@@ -120,7 +120,7 @@ pub struct Candidate {
     /// For a refinement: relative standard deviations of the focal lengths.
     pub focal_std: Option<[f64; 3]>,
     /// For a refinement: its robust cost over every match and three-view track
-    /// ([`crate::epipolar::EpipolarFit::cost`]), by which the refinements compete. The final
+    /// ([`crate::refine::EpipolarFit::cost`]), by which the refinements compete. The final
     /// "with transfer tracks" refinement has more matches and tracks: another objective.
     pub cost: Option<f64>,
 }

@@ -11,7 +11,7 @@
 //!    Each is scored by the truncated reprojection error of all points after optimal
 //!    correction and triangulation.
 //! 2. [`select`]: the best candidates refined jointly on the matches of all three pairs and the
-//!    three-view tracks ([`crate::epipolar`]), restarted from a grid of focal lengths; the
+//!    three-view tracks ([`crate::refine`]), restarted from a grid of focal lengths; the
 //!    refinement of lowest cost over all matches and tracks wins, then is refined once more
 //!    with the tracks that transfer matching ([`transfer`]) completes.
 //! 3. [`verdict`]: whether the result can be trusted, in plain words.

@@ -5,7 +5,7 @@
 use super::candidates::{score, three_view_tracks, Search};
 use super::transfer::transfer_matches;
 use super::input::{linked_points, pair_points, points, Candidate, Descriptors, InitInput, InitOptions};
-use crate::epipolar::{refine_on_matches, EpipolarFit, EpipolarOptions, FocalFit, FocalPrior};
+use crate::refine::{refine_on_matches, EpipolarFit, EpipolarOptions, FocalFit, FocalPrior};
 use crate::error::Result;
 use crate::points::LinkedTracks;
 use crate::three_view::{FocalMode, ThreeViewCameras};

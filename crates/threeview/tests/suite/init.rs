@@ -6,7 +6,7 @@ use rand::rngs::StdRng;
 use rand::Rng;
 use rand_distr::StandardNormal;
 use threeview::init::{initialise, Descriptors, InitInput, InitMode, InitOptions};
-use threeview::robust::{find_fundamental, RansacOptions};
+use threeview::ransac::{find_fundamental, RansacOptions};
 use threeview::simulate::{random_scene, RandomSceneParams, Scene};
 use threeview::reliability::Warning;
 use threeview::{Error, FocalMode, ImageGeometry, PAIRS};

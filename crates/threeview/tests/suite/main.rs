@@ -2,7 +2,6 @@
 //! optimised binaries took longer than running them.
 
 mod common;
-mod epipolar;
 mod errors;
 mod exact;
 mod fundamental;
@@ -11,7 +10,8 @@ mod motion;
 mod paper_equations;
 mod points;
 mod properties;
+mod ransac;
+mod refine;
 mod reliability;
-mod robust;
 mod scale;
 mod simulate;

@@ -7,7 +7,7 @@ use nalgebra::{Vector2, Vector3};
 use proptest::prelude::*;
 use proptest::test_runner::{Config, RngSeed};
 use threeview::points::{correct_and_triangulate, Observation, PointOptions};
-use threeview::robust::{find_fundamental, RansacOptions};
+use threeview::ransac::{find_fundamental, RansacOptions};
 use threeview::simulate::{random_scene, RandomSceneParams};
 use threeview::{two_view, Error, FocalMode, ImageGeometry, Options, SignRule, ThreeViewCameras, PAIRS};
 

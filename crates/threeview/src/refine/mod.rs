@@ -27,13 +27,16 @@
 //! the Sampson error's gradient with respect to F (chain rule below) times F's derivatives with
 //! respect to the parameters.
 
-use crate::cauchy;
+mod cauchy;
+mod pair_term;
+mod track_term;
+
 use crate::error::{Error, Result};
 use crate::frame::check_points;
 use crate::geometry::{cross_matrix, rotation_exp, rotation_maximising_trace};
 use crate::views::{Camera, PairMatches, PAIRS};
-use crate::pair_term::{pair_normal_sums, sampson, CentredPair};
-use crate::track_term::{self, ProjectionDerivative, Tracks, MAX_PARAMETERS};
+use pair_term::{pair_normal_sums, sampson, CentredPair};
+use track_term::{ProjectionDerivative, Tracks, MAX_PARAMETERS};
 use nalgebra::{DMatrix, DVector, Matrix3, Matrix3x4, SMatrix, SVector, Vector2, Vector3};
 
 /// Largest `|R^T R - I|` (Frobenius) of a rotation given as input.

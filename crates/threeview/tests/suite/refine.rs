@@ -1,11 +1,11 @@
-//! Joint refinement of the three cameras on the pairwise matches (`epipolar::refine_on_matches`).
+//! Joint refinement of the three cameras on the pairwise matches (`refine::refine_on_matches`).
 
 
 use nalgebra::Vector3;
 use rand::Rng;
-use threeview::epipolar::{refine_on_matches, EpipolarOptions, FocalFit};
+use threeview::refine::{refine_on_matches, EpipolarOptions, FocalFit};
 use threeview::geometry::rotation_exp;
-use threeview::robust::{find_fundamental, RansacOptions};
+use threeview::ransac::{find_fundamental, RansacOptions};
 use threeview::simulate::{random_scene, RandomSceneParams, Scene};
 use threeview::{Camera, Error, PairMatches, PAIRS};
 
@@ -133,7 +133,7 @@ fn noisy_matches_lead_from_a_disturbed_start_to_the_minimum_reached_from_the_tru
         assert!(fe < 0.1 * sd && re < 1e-3 && ce < 1e-3, "trial {trial}: {fe:e} (sd {sd:e}) {re:e} {ce:e}\n{fit:?}\n{from_truth:?}");
         assert!(fit.converged && from_truth.converged);
         // One minimum, one cost (to the stopping rule's tolerance): what multi-start selection compares.
-        let tolerance = threeview::epipolar::FUNCTION_TOLERANCE;
+        let tolerance = threeview::refine::FUNCTION_TOLERANCE;
         assert!(fit.cost > 0.0 && (fit.cost - from_truth.cost).abs() < tolerance * fit.cost, "{} against {}", fit.cost, from_truth.cost);
     }
 }
@@ -275,7 +275,7 @@ fn tracks_determine_nearly_collinear_centres_better_than_pairwise_matches() {
 
 #[test]
 fn a_weak_focal_prior_barely_moves_determined_focal_lengths_and_holds_undetermined_ones() {
-    use threeview::epipolar::FocalPrior;
+    use threeview::refine::FocalPrior;
     let mut rng = crate::common::rng(91);
     let scene = random_scene(&mut rng, &RandomSceneParams { n_points: 1000, ..RandomSceneParams::default() });
     let truth = gauge(&scene.cameras);

@@ -4,7 +4,7 @@ use crate::common::*;
 use nalgebra::Matrix3;
 use rand::Rng;
 use threeview::fundamental::{optimal_fundamental, OptimalOptions};
-use threeview::robust::{find_fundamental, RansacOptions};
+use threeview::ransac::{find_fundamental, RansacOptions};
 use threeview::PairPixels;
 
 fn dist(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {

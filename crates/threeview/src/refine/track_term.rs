@@ -1,4 +1,4 @@
-//! The three-view tracks' term of the joint refinement ([`crate::epipolar`]): each track's point
+//! The three-view tracks' term of the joint refinement ([`crate::refine`]): each track's point
 //! is triangulated linearly from its three observations (Eq. 27) and its six reprojection
 //! errors count under the Cauchy loss. The point is a function of the cameras, so its
 //! Jacobian goes through the triangulation's normal equations ([`block_jacobian`]).
@@ -489,7 +489,7 @@ pub(crate) mod tests {
     use rand::{Rng, SeedableRng};
 
     /// One track's residuals and Jacobian from the block code (for the finite-difference test
-    /// in `epipolar.rs`).
+    /// in `refine/mod.rs`).
     pub(crate) fn jacobian_of(
         projections: &[Matrix3x4<f64>; 3],
         derivatives: &[ProjectionDerivative],

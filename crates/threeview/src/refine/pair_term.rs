@@ -1,6 +1,6 @@
-//! The pair term of the joint refinement (`epipolar.rs`): each match's Sampson error, its
+//! The pair term of the joint refinement ([`crate::refine`]): each match's Sampson error, its
 //! gradient with respect to F, and one pair's normal-equation sums `sum w v v^T`, `sum w r v`
-//! (9 x 9 and 9) over its selected matches, which `epipolar.rs` maps onto the cameras'
+//! (9 x 9 and 9) over its selected matches, which `refine/mod.rs` maps onto the cameras'
 //! parameters through F's derivatives. The counterpart of the tracks' `track_term.rs`.
 
 use crate::simd::wide_variants;

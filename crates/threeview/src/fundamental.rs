@@ -9,6 +9,7 @@
 //! matrix then has a null space of dimension > 1).
 
 use crate::error::{Error, Result};
+use crate::sampson::sampson;
 use nalgebra::{Matrix3, SMatrix, Vector3};
 
 /// Similarity taking points to centroid 0 and mean distance sqrt(2).
@@ -354,20 +355,9 @@ fn sampson_lm(xs: &[Vector3<f64>], xps: &[Vector3<f64>], start: &V9) -> Option<V
         vt = -vt;
     }
     let build = |u: &Matrix3<f64>, vt: &Matrix3<f64>, s2: f64| u * Matrix3::from_diagonal(&Vector3::new(1.0, s2, 0.0)) * vt;
-    let residuals = |f: &Matrix3<f64>| -> Vec<f64> {
-        xs.iter()
-            .zip(xps)
-            .map(|(x, xp)| {
-                let (a, b) = (f * xp, f.transpose() * x);
-                let v = (a.x * a.x + a.y * a.y + b.x * b.x + b.y * b.y).sqrt();
-                if v > 0.0 {
-                    x.dot(&a) / v
-                } else {
-                    0.0
-                }
-            })
-            .collect()
-    };
+    // Paper orientation `x^T F x' = 0`: the match (x', x) of `b^T F a`. A match where the
+    // error is undefined (at both epipoles) has no residual: it neither pulls nor blocks a step.
+    let residuals = |f: &Matrix3<f64>| -> Vec<f64> { xs.iter().zip(xps).map(|(x, xp)| sampson(f, xp, x).map_or(0.0, |s| s.error())).collect() };
     let perturbed = |u: &Matrix3<f64>, vt: &Matrix3<f64>, s2: f64, d: &[f64; 7]| {
         let nu = u * rotation_exp(&Vector3::new(d[0], d[1], d[2]));
         let nvt = rotation_exp(&Vector3::new(d[3], d[4], d[5])) * vt;

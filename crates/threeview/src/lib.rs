@@ -8,6 +8,7 @@
 //! - [`twoview`]: the two-view baseline (Bougnoux's formula) and per-pair motion
 //! - [`motion`]: translations and rotations, sign selection (Secs. 4-7, Eqs. 9-20)
 //! - [`fundamental`]: fundamental matrices from inlier matches (8-point, EFNS maximum likelihood)
+//! - [`sampson`]: the Sampson error of a match and its gradient in F, the one definition
 //! - [`ransac`]: robust F: LO-RANSAC with DEGENSAC and the real-focal check
 //! - [`correction`]: optimal correction of matched points (Sec. 8, Eqs. 21-24, corrected)
 //! - [`triangulation`]: 3-D points and the mirror test (Sec. 9, Eqs. 25-28)
@@ -45,6 +46,7 @@ pub mod points;
 pub mod ransac;
 pub mod refine;
 pub mod reliability;
+pub mod sampson;
 pub mod scale;
 pub mod simulate;
 mod simd;

@@ -18,6 +18,7 @@
 use crate::error::{Error, Result};
 use crate::focal::real_cubic_roots;
 use crate::fundamental::{eight_point, optimal_fundamental, OptimalOptions};
+use crate::sampson::sampson;
 use nalgebra::{Matrix3, SMatrix, Vector2, Vector3};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -69,19 +70,10 @@ pub struct RansacResult {
     pub refined: bool,
 }
 
-/// Squared Sampson distance of each match to F (pixels^2).
-pub fn sampson_sq(f: &Matrix3<f64>, a: &[f64; 2], b: &[f64; 2]) -> f64 {
-    let x = Vector3::new(a[0], a[1], 1.0);
-    let y = Vector3::new(b[0], b[1], 1.0);
-    let fx = f * x;
-    let fty = f.transpose() * y;
-    let e = y.dot(&fx);
-    let d = fx.x * fx.x + fx.y * fx.y + fty.x * fty.x + fty.y * fty.y;
-    if d > 0.0 {
-        e * e / d
-    } else {
-        f64::INFINITY
-    }
+/// Squared Sampson distance of a match to F (pixels^2), infinite where it is undefined: such
+/// a match is never an inlier and scores the truncation.
+fn sampson_sq(f: &Matrix3<f64>, a: &[f64; 2], b: &[f64; 2]) -> f64 {
+    sampson(f, &Vector3::new(a[0], a[1], 1.0), &Vector3::new(b[0], b[1], 1.0)).map_or(f64::INFINITY, |s| s.squared())
 }
 
 /// The 7-point solver: up to three F with `x_j^T F x_i = 0` through seven matches (already

@@ -6,6 +6,7 @@
 use crate::focal::FocalSolution;
 use crate::geometry::{angle_between, rotation_angle, smallest_symmetric_eigenpair};
 use crate::motion::Motion;
+use crate::sampson::sampson;
 use crate::views::{Camera, PairMatches, PAIRS};
 use nalgebra::{Matrix3, SMatrix, Vector3};
 use std::fmt;
@@ -211,8 +212,9 @@ fn sampson_rms(f: &Matrix3<f64>, pi: &[[f64; 2]], pj: &[[f64; 2]]) -> f64 {
     let f = f / f.norm();
     let (mut s, mut n) = (0.0, 0usize);
     for (a, b) in pi.iter().zip(pj) {
-        let d2 = crate::ransac::sampson_sq(&f, a, b);
-        if d2.is_finite() {
+        // Matches where the error is undefined (at the epipoles) or overflows are left out.
+        let d2 = sampson(&f, &Vector3::new(a[0], a[1], 1.0), &Vector3::new(b[0], b[1], 1.0)).map(|s| s.squared());
+        if let Some(d2) = d2.filter(|d2| d2.is_finite()) {
             s += d2;
             n += 1;
         }

@@ -35,7 +35,8 @@ use crate::error::{Error, Result};
 use crate::frame::check_points;
 use crate::geometry::{cross_matrix, rotation_exp, rotation_maximising_trace};
 use crate::views::{Camera, PairMatches, PAIRS};
-use pair_term::{pair_normal_sums, sampson, CentredPair};
+use crate::sampson::sampson;
+use pair_term::{pair_normal_sums, CentredPair};
 use track_term::{ProjectionDerivative, Tracks, MAX_PARAMETERS};
 use nalgebra::{DMatrix, DVector, Matrix3, Matrix3x4, SMatrix, SVector, Vector2, Vector3};
 
@@ -300,6 +301,12 @@ impl Layout {
     }
 }
 
+/// A match's Sampson error, infinite where it is undefined: such a match is no inlier, and a
+/// state that puts a selected match there has an infinite cost (so LM rejects the step).
+fn sampson_or_infinite(f: &Matrix3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
+    sampson(f, a, b).map_or(f64::INFINITY, |s| s.error())
+}
+
 fn tracks_cost(s: &State, tracks: &Tracks, scale: f64) -> f64 {
     cauchy::cost_sum(track_term::residuals(&s.projections(), tracks).as_flattened(), scale)
 }
@@ -320,7 +327,7 @@ fn robust_cost(
     let pair_cost = |k: usize| {
         let (i, j) = PAIRS[k];
         let f = s.fundamental(i, j);
-        let errors: Vec<f64> = sel[k].iter().map(|&m| sampson(&f, &pairs[k].a[m], &pairs[k].b[m])).collect();
+        let errors: Vec<f64> = sel[k].iter().map(|&m| sampson_or_infinite(&f, &pairs[k].a[m], &pairs[k].b[m])).collect();
         cauchy::cost_sum(&errors, scale)
     };
     // Concurrent parts, added in one fixed order (as `normal_equations`).
@@ -525,7 +532,7 @@ fn select(state: &State, pairs: &[CentredPair; 3], inlier_px: f64) -> [Vec<usize
     [0, 1, 2].map(|k| {
         let (i, j) = PAIRS[k];
         let f = state.fundamental(i, j);
-        (0..pairs[k].a.len()).filter(|&m| sampson(&f, &pairs[k].a[m], &pairs[k].b[m]).abs() < inlier_px).collect()
+        (0..pairs[k].a.len()).filter(|&m| sampson_or_infinite(&f, &pairs[k].a[m], &pairs[k].b[m]).abs() < inlier_px).collect()
     })
 }
 
@@ -543,7 +550,7 @@ fn rms(state: &State, pairs: &[CentredPair; 3], sel: &[Vec<usize>; 3]) -> f64 {
     for (k, &(i, j)) in PAIRS.iter().enumerate() {
         let f = state.fundamental(i, j);
         for &m in &sel[k] {
-            sum += sampson(&f, &pairs[k].a[m], &pairs[k].b[m]).powi(2);
+            sum += sampson_or_infinite(&f, &pairs[k].a[m], &pairs[k].b[m]).powi(2);
             count += 1;
         }
     }

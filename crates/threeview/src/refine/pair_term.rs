@@ -1,8 +1,10 @@
-//! The pair term of the joint refinement ([`crate::refine`]): each match's Sampson error, its
-//! gradient with respect to F, and one pair's normal-equation sums `sum w v v^T`, `sum w r v`
-//! (9 x 9 and 9) over its selected matches, which `refine/mod.rs` maps onto the cameras'
-//! parameters through F's derivatives. The counterpart of the tracks' `track_term.rs`.
+//! The pair term of the joint refinement ([`crate::refine`]): one pair's normal-equation sums
+//! `sum w v v^T`, `sum w r v` (9 x 9 and 9) over its selected matches, `r` each match's Sampson
+//! error and `v` its gradient with respect to F ([`crate::sampson`]), which `refine/mod.rs` maps
+//! onto the cameras' parameters through F's derivatives. The counterpart of the tracks'
+//! `track_term.rs`.
 
+use crate::sampson::sampson_with_gradient;
 use crate::simd::wide_variants;
 use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 
@@ -10,31 +12,6 @@ use nalgebra::{Matrix3, SMatrix, SVector, Vector3};
 pub(crate) struct CentredPair {
     pub(crate) a: Vec<Vector3<f64>>,
     pub(crate) b: Vec<Vector3<f64>>,
-}
-
-/// Sampson error `b^T F a / sqrt(g1^2 + g2^2 + h1^2 + h2^2)`, `g = F a`, `h = F^T b`, and its
-/// gradient with respect to F: `b a^T / n - (e / n^3) (P g a^T + b (P h)^T)`, `P = diag(1, 1, 0)`.
-pub(crate) fn sampson_with_gradient(f: &Matrix3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) -> Option<(f64, Matrix3<f64>)> {
-    let g = f * a;
-    let h = f.transpose() * b;
-    let n2 = g.x * g.x + g.y * g.y + h.x * h.x + h.y * h.y;
-    if !(n2 > 0.0) {
-        return None;
-    }
-    let n = n2.sqrt();
-    let e = b.dot(&g);
-    let pg = Vector3::new(g.x, g.y, 0.0);
-    let ph = Vector3::new(h.x, h.y, 0.0);
-    let grad = (b * a.transpose()) / n - (pg * a.transpose() + b * ph.transpose()) * (e / (n2 * n));
-    Some((e / n, grad))
-}
-
-/// The Sampson error alone (infinite where its denominator vanishes).
-pub(crate) fn sampson(f: &Matrix3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
-    let g = f * a;
-    let h = f.transpose() * b;
-    let n2 = g.x * g.x + g.y * g.y + h.x * h.x + h.y * h.y;
-    if n2 > 0.0 { b.dot(&g) / n2.sqrt() } else { f64::INFINITY }
 }
 
 wide_variants! {
@@ -73,17 +50,8 @@ fn pair_normal_sums_arrays(f: &Matrix3<f64>, pair: &CentredPair, sel: &[usize], 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::geometry::{cross_matrix, rotation_exp};
+    use crate::sampson::tests::fundamental;
     use crate::simd::Width;
-
-    /// `K1^-T [t]x R K0^-1` of two cameras (focal lengths 900 and 1100 px), the second turned by
-    /// `angle` (radians) about a tilted axis.
-    fn fundamental(angle: f64) -> Matrix3<f64> {
-        let r = rotation_exp(&(Vector3::new(0.2, -1.0, 0.3).normalize() * angle));
-        let t = Vector3::new(0.8, 0.1, 0.2);
-        let k_inv = |f: f64| Matrix3::new(1.0 / f, 0.0, 0.0, 0.0, 1.0 / f, 0.0, 0.0, 0.0, 1.0);
-        k_inv(1100.0).transpose() * cross_matrix(&t) * r * k_inv(900.0)
-    }
 
     #[test]
     fn pair_sums_are_nalgebras_bit_for_bit() {
@@ -115,25 +83,6 @@ mod tests {
             for w in Width::all().into_iter().filter(|w| w.runs_here()) {
                 let (mw, bw) = pair_normal_sums_at(w, &f, &pair, &sel, scale);
                 assert!(mw.iter().zip(m2.iter()).chain(bw.iter().zip(b2.iter())).all(|(x, y)| x.to_bits() == y.to_bits()), "{w:?}");
-            }
-        }
-    }
-
-    #[test]
-    fn the_sampson_gradient_matches_central_differences() {
-        let f = fundamental(-0.2);
-        let (a, b) = (Vector3::new(120.0, -40.0, 1.0), Vector3::new(-75.0, 210.0, 1.0));
-        let (_, grad) = sampson_with_gradient(&f, &a, &b).unwrap();
-        for r in 0..3 {
-            for c in 0..3 {
-                // Entries differ by orders of magnitude (1/f^2 against 1): a relative step each.
-                let h = 1e-6 * f[(r, c)].abs();
-                let mut fp = f;
-                fp[(r, c)] += h;
-                let mut fm = f;
-                fm[(r, c)] -= h;
-                let numeric = (sampson(&fp, &a, &b) - sampson(&fm, &a, &b)) / (2.0 * h);
-                assert!((numeric - grad[(r, c)]).abs() < 1e-6 * grad[(r, c)].abs(), "entry ({r},{c}): {numeric} against {}", grad[(r, c)]);
             }
         }
     }

@@ -9,8 +9,10 @@
 //! matrix then has a null space of dimension > 1).
 
 use crate::error::{Error, Result};
+use crate::geometry::rotation_exp;
+use crate::lm;
 use crate::sampson::sampson;
-use nalgebra::{Matrix3, SMatrix, Vector3};
+use nalgebra::{Matrix3, SMatrix, Vector3, U7};
 
 /// Similarity taking points to centroid 0 and mean distance sqrt(2).
 fn normalising_transform(p: &[[f64; 2]]) -> Option<Matrix3<f64>> {
@@ -335,39 +337,51 @@ pub fn optimal_fundamental(points_i: &[[f64; 2]], points_j: &[[f64; 2]], opts: &
     })
 }
 
-/// Levenberg-Marquardt on the Sampson residuals `x^T F x' / |grad|` over `F = U diag(1, s, 0)
-/// V^T` (U, V rotations updated by exp, 7 parameters, rank 2 by construction), numeric
-/// Jacobian. The fallback of [`optimal_fundamental`].
-fn sampson_lm(xs: &[Vector3<f64>], xps: &[Vector3<f64>], start: &V9) -> Option<V9> {
-    use crate::geometry::rotation_exp;
-    let svd = mat9(start).svd(true, true);
-    let (mut u, mut vt) = (svd.u?, svd.v_t?);
-    let sv = svd.singular_values;
-    if !(sv[0] > 0.0) {
-        return None;
+/// A rank-2 F as `U diag(1, s, 0) V^T` (U, V rotations) and its Sampson residuals.
+#[derive(Clone)]
+struct RankTwo {
+    u: Matrix3<f64>,
+    vt: Matrix3<f64>,
+    s2: f64,
+    residuals: Vec<f64>,
+}
+
+/// The Sampson fit of [`sampson_lm`]: the normalised matches in the paper's orientation.
+struct SampsonFit<'a> {
+    xs: &'a [Vector3<f64>],
+    xps: &'a [Vector3<f64>],
+}
+
+impl SampsonFit<'_> {
+    fn build(u: &Matrix3<f64>, vt: &Matrix3<f64>, s2: f64) -> Matrix3<f64> {
+        u * Matrix3::from_diagonal(&Vector3::new(1.0, s2, 0.0)) * vt
     }
-    let mut s2 = sv[1] / sv[0];
-    // Proper rotations (F's sign is free).
-    if u.determinant() < 0.0 {
-        u = -u;
+
+    /// `U exp([d0..2]x)`, `exp([d3..5]x) V^T`, `s + d6` with its residuals.
+    fn rank_two(&self, u: Matrix3<f64>, vt: Matrix3<f64>, s2: f64) -> RankTwo {
+        // Paper orientation `x^T F x' = 0`: the match (x', x) of `b^T F a`. A match where the
+        // error is undefined (at both epipoles) has no residual: it neither pulls nor blocks a step.
+        let f = Self::build(&u, &vt, s2);
+        let residuals = self.xs.iter().zip(self.xps).map(|(x, xp)| sampson(&f, xp, x).map_or(0.0, |s| s.error())).collect();
+        RankTwo { u, vt, s2, residuals }
     }
-    if vt.determinant() < 0.0 {
-        vt = -vt;
+
+    fn perturbed(&self, p: &RankTwo, d: &[f64; 7]) -> RankTwo {
+        let u = p.u * rotation_exp(&Vector3::new(d[0], d[1], d[2]));
+        let vt = rotation_exp(&Vector3::new(d[3], d[4], d[5])) * p.vt;
+        self.rank_two(u, vt, p.s2 + d[6])
     }
-    let build = |u: &Matrix3<f64>, vt: &Matrix3<f64>, s2: f64| u * Matrix3::from_diagonal(&Vector3::new(1.0, s2, 0.0)) * vt;
-    // Paper orientation `x^T F x' = 0`: the match (x', x) of `b^T F a`. A match where the
-    // error is undefined (at both epipoles) has no residual: it neither pulls nor blocks a step.
-    let residuals = |f: &Matrix3<f64>| -> Vec<f64> { xs.iter().zip(xps).map(|(x, xp)| sampson(f, xp, x).map_or(0.0, |s| s.error())).collect() };
-    let perturbed = |u: &Matrix3<f64>, vt: &Matrix3<f64>, s2: f64, d: &[f64; 7]| {
-        let nu = u * rotation_exp(&Vector3::new(d[0], d[1], d[2]));
-        let nvt = rotation_exp(&Vector3::new(d[3], d[4], d[5])) * vt;
-        (nu, nvt, s2 + d[6])
-    };
-    let cost = |r: &[f64]| r.iter().map(|v| v * v).sum::<f64>();
-    let mut r = residuals(&build(&u, &vt, s2));
-    let mut c = cost(&r);
-    let mut mu = 1e-3;
-    for _ in 0..200 {
+}
+
+impl lm::Problem<U7> for SampsonFit<'_> {
+    type Params = RankTwo;
+
+    fn cost(&self, p: &RankTwo) -> f64 {
+        p.residuals.iter().map(|v| v * v).sum::<f64>()
+    }
+
+    /// Forward differences of step 1e-7 in each of the 7 parameters.
+    fn normal_equations(&self, p: &RankTwo) -> (SMatrix<f64, 7, 7>, SMatrix<f64, 7, 1>) {
         let h = 1e-7;
         let mut jtj = SMatrix::<f64, 7, 7>::zeros();
         let mut jtr = SMatrix::<f64, 7, 1>::zeros();
@@ -375,47 +389,62 @@ fn sampson_lm(xs: &[Vector3<f64>], xps: &[Vector3<f64>], start: &V9) -> Option<V
             .map(|k| {
                 let mut d = [0.0; 7];
                 d[k] = h;
-                let (a, b, c2) = perturbed(&u, &vt, s2, &d);
-                residuals(&build(&a, &b, c2)).iter().zip(&r).map(|(p, q)| (p - q) / h).collect()
+                self.perturbed(p, &d).residuals.iter().zip(&p.residuals).map(|(a, b)| (a - b) / h).collect()
             })
             .collect();
         for a in 0..7 {
-            jtr[a] = cols[a].iter().zip(&r).map(|(j, q)| j * q).sum();
+            jtr[a] = cols[a].iter().zip(&p.residuals).map(|(j, q)| j * q).sum();
             for b in 0..=a {
                 let v: f64 = cols[a].iter().zip(&cols[b]).map(|(p, q)| p * q).sum();
                 jtj[(a, b)] = v;
                 jtj[(b, a)] = v;
             }
         }
-        let mut improved = false;
-        for _ in 0..20 {
-            let mut damped = jtj;
-            for k in 0..7 {
-                damped[(k, k)] *= 1.0 + mu;
-                damped[(k, k)] += 1e-15;
-            }
-            let Some(ch) = damped.cholesky() else {
-                mu *= 10.0;
-                continue;
-            };
-            let step = -ch.solve(&jtr);
-            let d: [f64; 7] = std::array::from_fn(|k| step[k]);
-            let (nu, nvt, ns) = perturbed(&u, &vt, s2, &d);
-            let nr = residuals(&build(&nu, &nvt, ns));
-            let nc = cost(&nr);
-            if nc < c {
-                let rel = (c - nc) / c.max(1e-300);
-                (u, vt, s2, r, c) = (nu, nvt, ns, nr, nc);
-                mu = (mu * 0.3).max(1e-12);
-                improved = rel > 1e-12;
-                break;
-            }
-            mu *= 10.0;
-        }
-        if !improved {
-            break;
-        }
+        (jtj, jtr)
     }
-    let f = build(&u, &vt, s2);
+
+    fn step(&self, p: &RankTwo, delta: &SMatrix<f64, 7, 1>) -> RankTwo {
+        self.perturbed(p, &std::array::from_fn(|k| delta[k]))
+    }
+
+    /// A step that lowers the cost by at most 1e-12 of it ends the fit.
+    fn converged(&self, step: &lm::Accepted<'_, RankTwo, U7>) -> bool {
+        step.costs.is_none_or(|(old, new)| !((old - new) / old.max(1e-300) > 1e-12))
+    }
+}
+
+/// Levenberg-Marquardt on the Sampson residuals `x^T F x' / |grad|` over `F = U diag(1, s, 0)
+/// V^T` (U, V rotations updated by exp, 7 parameters, rank 2 by construction), numeric
+/// Jacobian; Marquardt's damping `H_kk (1 + mu) + 1e-15` from 1e-3, times 0.3 after an
+/// accepted step, times 10 after a rejected one, 20 tries per iteration. The fallback of
+/// [`optimal_fundamental`].
+fn sampson_lm(xs: &[Vector3<f64>], xps: &[Vector3<f64>], start: &V9) -> Option<V9> {
+    let svd = mat9(start).svd(true, true);
+    let (mut u, mut vt) = (svd.u?, svd.v_t?);
+    let sv = svd.singular_values;
+    if !(sv[0] > 0.0) {
+        return None;
+    }
+    // Proper rotations (F's sign is free).
+    if u.determinant() < 0.0 {
+        u = -u;
+    }
+    if vt.determinant() < 0.0 {
+        vt = -vt;
+    }
+    let problem = SampsonFit { xs, xps };
+    let options = lm::Options {
+        max_iterations: 200,
+        damping: lm::Damping::Multiplied { epsilon: 1e-15 },
+        acceptance: lm::Acceptance::LowerCost,
+        initial_lambda: 1e-3,
+        decrease: 0.3,
+        min_lambda: 1e-12,
+        increase: 10.0,
+        max_lambda: f64::INFINITY,
+        max_tries: 20,
+    };
+    let fit = lm::minimise(&problem, problem.rank_two(u, vt, sv[1] / sv[0]), &options).params;
+    let f = SampsonFit::build(&fit.u, &fit.vt, fit.s2);
     f.iter().all(|v| v.is_finite()).then(|| vec9(&f).normalize())
 }

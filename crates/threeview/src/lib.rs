@@ -39,6 +39,7 @@ pub mod frame;
 pub mod fundamental;
 pub mod geometry;
 pub mod init;
+mod lm;
 pub mod matching;
 pub mod monte_carlo;
 pub mod motion;

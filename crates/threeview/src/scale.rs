@@ -17,7 +17,8 @@ use crate::error::{Error, Result};
 use crate::views::Camera;
 use crate::triangulation::triangulate;
 use crate::geometry::rotation_exp;
-use nalgebra::{Matrix2x4, Matrix4, Vector2, Vector3, Vector4};
+use crate::lm;
+use nalgebra::{Matrix2x4, Matrix3, Matrix4, Vector2, Vector3, Vector4, U4};
 
 /// Tracks needed for a scale fit.
 pub const MIN_SCALE_TRACKS: usize = 10;
@@ -33,6 +34,77 @@ pub struct ScaleFit {
     pub inliers: usize,
     /// RMS reprojection error of the inlier tracks in the free view, pixels.
     pub rms_px: f64,
+}
+
+/// The free camera's distance `s` along the baseline direction from the anchor and its
+/// rotation increment `w` (`R = exp(w) R0`), fitted to the tracks' reprojection errors in the
+/// free view: Gauss-Newton (every step taken, a damping of 1e-9 of the largest diagonal entry)
+/// with a numeric 2 x 4 Jacobian, over the tracks within a threshold that starts at 3x the
+/// median error (the distance and rotation from the decomposition can be off by many pixels)
+/// and shrinks to `inlier_px`.
+struct DistanceFit<'a> {
+    /// Each track's point triangulated in the other two views and its observation in the free one.
+    points: &'a [(Vector3<f64>, Vector2<f64>)],
+    k: Matrix3<f64>,
+    r: Matrix3<f64>,
+    anchor: Vector3<f64>,
+    direction: Vector3<f64>,
+    inlier_px: f64,
+}
+
+impl DistanceFit<'_> {
+    /// Each track's reprojection error in the free view (`None` behind the camera).
+    fn errors(&self, s: f64, w: &Vector3<f64>) -> Vec<Option<Vector2<f64>>> {
+        let kr = self.k * rotation_exp(w) * self.r;
+        let centre = self.anchor + self.direction * s;
+        self.points
+            .iter()
+            .map(|(x, obs)| {
+                let y = kr * (x - centre);
+                (y.z > 0.0).then(|| Vector2::new(y.x / y.z - obs.x, y.y / y.z - obs.y))
+            })
+            .collect()
+    }
+}
+
+fn median_error(e: &[Option<Vector2<f64>>]) -> f64 {
+    let mut v: Vec<f64> = e.iter().flatten().map(|e| e.norm()).collect();
+    let mid = v.len() / 2;
+    if v.is_empty() { f64::INFINITY } else { *v.select_nth_unstable_by(mid, f64::total_cmp).1 }
+}
+
+impl lm::Problem<U4> for DistanceFit<'_> {
+    type Params = (f64, Vector3<f64>);
+
+    fn normal_equations(&self, &(s, w): &(f64, Vector3<f64>)) -> (Matrix4<f64>, Vector4<f64>) {
+        let e0 = self.errors(s, &w);
+        let threshold = (3.0 * median_error(&e0)).min(1e6).max(self.inlier_px);
+        let h = [1e-7 * s.abs().max(1e-6), 1e-7, 1e-7, 1e-7];
+        let perturbed: Vec<Vec<Option<Vector2<f64>>>> =
+            (0..4).map(|p| if p == 0 { self.errors(s + h[0], &w) } else { self.errors(s, &(w + Vector3::ith(p - 1, h[p]))) }).collect();
+        let mut jtj = Matrix4::zeros();
+        let mut jte = Vector4::zeros();
+        for (n, e) in e0.iter().enumerate() {
+            let Some(e) = e.filter(|e| e.norm() <= threshold) else { continue };
+            let mut jac = Matrix2x4::zeros();
+            for p in 0..4 {
+                let Some(ep) = perturbed[p][n] else { continue };
+                jac.set_column(p, &((ep - e) / h[p]));
+            }
+            jtj += jac.transpose() * jac;
+            jte += jac.transpose() * e;
+        }
+        (jtj, jte)
+    }
+
+    fn step(&self, &(s, w): &(f64, Vector3<f64>), delta: &Vector4<f64>) -> (f64, Vector3<f64>) {
+        (s + delta[0], w + Vector3::new(delta[1], delta[2], delta[3]))
+    }
+
+    fn converged(&self, step: &lm::Accepted<'_, (f64, Vector3<f64>), U4>) -> bool {
+        let s = step.params.0;
+        step.delta[0].abs() <= 1e-12 * s.abs().max(1.0) && step.delta.fixed_rows::<3>(1).norm() <= 1e-12
+    }
 }
 
 /// Refit the distance of camera `free` from camera `anchor` along their current baseline, and
@@ -87,59 +159,21 @@ pub fn rescale_from_tracks(cameras: &[Camera; 3], free: usize, anchor: usize, tr
         return Err(Error::degenerate(format!("only {} tracks triangulate in views {others:?}", seeds.len())));
     }
     let mid = seeds.len() / 2;
-    let mut s = *seeds.select_nth_unstable_by(mid, f64::total_cmp).1;
-    // Parameters: the distance s and a rotation increment w (R = exp(w) R0); the error of a
-    // track is its reprojection in the free view. Gauss-Newton with a numeric 2x4 Jacobian,
-    // over the tracks within a threshold that starts at 3x the median error (the distance and
-    // rotation from the decomposition can be off by many pixels) and shrinks to `inlier_px`.
-    let errors = |s: f64, w: &Vector3<f64>| -> Vec<Option<Vector2<f64>>> {
-        let kr = k * rotation_exp(w) * r;
-        let centre = ca + d * s;
-        points
-            .iter()
-            .map(|(x, obs)| {
-                let y = kr * (x - centre);
-                (y.z > 0.0).then(|| Vector2::new(y.x / y.z - obs.x, y.y / y.z - obs.y))
-            })
-            .collect()
+    let start = *seeds.select_nth_unstable_by(mid, f64::total_cmp).1;
+    let problem = DistanceFit { points: &points, k, r, anchor: ca, direction: d, inlier_px };
+    let options = lm::Options {
+        max_iterations: GAUSS_NEWTON_STEPS,
+        damping: lm::Damping::FractionOfLargest { fraction: 1e-9 },
+        acceptance: lm::Acceptance::Always,
+        initial_lambda: 0.0,
+        decrease: 1.0,
+        min_lambda: 0.0,
+        increase: 1.0,
+        max_lambda: f64::INFINITY,
+        max_tries: 1,
     };
-    let median_error = |e: &[Option<Vector2<f64>>]| {
-        let mut v: Vec<f64> = e.iter().flatten().map(|e| e.norm()).collect();
-        let mid = v.len() / 2;
-        if v.is_empty() { f64::INFINITY } else { *v.select_nth_unstable_by(mid, f64::total_cmp).1 }
-    };
-    let mut w = Vector3::zeros();
-    for _ in 0..GAUSS_NEWTON_STEPS {
-        let e0 = errors(s, &w);
-        let threshold = (3.0 * median_error(&e0)).min(1e6).max(inlier_px);
-        let h = [1e-7 * s.abs().max(1e-6), 1e-7, 1e-7, 1e-7];
-        let perturbed: Vec<Vec<Option<Vector2<f64>>>> = (0..4)
-            .map(|p| if p == 0 { errors(s + h[0], &w) } else { errors(s, &(w + Vector3::ith(p - 1, h[p]))) })
-            .collect();
-        let mut jtj = Matrix4::zeros();
-        let mut jte = Vector4::zeros();
-        for (n, e) in e0.iter().enumerate() {
-            let Some(e) = e.filter(|e| e.norm() <= threshold) else { continue };
-            let mut jac = Matrix2x4::zeros();
-            for p in 0..4 {
-                let Some(ep) = perturbed[p][n] else { continue };
-                jac.set_column(p, &((ep - e) / h[p]));
-            }
-            jtj += jac.transpose() * jac;
-            jte += jac.transpose() * e;
-        }
-        let damping = 1e-9 * jtj.diagonal().max();
-        let Some(step) = (jtj + Matrix4::identity() * damping).cholesky().map(|c| -c.solve(&jte)) else { break };
-        if !step.iter().all(|v| v.is_finite()) {
-            break;
-        }
-        s += step[0];
-        w += Vector3::new(step[1], step[2], step[3]);
-        if step[0].abs() <= 1e-12 * s.abs().max(1.0) && step.fixed_rows::<3>(1).norm() <= 1e-12 {
-            break;
-        }
-    }
-    let inliers: Vec<f64> = errors(s, &w).into_iter().flatten().map(|e| e.norm_squared()).filter(|e2| *e2 <= inlier_px * inlier_px).collect();
+    let (s, w) = lm::minimise(&problem, (start, Vector3::zeros()), &options).params;
+    let inliers: Vec<f64> = problem.errors(s, &w).into_iter().flatten().map(|e| e.norm_squared()).filter(|e2| *e2 <= inlier_px * inlier_px).collect();
     if inliers.len() < MIN_SCALE_TRACKS || !(s > 0.0) || !s.is_finite() {
         return Err(Error::degenerate(format!(
             "the three-view tracks do not fix the distance of camera {free} from camera {anchor} ({} agree within {inlier_px} px, fitted distance {s:.3e})",

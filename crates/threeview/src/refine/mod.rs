@@ -34,11 +34,12 @@ mod track_term;
 use crate::error::{Error, Result};
 use crate::frame::check_points;
 use crate::geometry::{cross_matrix, rotation_exp, rotation_maximising_trace};
+use crate::lm;
 use crate::views::{Camera, PairMatches, PAIRS};
 use crate::sampson::sampson;
 use pair_term::{pair_normal_sums, CentredPair};
 use track_term::{ProjectionDerivative, Tracks, MAX_PARAMETERS};
-use nalgebra::{DMatrix, DVector, Matrix3, Matrix3x4, SMatrix, SVector, Vector2, Vector3};
+use nalgebra::{DMatrix, DVector, Dyn, Matrix3, Matrix3x4, SMatrix, SVector, Vector2, Vector3};
 
 /// Largest `|R^T R - I|` (Frobenius) of a rotation given as input.
 pub const ORTHONORMAL_TOLERANCE: f64 = 1e-3;
@@ -398,64 +399,71 @@ fn focal_std(state: &State, layout: &Layout, pairs: &[CentredPair; 3], sel: &[Ve
     })
 }
 
-/// One Levenberg-Marquardt fit on the selected matches. Returns the state, iterations and
-/// whether it converged.
-fn fit(
-    start: State,
-    layout: &Layout,
-    pairs: &[CentredPair; 3],
-    sel: &[Vec<usize>; 3],
-    tracks: &Tracks,
-    opts: &EpipolarOptions,
-) -> (State, usize, bool) {
-    let n = layout.len();
-    let scale = opts.loss_scale_px;
-    let mut state = start;
-    let mut cost = robust_cost(&state, pairs, sel, tracks, scale, opts.focal_prior.as_ref());
-    let mut lambda = 1e-4;
-    for iteration in 0..opts.max_iterations {
-        let (mut h, mut g) = normal_equations(&state, layout, pairs, sel, tracks, Some(scale));
-        if let Some(prior) = &opts.focal_prior {
+/// One fit's problem for [`lm::minimise`]: the selected matches and the tracks under the
+/// Cauchy loss, plus the focal prior.
+struct FitProblem<'a> {
+    layout: &'a Layout,
+    pairs: &'a [CentredPair; 3],
+    sel: &'a [Vec<usize>; 3],
+    tracks: &'a Tracks,
+    opts: &'a EpipolarOptions,
+}
+
+impl lm::Problem<Dyn> for FitProblem<'_> {
+    type Params = State;
+
+    fn cost(&self, state: &State) -> f64 {
+        // A focal length that is not positive and finite is no camera: no step goes there.
+        if !state.focal.iter().all(|f| f.is_finite() && *f > 0.0) {
+            return f64::INFINITY;
+        }
+        robust_cost(state, self.pairs, self.sel, self.tracks, self.opts.loss_scale_px, self.opts.focal_prior.as_ref())
+    }
+
+    fn normal_equations(&self, state: &State) -> (DMatrix<f64>, DVector<f64>) {
+        let (mut h, mut g) = normal_equations(state, self.layout, self.pairs, self.sel, self.tracks, Some(self.opts.loss_scale_px));
+        if let Some(prior) = &self.opts.focal_prior {
             // d(ln f_k)/d(s_k) = 1: each camera's residual has slope 1/log_sigma in its focal step.
-            for (k, r) in prior_residuals(&state, Some(prior)).iter().enumerate() {
-                if let Some(i) = layout.focal_index(k) {
+            for (k, r) in prior_residuals(state, Some(prior)).iter().enumerate() {
+                if let Some(i) = self.layout.focal_index(k) {
                     h[(i, i)] += 1.0 / (prior.log_sigma * prior.log_sigma);
                     g[i] += r / prior.log_sigma;
                 }
             }
         }
-        let mut improved = false;
-        while lambda < 1e12 {
-            let mut damped = h.clone();
-            for d in 0..n {
-                damped[(d, d)] += lambda * h[(d, d)].max(1e-12);
-            }
-            let Some(chol) = damped.cholesky() else {
-                lambda *= 10.0;
-                continue;
-            };
-            let delta = -chol.solve(&g);
-            let trial = layout.apply(&state, &delta);
-            let trial_cost = robust_cost(&trial, pairs, sel, tracks, scale, opts.focal_prior.as_ref());
-            if trial_cost.is_finite() && trial_cost < cost && trial.focal.iter().all(|f| f.is_finite() && *f > 0.0) {
-                let decrease = (cost - trial_cost) / cost.max(f64::MIN_POSITIVE);
-                state = trial;
-                cost = trial_cost;
-                lambda = (lambda * 0.1).max(1e-12);
-                improved = true;
-                if decrease < FUNCTION_TOLERANCE || delta.norm() < STEP_TOLERANCE {
-                    return (state, iteration + 1, true);
-                }
-                break;
-            }
-            lambda *= 10.0;
-        }
-        if !improved {
-            // No step decreases the cost: a minimum to within rounding.
-            return (state, iteration + 1, true);
-        }
+        (h, g)
     }
-    (state, opts.max_iterations, false)
+
+    fn step(&self, state: &State, delta: &DVector<f64>) -> State {
+        self.layout.apply(state, delta)
+    }
+
+    fn converged(&self, step: &lm::Accepted<'_, State, Dyn>) -> bool {
+        let small_decrease = step.costs.is_some_and(|(old, new)| (old - new) / old.max(f64::MIN_POSITIVE) < FUNCTION_TOLERANCE);
+        small_decrease || step.delta.norm() < STEP_TOLERANCE
+    }
+}
+
+/// The fits' Levenberg-Marquardt: Marquardt's scaled damping from 1e-4, divided by 10 after an
+/// accepted step and multiplied by 10 after a rejected one, until it reaches 1e12.
+fn lm_options(max_iterations: usize) -> lm::Options {
+    lm::Options {
+        max_iterations,
+        damping: lm::Damping::Scaled { floor: 1e-12 },
+        acceptance: lm::Acceptance::LowerCost,
+        initial_lambda: 1e-4,
+        decrease: 0.1,
+        min_lambda: 1e-12,
+        increase: 10.0,
+        max_lambda: 1e12,
+        max_tries: usize::MAX,
+    }
+}
+
+/// One Levenberg-Marquardt fit on the selected matches. A fit in which no step lowers the cost
+/// has converged (a minimum to within rounding).
+fn fit(start: State, layout: &Layout, pairs: &[CentredPair; 3], sel: &[Vec<usize>; 3], tracks: &Tracks, opts: &EpipolarOptions) -> lm::Fit<State> {
+    lm::minimise(&FitProblem { layout, pairs, sel, tracks, opts }, start, &lm_options(opts.max_iterations))
 }
 
 fn validate(cameras: &[Camera; 3], matches: &[PairMatches<'_>; 3], opts: &EpipolarOptions) -> Result<()> {
@@ -605,17 +613,18 @@ pub fn refine_on_matches(
         tracks.iter().map(|t| [0, 1, 2].map(|v| Vector2::new(t[v][0] - pp[v].x, t[v][1] - pp[v].y))).collect();
     let tracks = Tracks::new(&tracks);
     let layout = Layout { n_focal: match opts.focal { FocalFit::Free => 3, FocalFit::Shared => 1, FocalFit::Held => 0 }, focal: opts.focal };
-    let (mut state, mut iterations, mut converged) = fit(start, &layout, &pairs, &sel, &tracks, opts);
+    let first = fit(start, &layout, &pairs, &sel, &tracks, opts);
+    let (mut state, mut iterations, mut converged) = (first.params, first.iterations, first.converged);
     for _ in 0..opts.reselections {
         let reselected = select(&state, &pairs, opts.inlier_px);
         if check_counts(&reselected).is_err() || reselected == sel {
             break;
         }
         sel = reselected;
-        let (s, it, conv) = fit(state, &layout, &pairs, &sel, &tracks, opts);
-        state = s;
-        iterations += it;
-        converged = conv;
+        let next = fit(state, &layout, &pairs, &sel, &tracks, opts);
+        state = next.params;
+        iterations += next.iterations;
+        converged = next.converged;
     }
     if !state.focal.iter().chain(state.centre.iter().flat_map(|c| c.iter())).all(|v| v.is_finite()) {
         return Err(Error::NotConverged { stage: "epipolar refinement", iterations });

@@ -36,6 +36,7 @@
 use crate::error::{Error, Result};
 use crate::geometry::{cross_matrix, rotation_maximising_trace, rotation_maximising_trace_from, smallest_eigenvector};
 use crate::twoview::{pair_motion, triple_product_sign, MIN_SIGN_MARGIN, MIN_SIGN_MATCHES};
+use crate::views::PAIRS;
 use nalgebra::{Cholesky, Matrix3, Matrix6, SymmetricEigen, Vector3, Vector6};
 
 /// How the signs of the essential matrices are resolved (see the module documentation).
@@ -228,16 +229,72 @@ fn rot_exp(w: &Vector3<f64>) -> Matrix3<f64> {
 /// Translations and rotations from the three essential matrices of Eq. (9) and the pairwise
 /// matches (Sec. 7, procedures "translations" and "rotations").
 pub fn solve_motion(e: [Matrix3<f64>; 3], points: [PairPoints<'_>; 3], opts: &MotionOptions) -> Result<Motion> {
-    const PAIRS: [(usize, usize); 3] = [(0, 1), (0, 2), (1, 2)];
     for (p, pair) in points.iter().zip(PAIRS) {
         if p.xi.len() < MIN_SIGN_MATCHES || p.xj.len() != p.xi.len() {
             return Err(Error::TooFewMatches { pair, got: p.xi.len().min(p.xj.len()), needed: MIN_SIGN_MATCHES });
         }
     }
-    let mut e = e;
+    let (mut e, mut t, margins) = signed_pairs(e, &points, opts.sign_rule)?;
+    if opts.pair_weights.iter().any(|w| !(w.is_finite() && *w > 0.0)) {
+        return Err(Error::invalid("motion_pair_weights", format!("must be finite and positive, got {:?}", opts.pair_weights)));
+    }
+    // E enters G quadratically and J linearly: scaling E_ij by sqrt(w) weighs the pair by w in G.
+    for (ek, w) in e.iter_mut().zip(opts.pair_weights) {
+        *ek *= w.sqrt();
+    }
+    let ee = [e[0] * e[0].transpose(), e[1] * e[1].transpose(), e[2] * e[2].transpose()];
+    let pair_directions = (opts.sign_rule == SignRule::Cheirality).then_some([t[0], t[1]]);
+    let mut problem = Problem { e, ee, k12_sign: 1.0, pair_directions, directions_frozen: std::cell::Cell::new(false) };
+
+    // Initial rotations (procedure "rotations", steps 1-5). Its inner alternation (step 6) is
+    // not run here: the joint sweeps below include it and reach the same fixed point.
+    let r1 = rotation_maximising_trace(&Problem::k(&t[0], &problem.e[0]));
+    let r2 = rotation_maximising_trace(&Problem::k(&t[1], &problem.e[1]));
+    if opts.sign_rule == SignRule::Paper {
+        paper_sign_rules(&mut problem, &mut t, &r1, &r2);
+    }
+    let tv = Vector6::new(t[0].x, t[0].y, t[0].z, t[1].x, t[1].y, t[1].z).normalize();
+    let run = alternate(&problem, r1, r2, tv, opts);
+    let (r1, r2, iterations, converged) = (run.r1, run.r2, run.iterations, run.converged);
+    // Translations consistent with the final R1.
+    let (tfin, c) = problem.translations(&r1, &run.t);
+    let g = problem.g_matrix(&r1);
+    let (mut t1, mut t2) = split(&tfin);
+    if opts.sign_rule == SignRule::Paper {
+        // The mirror left by Sec. 6: the sign of E01, chosen by the depths of the pair-01 matches.
+        let (votes, _) = crate::twoview::depth_votes(&r1, &t1, points[0].xi, points[0].xj);
+        if votes < 0.0 {
+            t1 = -t1;
+            t2 = -t2;
+        }
+    }
+    let motion = Motion {
+        r1,
+        r2,
+        t1,
+        t2,
+        iterations,
+        converged,
+        g_eigenvalues: two_smallest(&g),
+        sign_margins: margins,
+        baseline_conflict: run.conflict | c,
+    };
+    let finite = motion.r1.iter().chain(motion.r2.iter()).chain(t1.iter()).chain(t2.iter()).all(|v| v.is_finite());
+    if !finite {
+        return Err(Error::degenerate("the motion computation produced non-finite values"));
+    }
+    if !converged {
+        return Err(Error::NotConverged { stage: "translation-rotation alternation (Sec. 7)", iterations });
+    }
+    Ok(motion)
+}
+
+/// Each pair's E with its sign fixed, its translation direction and its sign margin, by the
+/// pair's matches under `rule`.
+fn signed_pairs(mut e: [Matrix3<f64>; 3], points: &[PairPoints<'_>; 3], rule: SignRule) -> Result<([Matrix3<f64>; 3], [Vector3<f64>; 3], [f64; 3])> {
     let mut t = [Vector3::zeros(); 3];
     let mut margins = [0.0; 3];
-    match opts.sign_rule {
+    match rule {
         SignRule::Cheirality => {
             for i in 0..3 {
                 let pm = pair_motion(&e[i], points[i].xi, points[i].xj, PAIRS[i])?;
@@ -261,40 +318,44 @@ pub fn solve_motion(e: [Matrix3<f64>; 3], points: [PairPoints<'_>; 3], opts: &Mo
             }
         }
     }
-    if opts.pair_weights.iter().any(|w| !(w.is_finite() && *w > 0.0)) {
-        return Err(Error::invalid("motion_pair_weights", format!("must be finite and positive, got {:?}", opts.pair_weights)));
-    }
-    // E enters G quadratically and J linearly: scaling E_ij by sqrt(w) weighs the pair by w in G.
-    for (ek, w) in e.iter_mut().zip(opts.pair_weights) {
-        *ek *= w.sqrt();
-    }
-    let ee = [e[0] * e[0].transpose(), e[1] * e[1].transpose(), e[2] * e[2].transpose()];
-    let pair_directions = (opts.sign_rule == SignRule::Cheirality).then_some([t[0], t[1]]);
-    let mut problem = Problem { e, ee, k12_sign: 1.0, pair_directions, directions_frozen: std::cell::Cell::new(false) };
+    Ok((e, t, margins))
+}
 
-    // Initial rotations (procedure "rotations", steps 1-5). Its inner alternation (step 6) is
-    // not run here: the joint sweeps below include it and reach the same fixed point.
-    let r1 = rotation_maximising_trace(&Problem::k(&t[0], &problem.e[0]));
-    let mut r2 = rotation_maximising_trace(&Problem::k(&t[1], &problem.e[1]));
-    if opts.sign_rule == SignRule::Paper {
-        // Rule 1: ||E12^T R1^T (t2 - t1)|| > ||E12^T R1^T (t2 + t1)|| => reverse t2 and E02.
-        let a = problem.e[2].transpose() * r1.transpose();
-        if (a * (t[1] - t[0])).norm() > (a * (t[1] + t[0])).norm() {
-            t[1] = -t[1];
-            problem.e[1] = -problem.e[1];
-        }
+/// The paper's Rules 1 and 2 on the initial rotations.
+fn paper_sign_rules(problem: &mut Problem, t: &mut [Vector3<f64>; 3], r1: &Matrix3<f64>, r2: &Matrix3<f64>) {
+    // Rule 1: ||E12^T R1^T (t2 - t1)|| > ||E12^T R1^T (t2 + t1)|| => reverse t2 and E02.
+    let a = problem.e[2].transpose() * r1.transpose();
+    if (a * (t[1] - t[0])).norm() > (a * (t[1] + t[0])).norm() {
+        t[1] = -t[1];
+        problem.e[1] = -problem.e[1];
     }
-    if opts.sign_rule == SignRule::Paper {
-        // Rule 2, for the triangle's t12 = R1^T (t2 - t1) that K12 uses from now on:
-        // ||E12 - t12 x R1^T R2|| > ||E12 + t12 x R1^T R2|| => reverse K12.
-        let t12 = r1.transpose() * (t[1] - t[0]);
-        let m = cross_matrix(&t12) * r1.transpose() * r2;
-        if (problem.e[2] - m).norm() > (problem.e[2] + m).norm() {
-            problem.k12_sign = -1.0;
-        }
+    // Rule 2, for the triangle's t12 = R1^T (t2 - t1) that K12 uses from now on:
+    // ||E12 - t12 x R1^T R2|| > ||E12 + t12 x R1^T R2|| => reverse K12.
+    let t12 = r1.transpose() * (t[1] - t[0]);
+    let m = cross_matrix(&t12) * r1.transpose() * r2;
+    if (problem.e[2] - m).norm() > (problem.e[2] + m).norm() {
+        problem.k12_sign = -1.0;
     }
+}
 
-    let mut tv = Vector6::new(t[0].x, t[0].y, t[0].z, t[1].x, t[1].y, t[1].z).normalize();
+/// Where the alternation of translations and rotations stopped.
+struct Alternation {
+    r1: Matrix3<f64>,
+    r2: Matrix3<f64>,
+    /// The translations of the last sweep.
+    t: Vector6<f64>,
+    iterations: usize,
+    converged: bool,
+    /// A sweep's eigenvector contradicted a pairwise baseline sign.
+    conflict: bool,
+}
+
+/// The joint sweeps from `r1`, `r2`, `t` until R1 stops moving, accelerated by Anderson
+/// mixing on `x = log(R1_start^T R1)` (safeguarded: a step that does not reduce the residual
+/// falls back on the plain iterate, so it never leaves the basin that the plain alternation
+/// would converge in).
+fn alternate(problem: &Problem, r1: Matrix3<f64>, r2: Matrix3<f64>, t: Vector6<f64>, opts: &MotionOptions) -> Alternation {
+    let (mut r2, mut tv) = (r2, t);
     let r_ref = r1;
     let mut x = Vector3::zeros(); // log(R_ref^T R1)
     let mut hist_dx: Vec<Vector3<f64>> = Vec::new();
@@ -303,9 +364,7 @@ pub fn solve_motion(e: [Matrix3<f64>; 3], points: [PairPoints<'_>; 3], opts: &Mo
     let mut converged = false;
     let mut conflict = false;
     let mut iterations = 0;
-    // The plain iterate and residual at the previous point, to fall back on when an Anderson
-    // step does not reduce the residual (safeguarded Anderson: it never leaves the basin that
-    // the plain alternation would converge in).
+    // The plain iterate and residual at the previous point, to fall back on.
     let mut fallback: Option<(Vector3<f64>, f64)> = None;
     while iterations < opts.max_iterations {
         iterations += 1;
@@ -348,39 +407,7 @@ pub fn solve_motion(e: [Matrix3<f64>; 3], points: [PairPoints<'_>; 3], opts: &Mo
         fallback = Some((fx, res));
         x = anderson_step(&x, &gres, &hist_dx, &hist_dg).unwrap_or(fx);
     }
-    let r1 = r_ref * rot_exp(&x);
-    // Translations consistent with the final R1.
-    let (tfin, c) = problem.translations(&r1, &tv);
-    conflict |= c;
-    let g = problem.g_matrix(&r1);
-    let (mut t1, mut t2) = split(&tfin);
-    if opts.sign_rule == SignRule::Paper {
-        // The mirror left by Sec. 6: the sign of E01, chosen by the depths of the pair-01 matches.
-        let (votes, _) = crate::twoview::depth_votes(&r1, &t1, points[0].xi, points[0].xj);
-        if votes < 0.0 {
-            t1 = -t1;
-            t2 = -t2;
-        }
-    }
-    let motion = Motion {
-        r1,
-        r2,
-        t1,
-        t2,
-        iterations,
-        converged,
-        g_eigenvalues: two_smallest(&g),
-        sign_margins: margins,
-        baseline_conflict: conflict,
-    };
-    let finite = motion.r1.iter().chain(motion.r2.iter()).chain(t1.iter()).chain(t2.iter()).all(|v| v.is_finite());
-    if !finite {
-        return Err(Error::degenerate("the motion computation produced non-finite values"));
-    }
-    if !converged {
-        return Err(Error::NotConverged { stage: "translation-rotation alternation (Sec. 7)", iterations });
-    }
-    Ok(motion)
+    Alternation { r1: r_ref * rot_exp(&x), r2, t: tv, iterations, converged, conflict }
 }
 
 /// `x + g - (dX + dG) gamma` with `gamma = argmin |g - dG gamma|` (Anderson, type II), by the

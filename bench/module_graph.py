@@ -16,6 +16,7 @@ Exit status 1 when there is a circle (or, with --sizes, an oversized function or
 
 import re
 import sys
+from itertools import dropwhile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -80,7 +81,8 @@ def resolve(path: str, here: str, modules: set[str], reexports: dict[str, str]) 
     parts = path.split("::")
     own = here.split("::") if here != "crate" else []
     if parts[0] == "super":
-        parts = own[:-1] + parts[1:]
+        ups = len(parts) - len(list(dropwhile(lambda part: part == "super", parts)))
+        parts = own[: len(own) - ups] + parts[ups:]
     elif parts[0] == "self":
         parts = own + parts[1:]
     elif parts[0] == "crate":

@@ -234,7 +234,7 @@ pub fn solve_motion(e: [Matrix3<f64>; 3], points: [PairPoints<'_>; 3], opts: &Mo
             return Err(Error::TooFewMatches { pair, got: p.xi.len().min(p.xj.len()), needed: MIN_SIGN_MATCHES });
         }
     }
-    let (mut e, mut t, margins) = signed_pairs(e, &points, opts.sign_rule)?;
+    let SignedPairs { mut e, mut t, margins } = signed_pairs(e, &points, opts.sign_rule)?;
     if opts.pair_weights.iter().any(|w| !(w.is_finite() && *w > 0.0)) {
         return Err(Error::invalid("motion_pair_weights", format!("must be finite and positive, got {:?}", opts.pair_weights)));
     }
@@ -289,9 +289,15 @@ pub fn solve_motion(e: [Matrix3<f64>; 3], points: [PairPoints<'_>; 3], opts: &Mo
     Ok(motion)
 }
 
-/// Each pair's E with its sign fixed, its translation direction and its sign margin, by the
-/// pair's matches under `rule`.
-fn signed_pairs(mut e: [Matrix3<f64>; 3], points: &[PairPoints<'_>; 3], rule: SignRule) -> Result<([Matrix3<f64>; 3], [Vector3<f64>; 3], [f64; 3])> {
+/// Each pair's E with its sign fixed by the pair's matches, its translation direction and the
+/// matches' agreement on the sign.
+struct SignedPairs {
+    e: [Matrix3<f64>; 3],
+    t: [Vector3<f64>; 3],
+    margins: [f64; 3],
+}
+
+fn signed_pairs(mut e: [Matrix3<f64>; 3], points: &[PairPoints<'_>; 3], rule: SignRule) -> Result<SignedPairs> {
     let mut t = [Vector3::zeros(); 3];
     let mut margins = [0.0; 3];
     match rule {
@@ -318,7 +324,7 @@ fn signed_pairs(mut e: [Matrix3<f64>; 3], points: &[PairPoints<'_>; 3], rule: Si
             }
         }
     }
-    Ok((e, t, margins))
+    Ok(SignedPairs { e, t, margins })
 }
 
 /// The paper's Rules 1 and 2 on the initial rotations.

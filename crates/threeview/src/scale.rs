@@ -54,6 +54,7 @@ struct DistanceFit<'a> {
 
 impl DistanceFit<'_> {
     /// Each track's reprojection error in the free view (`None` behind the camera).
+    #[inline]
     fn errors(&self, s: f64, w: &Vector3<f64>) -> Vec<Option<Vector2<f64>>> {
         let kr = self.k * rotation_exp(w) * self.r;
         let centre = self.anchor + self.direction * s;

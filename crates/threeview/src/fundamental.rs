@@ -448,3 +448,19 @@ fn sampson_lm(xs: &[Vector3<f64>], xps: &[Vector3<f64>], start: &V9) -> Option<V
     let f = SampsonFit::build(&fit.u, &fit.vt, fit.s2);
     f.iter().all(|v| v.is_finite()).then(|| vec9(&f).normalize())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_match_at_both_epipoles_has_no_residual_in_the_sampson_fallback() {
+        // F = diag(1, 0.5, 0): both epipoles at (0, 0, 1).
+        let (xs, xps) = ([Vector3::z(), Vector3::new(0.3, -0.2, 1.0)], [Vector3::z(), Vector3::new(-0.1, 0.4, 1.0)]);
+        let fit = SampsonFit { xs: &xs, xps: &xps };
+        let p = fit.rank_two(Matrix3::identity(), Matrix3::identity(), 0.5);
+        assert_eq!(p.residuals[0], 0.0);
+        assert!(p.residuals[1].abs() > 0.01, "{:?}", p.residuals);
+        assert_eq!(lm::Problem::cost(&fit, &p), p.residuals[1] * p.residuals[1]);
+    }
+}

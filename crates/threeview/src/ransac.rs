@@ -367,3 +367,20 @@ pub fn find_fundamental(points_i: &[[f64; 2]], points_j: &[[f64; 2]], opts: &Ran
         refined,
     })
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::cross_matrix;
+
+    #[test]
+    fn a_match_at_both_epipoles_is_no_inlier_and_scores_the_truncation() {
+        // A translation along the optical axis: both epipoles at the origin.
+        let f = cross_matrix(&Vector3::z());
+        assert_eq!(sampson_sq(&f, &[0.0, 0.0], &[0.0, 0.0]), f64::INFINITY);
+        // (3, 1) <-> (3, 1) lies on its epipolar line: error 0, an inlier.
+        let (a, b) = ([[0.0, 0.0], [3.0, 1.0]], [[0.0, 0.0], [3.0, 1.0]]);
+        assert_eq!(score(&f, &a, &b, 4.0), (4.0, 1));
+        assert_eq!(inlier_subset(&f, &a, &b, 4.0).0, vec![[3.0, 1.0]]);
+    }
+}

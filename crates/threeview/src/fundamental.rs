@@ -433,17 +433,8 @@ fn sampson_lm(xs: &[Vector3<f64>], xps: &[Vector3<f64>], start: &V9) -> Option<V
         vt = -vt;
     }
     let problem = SampsonFit { xs, xps };
-    let options = lm::Options {
-        max_iterations: 200,
-        damping: lm::Damping::Multiplied { epsilon: 1e-15 },
-        acceptance: lm::Acceptance::LowerCost,
-        initial_lambda: 1e-3,
-        decrease: 0.3,
-        min_lambda: 1e-12,
-        increase: 10.0,
-        max_lambda: f64::INFINITY,
-        max_tries: 20,
-    };
+    let schedule = lm::Schedule { initial: 1e-3, decrease: 0.3, min: 1e-12, increase: 10.0, max: f64::INFINITY, max_tries: 20 };
+    let options = lm::Options { max_iterations: 200, method: lm::Method::Marquardt { damping: lm::Damping::Multiplied { epsilon: 1e-15 }, schedule } };
     let fit = lm::minimise(&problem, problem.rank_two(u, vt, sv[1] / sv[0]), &options).params;
     let f = SampsonFit::build(&fit.u, &fit.vt, fit.s2);
     f.iter().all(|v| v.is_finite()).then(|| vec9(&f).normalize())

@@ -3,10 +3,11 @@
 //! by a step; the loop owns the damping, the acceptance of a step and the iteration count, and
 //! asks the problem whether an accepted step ends the fit.
 //!
-//! Its users differ in how they damp and accept ([`Options`] carries that): the joint
-//! refinement and the fallback fit of F damp the diagonal by a factor that falls after an
-//! accepted step and rises after a rejected one and accept a step only if it lowers the cost;
-//! the scale fit takes Gauss-Newton steps with a fixed small damping and no cost at all.
+//! Its users differ in how they damp and accept ([`Method`] carries that): the joint refinement
+//! and the fallback fit of F damp the diagonal by a factor that falls after an accepted step
+//! and rises after a rejected one and accept a step only if it lowers the cost (each with its
+//! own damping rule and schedule); the scale fit takes Gauss-Newton steps with a fixed small
+//! damping and no cost at all.
 
 use nalgebra::allocator::Allocator;
 use nalgebra::{Cholesky, DefaultAllocator, Dim, OMatrix, OVector};
@@ -19,7 +20,7 @@ where
     type Params: Clone;
 
     /// The cost at `params`; a step to a point whose cost is not finite is rejected. Only
-    /// [`Acceptance::LowerCost`] calls it: a Gauss-Newton problem needs none.
+    /// [`Method::Marquardt`] calls it: a Gauss-Newton problem needs none.
     fn cost(&self, _params: &Self::Params) -> f64 {
         f64::NAN
     }
@@ -39,50 +40,54 @@ pub(crate) struct Accepted<'a, P, D: Dim>
 where
     DefaultAllocator: Allocator<D>,
 {
-    /// The costs before and after it (`None` with [`Acceptance::Always`], which evaluates none).
+    /// The costs before and after it (`None` with [`Method::GaussNewton`], which evaluates none).
     pub costs: Option<(f64, f64)>,
     pub delta: &'a OVector<f64, D>,
     /// The parameters after it.
     pub params: &'a P,
 }
 
-/// How the normal equations are damped, `lambda` the current damping factor.
+/// How the steps are damped and taken.
 #[derive(Debug, Clone, Copy)]
-pub(crate) enum Damping {
-    /// `H_kk + lambda max(H_kk, floor)` on the diagonal.
-    Scaled { floor: f64 },
-    /// `H_kk (1 + lambda) + epsilon` on the diagonal.
-    Multiplied { epsilon: f64 },
-    /// `H + fraction max_k(H_kk) I`, the same for every step (`lambda` unused).
-    FractionOfLargest { fraction: f64 },
+pub(crate) enum Method {
+    /// Levenberg-Marquardt: a step is taken if its cost is finite and lower than the current
+    /// one; else the damping factor rises and the step is solved again.
+    Marquardt { damping: Damping, schedule: Schedule },
+    /// Gauss-Newton: every step with finite entries is taken, damped by `H + fraction max_k(H_kk) I`;
+    /// the fit stops at one that is not finite or a system that does not factorise. No cost is
+    /// evaluated.
+    GaussNewton { fraction: f64 },
 }
 
-/// Which steps are taken.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum Acceptance {
-    /// A step whose cost is finite and lower than the current one.
-    LowerCost,
-    /// Every step with finite entries (Gauss-Newton); the fit stops at one that is not.
-    Always,
+/// Marquardt's damping of the diagonal by the factor `lambda`.
+#[derive(Debug, Clone, Copy)]
+pub(crate) enum Damping {
+    /// `H_kk + lambda max(H_kk, floor)`.
+    Scaled { floor: f64 },
+    /// `H_kk (1 + lambda) + epsilon`.
+    Multiplied { epsilon: f64 },
+}
+
+/// How Marquardt's `lambda` moves.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Schedule {
+    pub initial: f64,
+    /// After a taken step, `lambda = max(lambda * decrease, min)`.
+    pub decrease: f64,
+    pub min: f64,
+    /// After a rejected step or a failed factorisation, `lambda *= increase`.
+    pub increase: f64,
+    /// An iteration gives up (no step lowers the cost) once `lambda` reaches `max` ...
+    pub max: f64,
+    /// ... or after this many tries.
+    pub max_tries: usize,
 }
 
 /// The loop's constants.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Options {
     pub max_iterations: usize,
-    pub damping: Damping,
-    pub acceptance: Acceptance,
-    /// The damping factor at the start.
-    pub initial_lambda: f64,
-    /// After an accepted step, `lambda = max(lambda * decrease, min_lambda)`.
-    pub decrease: f64,
-    pub min_lambda: f64,
-    /// After a rejected step or a failed factorisation, `lambda *= increase`.
-    pub increase: f64,
-    /// An iteration gives up (no step lowers the cost) once `lambda` reaches this ...
-    pub max_lambda: f64,
-    /// ... or after this many tries.
-    pub max_tries: usize,
+    pub method: Method,
 }
 
 /// The fitted parameters and how the fit ended.
@@ -96,28 +101,33 @@ pub(crate) struct Fit<P> {
     pub converged: bool,
 }
 
-/// Levenberg-Marquardt from `start`.
+/// Levenberg-Marquardt (or Gauss-Newton) from `start`.
 pub(crate) fn minimise<D: Dim, P: Problem<D>>(problem: &P, start: P::Params, opts: &Options) -> Fit<P::Params>
 where
     DefaultAllocator: Allocator<D, D> + Allocator<D>,
 {
+    // Gauss-Newton is one try per iteration with a damping that does not move.
+    let schedule = match opts.method {
+        Method::Marquardt { schedule, .. } => schedule,
+        Method::GaussNewton { .. } => Schedule { initial: 0.0, decrease: 1.0, min: 0.0, increase: 1.0, max: f64::INFINITY, max_tries: 1 },
+    };
+    let marquardt = matches!(opts.method, Method::Marquardt { .. });
     let mut params = start;
-    let lower_cost = opts.acceptance == Acceptance::LowerCost;
-    let mut cost = if lower_cost { problem.cost(&params) } else { f64::NAN };
-    let mut lambda = opts.initial_lambda;
+    let mut cost = if marquardt { problem.cost(&params) } else { f64::NAN };
+    let mut lambda = schedule.initial;
     for iteration in 0..opts.max_iterations {
         let (h, g) = problem.normal_equations(&params);
         let mut taken = None;
         let mut tries = 0;
-        while tries < opts.max_tries && lambda < opts.max_lambda {
+        while tries < schedule.max_tries && lambda < schedule.max {
             tries += 1;
-            let Some(chol) = Cholesky::new(damped(&h, lambda, opts.damping)) else {
-                lambda *= opts.increase;
+            let Some(chol) = Cholesky::new(damped(&h, lambda, &opts.method)) else {
+                lambda *= schedule.increase;
                 continue;
             };
             let delta = -chol.solve(&g);
             let trial = problem.step(&params, &delta);
-            if lower_cost {
+            if marquardt {
                 let trial_cost = problem.cost(&trial);
                 if trial_cost.is_finite() && trial_cost < cost {
                     taken = Some((trial, delta, Some((cost, trial_cost))));
@@ -127,7 +137,7 @@ where
                 taken = Some((trial, delta, None));
                 break;
             }
-            lambda *= opts.increase;
+            lambda *= schedule.increase;
         }
         let Some((trial, delta, costs)) = taken else {
             return Fit { params, iterations: iteration + 1, converged: true };
@@ -136,7 +146,7 @@ where
         if let Some((_, new)) = costs {
             cost = new;
         }
-        lambda = (lambda * opts.decrease).max(opts.min_lambda);
+        lambda = (lambda * schedule.decrease).max(schedule.min);
         if problem.converged(&Accepted { costs, delta: &delta, params: &params }) {
             return Fit { params, iterations: iteration + 1, converged: true };
         }
@@ -145,24 +155,24 @@ where
 }
 
 /// The damped normal matrix, each rule in its own floating-point operations.
-fn damped<D: Dim>(h: &OMatrix<f64, D, D>, lambda: f64, damping: Damping) -> OMatrix<f64, D, D>
+fn damped<D: Dim>(h: &OMatrix<f64, D, D>, lambda: f64, method: &Method) -> OMatrix<f64, D, D>
 where
     DefaultAllocator: Allocator<D, D> + Allocator<D>,
 {
     let mut out = h.clone();
-    match damping {
-        Damping::Scaled { floor } => {
+    match *method {
+        Method::Marquardt { damping: Damping::Scaled { floor }, .. } => {
             for k in 0..h.nrows() {
                 out[(k, k)] += lambda * h[(k, k)].max(floor);
             }
         }
-        Damping::Multiplied { epsilon } => {
+        Method::Marquardt { damping: Damping::Multiplied { epsilon }, .. } => {
             for k in 0..h.nrows() {
                 out[(k, k)] *= 1.0 + lambda;
                 out[(k, k)] += epsilon;
             }
         }
-        Damping::FractionOfLargest { fraction } => {
+        Method::GaussNewton { fraction } => {
             let (rows, columns) = h.shape_generic();
             out += OMatrix::<f64, D, D>::identity_generic(rows, columns) * (fraction * h.diagonal().max());
         }
@@ -201,26 +211,30 @@ mod tests {
         }
     }
 
-    fn options(damping: Damping, acceptance: Acceptance) -> Options {
-        Options { max_iterations: 200, damping, acceptance, initial_lambda: 1e-3, decrease: 0.1, min_lambda: 1e-12, increase: 10.0, max_lambda: 1e12, max_tries: 50 }
+    fn marquardt(damping: Damping) -> Method {
+        Method::Marquardt { damping, schedule: Schedule { initial: 1e-3, decrease: 0.1, min: 1e-12, increase: 10.0, max: 1e12, max_tries: 50 } }
+    }
+
+    fn options(method: Method) -> Options {
+        Options { max_iterations: 200, method }
     }
 
     #[test]
     fn every_damping_reaches_the_minimum_of_rosenbrocks_valley() {
-        for (damping, acceptance) in [
-            (Damping::Scaled { floor: 1e-12 }, Acceptance::LowerCost),
-            (Damping::Multiplied { epsilon: 1e-15 }, Acceptance::LowerCost),
-            (Damping::FractionOfLargest { fraction: 1e-9 }, Acceptance::Always),
+        for method in [
+            marquardt(Damping::Scaled { floor: 1e-12 }),
+            marquardt(Damping::Multiplied { epsilon: 1e-15 }),
+            Method::GaussNewton { fraction: 1e-9 },
         ] {
-            let fit = minimise(&Rosenbrock, Vector2::new(-1.2, 1.0), &options(damping, acceptance));
-            assert!(fit.converged && (fit.params - Vector2::new(1.0, 1.0)).norm() < 1e-9, "{damping:?}: {fit:?}");
-            assert!(fit.iterations > 2, "{damping:?}: a valley takes more than a step or two");
+            let fit = minimise(&Rosenbrock, Vector2::new(-1.2, 1.0), &options(method));
+            assert!(fit.converged && (fit.params - Vector2::new(1.0, 1.0)).norm() < 1e-9, "{method:?}: {fit:?}");
+            assert!(fit.iterations > 2, "{method:?}: a valley takes more than a step or two");
         }
     }
 
     #[test]
     fn lower_cost_steps_never_raise_the_cost_and_the_budget_ends_a_fit_unconverged() {
-        let mut opts = options(Damping::Scaled { floor: 1e-12 }, Acceptance::LowerCost);
+        let mut opts = options(marquardt(Damping::Scaled { floor: 1e-12 }));
         let mut previous = f64::INFINITY;
         for budget in 1..6 {
             opts.max_iterations = budget;
@@ -251,7 +265,7 @@ mod tests {
             }
         }
         let start = Vector2::new(0.5, -0.5);
-        let fit = minimise(&Flat, start, &options(Damping::FractionOfLargest { fraction: 1e-9 }, Acceptance::Always));
+        let fit = minimise(&Flat, start, &options(Method::GaussNewton { fraction: 1e-9 }));
         assert!(fit.converged && fit.iterations == 1 && fit.params == start, "{fit:?}");
     }
 }

@@ -162,17 +162,7 @@ pub fn rescale_from_tracks(cameras: &[Camera; 3], free: usize, anchor: usize, tr
     let mid = seeds.len() / 2;
     let start = *seeds.select_nth_unstable_by(mid, f64::total_cmp).1;
     let problem = DistanceFit { points: &points, k, r, anchor: ca, direction: d, inlier_px };
-    let options = lm::Options {
-        max_iterations: GAUSS_NEWTON_STEPS,
-        damping: lm::Damping::FractionOfLargest { fraction: 1e-9 },
-        acceptance: lm::Acceptance::Always,
-        initial_lambda: 0.0,
-        decrease: 1.0,
-        min_lambda: 0.0,
-        increase: 1.0,
-        max_lambda: f64::INFINITY,
-        max_tries: 1,
-    };
+    let options = lm::Options { max_iterations: GAUSS_NEWTON_STEPS, method: lm::Method::GaussNewton { fraction: 1e-9 } };
     let (s, w) = lm::minimise(&problem, (start, Vector3::zeros()), &options).params;
     let inliers: Vec<f64> = problem.errors(s, &w).into_iter().flatten().map(|e| e.norm_squared()).filter(|e2| *e2 <= inlier_px * inlier_px).collect();
     if inliers.len() < MIN_SCALE_TRACKS || !(s > 0.0) || !s.is_finite() {

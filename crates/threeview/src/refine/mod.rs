@@ -270,17 +270,8 @@ impl lm::Problem<Dyn> for FitProblem<'_> {
 /// The fits' Levenberg-Marquardt: Marquardt's scaled damping from 1e-4, divided by 10 after an
 /// accepted step and multiplied by 10 after a rejected one, until it reaches 1e12.
 fn lm_options(max_iterations: usize) -> lm::Options {
-    lm::Options {
-        max_iterations,
-        damping: lm::Damping::Scaled { floor: 1e-12 },
-        acceptance: lm::Acceptance::LowerCost,
-        initial_lambda: 1e-4,
-        decrease: 0.1,
-        min_lambda: 1e-12,
-        increase: 10.0,
-        max_lambda: 1e12,
-        max_tries: usize::MAX,
-    }
+    let schedule = lm::Schedule { initial: 1e-4, decrease: 0.1, min: 1e-12, increase: 10.0, max: 1e12, max_tries: usize::MAX };
+    lm::Options { max_iterations, method: lm::Method::Marquardt { damping: lm::Damping::Scaled { floor: 1e-12 }, schedule } }
 }
 
 /// One Levenberg-Marquardt fit on the selected matches. A fit in which no step lowers the cost

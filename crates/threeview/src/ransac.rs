@@ -18,6 +18,7 @@
 use crate::error::{Error, Result};
 use crate::focal::real_cubic_roots;
 use crate::fundamental::{eight_point, optimal_fundamental, OptimalOptions};
+use crate::sampson::sampson;
 use nalgebra::{Matrix3, SMatrix, Vector2, Vector3};
 use rand::rngs::StdRng;
 use rand::{Rng, SeedableRng};
@@ -69,19 +70,10 @@ pub struct RansacResult {
     pub refined: bool,
 }
 
-/// Squared Sampson distance of each match to F (pixels^2).
-pub fn sampson_sq(f: &Matrix3<f64>, a: &[f64; 2], b: &[f64; 2]) -> f64 {
-    let x = Vector3::new(a[0], a[1], 1.0);
-    let y = Vector3::new(b[0], b[1], 1.0);
-    let fx = f * x;
-    let fty = f.transpose() * y;
-    let e = y.dot(&fx);
-    let d = fx.x * fx.x + fx.y * fx.y + fty.x * fty.x + fty.y * fty.y;
-    if d > 0.0 {
-        e * e / d
-    } else {
-        f64::INFINITY
-    }
+/// Squared Sampson distance of a match to F (pixels^2), infinite where it is undefined: such
+/// a match is never an inlier and scores the truncation.
+fn sampson_sq(f: &Matrix3<f64>, a: &[f64; 2], b: &[f64; 2]) -> f64 {
+    sampson(f, &Vector3::new(a[0], a[1], 1.0), &Vector3::new(b[0], b[1], 1.0)).map_or(f64::INFINITY, |s| s.squared())
 }
 
 /// The 7-point solver: up to three F with `x_j^T F x_i = 0` through seven matches (already
@@ -374,4 +366,21 @@ pub fn find_fundamental(points_i: &[[f64; 2]], points_j: &[[f64; 2]], opts: &Ran
         local_optimisations: lo,
         refined,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::cross_matrix;
+
+    #[test]
+    fn a_match_at_both_epipoles_is_no_inlier_and_scores_the_truncation() {
+        // A translation along the optical axis: both epipoles at the origin.
+        let f = cross_matrix(&Vector3::z());
+        assert_eq!(sampson_sq(&f, &[0.0, 0.0], &[0.0, 0.0]), f64::INFINITY);
+        // (3, 1) <-> (3, 1) lies on its epipolar line: error 0, an inlier.
+        let (a, b) = ([[0.0, 0.0], [3.0, 1.0]], [[0.0, 0.0], [3.0, 1.0]]);
+        assert_eq!(score(&f, &a, &b, 4.0), (4.0, 1));
+        assert_eq!(inlier_subset(&f, &a, &b, 4.0).0, vec![[3.0, 1.0]]);
+    }
 }

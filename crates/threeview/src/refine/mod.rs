@@ -27,14 +27,24 @@
 //! the Sampson error's gradient with respect to F (chain rule below) times F's derivatives with
 //! respect to the parameters.
 
-use crate::cauchy;
+mod cauchy;
+mod lanes;
+mod pair_term;
+mod parameters;
+mod track_term;
+
 use crate::error::{Error, Result};
 use crate::frame::check_points;
-use crate::geometry::{cross_matrix, rotation_exp, rotation_maximising_trace};
-use crate::three_view::{Camera, PairMatches, PAIRS};
-use crate::pair_term::{pair_normal_sums, sampson, CentredPair};
-use crate::track_term::{self, ProjectionDerivative, Tracks, MAX_PARAMETERS};
-use nalgebra::{DMatrix, DVector, Matrix3, Matrix3x4, SMatrix, SVector, Vector2, Vector3};
+use crate::geometry::rotation_maximising_trace;
+use crate::lm;
+use crate::sampson::sampson;
+use crate::views::{Camera, PairMatches, PAIRS};
+use nalgebra::{DMatrix, DVector, Dyn, Matrix3, SMatrix, SVector, Vector2, Vector3};
+use pair_term::{pair_normal_sums, CentredPair};
+use parameters::{Layout, State};
+use track_term::{Tracks, MAX_PARAMETERS};
+
+pub use parameters::FocalFit;
 
 /// Largest `|R^T R - I|` (Frobenius) of a rotation given as input.
 pub const ORTHONORMAL_TOLERANCE: f64 = 1e-3;
@@ -57,18 +67,6 @@ pub const FUNCTION_TOLERANCE: f64 = 1e-6;
 
 /// A fit also stops when the step's norm (log focal lengths, radians, unit baseline) is below this.
 const STEP_TOLERANCE: f64 = 1e-11;
-
-/// Which focal lengths the refinement fits.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum FocalFit {
-    /// Three independent focal lengths.
-    #[default]
-    Free,
-    /// One focal length for all three cameras (started at the geometric mean of the given ones).
-    Shared,
-    /// The given focal lengths are held.
-    Held,
-}
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EpipolarOptions {
@@ -127,174 +125,10 @@ pub struct EpipolarFit {
     pub cost: f64,
 }
 
-/// The state being fitted: focal lengths, rotations and centres (camera 0 = world).
-#[derive(Debug, Clone, Copy)]
-struct State {
-    focal: [f64; 3],
-    rotation: [Matrix3<f64>; 3],
-    centre: [Vector3<f64>; 3],
-}
-
-impl State {
-    /// `F_ij` of a pair in coordinates centred on the principal points:
-    /// `D_j R_j [C_i - C_j]x R_i^T D_i` with `D = diag(1/f, 1/f, 1)` (since
-    /// `[t_ij]x R_ij = R_j [C_i - C_j]x R_i^T`). The Sampson error does not change under the
-    /// shift of origin, so it is the pixel Sampson error of the pixel F.
-    fn essential(&self, i: usize, j: usize) -> Matrix3<f64> {
-        self.rotation[j] * cross_matrix(&(self.centre[i] - self.centre[j])) * self.rotation[i].transpose()
-    }
-
-    fn fundamental(&self, i: usize, j: usize) -> Matrix3<f64> {
-        scale_rows_cols(&self.essential(i, j), self.focal[j], self.focal[i])
-    }
-
-    /// `P_k = K_k [R_k | -R_k C_k]` in coordinates centred on the principal points.
-    fn projections(&self) -> [Matrix3x4<f64>; 3] {
-        [0, 1, 2].map(|k| {
-            let mut rt = Matrix3x4::zeros();
-            rt.fixed_view_mut::<3, 3>(0, 0).copy_from(&self.rotation[k]);
-            rt.set_column(3, &(-(self.rotation[k] * self.centre[k])));
-            Matrix3::from_diagonal(&Vector3::new(self.focal[k], self.focal[k], 1.0)) * rt
-        })
-    }
-
-    fn cameras(&self, principal_points: &[Vector2<f64>; 3]) -> [Camera; 3] {
-        [0, 1, 2].map(|k| Camera {
-            focal_length: self.focal[k],
-            principal_point: principal_points[k],
-            rotation: self.rotation[k],
-            translation: -(self.rotation[k] * self.centre[k]),
-        })
-    }
-}
-
-/// `diag(1/fr, 1/fr, 1) M diag(1/fc, 1/fc, 1)`.
-fn scale_rows_cols(m: &Matrix3<f64>, fr: f64, fc: f64) -> Matrix3<f64> {
-    Matrix3::from_fn(|r, c| m[(r, c)] * if r < 2 { 1.0 / fr } else { 1.0 } * if c < 2 { 1.0 / fc } else { 1.0 })
-}
-
-/// An orthonormal basis of the plane orthogonal to the unit vector `u`.
-fn tangent_basis(u: &Vector3<f64>) -> [Vector3<f64>; 2] {
-    let helper = if u.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
-    let e1 = u.cross(&helper).normalize();
-    [e1, u.cross(&e1)]
-}
-
-/// Layout of the parameter vector: focal steps, w1, w2, C1 tangent step, C2 step.
-struct Layout {
-    n_focal: usize,
-    focal: FocalFit,
-}
-
-impl Layout {
-    fn len(&self) -> usize {
-        self.n_focal + 11
-    }
-
-    /// The focal step of camera k, if it has one.
-    fn focal_index(&self, k: usize) -> Option<usize> {
-        match self.focal {
-            FocalFit::Free => Some(k),
-            FocalFit::Shared => Some(0),
-            FocalFit::Held => None,
-        }
-    }
-
-    fn apply(&self, s: &State, delta: &DVector<f64>) -> State {
-        let mut out = *s;
-        for k in 0..3 {
-            if let Some(i) = self.focal_index(k) {
-                out.focal[k] = s.focal[k] * delta[i].exp();
-            }
-        }
-        let o = self.n_focal;
-        out.rotation[1] = rotation_exp(&Vector3::new(delta[o], delta[o + 1], delta[o + 2])) * s.rotation[1];
-        out.rotation[2] = rotation_exp(&Vector3::new(delta[o + 3], delta[o + 4], delta[o + 5])) * s.rotation[2];
-        let [e1, e2] = tangent_basis(&s.centre[1]);
-        out.centre[1] = (s.centre[1] + e1 * delta[o + 6] + e2 * delta[o + 7]).normalize();
-        out.centre[2] = s.centre[2] + Vector3::new(delta[o + 8], delta[o + 9], delta[o + 10]);
-        out
-    }
-
-    /// Derivatives of the centred projection matrices `P_k = D_k [R_k | -R_k C_k]`,
-    /// `D_k = diag(f_k, f_k, 1)`: `dP/ds_k = diag(f_k, f_k, 0) [R_k | -R_k C_k]`,
-    /// `dP/dw = D [e_a]x [R | -R C]` and `dP/dC = D [0 | -R dC]`.
-    fn projection_derivatives(&self, s: &State) -> Vec<ProjectionDerivative> {
-        let projections = s.projections();
-        let mut out = Vec::with_capacity(MAX_PARAMETERS + 2);
-        for (k, p) in projections.iter().enumerate() {
-            if let Some(parameter) = self.focal_index(k) {
-                let mut dp = *p;
-                dp.row_mut(2).fill(0.0);
-                out.push(ProjectionDerivative { parameter, view: k, dp });
-            }
-        }
-        let o = self.n_focal;
-        let unit = [Vector3::x(), Vector3::y(), Vector3::z()];
-        let scaling = |k: usize| Matrix3::from_diagonal(&Vector3::new(s.focal[k], s.focal[k], 1.0));
-        for (view, block) in [(1, o), (2, o + 3)] {
-            let rt = Matrix3::from_diagonal(&Vector3::new(1.0 / s.focal[view], 1.0 / s.focal[view], 1.0)) * projections[view];
-            for (a, ea) in unit.iter().enumerate() {
-                out.push(ProjectionDerivative { parameter: block + a, view, dp: scaling(view) * cross_matrix(ea) * rt });
-            }
-        }
-        let centre_step = |view: usize, dc: &Vector3<f64>| {
-            let mut dp = Matrix3x4::zeros();
-            dp.set_column(3, &(-(scaling(view) * (s.rotation[view] * dc))));
-            dp
-        };
-        let [t1, t2] = tangent_basis(&s.centre[1]);
-        out.push(ProjectionDerivative { parameter: o + 6, view: 1, dp: centre_step(1, &t1) });
-        out.push(ProjectionDerivative { parameter: o + 7, view: 1, dp: centre_step(1, &t2) });
-        for (a, ea) in unit.iter().enumerate() {
-            out.push(ProjectionDerivative { parameter: o + 8 + a, view: 2, dp: centre_step(2, ea) });
-        }
-        out
-    }
-
-    /// Derivatives of the centred `F_ij` with respect to every parameter.
-    fn fundamental_derivatives(&self, s: &State, i: usize, j: usize) -> Vec<Matrix3<f64>> {
-        let e = s.essential(i, j);
-        let f = scale_rows_cols(&e, s.focal[j], s.focal[i]);
-        let p = Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, 0.0));
-        let mut d = vec![Matrix3::zeros(); self.len()];
-        // dD/ds = -P D: the row scaling belongs to camera j, the column scaling to camera i.
-        if let Some(k) = self.focal_index(j) {
-            d[k] -= p * f;
-        }
-        if let Some(k) = self.focal_index(i) {
-            d[k] -= f * p;
-        }
-        let o = self.n_focal;
-        let unit = [Vector3::x(), Vector3::y(), Vector3::z()];
-        for (a, ea) in unit.iter().enumerate() {
-            let ex = cross_matrix(ea);
-            // dR_k = [e_a]x R_k: dE/dw_j = [e_a]x E, dE/dw_i = -E [e_a]x.
-            for (cam, block) in [(1, o), (2, o + 3)] {
-                let mut de = Matrix3::zeros();
-                if cam == j {
-                    de += ex * e;
-                }
-                if cam == i {
-                    de -= e * ex;
-                }
-                d[block + a] += scale_rows_cols(&de, s.focal[j], s.focal[i]);
-            }
-        }
-        // dE/dC_i = R_j [dC]x R_i^T, dE/dC_j = -R_j [dC]x R_i^T.
-        let centre_derivative = |dc: &Vector3<f64>, cam: usize| -> Matrix3<f64> {
-            let base = s.rotation[j] * cross_matrix(dc) * s.rotation[i].transpose();
-            let sign = if cam == i { 1.0 } else if cam == j { -1.0 } else { 0.0 };
-            scale_rows_cols(&(base * sign), s.focal[j], s.focal[i])
-        };
-        let [t1, t2] = tangent_basis(&s.centre[1]);
-        d[o + 6] += centre_derivative(&t1, 1);
-        d[o + 7] += centre_derivative(&t2, 1);
-        for (a, ea) in unit.iter().enumerate() {
-            d[o + 8 + a] += centre_derivative(ea, 2);
-        }
-        d
-    }
+/// A match's Sampson error, infinite where it is undefined: such a match is no inlier, and a
+/// state that puts a selected match there has an infinite cost (so LM rejects the step).
+fn sampson_or_infinite(f: &Matrix3<f64>, a: &Vector3<f64>, b: &Vector3<f64>) -> f64 {
+    sampson(f, a, b).map_or(f64::INFINITY, |s| s.error())
 }
 
 fn tracks_cost(s: &State, tracks: &Tracks, scale: f64) -> f64 {
@@ -317,7 +151,7 @@ fn robust_cost(
     let pair_cost = |k: usize| {
         let (i, j) = PAIRS[k];
         let f = s.fundamental(i, j);
-        let errors: Vec<f64> = sel[k].iter().map(|&m| sampson(&f, &pairs[k].a[m], &pairs[k].b[m])).collect();
+        let errors: Vec<f64> = sel[k].iter().map(|&m| sampson_or_infinite(&f, &pairs[k].a[m], &pairs[k].b[m])).collect();
         cauchy::cost_sum(&errors, scale)
     };
     // Concurrent parts, added in one fixed order (as `normal_equations`).
@@ -388,64 +222,62 @@ fn focal_std(state: &State, layout: &Layout, pairs: &[CentredPair; 3], sel: &[Ve
     })
 }
 
-/// One Levenberg-Marquardt fit on the selected matches. Returns the state, iterations and
-/// whether it converged.
-fn fit(
-    start: State,
-    layout: &Layout,
-    pairs: &[CentredPair; 3],
-    sel: &[Vec<usize>; 3],
-    tracks: &Tracks,
-    opts: &EpipolarOptions,
-) -> (State, usize, bool) {
-    let n = layout.len();
-    let scale = opts.loss_scale_px;
-    let mut state = start;
-    let mut cost = robust_cost(&state, pairs, sel, tracks, scale, opts.focal_prior.as_ref());
-    let mut lambda = 1e-4;
-    for iteration in 0..opts.max_iterations {
-        let (mut h, mut g) = normal_equations(&state, layout, pairs, sel, tracks, Some(scale));
-        if let Some(prior) = &opts.focal_prior {
+/// One fit's problem for [`lm::minimise`]: the selected matches and the tracks under the
+/// Cauchy loss, plus the focal prior.
+struct FitProblem<'a> {
+    layout: &'a Layout,
+    pairs: &'a [CentredPair; 3],
+    sel: &'a [Vec<usize>; 3],
+    tracks: &'a Tracks,
+    opts: &'a EpipolarOptions,
+}
+
+impl lm::Problem<Dyn> for FitProblem<'_> {
+    type Params = State;
+
+    fn cost(&self, state: &State) -> f64 {
+        // A focal length that is not positive and finite is no camera: no step goes there.
+        if !state.focal.iter().all(|f| f.is_finite() && *f > 0.0) {
+            return f64::INFINITY;
+        }
+        robust_cost(state, self.pairs, self.sel, self.tracks, self.opts.loss_scale_px, self.opts.focal_prior.as_ref())
+    }
+
+    fn normal_equations(&self, state: &State) -> (DMatrix<f64>, DVector<f64>) {
+        let (mut h, mut g) = normal_equations(state, self.layout, self.pairs, self.sel, self.tracks, Some(self.opts.loss_scale_px));
+        if let Some(prior) = &self.opts.focal_prior {
             // d(ln f_k)/d(s_k) = 1: each camera's residual has slope 1/log_sigma in its focal step.
-            for (k, r) in prior_residuals(&state, Some(prior)).iter().enumerate() {
-                if let Some(i) = layout.focal_index(k) {
+            for (k, r) in prior_residuals(state, Some(prior)).iter().enumerate() {
+                if let Some(i) = self.layout.focal_index(k) {
                     h[(i, i)] += 1.0 / (prior.log_sigma * prior.log_sigma);
                     g[i] += r / prior.log_sigma;
                 }
             }
         }
-        let mut improved = false;
-        while lambda < 1e12 {
-            let mut damped = h.clone();
-            for d in 0..n {
-                damped[(d, d)] += lambda * h[(d, d)].max(1e-12);
-            }
-            let Some(chol) = damped.cholesky() else {
-                lambda *= 10.0;
-                continue;
-            };
-            let delta = -chol.solve(&g);
-            let trial = layout.apply(&state, &delta);
-            let trial_cost = robust_cost(&trial, pairs, sel, tracks, scale, opts.focal_prior.as_ref());
-            if trial_cost.is_finite() && trial_cost < cost && trial.focal.iter().all(|f| f.is_finite() && *f > 0.0) {
-                let decrease = (cost - trial_cost) / cost.max(f64::MIN_POSITIVE);
-                state = trial;
-                cost = trial_cost;
-                lambda = (lambda * 0.1).max(1e-12);
-                improved = true;
-                if decrease < FUNCTION_TOLERANCE || delta.norm() < STEP_TOLERANCE {
-                    return (state, iteration + 1, true);
-                }
-                break;
-            }
-            lambda *= 10.0;
-        }
-        if !improved {
-            // No step decreases the cost: a minimum to within rounding.
-            return (state, iteration + 1, true);
-        }
+        (h, g)
     }
-    (state, opts.max_iterations, false)
+
+    fn step(&self, state: &State, delta: &DVector<f64>) -> State {
+        self.layout.apply(state, delta)
+    }
+
+    fn converged(&self, step: &lm::Accepted<'_, State, Dyn>) -> bool {
+        let small_decrease = step.costs.is_some_and(|(old, new)| (old - new) / old.max(f64::MIN_POSITIVE) < FUNCTION_TOLERANCE);
+        small_decrease || step.delta.norm() < STEP_TOLERANCE
+    }
+}
+
+/// The fits' Levenberg-Marquardt: Marquardt's scaled damping from 1e-4, divided by 10 after an
+/// accepted step and multiplied by 10 after a rejected one, until it reaches 1e12.
+fn lm_options(max_iterations: usize) -> lm::Options {
+    let schedule = lm::Schedule { initial: 1e-4, decrease: 0.1, min: 1e-12, increase: 10.0, max: 1e12, max_tries: usize::MAX };
+    lm::Options { max_iterations, method: lm::Method::Marquardt { damping: lm::Damping::Scaled { floor: 1e-12 }, schedule } }
+}
+
+/// One Levenberg-Marquardt fit on the selected matches. A fit in which no step lowers the cost
+/// has converged (a minimum to within rounding).
+fn fit(start: State, layout: &Layout, pairs: &[CentredPair; 3], sel: &[Vec<usize>; 3], tracks: &Tracks, opts: &EpipolarOptions) -> lm::Fit<State> {
+    lm::minimise(&FitProblem { layout, pairs, sel, tracks, opts }, start, &lm_options(opts.max_iterations))
 }
 
 fn validate(cameras: &[Camera; 3], matches: &[PairMatches<'_>; 3], opts: &EpipolarOptions) -> Result<()> {
@@ -522,7 +354,7 @@ fn select(state: &State, pairs: &[CentredPair; 3], inlier_px: f64) -> [Vec<usize
     [0, 1, 2].map(|k| {
         let (i, j) = PAIRS[k];
         let f = state.fundamental(i, j);
-        (0..pairs[k].a.len()).filter(|&m| sampson(&f, &pairs[k].a[m], &pairs[k].b[m]).abs() < inlier_px).collect()
+        (0..pairs[k].a.len()).filter(|&m| sampson_or_infinite(&f, &pairs[k].a[m], &pairs[k].b[m]).abs() < inlier_px).collect()
     })
 }
 
@@ -540,7 +372,7 @@ fn rms(state: &State, pairs: &[CentredPair; 3], sel: &[Vec<usize>; 3]) -> f64 {
     for (k, &(i, j)) in PAIRS.iter().enumerate() {
         let f = state.fundamental(i, j);
         for &m in &sel[k] {
-            sum += sampson(&f, &pairs[k].a[m], &pairs[k].b[m]).powi(2);
+            sum += sampson_or_infinite(&f, &pairs[k].a[m], &pairs[k].b[m]).powi(2);
             count += 1;
         }
     }
@@ -594,18 +426,19 @@ pub fn refine_on_matches(
     let tracks: Vec<[Vector2<f64>; 3]> =
         tracks.iter().map(|t| [0, 1, 2].map(|v| Vector2::new(t[v][0] - pp[v].x, t[v][1] - pp[v].y))).collect();
     let tracks = Tracks::new(&tracks);
-    let layout = Layout { n_focal: match opts.focal { FocalFit::Free => 3, FocalFit::Shared => 1, FocalFit::Held => 0 }, focal: opts.focal };
-    let (mut state, mut iterations, mut converged) = fit(start, &layout, &pairs, &sel, &tracks, opts);
+    let layout = Layout::new(opts.focal);
+    let first = fit(start, &layout, &pairs, &sel, &tracks, opts);
+    let (mut state, mut iterations, mut converged) = (first.params, first.iterations, first.converged);
     for _ in 0..opts.reselections {
         let reselected = select(&state, &pairs, opts.inlier_px);
         if check_counts(&reselected).is_err() || reselected == sel {
             break;
         }
         sel = reselected;
-        let (s, it, conv) = fit(state, &layout, &pairs, &sel, &tracks, opts);
-        state = s;
-        iterations += it;
-        converged = conv;
+        let next = fit(state, &layout, &pairs, &sel, &tracks, opts);
+        state = next.params;
+        iterations += next.iterations;
+        converged = next.converged;
     }
     if !state.focal.iter().chain(state.centre.iter().flat_map(|c| c.iter())).all(|v| v.is_finite()) {
         return Err(Error::NotConverged { stage: "epipolar refinement", iterations });
@@ -634,77 +467,4 @@ pub fn refine_on_matches(
             opts.focal_prior.as_ref(),
         ),
     })
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn state() -> State {
-        State {
-            focal: [900.0, 1100.0, 1300.0],
-            rotation: [Matrix3::identity(), rotation_exp(&Vector3::new(0.1, -0.3, 0.05)), rotation_exp(&Vector3::new(-0.2, 0.4, 0.1))],
-            centre: [Vector3::zeros(), Vector3::new(0.8, 0.1, 0.2).normalize(), Vector3::new(1.5, -0.4, 0.6)],
-        }
-    }
-
-    #[test]
-    fn the_derivatives_of_f_match_central_differences() {
-        for focal in [FocalFit::Free, FocalFit::Shared, FocalFit::Held] {
-            let layout = Layout { n_focal: match focal { FocalFit::Free => 3, FocalFit::Shared => 1, FocalFit::Held => 0 }, focal };
-            let s = state();
-            for (i, j) in PAIRS {
-                let analytic = layout.fundamental_derivatives(&s, i, j);
-                for p in 0..layout.len() {
-                    let h = 1e-6;
-                    let mut d = DVector::zeros(layout.len());
-                    d[p] = h;
-                    let plus = layout.apply(&s, &d).fundamental(i, j);
-                    d[p] = -h;
-                    let minus = layout.apply(&s, &d).fundamental(i, j);
-                    let numeric = (plus - minus) / (2.0 * h);
-                    let scale = s.fundamental(i, j).norm();
-                    assert!((numeric - analytic[p]).norm() < 1e-8 * scale, "{focal:?} pair ({i},{j}) parameter {p}");
-                }
-            }
-        }
-    }
-
-    /// The cost's residuals of one track.
-    fn track_residuals(projections: &[Matrix3x4<f64>; 3], track: &[Vector2<f64>; 3]) -> Option<[f64; 6]> {
-        track_term::residuals(projections, &Tracks::new(&[*track])).first().copied()
-    }
-
-    #[test]
-    fn the_track_jacobian_matches_central_differences() {
-        let s = state();
-        // A point in front of the three cameras, observed with a few pixels of noise.
-        let x = Vector3::new(0.6, -0.2, 4.0).push(1.0);
-        let track = s.projections().map(|p| {
-            let q = p * x;
-            Vector2::new(q.x / q.z, q.y / q.z)
-        });
-        let track = [track[0] + Vector2::new(2.0, -1.0), track[1] + Vector2::new(-3.0, 1.5), track[2] + Vector2::new(0.5, 2.5)];
-        for focal in [FocalFit::Free, FocalFit::Shared, FocalFit::Held] {
-            let layout = Layout { n_focal: match focal { FocalFit::Free => 3, FocalFit::Shared => 1, FocalFit::Held => 0 }, focal };
-            let (r, jac) = track_term::tests::jacobian_of(&s.projections(), &layout.projection_derivatives(&s), &track).unwrap();
-            let reference = track_residuals(&s.projections(), &track).unwrap();
-            assert!(r.iter().zip(&reference).all(|(a, b)| (a - b).abs() < 1e-9), "{r:?} against {reference:?}");
-            assert!(r.iter().any(|v| v.abs() > 0.1), "the test needs residuals that are not zero");
-            for p in 0..layout.len() {
-                let h = 1e-6;
-                let mut d = DVector::zeros(layout.len());
-                d[p] = h;
-                let plus = track_residuals(&layout.apply(&s, &d).projections(), &track).unwrap();
-                d[p] = -h;
-                let minus = track_residuals(&layout.apply(&s, &d).projections(), &track).unwrap();
-                for k in 0..6 {
-                    let numeric = (plus[k] - minus[k]) / (2.0 * h);
-                    let tolerance = 1e-6 * (1.0 + numeric.abs());
-                    assert!((numeric - jac[(k, p)]).abs() < tolerance, "{focal:?} residual {k} parameter {p}: {numeric} against {}", jac[(k, p)]);
-                }
-            }
-            assert!(jac.columns(layout.len(), MAX_PARAMETERS - layout.len()).iter().all(|&v| v == 0.0));
-        }
-    }
 }

@@ -185,7 +185,7 @@ def refine_on_matches(cameras, matches, *, initial_inliers=None, tracks=None, fo
                       focal_prior_log_sigma: float = 0.5) -> EpipolarFit:
     """Refine the focal lengths, rotations and centres of three cameras jointly on the matches
     of the pairs (0,1), (0,2), (1,2): a Cauchy-robust sum of Sampson errors of the F's the
-    cameras generate, no 3-D points (``crates/threeview/src/epipolar.rs``). Principal points are
+    cameras generate, no 3-D points (``crates/threeview/src/refine/``). Principal points are
     held.
 
     Args:

@@ -283,6 +283,17 @@ def make_world(seed: int, *, n_cameras: int | None = None, scene: str | None = N
     return world
 
 
+def world_from_cameras(cameras, points, image_size, *, noise_px: float = 1.0, outlier_share: float = 0.0, seed: int = 0,
+                       scene: str = "given", path: str = "given") -> World:
+    """A world of given cameras and scene points (hand-made cases), observed as ``make_world``
+    observes its own."""
+    rng = np.random.default_rng([seed, 30])
+    world = World(seed, scene, path, tuple(image_size), float(noise_px), float(outlier_share), "given", list(cameras),
+                  np.asarray(points, float), [], [])
+    _observe(world, rng)
+    return world
+
+
 def _observe(world: World, rng: np.random.Generator) -> None:
     """Keypoints (detections of visible points, noisy, and clutter) and each pair's matches."""
     w, h = world.image_size
@@ -321,7 +332,7 @@ def _observe(world: World, rng: np.random.Generator) -> None:
 
 # ---- identifiability from the truth ----
 
-def _sampson(F: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def sampson_distances(F: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Signed Sampson distances (pixels) of matches a (image i) -> b (image j), ``b^T F a = 0``."""
     ah = np.column_stack([a, np.ones(len(a))])
     bh = np.column_stack([b, np.ones(len(b))])
@@ -353,7 +364,7 @@ def _pair_residuals(theta, base, pairs_xy) -> np.ndarray:
     res = []
     for (a, b), (xa, xb) in pairs_xy.items():
         if len(xa):
-            res.append(_sampson(fundamental(cams[a], cams[b]), xa, xb))
+            res.append(sampson_distances(fundamental(cams[a], cams[b]), xa, xb))
     return np.concatenate(res) if res else np.zeros(0)
 
 
@@ -405,7 +416,7 @@ def pair_direction_std(a: TrueCamera, b: TrueCamera, xa: np.ndarray, xb: np.ndar
     def fun(d):
         R = _rotation(d[2:5]) @ b.R
         cb = b.centre + d[0] * p1 + d[1] * p2
-        return _sampson(fundamental(a, TrueCamera(b.K, R, -R @ cb)), xa, xb)
+        return sampson_distances(fundamental(a, TrueCamera(b.K, R, -R @ cb)), xa, xb)
 
     J = _jacobian(fun, 5)
     s = _marginal_std(J, 2, sigma)
@@ -425,7 +436,7 @@ def _separate_residuals(theta, base, pairs_xy) -> np.ndarray:
         Kb[0, 0] = Kb[1, 1] = cb.K[0, 0] * np.exp(theta[b])
         R = _rotation(theta[3 + 6 * p:6 + 6 * p]) @ cb.R
         C = cb.centre + theta[6 + 6 * p:9 + 6 * p]
-        res.append(_sampson(fundamental(TrueCamera(Ka, ca.R, ca.t), TrueCamera(Kb, R, -R @ C)), *pairs_xy[(a, b)]))
+        res.append(sampson_distances(fundamental(TrueCamera(Ka, ca.R, ca.t), TrueCamera(Kb, R, -R @ C)), *pairs_xy[(a, b)]))
     return np.concatenate(res) if res else np.zeros(0)
 
 

@@ -1,0 +1,313 @@
+"""The self-calibration's verdict measured on random worlds (issue 29): how often a focal
+length called *determined* is wrong, and how many of the identifiable cameras it covers.
+
+For each seed, ``threeview.worlds.make_world`` draws a world (scene, path, focal lengths,
+image size, noise, outliers; the matches of every pair). Then what ``threeview sfm`` does,
+without images and pycolmap: a robust F per pair (``threeview.find_fundamental``, the view
+graph's settings and edge rule), the strongest triplets per image (``select_triplets``), each
+through the robust initialiser (``initialise_triplet``; no descriptors, so no transfer
+matching), and per image ``self_calibrate`` over the triplets. The truth's identifiability
+(``threeview.worlds.identifiability``, the Cramer-Rao bound of each triplet's focal lengths)
+is recorded beside each verdict.
+
+    python bench/verdict_random.py                       # quick: 10 worlds
+    python bench/verdict_random.py --worlds 150 --jobs 2 --write   # docs/verdict_random.md
+    python bench/verdict_random.py --seeds 1234 --verbose          # replay one world
+
+Writes ``docs/verdict_random.md`` with ``--write`` and the raw records with ``--json FILE``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from collections import defaultdict
+from concurrent.futures import ProcessPoolExecutor
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+import threeview
+from threeview.errors import ThreeViewError
+from threeview.initialiser import OPTIONS
+from threeview.pipeline import PAIRS
+from threeview.sfm.calibration import self_calibrate
+from threeview.sfm.triplets import PER_IMAGE, TripletEstimate, initialise_triplet, select_triplets
+from threeview.sfm.viewgraph import MIN_INLIERS, Edge, ViewGraph, is_edge
+from threeview.worlds import IDENTIFIABLE_STD, PATH_KINDS, SCENE_KINDS, identifiability, make_world
+
+ROOT = Path(__file__).resolve().parents[1]
+WRONG = 0.02  # a determined focal length further off than this is wrong
+CLOSE = 0.01  # ... and within this it is right (coverage)
+FOCAL_BINS = ((0.4, 0.7), (0.7, 1.2), (1.2, 2.0), (2.0, 3.01))
+
+
+def focal_bin(factor: float) -> str:
+    for lo, hi in FOCAL_BINS:
+        if lo <= factor < hi:
+            return f"{lo:.1f}-{min(hi, 3.0):.1f}"
+    return "other"
+
+
+def view_graph(world, threshold: float = 1.0) -> ViewGraph:
+    """The view graph ``build_view_graph`` would build from these matches."""
+    edges, tried = {}, {}
+    for (i, j), m in world.matches.items():
+        inliers = None
+        if len(m) >= max(8, MIN_INLIERS):
+            try:
+                F, mask, _ = threeview.find_fundamental(world.keypoints[i][m[:, 0]], world.keypoints[j][m[:, 1]], threshold, 0.999,
+                                                         10_000, seed=0)
+                inliers = np.asarray(mask, bool)
+            except ThreeViewError:
+                inliers = None
+        tried[(i, j)] = (len(m), 0 if inliers is None else int(inliers.sum()))
+        if is_edge(m, inliers):
+            edges[(i, j)] = Edge(i, j, F, m, inliers)
+    return ViewGraph([tuple(world.image_size)] * world.n_cameras, [], edges, tried)
+
+
+def run_world(seed: int, per_image: int | None = PER_IMAGE) -> dict:
+    t0 = time.perf_counter()
+    world = make_world(seed)
+    w = world.image_size[0]
+    truth = world.focal_lengths
+    graph = view_graph(world)
+    selected = select_triplets(graph, per_image)
+    pp = np.tile(world.principal_point, (3, 1))
+    estimates, trip_rows = [], []
+    best_std = np.full(world.n_cameras, np.inf)  # per camera: the smallest bound over its triplets
+    best_sep = np.full(world.n_cameras, np.inf)
+    for views, strength in selected:
+        est = TripletEstimate(tuple(views), int(strength))
+        edges = [graph.edge(views[a], views[b]) for a, b in PAIRS]
+        try:
+            init = initialise_triplet([e[0] for e in edges], [world.keypoints[v] for v in views], [e[1] for e in edges],
+                                      [e[2] for e in edges], None, image_sizes=[world.image_size] * 3, principal_points=pp)
+            est.focal_lengths, est.focal_std, est.ambiguity = init.focal_lengths, init.focal_std, init.ambiguity
+            est.cameras, est.reliable, est.reasons = init.cameras, init.reliable, init.reasons
+            est.min_centre_angle_deg, est.pair_angle_deg = init.min_centre_angle_deg, init.pair_angle_deg
+        except ThreeViewError as exc:
+            est.error = f"{type(exc).__name__}: {exc}"
+        estimates.append(est)
+        idf = identifiability(world, views)
+        for k, v in enumerate(views):
+            best_std[v] = min(best_std[v], idf.focal_std[k])
+            best_sep[v] = min(best_sep[v], idf.separate_std[k])
+        errors = None if est.focal_lengths is None else [float(est.focal_lengths[k] / truth[v] - 1) for k, v in enumerate(views)]
+        trip_rows.append({"views": list(views), "reliable": bool(est.reliable), "error": est.error, "focal_error": errors,
+                          "focal_std": None if est.focal_std is None else list(est.focal_std),
+                          "crb_std": [float(x) for x in idf.focal_std], "crb_separate_std": [float(x) for x in idf.separate_std],
+                          "identifiable": [bool(x) for x in idf.identifiable], "pairs_used": list(idf.pairs_used),
+                          "reasons": list(est.reasons)})
+    cals = self_calibrate(estimates, graph.image_sizes)
+    cam_rows = []
+    for v, cal in enumerate(cals):
+        err = None if cal.focal_length is None else float(cal.focal_length / truth[v] - 1)
+        cam_rows.append({"camera": v, "true_focal": float(truth[v]), "factor": float(truth[v] / w), "focal": cal.focal_length,
+                         "rel_std": cal.rel_std, "determined": bool(cal.determined), "error": err,
+                         "crb_std": float(best_std[v]), "crb_separate_std": float(best_sep[v]),
+                         "identifiable": bool(best_std[v] < IDENTIFIABLE_STD),
+                         "triplets": len(cal.estimates), "used": sum(e.used for e in cal.estimates),
+                         "reliable_used": sum(e.used and e.reliable for e in cal.estimates), "statement": cal.statement})
+    return {"seed": seed, "describe": world.describe(), "scene": world.scene, "path": world.path, "focal_mode": world.focal_mode,
+            "image_size": list(world.image_size), "noise_px": world.noise_px, "outlier_share": world.outlier_share,
+            "n_cameras": world.n_cameras, "edges": len(graph.edges), "triplets": trip_rows, "cameras": cam_rows,
+            "seconds": time.perf_counter() - t0}
+
+
+# ---- tables ----
+
+def _pct(n: int, d: int) -> str:
+    return "-" if d == 0 else f"{100 * n / d:.1f} %"
+
+
+def triplet_table(worlds) -> list[str]:
+    rows = defaultdict(lambda: [0, 0, 0, 0, 0])  # estimates, > 2 %, within 1 %, identifiable, identifiable > 2 %
+    failed = 0
+    for wd in worlds:
+        for t in wd["triplets"]:
+            if t["focal_error"] is None:
+                failed += 1
+                continue
+            for e, ident in zip(t["focal_error"], t["identifiable"]):
+                for key in (("reliable" if t["reliable"] else "unreliable"), "all"):
+                    r = rows[key]
+                    r[0] += 1
+                    r[1] += abs(e) > WRONG
+                    r[2] += abs(e) <= CLOSE
+                    r[3] += ident
+                    r[4] += ident and abs(e) > WRONG
+    out = ["| triplet verdict | focal estimates | > 2 % wrong | within 1 % | identifiable (truth) | identifiable, > 2 % wrong |",
+           "|---|---:|---:|---:|---:|---:|"]
+    for key in ("reliable", "unreliable", "all"):
+        r = rows[key]
+        out.append(f"| {key} | {r[0]} | {r[1]} ({_pct(r[1], r[0])}) | {_pct(r[2], r[0])} | {r[3]} ({_pct(r[3], r[0])}) | "
+                   f"{r[4]} ({_pct(r[4], r[3])}) |")
+    out.append(f"\n{failed} triplet initialisations raised an error (no estimate).")
+    return out
+
+
+def camera_stats(cams) -> dict:
+    det = [c for c in cams if c["determined"]]
+    ident = [c for c in cams if c["identifiable"]]
+    return {"cameras": len(cams), "determined": len(det),
+            "wrong": sum(abs(c["error"]) > WRONG for c in det),
+            "within1": sum(abs(c["error"]) <= CLOSE for c in det),
+            "identifiable": len(ident), "ident_det": sum(c["determined"] for c in ident),
+            "ident_det_within1": sum(c["determined"] and abs(c["error"]) <= CLOSE for c in ident),
+            "nonident_det": sum(c["determined"] and not c["identifiable"] for c in cams)}
+
+
+def camera_table(groups: dict[str, list], title: str) -> list[str]:
+    out = [f"| {title} | cameras | determined | determined, > 2 % wrong (target 0) | determined, within 1 % | "
+           "identifiable (truth) | coverage: identifiable called determined (target >= 80 %) | "
+           "determined though not identifiable |",
+           "|---|---:|---:|---:|---:|---:|---:|---:|"]
+    for key, cams in groups.items():
+        s = camera_stats(cams)
+        out.append(f"| {key} | {s['cameras']} | {s['determined']} | {s['wrong']} ({_pct(s['wrong'], s['determined'])}) | "
+                   f"{_pct(s['within1'], s['determined'])} | {s['identifiable']} ({_pct(s['identifiable'], s['cameras'])}) | "
+                   f"{s['ident_det']} ({_pct(s['ident_det'], s['identifiable'])}) | {s['nonident_det']} |")
+    return out
+
+
+def worst_cases(worlds, n: int = 15) -> list[str]:
+    wrong = [(abs(c["error"]), wd, c) for wd in worlds for c in wd["cameras"] if c["determined"] and abs(c["error"]) > WRONG]
+    wrong.sort(key=lambda x: -x[0])
+    out = [f"{len(wrong)} cameras called determined are more than 2 % wrong; the worst {min(n, len(wrong))}:", "",
+           "| seed | camera | world | true f (x width) | error | stated std | estimates used (reliable) | CRB std (joint / separate F's) |",
+           "|---:|---:|---|---:|---:|---:|---:|---:|"]
+    for _, wd, c in wrong[:n]:
+        out.append(f"| {wd['seed']} | {c['camera']} | {wd['scene']} / {wd['path']}, noise {wd['noise_px']:.2f} px, "
+                   f"outliers {100 * wd['outlier_share']:.0f} %, {wd['image_size'][0]}x{wd['image_size'][1]} | "
+                   f"{c['true_focal']:.0f} px ({c['factor']:.2f}) | {100 * c['error']:+.1f} % | {100 * c['rel_std']:.2g} % | "
+                   f"{c['used']} ({c['reliable_used']}) | {100 * c['crb_std']:.2g} % / {100 * c['crb_separate_std']:.2g} % |")
+    return out
+
+
+def report(worlds, seeds, elapsed: float, jobs: int) -> str:
+    cams = [dict(c, path=wd["path"], scene=wd["scene"], seed=wd["seed"], noise=wd["noise_px"]) for wd in worlds for c in wd["cameras"]]
+    n_trip = sum(len(wd["triplets"]) for wd in worlds)
+    try:
+        commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    except OSError:
+        commit = "?"
+    cpu = sum(wd["seconds"] for wd in worlds)
+    lines = [f"Generated by `bench/verdict_random.py` on {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC at commit {commit}: "
+             f"{len(worlds)} worlds (seeds {min(seeds)}-{max(seeds)}), {len(cams)} cameras, {n_trip} triplets; "
+             f"{elapsed:.0f} s wall on {jobs} processes, {cpu:.0f} s of worker time ({cpu / max(1, len(cams)):.2f} s per camera).",
+             "", "### Triplets (`reliable`, the initialiser's verdict)", "", *triplet_table(worlds), "",
+             "### Cameras (`determined`, the self-calibration's verdict)", ""]
+    lines += camera_table({"all": cams}, "cameras")
+    lines += ["", "By path kind:", ""]
+    lines += camera_table({k: [c for c in cams if c["path"] == k] for k in PATH_KINDS}, "path")
+    lines += ["", "By true focal length (x image width):", ""]
+    lines += camera_table({b: [c for c in cams if focal_bin(c["factor"]) == b] for b in dict.fromkeys(focal_bin(lo) for lo, _ in FOCAL_BINS)},
+                          "focal")
+    lines += ["", "By scene:", ""]
+    lines += camera_table({k: [c for c in cams if c["scene"] == k] for k in SCENE_KINDS}, "scene")
+    lines += ["", "By noise (px):", ""]
+    lines += camera_table({f"{lo}-{hi}": [c for c in cams if lo <= c["noise"] < hi] for lo, hi in ((0.3, 0.6), (0.6, 1.0), (1.0, 2.01))},
+                          "noise")
+    lines += ["", "### Wrong determined cameras", "", *worst_cases(worlds)]
+    return "\n".join(lines) + "\n"
+
+
+DOC_HEAD = """# The self-calibration's verdict on random worlds (issue 29, measurement)
+
+What `self_calibrate` calls *determined* and what the initialiser calls `reliable`, measured on
+random worlds from `threeview.worlds` (not on the scenes the thresholds were tuned on), next to
+what the truth says is identifiable. Produced by `bench/verdict_random.py --write`; the
+numbers below the line are the script's. Replay a world with `--seeds SEED --verbose`.
+
+## Method
+- **Worlds** (`threeview.worlds.make_world(seed)`): 6-12 cameras; scene a plane with 0-15 %
+  relief, a room corner (box interior), a street of two facades, or an object cloud; path an
+  orbit, a forward walk along the optical axis, fixation of one point (every axis through it),
+  pure-rotation stretches (stations of 2-4 views, centres 1e-4 of the distance apart), nearly
+  collinear centres with varied aims, or the zoom set's mix (orbit, every third view fixating,
+  forward steps); focal lengths 0.4-3 x the image width, log-uniform (half the worlds one per
+  camera, a quarter all equal, a quarter stretches of 2-4 equal ones), the distance growing with
+  the focal length or (30 %) fixed; image size 640x480 to 3072x2048; Gaussian noise 0.3-2 px;
+  outlier matches 0-30 % between random keypoints (also clutter keypoints); a visible point
+  detected with probability 0.6-0.95 per image, matched with 0.9.
+- **Software** as `threeview sfm` runs it, without images and pycolmap: `find_fundamental`
+  (1 px, the view graph's settings; edges by `is_edge`), `select_triplets` (4 per image),
+  `initialise_triplet` (no descriptors: no transfer matching), `self_calibrate` per image.
+- **Identifiability from the truth** (`threeview.worlds.identifiability`): for each selected
+  triplet, the Cramer-Rao bound of its log focal lengths from the Jacobian of the noise-free
+  Sampson distances of the three pairs' true matches with respect to the three log focal
+  lengths and the motion (rotations and centres of cameras 1, 2; camera 0 the gauge; the
+  scale a null direction), the motion eliminated by the Schur complement, at the world's noise.
+  The Sampson distance is the first-order maximum-likelihood residual of a match with its 3-D
+  point eliminated, so this is the smallest standard deviation any unbiased estimator from
+  these matches can reach. A camera is *identifiable in a triplet* when that standard deviation
+  is below 1 % (a correct solver is then within 2 % at 2 sigma), and *identifiable* when it is
+  so in at least one of the triplets the software selected. Pairs whose translation direction
+  is undetermined (bound above 0.05 rad: pure rotation) are left out: their matches fix a
+  homography, which a method through fundamental matrices cannot use. On hand-made cases
+  (`tests/test_worlds.py`): forward motion, pure translation (parallel axes) and pure rotation
+  come out non-identifiable; simultaneous fixation is singular for the three F's taken
+  separately (`separate_std`, the information of the paper's Eq. 5, "the Hessian becomes
+  singular") but only 2-3x weaker than nearby generic aims for the joint model, whose shared
+  motion ties the pairs together; collinear centres with skew axes are identifiable (they leave
+  the baselines' ratio, not the focal lengths, undetermined).
+- A determined camera is **wrong** when its focal length is more than 2 % off;
+  **coverage** is the share of identifiable cameras called determined.
+
+## Results
+"""
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--worlds", type=int, default=10, help="number of worlds (seeds start, start+1, ...)")
+    ap.add_argument("--start", type=int, default=0, help="first seed")
+    ap.add_argument("--seeds", type=int, nargs="*", help="explicit seeds (instead of --worlds/--start)")
+    ap.add_argument("--jobs", type=int, default=1, help="worker processes")
+    ap.add_argument("--write", action="store_true", help="write docs/verdict_random.md")
+    ap.add_argument("--json", type=Path, help="write the raw records here")
+    ap.add_argument("--verbose", action="store_true", help="print every camera and triplet")
+    args = ap.parse_args(argv)
+    seeds = list(args.seeds) if args.seeds else list(range(args.start, args.start + args.worlds))
+    t0 = time.perf_counter()
+    worlds = []
+    if args.jobs > 1:
+        with ProcessPoolExecutor(args.jobs) as pool:
+            for k, wd in enumerate(pool.map(run_world, seeds)):
+                worlds.append(wd)
+                print(f"[{k + 1}/{len(seeds)}] {wd['describe']}: {wd['seconds']:.1f} s", file=sys.stderr, flush=True)
+    else:
+        for k, s in enumerate(seeds):
+            wd = run_world(s)
+            worlds.append(wd)
+            print(f"[{k + 1}/{len(seeds)}] {wd['describe']}: {wd['seconds']:.1f} s", file=sys.stderr, flush=True)
+    elapsed = time.perf_counter() - t0
+    if args.verbose:
+        for wd in worlds:
+            print(wd["describe"])
+            for t in wd["triplets"]:
+                fe = None if t["focal_error"] is None else [f"{100 * e:+.1f}%" for e in t["focal_error"]]
+                print(f"  triplet {t['views']} reliable={t['reliable']} err={fe} crb={[f'{100 * s:.2g}%' for s in t['crb_std']]} "
+                      f"sep={[f'{100 * s:.2g}%' for s in t['crb_separate_std']]} {t['error'] or ''} {'; '.join(t['reasons'])[:200]}")
+            for c in wd["cameras"]:
+                e = "-" if c["error"] is None else f"{100 * c['error']:+.2f} %"
+                print(f"  camera {c['camera']}: f/w {c['factor']:.2f} determined={c['determined']} err {e} "
+                      f"crb {100 * c['crb_std']:.2g} % identifiable={c['identifiable']}: {c['statement']}")
+    text = report(worlds, seeds, elapsed, args.jobs)
+    print(text)
+    if args.write:
+        (ROOT / "docs" / "verdict_random.md").write_text(DOC_HEAD + "\n" + text)
+    if args.json:
+        args.json.write_text(json.dumps(worlds, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

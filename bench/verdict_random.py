@@ -72,6 +72,22 @@ def view_graph(world, threshold: float = 1.0) -> ViewGraph:
     return ViewGraph([tuple(world.image_size)] * world.n_cameras, [], edges, tried)
 
 
+def add_track_bounds(wd: dict) -> dict:
+    """Records of a run before the track bound: the bound of its triplets (same world, same triplets)."""
+    world = make_world(wd["seed"])
+    best = np.full(world.n_cameras, np.inf)
+    for t in wd["triplets"]:
+        if "crb_track_std" not in t:
+            idf = identifiability(world, tuple(t["views"]), tracks=True)
+            t["crb_track_std"] = [float(x) for x in idf.track_std]
+        for k, v in enumerate(t["views"]):
+            best[v] = min(best[v], t["crb_track_std"][k])
+    for c in wd["cameras"]:
+        c["crb_track_std"] = float(best[c["camera"]])
+        c["identifiable_tracks"] = bool(best[c["camera"]] < IDENTIFIABLE_STD)
+    return wd
+
+
 def run_world(seed: int, per_image: int | None = PER_IMAGE) -> dict:
     t0 = time.perf_counter()
     world = make_world(seed)
@@ -83,6 +99,7 @@ def run_world(seed: int, per_image: int | None = PER_IMAGE) -> dict:
     estimates, trip_rows = [], []
     best_std = np.full(world.n_cameras, np.inf)  # per camera: the smallest bound over its triplets
     best_sep = np.full(world.n_cameras, np.inf)
+    best_track = np.full(world.n_cameras, np.inf)
     for views, strength in selected:
         est = TripletEstimate(tuple(views), int(strength))
         edges = [graph.edge(views[a], views[b]) for a, b in PAIRS]
@@ -95,14 +112,16 @@ def run_world(seed: int, per_image: int | None = PER_IMAGE) -> dict:
         except ThreeViewError as exc:
             est.error = f"{type(exc).__name__}: {exc}"
         estimates.append(est)
-        idf = identifiability(world, views)
+        idf = identifiability(world, views, tracks=True)
         for k, v in enumerate(views):
             best_std[v] = min(best_std[v], idf.focal_std[k])
             best_sep[v] = min(best_sep[v], idf.separate_std[k])
+            best_track[v] = min(best_track[v], idf.track_std[k])
         errors = None if est.focal_lengths is None else [float(est.focal_lengths[k] / truth[v] - 1) for k, v in enumerate(views)]
         trip_rows.append({"views": list(views), "reliable": bool(est.reliable), "error": est.error, "focal_error": errors,
                           "focal_std": None if est.focal_std is None else list(est.focal_std),
                           "crb_std": [float(x) for x in idf.focal_std], "crb_separate_std": [float(x) for x in idf.separate_std],
+                          "crb_track_std": [float(x) for x in idf.track_std],
                           "identifiable": [bool(x) for x in idf.identifiable], "pairs_used": list(idf.pairs_used),
                           "reasons": list(est.reasons)})
     cals = self_calibrate(estimates, graph.image_sizes)
@@ -112,6 +131,7 @@ def run_world(seed: int, per_image: int | None = PER_IMAGE) -> dict:
         cam_rows.append({"camera": v, "true_focal": float(truth[v]), "factor": float(truth[v] / w), "focal": cal.focal_length,
                          "rel_std": cal.rel_std, "determined": bool(cal.determined), "error": err,
                          "crb_std": float(best_std[v]), "crb_separate_std": float(best_sep[v]),
+                         "crb_track_std": float(best_track[v]), "identifiable_tracks": bool(best_track[v] < IDENTIFIABLE_STD),
                          "identifiable": bool(best_std[v] < IDENTIFIABLE_STD),
                          "triplets": len(cal.estimates), "used": sum(e.used for e in cal.estimates),
                          "reliable_used": sum(e.used and e.reliable for e in cal.estimates), "statement": cal.statement})
@@ -161,19 +181,88 @@ def camera_stats(cams) -> dict:
             "within1": sum(abs(c["error"]) <= CLOSE for c in det),
             "identifiable": len(ident), "ident_det": sum(c["determined"] for c in ident),
             "ident_det_within1": sum(c["determined"] and abs(c["error"]) <= CLOSE for c in ident),
-            "nonident_det": sum(c["determined"] and not c["identifiable"] for c in cams)}
+            "nonident_det": sum(c["determined"] and not c["identifiable"] for c in cams),
+            "ident_t": sum(c.get("identifiable_tracks", False) for c in cams),
+            "ident_t_det": sum(c.get("identifiable_tracks", False) and c["determined"] for c in cams)}
 
 
 def camera_table(groups: dict[str, list], title: str) -> list[str]:
     out = [f"| {title} | cameras | determined | determined, > 2 % wrong (target 0) | determined, within 1 % | "
            "identifiable (truth) | coverage: identifiable called determined (target >= 80 %) | "
-           "determined though not identifiable |",
-           "|---|---:|---:|---:|---:|---:|---:|---:|"]
+           "determined though not identifiable | identifiable with tracks | coverage with tracks |",
+           "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for key, cams in groups.items():
         s = camera_stats(cams)
         out.append(f"| {key} | {s['cameras']} | {s['determined']} | {s['wrong']} ({_pct(s['wrong'], s['determined'])}) | "
                    f"{_pct(s['within1'], s['determined'])} | {s['identifiable']} ({_pct(s['identifiable'], s['cameras'])}) | "
-                   f"{s['ident_det']} ({_pct(s['ident_det'], s['identifiable'])}) | {s['nonident_det']} |")
+                   f"{s['ident_det']} ({_pct(s['ident_det'], s['identifiable'])}) | {s['nonident_det']} | "
+                   f"{s['ident_t']} ({_pct(s['ident_t'], s['cameras'])}) | {_pct(s['ident_t_det'], s['ident_t'])} |")
+    return out
+
+
+def honesty_table(worlds) -> list[str]:
+    """Whether the stated standard deviations are honest: |error| / stated std (a z-score; for
+    an honest Gaussian std the median is 0.67 and 4.6 % are above 2) and the stated std against
+    the truth's Cramer-Rao bound (an efficient estimator's std; the ratio below 1 is
+    overconfidence)."""
+    def row(name, z, ratio):
+        z, ratio = np.asarray(z, float), np.asarray(ratio, float)
+        z, ratio = z[np.isfinite(z)], ratio[np.isfinite(ratio) & (ratio > 0)]
+        if not len(z):
+            return f"| {name} | 0 | - | - | - | - |"
+        med_r = f"{np.median(ratio):.2f}" if len(ratio) else "-"
+        return (f"| {name} | {len(z)} | {np.median(z):.2f} | {100 * np.mean(z > 2):.1f} % | {100 * np.mean(z > 5):.1f} % | "
+                f"{med_r} |")
+    rel_z, rel_r, unr_z, unr_r = [], [], [], []
+    for wd in worlds:
+        for t in wd["triplets"]:
+            if t["focal_error"] is None or t["focal_std"] is None:
+                continue
+            for e, s, c in zip(t["focal_error"], t["focal_std"], t.get("crb_track_std", t["crb_std"])):
+                (rel_z if t["reliable"] else unr_z).append(abs(np.log1p(e)) / s if s > 0 else np.inf)
+                (rel_r if t["reliable"] else unr_r).append(s / c if np.isfinite(c) and c > 0 else np.nan)
+    cams = [c for wd in worlds for c in wd["cameras"] if c["determined"]]
+    cz = [abs(np.log1p(c["error"])) / c["rel_std"] for c in cams if c["rel_std"]]
+    cb = [c.get("crb_track_std", c["crb_std"]) for c in cams if c["rel_std"]]
+    cr = [c["rel_std"] / b if np.isfinite(b) else np.nan for c, b in zip([c for c in cams if c["rel_std"]], cb)]
+    return ["| estimates | count | median \|error\| / stated std | > 2 stated std | > 5 stated std | median stated std / CRB std (with tracks) |",
+            "|---|---:|---:|---:|---:|---:|",
+            row("reliable triplets' focal lengths (Gauss-Newton std)", rel_z, rel_r),
+            row("unreliable triplets' focal lengths", unr_z, unr_r),
+            row("determined cameras (combined std; CRB of the best triplet)", cz, cr)]
+
+
+def rules_table(worlds) -> list[str]:
+    """Diagnostic (measured on these same records, so not a validated fix): what stricter
+    rules on top of today's ``determined`` would have called."""
+    cams = [c for wd in worlds for c in wd["cameras"]]
+    ident = [c for c in cams if c["identifiable"]]
+    rules = {
+        "today (combined std <= OPTIONS['focal_std'] = 5 %, and one reliable or two agreeing estimates)": lambda c: True,
+        "and at least one reliable triplet among the estimates used": lambda c: c["reliable_used"] >= 1,
+        "and combined std <= 1 %": lambda c: c["rel_std"] <= 0.01,
+        "and combined std x sqrt(estimates used) <= 2 % (no credit for correlated triplets)":
+            lambda c: c["rel_std"] * np.sqrt(max(1, c["used"])) <= 0.02,
+        "and combined std x sqrt(estimates used) <= 1 %": lambda c: c["rel_std"] * np.sqrt(max(1, c["used"])) <= 0.01,
+    }
+    out = ["| rule | determined | > 2 % wrong | coverage of identifiable |", "|---|---:|---:|---:|"]
+    for name, ok in rules.items():
+        det = [c for c in cams if c["determined"] and ok(c)]
+        out.append(f"| {name} | {len(det)} | {sum(abs(c['error']) > WRONG for c in det)} | "
+                   f"{_pct(sum(c['determined'] and ok(c) for c in ident), len(ident))} |")
+    by = defaultdict(lambda: [0, 0])
+    for c in cams:
+        if c["determined"]:
+            k = min(c["reliable_used"], 3)
+            by[k][0] += 1
+            by[k][1] += abs(c["error"]) > WRONG
+    out += ["", "Determined cameras by the number of reliable triplet estimates they used: "
+            + "; ".join(f"{k if k < 3 else '3 or more'}: {n} determined, {w} wrong ({_pct(w, n)})" for k, (n, w) in sorted(by.items())) + "."]
+    rel = [(t["focal_error"][k], t.get("crb_track_std", t["crb_std"])[k]) for wd in worlds for t in wd["triplets"]
+           if t["focal_error"] and t["reliable"] for k in range(3)]
+    weak = [e for e, b in rel if b >= WRONG]
+    out += ["", f"Reliable triplets' focal estimates whose truth bound (with tracks) is 2 % or more, i.e. that no solver "
+            f"could be sure to get within 2 %: {len(weak)} of {len(rel)}, of them {sum(abs(e) > WRONG for e in weak)} more than 2 % wrong."]
     return out
 
 
@@ -181,21 +270,22 @@ def worst_cases(worlds, n: int = 15) -> list[str]:
     wrong = [(abs(c["error"]), wd, c) for wd in worlds for c in wd["cameras"] if c["determined"] and abs(c["error"]) > WRONG]
     wrong.sort(key=lambda x: -x[0])
     out = [f"{len(wrong)} cameras called determined are more than 2 % wrong; the worst {min(n, len(wrong))}:", "",
-           "| seed | camera | world | true f (x width) | error | stated std | estimates used (reliable) | CRB std (joint / separate F's) |",
+           "| seed | camera | world | true f (x width) | error | stated std | estimates used (reliable) | CRB std (joint / separate F's / with tracks) |",
            "|---:|---:|---|---:|---:|---:|---:|---:|"]
     for _, wd, c in wrong[:n]:
         out.append(f"| {wd['seed']} | {c['camera']} | {wd['scene']} / {wd['path']}, noise {wd['noise_px']:.2f} px, "
                    f"outliers {100 * wd['outlier_share']:.0f} %, {wd['image_size'][0]}x{wd['image_size'][1]} | "
                    f"{c['true_focal']:.0f} px ({c['factor']:.2f}) | {100 * c['error']:+.1f} % | {100 * c['rel_std']:.2g} % | "
-                   f"{c['used']} ({c['reliable_used']}) | {100 * c['crb_std']:.2g} % / {100 * c['crb_separate_std']:.2g} % |")
+                   f"{c['used']} ({c['reliable_used']}) | {100 * c['crb_std']:.2g} % / {100 * c['crb_separate_std']:.2g} % / "
+                   f"{100 * c.get('crb_track_std', np.nan):.2g} % |")
     return out
 
 
-def report(worlds, seeds, elapsed: float, jobs: int) -> str:
+def report(worlds, seeds, elapsed: float, jobs: int, commit: str | None = None) -> str:
     cams = [dict(c, path=wd["path"], scene=wd["scene"], seed=wd["seed"], noise=wd["noise_px"]) for wd in worlds for c in wd["cameras"]]
     n_trip = sum(len(wd["triplets"]) for wd in worlds)
     try:
-        commit = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+        commit = commit or subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     except OSError:
         commit = "?"
     cpu = sum(wd["seconds"] for wd in worlds)
@@ -215,6 +305,8 @@ def report(worlds, seeds, elapsed: float, jobs: int) -> str:
     lines += ["", "By noise (px):", ""]
     lines += camera_table({f"{lo}-{hi}": [c for c in cams if lo <= c["noise"] < hi] for lo, hi in ((0.3, 0.6), (0.6, 1.0), (1.0, 2.01))},
                           "noise")
+    lines += ["", "### Are the stated standard deviations honest?", "", *honesty_table(worlds)]
+    lines += ["", "### Stricter rules, as a diagnostic", "", *rules_table(worlds)]
     lines += ["", "### Wrong determined cameras", "", *worst_cases(worlds)]
     return "\n".join(lines) + "\n"
 
@@ -258,6 +350,12 @@ numbers below the line are the script's. Replay a world with `--seeds SEED --ver
   singular") but only 2-3x weaker than nearby generic aims for the joint model, whose shared
   motion ties the pairs together; collinear centres with skew axes are identifiable (they leave
   the baselines' ratio, not the focal lengths, undetermined).
+- **With tracks** (`track_std`, the columns "identifiable with tracks"): the bound of bundle
+  adjustment on the same matches (cameras and every point, the points eliminated), which also
+  holds the trifocal information of the three-view tracks that the initialiser's refinement
+  uses. It is never above the pairwise bound (on hand-made generic triplets 10-20 % below,
+  under simultaneous fixation about half); forward motion and parallel axes stay singular.
+  The honesty table compares the stated standard deviations with it.
 - A determined camera is **wrong** when its focal length is more than 2 % off;
   **coverage** is the share of identifiable cameras called determined.
 
@@ -274,11 +372,23 @@ def main(argv=None) -> int:
     ap.add_argument("--write", action="store_true", help="write docs/verdict_random.md")
     ap.add_argument("--json", type=Path, help="write the raw records here")
     ap.add_argument("--verbose", action="store_true", help="print every camera and triplet")
+    ap.add_argument("--from-json", type=Path, help="tables of the records a previous run wrote with --json (no run)")
+    ap.add_argument("--wall", type=float, help="with --from-json: the run's wall time (s), if its records lack it")
+    ap.add_argument("--commit", help="with --from-json: the commit the records were measured at, if they lack it")
     args = ap.parse_args(argv)
     seeds = list(args.seeds) if args.seeds else list(range(args.start, args.start + args.worlds))
     t0 = time.perf_counter()
     worlds = []
-    if args.jobs > 1:
+    if args.from_json:
+        data = json.loads(args.from_json.read_text())
+        meta = data if isinstance(data, dict) else {"worlds": data, "elapsed": args.wall or float("nan"), "jobs": args.jobs}
+        worlds, seeds = meta["worlds"], [wd["seed"] for wd in meta["worlds"]]
+        if any("crb_track_std" not in c for wd in worlds for c in wd["cameras"]):
+            with ProcessPoolExecutor(max(1, args.jobs)) as pool:
+                worlds = list(pool.map(add_track_bounds, worlds))
+        t0 -= meta["elapsed"]
+        args.jobs = meta["jobs"]
+    elif args.jobs > 1:
         with ProcessPoolExecutor(args.jobs) as pool:
             for k, wd in enumerate(pool.map(run_world, seeds)):
                 worlds.append(wd)
@@ -289,6 +399,8 @@ def main(argv=None) -> int:
             worlds.append(wd)
             print(f"[{k + 1}/{len(seeds)}] {wd['describe']}: {wd['seconds']:.1f} s", file=sys.stderr, flush=True)
     elapsed = time.perf_counter() - t0
+    if args.from_json:
+        elapsed = meta["elapsed"]
     if args.verbose:
         for wd in worlds:
             print(wd["describe"])
@@ -300,12 +412,15 @@ def main(argv=None) -> int:
                 e = "-" if c["error"] is None else f"{100 * c['error']:+.2f} %"
                 print(f"  camera {c['camera']}: f/w {c['factor']:.2f} determined={c['determined']} err {e} "
                       f"crb {100 * c['crb_std']:.2g} % identifiable={c['identifiable']}: {c['statement']}")
-    text = report(worlds, seeds, elapsed, args.jobs)
+    commit = meta.get("commit", args.commit) if args.from_json else None
+    text = report(worlds, seeds, elapsed, args.jobs, commit)
     print(text)
     if args.write:
         (ROOT / "docs" / "verdict_random.md").write_text(DOC_HEAD + "\n" + text)
     if args.json:
-        args.json.write_text(json.dumps(worlds, default=float))
+        args.json.write_text(json.dumps({"worlds": worlds, "elapsed": elapsed, "jobs": args.jobs,
+                                           "commit": subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
+                                                                    capture_output=True, text=True).stdout.strip()}, default=float))
     return 0
 
 

@@ -151,3 +151,11 @@ def test_bound_scales_with_noise():
     a, b = identifiability(w, (0, 1, 2), sigma=0.5), identifiability(w, (0, 1, 2), sigma=1.0)
     assert np.allclose(b.focal_std, 2 * a.focal_std, rtol=1e-6)
     assert IDENTIFIABLE_STD == 0.01
+
+
+def test_track_bound_is_never_above_the_pairwise_bound():
+    for world in (hand(*GENERIC), hand(GENERIC[0], [ZERO] * 3)):
+        idf = identifiability(world, (0, 1, 2), tracks=True)
+        assert np.all(idf.track_std <= idf.focal_std * (1 + 1e-6)), (idf.track_std, idf.focal_std)
+    forward = identifiability(hand([[0, 0, -4.0], [0, 0, -3.4], [0, 0, -2.9]], [ZERO] * 3), (0, 1, 2), tracks=True)
+    assert np.all(forward.track_std > 1.0)

@@ -440,6 +440,48 @@ def _separate_residuals(theta, base, pairs_xy) -> np.ndarray:
     return np.concatenate(res) if res else np.zeros(0)
 
 
+def track_bound(world: World, views, usable_pairs, sigma: float) -> np.ndarray:
+    """Cramer-Rao standard deviations of the three log focal lengths from reprojection errors
+    (bundle adjustment: the cameras and every point, the points eliminated per point): the
+    information of the pairs' matches and of the three-view tracks they link, i.e. also the
+    trifocal information that pairwise epipolar geometry lacks. A point's observation counts in
+    a view when one of the ``usable_pairs`` (indices into (0,1), (0,2), (1,2)) matches it there."""
+    base = [world.cameras[v] for v in views]
+    obs: dict[int, set] = {}
+    for q, (a, b) in enumerate(((0, 1), (0, 2), (1, 2))):
+        if not usable_pairs[q]:
+            continue
+        i, j = views[a], views[b]
+        key, (ka, kb) = ((i, j), (0, 1)) if i < j else ((j, i), (1, 0))
+        m = world.matches[key][world.true_match[key]]
+        for p in world.point_ids[key[0]][m[:, 0]]:
+            obs.setdefault(int(p), set()).update((a, b))
+    pts = np.array(sorted(obs), dtype=np.int64)
+    if len(pts) == 0:
+        return np.full(3, np.inf)
+    mask = np.array([[k in obs[int(p)] for k in range(3)] for p in pts])  # (P, 3)
+    X0 = world.points[pts]
+
+    def residuals(theta, X):
+        cams = _triplet_cameras(theta, base)
+        with np.errstate(all="ignore"):
+            r = np.stack([project(c, X) for c in cams], axis=1)  # (P, 3, 2)
+        return np.where(mask[:, :, None], r, 0.0).reshape(len(X), 6)
+
+    h = 1e-6
+    A = np.stack([(residuals(e, X0) - residuals(-e, X0)) / (2 * h) for e in h * np.eye(15)], axis=2)  # (P, 6, 15)
+    scale = np.linalg.norm(X0, axis=1).max() + 1.0
+    B = np.stack([(residuals(np.zeros(15), X0 + d) - residuals(np.zeros(15), X0 - d)) / (2 * h * scale) for d in h * scale * np.eye(3)],
+                 axis=2)  # (P, 6, 3)
+    BtB = np.einsum("pki,pkj->pij", B, B)
+    BtA = np.einsum("pki,pkj->pij", B, A)
+    inv = np.linalg.pinv(BtB, rcond=1e-10)
+    info = np.einsum("pki,pkj->ij", A, A) - np.einsum("pki,pkl,plj->ij", BtA, inv, BtA)
+    w, V = np.linalg.eigh(0.5 * (info + info.T))
+    J = (np.sqrt(np.maximum(w, 0.0))[:, None] * V.T)  # J^T J = info
+    return _marginal_std(J, 3, sigma)
+
+
 @dataclass
 class Identifiability:
     #: (3,) Cramer-Rao std of each log focal length, the three pairs sharing one motion (joint).
@@ -450,9 +492,12 @@ class Identifiability:
     separate_std: np.ndarray
     pairs_used: tuple[bool, bool, bool]  # pairs (0,1), (0,2), (1,2) with usable epipolar geometry
     direction_std: tuple[float, float, float]
+    #: (3,) the bound of bundle adjustment on the same matches and the tracks they link (also
+    #: the trifocal information); None unless asked for (``tracks=True``).
+    track_std: np.ndarray | None = None
 
 
-def identifiability(world: World, views, *, sigma: float | None = None) -> Identifiability:
+def identifiability(world: World, views, *, sigma: float | None = None, tracks: bool = False) -> Identifiability:
     """Whether each camera's focal length is determined by the triplet ``views``' matches.
 
     The Cramer-Rao bound of the triplet's epipolar geometry: the noise-free Sampson distances of
@@ -495,4 +540,5 @@ def identifiability(world: World, views, *, sigma: float | None = None) -> Ident
     else:
         std = _marginal_std(_jacobian(lambda th: _pair_residuals(th, base, pairs_xy), 15), 3, sigma)
         sep = _marginal_std(_jacobian(lambda th: _separate_residuals(th, base, pairs_xy), 21), 3, sigma)
-    return Identifiability(std, std < IDENTIFIABLE_STD, sep, tuple(used), tuple(dstd))
+    track = track_bound(world, views, used, sigma) if tracks else None
+    return Identifiability(std, std < IDENTIFIABLE_STD, sep, tuple(used), tuple(dstd), track)

@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import subprocess
 import sys
 import time
@@ -34,7 +33,6 @@ import numpy as np
 
 import threeview
 from threeview.errors import ThreeViewError
-from threeview.initialiser import OPTIONS
 from threeview.pipeline import PAIRS
 from threeview.sfm.calibration import self_calibrate
 from threeview.sfm.triplets import PER_IMAGE, TripletEstimate, initialise_triplet, select_triplets

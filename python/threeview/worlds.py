@@ -403,7 +403,6 @@ def pair_direction_std(a: TrueCamera, b: TrueCamera, xa: np.ndarray, xb: np.ndar
     matches (focal lengths known, rotation a nuisance): large for (near) pure rotation."""
     if len(xa) < 8:
         return np.inf
-    base = [a, b]
     C = b.centre - a.centre
     baseline = np.linalg.norm(C)
     if baseline == 0:

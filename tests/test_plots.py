@@ -63,10 +63,10 @@ def test_figures_are_cropped_to_what_is_drawn(tmp_path):
     import matplotlib
 
     matplotlib.use("Agg")
-    plt, (fig, ax) = plots._figure(figsize=(6, 4))
+    plt, (fig, ax) = plots.new_figure(figsize=(6, 4))
     ax.plot([0, 1], [0, 1])
     ax.set_title("a title")
-    picture = cv2.imread(str(plots._save(plt, fig, tmp_path / "f.png")))
+    picture = cv2.imread(str(plots.save_figure(plt, fig, tmp_path / "f.png")))
     assert picture.shape[0] < 4 * plots.DPI and picture.shape[1] < 6 * plots.DPI
     ink = np.argwhere((picture != 255).any(axis=2))
     pad = plots.CROP_PAD_PX

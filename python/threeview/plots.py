@@ -29,7 +29,7 @@ DPI = 110
 CROP_PAD_PX = 11
 
 
-def _figure(*args, **kw):
+def new_figure(*args, **kw):
     import matplotlib
 
     matplotlib.use("Agg")
@@ -38,7 +38,7 @@ def _figure(*args, **kw):
     return plt, plt.subplots(*args, dpi=DPI, **kw)
 
 
-def _save(plt, fig, path: Path) -> Path:
+def save_figure(plt, fig, path: Path) -> Path:
     """The figure as PNG, cropped to what is drawn plus a margin of ``CROP_PAD_PX``. This is the
     picture of ``savefig(bbox_inches="tight")`` (matplotlib's default margins leave room for the
     labels), which drew the figure twice and took a third of the plotting."""
@@ -190,17 +190,17 @@ def _emptiest_corner(u: np.ndarray, v: np.ndarray, u_lim, v_lim) -> str:
 
 def plot_points(cloud, cameras, path: Path, title: str = "initial points") -> Path:
     """Front and side views of the converged points coloured by source (Fig. 12(a))."""
-    plt, (fig, axes) = _figure(1, 2, figsize=(13, 6))
+    plt, (fig, axes) = new_figure(1, 2, figsize=(13, 6))
     ok = cloud.converged
     sets = [(cloud.xyz[ok & (cloud.source == k)], SOURCE_COLOURS[k], f"{SOURCE_NAMES[k]} ({int(np.sum(ok & (cloud.source == k)))})")
             for k in (THREE_VIEW, 0, 1, 2)]
     _views(axes, sets, cameras, title)
-    return _save(plt, fig, path)
+    return save_figure(plt, fig, path)
 
 
 def plot_two_view(reconstructions, path: Path) -> Path:
     """Each pair's own two-view reconstruction (Fig. 12(b)-(d)): [(pair, xyz or None, text)]."""
-    plt, (fig, axes) = _figure(2, 3, figsize=(16, 10))
+    plt, (fig, axes) = new_figure(2, 3, figsize=(16, 10))
     for col, (pair, xyz, cameras, text) in enumerate(reconstructions):
         top, bottom = axes[0, col], axes[1, col]
         if xyz is None:
@@ -210,14 +210,14 @@ def plot_two_view(reconstructions, path: Path) -> Path:
             continue
         _views((top, bottom), [(xyz, SOURCE_COLOURS[col], f"pair {pair[0]}{pair[1]} ({len(xyz)})")], cameras, f"two-view {pair[0]}-{pair[1]}")
         top.set_title(f"two-view {pair[0]}-{pair[1]}: {text}", fontsize=9)
-    return _save(plt, fig, path)
+    return save_figure(plt, fig, path)
 
 
 def plot_refinement(rec, path: Path) -> Path:
     """Initial and refined points together (Fig. 15), front and side, and the histogram of the
     reprojection errors before and after bundle adjustment."""
     r = rec.refinement
-    plt, (fig, axes) = _figure(1, 3, figsize=(18, 6))
+    plt, (fig, axes) = new_figure(1, 3, figsize=(18, 6))
     kept = r.kept
     init = rec.points.xyz[kept]
     _views(axes[:2], [(init, "#1f77b4", f"initial ({len(init)})"), (r.xyz[kept], "#d62728", "refined")], r.cameras, "initial and refined")
@@ -232,7 +232,7 @@ def plot_refinement(rec, path: Path) -> Path:
     axes[2].set_ylabel("observations")
     axes[2].legend(loc="upper right")  # the errors pile up at the left
     axes[2].set_title(f"bundle adjustment: {r.iterations} iterations, {r.termination}", fontsize=10)
-    return _save(plt, fig, path)
+    return save_figure(plt, fig, path)
 
 
 def _frustum(camera, size: tuple[int, int], depth: float) -> np.ndarray:

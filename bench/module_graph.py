@@ -19,6 +19,8 @@ import sys
 from itertools import dropwhile
 from pathlib import Path
 
+from import_graph import circles  # the same Tarjan search over a module graph
+
 ROOT = Path(__file__).resolve().parent.parent
 SRC = ROOT / "crates" / "threeview" / "src"
 MAX_FUNCTION_LINES = 120
@@ -115,37 +117,6 @@ def graph() -> dict[str, set[str]]:
         targets = {resolve(p, here, modules, reexports) for p in use_paths(strip_comments(f.read_text()))}
         edges[here] = {t for t in targets if t is not None and t != here and t != "crate"}
     return edges
-
-
-def circles(edges: dict[str, set[str]]) -> list[list[str]]:
-    """Strongly connected sets of more than one module (Tarjan)."""
-    index, low, stack, on_stack, out = {}, {}, [], set(), []
-
-    def visit(v: str) -> None:
-        index[v] = low[v] = len(index)
-        stack.append(v)
-        on_stack.add(v)
-        for w in edges.get(v, ()):
-            if w not in index:
-                visit(w)
-                low[v] = min(low[v], low[w])
-            elif w in on_stack:
-                low[v] = min(low[v], index[w])
-        if low[v] == index[v]:
-            component = []
-            while True:
-                w = stack.pop()
-                on_stack.discard(w)
-                component.append(w)
-                if w == v:
-                    break
-            if len(component) > 1:
-                out.append(sorted(component))
-
-    for v in sorted(edges):
-        if v not in index:
-            visit(v)
-    return out
 
 
 def floors(edges: dict[str, set[str]]) -> dict[str, int]:

@@ -118,3 +118,20 @@ def test_the_cli_names_its_flag_for_the_checks_that_need_the_images(tmp_path, ca
     assert cli.main(["reconstruct", *paths, "-o", str(tmp_path / "out"), "--known-focal", "1e6"]) == 2
     assert "invalid --known-focal: [1000000.0] px is outside" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_an_sfm_mask_from_the_api_is_read_and_checked_as_the_clis(tmp_path):
+    import cv2
+
+    grey = np.zeros((40, 50), np.uint8)
+    grey[10:30, 5:45] = 200
+    from_array = SfmOptions(mask=grey).mask
+    assert from_array.dtype == np.uint8 and set(np.unique(from_array)) == {0, 1}
+    assert (from_array == (grey > 0)).all()
+    cv2.imwrite(str(tmp_path / "mask.png"), grey)
+    assert (SfmOptions(mask=str(tmp_path / "mask.png")).mask == from_array).all()
+    with pytest.raises(InvalidInputError, match="no pixel is marked usable") as empty:
+        SfmOptions(mask=np.zeros((40, 50)))
+    assert empty.value.argument == "mask"
+    with pytest.raises(InvalidInputError, match=r"expected an \(H, W\) numeric array"):
+        SfmOptions(mask=np.ones((40, 50, 3)))

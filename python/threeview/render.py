@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .synthetic import TrueCamera, look_at, relative_truth
+from .views import image_centres
 
 SUPERSAMPLING = 2
 
@@ -141,7 +142,7 @@ def corner_scene(
     fixation = np.array([-0.6, 0.2, 3.0])
     centres = [np.array([-0.9, -0.4, -2.6]), np.array([0.1, -0.7, -2.9]), np.array([0.6, -0.2, -2.5])]
     targets = [fixation, fixation + np.array([0.35, -0.2, 0.0]), fixation]
-    pp = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+    pp = image_centres([(w, h)])[0]
     cameras = []
     for f, c, target, roll in zip(focal_lengths, centres, targets, (0.02, -0.05, 0.04)):
         R = look_at(c, target, roll)

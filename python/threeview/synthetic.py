@@ -7,6 +7,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .views import image_centres
+
 
 def skew(v: np.ndarray) -> np.ndarray:
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
@@ -100,7 +102,7 @@ def random_scene(
     or more of them form a fixating set), the others at random offsets of size ``aim_offset``."""
     w, h = image_size
     size = max(w, h)
-    pp = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+    pp = image_centres([(w, h)])[0]
     if focal_lengths is None:
         focal_lengths = rng.uniform(0.5, 2.0, size=3) * size
     cams = []

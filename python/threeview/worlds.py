@@ -26,6 +26,7 @@ from itertools import combinations
 import numpy as np
 
 from .synthetic import TrueCamera, look_at, skew
+from .views import image_centres
 
 SCENE_KINDS = ("plane", "corner", "street", "object")
 PATH_KINDS = ("orbit", "forward", "fixation", "rotation", "collinear", "mixed")
@@ -71,8 +72,7 @@ class World:
 
     @property
     def principal_point(self) -> np.ndarray:
-        w, h = self.image_size
-        return np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+        return image_centres([self.image_size])[0]
 
     def project(self, v: int, X: np.ndarray | None = None) -> np.ndarray:
         return project(self.cameras[v], self.points if X is None else X)
@@ -112,8 +112,8 @@ def fundamental(a: TrueCamera, b: TrueCamera) -> np.ndarray:
 
 
 def camera(f: float, image_size, centre, R) -> TrueCamera:
-    w, h = image_size
-    K = np.array([[f, 0.0, (w - 1) / 2.0], [0.0, f, (h - 1) / 2.0], [0.0, 0.0, 1.0]])
+    cx, cy = image_centres([image_size])[0]
+    K = np.array([[f, 0.0, cx], [0.0, f, cy], [0.0, 0.0, 1.0]])
     R = np.asarray(R, float)
     return TrueCamera(K, R, -R @ np.asarray(centre, float))
 

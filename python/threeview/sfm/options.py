@@ -11,6 +11,7 @@ import numpy as np
 
 from ..errors import InvalidInputError
 from ..features import CONTRAST_THRESHOLD
+from ..images import read_mask
 from ..options import positive_number
 from .triplets import PER_IMAGE
 
@@ -42,7 +43,7 @@ class SfmOptions:
     max_size: int | None = 1536
     threshold: float = 1.0
     clahe: bool = False
-    mask: np.ndarray | None = None
+    mask: np.ndarray | str | None = None  # an (H, W) array or an image file; read as 0/1 when made
     step: int = 1
     keyframes: bool | None = None
     #: "incremental" (pycolmap's incremental mapping seeded with the best triplet) or "global" (GLOMAP).
@@ -57,6 +58,9 @@ class SfmOptions:
     verbose: bool = True
 
     def __post_init__(self) -> None:
+        if self.mask is not None:
+            # The one mask reader, as for the CLI's --mask: a file or an array, non-zero = use.
+            object.__setattr__(self, "mask", read_mask(self.mask, "mask", "mask"))
         self.validate()
 
     def validate(self) -> None:

@@ -8,6 +8,7 @@ import numpy as np
 
 from ..render import corner_scene, render_noisy
 from ..synthetic import TrueCamera, look_at
+from ..views import image_centres
 
 
 def zoom_set(n_views: int = 30, image_size: tuple[int, int] = (640, 480), *, focal_range=(0.6, 1.8), seed: int = 0,
@@ -21,7 +22,7 @@ def zoom_set(n_views: int = 30, image_size: tuple[int, int] = (640, 480), *, foc
     planes = corner_scene(seed=seed, image_size=(64, 48)).planes
     w, h = image_size
     size = max(w, h)
-    pp = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+    pp = image_centres([(w, h)])[0]
     fixation = np.array([-0.4, 0.0, 3.0])
     cameras = []
     for k in range(n_views):
@@ -51,7 +52,8 @@ def walk(n_frames: int = 10, image_size: tuple[int, int] = (320, 240), *, focal_
     planes = corner_scene(seed=seed, image_size=(64, 48)).planes
     w, h = image_size
     f = focal_factor * max(w, h)
-    K = np.array([[f, 0, (w - 1) / 2.0], [0, f, (h - 1) / 2.0], [0, 0, 1.0]])
+    cx, cy = image_centres([(w, h)])[0]
+    K = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1.0]])
     cameras = []
     for s in np.linspace(0.0, 1.0, n_frames):
         centre = np.array([-0.9 + 1.4 * s, -0.4 + 0.2 * s, -2.4 + 0.9 * s])

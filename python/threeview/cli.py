@@ -15,6 +15,7 @@ import numpy as np
 
 from . import __version__
 from .errors import InvalidInputError, ThreeViewError
+from .lens import CAMERA_MODELS, DEFAULT_CAMERA_MODEL
 from .features import CONTRAST_THRESHOLD, N_FEATURES
 from .options import ReconstructOptions
 from .outputs import OutputFolder
@@ -303,7 +304,7 @@ def _sfm(args: argparse.Namespace) -> int:
 
     mask = None if args.mask is None else read_mask(args.mask, "mask", "mask")
     with _as_cli_options():
-        options = sfm.SfmOptions(camera=args.camera, window=args.window, sequence=args.sequence, per_image=args.triplets_per_image or None,
+        options = sfm.SfmOptions(camera=args.camera, camera_model=args.camera_model, window=args.window, sequence=args.sequence, per_image=args.triplets_per_image or None,
                                  focal_prior=args.focal_prior, use_exif=not args.ignore_exif, known_focal=args.known_focal,
                                  principal_point=args.principal_point, n_features=args.features, contrast_threshold=args.contrast_threshold, max_size=args.max_size or None,
                                  threshold=args.threshold, clahe=args.clahe, mask=mask, step=args.step,
@@ -328,6 +329,8 @@ def _sfm(args: argparse.Namespace) -> int:
     for cam in result.report["cameras"]:
         if not cam["determined"] or len(result.report["cameras"]) == 1:
             print(f"camera of {', '.join(cam['images'][:3])}{' ...' if len(cam['images']) > 3 else ''}: {cam['statement']}")
+    for lens in result.report["lenses"]:
+        print(f"lens of {len(lens['images'])} images: {lens['statement']}" + (f" ({lens['doubt']})" if lens["doubt"] else ""))
     print(f"\nregistered {result.report['registered'] or 0} of {len(result.names)} images; wrote {len(result.report['files'])} outputs to {args.out}/")
     return 0
 
@@ -407,6 +410,9 @@ def _add_sfm_parser(sub) -> argparse.ArgumentParser:
                     help="output folder: written complete or not at all; an existing non-empty one is refused (see --overwrite)")
     sf.add_argument("--camera", choices=["per-image", "single"], default=None,
                     help="one focal length per image (default for photo sets) or one for all (default for videos)")
+    sf.add_argument("--camera-model", choices=list(CAMERA_MODELS), default=DEFAULT_CAMERA_MODEL,
+                    help=f"COLMAP's camera model the mapper refines (default {DEFAULT_CAMERA_MODEL}); a model with lens distortion has "
+                         "each lens's distortion self-calibrated before the triplets")
     sf.add_argument("--sequence", action="store_true", help="the images are a sequence in name order: match each with the next --window")
     sf.add_argument("--window", type=int, default=None, help="match each image with the next N only (default: every pair; videos 8)")
     sf.add_argument("--step", type=int, default=1, help="use every N-th image or video frame (default 1)")

@@ -5,6 +5,7 @@
 use pyo3::prelude::*;
 
 mod convert;
+mod distortion;
 mod fundamental;
 mod init;
 mod matching;
@@ -17,6 +18,9 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(three_view::decompose, m)?)?;
     m.add_function(wrap_pyfunction!(three_view::two_view, m)?)?;
     m.add_function(wrap_pyfunction!(three_view::two_view_focal_lengths, m)?)?;
+    m.add_function(wrap_pyfunction!(distortion::division_undistort, m)?)?;
+    m.add_function(wrap_pyfunction!(distortion::division_distort, m)?)?;
+    m.add_function(wrap_pyfunction!(distortion::estimate_division_model, m)?)?;
     m.add_function(wrap_pyfunction!(fundamental::fundamental_8point, m)?)?;
     m.add_function(wrap_pyfunction!(fundamental::fundamental_optimal, m)?)?;
     m.add_function(wrap_pyfunction!(fundamental::find_fundamental, m)?)?;

@@ -10,6 +10,7 @@
 //! - [`fundamental`]: fundamental matrices from inlier matches (8-point, EFNS maximum likelihood)
 //! - [`sampson`]: the Sampson error of a match and its gradient in F, the one definition
 //! - [`ransac`]: robust F: LO-RANSAC with DEGENSAC and the real-focal check
+//! - [`distortion`]: radial lens distortion (a division model) from the pairs, before the decomposition
 //! - [`correction`]: optimal correction of matched points (Sec. 8, Eqs. 21-24, corrected)
 //! - [`triangulation`]: 3-D points and the mirror test (Sec. 9, Eqs. 25-28)
 //! - [`tracks`], [`points`]: pairwise matches -> tracks -> reconstructed points
@@ -33,6 +34,7 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod correction;
+pub mod distortion;
 pub mod error;
 pub mod focal;
 pub mod frame;

@@ -89,6 +89,8 @@ class CameraCalibration:
     held_by_mapper: MapperHold | None = None
     #: Set when bundle adjustment moved it out of the plausible range (``sfm.run.flag_drift``).
     drift: FocalDrift | None = None
+    #: Why the lens keeps the estimate from being determined (``sfm.lenses``), else None.
+    lens_doubt: str | None = None
 
     @property
     def used_estimates(self) -> list[Estimate]:
@@ -131,6 +133,8 @@ class CameraCalibration:
 
     def _undetermined_because(self) -> str:
         used, std = self.used_estimates, self.rel_std
+        if self.lens_doubt is not None and self.focal_length is not None:
+            return f"f = {self.focal_length:.1f} px +- {100 * std:.2g} % from the triplets is {self.lens_doubt}"
         if not self.estimates:
             return "no triplet containing it could be initialised"
         if std <= OPTIONS["focal_std"] and len(used) >= 2:
@@ -170,16 +174,19 @@ def combine(estimates: list[Estimate]) -> tuple[float | None, float | None]:
 
 
 def self_calibrate(triplets: list[TripletEstimate], image_sizes, *, groups=None, focal_prior=None,
-                   shared_in_triplets: bool = False, image_priors=None, image_prior_source: str = "EXIF focal length"
-                   ) -> list[CameraCalibration]:
+                   shared_in_triplets: bool = False, image_priors=None, image_prior_source: str = "EXIF focal length",
+                   lens_doubts=None) -> list[CameraCalibration]:
     """One ``CameraCalibration`` per group of images sharing a camera (default: one per
     image). ``shared_in_triplets``: the triplets were initialised with one focal length, so
     each counts once. Each estimate's standard deviation is that of the matches combined with
     the candidates' ambiguity, inflated for an unreliable triplet (``UNRELIABLE_INFLATION``).
     ``image_priors``: per image, the focal length its file carries (None where it has none),
-    named by ``image_prior_source``; below the user's ``focal_prior``, above every guess."""
+    named by ``image_prior_source``; below the user's ``focal_prior``, above every guess.
+    ``lens_doubts``: per image, why its lens keeps a focal length from being determined (None:
+    it does not), ``sfm.lenses``."""
     groups = [[v] for v in range(len(image_sizes))] if groups is None else groups
     image_priors = [None] * len(image_sizes) if image_priors is None else list(image_priors)
+    lens_doubts = [None] * len(image_sizes) if lens_doubts is None else list(lens_doubts)
     out = []
     for images in groups:
         members = set(images)
@@ -205,10 +212,11 @@ def self_calibrate(triplets: list[TripletEstimate], image_sizes, *, groups=None,
         # ratio), and not all come from unreliable triplets of nearly collinear centres: those
         # leave the baselines' ratio to the tracks, and neighbouring ones share that weakness
         # (castle-P19's 13-16: four agreeing estimates each, 1.6-3.7 % off the truth).
-        determined = std is not None and std <= OPTIONS["focal_std"] and (
+        doubt = next((lens_doubts[v] for v in images if lens_doubts[v] is not None), None)
+        determined = doubt is None and std is not None and std <= OPTIONS["focal_std"] and (
             any(e.reliable for e in used) or (len(used) >= 2 and not all(e.collinear for e in used)))
         size = max(max(image_sizes[v]) for v in images)
-        cal = CameraCalibration(images, focal, std, determined, estimates=ests)
+        cal = CameraCalibration(images, focal, std, determined, estimates=ests, lens_doubt=doubt)
         carried = [image_priors[v] for v in images if image_priors[v] is not None]
         if carried:
             cal.image_prior, cal.image_prior_source = float(np.median(carried)), image_prior_source

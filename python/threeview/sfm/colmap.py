@@ -15,6 +15,7 @@ from ..errors import InvalidInputError
 from ..export import from_colmap_pixels, fundamental_to_colmap, pycolmap_log_level, to_colmap_pixels
 from ..features import Features
 from ..fundamental import fundamental_optimal
+from ..lens import colmap_params
 from .viewgraph import MIN_INLIERS, Edge, ViewGraph
 
 def _sift_uint8(descriptors: np.ndarray) -> np.ndarray:
@@ -22,10 +23,12 @@ def _sift_uint8(descriptors: np.ndarray) -> np.ndarray:
     return np.clip(np.round(descriptors), 0, 255).astype(np.uint8)
 
 
-def write_database(path: Path, graph: ViewGraph, names, camera_groups, focal_priors, principal_points) -> dict[int, int]:
-    """A new COLMAP database at ``path`` (an existing file is replaced) holding one
-    SIMPLE_PINHOLE camera per group of ``camera_groups`` (focal length ``focal_priors[g]``,
-    flagged as a prior, an undetermined start too: docs/sfm.md), the images, keypoints, descriptors, every match and the F inliers as
+def write_database(path: Path, graph: ViewGraph, names, camera_groups, focal_priors, principal_points,
+                   camera_model: str = "SIMPLE_PINHOLE", radial=None) -> dict[int, int]:
+    """A new COLMAP database at ``path`` (an existing file is replaced) holding one camera of
+    ``camera_model`` per group of ``camera_groups`` (focal length ``focal_priors[g]``, flagged as
+    a prior, an undetermined start too: docs/sfm.md; first radial term ``radial[g]``, default
+    0, ``lens.colmap_params``), the images, keypoints, descriptors, every match and the F inliers as
     UNCALIBRATED two-view geometries. Returns image index -> COLMAP image id."""
     import pycolmap
 
@@ -35,8 +38,9 @@ def write_database(path: Path, graph: ViewGraph, names, camera_groups, focal_pri
     image_ids = {}
     for g, images in enumerate(camera_groups):
         w, h = graph.image_sizes[images[0]]
-        cx, cy = to_colmap_pixels(principal_points[images[0]])
-        cam = pycolmap.Camera(model="SIMPLE_PINHOLE", width=int(w), height=int(h), params=[float(focal_priors[g]), cx, cy], camera_id=g + 1)
+        params = colmap_params(camera_model, focal_priors[g], to_colmap_pixels(principal_points[images[0]]),
+                               0.0 if radial is None else radial[g])
+        cam = pycolmap.Camera(model=camera_model, width=int(w), height=int(h), params=params, camera_id=g + 1)
         cam.has_prior_focal_length = True
         rec.add_camera_with_trivial_rig(cam)
         for v in images:
@@ -217,7 +221,7 @@ def _bundle_adjust(model, camera_ids, *, refine_principal_point: bool, threads: 
     opts = pycolmap.BundleAdjustmentOptions()
     opts.refine_focal_length = True
     opts.refine_principal_point = refine_principal_point
-    opts.refine_extra_params = False
+    opts.refine_extra_params = True
     opts.ceres.solver_options.num_threads = threads or -1
     config = pycolmap.BundleAdjustmentConfig()
     for image_id in model.reg_image_ids():
@@ -236,9 +240,9 @@ def _one_camera_principal_point(model, camera_ids, threads: int = 0):
 
     first = model.cameras[camera_ids[0]]
     one = pycolmap.Reconstruction()
-    focal = float(np.median([model.cameras[c].params[0] for c in camera_ids]))
-    one.add_camera_with_trivial_rig(pycolmap.Camera(model="SIMPLE_PINHOLE", width=first.width, height=first.height,
-                                                    params=[focal, first.principal_point_x, first.principal_point_y], camera_id=1))
+    params = np.median([model.cameras[c].params for c in camera_ids], axis=0)
+    one.add_camera_with_trivial_rig(pycolmap.Camera(model=first.model, width=first.width, height=first.height, params=params,
+                                                    camera_id=1))
     kept = [i for i in model.reg_image_ids() if model.image(i).camera_id in camera_ids]
     for i in kept:
         im = model.image(i)
@@ -272,8 +276,8 @@ def estimate_principal_points(model, camera_ids, threads: int = 0):
     shared_model, estimated = type(model)(model), set()
     for (w, h), cids in by_size.items():
         n = sum(images_of[c] for c in cids)
-        median = np.median([model.cameras[c].params[0] for c in cids])
-        alike = [c for c in cids if abs(model.cameras[c].params[0] / median - 1) <= SAME_FOCAL]
+        median = np.median([model.cameras[c].mean_focal_length() for c in cids])
+        alike = [c for c in cids if abs(model.cameras[c].mean_focal_length() / median - 1) <= SAME_FOCAL]
         n_alike = sum(images_of[c] for c in alike)
         shared = None
         if n < MIN_IMAGES_FOR_PRINCIPAL_POINT:

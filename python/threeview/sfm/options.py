@@ -12,6 +12,7 @@ import numpy as np
 from ..errors import InvalidInputError
 from ..features import CONTRAST_THRESHOLD
 from ..images import read_mask
+from ..lens import DEFAULT_CAMERA_MODEL, check_camera_model
 from ..options import positive_number
 from .triplets import PER_IMAGE
 
@@ -29,6 +30,9 @@ class SfmOptions:
 
     #: "per-image" (default for photo sets) or "single" (default for videos).
     camera: str | None = None
+    #: COLMAP's camera model the mapper refines (``lens.CAMERA_MODELS``); a model with a radial
+    #: term has each lens's distortion self-calibrated before the triplets (docs/lens.md).
+    camera_model: str = DEFAULT_CAMERA_MODEL
     #: Each image matched with the next ``window`` (None: every pair; default for videos VIDEO_WINDOW).
     window: int | None = None
     sequence: bool = False  # photo set in order: match with a window like a video
@@ -66,6 +70,7 @@ class SfmOptions:
     def validate(self) -> None:
         if self.camera not in (None, "per-image", "single"):
             raise InvalidInputError(f"invalid camera: {self.camera!r}, expected 'per-image' or 'single'", "camera")
+        check_camera_model(self.camera_model)
         if self.mapper not in MAPPERS:
             raise InvalidInputError(f"invalid mapper: {self.mapper!r}, expected 'incremental' or 'global'", "mapper")
         for name in ("focal_prior", "known_focal"):

@@ -109,7 +109,7 @@ def write_model_outputs(out: Path, model, names, image_sizes) -> list[Path]:
             pose = im.cam_from_world()
             cam = model.cameras[im.camera_id]
             pp = from_colmap_pixels([cam.principal_point_x, cam.principal_point_y])
-            cams.append(Camera(float(cam.params[0]), pp, pose.rotation.matrix(), np.asarray(pose.translation)))
+            cams.append(Camera(float(cam.mean_focal_length()), pp, pose.rotation.matrix(), np.asarray(pose.translation)))
             sizes.append(size)
     if cams:
         files.append(write_html(out / "reconstruction.html", xyz, rgb, cams, sizes, title="threeview sfm"))

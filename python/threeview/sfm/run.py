@@ -18,6 +18,7 @@ from . import colmap as colmap_io
 from .calibration import OUTLIER_SIGMAS, PLAUSIBLE_FOCAL, CameraCalibration, FocalDrift, MapperHold, self_calibrate
 from .frames import add_between_frames, nearest_keyframes
 from .inputs import ImageSet, frame_name, read_inputs
+from .lenses import calibrate_lenses, lens_groups, lens_of_images
 from .options import CalibrateOptions, SfmOptions, calibrate_call
 from .outputs import plot_focal_estimates, write_model_outputs, write_report, write_tum
 from .progress import StageTimer
@@ -56,7 +57,7 @@ class SfmResult:
         if self.model is None:
             return [None] * len(self.names)
         by = {im.name: im for im in self.model.images.values() if im.has_pose}
-        return [float(self.model.cameras[by[n].camera_id].params[0]) if n in by else None for n in self.names]
+        return [float(self.model.cameras[by[n].camera_id].mean_focal_length()) if n in by else None for n in self.names]
 
 
 def _local_executor():
@@ -144,7 +145,7 @@ def flag_drift(model, calibrations, held) -> None:
         if cal.determined or cid in held or cid not in model.cameras or not cal.focal_length or not np.isfinite(cal.rel_std or np.inf):
             continue
         cam = model.cameras[cid]
-        mapped, size = float(cam.params[0]), max(cam.width, cam.height)
+        mapped, size = float(cam.mean_focal_length()), max(cam.width, cam.height)
         z = abs(np.log(mapped / cal.focal_length)) / cal.rel_std
         if z > OUTLIER_SIGMAS and not PLAUSIBLE_FOCAL[0] <= mapped / size <= PLAUSIBLE_FOCAL[1]:
             cal.drift = FocalDrift(mapped, size, float(z))
@@ -179,7 +180,8 @@ def _image_reports(names, graph, triplets, calibrations, camera_of, model, sizes
             im = reg[name]
             pose = im.cam_from_world()
             cam = model.cameras[im.camera_id]
-            entry["mapped"] = {"focal_length": float(cam.params[0]), "focal_length_source": cal.mapped_focal_source,
+            entry["mapped"] = {"focal_length": float(cam.mean_focal_length()), "focal_length_source": cal.mapped_focal_source,
+                               "camera_model": cam.model.name, "params": [float(v) for v in cam.params],
                                "principal_point": from_colmap_pixels([cam.principal_point_x, cam.principal_point_y]).tolist(),
                                "cam_from_world_R": pose.rotation.matrix().tolist(), "cam_from_world_t": np.asarray(pose.translation).tolist()}
         else:
@@ -190,6 +192,17 @@ def _image_reports(names, graph, triplets, calibrations, camera_of, model, sizes
             entry["not_registered_because"] = why
         out.append(entry)
     return out
+
+
+def _lens_report(lens, names) -> dict:
+    est = lens.estimate
+    entry = {"images": [names[v] for v in lens.images], "statement": lens.statement, "removed_before_triplets": lens.applied,
+             "doubt": lens.doubt}
+    if est is not None:
+        entry |= {"division_lambda": est.lambda_, "division_lambda_std": est.lambda_std if np.isfinite(est.lambda_std) else None,
+                  "division_scale_px": est.scale, "corner_shift_px": est.corner_shift_px, "rms_px": est.rms_px,
+                  "rms_px_raw": est.rms_px_pinhole}
+    return entry
 
 
 def _frame_reports(images: ImageSet, names, model, mapping: ViewGraph):
@@ -211,7 +224,7 @@ def _frame_reports(images: ImageSet, names, model, mapping: ViewGraph):
 
 
 def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, stage: StageTimer, truth=None, mapping=None,
-            seed_report=None) -> SfmResult:
+            seed_report=None, lenses=()) -> SfmResult:
     names, graph, triplets, calibrations, camera_of, model = result_parts
     sizes = graph.image_sizes
     files = []
@@ -224,6 +237,8 @@ def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, 
                      "principal_point": c.principal_point_source, "mapped_focal_length": c.mapped_focal_source,
                      "image_prior": c.image_prior, "image_prior_source": c.image_prior_source or None}
                     for c in calibrations],
+        "camera_model": opts.camera_model,
+        "lenses": [_lens_report(lens, names) for lens in lenses],
         "view_graph": {"pairs_matched": len(graph.tried), "edges": len(graph.edges),
                        "pairs": [{"pair": [names[i], names[j]], "matches": m, "inliers": n, "edge": (i, j) in graph.edges}
                                  for (i, j), (m, n) in sorted(graph.tried.items())]},
@@ -319,12 +334,17 @@ def _run(source, out: Path, opts: SfmOptions, executor, truth_focal, expect_colm
                       executor=executor, window=window, threshold=opts.threshold, seed=opts.seed, verbose=opts.verbose)
         sizes = graph.image_sizes
         pp = principal_points(sizes, opts.principal_point)
+        lens_sets = [list(range(len(sizes)))] if camera == "single" else lens_groups(sizes, images.exif_focal if opts.use_exif else None)
+        lenses = stage("lens distortion", calibrate_lenses, graph, lens_sets, pp, opts.camera_model)
+        lens_of = lens_of_images(lenses, len(sizes))
         selected = select_triplets(graph, opts.per_image)
         triplets = stage("triplets", run_triplets, graph, selected, pp, focal_mode="equal-project" if camera == "single" else "free",
-                         inlier_px=opts.threshold, executor=executor, verbose=opts.verbose)
+                         inlier_px=opts.threshold, executor=executor, verbose=opts.verbose,
+                         lenses=[lens.estimate if lens is not None and lens.applied else None for lens in lens_of])
         groups = [list(range(len(sizes)))] if camera == "single" else None
         calibrations = stage("self-calibration", self_calibrate, triplets, sizes, groups=groups, focal_prior=opts.focal_prior,
-                             shared_in_triplets=camera == "single", image_priors=images.exif_focal if opts.use_exif else None)
+                             shared_in_triplets=camera == "single", image_priors=images.exif_focal if opts.use_exif else None,
+                             lens_doubts=[None if lens is None else lens.doubt for lens in lens_of])
         camera_of = [0] * len(sizes) if camera == "single" else list(range(len(sizes)))
         if opts.known_focal is not None:
             for c in calibrations:
@@ -340,8 +360,11 @@ def _run(source, out: Path, opts: SfmOptions, executor, truth_focal, expect_colm
             key_of = {f: v for v, f in enumerate(images.frame_indices)}
             nearest = [key_of[nearest_keyframes(f, images.frame_indices)[0]] for f in images.between]
             groups = [c.images + [graph.n_images + k for k, v in enumerate(nearest) if v in c.images] for c in calibrations]
+            # A lens's distortion starts the mapper's radial term where the triplets had it removed.
+            radial = [lens_of[c.images[0]].estimate.colmap_k1(c.prior) if lens_of[c.images[0]] is not None
+                      and lens_of[c.images[0]].applied else 0.0 for c in calibrations]
             ids = stage("COLMAP database", colmap_io.write_database, db, mapping, names, groups, [c.prior for c in calibrations],
-                        principal_points(mapping.image_sizes, opts.principal_point))
+                        principal_points(mapping.image_sizes, opts.principal_point), opts.camera_model, radial)
             graph.features = colmap_io.DatabaseFeatures(db, [ids[v] for v in range(graph.n_images)])
             mapping.features = colmap_io.DatabaseFeatures(db, [ids[v] for v in range(mapping.n_images)])
             graph.feature_files = mapping.feature_files = None
@@ -372,7 +395,7 @@ def _run(source, out: Path, opts: SfmOptions, executor, truth_focal, expect_colm
             write_colmap(model, out / "colmap")
             expect_colmap("colmap", model)
     return _finish((images.names, graph, triplets, calibrations, camera_of, model), out, images, opts, stage, truth_focal, mapping,
-                   seed_report)
+                   seed_report, lenses)
 
 
 def calibrate(database, options: CalibrateOptions | None = None, *, executor=None, **option_values):

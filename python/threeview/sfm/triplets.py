@@ -21,6 +21,7 @@ import numpy as np
 from ..initialiser import OPTIONS, chosen_candidate, initialise
 from ..views import PAIRS
 from ..errors import ThreeViewError
+from ..fundamental import fundamental_optimal
 from .progress import progress
 from .viewgraph import ViewGraph, load_features, save_features
 
@@ -137,14 +138,22 @@ class TripletTask:
     principal_points: np.ndarray  # (3, 2)
     inlier_px: float
     focal_mode: str
+    #: Per view, the lens distortion removed from its keypoints first (None: raw pixels).
+    lenses: tuple = (None, None, None)
 
 
 def run_triplet(task: TripletTask) -> TripletEstimate:
     """One executor task: the triplet's initialisation (a ``ThreeViewError`` is recorded, not raised)."""
     est = TripletEstimate(task.views, task.strength)
     feats = [load_features(f) for f in task.feature_files]
+    keypoints = [f.keypoints if lens is None else lens.undistort(f.keypoints) for f, lens in zip(feats, task.lenses)]
+    fundamentals = list(task.fundamentals)
     try:
-        init = initialise_triplet(list(task.fundamentals), [f.keypoints for f in feats], list(task.inlier_matches), list(task.matches),
+        for k, (a, b) in enumerate(PAIRS):
+            if task.lenses[a] is not None or task.lenses[b] is not None:  # the F of the pinhole points
+                m = task.inlier_matches[k]
+                fundamentals[k] = fundamental_optimal(keypoints[a][m[:, 0]], keypoints[b][m[:, 1]]).F
+        init = initialise_triplet(fundamentals, keypoints, list(task.inlier_matches), list(task.matches),
                                   [f.descriptors for f in feats], image_sizes=list(task.image_sizes),
                                   principal_points=task.principal_points, inlier_px=task.inlier_px, focal_mode=task.focal_mode)
     except ThreeViewError as exc:
@@ -171,28 +180,31 @@ def _feature_files(graph: ViewGraph, folder=None):
 
 
 def triplet_tasks(graph: ViewGraph, selected, principal_points, feature_files, *, focal_mode: str = "free",
-                  inlier_px: float = 1.0) -> list[TripletTask]:
+                  inlier_px: float = 1.0, lenses=None) -> list[TripletTask]:
+    """``lenses``: per image, the ``DivisionEstimate`` removed from its keypoints (None: raw)."""
     pp = np.asarray(principal_points, float)
+    lenses = [None] * graph.n_images if lenses is None else lenses
     tasks = []
     for views, strength in selected:
         edges = [graph.edge(views[a], views[b]) for a, b in PAIRS]
         tasks.append(TripletTask(tuple(views), int(strength), tuple(feature_files[v] for v in views), tuple(e[0] for e in edges),
                                  tuple(e[1] for e in edges), tuple(e[2] for e in edges), tuple(graph.image_sizes[v] for v in views),
-                                 pp[list(views)], float(inlier_px), focal_mode))
+                                 pp[list(views)], float(inlier_px), focal_mode, tuple(lenses[v] for v in views)))
     return tasks
 
 
 def run_triplets(graph: ViewGraph, selected, principal_points, *, focal_mode: str = "free", inlier_px: float = 1.0,
-                 executor=None, feature_folder=None, verbose: bool = True) -> list[TripletEstimate]:
+                 executor=None, feature_folder=None, verbose: bool = True, lenses=None) -> list[TripletEstimate]:
     """The three-view initialisation of each selected triplet on ``executor`` (default serial;
     a cluster's workers must see the graph's feature files: a graph read from a database has
     none, and its features are written into ``feature_folder`` for the run), in the order of
-    ``selected``. A failed initialisation, or a triplet whose workers kept dying, is recorded,
+    ``selected``; ``lenses``: per image, the distortion removed from its keypoints first (None:
+    raw pixels), the triplet's F's then refitted on its pairs' inliers. A failed initialisation, or a triplet whose workers kept dying, is recorded,
     not raised."""
     from ..executor import Executor
 
     with _feature_files(graph, feature_folder) as files:
-        tasks = triplet_tasks(graph, selected, principal_points, files, focal_mode=focal_mode, inlier_px=inlier_px)
+        tasks = triplet_tasks(graph, selected, principal_points, files, focal_mode=focal_mode, inlier_px=inlier_px, lenses=lenses)
         estimates: list = [None] * len(tasks)
         outcomes = (executor or Executor(workers=0)).map(run_triplet, tasks, name="triplet")
         for outcome in progress(outcomes, total=len(tasks), desc="three-view initialisations", verbose=verbose):

@@ -2,6 +2,7 @@
 //! optimised binaries took longer than running them.
 
 mod common;
+mod distortion;
 mod errors;
 mod exact;
 mod fundamental;

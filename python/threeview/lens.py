@@ -1,0 +1,130 @@
+"""Lenses: COLMAP's camera models as threeview names them, and the radial distortion
+self-calibrated from a lens's pairs before the three-view decomposition (the core's
+``distortion`` module: a one-parameter division model, Fitzgibbon 2001, docs/lens.md).
+
+The paper's decomposition needs pinhole F's. A lens that bends lines biases the F's of raw
+pixels and the focal lengths decomposed from them (a compact camera's 8-26 %), so each lens's
+distortion is estimated from the matches of its pairs first, the triplets run on undistorted
+points, and the mapper starts from the estimate converted to its model's first radial term."""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from . import _core
+from ._validate import as_points
+from .errors import InvalidInputError
+
+#: COLMAP's camera models that threeview maps with, and their parameters in COLMAP's order.
+CAMERA_MODELS = {
+    "SIMPLE_PINHOLE": ("f", "cx", "cy"),
+    "PINHOLE": ("fx", "fy", "cx", "cy"),
+    "SIMPLE_RADIAL": ("f", "cx", "cy", "k"),
+    "RADIAL": ("f", "cx", "cy", "k1", "k2"),
+    "OPENCV": ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"),
+    "OPENCV_FISHEYE": ("fx", "fy", "cx", "cy", "k1", "k2", "k3", "k4"),
+}
+#: The default: COLMAP's own, one radial term. Measured against SIMPLE_PINHOLE on undistorted
+#: and warped sets in docs/lens.md.
+DEFAULT_CAMERA_MODEL = "SIMPLE_RADIAL"
+#: Models whose radial distortion is a polynomial in the pinhole radius (``k1`` its first term),
+#: which the division model's estimate converts to; a fisheye model's is in the ray's angle.
+PERSPECTIVE_DISTORTION = ("SIMPLE_RADIAL", "RADIAL", "OPENCV")
+
+#: lambda is about the relative change of scale the lens makes at the image's corners. A lens
+#: whose |lambda| is below this is treated as a pinhole: it is the estimate's floor on scenes of
+#: a few planes, where an F can mimic some distortion (a rendered pinhole set of three planes at
+#: 320 x 240 gives +0.006 +- 0.001; fountain-P11, distributed undistorted, -0.001). Above it a
+#: pinhole model cannot explain the images (fountain-P11 warped by k1 = -0.08: lambda = -0.039,
+#: the focal lengths decomposed from raw pixels 0.4-6.5 % off).
+NEGLIGIBLE_LAMBDA = 0.01
+#: The largest standard deviation of lambda with which a focal length decomposed from the
+#: undistorted points may still be called determined: lambda is about the relative scale error
+#: at the corners, so 0.005 spends half of the 1 % that "determined" promises.
+MAX_LAMBDA_STD = 0.005
+
+
+def check_camera_model(name) -> str:
+    """``name`` if it is one of ``CAMERA_MODELS``, else an ``InvalidInputError`` naming it."""
+    if name not in CAMERA_MODELS:
+        raise InvalidInputError(f"invalid camera_model: {name!r}, expected one of {', '.join(CAMERA_MODELS)}", "camera_model")
+    return name
+
+
+class DivisionEstimate(NamedTuple):
+    """One lens's division model ``u = c + (d - c) / (1 + lambda |d - c|^2 / s^2)`` estimated
+    from its pairs, with what it explains (built by the core)."""
+
+    lambda_: float
+    lambda_std: float  # inf when the pairs do not determine it
+    centre: list  # the distortion centre, the principal point (pixels, threeview's convention)
+    scale: float  # s: half the image diagonal (pixels)
+    rms_px: float  # the inliers' RMS Sampson error, undistorted and raw
+    rms_px_pinhole: float
+    inliers: int
+    inliers_pinhole: int
+    evaluations: int
+
+    @property
+    def corner_shift_px(self) -> float:
+        """How far the model moves the image's corners (pixels; positive outwards, a barrel)."""
+        return self.scale / (1.0 + self.lambda_) - self.scale
+
+    @property
+    def visible(self) -> bool:
+        """The distortion can bias a focal length (``NEGLIGIBLE_LAMBDA``), and the pairs show it
+        (three of its standard deviations)."""
+        return abs(self.lambda_) > max(NEGLIGIBLE_LAMBDA, 3.0 * self.lambda_std)
+
+    @property
+    def determined(self) -> bool:
+        return bool(np.isfinite(self.lambda_std) and self.lambda_std <= MAX_LAMBDA_STD)
+
+    def undistort(self, pixels) -> np.ndarray:
+        """The pinhole points of distorted pixels (N, 2)."""
+        return _core.division_undistort(as_points(pixels, "pixels"), float(self.lambda_), tuple(map(float, self.centre)),
+                                        float(self.scale))
+
+    def distort(self, points) -> np.ndarray:
+        """The distorted pixels of pinhole points (N, 2); NaN where a pincushion has none."""
+        return _core.division_distort(as_points(points, "points"), float(self.lambda_), tuple(map(float, self.centre)),
+                                      float(self.scale))
+
+    def colmap_k1(self, focal_length: float) -> float:
+        """The first radial term of COLMAP's perspective models (``x_d = x_u (1 + k1 |x_u|^2)`` in
+        normalised coordinates) that matches the model to first order: ``k1 = lambda f^2 / s^2``."""
+        return float(self.lambda_ * focal_length**2 / self.scale**2)
+
+    def statement(self) -> str:
+        how = f"+- {self.lambda_std:.2g}" if np.isfinite(self.lambda_std) else "(not determined by the pairs)"
+        return (f"division model lambda = {self.lambda_:+.4f} {how}, {self.corner_shift_px:+.1f} px at the corners; "
+                f"RMS epipolar error {self.rms_px:.3f} px undistorted, {self.rms_px_pinhole:.3f} px raw")
+
+
+def estimate_lens(pairs, image_size, principal_point, inlier_px: float = 1.5) -> DivisionEstimate:
+    """The division model of one lens from its pairs' matches ``[(points_a, points_b), ...]``
+    (pixels of images of ``image_size`` (w, h); outliers allowed), centred on ``principal_point``,
+    scale half the image diagonal."""
+    w, h = image_size
+    pairs = [(as_points(a, f"pairs[{k}][0]"), as_points(b, f"pairs[{k}][1]")) for k, (a, b) in enumerate(pairs)]
+    cx, cy = (float(v) for v in principal_point)
+    return _core.estimate_division_model(pairs, (cx, cy), 0.5 * float(np.hypot(w, h)), float(inlier_px))
+
+
+def colmap_params(model: str, focal_length: float, principal_point_colmap, k1: float = 0.0) -> list[float]:
+    """The parameters of a COLMAP camera of ``model`` (COLMAP's order) from a focal length, a
+    principal point in COLMAP's pixels and the first radial term where the model has one (a
+    fisheye's terms start at 0: its radial function is of the angle)."""
+    cx, cy = (float(v) for v in principal_point_colmap)
+    f = float(focal_length)
+    k = float(k1) if model in PERSPECTIVE_DISTORTION else 0.0
+    return {
+        "SIMPLE_PINHOLE": [f, cx, cy],
+        "PINHOLE": [f, f, cx, cy],
+        "SIMPLE_RADIAL": [f, cx, cy, k],
+        "RADIAL": [f, cx, cy, k, 0.0],
+        "OPENCV": [f, f, cx, cy, k, 0.0, 0.0, 0.0],
+        "OPENCV_FISHEYE": [f, f, cx, cy, 0.0, 0.0, 0.0, 0.0],
+    }[check_camera_model(model)]

@@ -102,13 +102,15 @@ def pycolmap_vgc_focals(database: Path, names, truth):
     return float(np.median(err)), bool(ok)
 
 
-def run_pycolmap(image_dir, names, truth, work):
+def pycolmap_database(image_dir, names, db: Path, camera_model: str = "SIMPLE_PINHOLE") -> dict[str, float]:
+    """pycolmap's features (max_image_size 1536, one ``camera_model`` camera per image; an image
+    without EXIF gets COLMAP's default focal guess, 1.2 x its size) and exhaustive matches in
+    ``db``: the seconds of each."""
     import pycolmap
 
     times = {}
-    db = work / "colmap.db"
     reader = pycolmap.ImageReaderOptions()
-    reader.camera_model = "SIMPLE_PINHOLE"
+    reader.camera_model = camera_model
     ext = pycolmap.FeatureExtractionOptions()
     ext.max_image_size = 1536
     t0 = time.perf_counter()
@@ -118,14 +120,30 @@ def run_pycolmap(image_dir, names, truth, work):
     t0 = time.perf_counter()
     pycolmap.match_exhaustive(db, device=pycolmap.Device.cpu)
     times["match"] = time.perf_counter() - t0
+    return times
+
+
+def pycolmap_incremental(db: Path, image_dir, out: Path):
+    """pycolmap's incremental mapping of ``db`` (one model, seed 0) into ``out``: the largest
+    model (None if none) and the seconds it took."""
+    import pycolmap
+
     opts = pycolmap.IncrementalPipelineOptions()
     opts.multiple_models = False
     opts.random_seed = 0
-    (work / "inc").mkdir()
+    out.mkdir()
     t0 = time.perf_counter()
-    recs = pycolmap.incremental_mapping(db, image_dir, work / "inc", opts)
-    times["incremental mapping"] = time.perf_counter() - t0
-    inc = errors(names, *model_cameras(max(recs.values(), key=lambda r: r.num_reg_images())), truth) if recs else (0, np.nan, np.nan)
+    recs = pycolmap.incremental_mapping(db, image_dir, out, opts)
+    return (max(recs.values(), key=lambda r: r.num_reg_images()) if recs else None), time.perf_counter() - t0
+
+
+def run_pycolmap(image_dir, names, truth, work):
+    import pycolmap
+
+    db = work / "colmap.db"
+    times = pycolmap_database(image_dir, names, db)
+    model, times["incremental mapping"] = pycolmap_incremental(db, image_dir, work / "inc")
+    inc = errors(names, *model_cameras(model), truth) if model is not None else (0, np.nan, np.nan)
     gdb = work / "colmap-global.db"
     shutil.copy(db, gdb)
     (work / "glob").mkdir()

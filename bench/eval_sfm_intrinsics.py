@@ -84,6 +84,7 @@ def mapped(database: Path, image_dir: Path, out: Path, *, hold_intrinsics: bool,
     opts.random_seed = 0
     opts.ba_refine_focal_length = not hold_intrinsics
     opts.ba_refine_principal_point = False
+    opts.ba_refine_extra_params = not hold_intrinsics  # a distorting camera's k held with the rest
     if filter_px is not None:
         opts.mapper.filter_max_reproj_error = filter_px
     out.mkdir(parents=True, exist_ok=True)

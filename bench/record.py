@@ -80,10 +80,11 @@ def report_line(fig: Figure, previous: dict | None) -> str:
     return "; ".join(parts)
 
 
-def record(section: str, script: str, figures: list[Figure], body_markdown: str, *, write: bool = True) -> None:
+def record(section: str, script: str, figures: list[Figure], body_markdown: str, *, write: bool = True, doc: Path = DOCS) -> None:
     """Print the figures beside target and previous value; unless ``write`` is False, store
-    them and replace the generated section ``section`` of docs/benchmarks.md by
-    ``body_markdown`` under a line naming the script, date, commit and machine."""
+    them and replace the generated section ``section`` of ``doc`` (docs/benchmarks.md unless
+    a page of its own) by ``body_markdown`` under a line naming the script, date, commit and
+    machine."""
     results = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
     stamp = {"date": _dt.date.today().isoformat(), "commit": commit(), "machine": machine()}
     print(f"\n{section} ({stamp['date']}, commit {stamp['commit']}, {stamp['machine']}):")
@@ -96,8 +97,8 @@ def record(section: str, script: str, figures: list[Figure], body_markdown: str,
     RESULTS.write_text(json.dumps(results, indent=1, sort_keys=True) + "\n")
     header = f"*Written by `{script}` on {stamp['date']}, commit {stamp['commit']}, {stamp['machine']}.*\n\n"
     begin, end = f"<!-- generated: {section} -->", f"<!-- /generated: {section} -->"
-    replace_section(DOCS, begin, end, f"{begin}\n{header}{body_markdown.rstrip()}\n{end}")
-    print(f"  -> {RESULTS.relative_to(ROOT)}, {DOCS.relative_to(ROOT)} section {section!r}")
+    replace_section(doc, begin, end, f"{begin}\n{header}{body_markdown.rstrip()}\n{end}")
+    print(f"  -> {RESULTS.relative_to(ROOT)}, {doc.relative_to(ROOT)} section {section!r}")
 
 
 def best(fn, repeat: int, clock=time.perf_counter):

@@ -45,6 +45,8 @@ def half_diagonal(width: int, height: int) -> float:
 
 @dataclass(frozen=True)
 class _Lens:
+    """What the two lenses share: a focal length, a principal point, COLMAP's model name."""
+
     focal_length: float
     principal_point: tuple[float, float]  # threeview pixels
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -33,7 +34,7 @@ def photos(tmp_path_factory):
 @pytest.fixture(scope="module")
 def finished(photos, tmp_path_factory):
     out = tmp_path_factory.mktemp("runs") / "out"
-    return sfm(photos, out, OPTIONS), out
+    return sfm(photos, out, replace(OPTIONS, undistort=True)), out
 
 
 def nothing_beside(out) -> bool:
@@ -65,6 +66,26 @@ def test_the_finished_folder_holds_the_outputs_and_names_no_staging_folder(finis
     assert pycolmap.Reconstruction(str(out / "colmap")).num_reg_images() == result.model.num_reg_images()
 
 
+def test_the_outputs_for_the_next_tools_are_listed_verified_and_lead_to_the_images(finished, photos):
+    """transforms.json beside colmap/ with every registered image, its paths leading from OUT to
+    the photos; dense/ (asked for) read back as a pinhole model of the same images and points;
+    every file of either in the report's files and the manifest."""
+    result, out = finished
+    registered = sorted(im.name for im in result.model.images.values() if im.has_pose)
+    meta = json.loads((out / "transforms.json").read_text())
+    assert sorted((out / f["file_path"]).resolve() for f in meta["frames"]) == [(photos / n).resolve() for n in registered]
+    dense = pycolmap.Reconstruction(str(out / "dense" / "sparse"))
+    # SIMPLE_PINHOLE (sfm's) stays what it is: COLMAP copies the images of a camera without distortion.
+    assert {c.model.name for c in dense.cameras.values()} <= {"PINHOLE", "SIMPLE_PINHOLE"}
+    assert dense.num_points3D() == result.model.num_points3D()
+    assert sorted(p.name for p in (out / "dense" / "images").iterdir()) == registered
+    manifest = {e["path"] for e in json.loads((out / "manifest.json").read_text())["files"]}
+    written = {p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file() and p.parts[len(out.parts)] == "dense"}
+    written |= {"transforms.json", "sparse_pc.ply"}
+    assert written <= manifest and written <= {Path(f).relative_to(out).as_posix() for f in result.report["files"]}
+    assert "undistorted images (pycolmap)" in result.stage_seconds
+
+
 def test_a_finished_folder_is_replaced_only_with_overwrite(finished, photos):
     _, out = finished
     before = (out / "report.json").stat().st_mtime_ns
@@ -74,6 +95,7 @@ def test_a_finished_folder_is_replaced_only_with_overwrite(finished, photos):
     (out / "added.txt").write_text("not an output")
     sfm(photos, out, OPTIONS, overwrite=True)
     assert not (out / "added.txt").exists() and (out / "report.json").stat().st_mtime_ns != before and nothing_beside(out)
+    assert (out / "transforms.json").is_file() and not (out / "dense").exists()  # undistorted images only when asked
 
 
 def test_a_failed_run_leaves_no_folder(photos, tmp_path, monkeypatch):

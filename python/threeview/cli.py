@@ -308,7 +308,7 @@ def _sfm(args: argparse.Namespace) -> int:
                                  principal_point=args.principal_point, n_features=args.features, contrast_threshold=args.contrast_threshold, max_size=args.max_size or None,
                                  threshold=args.threshold, clahe=args.clahe, mask=mask, step=args.step,
                                  keyframes=False if args.all_frames else None, mapper=args.mapper, seed=args.seed,
-                                 mapper_threads=args.mapper_threads)
+                                 mapper_threads=args.mapper_threads, undistort=args.undistort)
     from .sfm.run import LOCAL_THREADS
 
     with _executor(args, threads=LOCAL_THREADS) as executor:
@@ -430,6 +430,8 @@ def _add_sfm_parser(sub) -> argparse.ArgumentParser:
     sf.add_argument("--seed", type=int, default=0)
     sf.add_argument("--mapper-threads", type=int, default=0,
                     help="COLMAP's threads in the mapping (default 0: every core; 1: the same model from run to run)")
+    sf.add_argument("--undistort", action="store_true",
+                    help="also OUT/dense/: the registered images undistorted with their PINHOLE model, COLMAP's dense layout (time and disk: docs/sfm.md)")
     _add_executor_options(sf, 0, "0: this process, one thread per core, faster than a local cluster here: docs/batch.md")
     return sf
 

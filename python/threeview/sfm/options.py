@@ -55,6 +55,9 @@ class SfmOptions:
     #: largest focal error 0.67 or 1.15 %); 1 gives the same model every time, and on 2 cores
     #: was no slower (docs/sfm.md).
     mapper_threads: int = 0
+    #: COLMAP's dense workspace OUT/dense/ too: the registered images undistorted with their
+    #: PINHOLE model (for MVS, Gaussian splatting, NeRF); it costs time and disk (docs/sfm.md).
+    undistort: bool = False
     verbose: bool = True
 
     def __post_init__(self) -> None:

@@ -1,5 +1,6 @@
 """What an ``sfm`` run writes: the JSON report, the focal-estimate plot, the PLY and HTML of
-the mapped model, and for a video the camera trajectory in TUM format."""
+the mapped model, the outputs the next tools read (nerfstudio's transforms.json, COLMAP's
+dense workspace), and for a video the camera trajectory in TUM format."""
 
 from __future__ import annotations
 
@@ -7,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..consumers import write_dense, write_transforms
 from ..export import atomic_write_text, from_colmap_pixels, write_json, write_ply
 
 #: Error bars of the focal-estimate plot end at a factor e^2 (~7): wider ones (singular
@@ -113,6 +115,19 @@ def write_model_outputs(out: Path, model, names, image_sizes) -> list[Path]:
             sizes.append(size)
     if cams:
         files.append(write_html(out / "reconstruction.html", xyz, rgb, cams, sizes, title="threeview sfm"))
+    return files
+
+
+def write_next_tools(stage, model, out: Path, image_dir: Path, undistort: bool, expect_colmap) -> list[Path]:
+    """nerfstudio's transforms.json (and its sparse_pc.ply) beside the COLMAP model ``out/colmap``
+    (written before), and with ``undistort`` COLMAP's dense workspace ``out/dense/`` (a stage of
+    its own: it costs time and disk, docs/sfm.md), whose model is read back at the commit as
+    ``colmap/`` is."""
+    files = write_transforms(model, out, image_dir)
+    if undistort:
+        dense, written = stage("undistorted images (pycolmap)", write_dense, out / "colmap", image_dir, out / "dense")
+        expect_colmap("dense/sparse", dense)
+        files += written
     return files
 
 

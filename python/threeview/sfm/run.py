@@ -19,7 +19,7 @@ from .calibration import OUTLIER_SIGMAS, PLAUSIBLE_FOCAL, CameraCalibration, Foc
 from .frames import add_between_frames, nearest_keyframes
 from .inputs import ImageSet, frame_name, read_inputs
 from .options import CalibrateOptions, SfmOptions, calibrate_call
-from .outputs import plot_focal_estimates, write_model_outputs, write_report, write_tum
+from .outputs import plot_focal_estimates, write_model_outputs, write_next_tools, write_report, write_tum
 from .progress import StageTimer
 from .triplets import TripletEstimate, run_triplets, select_triplets
 from .viewgraph import FeatureSettings, ViewGraph, build_view_graph
@@ -211,7 +211,7 @@ def _frame_reports(images: ImageSet, names, model, mapping: ViewGraph):
 
 
 def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, stage: StageTimer, truth=None, mapping=None,
-            seed_report=None) -> SfmResult:
+            seed_report=None, *, image_dir: Path, expect_colmap) -> SfmResult:
     names, graph, triplets, calibrations, camera_of, model = result_parts
     sizes = graph.image_sizes
     files = []
@@ -239,6 +239,7 @@ def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, 
         report["frames"] = _frame_reports(images, names, model, mapping or graph)
         report["frames_registered"] = sum(e["registered"] for e in report["frames"])
     if model is not None:
+        files += write_next_tools(stage, model, out, image_dir, opts.undistort, expect_colmap)
         if "frames" in report:  # every frame of a video, keyframes or not (one image size)
             files += write_model_outputs(out, model, [e["name"] for e in report["frames"]], [sizes[0]] * len(report["frames"]))
         else:
@@ -372,7 +373,7 @@ def _run(source, out: Path, opts: SfmOptions, executor, truth_focal, expect_colm
             write_colmap(model, out / "colmap")
             expect_colmap("colmap", model)
     return _finish((images.names, graph, triplets, calibrations, camera_of, model), out, images, opts, stage, truth_focal, mapping,
-                   seed_report)
+                   seed_report, image_dir=image_dir, expect_colmap=expect_colmap)
 
 
 def calibrate(database, options: CalibrateOptions | None = None, *, executor=None, **option_values):

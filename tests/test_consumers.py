@@ -158,6 +158,10 @@ def test_a_camera_nerfstudio_cannot_express_is_refused_before_anything_is_writte
     assert err.value.argument == "camera_model" and not list(tmp_path.iterdir())
 
 
+def camera_values(model):
+    return [(c.model.name, c.width, c.height, list(c.params)) for c in model.cameras.values()]
+
+
 def blobs(size, centres, sigma=1.5):
     """A grey image of Gaussian dots at ``centres`` (COLMAP pixels: the first pixel's centre at 0.5)."""
     j, i = np.meshgrid(np.arange(size[0]) + 0.5, np.arange(size[1]) + 0.5)
@@ -195,6 +199,9 @@ def test_the_dense_workspace_is_pinhole_and_its_images_show_the_points_where_the
     dense, files = write_dense(tmp_path, photos, tmp_path / "dense")
     back = pycolmap.Reconstruction(str(tmp_path / "dense" / "sparse"))
     assert {c.model.name for c in back.cameras.values()} == {"PINHOLE"} and back.num_reg_images() == 3
+    gaussian_splatting = pycolmap.Reconstruction(str(tmp_path / "dense" / "sparse" / "0"))  # where its reader looks
+    assert camera_values(gaussian_splatting) == camera_values(back)
+    assert gaussian_splatting.num_points3D() == back.num_points3D()
     assert sorted(p.name for p in (tmp_path / "dense" / "images").iterdir()) == ["v0.png", "v1.png", "v2.png"]
     assert tmp_path / "dense" / "transforms.json" in files and all(p.is_file() for p in files)
     slips = []

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InvalidInputError, OutputError
-from .export import pycolmap_log_level, write_json, write_ply
+from .export import pycolmap_log_level, write_colmap, write_json, write_ply
 
 TRANSFORMS = "transforms.json"
 POINTS = "sparse_pc.ply"  # nerfstudio's name
@@ -115,7 +115,8 @@ def write_dense(model_dir: Path, image_dir: Path, folder: Path):
     """COLMAP's dense workspace in ``folder`` (``pycolmap.undistort_images``, COLMAP's
     ``image_undistorter``): the registered images of the model in ``model_dir`` undistorted
     (``images/``, each at its camera's size), their model with PINHOLE cameras, the same poses
-    and points (``sparse/``), ``stereo/`` and COLMAP's MVS scripts, and its
+    and points (``sparse/``, where COLMAP's MVS reads it, and the same in ``sparse/0/``, where 3D
+    Gaussian Splatting's reader looks first), ``stereo/`` and COLMAP's MVS scripts, and its
     ``transforms.json``. A camera without distortion (SIMPLE_PINHOLE, PINHOLE) is kept as it is
     and its images copied, as COLMAP does. Checked: every registered image undistorted, every
     point kept (OutputError otherwise). Returns (the model of ``sparse/``, the files written)."""
@@ -129,5 +130,6 @@ def write_dense(model_dir: Path, image_dir: Path, folder: Path):
     if (sorted(dense.images[i].name for i in dense.reg_image_ids()) != names or dense.num_points3D() != source.num_points3D()
             or not all((folder / "images" / n).is_file() for n in names)):
         raise OutputError(f"COLMAP's undistortion did not write every registered image and point into {folder.name}/")
+    write_colmap(dense, folder / "sparse" / "0")
     write_transforms(dense, folder, folder / "images")
     return dense, sorted(p for p in folder.rglob("*") if p.is_file())

@@ -126,7 +126,8 @@ def write_next_tools(stage, model, out: Path, image_dir: Path, undistort: bool, 
     files = write_transforms(model, out, image_dir)
     if undistort:
         dense, written = stage("undistorted images (pycolmap)", write_dense, out / "colmap", image_dir, out / "dense")
-        expect_colmap("dense/sparse", dense)
+        for relative in ("dense/sparse", "dense/sparse/0"):
+            expect_colmap(relative, dense)
         files += written
     return files
 

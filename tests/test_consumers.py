@@ -133,7 +133,8 @@ def test_cameras_that_differ_go_into_the_frames_and_the_paths_are_relative(tmp_p
     an image without a pose: per-frame intrinsics, registered images only, each file_path
     leading from the transforms.json's folder to the image."""
     photos, out = tmp_path / "photos", tmp_path / "out"
-    photos.mkdir(), out.mkdir()
+    photos.mkdir()
+    out.mkdir()
     model = hand_model([("SIMPLE_RADIAL", CAMERAS["SIMPLE_RADIAL"][0]), ("OPENCV", CAMERAS["OPENCV"][0]),
                         ("SIMPLE_PINHOLE", CAMERAS["SIMPLE_PINHOLE"][0])], n_images=5, unregistered=1)
     for im in model.images.values():

@@ -116,8 +116,12 @@ def run_world(seed: int, per_image: int | None = PER_IMAGE) -> dict:
             best_sep[v] = min(best_sep[v], idf.separate_std[k])
             best_track[v] = min(best_track[v], idf.track_std[k])
         errors = None if est.focal_lengths is None else [float(est.focal_lengths[k] / truth[v] - 1) for k, v in enumerate(views)]
-        trip_rows.append({"views": list(views), "reliable": bool(est.reliable), "error": est.error, "focal_error": errors,
+        trip_rows.append({"views": list(views), "strength": int(strength), "reliable": bool(est.reliable), "error": est.error,
+                          "focal_error": errors, "focal_lengths": None if est.focal_lengths is None else list(est.focal_lengths),
                           "focal_std": None if est.focal_std is None else list(est.focal_std),
+                          "ambiguity": None if est.ambiguity is None else list(est.ambiguity),
+                          "min_centre_angle_deg": est.min_centre_angle_deg,
+                          "pair_angle_deg": None if est.pair_angle_deg is None else list(est.pair_angle_deg),
                           "crb_std": [float(x) for x in idf.focal_std], "crb_separate_std": [float(x) for x in idf.separate_std],
                           "crb_track_std": [float(x) for x in idf.track_std],
                           "identifiable": [bool(x) for x in idf.identifiable], "pairs_used": list(idf.pairs_used),

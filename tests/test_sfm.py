@@ -349,6 +349,26 @@ def test_a_focal_length_drifted_out_of_range_by_bundle_adjustment_is_flagged():
     assert cals[1].drift is None and cals[1].statement == before[1]
 
 
+def test_a_determined_focal_length_that_the_mapping_moves_beyond_its_uncertainty_is_taken_back():
+    from threeview.sfm.calibration import CameraCalibration, Estimate
+    from threeview.sfm.run import flag_disagreement, mapped_focal_source
+
+    model = pycolmap.Reconstruction()
+    # A long lens self-calibrated at a fifth of its focal length, mapped back near the truth;
+    # a small move within its uncertainty; one beyond 3 sigma but under 2 %; one held.
+    for cid, focal in ((1, 1728.0), (2, 1003.0), (3, 1015.0), (4, 1500.0)):
+        model.add_camera_with_trivial_rig(pycolmap.Camera(model="SIMPLE_PINHOLE", width=1024, height=768,
+                                                          params=[focal, 512.0, 384.0], camera_id=cid))
+    used = [Estimate((0, 1, 2), 355.0, 0.006, True, used=True)] * 6
+    cals = [CameraCalibration([0], 355.1, 0.0064, True, estimates=used)] + [
+        CameraCalibration([v], 1000.0, 0.003, True, estimates=used[:2]) for v in (1, 2, 3)]
+    flag_disagreement(model, cals, held={4})
+    assert not cals[0].determined and cals[0].disagreement.mapped == 1728.0
+    assert "bundle adjustment moved it to 1728.0 px (+386.6 %" in cals[0].statement and "not determined" in cals[0].statement
+    assert "beyond its uncertainty" in mapped_focal_source(cals[0], known=False, held=False)
+    assert all(c.determined and c.disagreement is None for c in cals[1:])
+
+
 def test_focal_plot_survives_singular_uncertainties(tmp_path):
     from threeview.sfm.calibration import CameraCalibration, Estimate
     from threeview.sfm.outputs import plot_focal_estimates

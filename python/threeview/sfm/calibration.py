@@ -30,6 +30,9 @@ UNRELIABLE_INFLATION = 3.0
 #: A triplet's estimate further than this many (combined) standard deviations from the robust
 #: centre is an outlier.
 OUTLIER_SIGMAS = 3.0
+#: A determined focal length that bundle adjustment moves by more than this (and beyond its
+#: ``OUTLIER_SIGMAS``) is taken back: the 2 % beyond which a determined value counts as wrong.
+DISAGREEMENT = 0.02
 #: COLMAP's focal length guess without EXIF: 1.2 x the larger image side.
 DEFAULT_FOCAL_FACTOR = 1.2
 #: An undetermined estimate within this range (x the larger image side) is still a better start
@@ -54,6 +57,14 @@ class MapperHold(NamedTuple):
     registered_refined: int  # images registered with the focal length refined
     registrable: int  # images the view graph could register
     registered_held: int  # images registered with it held
+
+
+class MappedDisagreement(NamedTuple):
+    """Bundle adjustment moved a determined focal length beyond its uncertainty."""
+
+    mapped: float  # pixels
+    change: float  # relative to the self-calibrated value
+    sigmas: float  # in its standard deviations
 
 
 class FocalDrift(NamedTuple):
@@ -91,6 +102,8 @@ class CameraCalibration:
     drift: FocalDrift | None = None
     #: Why the lens keeps the estimate from being determined (``sfm.lenses``), else None.
     lens_doubt: str | None = None
+    #: Set when the mapping moved a determined value beyond its uncertainty (``sfm.run.flag_disagreement``).
+    disagreement: MappedDisagreement | None = None
 
     @property
     def used_estimates(self) -> list[Estimate]:
@@ -100,7 +113,12 @@ class CameraCalibration:
     def statement(self) -> str:
         """The camera's focal length in words: the estimate or why there is none, the prior or
         the given value used, and what the mapping did with it."""
-        if self.determined:
+        if self.disagreement is not None:
+            d = self.disagreement
+            text = (f"not determined: the triplets gave f = {self.focal_length:.1f} px +- {100 * self.rel_std:.2g} % from "
+                    f"{len(self.used_estimates)} estimates, but bundle adjustment moved it to {d.mapped:.1f} px ({100 * d.change:+.1f} %, "
+                    f"{d.sigmas:.0f} standard deviations): the images disagree")
+        elif self.determined:
             text = (f"f = {self.focal_length:.1f} px +- {100 * self.rel_std:.2g} % from {len(self.used_estimates)} "
                     "triplet estimates")
             if self.image_prior is not None:

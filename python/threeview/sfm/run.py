@@ -15,7 +15,8 @@ from ..errors import InvalidInputError
 from ..export import from_colmap_pixels
 from ..views import PAIRS, principal_points
 from . import colmap as colmap_io
-from .calibration import OUTLIER_SIGMAS, PLAUSIBLE_FOCAL, CameraCalibration, FocalDrift, MapperHold, self_calibrate
+from .calibration import (DISAGREEMENT, OUTLIER_SIGMAS, PLAUSIBLE_FOCAL, CameraCalibration, FocalDrift, MappedDisagreement, MapperHold,
+                          self_calibrate)
 from .frames import add_between_frames, nearest_keyframes
 from .inputs import ImageSet, frame_name, read_inputs
 from .lenses import calibrate_lenses, lens_groups, lens_of_images
@@ -151,6 +152,23 @@ def flag_drift(model, calibrations, held) -> None:
             cal.drift = FocalDrift(mapped, size, float(z))
 
 
+def flag_disagreement(model, calibrations, held) -> None:
+    """Take back *determined* from a camera whose focal length bundle adjustment moved further
+    than its stated uncertainty allows (``OUTLIER_SIGMAS``) and by more than ``DISAGREEMENT``:
+    the images' evidence disagrees with itself, so neither value is vouched for (a zoom set's
+    long lens self-calibrated at a fifth of its focal length by several agreeing triplets,
+    which the mapping moved back to within 1 % of the truth, issue 29)."""
+    for g, cal in enumerate(calibrations):
+        cid = g + 1
+        if not cal.determined or cid in held or cid not in model.cameras or cal.known_focal is not None:
+            continue
+        mapped = float(model.cameras[cid].mean_focal_length())
+        change = float(np.log(mapped / cal.focal_length))
+        if abs(change) > max(DISAGREEMENT, OUTLIER_SIGMAS * cal.rel_std):
+            cal.disagreement = MappedDisagreement(mapped, float(np.expm1(change)), abs(change) / cal.rel_std)
+            cal.determined = False
+
+
 def mapped_focal_source(cal, known: bool, held: bool) -> str:
     """What a camera's mapped focal length rests on: the model holds a number for every camera,
     and a reader must know which of them the images do not determine."""
@@ -160,6 +178,8 @@ def mapped_focal_source(cal, known: bool, held: bool) -> str:
         return "not determined by these images: held at its start by the mapper"
     if cal.determined:
         return "self-calibrated, refined by bundle adjustment"
+    if cal.disagreement is not None:
+        return "self-calibrated, then moved by bundle adjustment beyond its uncertainty: not determined"
     return (f"not determined by these images: bundle adjustment refined it from the {cal.prior_source}, {cal.prior:.1f} px "
             "(what it moved to is not determined either)")
 
@@ -388,6 +408,7 @@ def _run(source, out: Path, opts: SfmOptions, executor, truth_focal, expect_colm
                 calibrations[cid - 1].principal_point_source = how
         if model is not None and opts.known_focal is None:
             flag_drift(model, calibrations, held)
+            flag_disagreement(model, calibrations, held)
         for g, c in enumerate(calibrations):
             c.mapped_focal_source = mapped_focal_source(c, opts.known_focal is not None, g + 1 in held)
         if model is not None:

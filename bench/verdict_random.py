@@ -31,13 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-import threeview
-from threeview.errors import ThreeViewError
-from threeview.pipeline import PAIRS
-from threeview.sfm.calibration import self_calibrate
-from threeview.sfm.triplets import PER_IMAGE, TripletEstimate, initialise_triplet, select_triplets
-from threeview.sfm.viewgraph import MIN_INLIERS, Edge, ViewGraph, is_edge
-from threeview.worlds import IDENTIFIABLE_STD, PATH_KINDS, SCENE_KINDS, identifiability, make_world
+from threeview.sfm.triplets import PER_IMAGE
+from threeview.sfm.without_images import self_calibrate_world
+from threeview.worlds import DETERMINABLE_STD, IDENTIFIABLE_STD, PATH_KINDS, SCENE_KINDS, identifiability, make_world
 
 ROOT = Path(__file__).resolve().parents[1]
 WRONG = 0.02  # a determined focal length further off than this is wrong
@@ -50,24 +46,6 @@ def focal_bin(factor: float) -> str:
         if lo <= factor < hi:
             return f"{lo:.1f}-{min(hi, 3.0):.1f}"
     return "other"
-
-
-def view_graph(world, threshold: float = 1.0) -> ViewGraph:
-    """The view graph ``build_view_graph`` would build from these matches."""
-    edges, tried = {}, {}
-    for (i, j), m in world.matches.items():
-        inliers = None
-        if len(m) >= max(8, MIN_INLIERS):
-            try:
-                F, mask, _ = threeview.find_fundamental(world.keypoints[i][m[:, 0]], world.keypoints[j][m[:, 1]], threshold, 0.999,
-                                                         10_000, seed=0)
-                inliers = np.asarray(mask, bool)
-            except ThreeViewError:
-                inliers = None
-        tried[(i, j)] = (len(m), 0 if inliers is None else int(inliers.sum()))
-        if is_edge(m, inliers):
-            edges[(i, j)] = Edge(i, j, F, m, inliers)
-    return ViewGraph([tuple(world.image_size)] * world.n_cameras, [], edges, tried)
 
 
 def add_track_bounds(wd: dict) -> dict:
@@ -91,25 +69,12 @@ def run_world(seed: int, per_image: int | None = PER_IMAGE) -> dict:
     world = make_world(seed)
     w = world.image_size[0]
     truth = world.focal_lengths
-    graph = view_graph(world)
-    selected = select_triplets(graph, per_image)
-    pp = np.tile(world.principal_point, (3, 1))
-    estimates, trip_rows = [], []
+    graph, selected, estimates, cals = self_calibrate_world(world, per_image)
+    trip_rows = []
     best_std = np.full(world.n_cameras, np.inf)  # per camera: the smallest bound over its triplets
     best_sep = np.full(world.n_cameras, np.inf)
     best_track = np.full(world.n_cameras, np.inf)
-    for views, strength in selected:
-        est = TripletEstimate(tuple(views), int(strength))
-        edges = [graph.edge(views[a], views[b]) for a, b in PAIRS]
-        try:
-            init = initialise_triplet([e[0] for e in edges], [world.keypoints[v] for v in views], [e[1] for e in edges],
-                                      [e[2] for e in edges], None, image_sizes=[world.image_size] * 3, principal_points=pp)
-            est.focal_lengths, est.focal_std, est.ambiguity = init.focal_lengths, init.focal_std, init.ambiguity
-            est.cameras, est.reliable, est.reasons = init.cameras, init.reliable, init.reasons
-            est.min_centre_angle_deg, est.pair_angle_deg = init.min_centre_angle_deg, init.pair_angle_deg
-        except ThreeViewError as exc:
-            est.error = f"{type(exc).__name__}: {exc}"
-        estimates.append(est)
+    for (views, strength), est in zip(selected, estimates):
         idf = identifiability(world, views, tracks=True)
         for k, v in enumerate(views):
             best_std[v] = min(best_std[v], idf.focal_std[k])
@@ -126,7 +91,6 @@ def run_world(seed: int, per_image: int | None = PER_IMAGE) -> dict:
                           "crb_track_std": [float(x) for x in idf.track_std],
                           "identifiable": [bool(x) for x in idf.identifiable], "pairs_used": list(idf.pairs_used),
                           "reasons": list(est.reasons)})
-    cals = self_calibrate(estimates, graph.image_sizes)
     cam_rows = []
     for v, cal in enumerate(cals):
         err = None if cal.focal_length is None else float(cal.focal_length / truth[v] - 1)
@@ -175,12 +139,21 @@ def triplet_table(worlds) -> list[str]:
     return out
 
 
+def determinable(c: dict, key: str = "crb_std") -> bool:
+    """The truth's bound allows a correct solver within 2 % at four sigma (``DETERMINABLE_STD``)."""
+    return c[key] < DETERMINABLE_STD
+
+
 def camera_stats(cams) -> dict:
     det = [c for c in cams if c["determined"]]
     ident = [c for c in cams if c["identifiable"]]
+    able = [c for c in cams if determinable(c)]
+    able_t = [c for c in cams if "crb_track_std" in c and determinable(c, "crb_track_std")]
     return {"cameras": len(cams), "determined": len(det),
             "wrong": sum(abs(c["error"]) > WRONG for c in det),
             "within1": sum(abs(c["error"]) <= CLOSE for c in det),
+            "able": len(able), "able_det": sum(c["determined"] for c in able),
+            "able_t": len(able_t), "able_t_det": sum(c["determined"] for c in able_t),
             "identifiable": len(ident), "ident_det": sum(c["determined"] for c in ident),
             "ident_det_within1": sum(c["determined"] and abs(c["error"]) <= CLOSE for c in ident),
             "nonident_det": sum(c["determined"] and not c["identifiable"] for c in cams),
@@ -190,15 +163,17 @@ def camera_stats(cams) -> dict:
 
 def camera_table(groups: dict[str, list], title: str) -> list[str]:
     out = [f"| {title} | cameras | determined | determined, > 2 % wrong (target 0) | determined, within 1 % | "
-           "identifiable (truth) | coverage: identifiable called determined (target >= 80 %) | "
-           "determined though not identifiable | identifiable with tracks | coverage with tracks |",
-           "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
+           "determinable (truth bound < 0.5 %) | coverage: determinable called determined (target >= 80 %) | "
+           "determinable with tracks | coverage with tracks | identifiable (bound < 1 %) | identifiable called determined | "
+           "determined though not identifiable |",
+           "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for key, cams in groups.items():
         s = camera_stats(cams)
         out.append(f"| {key} | {s['cameras']} | {s['determined']} | {s['wrong']} ({_pct(s['wrong'], s['determined'])}) | "
-                   f"{_pct(s['within1'], s['determined'])} | {s['identifiable']} ({_pct(s['identifiable'], s['cameras'])}) | "
-                   f"{s['ident_det']} ({_pct(s['ident_det'], s['identifiable'])}) | {s['nonident_det']} | "
-                   f"{s['ident_t']} ({_pct(s['ident_t'], s['cameras'])}) | {_pct(s['ident_t_det'], s['ident_t'])} |")
+                   f"{_pct(s['within1'], s['determined'])} | {s['able']} ({_pct(s['able'], s['cameras'])}) | "
+                   f"{s['able_det']} ({_pct(s['able_det'], s['able'])}) | {s['able_t']} | {_pct(s['able_t_det'], s['able_t'])} | "
+                   f"{s['identifiable']} ({_pct(s['identifiable'], s['cameras'])}) | {_pct(s['ident_det'], s['identifiable'])} | "
+                   f"{s['nonident_det']} |")
     return out
 
 

@@ -21,7 +21,7 @@ from threeview.sfm.synthetic import zoom_set  # noqa: E402
 
 from helpers import write_video  # noqa: E402
 
-SIZE = (320, 240)
+SIZE = (640, 480)  # at 320 x 240 no focal length is determined to 1 % (the verdict, issue 29)
 N_VIEWS = 6
 
 
@@ -31,7 +31,7 @@ def zoom():
     return images, cameras
 
 
-OPTIONS = SfmOptions(n_features=1500, max_size=None, per_image=3, verbose=False)
+OPTIONS = SfmOptions(n_features=3000, max_size=None, per_image=3, verbose=False)
 
 
 @pytest.fixture(scope="module")

@@ -159,3 +159,20 @@ def test_track_bound_is_never_above_the_pairwise_bound():
         assert np.all(idf.track_std <= idf.focal_std * (1 + 1e-6)), (idf.track_std, idf.focal_std)
     forward = identifiability(hand([[0, 0, -4.0], [0, 0, -3.4], [0, 0, -2.9]], [ZERO] * 3), (0, 1, 2), tracks=True)
     assert np.all(forward.track_std > 1.0)
+
+
+# The CI-sized seed set of the verdict's benchmark (bench/verdict_random.py): every camera
+# called determined is within 2 % of the truth. Seeds fixed; a rule that lets one wrong call
+# through fails here (on seeds 0-9, the rule before issue 29 called 10 of 78 wrongly).
+CI_SEEDS = range(10)
+
+
+@pytest.mark.parametrize("seed", CI_SEEDS)
+def test_no_camera_called_determined_is_more_than_2_percent_wrong(seed):
+    from threeview.sfm.without_images import self_calibrate_world
+
+    world = make_world(seed)
+    *_, calibrations = self_calibrate_world(world)
+    wrong = [(v, c.focal_length / world.focal_lengths[v] - 1) for v, c in enumerate(calibrations)
+             if c.determined and abs(c.focal_length / world.focal_lengths[v] - 1) > 0.02]
+    assert not wrong, (world.describe(), wrong, [calibrations[v].statement for v, _ in wrong])

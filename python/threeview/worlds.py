@@ -38,6 +38,11 @@ OUTLIER_RANGE = (0.0, 0.3)  # share of a pair's matches that are wrong
 #: A camera is identifiable in a triplet when the Cramer-Rao standard deviation of its log focal
 #: length is below this: a correct (efficient) solver is then within 2 % at two sigma.
 IDENTIFIABLE_STD = 0.01
+#: A camera is determinable when that bound is below this: a correct solver is then within 2 %
+#: at four sigma (6e-5 of noise draws, 0.3 of 5,000 cameras). The verdict's coverage is judged
+#: on these: at ``IDENTIFIABLE_STD`` an efficient solver is more than 2 % off in 4.6 % of the
+#: draws, so "none wrong" and "every identifiable camera covered" would contradict each other.
+DETERMINABLE_STD = 0.005
 #: A pair whose translation direction the matches determine only to worse than this (radians,
 #: Cramer-Rao) has no usable epipolar geometry (pure rotation): it is left out of the bound.
 PAIR_DIRECTION_STD = 0.05

@@ -1,6 +1,6 @@
 """N-view self-calibration: the triplets' focal lengths combined per camera (one per image, or
 one for all images) by a robust weighted mean of their logarithms, with an uncertainty; a
-camera whose uncertainty stays above ``OPTIONS["focal_std"]`` is "not determined by these images" and
+camera whose uncertainty stays above ``DETERMINED_STD`` is "not determined by these images" and
 gets the user's prior instead, else its images' own prior (their EXIF focal length, or a COLMAP
 database's prior), else its estimate as a mere start for bundle adjustment when plausible
 (``PLAUSIBLE_FOCAL``), else COLMAP's default guess; never a confident wrong number. A determined
@@ -16,6 +16,12 @@ import numpy as np
 from ..initialiser import OPTIONS
 from .triplets import TripletEstimate
 
+#: The largest relative standard deviation of a focal length called determined: the 2 % beyond
+#: which a determined value is wrong, at two standard deviations, where the combination gives
+#: no credit for the number of triplets (``combine``). Measured on random worlds
+#: (docs/verdict_random.md): 0 of 421 determined cameras > 2 % wrong on seeds 1000-1149 (with
+#: credit for the count and 5 % as before, 167 of 1,026); validated on seeds 5000 and up.
+DETERMINED_STD = 0.01
 #: Smallest relative standard deviation credited to one triplet's focal length: the
 #: Gauss-Newton covariance knows only the pairwise matching noise, not the F's bias.
 SIGMA_FLOOR = 0.002
@@ -155,10 +161,10 @@ class CameraCalibration:
             return f"f = {self.focal_length:.1f} px +- {100 * std:.2g} % from the triplets is {self.lens_doubt}"
         if not self.estimates:
             return "no triplet containing it could be initialised"
-        if std <= OPTIONS["focal_std"] and len(used) >= 2:
+        if std <= DETERMINED_STD and len(used) >= 2:
             return (f"its {len(used)} agreeing estimates, f = {self.focal_length:.1f} px +- {100 * std:.2g} %, all come from "
                     "unreliable triplets of nearly collinear camera centres")
-        if std <= OPTIONS["focal_std"]:
+        if std <= DETERMINED_STD:
             return f"one estimate, f = {self.focal_length:.1f} px +- {100 * std:.2g} %, from an unreliable triplet"
         return f"its {len(self.estimates)} triplet estimates give f = {self.focal_length:.1f} px only to +- {100 * std:.2g} %"
 
@@ -171,8 +177,12 @@ def _weighted_median(x: np.ndarray, w: np.ndarray) -> float:
 
 def combine(estimates: list[Estimate]) -> tuple[float | None, float | None]:
     """Robust weighted mean of the log focal lengths (weights 1/sigma^2 about a weighted
-    median, outliers beyond ``OUTLIER_SIGMAS`` dropped), and its relative standard deviation
-    inflated by the estimates' excess scatter (Birge ratio). Marks the estimates used."""
+    median, outliers beyond ``OUTLIER_SIGMAS`` dropped), and its relative standard deviation:
+    the weighted harmonic mean of the estimates' variances, inflated by their excess scatter
+    (Birge ratio). Not the mean's sqrt(1 / sum w), which credits n estimates with sqrt(n) more
+    precision: a camera's triplets share its pairs (and their bias, e.g. a near-degenerate
+    configuration's wrong basin, where several triplets agree on one wrong value), so they are
+    counted as one. Marks the estimates used."""
     if not estimates:
         return None, None
     x = np.log([e.focal_length for e in estimates])
@@ -182,7 +192,7 @@ def combine(estimates: list[Estimate]) -> tuple[float | None, float | None]:
     spread = 1.4826 * float(np.median(np.abs(x - centre))) if len(x) >= 3 else 0.0
     keep = np.abs(x - centre) <= OUTLIER_SIGMAS * np.maximum(s, spread)
     mean = float(np.sum(w[keep] * x[keep]) / np.sum(w[keep]))
-    std = float(np.sqrt(1.0 / np.sum(w[keep])))
+    std = float(np.sqrt(keep.sum() / np.sum(w[keep])))
     if keep.sum() > 1:
         chi2 = float(np.sum(w[keep] * (x[keep] - mean) ** 2)) / (keep.sum() - 1)
         std *= max(1.0, np.sqrt(chi2))
@@ -231,7 +241,7 @@ def self_calibrate(triplets: list[TripletEstimate], image_sizes, *, groups=None,
         # leave the baselines' ratio to the tracks, and neighbouring ones share that weakness
         # (castle-P19's 13-16: four agreeing estimates each, 1.6-3.7 % off the truth).
         doubt = next((lens_doubts[v] for v in images if lens_doubts[v] is not None), None)
-        determined = doubt is None and std is not None and std <= OPTIONS["focal_std"] and (
+        determined = doubt is None and std is not None and std <= DETERMINED_STD and (
             any(e.reliable for e in used) or (len(used) >= 2 and not all(e.collinear for e in used)))
         size = max(max(image_sizes[v]) for v in images)
         cal = CameraCalibration(images, focal, std, determined, estimates=ests, lens_doubt=doubt)

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from threeview.errors import InvalidInputError
-from threeview.lens import CAMERA_MODELS, DivisionEstimate, check_camera_model, colmap_params, estimate_lens
-from threeview.sfm.lenses import LensCalibration, _verdict, lens_groups
+from threeview.lens import CAMERA_MODELS, DivisionEstimate, LensCalibration, check_camera_model, colmap_params, estimate_lens, judge_lens
+from threeview.sfm.lenses import lens_groups
 from threeview.sfm.options import SfmOptions
 
 SIZE = (1024, 768)
@@ -70,13 +70,13 @@ def test_the_radial_term_matches_colmaps_to_first_order():
 
 def test_a_pinhole_model_on_a_distorting_lens_is_biased_and_a_radial_model_removes_it():
     est = estimate_lens(pairs_through(lens(-0.08), seed=3), SIZE, CENTRE)
-    pinhole = _verdict([0, 1], est, None, "SIMPLE_PINHOLE")
+    pinhole = judge_lens([0, 1], est, None, "SIMPLE_PINHOLE")
     assert not pinhole.applied and "biased" in pinhole.doubt
-    radial = _verdict([0, 1], est, None, "SIMPLE_RADIAL")
+    radial = judge_lens([0, 1], est, None, "SIMPLE_RADIAL")
     assert radial.applied and radial.doubt is None
-    undetermined = _verdict([0, 1], est._replace(lambda_std=0.02), None, "SIMPLE_RADIAL")
+    undetermined = judge_lens([0, 1], est._replace(lambda_std=0.02), None, "SIMPLE_RADIAL")
     assert "uncertain" in undetermined.doubt
-    assert isinstance(_verdict([0], None, "no pair", "SIMPLE_RADIAL"), LensCalibration)
+    assert isinstance(judge_lens([0], None, "no pair", "SIMPLE_RADIAL"), LensCalibration)
 
 
 def test_camera_models_are_checked_and_parametrised():

@@ -9,6 +9,7 @@ points, and the mapper starts from the estimate converted to its model's first r
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -44,6 +45,11 @@ NEGLIGIBLE_LAMBDA = 0.01
 #: undistorted points may still be called determined: lambda is about the relative scale error
 #: at the corners, so 0.005 spends half of the 1 % that "determined" promises.
 MAX_LAMBDA_STD = 0.005
+
+
+def has_distortion(camera_model: str) -> bool:
+    """The model has terms of lens distortion (every one but the pinholes)."""
+    return camera_model not in ("SIMPLE_PINHOLE", "PINHOLE")
 
 
 def check_camera_model(name) -> str:
@@ -128,3 +134,56 @@ def colmap_params(model: str, focal_length: float, principal_point_colmap, k1: f
         "OPENCV": [f, f, cx, cy, k, 0.0, 0.0, 0.0],
         "OPENCV_FISHEYE": [f, f, cx, cy, 0.0, 0.0, 0.0, 0.0],
     }[check_camera_model(model)]
+
+
+@dataclass
+class LensCalibration:
+    """One lens's estimate and what it means for the focal lengths of its images (``judge_lens``)."""
+
+    images: list[int]
+    estimate: DivisionEstimate | None
+    #: Why there is no estimate (too few pairs, images that need not share a lens), else None.
+    error: str | None
+    #: The initialisations saw keypoints undistorted by ``estimate``, and bundle adjustment starts from it.
+    applied: bool
+    #: Why the focal lengths of its images cannot be called determined, else None.
+    doubt: str | None
+
+    @property
+    def statement(self) -> str:
+        if self.estimate is None:
+            return f"lens distortion not estimated ({self.error})"
+        use = "removed before the three-view initialisation" if self.applied else "not removed"
+        return f"{self.estimate.statement()}; {use}"
+
+    def k1(self, focal_length: float) -> float:
+        """The first radial term a camera of this lens starts from: the estimate's where it is
+        applied, else 0 (a lens treated as a pinhole)."""
+        return self.estimate.colmap_k1(focal_length) if self.applied else 0.0
+
+    def report(self, names) -> dict:
+        """The lens as the reports record it, its images by ``names``."""
+        est = self.estimate
+        entry = {"images": [names[v] for v in self.images], "statement": self.statement, "removed_before_triplets": self.applied,
+                 "doubt": self.doubt}
+        if est is not None:
+            entry |= {"division_lambda": est.lambda_, "division_lambda_std": est.lambda_std if np.isfinite(est.lambda_std) else None,
+                      "division_scale_px": est.scale, "corner_shift_px": est.corner_shift_px, "rms_px": est.rms_px,
+                      "rms_px_raw": est.rms_px_pinhole}
+        return entry
+
+
+def judge_lens(images, est: DivisionEstimate | None, error, camera_model: str) -> LensCalibration:
+    """The verdict of one lens's estimate (None: not estimated, ``error`` says why) for a camera
+    of ``camera_model``: with a radial term, a visible distortion is removed before the
+    initialisations, and the focal lengths beside a lambda the pairs do not pin down are
+    uncertain; with a pinhole model, a visible distortion biases them."""
+    if est is None:
+        return LensCalibration(list(images), None, error, False, None)
+    if not has_distortion(camera_model):
+        doubt = (f"biased: the lens distorts ({est.corner_shift_px:+.1f} px at the corners), which the {camera_model} model "
+                 "cannot explain; use a model of lens distortion, e.g. SIMPLE_RADIAL") if est.visible else None
+        return LensCalibration(list(images), est, None, False, doubt)
+    doubt = None if est.determined else (f"uncertain: the pairs do not pin down the lens distortion (lambda = "
+                                         f"{est.lambda_:+.3f} +- {est.lambda_std:.2g}), which biases a focal length beside it")
+    return LensCalibration(list(images), est, None, bool(est.visible), doubt)

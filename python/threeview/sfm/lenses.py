@@ -9,37 +9,14 @@ focal lengths decomposed from distorted pixels are flagged as biased, never as d
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
-import numpy as np
-
 from ..errors import ThreeViewError
-from ..lens import DivisionEstimate, estimate_lens
+from ..lens import LensCalibration, estimate_lens, judge_lens
 from .viewgraph import ViewGraph
 
 #: The strongest pairs (by F inliers) of a lens whose matches estimate its distortion: the
 #: profile costs a RANSAC and an F fit per pair and evaluation, and 30 pairs of 600 matches
 #: determine one parameter far beyond the noise (docs/lens.md).
 LENS_PAIRS = 30
-
-
-@dataclass
-class LensCalibration:
-    images: list[int]
-    estimate: DivisionEstimate | None
-    #: Why there is no estimate (too few pairs), else None.
-    error: str | None
-    #: The triplets saw keypoints undistorted by ``estimate``, and the mapper starts from it.
-    applied: bool
-    #: Why the focal lengths of its images cannot be called determined, else None.
-    doubt: str | None
-
-    @property
-    def statement(self) -> str:
-        if self.estimate is None:
-            return f"lens distortion not estimated ({self.error})"
-        use = "removed before the triplets" if self.applied else "not removed"
-        return f"{self.estimate.statement()}; {use}"
 
 
 def lens_groups(image_sizes, exif_focal=None) -> list[list[int]]:
@@ -49,10 +26,6 @@ def lens_groups(image_sizes, exif_focal=None) -> list[list[int]]:
     for v, (size, f) in enumerate(zip(image_sizes, exif_focal)):
         groups.setdefault((tuple(size), None if f is None else round(float(f), 1)), []).append(v)
     return list(groups.values())
-
-
-def has_distortion(camera_model: str) -> bool:
-    return camera_model not in ("SIMPLE_PINHOLE", "PINHOLE")
 
 
 def calibrate_lenses(graph: ViewGraph, groups, principal_points, camera_model: str) -> list[LensCalibration]:
@@ -69,20 +42,8 @@ def calibrate_lenses(graph: ViewGraph, groups, principal_points, camera_model: s
             error = None if pairs else "no pair of its images overlaps"
         except ThreeViewError as exc:
             est, error = None, str(exc)
-        out.append(_verdict(images, est, error, camera_model))
+        out.append(judge_lens(images, est, error, camera_model))
     return out
-
-
-def _verdict(images, est: DivisionEstimate | None, error, camera_model: str) -> LensCalibration:
-    if est is None:
-        return LensCalibration(images, None, error, False, None)
-    if not has_distortion(camera_model):
-        doubt = (f"biased: the lens distorts ({est.corner_shift_px:+.1f} px at the corners), which the {camera_model} model "
-                 "cannot explain; map with a model of lens distortion, e.g. SIMPLE_RADIAL") if est.visible else None
-        return LensCalibration(images, est, None, False, doubt)
-    doubt = None if est.determined else (f"uncertain: the pairs do not pin down the lens distortion (lambda = "
-                                         f"{est.lambda_:+.3f} +- {est.lambda_std:.2g}), which biases a focal length beside it")
-    return LensCalibration(images, est, None, bool(est.visible), doubt)
 
 
 def lens_of_images(lenses: list[LensCalibration], n_images: int) -> list[LensCalibration | None]:
@@ -92,7 +53,3 @@ def lens_of_images(lenses: list[LensCalibration], n_images: int) -> list[LensCal
             out[v] = lens
     return out
 
-
-def undistorted(keypoints: np.ndarray, lens: LensCalibration | None) -> np.ndarray:
-    """The keypoints the triplets see: undistorted where the lens's estimate is applied."""
-    return lens.estimate.undistort(keypoints) if lens is not None and lens.applied else keypoints

@@ -194,17 +194,6 @@ def _image_reports(names, graph, triplets, calibrations, camera_of, model, sizes
     return out
 
 
-def _lens_report(lens, names) -> dict:
-    est = lens.estimate
-    entry = {"images": [names[v] for v in lens.images], "statement": lens.statement, "removed_before_triplets": lens.applied,
-             "doubt": lens.doubt}
-    if est is not None:
-        entry |= {"division_lambda": est.lambda_, "division_lambda_std": est.lambda_std if np.isfinite(est.lambda_std) else None,
-                  "division_scale_px": est.scale, "corner_shift_px": est.corner_shift_px, "rms_px": est.rms_px,
-                  "rms_px_raw": est.rms_px_pinhole}
-    return entry
-
-
 def _frame_reports(images: ImageSet, names, model, mapping: ViewGraph):
     """Per frame of a video (after the frame step), in frame order: keyframe or not,
     registered or why not (``mapping``: the view graph the mapper had, keyframes first)."""
@@ -238,7 +227,7 @@ def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, 
                      "image_prior": c.image_prior, "image_prior_source": c.image_prior_source or None}
                     for c in calibrations],
         "camera_model": opts.camera_model,
-        "lenses": [_lens_report(lens, names) for lens in lenses],
+        "lenses": [lens.report(names) for lens in lenses],
         "view_graph": {"pairs_matched": len(graph.tried), "edges": len(graph.edges),
                        "pairs": [{"pair": [names[i], names[j]], "matches": m, "inliers": n, "edge": (i, j) in graph.edges}
                                  for (i, j), (m, n) in sorted(graph.tried.items())]},
@@ -362,8 +351,7 @@ def _run(source, out: Path, opts: SfmOptions, executor, truth_focal, expect_colm
             nearest = [key_of[nearest_keyframes(f, images.frame_indices)[0]] for f in images.between]
             groups = [c.images + [graph.n_images + k for k, v in enumerate(nearest) if v in c.images] for c in calibrations]
             # A lens's distortion starts the mapper's radial term where the triplets had it removed.
-            radial = [lens_of[c.images[0]].estimate.colmap_k1(c.prior) if lens_of[c.images[0]] is not None
-                      and lens_of[c.images[0]].applied else 0.0 for c in calibrations]
+            radial = [0.0 if lens_of[c.images[0]] is None else lens_of[c.images[0]].k1(c.prior) for c in calibrations]
             ids = stage("COLMAP database", colmap_io.write_database, db, mapping, names, groups, [c.prior for c in calibrations],
                         principal_points(mapping.image_sizes, opts.principal_point), opts.camera_model, radial)
             graph.features = colmap_io.DatabaseFeatures(db, [ids[v] for v in range(graph.n_images)])

@@ -68,7 +68,7 @@ def test_outliers_are_deleted_after_the_first_pass():
     assert ref.final_rms_px < 1.0
     ids = cloud.keypoint_ids
     clean = [(n, 1, ids[n, 1]) for n in range(len(ids)) if ref.kept[n] and ids[n, 1] >= 0 and ids[n, 1] not in set(bad)]
-    assert np.median(reprojection_errors(ref.cameras, ref.xyz, kps, clean)) < 1.0
+    assert np.median(reprojection_errors(ref.reconstruction, ref.xyz, kps, clean)) < 1.0
 
 
 def test_shared_camera_and_principal_point_guard():

@@ -27,9 +27,14 @@ CAMERA_MODELS = {
     "OPENCV": ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2"),
     "OPENCV_FISHEYE": ("fx", "fy", "cx", "cy", "k1", "k2", "k3", "k4"),
 }
-#: The default: COLMAP's own, one radial term. Measured against SIMPLE_PINHOLE on undistorted
-#: and warped sets in docs/lens.md.
+#: The default of ``sfm`` and ``calibrate``'s view: COLMAP's own, one radial term. Measured
+#: against SIMPLE_PINHOLE on undistorted and warped sets in docs/lens.md.
 DEFAULT_CAMERA_MODEL = "SIMPLE_RADIAL"
+#: The default of the three-image commands (``reconstruct``, ``batch``): three views pin a
+#: radial term down poorly, and refining one beside the focal lengths made them worse on the
+#: undistorted Strecha triplets (median 0.42 % against 0.29 %, castle-P19 0.65 % against 0.39 %;
+#: docs/lens.md), so it is asked for, not assumed.
+THREE_VIEW_CAMERA_MODEL = "SIMPLE_PINHOLE"
 #: Models whose radial distortion is a polynomial in the pinhole radius (``k1`` its first term),
 #: which the division model's estimate converts to; a fisheye model's is in the ray's angle.
 PERSPECTIVE_DISTORTION = ("SIMPLE_RADIAL", "RADIAL", "OPENCV")

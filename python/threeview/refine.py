@@ -1,11 +1,12 @@
 """Bundle adjustment of a three-view initialisation with pycolmap's adjuster (Ceres).
 
-threeview builds a ``pycolmap.Reconstruction`` (one SIMPLE_PINHOLE camera per image, or one
-shared camera), with the poses, the points and their tracks over the observed keypoints, and
-refines it with a robust loss, then deletes the observations whose reprojection error exceeds
-``outlier_px`` and, when they were more than ``RESOLVE_FRACTION`` of them, refines the rest
-again. The result is brought back to threeview's gauge (camera 0 the world frame,
-``|C1 - C0| = 1``).
+threeview builds a ``pycolmap.Reconstruction`` (one camera of a COLMAP camera model per image,
+or one shared camera; a model's first radial term starts from the lens's self-calibrated
+distortion, ``threeview.lens``), with the poses, the points and their tracks over the raw
+observed keypoints, and refines it with a robust loss (a model's distortion terms with the
+focal lengths), then deletes the observations whose reprojection error exceeds ``outlier_px``
+and, when they were more than ``RESOLVE_FRACTION`` of them, refines the rest again. The result
+is brought back to threeview's gauge (camera 0 the world frame, ``|C1 - C0| = 1``).
 
 Principal points are not refined by default: with three views they are weakly observable
 and trade off against rotation and focal length. When asked to refine them, a principal
@@ -29,6 +30,7 @@ from .cameras import Camera
 from .errors import InvalidInputError, ConvergenceError
 from .export import COLMAP_PIXEL_OFFSET, pycolmap_log_level
 from .initialiser import OPTIONS
+from .lens import THREE_VIEW_CAMERA_MODEL, LensCalibration, check_camera_model, colmap_params
 from .points import PointCloud
 
 LOSSES = ("trivial", "soft_l1", "cauchy", "huber")
@@ -133,13 +135,20 @@ class Refinement:
     def focal_lengths(self) -> np.ndarray:
         return np.array([c.focal_length for c in self.cameras])
 
+    @property
+    def camera_models(self) -> list[tuple[str, list[float]]]:
+        """Each image's camera as the COLMAP model holds it: (model name, params in COLMAP's
+        order and pixels), its distortion terms included."""
+        return camera_models(self.reconstruction)
+
     def __repr__(self) -> str:
         lines = [
             f"Refinement(rms {self.initial_rms_px:.3f} -> {self.final_rms_px:.3f} px, {self.iterations} iterations, "
             f"{self.termination}, {int(self.kept.sum())} points, {self.outliers_removed} outlier observations removed, "
             f"{self.seconds:.2f} s)"
         ]
-        lines += [f"  camera {k}: {c!r}" for k, c in enumerate(self.cameras)]
+        lines += [f"  camera {k}: {c!r}; {model} {', '.join(f'{v:.4g}' for v in params)}"
+                  for k, (c, (model, params)) in enumerate(zip(self.cameras, self.camera_models))]
         lines += [f"  warning: {w}" for w in self.warnings]
         return "\n".join(lines)
 
@@ -151,26 +160,37 @@ def _observations(cloud: PointCloud, keypoints) -> list[tuple[int, int, int]]:
     return list(zip(n.tolist(), v.tolist(), ids[n, v].tolist()))
 
 
-def reprojection_errors(cameras, xyz: np.ndarray, keypoints, observations) -> np.ndarray:
-    """Pixel distance of each observation (point, view, keypoint) to the projection of its point."""
+def camera_models(rec) -> list[tuple[str, list[float]]]:
+    """(model name, params in COLMAP's order and pixels) of the camera of each image 1-3 of ``rec``."""
+    cams = [rec.camera(rec.image(v + 1).camera_id) for v in range(3)]
+    return [(c.model.name, [float(x) for x in c.params]) for c in cams]
+
+
+def reprojection_errors(rec, xyz: np.ndarray, keypoints, observations) -> np.ndarray:
+    """Pixel distance of each observation (point, view, keypoint) to the projection of its point
+    ``xyz[point]`` into image ``view + 1`` of the pycolmap model ``rec``, through its camera's
+    model (lens distortion included). A point behind a camera is projected through the centre
+    as a pinhole does (pycolmap's projection would give NaN), so that every error is finite."""
     out = np.empty(len(observations))
     if not observations:
         return out
     o = np.asarray(observations)
     for v in range(3):
         sel = o[:, 1] == v
-        c = cameras[v]
-        X = xyz[o[sel, 0]] @ c.R.T + c.t
-        proj = X[:, :2] / X[:, 2:3] * c.focal_length + c.principal_point
+        image = rec.image(v + 1)
+        X = image.cam_from_world() * xyz[o[sel, 0]]
+        proj = rec.camera(image.camera_id).img_from_cam(np.c_[X[:, :2] / X[:, 2:3], np.ones(len(X))]) - COLMAP_PIXEL_OFFSET
         out[sel] = np.linalg.norm(proj - np.asarray(keypoints[v])[o[sel, 2]], axis=1)
     return out
 
 
-def to_pycolmap(cloud: PointCloud, keypoints, image_sizes, *, shared_camera: bool = False, colors=None, names=None):
+def to_pycolmap(cloud: PointCloud, keypoints, image_sizes, *, shared_camera: bool = False, camera_model: str = THREE_VIEW_CAMERA_MODEL,
+                lens: LensCalibration | None = None, colors=None, names=None):
     """A ``pycolmap.Reconstruction`` of the cloud's cameras and converged points: image ids 1-3,
-    camera ids 1-3 (or 1 when shared), each image holding all of its keypoints as points2D, in
-    COLMAP's pixel convention (``COLMAP_PIXEL_OFFSET`` added to principal points and keypoints),
-    each point's error its mean reprojection error (pixels).
+    camera ids 1-3 (or 1 when shared) of ``camera_model`` (``lens.colmap_params``: its first
+    radial term ``lens.k1(f)``, 0 without a lens), each image holding all of its keypoints as
+    points2D, in COLMAP's pixel convention (``COLMAP_PIXEL_OFFSET`` added to principal points
+    and keypoints), each point's error its mean reprojection error (pixels).
     Returns the reconstruction and a dict point3D_id -> index in the cloud."""
     import pycolmap
 
@@ -181,9 +201,8 @@ def to_pycolmap(cloud: PointCloud, keypoints, image_sizes, *, shared_camera: boo
         w, h = image_sizes[v]
         f = float(np.mean([c.focal_length for c in cams])) if shared_camera else cams[v].focal_length
         cx, cy = np.mean([c.principal_point for c in cams], axis=0) if shared_camera else cams[v].principal_point
-        camera = pycolmap.Camera(model="SIMPLE_PINHOLE", width=int(w), height=int(h),
-                                 params=[f, cx + COLMAP_PIXEL_OFFSET, cy + COLMAP_PIXEL_OFFSET], camera_id=v + 1)
-        rec.add_camera_with_trivial_rig(camera)
+        params = colmap_params(camera_model, f, (cx + COLMAP_PIXEL_OFFSET, cy + COLMAP_PIXEL_OFFSET), 0.0 if lens is None else lens.k1(f))
+        rec.add_camera_with_trivial_rig(pycolmap.Camera(model=camera_model, width=int(w), height=int(h), params=params, camera_id=v + 1))
     for v in range(3):
         image = pycolmap.Image(name=str(names[v]), keypoints=np.asarray(keypoints[v], np.float64) + COLMAP_PIXEL_OFFSET,
                                camera_id=1 if shared_camera else v + 1, image_id=v + 1)
@@ -253,7 +272,8 @@ def adjust_once(rec, options: RefineOptions, refine_pp: bool):
     ba = pycolmap.BundleAdjustmentOptions()
     ba.refine_focal_length = options.refine_focal_length
     ba.refine_principal_point = refine_pp
-    ba.refine_extra_params = False
+    # The distortion terms where the model has them (none in a pinhole model: nothing changes there).
+    ba.refine_extra_params = True
     ba.print_summary = False
     ba.ceres.loss_function_type = getattr(pycolmap.LossFunctionType, options.loss.upper())
     ba.ceres.loss_function_scale = float(options.loss_scale_px)
@@ -282,7 +302,8 @@ def adjust_once(rec, options: RefineOptions, refine_pp: bool):
 
 def _focal_covariances(rec, adjuster, shared: bool) -> list[tuple[float, float]]:
     """Each camera's (focal length, its variance in Ceres's covariance at unit residual variance:
-    the inverse of the robustified J^T J; inf when singular)."""
+    the inverse of the robustified J^T J; inf when singular). A model with fx and fy: their
+    mean, the one focal length threeview reports."""
     import pycolmap
 
     # A singular system is an answer here (inf), not something for Ceres to log.
@@ -290,9 +311,11 @@ def _focal_covariances(rec, adjuster, shared: bool) -> list[tuple[float, float]]
         cov = pycolmap.estimate_ba_covariance(pycolmap.BACovarianceOptions(), rec, adjuster)
     out = []
     for camera_id in ([1] if shared else [1, 2, 3]):
-        block = None if cov is None else cov.get_other_params_cov(rec.camera(camera_id).params)
-        variance = float("inf") if block is None or not np.isfinite(block[0, 0]) else max(float(block[0, 0]), 0.0)
-        out.append((float(rec.camera(camera_id).params[0]), variance))
+        camera = rec.camera(camera_id)
+        block = None if cov is None else cov.get_other_params_cov(camera.params)
+        focal = camera.focal_length_idxs()
+        variance = float("inf") if block is None else float(np.mean(np.asarray(block)[np.ix_(focal, focal)]))
+        out.append((float(camera.mean_focal_length()), max(variance, 0.0) if np.isfinite(variance) else float("inf")))
     return out
 
 
@@ -308,13 +331,17 @@ def _focal_std(covariances, summary, shared: bool, errors_px: np.ndarray) -> tup
 
 
 def _camera_from(rec, v: int) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+    """Image ``v``'s camera as threeview's ``Camera`` fields: the model's (mean) focal length,
+    principal point and pose; its distortion is in ``camera_models``."""
     image = rec.image(v + 1)
     cam = rec.camera(image.camera_id)
     M = image.cam_from_world().matrix()
-    return float(cam.params[0]), np.array(cam.params[1:3], float) - COLMAP_PIXEL_OFFSET, M[:, :3].copy(), M[:, 3].copy()
+    pp = np.array([cam.principal_point_x, cam.principal_point_y]) - COLMAP_PIXEL_OFFSET
+    return float(cam.mean_focal_length()), pp, M[:, :3].copy(), M[:, 3].copy()
 
 
-def bundle_adjust(cloud: PointCloud, keypoints, image_sizes, options: RefineOptions = RefineOptions(), *, colors=None, names=None) -> Refinement:
+def bundle_adjust(cloud: PointCloud, keypoints, image_sizes, options: RefineOptions = RefineOptions(), *,
+                  camera_model: str = THREE_VIEW_CAMERA_MODEL, lens: LensCalibration | None = None, colors=None, names=None) -> Refinement:
     """Refine the cameras and points of ``cloud`` (from ``reconstruct_points``) on the raw
     keypoints, with pycolmap's bundle adjuster.
 
@@ -322,9 +349,15 @@ def bundle_adjust(cloud: PointCloud, keypoints, image_sizes, options: RefineOpti
         cloud: the initial points; its ``cameras`` and ``keypoint_ids`` are used.
         keypoints: the three (N_i, 2) keypoint arrays the cloud's ``keypoint_ids`` index.
         image_sizes: three (width, height).
+        camera_model: COLMAP's camera model of the cameras (``lens.CAMERA_MODELS``); its
+            distortion terms are refined with the focal lengths.
+        lens: the lens of the three images (``lens.judge_lens``): where its estimate was applied
+            (removed from the keypoints the cloud was made of), the model's first radial term
+            starts from it; else from 0.
         colors, names: optional point colours and image names for the pycolmap model.
-    Raises ``InvalidInputError`` for a cloud without keypoint ids or too few points, and
-    ``ConvergenceError`` when Ceres reports an unusable solution."""
+    Raises ``InvalidInputError`` for a cloud without keypoint ids or too few points, or an
+    unknown camera model, and ``ConvergenceError`` when Ceres reports an unusable solution."""
+    check_camera_model(camera_model)
     if cloud.keypoint_ids is None:
         raise InvalidInputError("invalid cloud: needs keypoint_ids (use reconstruct_points)", "cloud")
     if len(keypoints) != 3 or len(image_sizes) != 3:
@@ -336,12 +369,18 @@ def bundle_adjust(cloud: PointCloud, keypoints, image_sizes, options: RefineOpti
     if n_points < 10:
         raise InvalidInputError(f"invalid cloud: {n_points} converged points, bundle adjustment needs at least 10", "cloud")
     start = time.perf_counter()
-    errors_before = reprojection_errors(cloud.cameras, cloud.xyz, keypoints, observations)
+
+    def model(shared: bool):
+        return to_pycolmap(cloud, keypoints, image_sizes, shared_camera=shared, camera_model=camera_model, lens=lens, colors=colors,
+                           names=names)
+
+    # Each initial camera's own focal length, shared in the adjustment or not.
+    errors_before = reprojection_errors(model(False)[0], cloud.xyz, keypoints, observations)
     warnings: list[str] = []
 
     def run(refine_pp: bool, refine_focal: bool):
         opts = replace(options, refine_focal_length=refine_focal)
-        rec, point_ids = to_pycolmap(cloud, keypoints, image_sizes, shared_camera=options.shared_camera, colors=colors, names=names)
+        rec, point_ids = model(options.shared_camera)
         summary, adjuster = adjust_once(rec, opts, refine_pp)
         iterations = summary.ceres_summary.num_successful_steps + summary.ceres_summary.num_unsuccessful_steps
         # Taken before the deletion, which frees points the adjuster's problem still refers to.
@@ -356,7 +395,7 @@ def bundle_adjust(cloud: PointCloud, keypoints, image_sizes, options: RefineOpti
                 iterations += summary.ceres_summary.num_successful_steps + summary.ceres_summary.num_unsuccessful_steps
                 covariances = _focal_covariances(rec, adjuster, options.shared_camera) if refine_focal else None
         xyz, kept, remaining = _adjusted_points(rec, point_ids, cloud.keypoint_ids)
-        errors = reprojection_errors(tuple(Camera(*_camera_from(rec, v)) for v in range(3)), xyz, keypoints, remaining)
+        errors = reprojection_errors(rec, xyz, keypoints, remaining)
         std = _focal_std(covariances, summary, options.shared_camera, errors) if refine_focal else None
         scale, R, t = _normalise_gauge(rec)
         # Reprojection errors do not change under the similarity; the points move with it.
@@ -405,7 +444,7 @@ def bundle_adjust(cloud: PointCloud, keypoints, image_sizes, options: RefineOpti
         return Refinement(cameras, xyz, kept, errors_before, errors_after, initial_rms, final_rms,
                           iterations, termination, removed, time.perf_counter() - start, tuple(warnings), rec, focal_std=focal_std)
     # Keep the better of the two: the initial cameras and points, as a model of their own.
-    initial, _ = to_pycolmap(cloud, keypoints, image_sizes, shared_camera=options.shared_camera, colors=colors, names=names)
+    initial, _ = model(options.shared_camera)
     ok = cloud.converged
     return Refinement(tuple(cloud.cameras), np.where(ok[:, None], cloud.xyz, np.nan), ok.copy(), errors_before, errors_before,
                       initial_rms, initial_rms, iterations, termination, 0, time.perf_counter() - start,

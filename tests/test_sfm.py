@@ -5,6 +5,7 @@ rules and the EXIF reading: test_sfm_calibration.py)."""
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -205,7 +206,7 @@ def test_calibrate_writes_priors_into_a_pycolmap_database(zoom, tmp_path):
         database.update_camera(own)
     finally:
         database.close()
-    cals, _, read_names, camera_ids = calibrate(db, verbose=False)
+    cals, _, read_names, camera_ids, _ = calibrate(db, verbose=False)
     assert sorted(read_names) == names and len(cals) == N_VIEWS  # COLMAP numbers images as its threads finish them
     database = pycolmap.Database.open(str(db))
     try:
@@ -219,7 +220,7 @@ def test_calibrate_writes_priors_into_a_pycolmap_database(zoom, tmp_path):
     from threeview.executor import Executor
 
     with Executor(workers=2, dashboard_address=None) as cluster:
-        spread, _, _, _ = calibrate(db, verbose=False, write=False, executor=cluster)
+        spread, *_ = calibrate(db, verbose=False, write=False, executor=cluster)
     assert [(c.focal_length, c.rel_std, c.determined) for c in spread] == [(c.focal_length, c.rel_std, c.determined) for c in cals]
     assert not any(p.name.startswith("threeview-features-") for p in tmp_path.iterdir())
     mine = cals[camera_ids.index(own.camera_id)]
@@ -233,6 +234,52 @@ def test_calibrate_writes_priors_into_a_pycolmap_database(zoom, tmp_path):
     for cal in good:
         truth = cameras[names.index(read_names[cal.images[0]])].focal_length
         assert abs(cal.focal_length / truth - 1) < 0.05, (cal.images, cal.focal_length, truth)
+
+
+def test_calibrate_writes_the_lens_radial_term_beside_the_focal_prior(tmp_path):
+    """A database of one SIMPLE_RADIAL camera for a walk seen through a known lens (k1 = -0.08):
+    the lens is estimated and removed before the triplets, and k1 for the written focal length
+    is written beside it, the model kept; the same database with a pinhole camera is biased."""
+    from threeview.sfm.synthetic import walk
+    from threeview.warp import SimpleRadial, warp
+
+    images, cameras = walk(8, (640, 480), seed=2)
+    K = cameras[0].K
+    folder = tmp_path / "images"
+    folder.mkdir()
+    names = [f"frame{k}.png" for k in range(len(images))]
+    for name, img in zip(names, images):
+        cv2.imwrite(str(folder / name), warp(img, K, SimpleRadial(K[0, 0], (K[0, 2], K[1, 2]), -0.08))[0])
+    db = tmp_path / "database.db"
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = "SIMPLE_RADIAL"
+    pycolmap.extract_features(db, folder, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
+                              device=pycolmap.Device.cpu)
+    pycolmap.match_exhaustive(db, device=pycolmap.Device.cpu)
+    shutil.copy(db, tmp_path / "pinhole.db")
+    cals, _, _, camera_ids, lenses = calibrate(db, verbose=False)
+    (cal,), (lens,) = cals, lenses
+    assert lens.applied and lens.doubt is None, lens.statement
+    database = pycolmap.Database.open(str(db))
+    try:
+        written = database.read_camera(camera_ids[0])
+    finally:
+        database.close()
+    assert written.model.name == "SIMPLE_RADIAL" and written.has_prior_focal_length
+    assert written.params[0] == pytest.approx(cal.prior)
+    assert written.params[3] == pytest.approx(lens.estimate.colmap_k1(cal.prior)) and abs(written.params[3] + 0.08) < 0.02, written.params
+    assert abs(cal.focal_length / K[0, 0] - 1) < 0.03, (cal.focal_length, K[0, 0])
+    # The same matches under a pinhole camera: nothing removed, nothing determined, k1 nowhere to go.
+    database = pycolmap.Database.open(str(tmp_path / "pinhole.db"))
+    try:
+        camera = database.read_camera(camera_ids[0])
+        database.update_camera(pycolmap.Camera(model="SIMPLE_PINHOLE", width=camera.width, height=camera.height,
+                                               params=camera.params[:3], camera_id=camera.camera_id))
+    finally:
+        database.close()
+    (biased,), *_, (pinhole,) = calibrate(tmp_path / "pinhole.db", verbose=False)
+    assert not pinhole.applied and "biased" in pinhole.doubt
+    assert not biased.determined and "biased" in biased.statement
 
 
 def test_cli_sfm_and_calibrate_report_bad_input(tmp_path, capsys):

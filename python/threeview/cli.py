@@ -344,12 +344,18 @@ def _calibrate(args: argparse.Namespace) -> int:
         options = sfm.CalibrateOptions(single_camera=args.single_camera, per_image=args.triplets_per_image or None,
                                        focal_prior=args.focal_prior, write=not args.dry_run)
     with _executor(args, threads=LOCAL_THREADS) as executor:
-        cals, triplets, names, _ = sfm.calibrate(args.database, options, executor=executor)
+        cals, triplets, names, _, lenses = sfm.calibrate(args.database, options, executor=executor)
     print(f"{len(triplets)} triplets, {sum(t.reliable for t in triplets)} reliable")
+
+    def who(images):
+        return ", ".join(names[v] for v in images[:3]) + (" ..." if len(images) > 3 else "")
+
+    for lens in lenses:
+        print(f"lens of {who(lens.images)}: {lens.statement}" + (f" ({lens.doubt})" if lens.doubt else ""))
     for cal in cals:
-        who = ", ".join(names[v] for v in cal.images[:3]) + (" ..." if len(cal.images) > 3 else "")
-        print(f"{who}: {cal.statement}")
-    print("dry run: the database is unchanged" if args.dry_run else f"wrote the focal lengths as priors into {args.database}")
+        print(f"{who(cal.images)}: {cal.statement}")
+    print("dry run: the database is unchanged" if args.dry_run
+          else f"wrote the focal lengths as priors (and the radial terms that go with them) into {args.database}")
     return 0
 
 

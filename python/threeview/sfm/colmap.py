@@ -318,9 +318,9 @@ _USABLE = ("CALIBRATED", "UNCALIBRATED", "PLANAR", "PLANAR_OR_PANORAMIC")
 def read_database(path: Path):
     """The view graph of a COLMAP database (matches and verified two-view geometries, each F
     re-estimated by threeview's maximum-likelihood fit on its inliers; the features read from
-    the database when asked for, ``DatabaseFeatures``). Returns (graph, names, COLMAP image ids, camera groups, principal points, and per
-    image its camera's focal length where the database flags it as a prior, e.g. from EXIF,
-    else None)."""
+    the database when asked for, ``DatabaseFeatures``). Returns (graph, names, COLMAP image ids, camera groups, principal points,
+    per image its camera's focal length where the database flags it as a prior, e.g. from EXIF,
+    else None, and per image its camera's model name)."""
     import pycolmap
 
     path = Path(path)
@@ -336,13 +336,14 @@ def read_database(path: Path):
             raise InvalidInputError(f"invalid database {path}: {len(images)} images, at least 3 are needed", "database")
         cameras = {c.camera_id: c for c in db.read_all_cameras()}
         index = {im.image_id: k for k, im in enumerate(images)}
-        keypoints, sizes, pp, priors = [], [], [], []
+        keypoints, sizes, pp, priors, models = [], [], [], [], []
         for im in images:
             keypoints.append(from_colmap_pixels(np.asarray(db.read_keypoints(im.image_id), np.float64)[:, :2]))
             cam = cameras[im.camera_id]
             sizes.append((int(cam.width), int(cam.height)))
             pp.append(from_colmap_pixels([cam.principal_point_x, cam.principal_point_y]))
             priors.append(float(np.asarray(cam.params)[cam.focal_length_idxs()].mean()) if cam.has_prior_focal_length else None)
+            models.append(cam.model.name)
         pair_ids, all_matches = db.read_all_matches()
         matches = {int(p): np.asarray(m, np.int64) for p, m in zip(pair_ids, all_matches)}
         edges, tried = {}, {}
@@ -366,19 +367,24 @@ def read_database(path: Path):
     finally:
         db.close()
     graph = ViewGraph(sizes, DatabaseFeatures(path, [im.image_id for im in images]), edges, tried)
-    return graph, [im.name for im in images], [im.image_id for im in images], groups, np.array(pp), priors
+    return graph, [im.name for im in images], [im.image_id for im in images], groups, np.array(pp), priors, models
 
 
-def write_focal_priors(path: Path, camera_ids, focal_lengths) -> None:
-    """Set the focal length of each COLMAP camera and flag it as a prior."""
+def write_focal_priors(path: Path, camera_ids, focal_lengths, radial=None) -> None:
+    """Set the focal length of each COLMAP camera and flag it as a prior; ``radial``: per camera
+    its first radial term (its first extra parameter, k1 of a perspective model), None to leave
+    it. The cameras' models are never changed."""
     import pycolmap
 
+    radial = [None] * len(camera_ids) if radial is None else radial
     db = pycolmap.Database.open(str(path))
     try:
-        for cid, f in zip(camera_ids, focal_lengths):
+        for cid, f, k1 in zip(camera_ids, focal_lengths, radial):
             cam = db.read_camera(int(cid))
             params = np.asarray(cam.params, float).copy()
             params[cam.focal_length_idxs()] = f
+            if k1 is not None:
+                params[cam.extra_params_idxs()[0]] = k1
             cam.params = params
             cam.has_prior_focal_length = True
             db.update_camera(cam)

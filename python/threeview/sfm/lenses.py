@@ -19,19 +19,22 @@ from .viewgraph import ViewGraph
 LENS_PAIRS = 30
 
 
-def lens_groups(image_sizes, exif_focal=None) -> list[list[int]]:
-    """Images of one size and one EXIF focal length (images without one: one lens per size)."""
+def lens_groups(image_sizes, exif_focal=None, camera_models=None) -> list[list[int]]:
+    """Images of one size and one EXIF focal length (images without one: one lens per size), and
+    of one camera model where ``camera_models`` gives each image's (a COLMAP database's cameras)."""
     exif_focal = [None] * len(image_sizes) if exif_focal is None else exif_focal
+    camera_models = [None] * len(image_sizes) if camera_models is None else camera_models
     groups: dict = {}
-    for v, (size, f) in enumerate(zip(image_sizes, exif_focal)):
-        groups.setdefault((tuple(size), None if f is None else round(float(f), 1)), []).append(v)
+    for v, (size, f, model) in enumerate(zip(image_sizes, exif_focal, camera_models)):
+        groups.setdefault((tuple(size), None if f is None else round(float(f), 1), model), []).append(v)
     return list(groups.values())
 
 
-def calibrate_lenses(graph: ViewGraph, groups, principal_points, camera_model: str) -> list[LensCalibration]:
-    """One ``LensCalibration`` per group of ``lens_groups`` from the view graph's edges inside it."""
+def calibrate_lenses(graph: ViewGraph, groups, principal_points, camera_models) -> list[LensCalibration]:
+    """One ``LensCalibration`` per group of ``lens_groups`` from the view graph's edges inside it,
+    judged for its camera model (``camera_models``: one per group)."""
     out = []
-    for images in groups:
+    for images, camera_model in zip(groups, camera_models):
         members = set(images)
         edges = sorted((e for (i, j), e in graph.edges.items() if i in members and j in members), key=lambda e: -e.num_inliers)
         pairs = [(graph.features[e.i].keypoints[e.matches[:, 0]], graph.features[e.j].keypoints[e.matches[:, 1]])

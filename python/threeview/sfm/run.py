@@ -13,6 +13,7 @@ import numpy as np
 
 from ..errors import InvalidInputError
 from ..export import from_colmap_pixels
+from ..lens import PERSPECTIVE_DISTORTION
 from ..views import PAIRS, principal_points
 from . import colmap as colmap_io
 from .calibration import OUTLIER_SIGMAS, PLAUSIBLE_FOCAL, CameraCalibration, FocalDrift, MapperHold, self_calibrate
@@ -325,7 +326,7 @@ def _run(source, out: Path, opts: SfmOptions, executor, truth_focal, expect_colm
         sizes = graph.image_sizes
         pp = principal_points(sizes, opts.principal_point)
         lens_sets = [list(range(len(sizes)))] if camera == "single" else lens_groups(sizes, images.exif_focal if opts.use_exif else None)
-        lenses = stage("lens distortion", calibrate_lenses, graph, lens_sets, pp, opts.camera_model)
+        lenses = stage("lens distortion", calibrate_lenses, graph, lens_sets, pp, [opts.camera_model] * len(lens_sets))
         lens_of = lens_of_images(lenses, len(sizes))
         selected = select_triplets(graph, opts.per_image)
         triplets = stage("triplets", run_triplets, graph, selected, pp, focal_mode="equal-project" if camera == "single" else "free",
@@ -388,9 +389,16 @@ def _run(source, out: Path, opts: SfmOptions, executor, truth_focal, expect_colm
 
 
 def calibrate(database, options: CalibrateOptions | None = None, *, executor=None, **option_values):
-    """``threeview calibrate``: the view graph of a COLMAP database -> triplet initialisations
-    -> one self-calibrated focal length per camera of the database (``single_camera``: one for
-    all of them) -> written into its cameras as priors (``write``). ``options``: a
+    """``threeview calibrate``: the view graph of a COLMAP database -> each lens's distortion
+    -> triplet initialisations -> one self-calibrated focal length per camera of the database
+    (``single_camera``: one for all of them) -> written into its cameras as priors (``write``).
+    A lens is the images of one size, one prior focal length and one camera model (as ``sfm``'s:
+    a database of one camera per image has no pair inside a camera); its distortion is removed
+    from the keypoints the triplets see where the cameras' model has a radial term, and a
+    camera whose model's radial term is a perspective one (``lens.PERSPECTIVE_DISTORTION``) gets
+    its first term, k1 for the written focal length, beside the prior; a pinhole model on a
+    distorting lens leaves its focal lengths biased, never determined (docs/lens.md). The
+    cameras' models are never changed. ``options``: a
     :class:`~threeview.sfm.options.CalibrateOptions`, whose fields may also be given as keywords
     (they replace those of ``options``). A camera that the images
     do not determine keeps the prior the database already has (COLMAP's EXIF focal length),
@@ -400,18 +408,29 @@ def calibrate(database, options: CalibrateOptions | None = None, *, executor=Non
     (nothing before: a failed run leaves it as it was). The triplets run on
     ``executor`` (default: this process, one thread per core); for a cluster's workers the
     database's features are written beside it for the run. Returns (calibrations, triplets,
-    image names, COLMAP camera ids)."""
+    image names, COLMAP camera ids, lenses)."""
     opts = calibrate_call(options, option_values)
-    graph, names, _, groups, pp, db_priors = colmap_io.read_database(Path(database))
+    graph, names, _, groups, pp, db_priors, models = colmap_io.read_database(Path(database))
     camera_ids = list(groups)
     single = opts.single_camera or len(camera_ids) == 1
     group_list = [list(range(len(names)))] if single else [groups[c] for c in camera_ids]
+    sizes = graph.image_sizes
+    lens_sets = ([list(range(len(names)))] if single and len(set(zip(map(tuple, sizes), models))) == 1
+                 else lens_groups(sizes, db_priors, models))
+    lenses = calibrate_lenses(graph, lens_sets, pp, [models[g[0]] for g in lens_sets])
+    lens_of = lens_of_images(lenses, len(names))
     triplets = run_triplets(graph, select_triplets(graph, opts.per_image), pp, inlier_px=opts.threshold, verbose=opts.verbose,
                             focal_mode="equal-project" if single else "free", executor=executor or _local_executor(),
-                            feature_folder=Path(database).resolve().parent)
-    cals = self_calibrate(triplets, graph.image_sizes, groups=group_list, focal_prior=opts.focal_prior, shared_in_triplets=single,
-                          image_priors=db_priors, image_prior_source="database's prior focal length")
+                            feature_folder=Path(database).resolve().parent,
+                            lenses=[lens.estimate if lens.applied else None for lens in lens_of])
+    cals = self_calibrate(triplets, sizes, groups=group_list, focal_prior=opts.focal_prior, shared_in_triplets=single,
+                          image_priors=db_priors, image_prior_source="database's prior focal length",
+                          lens_doubts=[lens.doubt for lens in lens_of])
     if opts.write:
         priors = [cals[0].prior] * len(camera_ids) if single else [c.prior for c in cals]
-        colmap_io.write_focal_priors(Path(database), camera_ids, priors)
-    return cals, triplets, names, camera_ids
+        # The radial term that goes with the written focal length, where the lens was estimated
+        # (0 for one treated as a pinhole) and the camera's model has a perspective one.
+        radial = [lens_of[groups[c][0]].k1(f) if lens_of[groups[c][0]].estimate is not None and models[groups[c][0]] in
+                  PERSPECTIVE_DISTORTION else None for c, f in zip(camera_ids, priors)]
+        colmap_io.write_focal_priors(Path(database), camera_ids, priors, radial)
+    return cals, triplets, names, camera_ids, lenses

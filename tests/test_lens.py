@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from threeview.errors import InvalidInputError
-from threeview.lens import CAMERA_MODELS, DivisionEstimate, LensCalibration, check_camera_model, colmap_params, estimate_lens, judge_lens
+from threeview.lens import (CAMERA_MODELS, DivisionEstimate, LensCalibration, check_camera_model, colmap_params, confirms, estimate_lens,
+                            judge_lens)
 from threeview.sfm.lenses import lens_groups
 from threeview.sfm.options import SfmOptions
 
@@ -77,6 +78,20 @@ def test_a_pinhole_model_on_a_distorting_lens_is_biased_and_a_radial_model_remov
     undetermined = judge_lens([0, 1], est._replace(lambda_std=0.02), None, "SIMPLE_RADIAL")
     assert "uncertain" in undetermined.doubt
     assert isinstance(judge_lens([0], None, "no pair", "SIMPLE_RADIAL"), LensCalibration)
+
+
+def test_a_distortion_the_pairs_alone_do_not_show_is_neither_removed_nor_called_biased():
+    joint = lens(-0.03)
+    assert confirms(joint, [-0.031, -0.025, -0.04]) is None
+    assert confirms(lens(-0.005), [0.2, -0.2, np.nan]) is None  # not visible: nothing to confirm
+    for alone in ([-0.03, +0.02, -0.03], [-0.03, -0.004, -0.03], [-0.03, np.nan, -0.03]):
+        why = confirms(joint, alone)
+        assert why is not None and why.startswith("each pair alone"), alone
+        pinhole = judge_lens([0, 1, 2], joint, None, "SIMPLE_PINHOLE", why)
+        assert pinhole.doubt is None and why in pinhole.statement
+        radial = judge_lens([0, 1, 2], joint, None, "SIMPLE_RADIAL", why)
+        assert not radial.applied and radial.k1(900.0) == 0.0 and "do not agree" in radial.doubt
+    assert judge_lens([0, 1, 2], joint, None, "SIMPLE_RADIAL").k1(900.0) == pytest.approx(joint.colmap_k1(900.0))
 
 
 def test_camera_models_are_checked_and_parametrised():

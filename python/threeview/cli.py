@@ -162,7 +162,7 @@ def _reconstruct_options(args, principal_point=None, focal_prior=None, known_foc
         return ReconstructOptions(principal_point=principal_point, same_camera=args.same_camera, threshold=args.threshold,
                                   n_features=args.features, contrast_threshold=args.contrast_threshold,
                                   max_size=args.max_size or None, clahe=args.clahe, mode=args.initialiser,
-                                  focal_prior=focal_prior, known_focal=known_focal)
+                                  focal_prior=focal_prior, known_focal=known_focal, camera_model=args.camera_model)
 
 
 def _refine_options(args):
@@ -207,6 +207,8 @@ def _reconstruct(args: argparse.Namespace) -> int:
             if rec.refinement is not None:
                 print()
                 _print_cameras("refined cameras (bundle adjustment)", rec.refinement.cameras)
+                for k, (model, params) in enumerate(rec.refinement.camera_models):
+                    print(f"{k:>8} {model}: " + ", ".join(f"{n} {v:.6g}" for n, v in zip(CAMERA_MODELS[model], params)))
                 print(f"{rec.refinement!r}".splitlines()[0])
                 for w in rec.refinement.warnings:
                     print(f"warning: {w}")
@@ -397,6 +399,7 @@ def _add_reconstruct_parser(sub) -> argparse.ArgumentParser:
                      help="calibrated focal length(s) in pixels (one or three): used by every candidate and held in bundle adjustment")
     rec.add_argument("--initialiser", choices=["robust", "paper"], default="robust",
                      help="robust (default: candidates scored by reprojection error) or the paper's method exactly")
+    _add_camera_model_option(rec)
     rec.add_argument("--no-refine", action="store_true", help="skip bundle adjustment")
     rec.add_argument("--refine-principal-point", action="store_true", help="also refine the principal points (held if they drift)")
     rec.add_argument("--loss", choices=["trivial", "soft_l1", "cauchy", "huber"], default="cauchy", help="robust loss (default cauchy)")
@@ -405,6 +408,13 @@ def _add_reconstruct_parser(sub) -> argparse.ArgumentParser:
     rec.add_argument("--iterations", type=int, default=100, help="bundle adjustment iterations per pass (default 100)")
     rec.add_argument("--compare-two-view", action="store_true", help="also plot each pair's own two-view reconstruction (two_view.png)")
     return rec
+
+
+def _add_camera_model_option(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--camera-model", choices=list(CAMERA_MODELS), default=ReconstructOptions.camera_model,
+                        help=f"COLMAP's camera model bundle adjustment refines (default {ReconstructOptions.camera_model}); with a "
+                             "radial term the lens's distortion, self-calibrated from the three pairs, is removed before the "
+                             "initialiser; a pinhole model on a distorting lens gives biased focal lengths (docs/lens.md)")
 
 
 def _add_sfm_parser(sub) -> argparse.ArgumentParser:
@@ -483,6 +493,7 @@ def _parser() -> argparse.ArgumentParser:
     bat.add_argument("--contrast-threshold", type=float, default=CONTRAST_THRESHOLD, help=f"OpenCV SIFT contrast threshold (default {CONTRAST_THRESHOLD})")
     bat.add_argument("--clahe", action="store_true", help="CLAHE on the green channel (endoscopy)")
     bat.add_argument("--initialiser", choices=["robust", "paper"], default="robust", help="robust (default) or the paper's method exactly")
+    _add_camera_model_option(bat)
     bat.add_argument("--no-refine", action="store_true", help="skip bundle adjustment")
     sf = _add_sfm_parser(sub)
     for command in (demo, sim, rec, sf):

@@ -153,13 +153,15 @@ class LensCalibration:
     applied: bool
     #: Why the focal lengths of its images cannot be called determined, else None.
     doubt: str | None
+    #: Why the pairs alone do not confirm the estimate (``judge_lens``'s ``unconfirmed``), else None.
+    unconfirmed: str | None = None
 
     @property
     def statement(self) -> str:
         if self.estimate is None:
             return f"lens distortion not estimated ({self.error})"
         use = "removed before the three-view initialisation" if self.applied else "not removed"
-        return f"{self.estimate.statement()}; {use}"
+        return f"{self.estimate.statement()}; {use}" + (f" ({self.unconfirmed})" if self.unconfirmed else "")
 
     def k1(self, focal_length: float) -> float:
         """The first radial term a camera of this lens starts from: the estimate's where it is
@@ -178,17 +180,37 @@ class LensCalibration:
         return entry
 
 
-def judge_lens(images, est: DivisionEstimate | None, error, camera_model: str) -> LensCalibration:
+def judge_lens(images, est: DivisionEstimate | None, error, camera_model: str, unconfirmed: str | None = None) -> LensCalibration:
     """The verdict of one lens's estimate (None: not estimated, ``error`` says why) for a camera
     of ``camera_model``: with a radial term, a visible distortion is removed before the
     initialisations, and the focal lengths beside a lambda the pairs do not pin down are
-    uncertain; with a pinhole model, a visible distortion biases them."""
+    uncertain; with a pinhole model, a visible distortion biases them. ``unconfirmed``: why
+    the pairs taken one by one do not show the estimate's distortion (``confirms``); it is
+    then not taken as visible, and not as determined either."""
     if est is None:
         return LensCalibration(list(images), None, error, False, None)
+    visible = est.visible and unconfirmed is None
     if not has_distortion(camera_model):
         doubt = (f"biased: the lens distorts ({est.corner_shift_px:+.1f} px at the corners), which the {camera_model} model "
-                 "cannot explain; use a model of lens distortion, e.g. SIMPLE_RADIAL") if est.visible else None
-        return LensCalibration(list(images), est, None, False, doubt)
-    doubt = None if est.determined else (f"uncertain: the pairs do not pin down the lens distortion (lambda = "
-                                         f"{est.lambda_:+.3f} +- {est.lambda_std:.2g}), which biases a focal length beside it")
-    return LensCalibration(list(images), est, None, bool(est.visible), doubt)
+                 "cannot explain; use a model of lens distortion, e.g. SIMPLE_RADIAL") if visible else None
+        return LensCalibration(list(images), est, None, False, doubt, unconfirmed)
+    if unconfirmed is not None:
+        doubt = f"uncertain: the pairs do not agree on the lens distortion ({unconfirmed}), which biases a focal length beside it"
+    elif not est.determined:
+        doubt = (f"uncertain: the pairs do not pin down the lens distortion (lambda = {est.lambda_:+.3f} +- {est.lambda_std:.2g}), "
+                 "which biases a focal length beside it")
+    else:
+        doubt = None
+    return LensCalibration(list(images), est, None, bool(visible), doubt, unconfirmed)
+
+
+def confirms(est: DivisionEstimate, alone) -> str | None:
+    """Why the lambdas of each pair ``alone`` (NaN: no estimate) do not confirm a visible joint
+    estimate ``est`` (None: they do, or ``est`` is not visible): each must show a distortion of
+    its sign beyond ``NEGLIGIBLE_LAMBDA``. For few pairs, the profile's standard deviation is far too small:
+    the pairs of three undistorted castle-P19 images, alone, gave lambda from -0.11 to +0.16
+    at +-0.001 to 0.016, and 8 of its 32 triplets a joint estimate 0.010-0.072 at 3 standard
+    deviations; a lens's real distortion shows in every pair (docs/lens.md)."""
+    if not est.visible or all(np.sign(lam) == np.sign(est.lambda_) and abs(lam) > NEGLIGIBLE_LAMBDA for lam in alone):
+        return None
+    return "each pair alone: lambda = " + ", ".join(f"{lam:+.3f}" for lam in alone)

@@ -17,6 +17,7 @@ from .errors import InvalidInputError
 from .features import CONTRAST_THRESHOLD, N_FEATURES
 from .images import MIN_IMAGE_SIDE
 from .inputs import FOCAL_RANGE
+from .lens import THREE_VIEW_CAMERA_MODEL, check_camera_model
 
 #: Largest SIFT feature count (OpenCV takes an int).
 MAX_FEATURES = 2**31 - 1
@@ -68,6 +69,9 @@ class ReconstructOptions:
     mode: str = "robust"  # the initialiser: "robust" or "paper" (the paper's method exactly)
     focal_prior: float | tuple[float, ...] | None = None  # one or three approximate focal lengths, pixels
     known_focal: float | tuple[float, ...] | None = None  # one or three calibrated focal lengths, pixels
+    #: COLMAP's camera model bundle adjustment refines (``lens.CAMERA_MODELS``); one with a
+    #: radial term has the lens's distortion removed from the keypoints first (docs/lens.md).
+    camera_model: str = THREE_VIEW_CAMERA_MODEL
 
     def __post_init__(self) -> None:
         self.validate()
@@ -89,6 +93,7 @@ class ReconstructOptions:
         seed = self.seed
         if isinstance(seed, (bool, np.bool_)) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**63:
             raise InvalidInputError(f"invalid seed: {seed!r}, expected a non-negative integer", "seed")
+        check_camera_model(self.camera_model)
         if self.mode not in MODES:
             raise InvalidInputError(f"invalid mode: {self.mode!r}, expected 'robust' or 'paper'", "mode")
         if self.focal_prior is not None and self.known_focal is not None:

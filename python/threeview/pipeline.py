@@ -1,8 +1,10 @@
 """From three images to a reconstruction, composed of the shared stages: the images read and
 checked (``threeview.inputs``), the feature stage (``threeview.features``: SIFT, mutual
-ratio-test matching with keypoint indices kept, robust optimal F per pair), the robust
-three-view initialiser with the points of all three pairs in one frame (``threeview.initialiser``),
-and bundle adjustment (pycolmap, ``threeview.refine``).
+ratio-test matching with keypoint indices kept), the lens's radial distortion self-calibrated
+from the three pairs' matches (``threeview.lens``, removed from the keypoints where the camera
+model has a radial term), a robust optimal F per pair, the robust three-view initialiser with
+the points of all three pairs in one frame (``threeview.initialiser``), and bundle adjustment
+of the camera model (pycolmap, ``threeview.refine``).
 """
 
 from __future__ import annotations
@@ -10,7 +12,7 @@ from __future__ import annotations
 import sys
 import time
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -19,8 +21,9 @@ from .errors import ThreeViewError, TooFewMatchesError
 from .features import Features, detect_images, match, pair_fundamental
 from .initialiser import chosen_candidate, initialise
 from .inputs import as_images, as_masks, check_focal_lengths, check_inlier_support
+from .lens import THREE_VIEW_CAMERA_MODEL, LensCalibration, confirms, estimate_lens, judge_lens
 from .options import ReconstructOptions, reconstruct_call
-from .points import PointCloud
+from .points import PointCloud, sample_colors
 from .refine import Refinement, RefineOptions, bundle_adjust
 from .views import PAIRS, principal_points
 
@@ -31,7 +34,7 @@ class PairReport:
     matches: int
     inliers: int
     mean_sampson_px: float
-    F: np.ndarray
+    F: np.ndarray  # of the keypoints the initialiser saw (``Reconstruction.initial_keypoints``)
     inlier_matches: np.ndarray  # (K, 2) keypoint indices
     two_view: str  # "f_i=..., f_j=..." or the reason two-view self-calibration fails
     all_matches: np.ndarray | None = None  # (M, 2) keypoint indices of every match
@@ -55,10 +58,24 @@ class Reconstruction:
     initial_reliable: bool = True
     #: Why the initialisation is unreliable (empty when ``initial_reliable``).
     unreliable_reasons: list[str] = field(default_factory=list)
+    #: COLMAP's camera model of the three cameras (``lens.CAMERA_MODELS``), bundle-adjusted.
+    camera_model: str = THREE_VIEW_CAMERA_MODEL
+    #: The three images' lens (``lens.judge_lens``): its estimate, whether it was removed from
+    #: the keypoints before the initialiser, and what it means for the focal lengths.
+    lens: LensCalibration | None = None
 
     @property
     def keypoints(self) -> list[np.ndarray]:
+        """The raw keypoints (pixels of the images), which bundle adjustment fits with the lens."""
         return [f.keypoints for f in self.features]
+
+    @property
+    def initial_keypoints(self) -> list[np.ndarray]:
+        """The keypoints the F's, the initialiser and ``points`` are of: undistorted by the lens's
+        estimate where it was removed, else the raw ones."""
+        if self.lens is None or not self.lens.applied:
+            return self.keypoints
+        return [self.lens.estimate.undistort(k) for k in self.keypoints]
 
 
 class Stages:
@@ -93,6 +110,31 @@ def _percent(fraction: float) -> str:
     return f"{100 * fraction:.2g}" if fraction < 10 else ">1000"
 
 
+def lens_of_three(matched, sizes, principal_points, options: ReconstructOptions) -> LensCalibration:
+    """The lens of three images from their pairs' matches ``[(points_i, points_j), ...]`` (raw
+    pixels, outliers allowed), judged for ``options.camera_model``: one estimate needs one lens,
+    which three images share when they are one camera (``same_camera``) or of one size. A
+    visible distortion must show in each pair alone too (``lens.confirms``): three pairs are
+    few for one."""
+    if not options.same_camera and len(set(sizes)) != 1:
+        return judge_lens(range(3), None, f"the images differ in size {list(sizes)}: they need not share one lens", options.camera_model)
+
+    def estimate(pairs):
+        return estimate_lens(pairs, sizes[0], principal_points[0])
+
+    try:
+        est = estimate(matched)
+    except ThreeViewError as exc:
+        return judge_lens(range(3), None, str(exc), options.camera_model)
+    alone = []
+    for pair in matched if est.visible else ():
+        try:
+            alone.append(estimate([pair]).lambda_)
+        except ThreeViewError:
+            alone.append(float("nan"))
+    return judge_lens(range(3), est, None, options.camera_model, confirms(est, alone))
+
+
 def reconstruct(images, options: ReconstructOptions | None = None, *, masks=None, names=None, verbose: bool = False,
                 **option_values) -> Reconstruction:
     """Three images (numpy arrays, BGR or grey, uint8 or uint16; or image file paths) -> the
@@ -101,8 +143,10 @@ def reconstruct(images, options: ReconstructOptions | None = None, *, masks=None
     (``reconstruct(images, max_size=None)``; they replace those of ``options``): the initialiser's
     ``mode``, "robust" or "paper" (see :func:`initialise`); ``focal_prior`` adds candidates
     with known focal lengths (pixels); ``known_focal`` (a calibration, pixels) is used by every
-    candidate. ``masks``: one mask for all images or three, arrays or paths of the images' size
-    (non-zero = use).
+    candidate; ``camera_model``: COLMAP's model of the cameras, the lens's distortion (estimated
+    from the pairs' matches before the F's, ``lens_of_three``) removed from the keypoints where
+    it has a radial term, the focal lengths called biased where it is a pinhole's. ``masks``:
+    one mask for all images or three, arrays or paths of the images' size (non-zero = use).
 
     Every argument is checked before any work (``InvalidInputError`` naming it; see
     ``threeview.options``). Raises ``TooFewMatchesError`` naming the pair when a pair's matches
@@ -121,15 +165,23 @@ def reconstruct(images, options: ReconstructOptions | None = None, *, masks=None
                               contrast_threshold=opts.contrast_threshold)
     pp = principal_points(sizes, opts.principal_point)
     f0 = float(np.mean([max(s) for s in sizes]))
-    reports = []
+    matches = []
     for i, j in PAIRS:
         with stage(f"matching {i}-{j}"):
             m = match(feats[i], feats[j])
         if len(m) < 8:
             raise TooFewMatchesError(f"pair ({i}, {j}) has {len(m)} matches, at least 8 are needed", pair=(i, j), got=len(m), needed=8)
-        a, b = feats[i].keypoints[m[:, 0]], feats[j].keypoints[m[:, 1]]
+        matches.append(m)
+    with stage("lens distortion"):
+        lens = lens_of_three([(feats[i].keypoints[m[:, 0]], feats[j].keypoints[m[:, 1]]) for (i, j), m in zip(PAIRS, matches)],
+                             sizes, pp, opts)
+    # What the F's and the initialiser see: pinhole points where the lens's distortion is removed.
+    seen = [Features(lens.estimate.undistort(f.keypoints), f.descriptors) for f in feats] if lens.applied else feats
+    reports = []
+    for (i, j), m in zip(PAIRS, matches):
+        a, b = seen[i].keypoints[m[:, 0]], seen[j].keypoints[m[:, 1]]
         with stage(f"fundamental matrix {i}-{j}"):
-            F, mask, info = pair_fundamental(feats[i], feats[j], m, opts.threshold, opts.seed)
+            F, mask, info = pair_fundamental(seen[i], seen[j], m, opts.threshold, opts.seed)
         check_inlier_support((i, j), len(m), int(info.num_inliers))
         try:
             tv = two_view(F, a[mask], b[mask], principal_points=pp[[i, j]], f0=f0, cameras=(i, j))
@@ -139,15 +191,19 @@ def reconstruct(images, options: ReconstructOptions | None = None, *, masks=None
         reports.append(PairReport((i, j), len(m), int(info.num_inliers), info.mean_sampson_px, F, m[mask], tv_text, all_matches=m))
     colour_images = [np.asarray(im)[:, :, ::-1] if np.asarray(im).ndim == 3 else np.asarray(im) for im in images]
     with stage(f"three-view initialisation ({opts.mode}) and points"):
-        cams, cloud, candidates = initialise([r.F for r in reports], [f.keypoints for f in feats], [r.inlier_matches for r in reports],
+        cams, cloud, candidates = initialise([r.F for r in reports], [f.keypoints for f in seen], [r.inlier_matches for r in reports],
                                              image_sizes=sizes, principal_points=pp, mode=opts.mode, focal_prior=opts.focal_prior,
                                              known_focal=opts.known_focal, matches=[r.all_matches for r in reports], inlier_px=opts.threshold,
                                              descriptors=[f.descriptors for f in feats],
-                                             focal_mode="equal-project" if opts.same_camera else "free", images=colour_images)
+                                             focal_mode="equal-project" if opts.same_camera else "free")
+    # Coloured where the points were seen: at the raw keypoints, not the undistorted ones.
+    cloud = replace(cloud, colors=sample_colors(colour_images, cloud.keypoint_ids, [f.keypoints for f in feats]))
     check_focal_lengths(cams.cameras, sizes)
     # The initialiser's one verdict: the cameras' reliable flag and warnings.
     reliable, reasons = bool(cams.reliable), list(cams.warnings)
-    notes = []
+    if lens.doubt is not None:  # the lens's verdict on the focal lengths, as sfm's (docs/lens.md)
+        reliable, reasons = False, reasons + [f"the focal lengths are {lens.doubt}"]
+    notes = [lens.statement]
     if candidates:
         chosen = chosen_candidate(candidates)
         notes.append("initialisation candidates (mean truncated squared reprojection error, px^2): " + "; ".join(
@@ -167,13 +223,15 @@ def reconstruct(images, options: ReconstructOptions | None = None, *, masks=None
             notes.append("the focal prior was used: it explains the matches better than the focal lengths from the F's")
     return Reconstruction(sizes, reports, cams, cloud, feats, list(names) if names else ["image0", "image1", "image2"],
                           stage_seconds=stage.seconds, notes=notes, candidates=candidates, initial_reliable=reliable,
-                          unreliable_reasons=reasons)
+                          unreliable_reasons=reasons, camera_model=opts.camera_model, lens=lens)
 
 
 def refine(rec: Reconstruction, options: RefineOptions = RefineOptions(), *, verbose: bool = False) -> Reconstruction:
-    """Bundle-adjust the initialisation (pycolmap); the result is in ``rec.refinement``."""
+    """Bundle-adjust the initialisation (pycolmap) with its camera model on the raw keypoints,
+    the first radial term started from its lens; the result is in ``rec.refinement``."""
     stage = Stages(verbose)
     with stage("bundle adjustment"):
-        rec.refinement = bundle_adjust(rec.points, rec.keypoints, rec.image_sizes, options, names=rec.names)
+        rec.refinement = bundle_adjust(rec.points, rec.keypoints, rec.image_sizes, options, camera_model=rec.camera_model, lens=rec.lens,
+                                       names=rec.names)
     rec.stage_seconds.update(stage.seconds)
     return rec

@@ -248,9 +248,11 @@ def _frustum(camera, size: tuple[int, int], depth: float) -> np.ndarray:
     return np.array(path)
 
 
-def write_html(path: Path, xyz: np.ndarray, colors, cameras, image_sizes, title: str = "threeview reconstruction") -> Path:
+def write_html(path: Path, xyz: np.ndarray, colors, cameras, image_sizes, title: str = "threeview reconstruction", models=None) -> Path:
     """A single self-contained HTML file (plotly.js embedded): points in their colours and the
-    camera frusta; rotate, zoom and hover in any browser, offline."""
+    camera frusta, each named with its focal length (and with ``models``, one (COLMAP model
+    name, params) per camera, its model and params: the lens's distortion); rotate, zoom and
+    hover in any browser, offline."""
     import plotly.io as pio
 
     ok = np.isfinite(xyz).all(axis=1)
@@ -266,8 +268,11 @@ def write_html(path: Path, xyz: np.ndarray, colors, cameras, image_sizes, title:
                    marker=dict(size=2, color=[f"rgb({r},{g},{b})" for r, g, b in rgb]))]
     for k, (c, size) in enumerate(zip(cameras, image_sizes)):
         f = _frustum(c, size, depth)
-        traces.append(dict(type="scatter3d", x=f[:, 0], y=f[:, 1], z=f[:, 2], mode="lines", name=f"camera {k} (f={c.focal_length:.1f})",
-                           line=dict(width=5)))
+        name = f"camera {k} (f={c.focal_length:.1f})"
+        if models is not None:
+            model, params = models[k]
+            name = f"camera {k} ({model} {', '.join(f'{v:.4g}' for v in params)})"
+        traces.append(dict(type="scatter3d", x=f[:, 0], y=f[:, 1], z=f[:, 2], mode="lines", name=name, line=dict(width=5)))
     # Camera 0's frame has y down: look from behind camera 0 with -y up.
     layout = dict(title=dict(text=title), scene=dict(aspectmode="data", camera=dict(up=dict(x=0, y=-1, z=0), eye=dict(x=0.4, y=-0.8, z=-1.8))),
                   margin=dict(l=0, r=0, t=40, b=0))

@@ -11,15 +11,31 @@ import numpy as np
 
 from .cameras import Camera, two_view
 from .errors import ThreeViewError
-from .export import write_colmap, write_json, write_ply
+from .export import to_colmap_pixels, write_colmap, write_json, write_ply
+from .lens import colmap_params
 from .points import SOURCE_NAMES
 from .refine import to_pycolmap
 
 
-def _cameras_json(cameras, sizes) -> list[dict]:
+def _cameras_json(cameras, sizes, models) -> list[dict]:
     return [{"focal_length": float(c.focal_length), "principal_point": [float(v) for v in c.principal_point],
              "cam_from_world_R": c.R.tolist(), "cam_from_world_t": c.t.tolist(), "centre": c.centre.tolist(),
-             "image_size": list(sizes[k])} for k, c in enumerate(cameras)]
+             "image_size": list(sizes[k]), "camera_model": model, "params": params}
+            for k, (c, (model, params)) in enumerate(zip(cameras, models))]
+
+
+def initial_models(rec) -> list[tuple[str, list[float]]]:
+    """The initial cameras as COLMAP cameras of the reconstruction's model: (name, params in
+    COLMAP's order and pixels), the first radial term the lens's start (``refine.to_pycolmap``)."""
+    def params(c):
+        k1 = 0.0 if rec.lens is None else rec.lens.k1(c.focal_length)
+        return colmap_params(rec.camera_model, c.focal_length, to_colmap_pixels(c.principal_point), k1)
+
+    return [(rec.camera_model, params(c)) for c in rec.points.cameras]
+
+
+def _final_models(rec) -> list[tuple[str, list[float]]]:
+    return initial_models(rec) if rec.refinement is None else rec.refinement.camera_models
 
 
 def _finite_or_none(x: float):
@@ -32,9 +48,12 @@ def to_json(rec) -> dict:
     ok = rec.points.converged
     out = {
         "images": rec.names,
-        "convention": "cam_from_world: X_cam = R X_world + t; camera 0 is the world frame, |C1 - C0| = 1; pixel centres at integers",
+        "convention": "cam_from_world: X_cam = R X_world + t; camera 0 is the world frame, |C1 - C0| = 1; pixel centres at integers "
+                      "(a camera's params: COLMAP's, in its order and pixels, the first pixel's centre at 0.5)",
+        "camera_model": rec.camera_model,
+        "lens": None if rec.lens is None else rec.lens.report(rec.names),
         "initial": {
-            "cameras": _cameras_json(cams.cameras, rec.image_sizes),
+            "cameras": _cameras_json(cams.cameras, rec.image_sizes, initial_models(rec)),
             "points": {SOURCE_NAMES[k]: int(np.sum(rec.points.source[ok] == k)) for k in SOURCE_NAMES}
             | {"median_error_px": _finite_or_none(np.median(rec.points.error_px[ok])) if ok.any() else None,
                "mirrored": bool(rec.points.mirrored), "inconsistent_tracks": int(rec.points.inconsistent_tracks)},
@@ -51,7 +70,7 @@ def to_json(rec) -> dict:
     r = rec.refinement
     if r is not None:
         out["refined"] = {
-            "cameras": _cameras_json(r.cameras, rec.image_sizes),
+            "cameras": _cameras_json(r.cameras, rec.image_sizes, r.camera_models),
             "points": int(r.kept.sum()),
             "reprojection_rms_px": {"before": r.initial_rms_px, "after": r.final_rms_px},
             "median_error_px": {"before": float(np.median(r.errors_before_px)), "after": float(np.median(r.errors_after_px))},
@@ -78,6 +97,8 @@ def summary(rec, *, files=(), out=None) -> dict:
         "warnings": [] if rec.refinement is None else list(rec.refinement.warnings),
         "focal_lengths": [float(c.focal_length) for c in final],
         "initial_focal_lengths": [float(c.focal_length) for c in rec.points.cameras],
+        "camera_model": rec.camera_model,
+        "camera_params": [params for _, params in _final_models(rec)],
         "points": int(rec.refinement.kept.sum()) if rec.refinement is not None else int(rec.points.converged.sum()),
         "pairs": [{"pair": list(r.pair), "matches": r.matches, "inliers": r.inliers} for r in rec.pairs],
         "output": None if out is None else str(out),
@@ -109,7 +130,7 @@ def write_outputs(rec, out: Path, *, colmap: bool = True, stage=None, verify=Non
         if rec.refinement is not None:
             files.append(write_ply(out / "points.ply", rec.refinement.xyz, cloud.colors))
     if colmap:
-        initial, _ = to_pycolmap(cloud, rec.keypoints, rec.image_sizes, names=rec.names)
+        initial, _ = to_pycolmap(cloud, rec.keypoints, rec.image_sizes, camera_model=rec.camera_model, lens=rec.lens, names=rec.names)
         models = [("initial", initial)] + ([("refined", rec.refinement.reconstruction)] if rec.refinement is not None else [])
         for name, model in models:
             with step(f"writing the COLMAP model colmap/{name}"):
@@ -134,12 +155,13 @@ def write_reconstruction(rec, images, folder, stage, *, compare_two_view: bool =
     if rec.refinement is not None:
         with stage("plotting refinement.png, writing reconstruction.html"):
             plots.plot_refinement(rec, out / "refinement.png")
-            plots.write_html(out / "reconstruction.html", rec.refinement.xyz, rec.points.colors, rec.refinement.cameras, rec.image_sizes)
+            plots.write_html(out / "reconstruction.html", rec.refinement.xyz, rec.points.colors, rec.refinement.cameras, rec.image_sizes,
+                             models=rec.refinement.camera_models)
     else:
         with stage("writing reconstruction.html"):
             ok = rec.points.converged
             plots.write_html(out / "reconstruction.html", np.where(ok[:, None], rec.points.xyz, np.nan),
-                             rec.points.colors, rec.points.cameras, rec.image_sizes)
+                             rec.points.colors, rec.points.cameras, rec.image_sizes, models=initial_models(rec))
     if compare_two_view:
         with stage("plotting two_view.png"):
             plot_two_view_comparison(rec, out / "two_view.png")
@@ -154,7 +176,7 @@ def plot_two_view_comparison(rec, path: Path) -> Path:
     pp = [c.principal_point for c in rec.cameras.cameras]
     for r in rec.pairs:
         i, j = r.pair
-        p, q = rec.keypoints[i][r.inlier_matches[:, 0]], rec.keypoints[j][r.inlier_matches[:, 1]]
+        p, q = rec.initial_keypoints[i][r.inlier_matches[:, 0]], rec.initial_keypoints[j][r.inlier_matches[:, 1]]
         try:
             tv = two_view(r.F, p, q, principal_points=[pp[i], pp[j]], f0=rec.cameras.f0, cameras=(i, j))
         except ThreeViewError as exc:

@@ -7,7 +7,10 @@ castle-P19 at 1536 x 1024, five methods in one run, errors against the ground-tr
   three-view, real-focal F   default decompose on F from find_fundamental(real_focal_check=True)
   robust            threeview.initialiser.initialise (the robust initialiser: candidates leaving
                     each pair out, scale from three-view tracks, scored by reprojection error)
-  robust + BA       the same, then threeview.refine.bundle_adjust (pycolmap's Ceres adjuster)
+  robust + BA       the same, then threeview.refine.bundle_adjust (pycolmap's Ceres adjuster) of
+                    the camera model `reconstruct` uses (--camera-model; the lens's distortion
+                    estimated from the three pairs first and, where visible and the model has a
+                    radial term, removed from the keypoints the robust rows see, as `reconstruct` does)
   ..., same camera  the same with the user prior "one camera": Eq. (8) and a shared BA camera
   two-view          threeview.two_view (Bougnoux) on each pair's F
   poselib           poselib.estimate_shared_focal_relative_pose on each pair's raw matches
@@ -41,7 +44,7 @@ Medians are given over all triplets (a raised triplet counts as the paper's fail
 focal error 100 %, rotation and translation 90 deg) and over the successful triplets only.
 
 Run: .venv/bin/python bench/eval_strecha_all.py [DATA_DIR] [--no-colmap] [--scenes a,b] [--sparse]
-     [--csv /tmp/threeview_strecha_all.csv] [--write-docs docs/benchmarks.md]
+     [--camera-model SIMPLE_RADIAL] [--csv /tmp/threeview_strecha_all.csv] [--write-docs docs/benchmarks.md]
 --write-docs replaces the section between the markers EVAL_BEGIN and EVAL_END of that file with
 the tables of this run (date, commit and command included).
 Caches features under /tmp/threeview-eval-cache.
@@ -61,6 +64,8 @@ import numpy as np
 import threeview
 from threeview.datasets import fundamental_from_cameras, read_strecha_camera
 from threeview.features import CONTRAST_THRESHOLD, N_FEATURES, Features, detect, match
+from threeview.lens import CAMERA_MODELS
+from threeview.options import ReconstructOptions
 from threeview.views import PAIRS
 from threeview.synthetic import rotation_angle_deg
 
@@ -72,6 +77,8 @@ CACHE = Path("/tmp/threeview-eval-cache")
 #: never reuses stale ones.
 DETECT = {"n_features": N_FEATURES, "contrast_threshold": CONTRAST_THRESHOLD}
 SPARSE = {"n_features": 8000, "contrast_threshold": 0.04}
+#: The robust rows' camera model (--camera-model): `reconstruct`'s default.
+CAMERA_MODEL = [ReconstructOptions.camera_model]
 
 
 def features_tag() -> str:
@@ -230,12 +237,22 @@ def robust_rows(sc: Scene, tri, Fs, pr, same_camera: bool = False, refine_matche
     """The robust initialiser, and bundle adjustment from it (with wall times); with
     ``same_camera`` the user's "one camera" prior: Eq. (8) and one shared camera in BA."""
     from threeview.initialiser import chosen_candidate, initialise
+    from threeview.pipeline import lens_of_three
     from threeview.refine import RefineOptions, bundle_adjust
 
     truth = [sc.cams[k] for k in tri]
     f_true = np.array([c.K[0, 0] for c in truth])
     kps = [sc.features(k).keypoints for k in tri]
     pp = [((sc.size[0] - 1) / 2.0, (sc.size[1] - 1) / 2.0)] * 3
+    model = CAMERA_MODEL[0]
+    lens = lens_of_three([(kps[i][p["all_idx"][:, 0]], kps[j][p["all_idx"][:, 1]]) for (i, j), p in zip(PAIRS, pr)], [sc.size] * 3, pp,
+                         ReconstructOptions(camera_model=model, same_camera=same_camera))
+    seen, inliers = kps, [p["idx"] for p in pr]
+    if lens.applied:  # as `reconstruct`: the F's of the undistorted keypoints
+        seen = [lens.estimate.undistort(k) for k in kps]
+        fits = [threeview.find_fundamental(seen[i][p["all_idx"][:, 0]], seen[j][p["all_idx"][:, 1]], 1.0, 0.999, 10000)
+                for (i, j), p in zip(PAIRS, pr)]
+        Fs, inliers = [f[0] for f in fits], [p["all_idx"][f[1]] for f, p in zip(fits, pr)]
 
     def row(cameras, extra):
         f = np.array([c.focal_length for c in cameras])
@@ -244,7 +261,7 @@ def robust_rows(sc: Scene, tri, Fs, pr, same_camera: bool = False, refine_matche
 
     t0 = time.perf_counter()
     try:
-        cams, cloud, cands = initialise(Fs, kps, [p["idx"] for p in pr], image_sizes=[sc.size] * 3, principal_points=pp,
+        cams, cloud, cands = initialise(Fs, seen, inliers, image_sizes=[sc.size] * 3, principal_points=pp,
                                         focal_mode="equal-project" if same_camera else "free", matches=[p["all_idx"] for p in pr],
                                         refine_matches=refine_matches, descriptors=[sc.features(k).descriptors for k in tri])
     except threeview.ThreeViewError as exc:
@@ -255,13 +272,15 @@ def robust_rows(sc: Scene, tri, Fs, pr, same_camera: bool = False, refine_matche
     reliable = cams.reliable
     init = row(cloud.cameras, {"time_s": t_init, "reliable": reliable, "chosen": chosen.label, "score": chosen.score,
                                "focal_std_pct": max(chosen.focal_std) * 100 if chosen.focal_std else None,
-                               "warn": "; ".join(cams.warnings)})
+                               "warn": "; ".join([*cams.warnings, *([lens.doubt] if lens.doubt else [])]), "lens": lens.statement})
     t1 = time.perf_counter()
     try:
-        ref = bundle_adjust(cloud, kps, [sc.size] * 3, RefineOptions(shared_camera=same_camera))
+        ref = bundle_adjust(cloud, kps, [sc.size] * 3, RefineOptions(shared_camera=same_camera), camera_model=model, lens=lens)
     except threeview.ThreeViewError as exc:
         return init, {"error": f"{type(exc).__name__}: {exc}", "time_s": t_init + time.perf_counter() - t1}
-    return init, row(ref.cameras, {"time_s": t_init + time.perf_counter() - t1, "rms_px": ref.final_rms_px})
+    return init, row(ref.cameras, {"time_s": t_init + time.perf_counter() - t1, "rms_px": ref.final_rms_px,
+                                   "distortion": [v for name, params in ref.camera_models for n, v in zip(CAMERA_MODELS[name], params)
+                                                  if n not in ("f", "fx", "fy", "cx", "cy")]})
 
 
 def pairwise_row(sc: Scene, tri, key: str):
@@ -430,7 +449,8 @@ def _fmt(scene, tri, info, res) -> str:
 
 
 def _write_csv(rows, path: Path):
-    keys = ["scene", "triplet", "method", "matches", "inliers", "true_min_angle_deg", "failed", "error", "f", "ferr", "R", "t", "cond", "warn", "time_s", "reliable", "chosen", "score", "rms_px"]
+    keys = ["scene", "triplet", "method", "matches", "inliers", "true_min_angle_deg", "failed", "error", "f", "ferr", "R", "t", "cond", "warn",
+            "time_s", "reliable", "chosen", "score", "rms_px", "lens", "distortion"]
     with open(path, "w", newline="") as fh:
         w = csv.DictWriter(fh, keys, extrasaction="ignore")
         w.writeheader()
@@ -564,6 +584,8 @@ if __name__ == "__main__":
             csv_path = Path(next(it))
         elif a == "--write-docs":
             docs_path = Path(next(it))
+        elif a == "--camera-model":
+            CAMERA_MODEL[0] = next(it)
         elif not a.startswith("--"):
             args.append(a)
     if "--sparse" in argv:

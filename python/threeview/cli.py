@@ -499,7 +499,7 @@ def _parser() -> argparse.ArgumentParser:
     for command in (demo, sim, rec, sf):
         command.add_argument("--overwrite", action="store_true", help="replace an existing output folder whole")
     cal = sub.add_parser("calibrate", help="self-calibrate the cameras of a COLMAP database from its two-view geometries; "
-                                           "write the focal lengths into it as priors")
+                                           "write the focal lengths into it as priors (and k1 where its cameras' model has one)")
     cal.add_argument("database", type=Path, help="a COLMAP database.db with features, matches and two-view geometries")
     cal.add_argument("--single-camera", action="store_true",
                      help="one focal length for all images (default: one per camera of the database)")
@@ -540,6 +540,7 @@ def main(argv: list[str] | None = None) -> int:
 RECONSTRUCT_EPILOG = f"""examples:
   threeview reconstruct a.jpg b.jpg c.jpg -o out
   threeview reconstruct a.jpg b.jpg c.jpg -o out --same-camera --focal-prior 1200
+  threeview reconstruct a.jpg b.jpg c.jpg -o out --camera-model SIMPLE_RADIAL   # a lens that bends lines
   threeview reconstruct f1.png f2.png f3.png -o out --mask mask.png --clahe --focal-prior 700   # endoscopy
   threeview reconstruct a.jpg b.jpg c.jpg -o out --overwrite --json --strict > summary.json
 

@@ -208,7 +208,7 @@ def _reconstruct(args: argparse.Namespace) -> int:
                 print()
                 _print_cameras("refined cameras (bundle adjustment)", rec.refinement.cameras)
                 for k, (model, params) in enumerate(rec.refinement.camera_models):
-                    print(f"{k:>8} {model}: " + ", ".join(f"{n} {v:.6g}" for n, v in zip(CAMERA_MODELS[model], params)))
+                    print(f"{k:>8} {model} (COLMAP's params and pixels): " + ", ".join(f"{n} {v:.6g}" for n, v in zip(CAMERA_MODELS[model], params)))
                 print(f"{rec.refinement!r}".splitlines()[0])
                 for w in rec.refinement.warnings:
                     print(f"warning: {w}")

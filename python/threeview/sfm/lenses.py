@@ -9,12 +9,8 @@ focal lengths decomposed from distorted pixels are flagged as biased, never as d
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
-import numpy as np
-
 from ..errors import ThreeViewError
-from ..lens import DivisionEstimate, estimate_lens
+from ..lens import LensCalibration, estimate_lens, judge_lens
 from .viewgraph import ViewGraph
 
 #: The strongest pairs (by F inliers) of a lens whose matches estimate its distortion: the
@@ -23,42 +19,22 @@ from .viewgraph import ViewGraph
 LENS_PAIRS = 30
 
 
-@dataclass
-class LensCalibration:
-    images: list[int]
-    estimate: DivisionEstimate | None
-    #: Why there is no estimate (too few pairs), else None.
-    error: str | None
-    #: The triplets saw keypoints undistorted by ``estimate``, and the mapper starts from it.
-    applied: bool
-    #: Why the focal lengths of its images cannot be called determined, else None.
-    doubt: str | None
-
-    @property
-    def statement(self) -> str:
-        if self.estimate is None:
-            return f"lens distortion not estimated ({self.error})"
-        use = "removed before the triplets" if self.applied else "not removed"
-        return f"{self.estimate.statement()}; {use}"
-
-
-def lens_groups(image_sizes, exif_focal=None) -> list[list[int]]:
-    """Images of one size and one EXIF focal length (images without one: one lens per size)."""
+def lens_groups(image_sizes, exif_focal=None, camera_models=None) -> list[list[int]]:
+    """Images of one size and one EXIF focal length (images without one: one lens per size), and
+    of one camera model where ``camera_models`` gives each image's (a COLMAP database's cameras)."""
     exif_focal = [None] * len(image_sizes) if exif_focal is None else exif_focal
+    camera_models = [None] * len(image_sizes) if camera_models is None else camera_models
     groups: dict = {}
-    for v, (size, f) in enumerate(zip(image_sizes, exif_focal)):
-        groups.setdefault((tuple(size), None if f is None else round(float(f), 1)), []).append(v)
+    for v, (size, f, model) in enumerate(zip(image_sizes, exif_focal, camera_models)):
+        groups.setdefault((tuple(size), None if f is None else round(float(f), 1), model), []).append(v)
     return list(groups.values())
 
 
-def has_distortion(camera_model: str) -> bool:
-    return camera_model not in ("SIMPLE_PINHOLE", "PINHOLE")
-
-
-def calibrate_lenses(graph: ViewGraph, groups, principal_points, camera_model: str) -> list[LensCalibration]:
-    """One ``LensCalibration`` per group of ``lens_groups`` from the view graph's edges inside it."""
+def calibrate_lenses(graph: ViewGraph, groups, principal_points, camera_models) -> list[LensCalibration]:
+    """One ``LensCalibration`` per group of ``lens_groups`` from the view graph's edges inside it,
+    judged for its camera model (``camera_models``: one per group)."""
     out = []
-    for images in groups:
+    for images, camera_model in zip(groups, camera_models):
         members = set(images)
         edges = sorted((e for (i, j), e in graph.edges.items() if i in members and j in members), key=lambda e: -e.num_inliers)
         pairs = [(graph.features[e.i].keypoints[e.matches[:, 0]], graph.features[e.j].keypoints[e.matches[:, 1]])
@@ -69,20 +45,8 @@ def calibrate_lenses(graph: ViewGraph, groups, principal_points, camera_model: s
             error = None if pairs else "no pair of its images overlaps"
         except ThreeViewError as exc:
             est, error = None, str(exc)
-        out.append(_verdict(images, est, error, camera_model))
+        out.append(judge_lens(images, est, error, camera_model))
     return out
-
-
-def _verdict(images, est: DivisionEstimate | None, error, camera_model: str) -> LensCalibration:
-    if est is None:
-        return LensCalibration(images, None, error, False, None)
-    if not has_distortion(camera_model):
-        doubt = (f"biased: the lens distorts ({est.corner_shift_px:+.1f} px at the corners), which the {camera_model} model "
-                 "cannot explain; map with a model of lens distortion, e.g. SIMPLE_RADIAL") if est.visible else None
-        return LensCalibration(images, est, None, False, doubt)
-    doubt = None if est.determined else (f"uncertain: the pairs do not pin down the lens distortion (lambda = "
-                                         f"{est.lambda_:+.3f} +- {est.lambda_std:.2g}), which biases a focal length beside it")
-    return LensCalibration(images, est, None, bool(est.visible), doubt)
 
 
 def lens_of_images(lenses: list[LensCalibration], n_images: int) -> list[LensCalibration | None]:
@@ -92,7 +56,3 @@ def lens_of_images(lenses: list[LensCalibration], n_images: int) -> list[LensCal
             out[v] = lens
     return out
 
-
-def undistorted(keypoints: np.ndarray, lens: LensCalibration | None) -> np.ndarray:
-    """The keypoints the triplets see: undistorted where the lens's estimate is applied."""
-    return lens.estimate.undistort(keypoints) if lens is not None and lens.applied else keypoints

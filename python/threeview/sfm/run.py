@@ -13,6 +13,7 @@ import numpy as np
 
 from ..errors import InvalidInputError
 from ..export import from_colmap_pixels
+from ..lens import PERSPECTIVE_DISTORTION
 from ..views import PAIRS, principal_points
 from . import colmap as colmap_io
 from .calibration import (DISAGREEMENT, OUTLIER_SIGMAS, PLAUSIBLE_FOCAL, CameraCalibration, FocalDrift, MappedDisagreement, MapperHold,
@@ -214,17 +215,6 @@ def _image_reports(names, graph, triplets, calibrations, camera_of, model, sizes
     return out
 
 
-def _lens_report(lens, names) -> dict:
-    est = lens.estimate
-    entry = {"images": [names[v] for v in lens.images], "statement": lens.statement, "removed_before_triplets": lens.applied,
-             "doubt": lens.doubt}
-    if est is not None:
-        entry |= {"division_lambda": est.lambda_, "division_lambda_std": est.lambda_std if np.isfinite(est.lambda_std) else None,
-                  "division_scale_px": est.scale, "corner_shift_px": est.corner_shift_px, "rms_px": est.rms_px,
-                  "rms_px_raw": est.rms_px_pinhole}
-    return entry
-
-
 def _frame_reports(images: ImageSet, names, model, mapping: ViewGraph):
     """Per frame of a video (after the frame step), in frame order: keyframe or not,
     registered or why not (``mapping``: the view graph the mapper had, keyframes first)."""
@@ -258,7 +248,7 @@ def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, 
                      "image_prior": c.image_prior, "image_prior_source": c.image_prior_source or None}
                     for c in calibrations],
         "camera_model": opts.camera_model,
-        "lenses": [_lens_report(lens, names) for lens in lenses],
+        "lenses": [lens.report(names) for lens in lenses],
         "view_graph": {"pairs_matched": len(graph.tried), "edges": len(graph.edges),
                        "pairs": [{"pair": [names[i], names[j]], "matches": m, "inliers": n, "edge": (i, j) in graph.edges}
                                  for (i, j), (m, n) in sorted(graph.tried.items())]},
@@ -356,7 +346,7 @@ def _run(source, out: Path, opts: SfmOptions, executor, truth_focal, expect_colm
         sizes = graph.image_sizes
         pp = principal_points(sizes, opts.principal_point)
         lens_sets = [list(range(len(sizes)))] if camera == "single" else lens_groups(sizes, images.exif_focal if opts.use_exif else None)
-        lenses = stage("lens distortion", calibrate_lenses, graph, lens_sets, pp, opts.camera_model)
+        lenses = stage("lens distortion", calibrate_lenses, graph, lens_sets, pp, [opts.camera_model] * len(lens_sets))
         lens_of = lens_of_images(lenses, len(sizes))
         selected = select_triplets(graph, opts.per_image)
         triplets = stage("triplets", run_triplets, graph, selected, pp, focal_mode="equal-project" if camera == "single" else "free",
@@ -382,8 +372,7 @@ def _run(source, out: Path, opts: SfmOptions, executor, truth_focal, expect_colm
             nearest = [key_of[nearest_keyframes(f, images.frame_indices)[0]] for f in images.between]
             groups = [c.images + [graph.n_images + k for k, v in enumerate(nearest) if v in c.images] for c in calibrations]
             # A lens's distortion starts the mapper's radial term where the triplets had it removed.
-            radial = [lens_of[c.images[0]].estimate.colmap_k1(c.prior) if lens_of[c.images[0]] is not None
-                      and lens_of[c.images[0]].applied else 0.0 for c in calibrations]
+            radial = [0.0 if lens_of[c.images[0]] is None else lens_of[c.images[0]].k1(c.prior) for c in calibrations]
             ids = stage("COLMAP database", colmap_io.write_database, db, mapping, names, groups, [c.prior for c in calibrations],
                         principal_points(mapping.image_sizes, opts.principal_point), opts.camera_model, radial)
             graph.features = colmap_io.DatabaseFeatures(db, [ids[v] for v in range(graph.n_images)])
@@ -421,9 +410,16 @@ def _run(source, out: Path, opts: SfmOptions, executor, truth_focal, expect_colm
 
 
 def calibrate(database, options: CalibrateOptions | None = None, *, executor=None, **option_values):
-    """``threeview calibrate``: the view graph of a COLMAP database -> triplet initialisations
-    -> one self-calibrated focal length per camera of the database (``single_camera``: one for
-    all of them) -> written into its cameras as priors (``write``). ``options``: a
+    """``threeview calibrate``: the view graph of a COLMAP database -> each lens's distortion
+    -> triplet initialisations -> one self-calibrated focal length per camera of the database
+    (``single_camera``: one for all of them) -> written into its cameras as priors (``write``).
+    A lens is the images of one size, one prior focal length and one camera model (as ``sfm``'s:
+    a database of one camera per image has no pair inside a camera); its distortion is removed
+    from the keypoints the triplets see where the cameras' model has a radial term, and a
+    camera whose model's radial term is a perspective one (``lens.PERSPECTIVE_DISTORTION``) gets
+    its first term, k1 for the written focal length, beside the prior; a pinhole model on a
+    distorting lens leaves its focal lengths biased, never determined (docs/lens.md). The
+    cameras' models are never changed. ``options``: a
     :class:`~threeview.sfm.options.CalibrateOptions`, whose fields may also be given as keywords
     (they replace those of ``options``). A camera that the images
     do not determine keeps the prior the database already has (COLMAP's EXIF focal length),
@@ -433,18 +429,29 @@ def calibrate(database, options: CalibrateOptions | None = None, *, executor=Non
     (nothing before: a failed run leaves it as it was). The triplets run on
     ``executor`` (default: this process, one thread per core); for a cluster's workers the
     database's features are written beside it for the run. Returns (calibrations, triplets,
-    image names, COLMAP camera ids)."""
+    image names, COLMAP camera ids, lenses)."""
     opts = calibrate_call(options, option_values)
-    graph, names, _, groups, pp, db_priors = colmap_io.read_database(Path(database))
+    graph, names, _, groups, pp, db_priors, models = colmap_io.read_database(Path(database))
     camera_ids = list(groups)
     single = opts.single_camera or len(camera_ids) == 1
     group_list = [list(range(len(names)))] if single else [groups[c] for c in camera_ids]
+    sizes = graph.image_sizes
+    lens_sets = ([list(range(len(names)))] if single and len(set(zip(map(tuple, sizes), models))) == 1
+                 else lens_groups(sizes, db_priors, models))
+    lenses = calibrate_lenses(graph, lens_sets, pp, [models[g[0]] for g in lens_sets])
+    lens_of = lens_of_images(lenses, len(names))
     triplets = run_triplets(graph, select_triplets(graph, opts.per_image), pp, inlier_px=opts.threshold, verbose=opts.verbose,
                             focal_mode="equal-project" if single else "free", executor=executor or _local_executor(),
-                            feature_folder=Path(database).resolve().parent)
-    cals = self_calibrate(triplets, graph.image_sizes, groups=group_list, focal_prior=opts.focal_prior, shared_in_triplets=single,
-                          image_priors=db_priors, image_prior_source="database's prior focal length")
+                            feature_folder=Path(database).resolve().parent,
+                            lenses=[lens.estimate if lens.applied else None for lens in lens_of])
+    cals = self_calibrate(triplets, sizes, groups=group_list, focal_prior=opts.focal_prior, shared_in_triplets=single,
+                          image_priors=db_priors, image_prior_source="database's prior focal length",
+                          lens_doubts=[lens.doubt for lens in lens_of])
     if opts.write:
         priors = [cals[0].prior] * len(camera_ids) if single else [c.prior for c in cals]
-        colmap_io.write_focal_priors(Path(database), camera_ids, priors)
-    return cals, triplets, names, camera_ids
+        # The radial term that goes with the written focal length, where the lens was estimated
+        # (0 for one treated as a pinhole) and the camera's model has a perspective one.
+        radial = [lens_of[groups[c][0]].k1(f) if lens_of[groups[c][0]].estimate is not None and models[groups[c][0]] in
+                  PERSPECTIVE_DISTORTION else None for c, f in zip(camera_ids, priors)]
+        colmap_io.write_focal_priors(Path(database), camera_ids, priors, radial)
+    return cals, triplets, names, camera_ids, lenses

@@ -91,6 +91,18 @@ def prepared(root: Path):
     return sorted((root / "images").glob("*.jpg")), mask
 
 
+def write_video(frames, path: Path, codec: str) -> Path:
+    """The frames (image files, in order) as a 10 fps video of OpenCV's ``codec`` at ``path``."""
+    import cv2
+
+    first = cv2.imread(str(frames[0]))
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*codec), 10, (first.shape[1], first.shape[0]))
+    for p in frames:
+        writer.write(cv2.imread(str(p)))
+    writer.release()
+    return path
+
+
 def run_pycolmap(frames, mask, ref, work: Path):
     import cv2
     import pycolmap
@@ -125,8 +137,6 @@ def run_pycolmap(frames, mask, ref, work: Path):
 
 def main():
     started_at = commit()
-    import cv2
-
     root = Path(sys.argv[1]) if len(sys.argv) > 1 else ROOT.parent / "shared" / "data"
     root = root / "endoscopy-sinus"
     ref = reference(root / "reference_poses.txt")
@@ -146,14 +156,7 @@ def main():
             rows.append(f"| {label} | {reg}/{len(frames)} | {rot:.3f} deg | {traj:.2f} % | "
                         f"{np.median(mapped) if mapped else float('nan'):.0f} px | {dt:.0f} s |")
             statements.append(f"- {label}: {cam.statement}")
-        first = cv2.imread(str(frames[0]))
-        videos = {}
-        for codec in ("MJPG", "FFV1"):
-            videos[codec] = work / f"frames_{codec}.avi"
-            writer = cv2.VideoWriter(str(videos[codec]), cv2.VideoWriter_fourcc(*codec), 10, (first.shape[1], first.shape[0]))
-            for p in frames:
-                writer.write(cv2.imread(str(p)))
-            writer.release()
+        videos = {codec: write_video(frames, work / f"frames_{codec}.avi", codec) for codec in ("MJPG", "FFV1")}
         # Frame k of the video is the k-th of the sorted frames.
         stem_of = lambda n: frames[int(n[5:11])].stem  # noqa: E731
         known = dict(known_focal=F_TRUE, principal_point=PP_TRUE)

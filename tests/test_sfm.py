@@ -437,8 +437,10 @@ def test_undetermined_focal_lengths_are_held_when_refining_them_loses_images(tmp
     from threeview.sfm.progress import StageTimer
 
     stage = StageTimer(verbose=False)
-    model, held, seed, _ = sfm_run.map_images(stage, SfmOptions(verbose=False), tmp_path / "db", tmp_path, tmp_path, [], {}, [cal], graph)
+    model, held, seed, _, chain_report = sfm_run.map_images(stage, SfmOptions(verbose=False), tmp_path / "db", tmp_path, tmp_path, [], {},
+                                                           [cal], graph)
     assert model.num_reg_images() == 5 and held == {1} and seed is None  # no reliable triplet: no seed
+    assert chain_report is None  # every image registered: no chain needed
     assert (tmp_path / "sparse" / "held").read_text() == "[1]" and not (tmp_path / "sparse-held").exists()
     assert "held by the mapper" in cal.statement and "3 of 5" in cal.statement
 

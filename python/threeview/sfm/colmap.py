@@ -212,7 +212,7 @@ SAME_CAMERA_SHARE = 0.75
 MAX_PRINCIPAL_POINT_SHIFT = 0.1
 
 
-def _bundle_adjust(model, camera_ids, *, refine_principal_point: bool, threads: int = 0) -> bool:
+def bundle_adjust(model, camera_ids, *, refine_principal_point: bool, threads: int = 0) -> bool:
     """One global bundle adjustment of ``model`` in place, the focal lengths of ``camera_ids``
     refined (and their principal points with ``refine_principal_point``), every other camera
     held, on ``threads`` (0: every core). Returns whether Ceres found a usable solution."""
@@ -252,7 +252,7 @@ def _one_camera_principal_point(model, camera_ids, threads: int = 0):
         track = [el for el in point.track.elements if el.image_id in set(kept)]
         if len(track) >= 2:
             one.add_point3D(point.xyz, pycolmap.Track(track), point.color)
-    if not _bundle_adjust(one, {1}, refine_principal_point=True, threads=threads):
+    if not bundle_adjust(one, {1}, refine_principal_point=True, threads=threads):
         return None
     return np.array([one.cameras[1].principal_point_x, one.cameras[1].principal_point_y])
 
@@ -303,7 +303,7 @@ def estimate_principal_points(model, camera_ids, threads: int = 0):
                    f"{w} x {h} with focal lengths alike, shared by all {n}" for c in cids}
     if not estimated:
         return model, how
-    if not _bundle_adjust(shared_model, estimated, refine_principal_point=False, threads=threads):
+    if not bundle_adjust(shared_model, estimated, refine_principal_point=False, threads=threads):
         return model, how | {c: "held at the start (the bundle adjustment with the shared estimate failed)" for c in estimated}
     shared_model.update_point_3d_errors()  # the points' stored errors, as the written model reports them
     return shared_model, how

@@ -14,6 +14,7 @@ import numpy as np
 from ..errors import InvalidInputError
 from ..export import from_colmap_pixels
 from ..views import PAIRS, principal_points
+from . import chain
 from . import colmap as colmap_io
 from .calibration import OUTLIER_SIGMAS, PLAUSIBLE_FOCAL, CameraCalibration, FocalDrift, MapperHold, self_calibrate
 from .frames import add_between_frames, nearest_keyframes
@@ -93,7 +94,7 @@ def seed_pair(triplets: list[TripletEstimate]):
     return None
 
 
-def map_images(stage: StageTimer, opts: SfmOptions, db: Path, image_dir: Path, out: Path, triplets, ids, calibrations, graph):
+def _map_with_colmap(stage: StageTimer, opts: SfmOptions, db: Path, image_dir: Path, out: Path, triplets, ids, calibrations, graph):
     """pycolmap's mapping of the database, its bundle adjustment refining every focal length not
     given. When that leaves registrable images out and some cameras' focal lengths are not
     determined by the images, the mapping is redone with those held at their start (bundle
@@ -132,6 +133,32 @@ def map_images(stage: StageTimer, opts: SfmOptions, db: Path, image_dir: Path, o
     for cid in undetermined:
         calibrations[cid - 1].held_by_mapper = MapperHold(registered, registrable, retry.num_reg_images())
     return retry, undetermined, seed, retry_seeded
+
+
+def map_images(stage: StageTimer, opts: SfmOptions, db: Path, image_dir: Path, out: Path, triplets, ids, calibrations, graph, *,
+               lenses=None, executor=None):
+    """pycolmap's mapping (``_map_with_colmap``); when its model still leaves registrable images
+    out, the model assembled from the chained triplets (``chain.map_from_triplets``, its cameras
+    held unless self-calibrated) is kept instead if it registers more. Returns (model, COLMAP ids
+    of the held cameras, the seed pair or None, whether the model grew from it, and the chain's
+    report or None when it was not needed: image -> why it is not registered)."""
+    model, held, seed, seeded = _map_with_colmap(stage, opts, db, image_dir, out, triplets, ids, calibrations, graph)
+    registrable = sum(graph.isolated_reason(v) is None for v in range(graph.n_images))
+    registered = 0 if model is None else model.num_reg_images()
+    if registered >= registrable:
+        return model, held, seed, seeded, None
+    refined = {g + 1 for g, c in enumerate(calibrations) if c.determined and opts.known_focal is None}
+    chained, why = stage("model from the chained triplets", chain.map_from_triplets, graph, triplets, db, image_dir,
+                         out / "sparse-chain", ids, refine_cameras=refined, lenses=lenses, executor=executor,
+                         threads=opts.mapper_threads, verbose=opts.verbose)
+    report = {"registered_by_the_mapper": registered, "registered_by_the_chain": 0 if chained is None else chained.num_reg_images(),
+              "kept": chained is not None and chained.num_reg_images() > registered}
+    if not report["kept"]:
+        shutil.rmtree(out / "sparse-chain", ignore_errors=True)
+        return model, held, seed, seeded, report | {"not_registered_because": {}}
+    shutil.rmtree(out / "sparse", ignore_errors=True)
+    (out / "sparse-chain").rename(out / "sparse")
+    return chained, set(range(1, len(calibrations) + 1)) - refined, seed, False, report | {"not_registered_because": why}
 
 
 def flag_drift(model, calibrations, held) -> None:
@@ -224,7 +251,7 @@ def _frame_reports(images: ImageSet, names, model, mapping: ViewGraph):
 
 
 def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, stage: StageTimer, truth=None, mapping=None,
-            seed_report=None, lenses=(), *, image_dir: Path, expect_colmap) -> SfmResult:
+            seed_report=None, lenses=(), chain_report=None, *, image_dir: Path, expect_colmap) -> SfmResult:
     names, graph, triplets, calibrations, camera_of, model = result_parts
     sizes = graph.image_sizes
     files = []
@@ -246,6 +273,7 @@ def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, 
                       "focal_rel_std": t.focal_std, "reliable": t.reliable, "reasons": t.reasons, "error": t.error,
                       "pair_triangulation_angle_deg": t.pair_angle_deg} for t in triplets],
         "seed_pair": seed_report,
+        "chain": chain_report,
         "registered": None if model is None else int(sum(1 for im in model.images.values() if im.has_pose)),
         "points": None if model is None else int(model.num_points3D()),
         "options": _options_report(opts),
@@ -253,6 +281,9 @@ def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, 
     if images is not None and images.is_video:
         report["frames"] = _frame_reports(images, names, model, mapping or graph)
         report["frames_registered"] = sum(e["registered"] for e in report["frames"])
+    for entry in report["images"] + report.get("frames", []):  # the chain's reasons replace "the mapper did not register it"
+        if not entry["registered"] and entry["name"] in (chain_report or {}).get("not_registered_because", {}):
+            entry["not_registered_because"] = chain_report["not_registered_because"][entry["name"]]
     if model is not None:
         files += write_next_tools(stage, model, out, image_dir, opts.undistort, expect_colmap)
         if "frames" in report:  # every frame of a video, keyframes or not (one image size)
@@ -373,11 +404,13 @@ def _run(source, out: Path, opts: SfmOptions, executor, truth_focal, expect_colm
             graph.features, graph.feature_files = list(graph.features), None
     finally:
         shutil.rmtree(out / FEATURES_DIR, ignore_errors=True)
-    seed_report = None  # the incremental mapping's seed pair, and whether COLMAP started from it
+    seed_report = chain_report = None  # the incremental mapping's seed pair (and whether COLMAP started from it), the chain's
     if graph.edges:
         for c in calibrations:
             c.principal_point_source = "given, held" if opts.principal_point is not None else "the image centre, held"
-        model, held, seed, seeded = map_images(stage, opts, db, image_dir, out, triplets, ids, calibrations, mapping)
+        model, held, seed, seeded, chain_report = map_images(
+            stage, opts, db, image_dir, out, triplets, ids, calibrations, mapping, executor=executor,
+            lenses=[lens.estimate if lens is not None and lens.applied else None for lens in lens_of])
         if seed is not None:
             seed_report = {"images": [images.names[v] for v in seed], "model_started_from_it": bool(seeded)}
         camera_ids = {g + 1 for g in range(len(calibrations))} - held
@@ -396,7 +429,7 @@ def _run(source, out: Path, opts: SfmOptions, executor, truth_focal, expect_colm
             write_colmap(model, out / "colmap")
             expect_colmap("colmap", model)
     return _finish((images.names, graph, triplets, calibrations, camera_of, model), out, images, opts, stage, truth_focal, mapping,
-                   seed_report, lenses, image_dir=image_dir, expect_colmap=expect_colmap)
+                   seed_report, lenses, chain_report, image_dir=image_dir, expect_colmap=expect_colmap)
 
 
 def calibrate(database, options: CalibrateOptions | None = None, *, executor=None, **option_values):

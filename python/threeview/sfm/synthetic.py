@@ -61,3 +61,45 @@ def walk(n_frames: int = 10, image_size: tuple[int, int] = (320, 240), *, focal_
         R = look_at(centre, target, 0.03 * np.sin(4 * s))
         cameras.append(TrueCamera(K, R, -R @ centre))
     return render_noisy(planes, cameras, image_size, noise, rng), cameras
+
+
+def tube(n_frames: int = 12, image_size: tuple[int, int] = (320, 240), *, focal_factor: float = 0.7, step: float = 0.12,
+         seed: int = 0, noise: float = 1.0, highlights: bool = True):
+    """(images, cameras): an endoscope's view down a textured square tube (2 x 2 units, 8 long,
+    closed at the far end) with one camera (focal length ``focal_factor`` x the larger image
+    side) moving forward ``step`` a frame along its axis, swaying and turning with the distance
+    travelled (at the default step, about a degree a frame). ``highlights``: two specular spots that move with the camera's own light, nearly
+    fixed in the image (what matches between frames there is no scene point)."""
+    import cv2
+
+    from ..render import TexturedPlane, procedural_texture
+
+    rng = np.random.default_rng(seed)
+    length = 8.0
+    wall = lambda origin, u, v, extent: TexturedPlane(np.array(origin, float), np.array(u, float), np.array(v, float),  # noqa: E731
+                                                      extent, procedural_texture(rng, (512, 1024), blobs=1500))
+    planes = (wall([-1, 1, 0], [1, 0, 0], [0, 0, 1], (2, length)), wall([-1, -1, 0], [1, 0, 0], [0, 0, 1], (2, length)),
+              wall([-1, -1, 0], [0, 1, 0], [0, 0, 1], (2, length)), wall([1, -1, 0], [0, 1, 0], [0, 0, 1], (2, length)),
+              TexturedPlane(np.array([-1.0, -1.0, length]), np.array([1.0, 0, 0]), np.array([0, 1.0, 0]), (2, 2),
+                            procedural_texture(rng, (512, 512))))
+    w, h = image_size
+    f = focal_factor * max(w, h)
+    cx, cy = image_centres([(w, h)])[0]
+    K = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1.0]])
+    cameras = []
+    for k in range(n_frames):
+        s = step * k / 1.2
+        centre = np.array([0.25 * np.sin(2.0 * s), 0.15 * np.sin(3.0 * s + 1.0), 0.6 + step * k])
+        target = centre + np.array([0.3 * np.sin(2.5 * s + 0.5), 0.2 * np.cos(2.0 * s), 3.0])
+        R = look_at(centre, target, 0.05 * np.sin(3 * s))
+        cameras.append(TrueCamera(K, R, -R @ centre))
+    images = render_noisy(planes, cameras, image_size, noise, rng)
+    if highlights:
+        ys, xs = np.mgrid[0:h, 0:w]
+        for k, img in enumerate(images):
+            glare = np.zeros((h, w), np.float32)
+            for (ax, ay), r in (((0.38, 0.42), 0.035), ((0.64, 0.55), 0.025)):
+                x0, y0 = (ax + 0.004 * np.sin(k)) * w, (ay + 0.004 * np.cos(k)) * h
+                glare += 255 * np.exp(-((xs - x0) ** 2 + (ys - y0) ** 2) / (2 * (r * w) ** 2))
+            images[k] = cv2.add(img, cv2.merge([glare] * 3).round().clip(0, 255).astype(np.uint8))
+    return images, cameras

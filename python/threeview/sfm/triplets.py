@@ -77,11 +77,12 @@ def median_triangulation_angles(cloud) -> tuple[float, float, float]:
 
 
 def initialise_triplet(Fs, keypoints, inlier_matches, matches, descriptors, *, image_sizes, principal_points, inlier_px: float = 1.0,
-                       focal_mode: str = "free") -> TripletInit:
+                       focal_mode: str = "free", known_focal=None) -> TripletInit:
     """The robust three-view initialiser on one triplet, pairs ordered (0, 1), (0, 2), (1, 2)
     with ``x_j^T F_ij x_i = 0``: the single adaptor to ``threeview.initialiser``."""
     cams, cloud, candidates = initialise(Fs, keypoints, inlier_matches, image_sizes=image_sizes, principal_points=principal_points,
-                                         matches=matches, descriptors=descriptors, inlier_px=inlier_px, focal_mode=focal_mode)
+                                         matches=matches, descriptors=descriptors, inlier_px=inlier_px, focal_mode=focal_mode,
+                                         known_focal=known_focal)
     # The initialiser's one verdict is the cameras' reliable flag and warnings.
     reliable, reasons = cams.reliable, list(cams.warnings)
     chosen = chosen_candidate(candidates)
@@ -140,6 +141,8 @@ class TripletTask:
     focal_mode: str
     #: Per view, the lens distortion removed from its keypoints first (None: raw pixels).
     lenses: tuple = (None, None, None)
+    #: The three focal lengths held (pixels), or None: self-calibrated.
+    known_focal: tuple | None = None
 
 
 def run_triplet(task: TripletTask) -> TripletEstimate:
@@ -155,7 +158,8 @@ def run_triplet(task: TripletTask) -> TripletEstimate:
                 fundamentals[k] = fundamental_optimal(keypoints[a][m[:, 0]], keypoints[b][m[:, 1]]).F
         init = initialise_triplet(fundamentals, keypoints, list(task.inlier_matches), list(task.matches),
                                   [f.descriptors for f in feats], image_sizes=list(task.image_sizes),
-                                  principal_points=task.principal_points, inlier_px=task.inlier_px, focal_mode=task.focal_mode)
+                                  principal_points=task.principal_points, inlier_px=task.inlier_px, focal_mode=task.focal_mode,
+                                  known_focal=task.known_focal)
     except ThreeViewError as exc:
         est.error = f"{type(exc).__name__}: {exc}"
         return est
@@ -180,8 +184,9 @@ def _feature_files(graph: ViewGraph, folder=None):
 
 
 def triplet_tasks(graph: ViewGraph, selected, principal_points, feature_files, *, focal_mode: str = "free",
-                  inlier_px: float = 1.0, lenses=None) -> list[TripletTask]:
-    """``lenses``: per image, the ``DivisionEstimate`` removed from its keypoints (None: raw)."""
+                  inlier_px: float = 1.0, lenses=None, known_focal=None) -> list[TripletTask]:
+    """``lenses``: per image, the ``DivisionEstimate`` removed from its keypoints (None: raw);
+    ``known_focal``: per image, the focal length held (None: self-calibrated)."""
     pp = np.asarray(principal_points, float)
     lenses = [None] * graph.n_images if lenses is None else lenses
     tasks = []
@@ -189,22 +194,25 @@ def triplet_tasks(graph: ViewGraph, selected, principal_points, feature_files, *
         edges = [graph.edge(views[a], views[b]) for a, b in PAIRS]
         tasks.append(TripletTask(tuple(views), int(strength), tuple(feature_files[v] for v in views), tuple(e[0] for e in edges),
                                  tuple(e[1] for e in edges), tuple(e[2] for e in edges), tuple(graph.image_sizes[v] for v in views),
-                                 pp[list(views)], float(inlier_px), focal_mode, tuple(lenses[v] for v in views)))
+                                 pp[list(views)], float(inlier_px), focal_mode, tuple(lenses[v] for v in views),
+                                 None if known_focal is None else tuple(float(known_focal[v]) for v in views)))
     return tasks
 
 
 def run_triplets(graph: ViewGraph, selected, principal_points, *, focal_mode: str = "free", inlier_px: float = 1.0,
-                 executor=None, feature_folder=None, verbose: bool = True, lenses=None) -> list[TripletEstimate]:
+                 executor=None, feature_folder=None, verbose: bool = True, lenses=None, known_focal=None) -> list[TripletEstimate]:
     """The three-view initialisation of each selected triplet on ``executor`` (default serial;
     a cluster's workers must see the graph's feature files: a graph read from a database has
     none, and its features are written into ``feature_folder`` for the run), in the order of
     ``selected``; ``lenses``: per image, the distortion removed from its keypoints first (None:
-    raw pixels), the triplet's F's then refitted on its pairs' inliers. A failed initialisation, or a triplet whose workers kept dying, is recorded,
+    raw pixels), the triplet's F's then refitted on its pairs' inliers; ``known_focal``: per
+    image, the focal length held (None: self-calibrated). A failed initialisation, or a triplet whose workers kept dying, is recorded,
     not raised."""
     from ..executor import Executor
 
     with _feature_files(graph, feature_folder) as files:
-        tasks = triplet_tasks(graph, selected, principal_points, files, focal_mode=focal_mode, inlier_px=inlier_px, lenses=lenses)
+        tasks = triplet_tasks(graph, selected, principal_points, files, focal_mode=focal_mode, inlier_px=inlier_px, lenses=lenses,
+                              known_focal=known_focal)
         estimates: list = [None] * len(tasks)
         outcomes = (executor or Executor(workers=0)).map(run_triplet, tasks, name="triplet")
         for outcome in progress(outcomes, total=len(tasks), desc="three-view initialisations", verbose=verbose):

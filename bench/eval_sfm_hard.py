@@ -14,7 +14,9 @@ pairs, trajectory error as % of the reference path):
                      field of view's dark border inside the mask
 
 threeview runs with CAMERA_MODEL (why: below) and the known intrinsics (``known_focal``, principal point given, held) and
-without them; pycolmap with them (SIMPLE_PINHOLE held). For a video, pycolmap maps the decoded
+without them, and with them once more with COLMAP's incremental mapping withheld (it finds no
+model), so that the model from the chained triplets (sfm/chain.py) maps the frames; pycolmap
+with the intrinsics (SIMPLE_PINHOLE held). For a video, pycolmap maps the decoded
 frames. Frames not registered are listed with the report's reason.
 
 Run: nice -n 10 .venv/bin/python bench/eval_sfm_hard.py [--write] [--variants LABEL,LABEL] [DATA_DIR]
@@ -28,6 +30,8 @@ import os
 import sys
 import tempfile
 import time
+from contextlib import nullcontext
+from unittest import mock
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +41,7 @@ from eval_sfm_endoscopy import F_TRUE, PP_TRUE, prepared, reference, run_pycolma
 from record import ROOT, commit, replace_section  # noqa: E402
 
 from threeview.sfm import SfmOptions, sfm  # noqa: E402
+from threeview.sfm import colmap as colmap_io  # noqa: E402
 
 DOC = ROOT / "docs" / "hard_sequences.md"
 BLUR_SIGMA = 2.0
@@ -49,6 +54,10 @@ MASK_SHIFT = (8, 8)
 #: every-2nd-frame run 0.45 against 0.24 deg with the intrinsics and 3 of 9 frames without (by hand).
 CAMERA_MODEL = "SIMPLE_PINHOLE"
 KNOWN = dict(known_focal=F_TRUE, principal_point=PP_TRUE)
+#: (method, intrinsics, COLMAP's incremental mapping withheld): the last is what the model from
+#: the chained triplets (sfm/chain.py) gives where the mapper finds none, on the same frames.
+RUNS = (("threeview sfm, known intrinsics", KNOWN, False), ("threeview sfm, unknown intrinsics", {}, False),
+        ("threeview sfm, known intrinsics, the mapper withheld (the chain's model)", KNOWN, True))
 
 
 def _written(frames, folder: Path, convert, suffix: str, params=()) -> list[Path]:
@@ -143,9 +152,10 @@ def main():
             source, files, vmask, stem_of, extra, is_video = make()
             common = dict(clahe=True, mask=vmask, sequence=not is_video, camera="single", camera_model=CAMERA_MODEL, verbose=False,
                           **extra)
-            for method, intrinsics in (("threeview sfm, known intrinsics", KNOWN), ("threeview sfm, unknown intrinsics", {})):
+            for r, (method, intrinsics, withheld) in enumerate(RUNS):
                 t0 = time.perf_counter()
-                res = sfm(source, work / f"run{n}_{len(intrinsics)}", SfmOptions(**common, **intrinsics))
+                with mock.patch.object(colmap_io, "map_incremental", lambda *a, **k: (None, False)) if withheld else nullcontext():
+                    res = sfm(source, work / f"run{n}_{r}", SfmOptions(**common, **intrinsics))
                 dt = time.perf_counter() - t0
                 reg, rot, traj = score(res.model, ref, stem_of)
                 mapped = [f for f in res.mapped_focal_lengths() if f is not None]
@@ -158,8 +168,9 @@ def main():
             (reg, rot, traj), dt = run_pycolmap(files, vmask, ref, work / f"pycolmap{n}")
             rows.append(f"| {label} | pycolmap incremental, known intrinsics | {reg}/{len(files)} | {rot:.3f} deg | {traj:.2f} % | "
                         f"{F_TRUE:.0f} px (held) | {dt:.0f} s |")
-            print("\n".join(rows[-3:]), flush=True)
-    table = ["| frames | method | registered | median rotation error (consecutive) | trajectory error (% of path) | focal length | wall time |",
+            print("\n".join(rows[-len(RUNS) - 1:]), flush=True)
+    table = ["| frames | method | registered | median rotation error (consecutive) | trajectory error (% of path) | focal length | "
+             "wall time |",
              "|---|---|---|---|---|---|---|", *rows, "", "Frames not registered, and what the reports say about an unknown focal length:",
              "", *notes]
     print("\n".join(table))

@@ -88,7 +88,7 @@ def tube(n_frames: int = 12, image_size: tuple[int, int] = (320, 240), *, focal_
     K = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1.0]])
     cameras = []
     for k in range(n_frames):
-        s = step * k / 1.2
+        s = step * k / 1.32
         centre = np.array([0.25 * np.sin(2.0 * s), 0.15 * np.sin(3.0 * s + 1.0), 0.6 + step * k])
         target = centre + np.array([0.3 * np.sin(2.5 * s + 0.5), 0.2 * np.cos(2.0 * s), 3.0])
         R = look_at(centre, target, 0.05 * np.sin(3 * s))

@@ -134,13 +134,13 @@ def _absolute_pose(model, db, image_id: int):
 
 
 def map_from_triplets(graph, triplets, database: Path, image_dir: Path, out: Path, ids, *, refine_cameras=(), lenses=None,
-                      executor=None, threads: int = 0, verbose: bool = True):
+                      inlier_px: float = 1.0, executor=None, threads: int = 0, verbose: bool = True):
     """The model of the chained triplets (module doc) in ``out/0``, or None when fewer than
     three images could be chained. ``graph``: the mapping's view graph, ``triplets``: the run's
     (their views are initialised again with the focal lengths and principal points of their
     cameras in ``database``, held), ``ids``: image -> COLMAP id, ``refine_cameras``: the COLMAP
-    cameras whose focal lengths bundle adjustment refines (the others are held). Returns
-    (model or None, image name -> why it is not registered, for the images the view graph connects)."""
+    cameras whose focal lengths bundle adjustment refines (the others are held); ``lenses`` and
+    ``inlier_px`` as the run's triplets had them. Returns (model or None, image name -> why it is not registered, for the images the view graph connects)."""
     import pycolmap
 
     db = pycolmap.Database.open(str(database))
@@ -149,8 +149,8 @@ def map_from_triplets(graph, triplets, database: Path, image_dir: Path, out: Pat
         images = [db.read_image(ids[v]) for v in range(graph.n_images)]
         focal = [cameras[im.camera_id].mean_focal_length() for im in images]
         pp = from_colmap_pixels([[cameras[im.camera_id].principal_point_x, cameras[im.camera_id].principal_point_y] for im in images])
-        estimates = run_triplets(graph, [(t.views, t.strength) for t in triplets], pp, executor=executor, verbose=verbose,
-                                 lenses=lenses, known_focal=focal)
+        estimates = run_triplets(graph, [(t.views, t.strength) for t in triplets], pp, inlier_px=inlier_px, executor=executor,
+                                 verbose=verbose, lenses=lenses, known_focal=focal)
         poses = chain_poses(estimates)
         failed = {v for t in estimates if t.cameras is None for v in t.views}
         connected = [v for v in range(graph.n_images) if graph.isolated_reason(v) is None]

@@ -149,8 +149,8 @@ def map_images(stage: StageTimer, opts: SfmOptions, db: Path, image_dir: Path, o
         return model, held, seed, seeded, None
     refined = {g + 1 for g, c in enumerate(calibrations) if c.determined and opts.known_focal is None}
     chained, why = stage("model from the chained triplets", chain.map_from_triplets, graph, triplets, db, image_dir,
-                         out / "sparse-chain", ids, refine_cameras=refined, lenses=lenses, executor=executor,
-                         threads=opts.mapper_threads, verbose=opts.verbose)
+                         out / "sparse-chain", ids, refine_cameras=refined, lenses=lenses, inlier_px=opts.threshold,
+                         executor=executor, threads=opts.mapper_threads, verbose=opts.verbose)
     report = {"registered_by_the_mapper": registered, "registered_by_the_chain": 0 if chained is None else chained.num_reg_images(),
               "kept": chained is not None and chained.num_reg_images() > registered}
     if not report["kept"]:
@@ -370,9 +370,9 @@ def _run(source, out: Path, opts: SfmOptions, executor, truth_focal, expect_colm
         lenses = stage("lens distortion", calibrate_lenses, graph, lens_sets, pp, opts.camera_model)
         lens_of = lens_of_images(lenses, len(sizes))
         selected = select_triplets(graph, opts.per_image)
+        removed = [lens.estimate if lens is not None and lens.applied else None for lens in lens_of]
         triplets = stage("triplets", run_triplets, graph, selected, pp, focal_mode="equal-project" if camera == "single" else "free",
-                         inlier_px=opts.threshold, executor=executor, verbose=opts.verbose,
-                         lenses=[lens.estimate if lens is not None and lens.applied else None for lens in lens_of])
+                         inlier_px=opts.threshold, executor=executor, verbose=opts.verbose, lenses=removed)
         groups = [list(range(len(sizes)))] if camera == "single" else None
         calibrations = stage("self-calibration", self_calibrate, triplets, sizes, groups=groups, focal_prior=opts.focal_prior,
                              shared_in_triplets=camera == "single", image_priors=images.exif_focal if opts.use_exif else None,
@@ -408,9 +408,8 @@ def _run(source, out: Path, opts: SfmOptions, executor, truth_focal, expect_colm
     if graph.edges:
         for c in calibrations:
             c.principal_point_source = "given, held" if opts.principal_point is not None else "the image centre, held"
-        model, held, seed, seeded, chain_report = map_images(
-            stage, opts, db, image_dir, out, triplets, ids, calibrations, mapping, executor=executor,
-            lenses=[lens.estimate if lens is not None and lens.applied else None for lens in lens_of])
+        model, held, seed, seeded, chain_report = map_images(stage, opts, db, image_dir, out, triplets, ids, calibrations, mapping,
+                                                             lenses=removed, executor=executor)
         if seed is not None:
             seed_report = {"images": [images.names[v] for v in seed], "model_started_from_it": bool(seeded)}
         camera_ids = {g + 1 for g in range(len(calibrations))} - held

@@ -140,7 +140,8 @@ def map_from_triplets(graph, triplets, database: Path, image_dir: Path, out: Pat
     (their views are initialised again with the focal lengths and principal points of their
     cameras in ``database``, held), ``ids``: image -> COLMAP id, ``refine_cameras``: the COLMAP
     cameras whose focal lengths bundle adjustment refines (the others are held); ``lenses`` and
-    ``inlier_px`` as the run's triplets had them. Returns (model or None, image name -> why it is not registered, for the images the view graph connects)."""
+    ``inlier_px`` as the run's triplets had them. Returns (model or None, image name -> why it
+    is not registered, for the images the view graph connects)."""
     import pycolmap
 
     db = pycolmap.Database.open(str(database))

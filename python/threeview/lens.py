@@ -182,8 +182,8 @@ class LensCalibration:
 
 def judge_lens(images, est: DivisionEstimate | None, error, camera_model: str, unconfirmed: str | None = None) -> LensCalibration:
     """The verdict of one lens's estimate (None: not estimated, ``error`` says why) for a camera
-    of ``camera_model``: with a radial term, a visible distortion is removed before the
-    initialisations, and the focal lengths beside a lambda the pairs do not pin down are
+    of ``camera_model``: with a radial term, a visible distortion that the pairs determine is
+    removed before the initialisations, and the focal lengths beside a lambda the pairs do not pin down are
     uncertain; with a pinhole model, a visible distortion biases them. ``unconfirmed``: why
     the pairs taken one by one do not show the estimate's distortion (``confirms``); it is
     then not taken as visible, and not as determined either."""
@@ -201,7 +201,10 @@ def judge_lens(images, est: DivisionEstimate | None, error, camera_model: str, u
                  "which biases a focal length beside it")
     else:
         doubt = None
-    return LensCalibration(list(images), est, None, bool(visible), doubt, unconfirmed)
+    # Only a distortion the pairs pin down is removed: an undetermined one is a guess (the sinus
+    # endoscopy's forward motion, undistorted frames: lambda = +0.28 +- 0.03, its pairs alone
+    # -0.52 to +0.32; removed, the rotation error grew from 0.113 to 0.180 deg).
+    return LensCalibration(list(images), est, None, bool(visible and est.determined), doubt, unconfirmed)
 
 
 def confirms(est: DivisionEstimate, alone) -> str | None:

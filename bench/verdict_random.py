@@ -288,7 +288,7 @@ def report(worlds, seeds, elapsed: float, jobs: int, commit: str | None = None, 
     return "\n".join(lines) + "\n"
 
 
-DOC_HEAD = """# The self-calibration's verdict on random worlds (issue 29, measurement)
+DOC_HEAD = """# The self-calibration's verdict on random worlds (issue 29)
 
 What `self_calibrate` calls *determined* and what the initialiser calls `reliable`, measured on
 random worlds from `threeview.worlds` (not on the scenes the thresholds were tuned on), next to
@@ -333,8 +333,19 @@ numbers below the line are the script's. Replay a world with `--seeds SEED --ver
   uses. It is never above the pairwise bound (on hand-made generic triplets 10-20 % below,
   under simultaneous fixation about half); forward motion and parallel axes stay singular.
   The honesty table compares the stated standard deviations with it.
-- A determined camera is **wrong** when its focal length is more than 2 % off;
-  **coverage** is the share of identifiable cameras called determined.
+- A determined camera is **wrong** when its focal length is more than 2 % off. **Coverage** is
+  the share of *determinable* cameras called determined: those whose truth bound is below 0.5 %
+  (`threeview.worlds.DETERMINABLE_STD`), where a correct solver is within 2 % at four sigma. At
+  the 1 % of "identifiable" an efficient solver is more than 2 % off in 4.6 % of the noise draws,
+  so "none wrong" and "every identifiable camera determined" would contradict each other; both
+  columns are given.
+- **The rule measured** (`sfm/calibration.py`): a camera's triplets are counted as one (the
+  combined standard deviation is the weighted harmonic mean of their variances, inflated by
+  their excess scatter, not the mean's sqrt(1 / sum w): they share the camera's pairs and their
+  bias), and *determined* needs that standard deviation at most 1 % (`DETERMINED_STD`), besides
+  one reliable or two agreeing estimates as before. It was chosen on seeds 1000-1149 (the rule
+  before: 5 % with the count's credit, 167 of 1,026 determined cameras wrong; this rule on the
+  same records: 0 of 421) and is validated below on seeds never used to choose it.
 
 ## Results
 """

@@ -52,6 +52,22 @@ NEGLIGIBLE_LAMBDA = 0.01
 MAX_LAMBDA_STD = 0.005
 
 
+#: The pinhole model a lens of a perspective model is mapped with when the pairs show no
+#: distortion that they determine: a radial term that bundle adjustment refines with nothing to
+#: pin it down trades with the focal length and the poses (the undistorted sinus endoscopy frames:
+#: 0.148 deg with SIMPLE_RADIAL, 0.113 deg with SIMPLE_PINHOLE).
+PINHOLE_OF = {"SIMPLE_RADIAL": "SIMPLE_PINHOLE", "RADIAL": "SIMPLE_PINHOLE", "OPENCV": "PINHOLE"}
+
+
+def mapped_model(camera_model: str, lens) -> str:
+    """The model a camera of ``camera_model`` is mapped with, given its ``LensCalibration`` (or
+    None): its pinhole counterpart (``PINHOLE_OF``) when the lens's distortion was estimated and
+    not removed (negligible, or not determined), else ``camera_model``."""
+    if lens is not None and lens.estimate is not None and not lens.applied:
+        return PINHOLE_OF.get(camera_model, camera_model)
+    return camera_model
+
+
 def has_distortion(camera_model: str) -> bool:
     """The model has terms of lens distortion (every one but the pinholes)."""
     return camera_model not in ("SIMPLE_PINHOLE", "PINHOLE")

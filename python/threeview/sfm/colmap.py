@@ -24,9 +24,9 @@ def _sift_uint8(descriptors: np.ndarray) -> np.ndarray:
 
 
 def write_database(path: Path, graph: ViewGraph, names, camera_groups, focal_priors, principal_points,
-                   camera_model: str = "SIMPLE_PINHOLE", radial=None) -> dict[int, int]:
+                   camera_model="SIMPLE_PINHOLE", radial=None) -> dict[int, int]:
     """A new COLMAP database at ``path`` (an existing file is replaced) holding one camera of
-    ``camera_model`` per group of ``camera_groups`` (focal length ``focal_priors[g]``, flagged as
+    ``camera_model`` (one name, or one per group) per group of ``camera_groups`` (focal length ``focal_priors[g]``, flagged as
     a prior, an undetermined start too: docs/sfm.md; first radial term ``radial[g]``, default
     0, ``lens.colmap_params``), the images, keypoints, descriptors, every match and the F inliers as
     UNCALIBRATED two-view geometries. Returns image index -> COLMAP image id."""
@@ -38,9 +38,10 @@ def write_database(path: Path, graph: ViewGraph, names, camera_groups, focal_pri
     image_ids = {}
     for g, images in enumerate(camera_groups):
         w, h = graph.image_sizes[images[0]]
-        params = colmap_params(camera_model, focal_priors[g], to_colmap_pixels(principal_points[images[0]]),
+        model = camera_model if isinstance(camera_model, str) else camera_model[g]
+        params = colmap_params(model, focal_priors[g], to_colmap_pixels(principal_points[images[0]]),
                                0.0 if radial is None else radial[g])
-        cam = pycolmap.Camera(model=camera_model, width=int(w), height=int(h), params=params, camera_id=g + 1)
+        cam = pycolmap.Camera(model=model, width=int(w), height=int(h), params=params, camera_id=g + 1)
         cam.has_prior_focal_length = True
         rec.add_camera_with_trivial_rig(cam)
         for v in images:

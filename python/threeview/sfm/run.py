@@ -13,7 +13,7 @@ import numpy as np
 
 from ..errors import InvalidInputError
 from ..export import from_colmap_pixels
-from ..lens import PERSPECTIVE_DISTORTION
+from ..lens import PERSPECTIVE_DISTORTION, mapped_model
 from ..views import PAIRS, principal_points
 from . import chain
 from . import colmap as colmap_io
@@ -405,7 +405,8 @@ def _run(source, out: Path, opts: SfmOptions, executor, truth_focal, expect_colm
             # A lens's distortion starts the mapper's radial term where the triplets had it removed.
             radial = [0.0 if lens_of[c.images[0]] is None else lens_of[c.images[0]].k1(c.prior) for c in calibrations]
             ids = stage("COLMAP database", colmap_io.write_database, db, mapping, names, groups, [c.prior for c in calibrations],
-                        principal_points(mapping.image_sizes, opts.principal_point), opts.camera_model, radial)
+                        principal_points(mapping.image_sizes, opts.principal_point),
+                        [mapped_model(opts.camera_model, lens_of[c.images[0]]) for c in calibrations], radial)
             graph.features = colmap_io.DatabaseFeatures(db, [ids[v] for v in range(graph.n_images)])
             mapping.features = colmap_io.DatabaseFeatures(db, [ids[v] for v in range(mapping.n_images)])
             graph.feature_files = mapping.feature_files = None

@@ -20,7 +20,7 @@ fn to_array<'py>(py: Python<'py>, p: Vec<[f64; 2]>) -> Bound<'py, PyArray2<f64>>
     Array2::from_shape_vec((n, 2), p.into_iter().flatten().collect()).map_or_else(|_| Array2::zeros((0, 2)), |a| a).into_pyarray(py)
 }
 
-/// The pinhole points of distorted pixels; see `threeview.lens.Lens.undistort`.
+/// The pinhole points of distorted pixels; see `threeview.lens.DivisionEstimate.undistort`.
 #[pyfunction]
 pub(crate) fn division_undistort<'py>(
     py: Python<'py>,
@@ -34,7 +34,7 @@ pub(crate) fn division_undistort<'py>(
     Ok(to_array(py, p.iter().map(|d| m.undistort(*d)).collect()))
 }
 
-/// The distorted pixels of pinhole points (NaN where the model has none); see `threeview.lens.Lens.distort`.
+/// The distorted pixels of pinhole points (NaN where the model has none); see `threeview.lens.DivisionEstimate.distort`.
 #[pyfunction]
 pub(crate) fn division_distort<'py>(
     py: Python<'py>,

@@ -76,6 +76,7 @@ def test_the_checks_that_need_the_images_name_the_option():
     (lambda: ReconstructOptions(focal_prior=700.0, known_focal=700.0), "focal_prior"),
     (lambda: SfmOptions(window=1), "window"),
     (lambda: SfmOptions(mapper="glomap"), "mapper"),
+    (lambda: SfmOptions(pairs="vocab-tree"), "pairs"),
     (lambda: CalibrateOptions(per_image=0), "per_image"),
     (lambda: CalibrateOptions(focal_prior=float("nan")), "focal_prior"),
     (lambda: CalibrateOptions(threshold=-1.0), "threshold"),

@@ -306,7 +306,7 @@ def _sfm(args: argparse.Namespace) -> int:
 
     mask = None if args.mask is None else read_mask(args.mask, "mask", "mask")
     with _as_cli_options():
-        options = sfm.SfmOptions(camera=args.camera, camera_model=args.camera_model, window=args.window, sequence=args.sequence, per_image=args.triplets_per_image or None,
+        options = sfm.SfmOptions(camera=args.camera, camera_model=args.camera_model, window=args.window, sequence=args.sequence, pairs=args.pairs, per_image=args.triplets_per_image or None,
                                  focal_prior=args.focal_prior, use_exif=not args.ignore_exif, known_focal=args.known_focal,
                                  principal_point=args.principal_point, n_features=args.features, contrast_threshold=args.contrast_threshold, max_size=args.max_size or None,
                                  threshold=args.threshold, clahe=args.clahe, mask=mask, step=args.step,
@@ -419,6 +419,7 @@ def _add_camera_model_option(parser: argparse.ArgumentParser) -> None:
 
 def _add_sfm_parser(sub) -> argparse.ArgumentParser:
     from .sfm.options import SFM_FEATURES
+    from .sfm.retrieval import EXHAUSTIVE_UP_TO
 
     sf = sub.add_parser("sfm", help="a photo set or a video: self-calibrated from its triplets, then mapped by pycolmap")
     sf.add_argument("input", help="a folder of images, a glob pattern in quotes, or a video file")
@@ -430,6 +431,9 @@ def _add_sfm_parser(sub) -> argparse.ArgumentParser:
                     help=f"COLMAP's camera model the mapper refines (default {DEFAULT_CAMERA_MODEL}); a model with lens distortion has "
                          "each lens's distortion self-calibrated before the triplets")
     sf.add_argument("--sequence", action="store_true", help="the images are a sequence in name order: match each with the next --window")
+    sf.add_argument("--pairs", choices=["auto", "exhaustive", "retrieval"], default="auto",
+                    help=f"the pairs matched: every pair, or each image's most similar ones by image retrieval (auto: retrieval "
+                         f"above {EXHAUSTIVE_UP_TO} images of a photo set; with --window, retrieval adds loop pairs to it)")
     sf.add_argument("--window", type=int, default=None, help="match each image with the next N only (default: every pair; videos 8)")
     sf.add_argument("--step", type=int, default=1, help="use every N-th image or video frame (default 1)")
     sf.add_argument("--all-frames", action="store_true", help="videos: every frame at --step a keyframe, in the view graph and its triplets (default: keyframes by parallax or lost overlap; every frame is mapped either way)")

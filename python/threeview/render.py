@@ -42,6 +42,24 @@ class TexturedPlane:
         unhalf = np.array([[1.0, 0, -0.5], [0, 1.0, -0.5], [0, 0, 1.0]])
         return unhalf @ S @ half @ camera.K @ M @ half
 
+    def corners(self) -> np.ndarray:
+        """The rectangle's four corners (4, 3), world."""
+        u, v = self.extent[0] * self.axis_u, self.extent[1] * self.axis_v
+        return self.origin + np.array([np.zeros(3), u, u + v, v])
+
+    def may_be_seen(self, camera: TrueCamera, image_size: tuple[int, int]) -> bool:
+        """False only when the rectangle is certainly outside the image: all of it behind the
+        camera, or in front of it with its projected corners' box outside the image (a convex
+        quadrilateral lies inside its corners' box)."""
+        z = (self.corners() @ camera.R.T + camera.t) @ camera.K.T
+        if np.all(z[:, 2] <= 0):
+            return False
+        if np.any(z[:, 2] <= 0):
+            return True
+        x = z[:, :2] / z[:, 2:]
+        w, h = image_size
+        return not (x[:, 0].max() < -1 or x[:, 0].min() > w or x[:, 1].max() < -1 or x[:, 1].min() > h)
+
     def depth(self, camera: TrueCamera, pixels: np.ndarray) -> np.ndarray:
         """Depth (camera z) of the plane along the rays of (N, 2) pixels; inf where the ray
         misses the plane or meets it behind the camera."""
@@ -90,14 +108,17 @@ def render(planes, camera: TrueCamera, image_size: tuple[int, int], background: 
     pixels = np.c_[xs.ravel(), ys.ravel()].astype(np.float64)
     pixels = (pixels + 0.5) / s - 0.5
     for plane in planes:
+        if not plane.may_be_seen(camera, image_size):  # a large scene's planes are mostly out of view
+            continue
         Hm = plane.homography(camera, s)
         tex = plane.texture.astype(np.float32)
         warped = cv2.warpPerspective(tex, Hm, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=(-1, -1, -1))
-        inside = warped[:, :, 0] >= 0
-        z = plane.depth(camera, pixels).reshape(H, W)
-        win = inside & (z < best)
-        out[win] = warped[win]
-        best[win] = z[win]
+        inside = np.flatnonzero(warped[:, :, 0].ravel() >= 0)
+        z = plane.depth(camera, pixels[inside])  # only where the plane's texture lands
+        nearer = z < best.ravel()[inside]
+        win = inside[nearer]
+        out.reshape(-1, 3)[win] = warped.reshape(-1, 3)[win]
+        best.ravel()[win] = z[nearer]
     return cv2.resize(out, (w, h), interpolation=cv2.INTER_AREA).round().clip(0, 255).astype(np.uint8)
 
 

@@ -18,7 +18,7 @@ from ..fundamental import fundamental_optimal
 from ..lens import colmap_params
 from .viewgraph import MIN_INLIERS, Edge, ViewGraph
 
-def _sift_uint8(descriptors: np.ndarray) -> np.ndarray:
+def sift_uint8(descriptors: np.ndarray) -> np.ndarray:
     """OpenCV SIFT descriptors (float, 0-255 scale) as COLMAP stores them."""
     return np.clip(np.round(descriptors), 0, 255).astype(np.uint8)
 
@@ -59,7 +59,7 @@ def write_database(path: Path, graph: ViewGraph, names, camera_groups, focal_pri
             db.write_image(image, use_image_id=True)
         for v, feats in enumerate(graph.features):
             db.write_keypoints(image_ids[v], to_colmap_pixels(feats.keypoints).astype(np.float32))
-            db.write_descriptors(image_ids[v], pycolmap.FeatureDescriptors(pycolmap.FeatureExtractorType.SIFT, _sift_uint8(feats.descriptors)))
+            db.write_descriptors(image_ids[v], pycolmap.FeatureDescriptors(pycolmap.FeatureExtractorType.SIFT, sift_uint8(feats.descriptors)))
         for (i, j), edge in graph.edges.items():
             db.write_matches(image_ids[i], image_ids[j], edge.matches.astype(np.uint32))
             tvg = pycolmap.TwoViewGeometry()

@@ -15,6 +15,7 @@ from ..images import read_mask
 from ..lens import DEFAULT_CAMERA_MODEL, check_camera_model
 from ..options import positive_number
 from .triplets import PER_IMAGE
+from .viewgraph import PAIR_SELECTIONS
 
 #: SIFT features per image: COLMAP's default (``max_num_features``). Exhaustive matching grows
 #: with its square; the three-image pipeline's 12,000 made fountain-P11's view graph take
@@ -36,6 +37,9 @@ class SfmOptions:
     #: Each image matched with the next ``window`` (None: every pair; default for videos VIDEO_WINDOW).
     window: int | None = None
     sequence: bool = False  # photo set in order: match with a window like a video
+    #: "auto" (retrieval for a photo set of more than ``EXHAUSTIVE_UP_TO`` images, else every
+    #: pair or the window), "exhaustive" or "retrieval" (with a window: beside it, for loops).
+    pairs: str = "auto"
     per_image: int | None = PER_IMAGE  # triplets kept per image (None: every triangle)
     focal_prior: float | None = None  # pixels: used where the images do not determine the focal length
     #: The images' EXIF focal lengths as the prior where the images do not determine it (below ``focal_prior``).
@@ -74,6 +78,8 @@ class SfmOptions:
         if self.camera not in (None, "per-image", "single"):
             raise InvalidInputError(f"invalid camera: {self.camera!r}, expected 'per-image' or 'single'", "camera")
         check_camera_model(self.camera_model)
+        if self.pairs not in ("auto", *PAIR_SELECTIONS):
+            raise InvalidInputError(f"invalid pairs: {self.pairs!r}, expected 'auto', 'exhaustive' or 'retrieval'", "pairs")
         if self.mapper not in MAPPERS:
             raise InvalidInputError(f"invalid mapper: {self.mapper!r}, expected 'incremental' or 'global'", "mapper")
         for name in ("focal_prior", "known_focal"):

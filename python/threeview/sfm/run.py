@@ -25,6 +25,7 @@ from .lenses import calibrate_lenses, lens_groups, lens_of_images
 from .options import CalibrateOptions, SfmOptions, calibrate_call
 from .outputs import plot_focal_estimates, write_model_outputs, write_next_tools, write_report, write_tum
 from .progress import StageTimer
+from .retrieval import EXHAUSTIVE_UP_TO
 from .triplets import TripletEstimate, run_triplets, select_triplets
 from .viewgraph import FeatureSettings, ViewGraph, build_view_graph
 
@@ -68,6 +69,14 @@ def _local_executor():
     from ..executor import Executor
 
     return Executor(workers=0, threads=LOCAL_THREADS)
+
+
+def pair_selection(pairs: str, n_images: int, window: int | None) -> str:
+    """The pair selection of ``build_view_graph`` that option ``pairs`` means for ``n_images``:
+    "auto" retrieves for a photo set larger than ``EXHAUSTIVE_UP_TO`` and keeps a sequence's window."""
+    if pairs != "auto":
+        return pairs
+    return "retrieval" if window is None and n_images > EXHAUSTIVE_UP_TO else "exhaustive"
 
 
 def _options_report(opts: SfmOptions) -> dict:
@@ -373,7 +382,8 @@ def _run(source, out: Path, opts: SfmOptions, executor, truth_focal, expect_colm
     try:
         graph = stage("view graph", build_view_graph, [image_dir / n for n in images.names],
                       images.sizes, out / FEATURES_DIR, mask=opts.mask, settings=features,
-                      executor=executor, window=window, threshold=opts.threshold, seed=opts.seed, verbose=opts.verbose)
+                      executor=executor, window=window, pairs=pair_selection(opts.pairs, len(images.names), window),
+                      threshold=opts.threshold, seed=opts.seed, verbose=opts.verbose)
         sizes = graph.image_sizes
         pp = principal_points(sizes, opts.principal_point)
         lens_sets = [list(range(len(sizes)))] if camera == "single" else lens_groups(sizes, images.exif_focal if opts.use_exif else None)

@@ -1,8 +1,12 @@
-"""A rendered zoom set with known cameras for ``sfm`` tests and benchmarks: the demo's room
-corner (``threeview.render``) seen by many cameras, each with its own focal length, some
-moving forward along the view direction and some fixating one point."""
+"""Rendered image sets with known cameras for ``sfm`` tests and benchmarks: a zoom set (the
+demo's room corner seen by many cameras, each with its own focal length, some moving forward
+along the view direction and some fixating one point), an endoscope's tube, and a walk of any
+length around a courtyard with revisits (``courtyard_walk``, for large sets and retrieval)."""
 
 from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
@@ -103,3 +107,161 @@ def tube(n_frames: int = 12, image_size: tuple[int, int] = (320, 240), *, focal_
                 glare += 255 * np.exp(-((xs - x0) ** 2 + (ys - y0) ** 2) / (2 * (r * w) ** 2))
             images[k] = cv2.add(img, cv2.merge([glare] * 3).round().clip(0, 255).astype(np.uint8))
     return images, cameras
+
+
+#: The courtyard walk's progress per view (world units along a straight; the walls stand
+#: WALL_DISTANCE away): neighbours share most of their view, as in a photo walk.
+WALK_STEP = 0.25
+WALL_DISTANCE = 2.5
+#: The walk's corners are quarter circles of CORNER_RADIUS, and a walker turning a corner takes
+#: more pictures: each radian of turn counts as TURN_COST units of progress besides its arc.
+#: (With sharp corners, or corners walked at the straights' pace with a long lens, the views
+#: before and after one share nothing and the walk falls apart in pieces.)
+CORNER_RADIUS = 1.0
+TURN_COST = 1.0
+#: The smallest loop (progress units): a small set walks a courtyard with corners of full
+#: radius and straights between them, in longer steps.
+MIN_LOOP = 24.0
+#: The share of the loop walked a second time, closer to the centre: the revisits.
+REVISIT = 0.15
+
+
+@dataclass(frozen=True)
+class Courtyard:
+    """A walk around the inside of a rectangular courtyard (walls of facade segments set back
+    at random, the ground in front of them), looking out at the walls, ahead and down; its size
+    grows with the number of views, so that views per unit of wall do not."""
+
+    planes: tuple
+    cameras: list
+    image_size: tuple[int, int]
+    #: Each view's progress along the loop (its second pass beyond ``loop``).
+    progress: np.ndarray
+    loop: float
+
+
+def courtyard_walk(n_views: int, image_size: tuple[int, int] = (640, 480), *, focal_range=(0.7, 1.4), seed: int = 0) -> Courtyard:
+    """``n_views`` cameras (focal lengths uniform in ``focal_range`` x the image width, one
+    each) walking ``1 + REVISIT`` times around a courtyard whose loop is
+    ``n_views WALK_STEP / (1 + REVISIT)`` units of progress (at least ``MIN_LOOP``): the last
+    ``REVISIT`` of the views see again what the first ones saw, from 0.6 units further in and
+    0.3 higher. Not rendered: see ``render_views``."""
+    from ..render import TexturedPlane, procedural_texture
+
+    rng = np.random.default_rng(seed)
+    loop = max(n_views * WALK_STEP / (1 + REVISIT), MIN_LOOP)
+    # The path: [-a/2, a/2] x [-b/2, b/2] in (x, z), a = 2 b, its corners rounded; its progress
+    # 2 (a + b) - 8 r + 2 pi (r + TURN_COST). y is down, the eyes at y = 0.
+    r = CORNER_RADIUS
+    b = (loop + 8 * r - 2 * np.pi * (r + TURN_COST)) / 6
+    a = 2 * b
+    segment, height, ground = 3.0, 4.0, 1.6
+    planes = []
+    for k in range(4):  # walls counter-clockwise, each facing the courtyard's centre
+        corner = np.array([(-1, 0, -1), (1, 0, -1), (1, 0, 1), (-1, 0, 1)][k], float)
+        along = np.array([(1, 0, 0), (0, 0, 1), (-1, 0, 0), (0, 0, -1)][k], float)
+        outward = np.array([(0, 0, -1), (1, 0, 0), (0, 0, 1), (-1, 0, 0)][k], float)
+        half = np.array([a / 2 + WALL_DISTANCE, 0, b / 2 + WALL_DISTANCE])
+        start = corner * half
+        length = float(np.abs(along) @ (2 * half))
+        n_seg = max(1, int(round(length / segment)))
+        for s in range(n_seg):
+            seg = length / n_seg
+            setback = outward * rng.uniform(0.0, 0.6)
+            origin = start + along * seg * s + setback + np.array([0, ground - height, 0])
+            planes.append(TexturedPlane(origin, along, np.array([0, 1.0, 0]), (seg, height),
+                                        procedural_texture(rng, (384, 512), blobs=500)))
+            # The ground strip in front of the segment, out to the path.
+            inward = -outward * (WALL_DISTANCE + 0.5)
+            planes.append(TexturedPlane(start + along * seg * s + np.array([0, ground, 0]) + inward, along, -inward / np.linalg.norm(inward),
+                                        (seg, WALL_DISTANCE + 0.5), procedural_texture(rng, (384, 384), blobs=400)))
+    w, h = image_size
+    pp = image_centres([(w, h)])[0]
+    progress = np.arange(n_views) * loop * (1 + REVISIT) / n_views
+    cameras = []
+    for u in progress:
+        second = u >= loop
+        centre, heading, outward = _loop_point(u % loop, a, b, r)
+        centre = centre - outward * (0.6 if second else 0.0) + np.array([0, -0.3 if second else 0.0, 0]) + rng.normal(scale=0.03, size=3)
+        yaw = np.radians(rng.uniform(40, 60))
+        look = np.cos(yaw) * heading + np.sin(yaw) * outward + np.array([0, np.tan(np.radians(rng.uniform(10, 20))), 0])
+        R = look_at(centre, centre + look, rng.uniform(-0.05, 0.05))
+        f = float(rng.uniform(*focal_range) * w)
+        cameras.append(TrueCamera(np.array([[f, 0, pp[0]], [0, f, pp[1]], [0, 0, 1.0]]), R, -R @ centre))
+    return Courtyard(tuple(planes), cameras, (w, h), progress, loop)
+
+
+def _loop_point(u: float, a: float, b: float, r: float):
+    """(position, unit heading, unit outward normal) at progress ``u`` along the rectangle
+    [-a/2, a/2] x [-b/2, b/2] (x, z) with corners rounded to radius ``r``, counter-clockwise
+    from (-a/2 + r, -b/2) along +x; a corner's radian of turn takes ``r + TURN_COST`` units."""
+    sides = ((np.array([-a / 2 + r, 0, -b / 2]), np.array([1.0, 0, 0]), np.array([0, 0, -1.0]), a - 2 * r),
+             (np.array([a / 2, 0, -b / 2 + r]), np.array([0, 0, 1.0]), np.array([1.0, 0, 0]), b - 2 * r),
+             (np.array([a / 2 - r, 0, b / 2]), np.array([-1.0, 0, 0]), np.array([0, 0, 1.0]), a - 2 * r),
+             (np.array([-a / 2, 0, b / 2 - r]), np.array([0, 0, -1.0]), np.array([-1.0, 0, 0]), b - 2 * r))
+    per_radian = r + TURN_COST
+    for start, heading, outward, length in sides:
+        if u <= length:
+            return start + heading * u, heading, outward
+        u -= length
+        if u <= per_radian * np.pi / 2:  # the corner: a quarter circle about a centre r inward of the side's end
+            phi = u / per_radian
+            centre = start + heading * length - outward * r
+            return (centre + r * (np.cos(phi) * outward + np.sin(phi) * heading), np.cos(phi) * heading - np.sin(phi) * outward,
+                    np.cos(phi) * outward + np.sin(phi) * heading)
+        u -= per_radian * np.pi / 2
+    start, heading, outward, _ = sides[0]
+    return start, heading, outward
+
+
+def render_views(world: Courtyard, folder, *, noise: float = 1.0, seed: int = 0, quality: int = 95) -> list:
+    """Each view of ``world`` rendered into ``folder`` as a JPEG (``view_00000.jpg``...), one
+    at a time, so that a thousand views need one image's memory; the files, in view order."""
+    import cv2
+
+    from ..render import render
+
+    rng = np.random.default_rng(seed)
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    files = []
+    for k, camera in enumerate(world.cameras):
+        img = render(world.planes, camera, world.image_size).astype(np.float32)
+        img += rng.normal(scale=noise, size=img.shape)
+        files.append(folder / f"view_{k:05d}.jpg")
+        cv2.imwrite(str(files[-1]), img.round().clip(0, 255).astype(np.uint8), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    return files
+
+
+#: Spacing of the scene points that ``true_overlaps`` projects (world units).
+OVERLAP_SPACING = 0.1
+
+
+def true_overlaps(world: Courtyard, min_share: float = 0.2) -> set[tuple[int, int]]:
+    """The pairs (i < j) of views that truly overlap: each sees at least ``min_share`` of the
+    scene points (a grid ``OVERLAP_SPACING`` apart on every plane) that the other sees. A point
+    is seen when it is in front and inside the image; occlusion is not modelled (the walls face
+    the centre and the walk looks out at them, so little hides)."""
+    pts = []
+    for plane in world.planes:
+        u = np.arange(OVERLAP_SPACING / 2, plane.extent[0], OVERLAP_SPACING)
+        v = np.arange(OVERLAP_SPACING / 2, plane.extent[1], OVERLAP_SPACING)
+        uu, vv = np.meshgrid(u, v)
+        p = plane.origin + uu.reshape(-1, 1) * plane.axis_u + vv.reshape(-1, 1) * plane.axis_v
+        pts.append(p)
+    pts = np.vstack(pts)
+    w, h = world.image_size
+    seen = []
+    for cam in world.cameras:
+        x = pts @ cam.R.T + cam.t
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = (x @ cam.K.T)[:, :2] / x[:, 2:]
+        ok = (x[:, 2] > 0) & (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+        seen.append(set(np.flatnonzero(ok).tolist()))
+    pairs = set()
+    for i in range(len(seen)):
+        for j in range(i + 1, len(seen)):
+            common = len(seen[i] & seen[j])
+            if seen[i] and seen[j] and common >= min_share * max(len(seen[i]), len(seen[j])):
+                pairs.add((i, j))
+    return pairs

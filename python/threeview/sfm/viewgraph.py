@@ -20,6 +20,7 @@ from ..errors import DegenerateConfigurationError
 from ..features import Features, detect, match, pair_fundamental
 from ..images import read_image
 from .progress import progress
+from .retrieval import RETRIEVAL_NEIGHBOURS, retrieval_pairs, transitive_pairs
 
 #: A pair with fewer F inliers than this is not an edge (COLMAP's default is 15; a three-view
 #: initialisation needs more to be worth running).
@@ -187,11 +188,19 @@ def is_edge(matches, inliers) -> bool:
     return n_in >= MIN_INLIERS and n_in >= MIN_INLIER_RATIO * len(matches)
 
 
+#: How the pairs to match are chosen: every pair (or a sequence's window), or image retrieval
+#: (``retrieval``; with a window, its pairs beside the window's: loops of a video).
+PAIR_SELECTIONS = ("exhaustive", "retrieval")
+
+
 def build_view_graph(image_files, image_sizes, feature_dir, *, mask=None, settings: FeatureSettings = FeatureSettings(),
-                     executor=None, window: int | None = None, threshold: float = 1.0, seed: int = 0, verbose: bool = True) -> ViewGraph:
+                     executor=None, window: int | None = None, pairs: str = "exhaustive", threshold: float = 1.0, seed: int = 0,
+                     verbose: bool = True) -> ViewGraph:
     """Features, matches and robust F's of the images in ``image_files`` (of sizes
     ``image_sizes``, (w, h)); ``window`` None matches every pair, otherwise each image with the
-    next ``window`` (videos). The features are extracted on ``executor`` (default serial) into
+    next ``window`` (videos); ``pairs`` "retrieval" matches instead (or, with a window, besides)
+    each image's retrieved neighbours, then a bounded round of transitive pairs
+    (``sfm.retrieval``). The features are extracted on ``executor`` (default serial) into
     ``feature_dir``, which its workers must see at the same path (on a cluster they match the
     pairs from there too); ``mask`` (one array for every image) is written there for them."""
     from ..executor import Executor
@@ -208,9 +217,24 @@ def build_view_graph(image_files, image_sizes, feature_dir, *, mask=None, settin
                             desc="features", verbose=verbose):
         if outcome.error is not None:
             raise outcome.error
-    feats = FeatureStore(files, cache_size(window))
-    edges, tried = match_pairs(feats, candidate_pairs(len(feats), window), threshold=threshold, seed=seed, verbose=verbose,
-                               executor=executor, files=files)
+    if pairs not in PAIR_SELECTIONS:
+        raise ValueError(f"pairs must be one of {PAIR_SELECTIONS}, not {pairs!r}")
+    n = len(files)
+    if pairs == "exhaustive":
+        feats = FeatureStore(files, cache_size(window))
+        candidates = candidate_pairs(n, window)
+    else:
+        # Retrieval's pairs are not in a window's order, but each image's neighbours are few.
+        feats = FeatureStore(files, cache_size(max(window or 0, RETRIEVAL_NEIGHBOURS)))
+        retrieved = retrieval_pairs(feats, feature_dir, seed=seed)
+        candidates = sorted(set(retrieved) | (set(candidate_pairs(n, window)) if window is not None else set()))
+    edges, tried = match_pairs(feats, candidates, threshold=threshold, seed=seed, verbose=verbose, executor=executor, files=files)
+    if pairs == "retrieval":
+        more = transitive_pairs(edges, tried, n)
+        more_edges, more_tried = match_pairs(feats, more, threshold=threshold, seed=seed, verbose=verbose, desc="transitive pairs",
+                                             executor=executor, files=files)
+        edges = dict(sorted((edges | more_edges).items()))
+        tried = dict(sorted((tried | more_tried).items()))
     return ViewGraph([tuple(s) for s in image_sizes], feats, edges, tried, files)
 
 

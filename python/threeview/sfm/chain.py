@@ -133,12 +133,13 @@ def _absolute_pose(model, db, image_id: int):
     return fit["cam_from_world"], len(seen), int(fit["num_inliers"])
 
 
-def map_from_triplets(graph, triplets, database: Path, image_dir: Path, out: Path, ids, *, refine_cameras=(), lenses=None,
+def map_from_triplets(graph, triplets, database: Path, image_dir: Path, out: Path, ids, *, part=None, refine_cameras=(), lenses=None,
                       inlier_px: float = 1.0, executor=None, threads: int = 0, verbose: bool = True):
     """The model of the chained triplets (module doc) in ``out/0``, or None when fewer than
     three images could be chained. ``graph``: the mapping's view graph, ``triplets``: the run's
     (their views are initialised again with the focal lengths and principal points of their
-    cameras in ``database``, held), ``ids``: image -> COLMAP id, ``refine_cameras``: the COLMAP
+    cameras in ``database``, held), ``ids``: image -> COLMAP id, ``part``: the images to
+    register (a part of the view graph, ``sfm.parts``; None: all), ``refine_cameras``: the COLMAP
     cameras whose focal lengths bundle adjustment refines (the others are held); ``lenses`` and
     ``inlier_px`` as the run's triplets had them. Returns (model or None, image name -> why it
     is not registered, for the images the view graph connects)."""
@@ -154,7 +155,7 @@ def map_from_triplets(graph, triplets, database: Path, image_dir: Path, out: Pat
                                  verbose=verbose, lenses=lenses, known_focal=focal)
         poses = chain_poses(estimates)
         failed = {v for t in estimates if t.cameras is None for v in t.views}
-        connected = [v for v in range(graph.n_images) if graph.isolated_reason(v) is None]
+        connected = [v for v in (range(graph.n_images) if part is None else part) if graph.isolated_reason(v) is None]
         why = {images[v].name: "its triplets could not be initialised with its camera's focal length" if v in failed
                else "in no triplet that shares two images with the chain of triplets" for v in connected if v not in poses}
         if len(poses) < 3:

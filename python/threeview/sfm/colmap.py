@@ -121,7 +121,7 @@ def seed_pair_limits() -> tuple[float, float]:
 
 
 def map_incremental(database: Path, image_dir: Path, out: Path, *, init_pair=None, refine_focal: bool = True, held_cameras=(),
-                    registrable: int | None = None, seed: int = 0, threads: int = 0, verbose: bool = True):
+                    registrable: int | None = None, seed: int = 0, threads: int = 0, image_names=None, verbose: bool = True):
     """pycolmap's incremental mapping of the database (its bundle adjustment refines the
     priors unless ``refine_focal`` is False; the cameras ``held_cameras`` (COLMAP ids) are held
     either way), started from ``init_pair`` (COLMAP image ids) when given. When that pair fails
@@ -130,8 +130,9 @@ def map_incremental(database: Path, image_dir: Path, out: Path, *, init_pair=Non
     ``multiple_models``): a start can stall after two images (on the endoscopy frames with an
     undetermined focal length held, at some values and not at others a few px away, docs/sfm.md).
     ``threads``: COLMAP's threads (0: every core; 1: the same model from run to run, see
-    ``SfmOptions.mapper_threads``). Returns (the largest reconstruction or None, whether it is
-    the one started from ``init_pair``); its files are in ``out/0``."""
+    ``SfmOptions.mapper_threads``). ``image_names``: the images to map (None: all of the
+    database's; a part of the view graph, ``sfm.parts``). Returns (the largest reconstruction or
+    None, whether it is the one started from ``init_pair``); its files are in ``out/0``."""
     import shutil
 
     import pycolmap
@@ -145,6 +146,8 @@ def map_incremental(database: Path, image_dir: Path, out: Path, *, init_pair=Non
         opts.ba_refine_focal_length = refine_focal
         opts.ba_refine_principal_point = False
         opts.constant_cameras = set(held_cameras)
+        if image_names is not None:
+            opts.image_names = list(image_names)
         if pair is not None:
             opts.init_image_id1, opts.init_image_id2 = int(pair[0]), int(pair[1])
             # COLMAP retries a given pair that fails its checks init_num_trials times (200:
@@ -177,12 +180,12 @@ def map_incremental(database: Path, image_dir: Path, out: Path, *, init_pair=Non
 
 
 def map_global(database: Path, image_dir: Path, out: Path, *, refine_focal: bool = True, held_cameras=(), seed: int = 0,
-               threads: int = 0, verbose: bool = True):
+               threads: int = 0, image_names=None, verbose: bool = True):
     """pycolmap's global mapping (GLOMAP: rotation averaging, global positioning, bundle
     adjustment) of the database, from its two-view geometries decomposed with the cameras'
     priors; its bundle adjustment refines the focal lengths unless ``refine_focal`` is False or
-    some cameras are to be held (``held_cameras``: it cannot hold only some). Returns the
-    largest reconstruction, or None."""
+    some cameras are to be held (``held_cameras``: it cannot hold only some); ``image_names`` as
+    for ``map_incremental``. Returns the largest reconstruction, or None."""
     import pycolmap
 
     opts = pycolmap.GlobalPipelineOptions()
@@ -192,6 +195,8 @@ def map_global(database: Path, image_dir: Path, out: Path, *, refine_focal: bool
     opts.num_threads = threads or -1
     opts.mapper.bundle_adjustment.refine_focal_length = refine_focal and not held_cameras
     opts.mapper.bundle_adjustment.refine_principal_point = False
+    if image_names is not None:
+        opts.image_names = list(image_names)
     out.mkdir(parents=True, exist_ok=True)
     with pycolmap_log_level(1 if verbose else 2):
         recs = pycolmap.global_mapping(str(database), str(image_dir), str(out), opts)

@@ -504,8 +504,11 @@ def test_undetermined_focal_lengths_are_held_when_refining_them_loses_images(tmp
     from threeview.sfm.progress import StageTimer
 
     stage = StageTimer(verbose=False)
-    model, held, seed, _, chain_report = sfm_run.map_images(stage, SfmOptions(verbose=False), tmp_path / "db", tmp_path, tmp_path, [], {},
-                                                           [cal], graph)
+    from threeview.sfm.parts import mapping_parts
+
+    (part,) = mapping_parts(graph, [f"{v}.png" for v in range(5)], [cal.images])
+    model, held, seed, _, chain_report = sfm_run.map_images(stage, SfmOptions(verbose=False), tmp_path / "db", tmp_path,
+                                                           tmp_path / "sparse", [], {}, [cal], graph, part=part)
     assert model.num_reg_images() == 5 and held == {1} and seed is None  # no reliable triplet: no seed
     assert chain_report is None  # every image registered: no chain needed
     assert (tmp_path / "sparse" / "held").read_text() == "[1]" and not (tmp_path / "sparse-held").exists()

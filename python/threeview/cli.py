@@ -333,6 +333,10 @@ def _sfm(args: argparse.Namespace) -> int:
             print(f"camera of {', '.join(cam['images'][:3])}{' ...' if len(cam['images']) > 3 else ''}: {cam['statement']}")
     for lens in result.report["lenses"]:
         print(f"lens of {len(lens['images'])} images: {lens['statement']}" + (f" ({lens['doubt']})" if lens["doubt"] else ""))
+    if len(result.report["models"]) > 1:  # one per part of the view graph (docs/sfm.md)
+        for m in result.report["models"]:
+            print(f"model {m['model']} ({m['sparse']}, {m['colmap']}): {m['registered']} images, {', '.join(m['images'][:3])}"
+                  f"{' ...' if len(m['images']) > 3 else ''}")
     print(f"\nregistered {result.report['registered'] or 0} of {len(result.names)} images; wrote {len(result.report['files'])} outputs to {args.out}/")
     return 0
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InvalidInputError
-from ..export import from_colmap_pixels
+from ..export import from_colmap_pixels, write_colmap
 from ..lens import PERSPECTIVE_DISTORTION, mapped_model
 from ..views import PAIRS, principal_points
 from . import chain
@@ -23,6 +23,7 @@ from .frames import add_between_frames, nearest_keyframes
 from .inputs import ImageSet, frame_name, read_inputs
 from .lenses import calibrate_lenses, lens_groups, lens_of_images
 from .options import CalibrateOptions, SfmOptions, calibrate_call
+from .parts import MappedPart, Part, mapping_parts, small_part_reason
 from .outputs import plot_focal_estimates, write_model_outputs, write_next_tools, write_report, write_tum
 from .progress import StageTimer
 from .retrieval import EXHAUSTIVE_UP_TO
@@ -47,21 +48,28 @@ class SfmResult:
     triplets: list[TripletEstimate]
     calibrations: list[CameraCalibration]
     camera_of: list[int]  # image -> index into calibrations
-    model: object | None  # pycolmap.Reconstruction
+    model: object | None  # pycolmap.Reconstruction: the largest model (models[0])
     report: dict
     stage_seconds: dict[str, float] = field(default_factory=dict)
+    #: Every model, largest first: one per part of the view graph (``sfm.parts``).
+    models: list = field(default_factory=list)
+
+    def _registered_images(self) -> dict:
+        """Image name -> (its model, its pycolmap.Image) over every model."""
+        return {im.name: (model, im) for model in self.models for im in model.images.values() if im.has_pose}
 
     def registered(self) -> list[bool]:
-        if self.model is None:
-            return [False] * len(self.names)
-        reg = {im.name for im in self.model.images.values() if im.has_pose}
+        reg = self._registered_images()
         return [n in reg for n in self.names]
 
+    def model_of(self) -> list[int | None]:
+        """Per image the index of its model in ``models``, None when it is in none."""
+        index = {im.name: k for k, model in enumerate(self.models) for im in model.images.values() if im.has_pose}
+        return [index.get(n) for n in self.names]
+
     def mapped_focal_lengths(self) -> list[float | None]:
-        if self.model is None:
-            return [None] * len(self.names)
-        by = {im.name: im for im in self.model.images.values() if im.has_pose}
-        return [float(self.model.cameras[by[n].camera_id].mean_focal_length()) if n in by else None for n in self.names]
+        by = self._registered_images()
+        return [float(by[n][0].cameras[by[n][1].camera_id].mean_focal_length()) if n in by else None for n in self.names]
 
 
 def _local_executor():
@@ -105,8 +113,9 @@ def seed_pair(triplets: list[TripletEstimate]):
     return None
 
 
-def _map_with_colmap(stage: StageTimer, opts: SfmOptions, db: Path, image_dir: Path, out: Path, triplets, ids, calibrations, graph):
-    """pycolmap's mapping of the database, its bundle adjustment refining every focal length not
+def _map_with_colmap(stage: StageTimer, opts: SfmOptions, db: Path, image_dir: Path, sparse: Path, triplets, ids, calibrations, graph,
+                     part: Part):
+    """pycolmap's mapping of the database's images of ``part`` into ``sparse/0``, its bundle adjustment refining every focal length not
     given. When that leaves registrable images out and some cameras' focal lengths are not
     determined by the images, the mapping is redone with those held at their start (bundle
     adjustment cannot determine them either: on the endoscopy frames it drifts from 941 px to
@@ -114,62 +123,109 @@ def _map_with_colmap(stage: StageTimer, opts: SfmOptions, db: Path, image_dir: P
     reason in the cameras' reports. Returns (model, COLMAP ids of the held cameras, the seed
     pair of an incremental mapping or None, whether the model grew from it)."""
     refine = opts.known_focal is None
-    registrable = sum(graph.isolated_reason(v) is None for v in range(len(graph.image_sizes)))
+    registrable = sum(graph.isolated_reason(v) is None for v in part.images)
 
     seed = seed_pair(triplets) if opts.mapper == "incremental" else None
 
     def run(folder, held):
         if opts.mapper == "global":
             return colmap_io.map_global(db, image_dir, folder, refine_focal=refine, held_cameras=held, seed=opts.seed,
-                                        threads=opts.mapper_threads, verbose=opts.verbose), False
+                                        threads=opts.mapper_threads, image_names=part.image_names, verbose=opts.verbose), False
         return colmap_io.map_incremental(db, image_dir, folder, init_pair=None if seed is None else (ids[seed[0]], ids[seed[1]]),
                                          refine_focal=refine, held_cameras=held, registrable=registrable, seed=opts.seed,
-                                         threads=opts.mapper_threads,
+                                         threads=opts.mapper_threads, image_names=part.image_names,
                                          verbose=opts.verbose)
 
     name = f"mapping (pycolmap {opts.mapper})"
-    model, seeded = stage(name, run, out / "sparse", set())
-    undetermined = {g + 1 for g, c in enumerate(calibrations) if not c.determined}
+    model, seeded = stage(name, run, sparse, set())
+    undetermined = {g + 1 for g, c in enumerate(calibrations) if not c.determined} & part.cameras
     registered = 0 if model is None else model.num_reg_images()
     if not refine or not undetermined or registered >= registrable:
         return model, set(), seed, seeded
-    retry_dir = out / "sparse-held"
+    retry_dir = sparse.with_name(sparse.name + "-held")
     shutil.rmtree(retry_dir, ignore_errors=True)
     retry, retry_seeded = stage(f"{name}, undetermined focal lengths held", run, retry_dir, undetermined)
     if retry is None or retry.num_reg_images() <= registered:
         shutil.rmtree(retry_dir, ignore_errors=True)
         return model, set(), seed, seeded
-    shutil.rmtree(out / "sparse", ignore_errors=True)
-    retry_dir.rename(out / "sparse")
+    shutil.rmtree(sparse, ignore_errors=True)
+    retry_dir.rename(sparse)
     for cid in undetermined:
         calibrations[cid - 1].held_by_mapper = MapperHold(registered, registrable, retry.num_reg_images())
     return retry, undetermined, seed, retry_seeded
 
 
-def map_images(stage: StageTimer, opts: SfmOptions, db: Path, image_dir: Path, out: Path, triplets, ids, calibrations, graph, *,
-               lenses=None, executor=None):
-    """pycolmap's mapping (``_map_with_colmap``); when its model still leaves registrable images
+def map_images(stage: StageTimer, opts: SfmOptions, db: Path, image_dir: Path, sparse: Path, triplets, ids, calibrations, graph, *,
+               part: Part, lenses=None, executor=None):
+    """pycolmap's mapping of ``part`` into ``sparse/0`` (``_map_with_colmap``, ``triplets``: the
+    part's); when its model still leaves registrable images
     out, the model assembled from the chained triplets (``chain.map_from_triplets``, its cameras
     held unless self-calibrated) is kept instead if it registers more. Returns (model, COLMAP ids
     of the held cameras, the seed pair or None, whether the model grew from it, and the chain's
     report or None when it was not needed: image -> why it is not registered)."""
-    model, held, seed, seeded = _map_with_colmap(stage, opts, db, image_dir, out, triplets, ids, calibrations, graph)
-    registrable = sum(graph.isolated_reason(v) is None for v in range(graph.n_images))
+    model, held, seed, seeded = _map_with_colmap(stage, opts, db, image_dir, sparse, triplets, ids, calibrations, graph, part)
+    registrable = sum(graph.isolated_reason(v) is None for v in part.images)
     registered = 0 if model is None else model.num_reg_images()
     if registered >= registrable:
         return model, held, seed, seeded, None
-    refined = {g + 1 for g, c in enumerate(calibrations) if c.determined and opts.known_focal is None}
+    refined = {g + 1 for g, c in enumerate(calibrations) if c.determined and opts.known_focal is None} & part.cameras
+    chain_dir = sparse.with_name(sparse.name + "-chain")
     chained, why = stage("model from the chained triplets", chain.map_from_triplets, graph, triplets, db, image_dir,
-                         out / "sparse-chain", ids, refine_cameras=refined, lenses=lenses, inlier_px=opts.threshold,
+                         chain_dir, ids, part=None if part.image_names is None else part.images, refine_cameras=refined, lenses=lenses, inlier_px=opts.threshold,
                          executor=executor, threads=opts.mapper_threads, verbose=opts.verbose)
     report = {"registered_by_the_mapper": registered, "registered_by_the_chain": 0 if chained is None else chained.num_reg_images(),
               "kept": chained is not None and chained.num_reg_images() > registered}
     if not report["kept"]:
-        shutil.rmtree(out / "sparse-chain", ignore_errors=True)
+        shutil.rmtree(chain_dir, ignore_errors=True)
         return model, held, seed, seeded, report | {"not_registered_because": {}}
-    shutil.rmtree(out / "sparse", ignore_errors=True)
-    (out / "sparse-chain").rename(out / "sparse")
-    return chained, set(range(1, len(calibrations) + 1)) - refined, seed, False, report | {"not_registered_because": why}
+    shutil.rmtree(sparse, ignore_errors=True)
+    chain_dir.rename(sparse)
+    return chained, set(part.cameras) - refined, seed, False, report | {"not_registered_because": why}
+
+
+def map_parts(stage: StageTimer, opts: SfmOptions, db: Path, image_dir: Path, out: Path, triplets, ids, calibrations, mapping,
+              camera_groups, names, keyframe_names, *, lenses=None, executor=None) -> list[MappedPart]:
+    """Each part of the mapping's view graph (``parts.mapping_parts``) mapped on its own
+    (``map_images``), then its principal points estimated and its focal lengths flagged; the
+    models largest first (by registered images) in ``out/sparse/0``, ``sparse/1``, ..., COLMAP's
+    layout of several models (a part without a model last). ``camera_groups``: per camera its
+    images in the mapping's graph; ``names``: the mapping's images, ``keyframe_names``: the view
+    graph's (the triplets')."""
+    parts = mapping_parts(mapping, names, camera_groups)
+    mapped = []
+    for k, part in enumerate(parts):
+        sparse = out / "sparse" if len(parts) == 1 else out / f"sparse-part{k}"
+        members = set(part.images)
+        own = [t for t in triplets if t.views[0] in members]  # a triplet's images are connected: one part
+        model, held, seed, seeded, chain_report = map_images(stage, opts, db, image_dir, sparse, own, ids, calibrations, mapping,
+                                                             part=part, lenses=lenses, executor=executor)
+        seed_report = None if seed is None else {"images": [keyframe_names[v] for v in seed], "model_started_from_it": bool(seeded)}
+        if model is not None and opts.principal_point is None and opts.known_focal is None:
+            model, pp_how = stage("principal point", colmap_io.estimate_principal_points, model, set(part.cameras) - held,
+                                  threads=opts.mapper_threads)
+            for cid, how in pp_how.items():
+                calibrations[cid - 1].principal_point_source = how
+        if model is not None and opts.known_focal is None:
+            flag_drift(model, calibrations, held)
+            flag_disagreement(model, calibrations, held)
+        mapped.append(MappedPart(part, model, held, seed_report, chain_report, sparse))
+    held = set().union(*(m.held for m in mapped))
+    for g, c in enumerate(calibrations):
+        c.mapped_focal_source = mapped_focal_source(c, opts.known_focal is not None, g + 1 in held)
+    mapped.sort(key=lambda m: -m.registered)
+    if len(parts) > 1:
+        for k, m in enumerate(mapped):
+            if m.model is not None:
+                (out / "sparse").mkdir(exist_ok=True)
+                (m.sparse / "0").rename(out / "sparse" / str(k))
+            shutil.rmtree(m.sparse, ignore_errors=True)
+    return mapped
+
+
+def model_folder(k: int) -> str:
+    """Where model ``k`` (largest first) and its outputs go in OUT: the largest at the top, as a
+    run of one model writes it; each other in ``models/k/``."""
+    return "." if k == 0 else f"models/{k}"
 
 
 def flag_drift(model, calibrations, held) -> None:
@@ -221,8 +277,28 @@ def mapped_focal_source(cal, known: bool, held: bool) -> str:
             "(what it moved to is not determined either)")
 
 
-def _image_reports(names, graph, triplets, calibrations, camera_of, model, sizes):
-    reg = {im.name: im for im in model.images.values() if im.has_pose} if model is not None else {}
+def _registered_in(mapped: list[MappedPart]) -> dict:
+    """Image name -> (index of its model, the model, its pycolmap.Image) over the mapped parts
+    that have a model (``mapped`` largest first, as their models are numbered)."""
+    models = [m.model for m in mapped if m.model is not None]
+    return {im.name: (k, model, im) for k, model in enumerate(models) for im in model.images.values() if im.has_pose}
+
+
+def _not_registered_reason(v: int, graph: ViewGraph, names, mapped: list[MappedPart], overlapping: str) -> str:
+    """Why image ``v`` of ``graph`` is in no model: it overlaps no image, its part of the graph
+    is too small for a model, or the mapping of its part found no model or left it out
+    (``overlapping``: what it overlaps, in words)."""
+    why = graph.isolated_reason(v) or small_part_reason(graph, v, names)
+    if why is not None:
+        return why
+    own = next((m for m in mapped if v in m.part.images), None)
+    if own is None or own.model is None:
+        return "the mapper found no model" + (" of its part of the view graph" if len(mapped) > 1 else "")
+    return f"the mapper did not register it ({overlapping})"
+
+
+def _image_reports(names, graph, triplets, calibrations, camera_of, mapped, sizes):
+    reg = _registered_in(mapped)
     out = []
     for v, name in enumerate(names):
         cal = calibrations[camera_of[v]]
@@ -234,50 +310,84 @@ def _image_reports(names, graph, triplets, calibrations, camera_of, model, sizes
                                       "statement": cal.statement, "prior_for_mapping": cal.prior, "prior_source": cal.prior_statement,
                                       "image_prior": cal.image_prior, "image_prior_source": cal.image_prior_source or None}}
         if name in reg:
-            im = reg[name]
+            k, model, im = reg[name]
             pose = im.cam_from_world()
             cam = model.cameras[im.camera_id]
+            entry["model"] = k
             entry["mapped"] = {"focal_length": float(cam.mean_focal_length()), "focal_length_source": cal.mapped_focal_source,
                                "camera_model": cam.model.name, "params": [float(v) for v in cam.params],
                                "principal_point": from_colmap_pixels([cam.principal_point_x, cam.principal_point_y]).tolist(),
                                "cam_from_world_R": pose.rotation.matrix().tolist(), "cam_from_world_t": np.asarray(pose.translation).tolist()}
         else:
-            why = graph.isolated_reason(v)
-            if why is None:
-                why = (f"the mapper did not register it ({len(graph.neighbours(v))} overlapping images, {len(in_triplets)} triplets)"
-                       if model is not None else "the mapper found no model")
-            entry["not_registered_because"] = why
+            entry["not_registered_because"] = _not_registered_reason(
+                v, graph, names, mapped, f"{len(graph.neighbours(v))} overlapping images, {len(in_triplets)} triplets")
         out.append(entry)
     return out
 
 
-def _frame_reports(images: ImageSet, names, model, mapping: ViewGraph):
+def _frame_reports(images: ImageSet, names, mapped: list[MappedPart], mapping: ViewGraph):
     """Per frame of a video (after the frame step), in frame order: keyframe or not,
-    registered or why not (``mapping``: the view graph the mapper had, keyframes first)."""
-    reg = set() if model is None else {im.name for im in model.images.values() if im.has_pose}
+    registered (in which model) or why not (``mapping``: the view graph the mapper had, keyframes first)."""
+    reg = _registered_in(mapped)
     frames = [*zip(images.frame_indices, names), *((f, frame_name(f)) for f in images.between)]  # mapping's order
+    mapping_names = [name for _, name in frames]
     out = []
     for v, (f, name) in enumerate(frames):
         entry = {"frame": f, "name": name, "keyframe": v < len(names), "registered": name in reg}
-        if name not in reg:
-            why = mapping.isolated_reason(v) if v < mapping.n_images else "not matched: the keyframes have no view graph"
-            if why is None:
-                why = ("the mapper found no model" if model is None else "the mapper did not register it (overlaps "
-                       + ", ".join(frames[u][1] for u in mapping.neighbours(v)) + ")")
-            entry["not_registered_because"] = why
+        if name in reg:
+            entry["model"] = reg[name][0]
+        elif v >= mapping.n_images:
+            entry["not_registered_because"] = "not matched: the keyframes have no view graph"
+        else:
+            entry["not_registered_because"] = _not_registered_reason(
+                v, mapping, mapping_names, mapped, "overlaps " + ", ".join(frames[u][1] for u in mapping.neighbours(v)))
         out.append(entry)
     return sorted(out, key=lambda e: e["frame"])
 
 
+def _models_report(mapped: list[MappedPart], names) -> list[dict]:
+    """Per model, largest first: where it is, its images, its seed pair and chain."""
+    out = []
+    for k, m in enumerate(m for m in mapped if m.model is not None):
+        registered = {im.name for im in m.model.images.values() if im.has_pose}
+        out.append({"model": k, "sparse": f"sparse/{k}", "colmap": str(Path(model_folder(k)) / "colmap"),
+                    "registered": len(registered), "points": int(m.model.num_points3D()),
+                    "images": [n for n in names if n in registered], "seed_pair": m.seed_report, "chain": m.chain_report})
+    return out
+
+
+def _write_model_files(stage, out: Path, k: int, model, report: dict, images: ImageSet | None, opts: SfmOptions, sizes, names,
+                       image_dir: Path, expect_colmap) -> list[Path]:
+    """Model ``k``'s outputs in its folder (``model_folder``): the next tools' files, the PLY and
+    HTML, and a video's TUM trajectory of its frames."""
+    folder = out / model_folder(k)
+    files = write_next_tools(stage, model, folder, image_dir, opts.undistort,
+                             lambda relative, m: expect_colmap(str(Path(model_folder(k)) / relative), m))
+    if "frames" in report:  # every frame of a video, keyframes or not (one image size)
+        files += write_model_outputs(folder, model, [e["name"] for e in report["frames"]], [sizes[0]] * len(report["frames"]))
+    else:
+        files += write_model_outputs(folder, model, names, sizes)
+    if images is not None and images.is_video:
+        by = {im.name: im for im in model.images.values() if im.has_pose}
+        fps = images.fps or 1.0
+        keep = [e for e in report["frames"] if e["name"] in by]
+        poses = [(by[e["name"]].cam_from_world().rotation.matrix(), np.asarray(by[e["name"]].cam_from_world().translation))
+                 for e in keep]
+        files.append(write_tum(folder / "trajectory_tum.txt", [e["frame"] / fps for e in keep], poses))
+    return files
+
+
 def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, stage: StageTimer, truth=None, mapping=None,
-            seed_report=None, lenses=(), chain_report=None, *, image_dir: Path, expect_colmap) -> SfmResult:
-    names, graph, triplets, calibrations, camera_of, model = result_parts
+            lenses=(), *, image_dir: Path, expect_colmap) -> SfmResult:
+    names, graph, triplets, calibrations, camera_of, mapped = result_parts
+    models = [m.model for m in mapped if m.model is not None]
+    largest = mapped[0] if mapped else None
     sizes = graph.image_sizes
     files = []
     report = {
         "convention": "cam_from_world: X_cam = R X_world + t in the COLMAP model's frame; principal points in threeview pixels "
                       "(centre of the first pixel at 0; the COLMAP model's at 0.5)",
-        "images": _image_reports(names, graph, triplets, calibrations, camera_of, model, sizes),
+        "images": _image_reports(names, graph, triplets, calibrations, camera_of, mapped, sizes),
         "cameras": [{"images": [names[v] for v in c.images], "focal_length": c.focal_length, "rel_std": c.rel_std,
                      "determined": c.determined, "statement": c.statement, "prior_for_mapping": c.prior, "prior_source": c.prior_statement,
                      "principal_point": c.principal_point_source, "mapped_focal_length": c.mapped_focal_source,
@@ -291,36 +401,29 @@ def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, 
         "triplets": [{"images": [names[v] for v in t.views], "strength": t.strength, "focal_lengths": t.focal_lengths,
                       "focal_rel_std": t.focal_std, "reliable": t.reliable, "reasons": t.reasons, "error": t.error,
                       "pair_triangulation_angle_deg": t.pair_angle_deg} for t in triplets],
-        "seed_pair": seed_report,
-        "chain": chain_report,
-        "registered": None if model is None else int(sum(1 for im in model.images.values() if im.has_pose)),
-        "points": None if model is None else int(model.num_points3D()),
+        # The largest model's (models[0]'s); every model's in "models".
+        "seed_pair": None if largest is None else largest.seed_report,
+        "chain": None if largest is None else largest.chain_report,
+        "models": [],
+        "registered": sum(model.num_reg_images() for model in models) if models else None,
+        "points": sum(int(model.num_points3D()) for model in models) if models else None,
         "options": _options_report(opts),
     }
     if images is not None and images.is_video:
-        report["frames"] = _frame_reports(images, names, model, mapping or graph)
+        report["frames"] = _frame_reports(images, names, mapped, mapping or graph)
         report["frames_registered"] = sum(e["registered"] for e in report["frames"])
+    report["models"] = _models_report(mapped, [e["name"] for e in report.get("frames", report["images"])])
+    chain_reasons = {name: why for m in mapped for name, why in ((m.chain_report or {}).get("not_registered_because") or {}).items()}
     for entry in report["images"] + report.get("frames", []):  # the chain's reasons replace "the mapper did not register it"
-        if not entry["registered"] and entry["name"] in (chain_report or {}).get("not_registered_because", {}):
-            entry["not_registered_because"] = chain_report["not_registered_because"][entry["name"]]
-    if model is not None:
-        files += write_next_tools(stage, model, out, image_dir, opts.undistort, expect_colmap)
-        if "frames" in report:  # every frame of a video, keyframes or not (one image size)
-            files += write_model_outputs(out, model, [e["name"] for e in report["frames"]], [sizes[0]] * len(report["frames"]))
-        else:
-            files += write_model_outputs(out, model, names, sizes)
-        if images is not None and images.is_video:
-            by = {im.name: im for im in model.images.values() if im.has_pose}
-            fps = images.fps or 1.0
-            keep = [e for e in report["frames"] if e["name"] in by]
-            poses = [(by[e["name"]].cam_from_world().rotation.matrix(), np.asarray(by[e["name"]].cam_from_world().translation))
-                     for e in keep]
-            files.append(write_tum(out / "trajectory_tum.txt", [e["frame"] / fps for e in keep], poses))
+        if not entry["registered"] and entry["name"] in chain_reasons:
+            entry["not_registered_because"] = chain_reasons[entry["name"]]
+    for k, model in enumerate(models):
+        files += _write_model_files(stage, out, k, model, report, images, opts, sizes, names, image_dir, expect_colmap)
     files.append(plot_focal_estimates(out / "focal_estimates.png", names, calibrations, truth))
     report["stage_seconds"] = stage.seconds
     files.append(write_report(out / "report.json", report))
     report["files"] = [str(f) for f in files]
-    return SfmResult(names, graph, triplets, calibrations, camera_of, model, report, stage.seconds)
+    return SfmResult(names, graph, triplets, calibrations, camera_of, models[0] if models else None, report, stage.seconds, models)
 
 
 def sfm(source, out, options: SfmOptions | None = None, *, truth_focal=None, executor=None, overwrite: bool = False) -> SfmResult:
@@ -424,32 +527,18 @@ def _run(source, out: Path, opts: SfmOptions, executor, truth_focal, expect_colm
             graph.features, graph.feature_files = list(graph.features), None
     finally:
         shutil.rmtree(out / FEATURES_DIR, ignore_errors=True)
-    seed_report = chain_report = None  # the incremental mapping's seed pair (and whether COLMAP started from it), the chain's
+    mapped: list[MappedPart] = []
     if graph.edges:
         for c in calibrations:
             c.principal_point_source = "given, held" if opts.principal_point is not None else "the image centre, held"
-        model, held, seed, seeded, chain_report = map_images(stage, opts, db, image_dir, out, triplets, ids, calibrations, mapping,
-                                                             lenses=removed, executor=executor)
-        if seed is not None:
-            seed_report = {"images": [images.names[v] for v in seed], "model_started_from_it": bool(seeded)}
-        camera_ids = {g + 1 for g in range(len(calibrations))} - held
-        if model is not None and opts.principal_point is None and opts.known_focal is None:
-            model, pp_how = stage("principal point", colmap_io.estimate_principal_points, model, camera_ids,
-                                  threads=opts.mapper_threads)
-            for cid, how in pp_how.items():
-                calibrations[cid - 1].principal_point_source = how
-        if model is not None and opts.known_focal is None:
-            flag_drift(model, calibrations, held)
-            flag_disagreement(model, calibrations, held)
-        for g, c in enumerate(calibrations):
-            c.mapped_focal_source = mapped_focal_source(c, opts.known_focal is not None, g + 1 in held)
-        if model is not None:
-            from ..export import write_colmap
-
-            write_colmap(model, out / "colmap")
-            expect_colmap("colmap", model)
-    return _finish((images.names, graph, triplets, calibrations, camera_of, model), out, images, opts, stage, truth_focal, mapping,
-                   seed_report, lenses, chain_report, image_dir=image_dir, expect_colmap=expect_colmap)
+        mapped = map_parts(stage, opts, db, image_dir, out, triplets, ids, calibrations, mapping, groups, names, images.names,
+                           lenses=removed, executor=executor)
+        for k, m in enumerate(mapped):
+            if m.model is not None:
+                write_colmap(m.model, out / model_folder(k) / "colmap")
+                expect_colmap(str(Path(model_folder(k)) / "colmap"), m.model)
+    return _finish((images.names, graph, triplets, calibrations, camera_of, mapped), out, images, opts, stage, truth_focal, mapping,
+                   lenses, image_dir=image_dir, expect_colmap=expect_colmap)
 
 
 def calibrate(database, options: CalibrateOptions | None = None, *, executor=None, **option_values):

@@ -4,6 +4,8 @@ and one bounded round of transitive pairs adds those with verified neighbours in
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import pytest
 
 cv2 = pytest.importorskip("cv2")
@@ -36,17 +38,24 @@ def test_auto_pairs_retrieve_only_for_a_photo_set_beyond_the_crossover():
 
 
 def test_retrieval_finds_most_overlapping_pairs_of_a_walk_and_its_revisits(tmp_path):
-    world = courtyard_walk(48, image_size=(320, 240), seed=3)
+    # The first 30 views of a 100-view walk and its last 15, which walk the start again.
+    whole = courtyard_walk(100, image_size=(320, 240), seed=3)
+    keep = [*range(30), *range(85, 100)]
+    world = replace(whole, cameras=[whole.cameras[k] for k in keep], progress=whole.progress[keep])
     files = render_views(world, tmp_path / "views", seed=3)
     feats = [detect(cv2.imread(str(f)), n_features=1000) for f in files]
-    neighbours = 16  # the walk has about 12 overlapping views per image, the default 20 for ~16
+    neighbours = 16
     found = set(retrieval_pairs(feats, tmp_path, neighbours=neighbours, seed=0))
-    truth = true_overlaps(world)
+    # The pairs that share at least half their view: retrieval must not miss those (the
+    # transitive round and the mapper find the weaker ones from them).
+    truth = true_overlaps(world, min_share=0.5)
     n = len(files)
     assert len(found) <= n * neighbours < n * (n - 1) / 2
-    revisits = {(i, j) for i, j in truth if j - i > n / 2}
+    revisits = {(i, j) for i, j in truth if i < 30 <= j}
     recall = len(found & truth) / len(truth)
-    print(f"recall {recall:.3f}, revisits found {len(found & revisits)} of {len(revisits)}")
-    assert recall >= 0.85, f"retrieval found {recall:.0%} of the {len(truth)} overlapping pairs"
-    assert revisits and len(found & revisits) >= 0.5 * len(revisits)
+    print(f"{len(truth)} strong pairs, recall {recall:.3f}, revisits found {len(found & revisits)} of {len(revisits)}; "
+          f"recall of every overlap {len(found & true_overlaps(world)) / len(true_overlaps(world)):.3f}")
+    # 16 of the 44 other images picked at random would find 36 % (measured: 85 %, revisits 87 %).
+    assert recall >= 0.8, f"retrieval found {recall:.0%} of the {len(truth)} strongly overlapping pairs"
+    assert revisits and len(found & revisits) >= 0.8 * len(revisits)
     assert not list(tmp_path.glob("vocabulary.bin")) and not list(tmp_path.glob("retrieval.db"))

@@ -118,10 +118,12 @@ WALL_DISTANCE = 2.5
 #: (With sharp corners, or corners walked at the straights' pace with a long lens, the views
 #: before and after one share nothing and the walk falls apart in pieces.)
 CORNER_RADIUS = 1.0
-TURN_COST = 1.0
+TURN_COST = 2.5
 #: The smallest loop (progress units): a small set walks a courtyard with corners of full
 #: radius and straights between them, in longer steps.
-MIN_LOOP = 24.0
+MIN_LOOP = 32.0
+#: The fewest views of a whole walk (about 0.37 units a step on the smallest loop).
+FULL_WALK_VIEWS = 100
 #: The share of the loop walked a second time, closer to the centre: the revisits.
 REVISIT = 0.15
 
@@ -145,11 +147,14 @@ def courtyard_walk(n_views: int, image_size: tuple[int, int] = (640, 480), *, fo
     each) walking ``1 + REVISIT`` times around a courtyard whose loop is
     ``n_views WALK_STEP / (1 + REVISIT)`` units of progress (at least ``MIN_LOOP``): the last
     ``REVISIT`` of the views see again what the first ones saw, from 0.6 units further in and
-    0.3 higher. Not rendered: see ``render_views``."""
+    0.3 higher. Fewer than ``FULL_WALK_VIEWS`` views are the first ones of that many: a walk
+    of fewer views around the whole courtyard would step too far for its views to overlap.
+    Not rendered: see ``render_views``."""
     from ..render import TexturedPlane, procedural_texture
 
     rng = np.random.default_rng(seed)
-    loop = max(n_views * WALK_STEP / (1 + REVISIT), MIN_LOOP)
+    walk_views = max(n_views, FULL_WALK_VIEWS)
+    loop = max(walk_views * WALK_STEP / (1 + REVISIT), MIN_LOOP)
     # The path: [-a/2, a/2] x [-b/2, b/2] in (x, z), a = 2 b, its corners rounded; its progress
     # 2 (a + b) - 8 r + 2 pi (r + TURN_COST). y is down, the eyes at y = 0.
     r = CORNER_RADIUS
@@ -177,13 +182,13 @@ def courtyard_walk(n_views: int, image_size: tuple[int, int] = (640, 480), *, fo
                                         (seg, WALL_DISTANCE + 0.5), procedural_texture(rng, (384, 384), blobs=400)))
     w, h = image_size
     pp = image_centres([(w, h)])[0]
-    progress = np.arange(n_views) * loop * (1 + REVISIT) / n_views
+    progress = np.arange(n_views) * loop * (1 + REVISIT) / walk_views
     cameras = []
     for u in progress:
         second = u >= loop
         centre, heading, outward = _loop_point(u % loop, a, b, r)
         centre = centre - outward * (0.6 if second else 0.0) + np.array([0, -0.3 if second else 0.0, 0]) + rng.normal(scale=0.03, size=3)
-        yaw = np.radians(rng.uniform(40, 60))
+        yaw = np.radians(rng.uniform(45, 55))
         look = np.cos(yaw) * heading + np.sin(yaw) * outward + np.array([0, np.tan(np.radians(rng.uniform(10, 20))), 0])
         R = look_at(centre, centre + look, rng.uniform(-0.05, 0.05))
         f = float(rng.uniform(*focal_range) * w)

@@ -47,6 +47,10 @@ def write_tum(path: Path, timestamps, poses) -> Path:
     return Path(path)
 
 
+#: Images named on the focal plot's axis at most (beyond, every k-th).
+LABELLED_IMAGES = 60
+
+
 def plot_focal_estimates(path: Path, names, calibrations, truth=None) -> Path:
     """Each image's focal estimates across its triplets (dots, error bars: one standard
     deviation; hollow: not used), the combined value and its band, the images' own prior (EXIF,
@@ -56,22 +60,34 @@ def plot_focal_estimates(path: Path, names, calibrations, truth=None) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(max(6.0, 0.45 * len(names) + 2), 4.2))
+    from matplotlib.collections import PolyCollection
+
+    # Wide enough for a name per image up to LABELLED_IMAGES, no wider: a thousand images' plot
+    # stays a readable size, with every k-th image named.
+    fig, ax = plt.subplots(figsize=(min(max(6.0, 0.45 * len(names) + 2), 0.45 * LABELLED_IMAGES + 2), 4.2))
+    points = {}  # (reliable, used) -> x, f, lower and upper error bars
     for cal in calibrations:
         for n, e in enumerate(cal.estimates):
             # Per image: its estimates side by side; one camera: each at its triplet's middle image.
             x = cal.images[0] + 0.1 * ((n % 5) - 2) if len(cal.images) == 1 else float(np.mean(e.views))
-            colour = "tab:blue" if e.reliable else "tab:orange"
             # One log-normal standard deviation either side, drawn up to a factor e^PLOT_SD_CAP.
             f, sd = e.focal_length, min(e.rel_std, PLOT_SD_CAP) if np.isfinite(e.rel_std) else PLOT_SD_CAP
-            ax.errorbar(x, f, yerr=[[f * (1 - np.exp(-sd))], [f * (np.exp(sd) - 1)]], fmt="o", ms=4, color=colour,
-                        mfc=colour if e.used else "none", lw=0.8, capsize=2)
-        if cal.focal_length is not None:
-            lo, hi = min(cal.images) - 0.4, max(cal.images) + 0.4
-            colour = "k" if cal.determined else "tab:red"
-            ax.hlines(cal.focal_length, lo, hi, color=colour, lw=1.5)
-            sd = min(cal.rel_std, PLOT_SD_CAP)
-            ax.fill_between([lo, hi], cal.focal_length * np.exp(-sd), cal.focal_length * np.exp(sd), color=colour, alpha=0.12)
+            points.setdefault((e.reliable, e.used), []).append((x, f, f * (1 - np.exp(-sd)), f * (np.exp(sd) - 1)))
+    for (reliable, used), rows in points.items():  # one call per style: one per estimate is slow at thousands
+        x, f, lower, upper = np.array(rows).T
+        colour = "tab:blue" if reliable else "tab:orange"
+        ax.errorbar(x, f, yerr=[lower, upper], fmt="o", ms=4, color=colour, mfc=colour if used else "none", lw=0.8, capsize=2, ls="none")
+    for determined, colour in ((True, "k"), (False, "tab:red")):
+        cals = [c for c in calibrations if c.focal_length is not None and c.determined == determined]
+        if not cals:
+            continue
+        lo, hi = np.array([min(c.images) - 0.4 for c in cals]), np.array([max(c.images) + 0.4 for c in cals])
+        f = np.array([c.focal_length for c in cals])
+        sd = np.minimum([c.rel_std for c in cals], PLOT_SD_CAP)
+        ax.hlines(f, lo, hi, color=colour, lw=1.5)
+        bands = [[(a, y0), (b, y0), (b, y1), (a, y1)] for a, b, y0, y1 in zip(lo, hi, f * np.exp(-sd), f * np.exp(sd))]
+        ax.add_collection(PolyCollection(bands, facecolors=colour, edgecolors="none", alpha=0.12))
+    ax.autoscale_view()
     carried = [c for c in calibrations if c.image_prior is not None]
     for k, c in enumerate(carried):
         ax.hlines(c.image_prior, min(c.images) - 0.4, max(c.images) + 0.4, color="tab:purple", lw=1.2, ls="--",
@@ -80,8 +96,9 @@ def plot_focal_estimates(path: Path, names, calibrations, truth=None) -> Path:
         ax.plot(range(len(truth)), truth, "g_", ms=18, mew=2, label="truth")
     if truth is not None or carried:
         ax.legend(loc="best", fontsize=7)
-    ax.set_xticks(range(len(names)))
-    ax.set_xticklabels(names, rotation=60, ha="right", fontsize=7)
+    stride = -(-len(names) // LABELLED_IMAGES)
+    ax.set_xticks(range(0, len(names), stride))
+    ax.set_xticklabels(names[::stride], rotation=60, ha="right", fontsize=7)
     ax.set_yscale("log")
     ax.set_ylabel("focal length (px)")
     ax.set_title("focal estimates per triplet (blue: reliable triplet, orange: not; hollow: not used)\n"

@@ -53,3 +53,19 @@ def test_a_video_of_frames_too_small_for_sift_is_refused_naming_it(tmp_path):
     with pytest.raises(InvalidInputError, match=r"invalid video .*tiny\.avi: 40x24 pixels is too small") as info:
         read_inputs(path)
     assert info.value.argument == str(path)
+
+
+def test_a_folder_of_links_names_its_images_by_the_links(tmp_path):
+    """Links into two folders (two scenes) keep their own names, not their targets'."""
+    rng = np.random.default_rng(1)
+    links = tmp_path / "links"
+    links.mkdir()
+    for scene in ("a", "b"):
+        (tmp_path / scene).mkdir()
+        for k in range(2):
+            target = tmp_path / scene / f"{k}.png"
+            cv2.imwrite(str(target), cv2.resize(procedural_texture(rng, size=(128, 128)), (96, 96)))
+            (links / f"{scene}__{k}.png").symlink_to(target)
+    images = read_inputs(links)
+    assert images.names == ["a__0.png", "a__1.png", "b__0.png", "b__1.png"]
+    assert images.folder == links

@@ -274,7 +274,9 @@ def read_inputs(source, *, step: int = 1, keyframes: bool | None = None, mask=No
     for p in paths:
         if not p.is_file():
             raise InvalidInputError(f"invalid image {p}: no such file", str(p))
-    paths = [p.resolve() for p in paths]
+    # Absolute, symbolic links kept: a folder of links (to several scenes, or to a dataset
+    # elsewhere) names its images by the links' names, as the user sees them.
+    paths = [Path(os.path.abspath(p)) for p in paths]
     folder = Path(os.path.commonpath([p.parent for p in paths]))
     # Each image read once to check it, then only its size and its pixels' digest kept: the
     # stages read the files. The decoders release the GIL: one thread per core (the first bad

@@ -265,3 +265,109 @@ def true_overlaps(world: Courtyard, min_share: float = 0.2) -> set[tuple[int, in
             if seen[i] and seen[j] and common >= min_share * max(len(seen[i]), len(seen[j])):
                 pairs.add((i, j))
     return pairs
+
+
+def zoom_focal(n_frames: int, focal=(700.0, 1400.0, 900.0)) -> np.ndarray:
+    """A zoom lens's focal length per frame (pixels): it holds ``focal[0]`` for the first eighth
+    of the frames, zooms in to ``focal[1]`` over the next quarter, holds it for a quarter, zooms
+    out to ``focal[2]`` over a fifth and holds that to the end. Each ramp is a half cosine in
+    log focal length (a zoom motor speeds up and slows down): smooth, and still a ramp that a
+    constant does not fit."""
+    t = np.arange(n_frames) / max(n_frames - 1, 1)
+    log_f = np.full(n_frames, np.log(focal[0]))
+    for (a, b), (f0, f1) in (((0.125, 0.375), focal[:2]), ((0.625, 0.825), focal[1:])):
+        s = np.clip((t - a) / (b - a), 0.0, 1.0)
+        inside = t >= a
+        log_f[inside] = np.log(f0) + (np.log(f1) - np.log(f0)) * 0.5 * (1 - np.cos(np.pi * s[inside]))
+    return np.exp(log_f)
+
+
+def zoom_room(seed: int = 0, texture_px: int = 2048):
+    """The planes of a textured room (6 wide, 4 high, 16 deep: floor, ceiling, three walls) with
+    five textured panels standing in its far half at unlike depths and angles, so that a narrow
+    view down the room still sees depth (a far wall alone is a plane, which determines no F)."""
+    from ..render import TexturedPlane, procedural_texture
+
+    rng = np.random.default_rng(seed)
+
+    def plane(origin, u, v, extent, px):
+        aspect = extent[1] / extent[0]
+        return TexturedPlane(np.array(origin, float), np.array(u, float), np.array(v, float), extent,
+                             procedural_texture(rng, (px, max(256, int(px * aspect))), blobs=int(2500 * px / 2048 * max(1.0, aspect))))
+
+    half = texture_px // 2
+    room = [plane([-3, -2, 16], [1, 0, 0], [0, 1, 0], (6, 4), texture_px),  # far wall
+            plane([-3, -2, -1], [0, 0, 1], [0, 1, 0], (17, 4), texture_px),  # left wall
+            plane([3, -2, -1], [0, 0, 1], [0, 1, 0], (17, 4), texture_px),  # right wall
+            plane([-3, 2, -1], [1, 0, 0], [0, 0, 1], (6, 17), half),  # floor (y down)
+            plane([-3, -2, -1], [1, 0, 0], [0, 0, 1], (6, 17), half)]  # ceiling
+    panels = []
+    for x, z, yaw, width in ((-1.6, 8.5, 0.5, 1.6), (1.2, 10.0, -0.4, 1.8), (-0.2, 12.5, 0.2, 2.0), (2.0, 13.5, -0.8, 1.2),
+                             (-2.1, 14.2, 0.9, 1.4)):
+        u = np.array([np.cos(yaw), 0.0, np.sin(yaw)])
+        panels.append(plane(np.array([x, -0.6, z]) - 0.5 * width * u, u, [0, 1, 0], (width, 2.6), half))
+    return tuple(room + panels)
+
+
+def zoom_video_cameras(n_frames: int = 320, image_size: tuple[int, int] = (800, 600), focal=(700.0, 1400.0, 900.0)):
+    """The true cameras of ``zoom_video``: walking 5 units down the room while swaying sideways
+    and panning (about +-14 deg yaw, +-5 deg pitch, slow), the focal length ``zoom_focal``."""
+    w, h = image_size
+    cx, cy = image_centres([(w, h)])[0]
+    cameras = []
+    for k, f in enumerate(zoom_focal(n_frames, focal)):
+        s = 2 * np.pi * k / n_frames
+        centre = np.array([0.8 * np.sin(1.5 * s), 0.25 * np.sin(2.5 * s + 0.3), 5.0 * k / n_frames])
+        yaw, pitch = 0.25 * np.sin(2.0 * s + 0.7), 0.09 * np.sin(3.0 * s)
+        target = centre + np.array([np.sin(yaw), np.sin(pitch), np.cos(yaw)])
+        R = look_at(centre, target, 0.03 * np.sin(2.0 * s))
+        K = np.array([[f, 0, cx], [0, f, cy], [0, 0, 1.0]])
+        cameras.append(TrueCamera(K, R, -R @ centre))
+    return cameras
+
+
+def zoom_video(n_frames: int = 320, image_size: tuple[int, int] = (800, 600), *, focal=(700.0, 1400.0, 900.0), seed: int = 0,
+               noise: float = 1.0, texture_px: int = 2048):
+    """(frames, cameras), frames generated one at a time (a video need not be held): a camera
+    walking through ``zoom_room`` while it zooms (``zoom_focal``: ``focal[0]`` -> ``focal[1]``,
+    hold, -> ``focal[2]``). ``focal=(f, f, f)``: a fixed-focal video of the same walk."""
+    from ..render import render
+
+    planes = zoom_room(seed, texture_px)
+    cameras = zoom_video_cameras(n_frames, image_size, focal)
+    rng = np.random.default_rng(seed + 1)
+
+    def frames():
+        for cam in cameras:
+            img = render(planes, cam, image_size).astype(np.float32) + rng.normal(scale=noise, size=(image_size[1], image_size[0], 3))
+            yield img.round().clip(0, 255).astype(np.uint8)
+
+    return frames(), cameras
+
+
+def write_video(frames, path) -> Path:
+    """``frames`` (BGR uint8) as a lossless video: FFV1 in an AVI where OpenCV's FFmpeg writes
+    it (checked by reading the first frame back), else PNG files in the folder ``path`` without
+    its suffix, which ``sfm`` reads as a sequence. Returns the video or the folder."""
+    import cv2
+
+    path = Path(path)
+    frames = iter(frames)
+    first = next(frames)
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"FFV1"), 25, (first.shape[1], first.shape[0]))
+    if writer.isOpened():
+        writer.write(first)
+        for img in frames:
+            writer.write(img)
+        writer.release()
+        cap = cv2.VideoCapture(str(path))
+        ok, back = cap.read()
+        cap.release()
+        if ok and np.array_equal(back, first):
+            return path
+        raise OSError(f"{path}: OpenCV's FFV1 video does not read back losslessly")
+    folder = path.with_suffix("")
+    folder.mkdir(parents=True, exist_ok=True)
+    for k, img in enumerate([first, *frames]):
+        cv2.imwrite(str(folder / f"frame{k:06d}.png"), img)
+    return folder

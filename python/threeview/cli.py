@@ -328,7 +328,9 @@ def _sfm(args: argparse.Namespace) -> int:
         print(f"{entry['name'][-28:]:<28} {'yes' if entry['registered'] else 'NO':>10} {f:>11} {sd:>7} {mapped:>10}{carried}")
         if not entry["registered"]:
             print(f"    not registered: {entry['not_registered_because']}")
-    for cam in result.report["cameras"]:
+    zoom = result.report.get("zoom")
+    zooms = zoom is not None and zoom["zooms"]
+    for cam in [] if zooms else result.report["cameras"]:  # a zoom's hundreds of cameras: summarised below
         if not cam["determined"] or len(result.report["cameras"]) == 1:
             print(f"camera of {', '.join(cam['images'][:3])}{' ...' if len(cam['images']) > 3 else ''}: {cam['statement']}")
     for lens in result.report["lenses"]:
@@ -337,8 +339,33 @@ def _sfm(args: argparse.Namespace) -> int:
         for m in result.report["models"]:
             print(f"model {m['model']} ({m['sparse']}, {m['colmap']}): {m['registered']} images, {', '.join(m['images'][:3])}"
                   f"{' ...' if len(m['images']) > 3 else ''}")
-    print(f"\nregistered {result.report['registered'] or 0} of {len(result.names)} images; wrote {len(result.report['files'])} outputs to {args.out}/")
+    if zoom is not None:
+        print(f"\n{zoom['statement']}; mapped as {zoom['mapped_as']}")
+        for seg in zoom["segments"]:
+            print(f"  zooms {seg['direction']} from frame {seg['first_frame']} to {seg['last_frame']}: "
+                  f"{seg['focal_from']:.0f} -> {seg['focal_to']:.0f} px")
+        if zooms:
+            undetermined = [e["frame"] for e in zoom["frames"] if not e["determined"]]
+            print(f"  focal length determined (the fit's sd <= 1 %) at {zoom['frames_determined']} of {len(zoom['frames'])} frames"
+                  + (f"; not at frames {_ranges(undetermined)}, which borrow the smooth fit's" if undetermined else "")
+                  + "; every frame's held by the mapper (focal_zoom.png)")
+    if "frames" in result.report:
+        counted = f"{result.report['frames_registered']} of {len(result.report['frames'])} frames ({len(result.names)} keyframes)"
+    else:
+        counted = f"{result.report['registered'] or 0} of {len(result.names)} images"
+    print(f"\nregistered {counted}; wrote {len(result.report['files'])} outputs to {args.out}/")
     return 0
+
+
+def _ranges(values: list[int]) -> str:
+    """Sorted integers as runs: "3-7, 12, 20-22"."""
+    runs: list[list[int]] = []
+    for v in values:
+        if runs and v == runs[-1][1] + 1:
+            runs[-1][1] = v
+        else:
+            runs.append([v, v])
+    return ", ".join(str(a) if a == b else f"{a}-{b}" for a, b in runs)
 
 
 def _calibrate(args: argparse.Namespace) -> int:
@@ -429,8 +456,9 @@ def _add_sfm_parser(sub) -> argparse.ArgumentParser:
     sf.add_argument("input", help="a folder of images, a glob pattern in quotes, or a video file")
     sf.add_argument("-o", "--out", type=Path, required=True,
                     help="output folder: written complete or not at all; an existing non-empty one is refused (see --overwrite)")
-    sf.add_argument("--camera", choices=["per-image", "single"], default=None,
-                    help="one focal length per image (default for photo sets) or one for all (default for videos)")
+    sf.add_argument("--camera", choices=["per-image", "single", "zoom"], default=None,
+                    help="one focal length per image (default for photo sets), one for all (default for videos), or, for a "
+                         "video that may zoom, one per frame fitted smoothly over time (one for all if it does not zoom)")
     sf.add_argument("--camera-model", choices=list(CAMERA_MODELS), default=DEFAULT_CAMERA_MODEL,
                     help=f"COLMAP's camera model the mapper refines (default {DEFAULT_CAMERA_MODEL}); a model with lens distortion has "
                          "each lens's distortion self-calibrated before the triplets")

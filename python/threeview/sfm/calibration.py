@@ -110,6 +110,11 @@ class CameraCalibration:
     lens_doubt: str | None = None
     #: Set when the mapping moved a determined value beyond its uncertainty (``sfm.run.flag_disagreement``).
     disagreement: MappedDisagreement | None = None
+    #: Where a focal length from a smooth fit over a video's frames comes from, in words
+    #: (``--camera zoom``, ``sfm.zoom.frame_calibrations``), else None: focal_length is the fit's.
+    smooth_fit: str | None = None
+    #: The mapper holds the prior from the start (a zoom fit's determined focal length).
+    hold_prior: bool = False
 
     @property
     def used_estimates(self) -> list[Estimate]:
@@ -124,6 +129,10 @@ class CameraCalibration:
             text = (f"not determined: the triplets gave f = {self.focal_length:.1f} px +- {100 * self.rel_std:.2g} % from "
                     f"{len(self.used_estimates)} estimates, but bundle adjustment moved it to {d.mapped:.1f} px ({100 * d.change:+.1f} %, "
                     f"{d.sigmas:.0f} standard deviations): the images disagree")
+        elif self.smooth_fit is not None:
+            text = f"f = {self.focal_length:.1f} px +- {100 * self.rel_std:.2g} % from {self.smooth_fit}"
+            text += "" if self.determined else ": not determined by these images"
+            text += ", held by the mapper" if self.hold_prior else ", a start for bundle adjustment"
         elif self.determined:
             text = (f"f = {self.focal_length:.1f} px +- {100 * self.rel_std:.2g} % from {len(self.used_estimates)} "
                     "triplet estimates")

@@ -22,6 +22,7 @@ from .viewgraph import PAIR_SELECTIONS
 #: twice pycolmap's extraction and matching (docs/sfm.md).
 SFM_FEATURES = 8192
 MAPPERS = ("incremental", "global")
+CAMERAS = ("per-image", "single", "zoom")
 
 
 @dataclass(frozen=True)
@@ -29,7 +30,8 @@ class SfmOptions:
     """The options of ``threeview sfm`` (``sfm.sfm``), checked once when made (``validate`` in
     ``__post_init__``)."""
 
-    #: "per-image" (default for photo sets) or "single" (default for videos).
+    #: "per-image" (default for photo sets), "single" (default for videos) or "zoom" (a video:
+    #: one camera per frame, its focal length a smooth fit over time, ``sfm.zoom``).
     camera: str | None = None
     #: COLMAP's camera model the mapper refines (``lens.CAMERA_MODELS``); a model with a radial
     #: term has each lens's distortion self-calibrated before the triplets (docs/lens.md).
@@ -75,8 +77,10 @@ class SfmOptions:
         self.validate()
 
     def validate(self) -> None:
-        if self.camera not in (None, "per-image", "single"):
-            raise InvalidInputError(f"invalid camera: {self.camera!r}, expected 'per-image' or 'single'", "camera")
+        if self.camera not in (None, *CAMERAS):
+            raise InvalidInputError(f"invalid camera: {self.camera!r}, expected 'per-image', 'single' or 'zoom'", "camera")
+        if self.camera == "zoom" and self.known_focal is not None:
+            raise InvalidInputError("invalid known_focal: one known focal length contradicts camera 'zoom'", "known_focal")
         check_camera_model(self.camera_model)
         if self.pairs not in ("auto", *PAIR_SELECTIONS):
             raise InvalidInputError(f"invalid pairs: {self.pairs!r}, expected 'auto', 'exhaustive' or 'retrieval'", "pairs")

@@ -95,6 +95,51 @@ def plot_focal_estimates(path: Path, names, calibrations, truth=None) -> Path:
     return path
 
 
+def plot_zoom(path: Path, zoom, report: dict) -> Path:
+    """A video's focal length against the frame index (``--camera zoom``): the smooth fit and its
+    band (one standard deviation; darker where the frame's focal length is determined), the
+    keyframes' own estimates (error bars: one standard deviation; hollow: dropped as outliers),
+    the mapped focal lengths, and the zoom segments shaded. ``report``: the run's "zoom" entry."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    frames = np.array([e["frame"] for e in report["frames"]])
+    focal = np.array([e["focal_length"] for e in report["frames"]])
+    sd = np.minimum([e["rel_std"] for e in report["frames"]], PLOT_SD_CAP)
+    determined = np.array([e["determined"] for e in report["frames"]])
+    fig, ax = plt.subplots(figsize=(9, 4.2))
+    for seg in report["segments"]:
+        ax.axvspan(seg["first_frame"], seg["last_frame"], color="tab:olive", alpha=0.12, lw=0)
+    ax.fill_between(frames, focal * np.exp(-sd), focal * np.exp(sd), color="tab:blue", alpha=0.15, lw=0, label="fit +- 1 sd")
+    ax.fill_between(frames, focal * np.exp(-sd), focal * np.exp(sd), where=determined, color="tab:blue", alpha=0.3, lw=0,
+                    label="determined (sd <= 1 %)")
+    ax.plot(frames, focal, color="tab:blue", lw=1.2, label="smooth fit")
+    for used in (True, False):
+        est = [e for e in report["keyframe_estimates"] if e["used"] == used]
+        if est:
+            f = np.array([e["focal_length"] for e in est])
+            s = np.minimum([e["rel_std"] for e in est], PLOT_SD_CAP)
+            ax.errorbar([e["frame"] for e in est], f, yerr=[f * (1 - np.exp(-s)), f * (np.exp(s) - 1)], fmt="o", ms=3.5, lw=0.7,
+                        capsize=1.5, color="k", mfc="k" if used else "none", label="keyframe estimates" + ("" if used else ", dropped"))
+    mapped = [(e["frame"], e["mapped_focal_length"]) for e in report["frames"] if e.get("mapped_focal_length") is not None]
+    if mapped and report["zooms"]:
+        ax.plot(*zip(*mapped), ".", ms=2, color="tab:red", label="mapped")
+    ax.set_yscale("log")
+    ax.set_xlabel("frame")
+    ax.set_ylabel("focal length (px)")
+    ax.set_title(report["statement"], fontsize=7, wrap=True)
+    ax.legend(loc="best", fontsize=7)
+    fig.tight_layout()
+    path = Path(path)
+    tmp = path.with_name(f".{path.stem}.partial{path.suffix}")
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    tmp.replace(path)
+    return path
+
+
 def write_model_outputs(out: Path, model, names, image_sizes) -> list[Path]:
     """points.ply and reconstruction.html of a pycolmap.Reconstruction."""
     from ..cameras import Camera

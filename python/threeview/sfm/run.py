@@ -24,11 +24,12 @@ from .inputs import ImageSet, frame_name, read_inputs
 from .lenses import calibrate_lenses, lens_groups, lens_of_images
 from .options import CalibrateOptions, SfmOptions, calibrate_call
 from .parts import MappedPart, Part, mapping_parts, small_part_reason
-from .outputs import plot_focal_estimates, write_model_outputs, write_next_tools, write_report, write_tum
+from .outputs import plot_focal_estimates, plot_zoom, write_model_outputs, write_next_tools, write_report, write_tum
 from .progress import StageTimer
 from .retrieval import EXHAUSTIVE_UP_TO
 from .triplets import TripletEstimate, run_triplets, select_triplets
 from .viewgraph import FeatureSettings, ViewGraph, build_view_graph
+from .zoom import ZoomFit, fit_video_zoom, frame_calibrations
 
 #: Matching window of a sequence (a video, or a folder with ``sequence``): each image with the
 #: next 8 in order; for a video, the keyframes in the view graph and every frame in the mapping.
@@ -121,7 +122,9 @@ def _map_with_colmap(stage: StageTimer, opts: SfmOptions, db: Path, image_dir: P
     adjustment cannot determine them either: on the endoscopy frames it drifts from 941 px to
     2400 px and registers 3 of 17): the model registering more images is kept, with the
     reason in the cameras' reports. Returns (model, COLMAP ids of the held cameras, the seed
-    pair of an incremental mapping or None, whether the model grew from it)."""
+    pair of an incremental mapping or None, whether the model grew from it). A camera whose
+    prior is to be held (``hold_prior``: a zoom fit's determined focal length) is held from the
+    start."""
     refine = opts.known_focal is None
     registrable = sum(graph.isolated_reason(v) is None for v in part.images)
 
@@ -137,22 +140,23 @@ def _map_with_colmap(stage: StageTimer, opts: SfmOptions, db: Path, image_dir: P
                                          verbose=opts.verbose)
 
     name = f"mapping (pycolmap {opts.mapper})"
-    model, seeded = stage(name, run, sparse, set())
-    undetermined = {g + 1 for g, c in enumerate(calibrations) if not c.determined} & part.cameras
+    held = {g + 1 for g, c in enumerate(calibrations) if c.hold_prior} & part.cameras
+    model, seeded = stage(name, run, sparse, held)
+    undetermined = {g + 1 for g, c in enumerate(calibrations) if not c.determined} & part.cameras - held
     registered = 0 if model is None else model.num_reg_images()
     if not refine or not undetermined or registered >= registrable:
-        return model, set(), seed, seeded
+        return model, held, seed, seeded
     retry_dir = sparse.with_name(sparse.name + "-held")
     shutil.rmtree(retry_dir, ignore_errors=True)
-    retry, retry_seeded = stage(f"{name}, undetermined focal lengths held", run, retry_dir, undetermined)
+    retry, retry_seeded = stage(f"{name}, undetermined focal lengths held", run, retry_dir, held | undetermined)
     if retry is None or retry.num_reg_images() <= registered:
         shutil.rmtree(retry_dir, ignore_errors=True)
-        return model, set(), seed, seeded
+        return model, held, seed, seeded
     shutil.rmtree(sparse, ignore_errors=True)
     retry_dir.rename(sparse)
     for cid in undetermined:
         calibrations[cid - 1].held_by_mapper = MapperHold(registered, registrable, retry.num_reg_images())
-    return retry, undetermined, seed, retry_seeded
+    return retry, held | undetermined, seed, retry_seeded
 
 
 def map_images(stage: StageTimer, opts: SfmOptions, db: Path, image_dir: Path, sparse: Path, triplets, ids, calibrations, graph, *,
@@ -184,13 +188,14 @@ def map_images(stage: StageTimer, opts: SfmOptions, db: Path, image_dir: Path, s
 
 
 def map_parts(stage: StageTimer, opts: SfmOptions, db: Path, image_dir: Path, out: Path, triplets, ids, calibrations, mapping,
-              camera_groups, names, keyframe_names, *, lenses=None, executor=None) -> list[MappedPart]:
+              camera_groups, names, keyframe_names, *, lenses=None, executor=None, principal_point: bool = True) -> list[MappedPart]:
     """Each part of the mapping's view graph (``parts.mapping_parts``) mapped on its own
     (``map_images``), then its principal points estimated and its focal lengths flagged; the
     models largest first (by registered images) in ``out/sparse/0``, ``sparse/1``, ..., COLMAP's
     layout of several models (a part without a model last). ``camera_groups``: per camera its
     images in the mapping's graph; ``names``: the mapping's images, ``keyframe_names``: the view
-    graph's (the triplets')."""
+    graph's (the triplets'). ``principal_point``: False keeps every camera's at its start (a
+    zoom's one camera per frame: their focal lengths differ, no images share one)."""
     parts = mapping_parts(mapping, names, camera_groups)
     mapped = []
     for k, part in enumerate(parts):
@@ -200,7 +205,7 @@ def map_parts(stage: StageTimer, opts: SfmOptions, db: Path, image_dir: Path, ou
         model, held, seed, seeded, chain_report = map_images(stage, opts, db, image_dir, sparse, own, ids, calibrations, mapping,
                                                              part=part, lenses=lenses, executor=executor)
         seed_report = None if seed is None else {"images": [keyframe_names[v] for v in seed], "model_started_from_it": bool(seeded)}
-        if model is not None and opts.principal_point is None and opts.known_focal is None:
+        if model is not None and principal_point and opts.principal_point is None and opts.known_focal is None:
             model, pp_how = stage("principal point", colmap_io.estimate_principal_points, model, set(part.cameras) - held,
                                   threads=opts.mapper_threads)
             for cid, how in pp_how.items():
@@ -267,6 +272,8 @@ def mapped_focal_source(cal, known: bool, held: bool) -> str:
     and a reader must know which of them the images do not determine."""
     if known:
         return "given, held"
+    if held and cal.hold_prior:
+        return ("" if cal.determined else "not determined by these images: ") + f"{cal.smooth_fit}, held by the mapper"
     if held:
         return "not determined by these images: held at its start by the mapper"
     if cal.determined:
@@ -345,6 +352,20 @@ def _frame_reports(images: ImageSet, names, mapped: list[MappedPart], mapping: V
     return sorted(out, key=lambda e: e["frame"])
 
 
+def _zoom_report(zoom: ZoomFit, images: ImageSet, calibrations, mapped: list[MappedPart], camera_names) -> dict:
+    """The zoom fit (``ZoomFit.report``) over every frame, how the video was mapped, and per
+    frame its mapped focal length (None where not registered)."""
+    frames = sorted([*images.frame_indices, *images.between])
+    out = zoom.report(frames) | {"mapped_as": "zoom: one camera per frame" if zoom.zooms else "single: one camera"}
+    reg = _registered_in(mapped)
+    name_of = {f: frame_name(f) for f in images.between} | dict(zip(images.frame_indices, images.names))
+    for entry in out["frames"]:
+        hit = reg.get(name_of[entry["frame"]])
+        entry["mapped_focal_length"] = None if hit is None else float(hit[1].cameras[hit[2].camera_id].mean_focal_length())
+    out["frames_determined"] = sum(e["determined"] for e in out["frames"]) if zoom.zooms else None
+    return out
+
+
 def _models_report(mapped: list[MappedPart], names) -> list[dict]:
     """Per model, largest first: where it is, its images, its seed pair and chain."""
     out = []
@@ -378,8 +399,10 @@ def _write_model_files(stage, out: Path, k: int, model, report: dict, images: Im
 
 
 def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, stage: StageTimer, truth=None, mapping=None,
-            lenses=(), *, image_dir: Path, expect_colmap) -> SfmResult:
+            lenses=(), *, image_dir: Path, expect_colmap, zoom: ZoomFit | None = None) -> SfmResult:
     names, graph, triplets, calibrations, camera_of, mapped = result_parts
+    # A zoom's cameras include the frames between keyframes (images len(names) on).
+    camera_names = list(names) + ([frame_name(f) for f in images.between] if images is not None and images.is_video else [])
     models = [m.model for m in mapped if m.model is not None]
     largest = mapped[0] if mapped else None
     sizes = graph.image_sizes
@@ -388,7 +411,7 @@ def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, 
         "convention": "cam_from_world: X_cam = R X_world + t in the COLMAP model's frame; principal points in threeview pixels "
                       "(centre of the first pixel at 0; the COLMAP model's at 0.5)",
         "images": _image_reports(names, graph, triplets, calibrations, camera_of, mapped, sizes),
-        "cameras": [{"images": [names[v] for v in c.images], "focal_length": c.focal_length, "rel_std": c.rel_std,
+        "cameras": [{"images": [camera_names[v] for v in c.images], "focal_length": c.focal_length, "rel_std": c.rel_std,
                      "determined": c.determined, "statement": c.statement, "prior_for_mapping": c.prior, "prior_source": c.prior_statement,
                      "principal_point": c.principal_point_source, "mapped_focal_length": c.mapped_focal_source,
                      "image_prior": c.image_prior, "image_prior_source": c.image_prior_source or None}
@@ -419,7 +442,11 @@ def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, 
             entry["not_registered_because"] = chain_reasons[entry["name"]]
     for k, model in enumerate(models):
         files += _write_model_files(stage, out, k, model, report, images, opts, sizes, names, image_dir, expect_colmap)
-    files.append(plot_focal_estimates(out / "focal_estimates.png", names, calibrations, truth))
+    # A zoom's frames between keyframes have no estimates of their own: in focal_zoom.png.
+    files.append(plot_focal_estimates(out / "focal_estimates.png", names, calibrations[:len(names)], truth))
+    if zoom is not None:
+        report["zoom"] = _zoom_report(zoom, images, calibrations, mapped, camera_names)
+        files.append(plot_zoom(out / "focal_zoom.png", zoom, report["zoom"]))
     report["stage_seconds"] = stage.seconds
     files.append(write_report(out / "report.json", report))
     report["files"] = [str(f) for f in files]
@@ -459,6 +486,7 @@ def _run(source, out: Path, opts: SfmOptions, executor, truth_focal, expect_colm
     """The stages of :func:`sfm`, writing into ``out`` (the folder being built); ``expect_colmap``:
     called with the COLMAP model written (``OutputFolder.expect_colmap``)."""
     stage = StageTimer(opts.verbose)
+    say = (lambda message: print(f"threeview sfm: {message}", file=sys.stderr, flush=True)) if opts.verbose else None
     # A video's frames are streamed into OUT/images/, where the feature tasks and the mapper read them.
     images = source if isinstance(source, ImageSet) else stage("read images", read_inputs, source, step=opts.step,
                                                                keyframes=opts.keyframes, mask=opts.mask, frames_dir=out / "images",
@@ -467,8 +495,10 @@ def _run(source, out: Path, opts: SfmOptions, executor, truth_focal, expect_colm
     window = opts.window if opts.window is not None else (VIDEO_WINDOW if images.is_video or opts.sequence else None)
     if opts.mask is not None and any(opts.mask.shape[:2] != (h, w) for w, h in images.sizes):
         raise InvalidInputError(f"invalid mask: {opts.mask.shape[1]}x{opts.mask.shape[0]} does not match the images", "mask")
-    if camera == "single" and len(set(images.sizes)) != 1:
-        raise InvalidInputError("invalid camera: 'single' needs images of one size", "camera")
+    if camera == "zoom" and not images.is_video:
+        raise InvalidInputError("invalid camera: 'zoom' needs a video (its frames in time order)", "camera")
+    if camera in ("single", "zoom") and len(set(images.sizes)) != 1:
+        raise InvalidInputError(f"invalid camera: {camera!r} needs images of one size", "camera")
     image_dir = images.folder
     if image_dir is None:  # arrays: written for the feature tasks and the mapper
         import cv2
@@ -494,12 +524,30 @@ def _run(source, out: Path, opts: SfmOptions, executor, truth_focal, expect_colm
         lens_of = lens_of_images(lenses, len(sizes))
         selected = select_triplets(graph, opts.per_image)
         removed = [lens.estimate if lens is not None and lens.applied else None for lens in lens_of]
-        triplets = stage("triplets", run_triplets, graph, selected, pp, focal_mode="equal-project" if camera == "single" else "free",
-                         inlier_px=opts.threshold, executor=executor, verbose=opts.verbose, lenses=removed)
-        groups = [list(range(len(sizes)))] if camera == "single" else None
-        calibrations = stage("self-calibration", self_calibrate, triplets, sizes, groups=groups, focal_prior=opts.focal_prior,
-                             shared_in_triplets=camera == "single", image_priors=images.exif_focal if opts.use_exif else None,
-                             lens_doubts=[None if lens is None else lens.doubt for lens in lens_of])
+
+        def calibrated(camera: str, label: str = ""):
+            """The triplets and the self-calibration of ``camera`` ("single", else one camera per image)."""
+            single = camera == "single"
+            triplets = stage("triplets" + label, run_triplets, graph, selected, pp, focal_mode="equal-project" if single else "free",
+                             inlier_px=opts.threshold, executor=executor, verbose=opts.verbose, lenses=removed)
+            calibrations = stage("self-calibration" + label, self_calibrate, triplets, sizes,
+                                 groups=[list(range(len(sizes)))] if single else None, focal_prior=opts.focal_prior,
+                                 shared_in_triplets=single, image_priors=images.exif_focal if opts.use_exif else None,
+                                 lens_doubts=[None if lens is None else lens.doubt for lens in lens_of])
+            return triplets, calibrations
+
+        triplets, calibrations = calibrated(camera)
+        zoom = None
+        if camera == "zoom":
+            # The keyframes calibrated one camera each are the zoom's evidence; without a zoom the
+            # video is one camera, and its triplets are redone sharing one focal length, as
+            # ``--camera single`` has them.
+            zoom = stage("zoom fit", fit_video_zoom, calibrations, images.frame_indices, images.between)
+            if say is not None:
+                say(zoom.statement() + ("" if zoom.zooms else ": mapped as --camera single"))
+            if not zoom.zooms:
+                camera = "single"
+                triplets, calibrations = calibrated(camera, ", one camera")
         camera_of = [0] * len(sizes) if camera == "single" else list(range(len(sizes)))
         if opts.known_focal is not None:
             for c in calibrations:
@@ -511,15 +559,21 @@ def _run(source, out: Path, opts: SfmOptions, executor, truth_focal, expect_colm
             names += [frame_name(f) for f in images.between]
         db = out / "database.db"
         if graph.edges:
-            # Each frame between keyframes takes the camera of its nearest keyframe.
+            # Each frame between keyframes takes the camera (and the lens) of its nearest keyframe;
+            # of a zoom, a camera of its own.
             key_of = {f: v for v, f in enumerate(images.frame_indices)}
             nearest = [key_of[nearest_keyframes(f, images.frame_indices)[0]] for f in images.between]
-            groups = [c.images + [graph.n_images + k for k, v in enumerate(nearest) if v in c.images] for c in calibrations]
+            if camera == "zoom":
+                calibrations = frame_calibrations(zoom, calibrations, images.frame_indices, images.between, graph.n_images)
+                groups = [c.images for c in calibrations]
+            else:
+                groups = [c.images + [graph.n_images + k for k, v in enumerate(nearest) if v in c.images] for c in calibrations]
+            lens_image = [v if v < graph.n_images else nearest[v - graph.n_images] for v in (c.images[0] for c in calibrations)]
             # A lens's distortion starts the mapper's radial term where the triplets had it removed.
-            radial = [0.0 if lens_of[c.images[0]] is None else lens_of[c.images[0]].k1(c.prior) for c in calibrations]
+            radial = [0.0 if lens_of[v] is None else lens_of[v].k1(c.prior) for v, c in zip(lens_image, calibrations)]
             ids = stage("COLMAP database", colmap_io.write_database, db, mapping, names, groups, [c.prior for c in calibrations],
                         principal_points(mapping.image_sizes, opts.principal_point),
-                        [mapped_model(opts.camera_model, lens_of[c.images[0]]) for c in calibrations], radial)
+                        [mapped_model(opts.camera_model, lens_of[v]) for v in lens_image], radial)
             graph.features = colmap_io.DatabaseFeatures(db, [ids[v] for v in range(graph.n_images)])
             mapping.features = colmap_io.DatabaseFeatures(db, [ids[v] for v in range(mapping.n_images)])
             graph.feature_files = mapping.feature_files = None
@@ -532,13 +586,13 @@ def _run(source, out: Path, opts: SfmOptions, executor, truth_focal, expect_colm
         for c in calibrations:
             c.principal_point_source = "given, held" if opts.principal_point is not None else "the image centre, held"
         mapped = map_parts(stage, opts, db, image_dir, out, triplets, ids, calibrations, mapping, groups, names, images.names,
-                           lenses=removed, executor=executor)
+                           lenses=removed, executor=executor, principal_point=camera != "zoom")
         for k, m in enumerate(mapped):
             if m.model is not None:
                 write_colmap(m.model, out / model_folder(k) / "colmap")
                 expect_colmap(str(Path(model_folder(k)) / "colmap"), m.model)
     return _finish((images.names, graph, triplets, calibrations, camera_of, mapped), out, images, opts, stage, truth_focal, mapping,
-                   lenses, image_dir=image_dir, expect_colmap=expect_colmap)
+                   lenses, image_dir=image_dir, expect_colmap=expect_colmap, zoom=zoom)
 
 
 def calibrate(database, options: CalibrateOptions | None = None, *, executor=None, **option_values):

@@ -20,11 +20,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import InvalidInputError
-from .calibration import DETERMINED_STD, OUTLIER_SIGMAS, SIGMA_CAP, SIGMA_FLOOR
+from .calibration import DETERMINED_STD, OUTLIER_SIGMAS, SIGMA_CAP, SIGMA_FLOOR, CameraCalibration
 
 #: The smooth fit must beat one constant focal length at this significance (F-test) to call the
-#: video zooming: a fixed-focal video of ~50 keyframes is called zooming once in 1000 videos.
-ZOOM_P_VALUE = 1e-3
+#: video zooming. The test is anti-conservative, its smoothing chosen on the same estimates: of
+#: 1000 constant focal lengths (50 estimates, noise 0.3, 1 or 3 %) a nominal 1e-3 called 9
+#: zooming at each noise, 1e-4 none (fit_zoom on estimates 6 frames apart; tests/test_sfm_zoom.py
+#: checks the rate); every ramp of ``synthetic.zoom_focal`` is still found at 1-2 % noise.
+ZOOM_P_VALUE = 1e-4
 #: ... and change the focal length by at least this over the video (relative): the 2 % beyond
 #: which a determined focal length counts as wrong (``calibration.DISAGREEMENT``); a smaller
 #: change is within what one camera's bundle adjustment absorbs.
@@ -33,8 +36,11 @@ ZOOM_MIN_CHANGE = 0.02
 #: over the mapping's window of 8 frames, 0.1 % a frame is under the 1 % of a determined focal
 #: length, so slower drift is no zoom worth naming.
 ZOOM_RATE = 0.001
-#: Most knots of the spline: a knot per keyframe spacing resolves what the keyframes can, and
-#: beyond ~100 the penalty, not the knots, sets the smoothness.
+#: Keyframe spacings between knots: with a knot per keyframe the fit can interpolate every
+#: estimate, and generalised cross-validation, whose denominator vanishes there, picks that
+#: (a 1 %-noise ramp of 50 estimates: 50 effective degrees of freedom, no zoom found).
+KNOT_SPACING = 2
+#: Most knots of the spline: beyond ~100 the penalty, not the knots, sets the smoothness.
 MAX_KNOTS = 100
 #: Smoothing parameters tried by generalised cross-validation (log-spaced; the penalty is on the
 #: second differences of log focal lengths at the knots).
@@ -71,7 +77,8 @@ class ZoomFit:
 
     def segments(self, frames) -> list[dict]:
         """The zoom segments among ``frames`` (sorted): runs where the fitted focal length changes
-        faster than ``ZOOM_RATE`` a frame, each with its first and last frame and focal length."""
+        faster than ``ZOOM_RATE`` a frame and by at least ``ZOOM_MIN_CHANGE`` in all (the fit's
+        wiggles in a hold are no zoom), each with its first and last frame and focal length."""
         frames = np.asarray(frames)
         if not self.zooms or len(frames) < 2:
             return []
@@ -84,8 +91,9 @@ class ZoomFit:
                 start = k
             elif not m and start is not None:
                 a, b = start, k - 1
-                out.append({"first_frame": int(frames[a]), "last_frame": int(frames[b]), "focal_from": float(focal[a]),
-                            "focal_to": float(focal[b]), "direction": "in" if focal[b] > focal[a] else "out"})
+                if abs(np.log(focal[b] / focal[a])) >= np.log1p(ZOOM_MIN_CHANGE):
+                    out.append({"first_frame": int(frames[a]), "last_frame": int(frames[b]), "focal_from": float(focal[a]),
+                                "focal_to": float(focal[b]), "direction": "in" if focal[b] > focal[a] else "out"})
                 start = None
         return out
 
@@ -143,7 +151,7 @@ def fit_zoom(frames, focal_lengths, rel_std, span: tuple[int, int]) -> ZoomFit:
     x = np.log(f)
     s = np.clip(np.nan_to_num(np.asarray(rel_std, float), nan=SIGMA_CAP, posinf=SIGMA_CAP), SIGMA_FLOOR, SIGMA_CAP)
     w = 1.0 / s**2
-    spacing = max(float(np.median(np.diff(np.unique(t)))) if len(np.unique(t)) > 1 else 1.0, 1.0)
+    spacing = KNOT_SPACING * max(float(np.median(np.diff(np.unique(t)))) if len(np.unique(t)) > 1 else 1.0, 1.0)
     n_knots = int(np.clip(np.ceil((span[1] - span[0]) / spacing) + 1, 2, MAX_KNOTS))
     knots = np.linspace(span[0], max(span[1], span[0] + 1), n_knots)
     B = _basis(t, knots)
@@ -181,3 +189,34 @@ def fit_zoom(frames, focal_lengths, rel_std, span: tuple[int, int]) -> ZoomFit:
     change = float(np.expm1(grid.max() - grid.min()))
     zooms = p_value < ZOOM_P_VALUE and change >= ZOOM_MIN_CHANGE
     return ZoomFit(knots, values, inv * birge**2, t, x, s, used, edf, birge, float(f_stat), p_value, change, zooms)
+
+
+def fit_video_zoom(calibrations: list[CameraCalibration], frame_indices, between) -> ZoomFit:
+    """``fit_zoom`` of a video's keyframes calibrated one camera each (``calibrations[v]`` of
+    keyframe ``v`` at frame ``frame_indices[v]``), over every frame mapped (keyframes and
+    ``between``); a keyframe the triplets give no focal length is left out."""
+    have = [(f, c) for f, c in zip(frame_indices, calibrations) if c.focal_length is not None and c.rel_std is not None]
+    every = [*frame_indices, *between]
+    return fit_zoom([f for f, _ in have], [c.focal_length for _, c in have], [c.rel_std for _, c in have],
+                    (min(every), max(every)))
+
+
+def frame_calibrations(fit: ZoomFit, keyframe_calibrations: list[CameraCalibration], frame_indices, between,
+                       n_keyframes: int) -> list[CameraCalibration]:
+    """One camera per mapped frame (the keyframes first, image ``v``; then ``between[k]``, image
+    ``n_keyframes + k``), its focal length the fit's at its frame: determined where the fit's
+    standard deviation is at most ``DETERMINED_STD``, and held by the mapper either way: where
+    the fit does not determine it, bundle adjustment does not either (the rendered 80-frame zoom
+    at 320 x 240, tests/test_sfm_zoom.py's: refined from the fit, those frames came out 13 %
+    off the truth at the median, 73 % at worst; the fit there is 0.9 %, 2.5 %). A keyframe keeps
+    its own triplet estimates for the report."""
+    frames = [*frame_indices, *between]
+    focal, std = fit.at(frames)
+    source = f"the zoom fit of {int(fit.used.sum())} keyframe estimates"
+    out = []
+    for v, (f, s) in enumerate(zip(focal, std)):
+        determined = bool(s <= DETERMINED_STD)
+        own = keyframe_calibrations[v].estimates if v < n_keyframes else []
+        out.append(CameraCalibration([v], float(f), float(s), determined, prior=float(f), prior_source=source, estimates=own,
+                                     smooth_fit=source, hold_prior=True))
+    return out

@@ -8,9 +8,14 @@ chosen by generalised cross-validation, estimates farther than ``OUTLIER_SIGMAS`
 dropped and the fit redone. The fit gives every frame, keyframe or not, a focal length and a
 standard deviation (the penalised fit's posterior covariance, inflated by the residuals' excess
 scatter); a frame's focal length is *determined* where that standard deviation is at most
-``DETERMINED_STD``, the rule for one camera's. Whether the video zooms at all is an F-test of
-the smooth fit against one constant focal length (significant at ``ZOOM_P_VALUE``) and a change
-of at least ``ZOOM_MIN_CHANGE`` over the video; a video that does not zoom is mapped as one
+``DETERMINED_STD``, the rule for one camera's. The video zooms when one constant focal length
+does not explain the estimates, by two tests significant at ``ZOOM_P_VALUE``: a chi-square test
+of the constant with the estimates' own standard deviations, and an F-test of the smooth fit
+against it; and when the fit changes by at least ``ZOOM_MIN_CHANGE`` over the video. The F-test
+alone is fooled by neighbouring keyframes' estimates, which share image pairs and wander
+together: a rendered fixed-focal video's 75 keyframes, 1.2 % apart in log with standard
+deviations of 2.4 %, gave F = 16, p = 5e-16 for a 4 % "zoom"; the chi-square's sum over the
+estimates keeps its mean under such correlation. A video that does not zoom is mapped as one
 camera (``--camera single``)."""
 
 from __future__ import annotations
@@ -66,6 +71,8 @@ class ZoomFit:
     birge: float  # the residuals' excess scatter (>= 1), applied to ``cov``
     f_statistic: float  # smooth fit against a constant
     p_value: float
+    chi2_constant: float  # of one constant focal length with the estimates' own standard deviations
+    p_constant: float  # its chi-square test
     change: float  # max / min - 1 of the fitted focal length over the frames
     zooms: bool
 
@@ -103,13 +110,20 @@ class ZoomFit:
             return (f"the video zooms: the focal length changes by {100 * self.change:.0f} % over the video, a smooth fit of "
                     f"{int(self.used.sum())} keyframe estimates beats one constant focal length (F = {self.f_statistic:.1f}, "
                     f"p = {self.p_value:.1g})")
-        why = (f"p = {self.p_value:.2g} against one constant, above {ZOOM_P_VALUE:g}" if self.p_value > ZOOM_P_VALUE
-               else f"its change, {100 * self.change:.1f} %, is under {100 * ZOOM_MIN_CHANGE:g} %")
+        n = int(self.used.sum())
+        if self.p_constant >= ZOOM_P_VALUE:
+            why = (f"one constant explains them within their standard deviations: chi-square {self.chi2_constant:.1f} for "
+                   f"{n - 1} degrees of freedom, p = {self.p_constant:.2g}")
+        elif self.p_value >= ZOOM_P_VALUE:
+            why = f"p = {self.p_value:.2g} against one constant, above {ZOOM_P_VALUE:g}"
+        else:
+            why = f"its change, {100 * self.change:.1f} %, is under {100 * ZOOM_MIN_CHANGE:g} %"
         return f"the focal length does not change: the smooth fit of {int(self.used.sum())} keyframe estimates is not a zoom ({why})"
 
     def report(self, frames) -> dict:
         focal, std = self.at(frames)
         return {"zooms": bool(self.zooms), "statement": self.statement(), "f_statistic": self.f_statistic, "p_value": self.p_value,
+                "chi2_constant": self.chi2_constant, "p_constant": self.p_constant,
                 "change": self.change, "effective_degrees_of_freedom": self.edf, "birge_ratio": self.birge,
                 "segments": self.segments(frames),
                 "keyframe_estimates": [{"frame": int(t), "focal_length": float(np.exp(x)), "rel_std": float(s), "used": bool(u)}
@@ -182,13 +196,15 @@ def fit_zoom(frames, focal_lengths, rel_std, span: tuple[int, int]) -> ZoomFit:
     chi2_const = float(np.sum(w[used] * (x[used] - mean) ** 2))
     dof_fit, dof_rest = max(edf - 1.0, 1e-9), max(n - edf, 1e-9)
     f_stat = max(0.0, (chi2_const - rss) / dof_fit) / max(rss / dof_rest, 1e-300)
-    from scipy.stats import f as f_dist
+    from scipy.stats import chi2 as chi2_dist, f as f_dist
 
+    p_constant = float(chi2_dist.sf(chi2_const, n - 1))
     p_value = float(f_dist.sf(f_stat, dof_fit, dof_rest)) if edf > 1.0 + 1e-6 else 1.0
     grid = _basis(np.arange(span[0], span[1] + 1, dtype=float), knots) @ values
     change = float(np.expm1(grid.max() - grid.min()))
-    zooms = p_value < ZOOM_P_VALUE and change >= ZOOM_MIN_CHANGE
-    return ZoomFit(knots, values, inv * birge**2, t, x, s, used, edf, birge, float(f_stat), p_value, change, zooms)
+    zooms = p_value < ZOOM_P_VALUE and p_constant < ZOOM_P_VALUE and change >= ZOOM_MIN_CHANGE
+    return ZoomFit(knots, values, inv * birge**2, t, x, s, used, edf, birge, float(f_stat), p_value, chi2_const, p_constant, change,
+                   zooms)
 
 
 def fit_video_zoom(calibrations: list[CameraCalibration], frame_indices, between) -> ZoomFit:

@@ -84,12 +84,13 @@ class ZoomFit:
 
     def segments(self, frames) -> list[dict]:
         """The zoom segments among ``frames`` (sorted): runs where the fitted focal length changes
-        faster than ``ZOOM_RATE`` a frame and by at least ``ZOOM_MIN_CHANGE`` in all (the fit's
-        wiggles in a hold are no zoom), each with its first and last frame and focal length."""
+        faster than ``ZOOM_RATE`` a frame, by at least ``ZOOM_MIN_CHANGE`` in all and by more than
+        ``OUTLIER_SIGMAS`` of the fit's standard deviations at its ends (the fit's wiggles in a
+        hold are no zoom), each with its first and last frame and focal length."""
         frames = np.asarray(frames)
         if not self.zooms or len(frames) < 2:
             return []
-        focal, _ = self.at(frames)
+        focal, std = self.at(frames)
         rate = np.gradient(np.log(focal), frames)
         moving = np.abs(rate) > ZOOM_RATE
         out, start = [], None
@@ -98,7 +99,8 @@ class ZoomFit:
                 start = k
             elif not m and start is not None:
                 a, b = start, k - 1
-                if abs(np.log(focal[b] / focal[a])) >= np.log1p(ZOOM_MIN_CHANGE):
+                change = abs(np.log(focal[b] / focal[a]))
+                if change >= max(np.log1p(ZOOM_MIN_CHANGE), OUTLIER_SIGMAS * np.hypot(std[a], std[b])):
                     out.append({"first_frame": int(frames[a]), "last_frame": int(frames[b]), "focal_from": float(focal[a]),
                                 "focal_to": float(focal[b]), "direction": "in" if focal[b] > focal[a] else "out"})
                 start = None

@@ -15,7 +15,7 @@ Per run: registered frames; per frame the focal error |f / f_true - 1| (median, 
 within 1 %); the trajectory error: the RMS of the camera centres after the best similarity onto
 the true ones (Umeyama), as % of the true path length; wall time.
 
-Run: nice -n 10 .venv/bin/python bench/bench_sfm_zoom_video.py [--frames 320] [--size 800x600] [--render-only] [--keep DIR]
+Run: nice -n 10 .venv/bin/python bench/bench_sfm_zoom_video.py [--frames 320] [--size 800x600] [--render-only | --fixed-only] [--keep DIR]
 (--size: the focal lengths scale with the width, the same fields of view.)
 """
 
@@ -169,6 +169,27 @@ def write_doc(n_frames: int, size, started_at: str, rows, notes, fixed_rows, fix
     DOC.write_text("\n".join(lines) + "\n")
 
 
+def fixed_only(video: Path, cameras, n_frames: int, size, started_at: str, keep: Path | None) -> None:
+    """Only the fixed-focal video's two runs, written to docs/zoom_video_fixed.md (for a session
+    whose time the whole script does not fit)."""
+    rows, statement = [], ""
+    with tempfile.TemporaryDirectory(prefix="bench-zoom-fixed-") as tmp:
+        work = keep or Path(tmp)
+        for camera in ("zoom", "single"):
+            res, s, dt = run_threeview(video, work / f"threeview_fixed_{camera}", cameras, camera)
+            rows.append(row(f"threeview sfm --camera {camera}", n_frames, s, dt) + f" {res.model.num_cameras() if res.model is not None else 0} |")
+            if camera == "zoom":
+                statement = f"- --camera zoom: {res.report['zoom']['statement']}; mapped as {res.report['zoom']['mapped_as']}."
+    fixed = scaled(FIXED, size)
+    lines = [f"# A fixed-focal video in `threeview sfm --camera zoom`", "",
+             f"Written by `bench/bench_sfm_zoom_video.py --fixed-only` on {datetime.date.today().isoformat()}, run at commit "
+             f"{started_at}, {machine()}.", "",
+             f"The walk of [zoom_video.md](zoom_video.md) at a fixed {fixed[0]:.0f} px: {n_frames} frames of {size[0]} x {size[1]}, "
+             "SIMPLE_PINHOLE cameras.", "", HEADER[0] + " cameras |", HEADER[1] + "---|", *rows, "", statement, ""]
+    DOC.with_name("zoom_video_fixed.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+
+
 def scaled(focal, size) -> tuple[float, ...]:
     """``focal`` (pixels for 800 px wide frames) for frames ``size`` wide: the same fields of view."""
     return tuple(f * size[0] / 800 for f in focal)
@@ -184,6 +205,8 @@ def main():
     if "--render-only" in args:
         return
     started_at = commit()
+    if "--fixed-only" in args:
+        return fixed_only(fixed_video_path, fixed_cams, n_frames // 2, size, started_at, keep)
     runs = ["threeview sfm --camera zoom", "pycolmap, one camera per frame, true intrinsics held", "pycolmap, one camera (free)",
             "pycolmap, one camera per frame (free)", "fixed-focal: threeview sfm --camera zoom", "fixed-focal: threeview sfm --camera single"]
     rows, notes, fixed_rows, fixed_notes = [], [], [], []

@@ -224,10 +224,10 @@ def frame_calibrations(fit: ZoomFit, keyframe_calibrations: list[CameraCalibrati
     """One camera per mapped frame (the keyframes first, image ``v``; then ``between[k]``, image
     ``n_keyframes + k``), its focal length the fit's at its frame: determined where the fit's
     standard deviation is at most ``DETERMINED_STD``, and held by the mapper either way: where
-    the fit does not determine it, bundle adjustment does not either (the rendered 80-frame zoom
-    at 320 x 240, tests/test_sfm_zoom.py's: refined from the fit, those frames came out 13 %
-    off the truth at the median, 73 % at worst; the fit there is 0.9 %, 2.5 %). A keyframe keeps
-    its own triplet estimates for the report."""
+    the fit does not determine it, bundle adjustment does not either (``synthetic.zoom_video(80,
+    (320, 240), focal=(280, 560, 360))``, measured for issue 33: refined from the fit, those
+    frames came out 13 % off the truth at the median, 73 % at worst; the fit there is 0.9 %,
+    2.5 %). A keyframe keeps its own triplet estimates for the report."""
     frames = [*frame_indices, *between]
     focal, std = fit.at(frames)
     source = f"the zoom fit of {int(fit.used.sum())} keyframe estimates"

@@ -85,6 +85,17 @@ def test_bad_estimates_are_refused(frames, focal, std):
         fit_zoom(frames, focal, std, (0, 20))
 
 
+def test_many_loose_estimates_do_not_make_a_frame_determined():
+    """Estimates of 3 % each, one every frame: the fit's own standard deviation falls under 1 %
+    by their count alone, but neighbouring keyframes share pairs, so no frame is determined."""
+    truth = zoom_focal(N_FRAMES)
+    frames = np.arange(N_FRAMES)
+    rng = np.random.default_rng(0)
+    fit = fit_zoom(frames, truth * np.exp(rng.normal(scale=0.03, size=N_FRAMES)), np.full(N_FRAMES, 0.03), (0, N_FRAMES - 1))
+    assert (fit.at(frames)[1] <= DETERMINED_STD).any()
+    assert not fit.determined(frames).any()
+
+
 def test_each_frame_gets_a_camera_held_at_the_fit():
     truth = zoom_focal(N_FRAMES)
     fit = fit_zoom(KEYFRAMES, *_estimates(truth, 1), (0, N_FRAMES - 1))
@@ -94,7 +105,9 @@ def test_each_frame_gets_a_camera_held_at_the_fit():
     assert [c.images for c in cals] == [[v] for v in range(N_FRAMES)]
     focal, std = fit.at([*KEYFRAMES, *between])
     assert np.allclose([c.prior for c in cals], focal) and all(c.hold_prior for c in cals)
-    assert [c.determined for c in cals] == list(std <= DETERMINED_STD)
+    determined = [c.determined for c in cals]
+    assert determined == list(fit.determined([*KEYFRAMES, *between])) and any(determined)
+    assert not any(d and s > DETERMINED_STD for d, s in zip(determined, std))  # never beyond the fit's own bound
     assert "zoom fit" in cals[0].statement
 
 

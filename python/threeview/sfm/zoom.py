@@ -7,8 +7,8 @@ penalty on the second differences of the knot values), weighted by 1/sigma^2, it
 chosen by generalised cross-validation, estimates farther than ``OUTLIER_SIGMAS`` from the fit
 dropped and the fit redone. The fit gives every frame, keyframe or not, a focal length and a
 standard deviation (the penalised fit's posterior covariance, inflated by the residuals' excess
-scatter); a frame's focal length is *determined* where that standard deviation is at most
-``DETERMINED_STD``, the rule for one camera's. The video zooms when one constant focal length
+scatter); a frame's focal length is *determined* where that standard deviation and the nearby
+estimates' own are at most ``DETERMINED_STD`` (``ZoomFit.determined``). The video zooms when one constant focal length
 does not explain the estimates, by two tests significant at ``ZOOM_P_VALUE``: a chi-square test
 of the constant with the estimates' own standard deviations, and an F-test of the smooth fit
 against it; and when the fit changes by at least ``ZOOM_MIN_CHANGE`` over the video. The F-test
@@ -82,6 +82,19 @@ class ZoomFit:
         std = np.sqrt(np.einsum("ij,jk,ik->i", B, self.cov, B))
         return np.exp(B @ self.values), std
 
+    def determined(self, frames) -> np.ndarray:
+        """Per frame, whether its focal length is determined: the fit's standard deviation there
+        and the median of the nearby keyframe estimates' own (within a knot spacing) both at
+        most ``DETERMINED_STD``. The fit's alone credits neighbouring estimates as independent,
+        which they are not (they share image pairs and wander together): on a rendered 300-frame
+        zoom every frame it called determined was 1.6-3 % off (issue 33)."""
+        frames = np.asarray(frames, float)
+        _, std = self.at(frames)
+        spacing = float(np.median(np.diff(self.knots))) if len(self.knots) > 1 else np.inf
+        near = np.abs(frames[:, None] - self.frames[None, self.used]) <= spacing
+        own = np.array([np.median(self.sigma[self.used][row]) if row.any() else np.inf for row in near])
+        return (std <= DETERMINED_STD) & (own <= DETERMINED_STD)
+
     def segments(self, frames) -> list[dict]:
         """The zoom segments among ``frames`` (sorted): runs where the fitted focal length changes
         faster than ``ZOOM_RATE`` a frame, by at least ``ZOOM_MIN_CHANGE`` in all and by more than
@@ -130,8 +143,8 @@ class ZoomFit:
                 "segments": self.segments(frames),
                 "keyframe_estimates": [{"frame": int(t), "focal_length": float(np.exp(x)), "rel_std": float(s), "used": bool(u)}
                                        for t, x, s, u in zip(self.frames, self.log_focal, self.sigma, self.used)],
-                "frames": [{"frame": int(t), "focal_length": float(f), "rel_std": float(s), "determined": bool(s <= DETERMINED_STD)}
-                           for t, f, s in zip(frames, focal, std)]}
+                "frames": [{"frame": int(t), "focal_length": float(f), "rel_std": float(s), "determined": bool(d)}
+                           for t, f, s, d in zip(frames, focal, std, self.determined(frames))]}
 
 
 def _basis(t: np.ndarray, knots: np.ndarray) -> np.ndarray:
@@ -223,7 +236,7 @@ def frame_calibrations(fit: ZoomFit, keyframe_calibrations: list[CameraCalibrati
                        n_keyframes: int) -> list[CameraCalibration]:
     """One camera per mapped frame (the keyframes first, image ``v``; then ``between[k]``, image
     ``n_keyframes + k``), its focal length the fit's at its frame: determined where the fit's
-    standard deviation is at most ``DETERMINED_STD``, and held by the mapper either way: where
+    standard deviation and its nearby estimates' are at most ``DETERMINED_STD`` (``ZoomFit.determined``), held by the mapper either way: where
     the fit does not determine it, bundle adjustment does not either (``synthetic.zoom_video(80,
     (320, 240), focal=(280, 560, 360))``, measured for issue 33: refined from the fit, those
     frames came out 13 % off the truth at the median, 73 % at worst; the fit there is 0.9 %,
@@ -232,8 +245,8 @@ def frame_calibrations(fit: ZoomFit, keyframe_calibrations: list[CameraCalibrati
     focal, std = fit.at(frames)
     source = f"the zoom fit of {int(fit.used.sum())} keyframe estimates"
     out = []
-    for v, (f, s) in enumerate(zip(focal, std)):
-        determined = bool(s <= DETERMINED_STD)
+    for v, (f, s, determined) in enumerate(zip(focal, std, fit.determined(frames))):
+        determined = bool(determined)
         own = keyframe_calibrations[v].estimates if v < n_keyframes else []
         out.append(CameraCalibration([v], float(f), float(s), determined, prior=float(f), prior_source=source, estimates=own,
                                      smooth_fit=source, hold_prior=True))

@@ -6,7 +6,9 @@ SIMPLE_RADIAL camera per image as its default; exhaustive matching up to ``EXHAU
 images, beyond that its vocabulary-tree matcher with a tree built from the set's own descriptors
 as threeview builds its own, since no pre-trained tree can be downloaded here; incremental
 mapping). Each run is a process of its own, so that its peak memory (ru_maxrss) is its own. At
-the crossover sizes threeview also runs with every pair matched. Writes docs/scale.md.
+the crossover sizes threeview runs with every pair matched and with retrieval; at the
+``--global`` sizes also with pycolmap's global mapper (GLOMAP) instead of the incremental one.
+Writes docs/scale.md.
 
 Errors against the true cameras: registered views; focal error |f - f_true| / f_true per
 registered view (median, largest, share within 1 %); rotation error over every pair of registered
@@ -15,7 +17,7 @@ camera centres after the best similarity onto the truth, in % of the true path's
 for threeview the recall of the pairs it matched among the truly overlapping pairs
 (``true_overlaps``).
 
-Run: nice -n 10 .venv/bin/python bench/bench_sfm_scale.py [--sizes 50,100,200] [--crossover 50,100]
+Run: nice -n 10 .venv/bin/python bench/bench_sfm_scale.py [--sizes 100,200] [--crossover 50,100] [--global 200]
 (the rendered walks are cached under CACHE).
 """
 
@@ -71,11 +73,11 @@ def _poses(model) -> dict:
     return out
 
 
-def threeview_job(folder: str, out: str, pairs: str) -> dict:
+def threeview_job(folder: str, out: str, pairs: str, mapper: str) -> dict:
     from threeview.sfm import SfmOptions, sfm
 
     t0 = time.perf_counter()
-    res = sfm(Path(folder), Path(out), SfmOptions(pairs=pairs, verbose=False), overwrite=True)
+    res = sfm(Path(folder), Path(out), SfmOptions(pairs=pairs, mapper=mapper, verbose=False), overwrite=True)
     seconds = time.perf_counter() - t0
     poses = _poses(res.models[0]) if res.models else {}  # the largest model: the others are pieces
     tried = [tuple(p["pair"]) for p in res.report["view_graph"]["pairs"]]
@@ -83,7 +85,7 @@ def threeview_job(folder: str, out: str, pairs: str) -> dict:
             "models": len(res.models)}
 
 
-def pycolmap_job(folder: str, work: str, exhaustive: bool) -> dict:
+def pycolmap_job(folder: str, work: str, exhaustive: bool, mapper: str) -> dict:
     import pycolmap
 
     from threeview.export import pycolmap_log_level
@@ -108,7 +110,10 @@ def pycolmap_job(folder: str, work: str, exhaustive: bool) -> dict:
         stages["matching"] = time.perf_counter() - t1
         t1 = time.perf_counter()
         (work / "sparse").mkdir()
-        models = pycolmap.incremental_mapping(db, folder, work / "sparse")
+        if mapper == "global":
+            models = pycolmap.global_mapping(db, folder, work / "sparse", pycolmap.GlobalPipelineOptions())
+        else:
+            models = pycolmap.incremental_mapping(db, folder, work / "sparse")
         stages["mapping"] = time.perf_counter() - t1
     seconds = time.perf_counter() - t0
     best = max(models.values(), key=lambda m: m.num_reg_images()) if models else None
@@ -184,38 +189,42 @@ def in_process(fn, *args) -> dict:
 
 def main():
     from threeview.sfm.retrieval import EXHAUSTIVE_UP_TO
+    from threeview.sfm.run import pair_selection
 
     args = sys.argv[1:]
-    sizes = [int(v) for v in args[args.index("--sizes") + 1].split(",")] if "--sizes" in args else [50, 100, 200]
+    sizes = [int(v) for v in args[args.index("--sizes") + 1].split(",")] if "--sizes" in args else [100, 200, 400]
     crossover = [int(v) for v in args[args.index("--crossover") + 1].split(",")] if "--crossover" in args else [50, 100]
+    global_at = [int(v) for v in args[args.index("--global") + 1].split(",")] if "--global" in args else []
     provenance = f"run at commit {commit()}, {machine()} at the start"
     rows, timing = [], {}
-    for n in sorted(set(sizes) | set(crossover)):
+    for n in sorted(set(sizes) | set(crossover) | set(global_at)):
         world, folder = walk(n)
         names = sorted(p.name for p in folder.glob("*.jpg"))
-        runs = []
-        if n in sizes:
-            runs.append(("threeview sfm", "auto"))
+        # The defaults at each size; at a crossover size both pair selections.
+        runs = [("threeview sfm", "auto", "incremental")] if n in sizes else []
         if n in crossover:
-            runs.append(("threeview sfm, every pair" if n > EXHAUSTIVE_UP_TO else "threeview sfm, retrieval",
-                         "exhaustive" if n > EXHAUSTIVE_UP_TO else "retrieval"))
-        for label, pairs in runs:
+            runs += [(f"threeview sfm, {label}", pairs, "incremental") for label, pairs in (("every pair", "exhaustive"), ("retrieval", "retrieval"))
+                     if n not in sizes or pair_selection("auto", n, None) != pairs]
+        if n in global_at:
+            runs.append(("threeview sfm, global mapper", "auto", "global"))
+        for label, pairs, mapper in runs:
             with tempfile.TemporaryDirectory(prefix="bench-scale-") as tmp:
-                run = in_process(threeview_job, str(folder), str(Path(tmp) / "out"), pairs)
+                run = in_process(threeview_job, str(folder), str(Path(tmp) / "out"), pairs, mapper)
             s = score(run, world, names)
             r, tried = recall(run, world, names)
             row = (n, label, s, run, f"{tried} ({100 * r:.0f} % of the true pairs)")
             print(row[:3], {k: round(v, 1) for k, v in run["stages"].items()}, run["seconds"], run["peak_mib"], row[4], flush=True)
             rows.append(row)
             timing[(label, n)] = run["seconds"]
-        if n in sizes:
+        peers = (["incremental"] if n in sizes else []) + (["global"] if n in global_at else [])
+        for mapper in peers:
             with tempfile.TemporaryDirectory(prefix="bench-scale-pycolmap-") as tmp:
-                run = in_process(pycolmap_job, str(folder), tmp, n <= EXHAUSTIVE_UP_TO)
+                run = in_process(pycolmap_job, str(folder), tmp, n <= EXHAUSTIVE_UP_TO, mapper)
             s = score(run, world, names)
-            label = "pycolmap, " + ("every pair" if n <= EXHAUSTIVE_UP_TO else "vocabulary tree")
+            label = "pycolmap, " + ("every pair" if n <= EXHAUSTIVE_UP_TO else "vocabulary tree") + (", global mapper" if mapper == "global" else "")
             print((n, label, s), {k: round(v, 1) for k, v in run["stages"].items()}, run["seconds"], run["peak_mib"], flush=True)
             rows.append((n, label, s, run, ""))
-            timing[("pycolmap", n)] = run["seconds"]
+            timing[("pycolmap" if mapper == "incremental" else label, n)] = run["seconds"]
     write_doc(rows, timing, sizes, provenance)
 
 
@@ -237,7 +246,7 @@ def write_doc(rows, timing, sizes, provenance):
     for n, label, s, run, pairs in rows:
         stages = ", ".join(f"{k} {v:.0f} s" for k, v in run["stages"].items() if v >= 1)
         lines.append(f"| {n} | {label} | {s['registered']}/{n} | {s['focal_median']:.2f} / {s['focal_max']:.2f} % | "
-                     f"{100 * s['within_1']:.0f} % | {s['rotation']:.3f} deg | {s['trajectory']:.2f} % | {pairs} | "
+                     f"{100 * s['within_1']:.1f} % | {s['rotation']:.3f} deg | {s['trajectory']:.2f} % | {pairs} | "
                      f"{run['seconds']:.0f} s | {run['peak_mib']:.0f} MiB | {stages} |")
     lines.append("")
     ordered = sorted(sizes)

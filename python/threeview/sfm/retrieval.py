@@ -19,9 +19,10 @@ import numpy as np
 from ..export import pycolmap_log_level
 from ..features import Features
 
-#: Images retrieved per image. On the courtyard walk (60 views, about 16 overlapping views each)
-#: 10 found 68 % of the overlapping pairs, 20 found 93 %, 30 found 97 % at 1.5 times the pairs
-#: (docs/scale.md); the transitive round recovers most of the rest.
+#: Images retrieved per image. On the rendered courtyard walks (docs/scale.md) the pairs
+#: matched (these, the transitive round's) covered 96 % of the truly overlapping pairs at 100
+#: views (about 12 overlapping views each), 76 % at 200 and 70 % at 400 (about 21 each), every
+#: view registered at each size: what retrieval misses, the overlaps found join anyway.
 RETRIEVAL_NEIGHBOURS = 20
 #: Transitive pairs tried per image, at most: those with the most verified neighbours in common.
 TRANSITIVE_PER_IMAGE = 5
@@ -30,8 +31,9 @@ TRANSITIVE_PER_IMAGE = 5
 VISUAL_WORDS = 1024
 #: Training descriptors per word: faiss's k-means asks for at least 39.
 TRAINING_PER_WORD = 40
-#: Below this many images every pair is matched: on the courtyard walk retrieval's index and
-#: queries cost about as much as matching the extra pairs up to ~50 images (docs/scale.md).
+#: Up to this many images every pair is matched: on the courtyard walks retrieval took 81 s of
+#: a run against every pair's 86 s at 50 views, 165 against 268 s at 100, the same
+#: accuracy (docs/scale.md); below ~50 the vocabulary's build outweighs the pairs saved.
 EXHAUSTIVE_UP_TO = 50
 
 

@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from eval_sfm_endoscopy import umeyama_rms  # noqa: E402
 from record import commit, machine  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -122,28 +123,17 @@ def pycolmap_job(folder: str, work: str, exhaustive: bool, mapper: str) -> dict:
 
 
 def _build_tree(db_path: Path, tree: Path) -> None:
-    """A vocabulary tree from a sample of the database's descriptors, with threeview's settings
-    (``sfm.retrieval``)."""
+    """A vocabulary tree of the database's descriptors, as threeview builds its own."""
     import pycolmap
 
-    from threeview.sfm.retrieval import TRAINING_PER_WORD, VISUAL_WORDS
+    from threeview.sfm.retrieval import write_vocabulary
 
     db = pycolmap.Database.open(str(db_path))
     try:
         ids = [im.image_id for im in db.read_all_images()]
-        rng = np.random.default_rng(0)
-        per_image = max(1, -(-TRAINING_PER_WORD * VISUAL_WORDS // len(ids)))
-        sample = []
-        for i in ids:
-            d = np.asarray(db.read_descriptors(i).data, np.float32)
-            sample.append(d[rng.choice(len(d), min(len(d), per_image), replace=False)])
+        write_vocabulary((np.asarray(db.read_descriptors(i).data) for i in ids), len(ids), tree)
     finally:
         db.close()
-    index = pycolmap.VisualIndex.create(128, 64)
-    build = pycolmap.VisualIndex.BuildOptions()
-    build.num_visual_words, build.num_iterations, build.num_rounds = VISUAL_WORDS, 10, 1
-    index.build(build, pycolmap.FeatureDescriptorsFloat(pycolmap.FeatureExtractorType.SIFT, np.vstack(sample)))
-    index.write(str(tree))
 
 
 def score(run: dict, world, names: list[str]) -> dict:
@@ -159,18 +149,9 @@ def score(run: dict, world, names: list[str]) -> dict:
     rot = [rotation_angle_deg(poses[names[b]][1] @ poses[names[a]][1].T, cams[b].R @ cams[a].R.T) for a, b in combinations(reg, 2)]
     true_centres = np.array([-cams[k].R.T @ cams[k].t for k in range(len(cams))])
     path = float(np.linalg.norm(np.diff(true_centres, axis=0), axis=1).sum())
-    rms = _similarity_rms(np.array([poses[names[k]][2] for k in reg]), true_centres[reg])
+    rms = umeyama_rms(np.array([poses[names[k]][2] for k in reg]), true_centres[reg])
     return out | {"focal_median": float(np.median(ferr)), "focal_max": float(ferr.max()), "within_1": float(np.mean(ferr <= 1)),
                   "rotation": float(np.median(rot)), "trajectory": 100 * rms / path}
-
-
-def _similarity_rms(src: np.ndarray, dst: np.ndarray) -> float:
-    """RMS residual of the best similarity mapping ``src`` onto ``dst`` (Umeyama 1991)."""
-    a, b = src - src.mean(0), dst - dst.mean(0)
-    U, S, Vt = np.linalg.svd(b.T @ a / len(src))
-    D = np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))])
-    s = np.trace(np.diag(S) @ D) / (a ** 2).sum(1).mean()
-    return float(np.sqrt(np.mean(np.sum((s * a @ (U @ D @ Vt).T - b) ** 2, axis=1))))
 
 
 def recall(run: dict, world, names: list[str]) -> tuple[float, int]:

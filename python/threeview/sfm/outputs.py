@@ -103,6 +103,13 @@ def plot_focal_estimates(path: Path, names, calibrations, truth=None) -> Path:
     ax.set_ylabel("focal length (px)")
     ax.set_title("focal estimates per triplet (blue: reliable triplet, orange: not; hollow: not used)\n"
                  "line and band: combined +- 1 sd (black: determined, red: not)", fontsize=8)
+    return _save_figure(fig, path)
+
+
+def _save_figure(fig, path) -> Path:
+    """``fig`` written to ``path`` whole (through a partial file beside it), then closed."""
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
     path = Path(path)
     tmp = path.with_name(f".{path.stem}.partial{path.suffix}")
@@ -131,7 +138,7 @@ def plot_zoom(path: Path, zoom, report: dict) -> Path:
         ax.axvspan(seg["first_frame"], seg["last_frame"], color="tab:olive", alpha=0.12, lw=0)
     ax.fill_between(frames, focal * np.exp(-sd), focal * np.exp(sd), color="tab:blue", alpha=0.15, lw=0, label="fit +- 1 sd")
     ax.fill_between(frames, focal * np.exp(-sd), focal * np.exp(sd), where=determined, color="tab:blue", alpha=0.3, lw=0,
-                    label="determined (sd <= 1 %)")
+                    label="determined")
     ax.plot(frames, focal, color="tab:blue", lw=1.2, label="smooth fit")
     for used in (True, False):
         est = [e for e in report["keyframe_estimates"] if e["used"] == used]
@@ -148,13 +155,7 @@ def plot_zoom(path: Path, zoom, report: dict) -> Path:
     ax.set_ylabel("focal length (px)")
     ax.set_title(report["statement"], fontsize=7, wrap=True)
     ax.legend(loc="best", fontsize=7)
-    fig.tight_layout()
-    path = Path(path)
-    tmp = path.with_name(f".{path.stem}.partial{path.suffix}")
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    tmp.replace(path)
-    return path
+    return _save_figure(fig, path)
 
 
 def write_model_outputs(out: Path, model, names, image_sizes) -> list[Path]:

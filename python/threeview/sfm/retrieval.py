@@ -11,7 +11,7 @@ verified neighbours in common. Both grow with the number of images, not its squa
 from __future__ import annotations
 
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -50,23 +50,8 @@ def retrieval_pairs(features: Sequence[Features], work_dir: Path, *, neighbours:
         return []
     work_dir = Path(work_dir)
     index_file, db_file = work_dir / "vocabulary.bin", work_dir / "retrieval.db"
-    rng = np.random.default_rng(seed)
-    per_image = max(1, -(-TRAINING_PER_WORD * VISUAL_WORDS // n))
-    training = []
-    for feats in features:
-        d = feats.descriptors
-        training.append(d[rng.choice(len(d), min(len(d), per_image), replace=False)] if len(d) else d)
-    training = np.vstack(training).astype(np.float32)
-    sift = pycolmap.FeatureExtractorType.SIFT
     with pycolmap_log_level(2):
-        index = pycolmap.VisualIndex.create(128, 64)
-        build = pycolmap.VisualIndex.BuildOptions()
-        # Fewer words when the set is small (at least TRAINING_PER_WORD descriptors each); one
-        # round of 10 k-means iterations retrieves as well as COLMAP's 3 x 100 here (docs/scale.md).
-        build.num_visual_words = int(min(VISUAL_WORDS, max(16, len(training) // TRAINING_PER_WORD)))
-        build.num_iterations, build.num_rounds = 10, 1
-        index.build(build, pycolmap.FeatureDescriptorsFloat(sift, training))
-        index.write(str(index_file))
+        write_vocabulary((f.descriptors for f in features), n, index_file, seed=seed)
         _write_descriptors(db_file, features)
         options = pycolmap.VocabTreePairingOptions()
         options.num_images = neighbours + 1  # the query image finds itself first
@@ -79,6 +64,26 @@ def retrieval_pairs(features: Sequence[Features], work_dir: Path, *, neighbours:
     index_file.unlink(missing_ok=True)
     db_file.unlink(missing_ok=True)
     return sorted({(min(a, b) - 1, max(a, b) - 1) for a, b in found if a != b})
+
+
+def write_vocabulary(descriptors: Iterable[np.ndarray], n_images: int, path: Path, *, seed: int = 0) -> None:
+    """A vocabulary tree (pycolmap's ``VisualIndex``) of a sample of the SIFT ``descriptors``
+    of ``n_images`` images (one (N, 128) array per image, OpenCV's or COLMAP's 0-255 scale,
+    read one at a time: only the sample is kept), written to ``path``: ``VISUAL_WORDS`` words,
+    fewer when the set is small (at least ``TRAINING_PER_WORD`` descriptors each)."""
+    import pycolmap
+
+    rng = np.random.default_rng(seed)
+    per_image = max(1, -(-TRAINING_PER_WORD * VISUAL_WORDS // n_images))
+    training = np.vstack([d[rng.choice(len(d), min(len(d), per_image), replace=False)] if len(d) else np.reshape(d, (0, 128))
+                          for d in descriptors]).astype(np.float32)
+    index = pycolmap.VisualIndex.create(128, 64)
+    build = pycolmap.VisualIndex.BuildOptions()
+    # One round of 10 k-means iterations retrieves as well as COLMAP's 3 x 100 here (docs/scale.md).
+    build.num_visual_words = int(min(VISUAL_WORDS, max(16, len(training) // TRAINING_PER_WORD)))
+    build.num_iterations, build.num_rounds = 10, 1
+    index.build(build, pycolmap.FeatureDescriptorsFloat(pycolmap.FeatureExtractorType.SIFT, training))
+    index.write(str(path))
 
 
 def _write_descriptors(path: Path, features: Sequence[Features]) -> None:

@@ -73,3 +73,21 @@ def small_reconstruction():
     reports = [pipeline.PairReport(p, 60, 60, 0.0, F, ids, "") for p, F in zip(PAIRS, Fs)]
     feats = [pipeline.Features(k, np.zeros((60, 128), np.float32)) for k in kp]
     return pipeline.Reconstruction([scene.image_size] * 3, reports, res, cloud, feats)
+
+
+def colmap_database(tmp_path, names, images, camera_model: str, camera_mode):
+    """``images`` written as ``tmp_path/images/names``, then a database of them as COLMAP makes
+    it: features with ``camera_model`` cameras (``camera_mode``), every pair matched."""
+    import cv2
+    import pycolmap
+
+    folder = tmp_path / "images"
+    folder.mkdir()
+    for name, img in zip(names, images):
+        cv2.imwrite(str(folder / name), img)
+    db = tmp_path / "database.db"
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = camera_model
+    pycolmap.extract_features(db, folder, image_names=names, camera_mode=camera_mode, reader_options=reader, device=pycolmap.Device.cpu)
+    pycolmap.match_exhaustive(db, device=pycolmap.Device.cpu)
+    return db

@@ -20,7 +20,7 @@ from threeview.sfm import ImageSet, SfmOptions, calibrate, read_inputs, sfm  # n
 from threeview.sfm.calibration import DEFAULT_FOCAL_FACTOR  # noqa: E402
 from threeview.sfm.synthetic import zoom_set  # noqa: E402
 
-from helpers import write_video  # noqa: E402
+from helpers import colmap_database, write_video  # noqa: E402
 
 SIZE = (640, 480)  # at 320 x 240 no focal length is determined to 1 % (the verdict, issue 29)
 N_VIEWS = 6
@@ -146,7 +146,6 @@ def test_a_seeded_mapping_short_of_the_registrable_images_also_tries_colmaps_own
     fallback, seeded = colmap_io.map_incremental(out / "database.db", out / "images", tmp_path / "fallback",
                                                  init_pair=(ids["stranger.png"], ids["view0.png"]), registrable=N_VIEWS, verbose=False)
     assert calls == [False, True] and fallback.num_reg_images() == N_VIEWS and not seeded
-    import shutil
     shutil.rmtree(tmp_path / "fallback")
     assert [p.name for p in tmp_path.iterdir()] == ["sparse"] and [p.name for p in (tmp_path / "sparse").iterdir()] == ["0"]
     assert pycolmap.Reconstruction(str(tmp_path / "sparse" / "0")).num_reg_images() == N_VIEWS
@@ -185,17 +184,8 @@ def test_database_keypoints_and_fs_are_in_colmap_pixels(run):
 
 def test_calibrate_writes_priors_into_a_pycolmap_database(zoom, tmp_path):
     images, cameras = zoom
-    folder = tmp_path / "images"
-    folder.mkdir()
     names = [f"view{k}.png" for k in range(N_VIEWS)]
-    for name, img in zip(names, images):
-        cv2.imwrite(str(folder / name), img)
-    db = tmp_path / "database.db"
-    reader = pycolmap.ImageReaderOptions()
-    reader.camera_model = "SIMPLE_PINHOLE"
-    pycolmap.extract_features(db, folder, image_names=names, camera_mode=pycolmap.CameraMode.PER_IMAGE, reader_options=reader,
-                              device=pycolmap.Device.cpu)
-    pycolmap.match_exhaustive(db, device=pycolmap.Device.cpu)
+    db = colmap_database(tmp_path, names, images, "SIMPLE_PINHOLE", pycolmap.CameraMode.PER_IMAGE)
     # One camera with a prior of its own (as COLMAP sets from EXIF): 3 % off its truth.
     database = pycolmap.Database.open(str(db))
     try:
@@ -234,52 +224,6 @@ def test_calibrate_writes_priors_into_a_pycolmap_database(zoom, tmp_path):
     for cal in good:
         truth = cameras[names.index(read_names[cal.images[0]])].focal_length
         assert abs(cal.focal_length / truth - 1) < 0.05, (cal.images, cal.focal_length, truth)
-
-
-def test_calibrate_writes_the_lens_radial_term_beside_the_focal_prior(tmp_path):
-    """A database of one SIMPLE_RADIAL camera for a walk seen through a known lens (k1 = -0.08):
-    the lens is estimated and removed before the triplets, and k1 for the written focal length
-    is written beside it, the model kept; the same database with a pinhole camera is biased."""
-    from threeview.sfm.synthetic import walk
-    from threeview.warp import SimpleRadial, warp
-
-    images, cameras = walk(8, (640, 480), seed=2)
-    K = cameras[0].K
-    folder = tmp_path / "images"
-    folder.mkdir()
-    names = [f"frame{k}.png" for k in range(len(images))]
-    for name, img in zip(names, images):
-        cv2.imwrite(str(folder / name), warp(img, K, SimpleRadial(K[0, 0], (K[0, 2], K[1, 2]), -0.08))[0])
-    db = tmp_path / "database.db"
-    reader = pycolmap.ImageReaderOptions()
-    reader.camera_model = "SIMPLE_RADIAL"
-    pycolmap.extract_features(db, folder, image_names=names, camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
-                              device=pycolmap.Device.cpu)
-    pycolmap.match_exhaustive(db, device=pycolmap.Device.cpu)
-    shutil.copy(db, tmp_path / "pinhole.db")
-    cals, _, _, camera_ids, lenses = calibrate(db, verbose=False)
-    (cal,), (lens,) = cals, lenses
-    assert lens.applied and lens.doubt is None, lens.statement
-    database = pycolmap.Database.open(str(db))
-    try:
-        written = database.read_camera(camera_ids[0])
-    finally:
-        database.close()
-    assert written.model.name == "SIMPLE_RADIAL" and written.has_prior_focal_length
-    assert written.params[0] == pytest.approx(cal.prior)
-    assert written.params[3] == pytest.approx(lens.estimate.colmap_k1(cal.prior)) and abs(written.params[3] + 0.08) < 0.02, written.params
-    assert abs(cal.focal_length / K[0, 0] - 1) < 0.03, (cal.focal_length, K[0, 0])
-    # The same matches under a pinhole camera: nothing removed, nothing determined, k1 nowhere to go.
-    database = pycolmap.Database.open(str(tmp_path / "pinhole.db"))
-    try:
-        camera = database.read_camera(camera_ids[0])
-        database.update_camera(pycolmap.Camera(model="SIMPLE_PINHOLE", width=camera.width, height=camera.height,
-                                               params=camera.params[:3], camera_id=camera.camera_id))
-    finally:
-        database.close()
-    (biased,), *_, (pinhole,) = calibrate(tmp_path / "pinhole.db", verbose=False)
-    assert not pinhole.applied and "biased" in pinhole.doubt
-    assert not biased.determined and "biased" in biased.statement
 
 
 def test_cli_sfm_and_calibrate_report_bad_input(tmp_path, capsys):

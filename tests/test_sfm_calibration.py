@@ -1,8 +1,11 @@
 """N-view self-calibration's rules (``threeview.sfm.calibration``: the robust combination of
 the triplets' estimates, "not determined", the priors' order) and the images' EXIF focal
-lengths (``threeview.sfm.inputs.exif_focal_length``)."""
+lengths (``threeview.sfm.inputs.exif_focal_length``), and ``calibrate`` writing a lens's radial
+term beside its focal prior into a COLMAP database."""
 
 from __future__ import annotations
+
+import shutil
 
 import numpy as np
 import pytest
@@ -11,9 +14,11 @@ cv2 = pytest.importorskip("cv2")
 pycolmap = pytest.importorskip("pycolmap")
 
 from threeview.render import procedural_texture  # noqa: E402
-from threeview.sfm import read_inputs, self_calibrate  # noqa: E402
+from threeview.sfm import calibrate, read_inputs, self_calibrate  # noqa: E402
 from threeview.sfm.calibration import DEFAULT_FOCAL_FACTOR  # noqa: E402
 from threeview.sfm.triplets import TripletEstimate  # noqa: E402
+
+from helpers import colmap_database  # noqa: E402
 
 
 def _estimate(views, f, std, reliable=True):
@@ -137,3 +142,41 @@ def test_the_statement_is_composed_from_the_fields():
                                    image_prior_source="EXIF focal length", known_focal=900.0)
     assert determined.statement == ("f = 900.0 px +- 1 % from 2 triplet estimates; the EXIF focal length is 990.0 px (+10.0 %); "
                                     "the given focal length 900.0 px is used and held")
+
+
+def test_calibrate_writes_the_lens_radial_term_beside_the_focal_prior(tmp_path):
+    """A database of one SIMPLE_RADIAL camera for a walk seen through a known lens (k1 = -0.08):
+    the lens is estimated and removed before the triplets, and k1 for the written focal length
+    is written beside it, the model kept; the same database with a pinhole camera is biased."""
+    from threeview.sfm.synthetic import walk
+    from threeview.warp import SimpleRadial, warp
+
+    images, cameras = walk(8, (640, 480), seed=2)
+    K = cameras[0].K
+    names = [f"frame{k}.png" for k in range(len(images))]
+    warped = [warp(img, K, SimpleRadial(K[0, 0], (K[0, 2], K[1, 2]), -0.08))[0] for img in images]
+    db = colmap_database(tmp_path, names, warped, "SIMPLE_RADIAL", pycolmap.CameraMode.SINGLE)
+    shutil.copy(db, tmp_path / "pinhole.db")
+    cals, _, _, camera_ids, lenses = calibrate(db, verbose=False)
+    (cal,), (lens,) = cals, lenses
+    assert lens.applied and lens.doubt is None, lens.statement
+    database = pycolmap.Database.open(str(db))
+    try:
+        written = database.read_camera(camera_ids[0])
+    finally:
+        database.close()
+    assert written.model.name == "SIMPLE_RADIAL" and written.has_prior_focal_length
+    assert written.params[0] == pytest.approx(cal.prior)
+    assert written.params[3] == pytest.approx(lens.estimate.colmap_k1(cal.prior)) and abs(written.params[3] + 0.08) < 0.02, written.params
+    assert abs(cal.focal_length / K[0, 0] - 1) < 0.03, (cal.focal_length, K[0, 0])
+    # The same matches under a pinhole camera: nothing removed, nothing determined, k1 nowhere to go.
+    database = pycolmap.Database.open(str(tmp_path / "pinhole.db"))
+    try:
+        camera = database.read_camera(camera_ids[0])
+        database.update_camera(pycolmap.Camera(model="SIMPLE_PINHOLE", width=camera.width, height=camera.height,
+                                               params=camera.params[:3], camera_id=camera.camera_id))
+    finally:
+        database.close()
+    (biased,), *_, (pinhole,) = calibrate(tmp_path / "pinhole.db", verbose=False)
+    assert not pinhole.applied and "biased" in pinhole.doubt
+    assert not biased.determined and "biased" in biased.statement

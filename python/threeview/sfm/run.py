@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InvalidInputError
-from ..export import from_colmap_pixels, write_colmap
+from ..export import write_colmap
 from ..lens import PERSPECTIVE_DISTORTION, mapped_model
 from ..views import PAIRS, principal_points
 from . import chain
@@ -23,9 +23,10 @@ from .frames import add_between_frames, nearest_keyframes
 from .inputs import ImageSet, frame_name, read_inputs
 from .lenses import calibrate_lenses, lens_groups, lens_of_images
 from .options import CalibrateOptions, SfmOptions, calibrate_call
-from .parts import MappedPart, Part, mapping_parts, small_part_reason
+from .parts import MappedPart, Part, mapping_parts
 from .outputs import plot_focal_estimates, plot_zoom, write_model_outputs, write_next_tools, write_report, write_tum
 from .progress import StageTimer
+from .report import frame_reports, image_reports, model_folder, models_report, zoom_report
 from .retrieval import EXHAUSTIVE_UP_TO
 from .triplets import TripletEstimate, run_triplets, select_triplets
 from .viewgraph import FeatureSettings, ViewGraph, build_view_graph
@@ -227,12 +228,6 @@ def map_parts(stage: StageTimer, opts: SfmOptions, db: Path, image_dir: Path, ou
     return mapped
 
 
-def model_folder(k: int) -> str:
-    """Where model ``k`` (largest first) and its outputs go in OUT: the largest at the top, as a
-    run of one model writes it; each other in ``models/k/``."""
-    return "." if k == 0 else f"models/{k}"
-
-
 def flag_drift(model, calibrations, held) -> None:
     """Record in a camera's ``drift`` (its statement says so) when bundle adjustment moved a
     focal length the images do not determine out of the plausible range (``PLAUSIBLE_FOCAL`` x
@@ -284,99 +279,6 @@ def mapped_focal_source(cal, known: bool, held: bool) -> str:
             "(what it moved to is not determined either)")
 
 
-def _registered_in(mapped: list[MappedPart]) -> dict:
-    """Image name -> (index of its model, the model, its pycolmap.Image) over the mapped parts
-    that have a model (``mapped`` largest first, as their models are numbered)."""
-    models = [m.model for m in mapped if m.model is not None]
-    return {im.name: (k, model, im) for k, model in enumerate(models) for im in model.images.values() if im.has_pose}
-
-
-def _not_registered_reason(v: int, graph: ViewGraph, names, mapped: list[MappedPart], overlapping: str) -> str:
-    """Why image ``v`` of ``graph`` is in no model: it overlaps no image, its part of the graph
-    is too small for a model, or the mapping of its part found no model or left it out
-    (``overlapping``: what it overlaps, in words)."""
-    why = graph.isolated_reason(v) or small_part_reason(graph, v, names)
-    if why is not None:
-        return why
-    own = next((m for m in mapped if v in m.part.images), None)
-    if own is None or own.model is None:
-        return "the mapper found no model" + (" of its part of the view graph" if len(mapped) > 1 else "")
-    return f"the mapper did not register it ({overlapping})"
-
-
-def _image_reports(names, graph, triplets, calibrations, camera_of, mapped, sizes):
-    reg = _registered_in(mapped)
-    out = []
-    for v, name in enumerate(names):
-        cal = calibrations[camera_of[v]]
-        in_triplets = [t for t in triplets if v in t.views]
-        entry = {"name": name, "image_size": list(sizes[v]), "registered": name in reg,
-                 "view_graph_neighbours": [names[n] for n in graph.neighbours(v)],
-                 "triplets": len(in_triplets), "reliable_triplets": sum(t.reliable for t in in_triplets),
-                 "self_calibration": {"focal_length": cal.focal_length, "rel_std": cal.rel_std, "determined": cal.determined,
-                                      "statement": cal.statement, "prior_for_mapping": cal.prior, "prior_source": cal.prior_statement,
-                                      "image_prior": cal.image_prior, "image_prior_source": cal.image_prior_source or None}}
-        if name in reg:
-            k, model, im = reg[name]
-            pose = im.cam_from_world()
-            cam = model.cameras[im.camera_id]
-            entry["model"] = k
-            entry["mapped"] = {"focal_length": float(cam.mean_focal_length()), "focal_length_source": cal.mapped_focal_source,
-                               "camera_model": cam.model.name, "params": [float(v) for v in cam.params],
-                               "principal_point": from_colmap_pixels([cam.principal_point_x, cam.principal_point_y]).tolist(),
-                               "cam_from_world_R": pose.rotation.matrix().tolist(), "cam_from_world_t": np.asarray(pose.translation).tolist()}
-        else:
-            entry["not_registered_because"] = _not_registered_reason(
-                v, graph, names, mapped, f"{len(graph.neighbours(v))} overlapping images, {len(in_triplets)} triplets")
-        out.append(entry)
-    return out
-
-
-def _frame_reports(images: ImageSet, names, mapped: list[MappedPart], mapping: ViewGraph):
-    """Per frame of a video (after the frame step), in frame order: keyframe or not,
-    registered (in which model) or why not (``mapping``: the view graph the mapper had, keyframes first)."""
-    reg = _registered_in(mapped)
-    frames = [*zip(images.frame_indices, names), *((f, frame_name(f)) for f in images.between)]  # mapping's order
-    mapping_names = [name for _, name in frames]
-    out = []
-    for v, (f, name) in enumerate(frames):
-        entry = {"frame": f, "name": name, "keyframe": v < len(names), "registered": name in reg}
-        if name in reg:
-            entry["model"] = reg[name][0]
-        elif v >= mapping.n_images:
-            entry["not_registered_because"] = "not matched: the keyframes have no view graph"
-        else:
-            entry["not_registered_because"] = _not_registered_reason(
-                v, mapping, mapping_names, mapped, "overlaps " + ", ".join(frames[u][1] for u in mapping.neighbours(v)))
-        out.append(entry)
-    return sorted(out, key=lambda e: e["frame"])
-
-
-def _zoom_report(zoom: ZoomFit, images: ImageSet, calibrations, mapped: list[MappedPart], camera_names) -> dict:
-    """The zoom fit (``ZoomFit.report``) over every frame, how the video was mapped, and per
-    frame its mapped focal length (None where not registered)."""
-    frames = sorted([*images.frame_indices, *images.between])
-    out = zoom.report(frames) | {"mapped_as": "zoom: one camera per frame" if zoom.zooms else "single: one camera"}
-    reg = _registered_in(mapped)
-    name_of = {f: frame_name(f) for f in images.between} | dict(zip(images.frame_indices, images.names))
-    for entry in out["frames"]:
-        hit = reg.get(name_of[entry["frame"]])
-        entry["mapped_focal_length"] = None if hit is None else float(hit[1].cameras[hit[2].camera_id].mean_focal_length())
-    out["frames_determined"] = sum(e["determined"] for e in out["frames"]) if zoom.zooms else None
-    return out
-
-
-def _models_report(mapped: list[MappedPart], names) -> list[dict]:
-    """Per model, largest first: where it is, its images, its seed pair and chain."""
-    out = []
-    for k, m in enumerate(m for m in mapped if m.model is not None):
-        registered = {im.name for im in m.model.images.values() if im.has_pose}
-        out.append({"model": k, "sparse": f"sparse/{k}", "colmap": str(Path(model_folder(k)) / "colmap"),
-                    "registered": len(registered), "points": int(m.model.num_points3D()),
-                    "images": [n for n in names if n in registered], "seed_pair": m.seed_report, "chain": m.chain_report})
-    return out
-
-
 def _write_model_files(stage, out: Path, k: int, model, report: dict, images: ImageSet | None, opts: SfmOptions, sizes, names,
                        image_dir: Path, expect_colmap) -> list[Path]:
     """Model ``k``'s outputs in its folder (``model_folder``): the next tools' files, the PLY and
@@ -410,7 +312,7 @@ def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, 
     report = {
         "convention": "cam_from_world: X_cam = R X_world + t in the COLMAP model's frame; principal points in threeview pixels "
                       "(centre of the first pixel at 0; the COLMAP model's at 0.5)",
-        "images": _image_reports(names, graph, triplets, calibrations, camera_of, mapped, sizes),
+        "images": image_reports(names, graph, triplets, calibrations, camera_of, mapped, sizes),
         "cameras": [{"images": [camera_names[v] for v in c.images], "focal_length": c.focal_length, "rel_std": c.rel_std,
                      "determined": c.determined, "statement": c.statement, "prior_for_mapping": c.prior, "prior_source": c.prior_statement,
                      "principal_point": c.principal_point_source, "mapped_focal_length": c.mapped_focal_source,
@@ -433,9 +335,9 @@ def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, 
         "options": _options_report(opts),
     }
     if images is not None and images.is_video:
-        report["frames"] = _frame_reports(images, names, mapped, mapping or graph)
+        report["frames"] = frame_reports(images, names, mapped, mapping or graph)
         report["frames_registered"] = sum(e["registered"] for e in report["frames"])
-    report["models"] = _models_report(mapped, [e["name"] for e in report.get("frames", report["images"])])
+    report["models"] = models_report(mapped, [e["name"] for e in report.get("frames", report["images"])])
     chain_reasons = {name: why for m in mapped for name, why in ((m.chain_report or {}).get("not_registered_because") or {}).items()}
     for entry in report["images"] + report.get("frames", []):  # the chain's reasons replace "the mapper did not register it"
         if not entry["registered"] and entry["name"] in chain_reasons:
@@ -445,7 +347,7 @@ def _finish(result_parts, out: Path, images: ImageSet | None, opts: SfmOptions, 
     # A zoom's frames between keyframes have no estimates of their own: in focal_zoom.png.
     files.append(plot_focal_estimates(out / "focal_estimates.png", names, calibrations[:len(names)], truth))
     if zoom is not None:
-        report["zoom"] = _zoom_report(zoom, images, calibrations, mapped, camera_names)
+        report["zoom"] = zoom_report(zoom, images, calibrations, mapped, camera_names)
         files.append(plot_zoom(out / "focal_zoom.png", zoom, report["zoom"]))
     report["stage_seconds"] = stage.seconds
     files.append(write_report(out / "report.json", report))

@@ -15,7 +15,7 @@ CENTRE = (511.5, 383.5)
 
 
 def lens(lam: float) -> DivisionEstimate:
-    return DivisionEstimate(lam, 0.0, list(CENTRE), 0.5 * float(np.hypot(*SIZE)), 0.0, 0.0, 0, 0, 0)
+    return DivisionEstimate(lam, 0.0, 1.0, list(CENTRE), 0.5 * float(np.hypot(*SIZE)), 0.0, 0.0, 0, 0, 0)
 
 
 def pairs_through(model: DivisionEstimate, seed: int, sigma: float = 0.3):

@@ -126,9 +126,9 @@ def test_zoom_options_are_checked(tmp_path):
 
 
 # A short rendered video, a quarter of zoom_video's focal lengths at 320 x 240 (they scale with
-# the image), and its fixed-focal twin. SIMPLE_PINHOLE: the renderer has no lens distortion, and
-# the lens stage, left to it, finds one on the fixed-focal twin (7 px at the corners) whose removal
-# biases every focal length by ~20 %.
+# the image), and its fixed-focal twin. SIMPLE_PINHOLE: the renderer has no lens distortion. The
+# lens stage still runs and must find none (it once found 15 px at the fixed-focal twin's corners,
+# +0.079 +- 0.0004, by measuring the epipolar errors in undistorted pixels).
 VIDEO_FRAMES, VIDEO_SIZE, VIDEO_ZOOM = 60, (320, 240), (280.0, 560.0, 360.0)
 
 
@@ -171,3 +171,5 @@ def test_a_rendered_fixed_focal_video_is_one_camera(tmp_path):
     assert result.model.num_cameras() == 1 and len(result.calibrations) == 1
     assert result.report["frames_registered"] == VIDEO_FRAMES
     assert result.report["options"]["camera"] == "zoom"
+    (lens,) = result.report["lenses"]
+    assert lens["doubt"] is None and abs(lens["division_lambda"]) < 3 * lens["division_lambda_std"] + 0.01, lens["statement"]

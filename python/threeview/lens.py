@@ -85,7 +85,8 @@ class DivisionEstimate(NamedTuple):
     from its pairs, with what it explains (built by the core)."""
 
     lambda_: float
-    lambda_std: float  # inf when the pairs do not determine it
+    lambda_std: float  # inf when the pairs do not determine it; inflated by pair_dispersion > 1
+    pair_dispersion: float  # the pairs' own lambdas' scatter about lambda_, in their sds (NaN: < 2 pairs)
     centre: list  # the distortion centre, the principal point (pixels, threeview's convention)
     scale: float  # s: half the image diagonal (pixels)
     rms_px: float  # the inliers' RMS Sampson error, undistorted and raw
@@ -133,7 +134,8 @@ class DivisionEstimate(NamedTuple):
 def estimate_lens(pairs, image_size, principal_point, inlier_px: float = 1.5) -> DivisionEstimate:
     """The division model of one lens from its pairs' matches ``[(points_a, points_b), ...]``
     (pixels of images of ``image_size`` (w, h); outliers allowed), centred on ``principal_point``,
-    scale half the image diagonal."""
+    scale half the image diagonal. ``inlier_px`` is the least outlier threshold: the core raises
+    it to three times the matches' noise."""
     w, h = image_size
     pairs = [(as_points(a, f"pairs[{k}][0]"), as_points(b, f"pairs[{k}][1]")) for k, (a, b) in enumerate(pairs)]
     cx, cy = (float(v) for v in principal_point)
@@ -191,6 +193,7 @@ class LensCalibration:
                  "doubt": self.doubt}
         if est is not None:
             entry |= {"division_lambda": est.lambda_, "division_lambda_std": est.lambda_std if np.isfinite(est.lambda_std) else None,
+                      "division_pair_dispersion": est.pair_dispersion if np.isfinite(est.pair_dispersion) else None,
                       "division_scale_px": est.scale, "corner_shift_px": est.corner_shift_px, "rms_px": est.rms_px,
                       "rms_px_raw": est.rms_px_pinhole}
         return entry

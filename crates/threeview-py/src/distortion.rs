@@ -72,6 +72,7 @@ pub(crate) fn estimate_division_model<'py>(
     let fields = (
         est.model.lambda,
         est.lambda_std,
+        est.pair_dispersion,
         est.model.centre.into_iter().collect::<Vec<_>>(),
         est.model.scale,
         est.rms_px,

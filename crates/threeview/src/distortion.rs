@@ -16,7 +16,7 @@
 //! the profile is slower but uses every match, and its curvature gives `lambda`'s uncertainty.
 
 use crate::error::{Error, Result};
-use crate::fundamental::{optimal_fundamental, OptimalOptions};
+use crate::fundamental::{eight_point, sampson_fundamental};
 use crate::ransac::{find_fundamental, RansacOptions};
 use crate::sampson::sampson;
 use crate::views::{PairMatches, PairPixels};
@@ -79,6 +79,16 @@ impl Division {
         Some([self.centre[0] + x * k, self.centre[1] + y * k])
     }
 
+    /// The Jacobian of [`Division::undistort`] at the distorted pixel `d`, `[[du/dx, du/dy],
+    /// [dv/dx, dv/dy]]`: `I / k - 2 lambda (d - c)(d - c)^T / (s^2 k^2)`, `k = 1 + lambda |d - c|^2 / s^2`.
+    pub fn undistort_jacobian(&self, d: [f64; 2]) -> [[f64; 2]; 2] {
+        let (x, y) = (d[0] - self.centre[0], d[1] - self.centre[1]);
+        let s2 = self.scale * self.scale;
+        let k = 1.0 + self.lambda * (x * x + y * y) / s2;
+        let (a, b) = (1.0 / k, -2.0 * self.lambda / (s2 * k * k));
+        [[a + b * x * x, b * x * y], [b * x * y, a + b * y * y]]
+    }
+
     /// How far the model moves a point at `radius` pixels from the centre (pixels, signed:
     /// negative towards the centre).
     pub fn shift_at(&self, radius: f64) -> f64 {
@@ -97,7 +107,8 @@ pub struct DivisionOptions {
     pub grid: usize,
     /// The search ends when its bracket is narrower than this.
     pub tolerance: f64,
-    /// Sampson error (pixels) above which a match counts as an outlier; its cost is capped there.
+    /// The least Sampson error (pixels) above which a match counts as an outlier, its cost capped
+    /// there; the threshold used is the larger of this and three times the matches' noise.
     pub inlier_px: f64,
     /// Matches per pair used (an even subsample of more): the profile costs a RANSAC and an F
     /// fit per pair and evaluation.
@@ -120,9 +131,13 @@ impl Default for DivisionOptions {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DivisionEstimate {
     pub model: Division,
-    /// Standard deviation of `lambda` from the profile's curvature and the residuals' scale;
-    /// infinite when the profile is flat (the pairs do not determine it).
+    /// Standard deviation of `lambda` from the profile's curvature and the residuals' scale,
+    /// times `pair_dispersion` where that exceeds 1; infinite when the profile is flat (the pairs
+    /// do not determine it).
     pub lambda_std: f64,
+    /// How far the pairs' own lambdas scatter about the joint one, in their own standard
+    /// deviations (the Birge ratio, sqrt(chi^2 / (P - 1))); NaN with fewer than two pairs.
+    pub pair_dispersion: f64,
     /// Root mean square Sampson error of the inliers at `lambda` (pixels), and of the same
     /// matches with no distortion removed.
     pub rms_px: f64,
@@ -139,57 +154,169 @@ fn undistorted(pair: &PairPixels, model: &Division) -> PairPixels {
     pair.0.iter().zip(&pair.1).map(|(p, q)| (model.undistort(*p), model.undistort(*q))).unzip()
 }
 
-fn sampson_errors(f: &Matrix3<f64>, (a, b): &PairPixels) -> Vec<f64> {
-    a.iter()
-        .zip(b)
-        .map(|(p, q)| sampson(f, &Vector3::new(p[0], p[1], 1.0), &Vector3::new(q[0], q[1], 1.0)).map_or(f64::INFINITY, |s| s.error().abs()))
+/// The Sampson errors of the distorted matches `pair` to `f`, the F of their points undistorted by
+/// `model` (`undistorted`), in the observed pixels: the epipolar residual's gradient is taken
+/// through the undistortion's Jacobian. Measured in undistorted pixels, errors would shrink
+/// wherever a lambda > 0 shrinks the image's edges, and the profile would prefer such a lambda
+/// on pinhole images (a rendered video: +0.079 +- 0.0004, its pairs alone 0.00-0.32).
+fn sampson_errors(f: &Matrix3<f64>, pair: &PairPixels, undistorted: &PairPixels, model: &Division) -> Vec<f64> {
+    let through = |j: [[f64; 2]; 2], g: [f64; 2]| [j[0][0] * g[0] + j[1][0] * g[1], j[0][1] * g[0] + j[1][1] * g[1]];
+    pair.0
+        .iter()
+        .zip(&pair.1)
+        .zip(undistorted.0.iter().zip(&undistorted.1))
+        .map(|((p, q), (up, uq))| {
+            let Some(s) = sampson(f, &Vector3::new(up[0], up[1], 1.0), &Vector3::new(uq[0], uq[1], 1.0)) else {
+                return f64::INFINITY;
+            };
+            // d(b^T F a)/da = F^T b (s.h), d/db = F a (s.g), then through each point's undistortion.
+            let (g, h) = s.gradients();
+            let ga = through(model.undistort_jacobian(*p), [h.x, h.y]);
+            let gb = through(model.undistort_jacobian(*q), [g.x, g.y]);
+            let norm = (ga[0] * ga[0] + ga[1] * ga[1] + gb[0] * gb[0] + gb[1] * gb[1]).sqrt();
+            if norm > 0.0 { (s.residual / norm).abs() } else { f64::INFINITY }
+        })
         .collect()
 }
 
-/// The maximum-likelihood F of matches, cut short: the profile needs its cost, not its last digits.
-fn fitted(pair: &PairPixels) -> Option<Matrix3<f64>> {
-    let opts = OptimalOptions { max_efns_iterations: 30, max_outer_iterations: 4 };
-    optimal_fundamental(&pair.0, &pair.1, &opts).ok().map(|r| r.f)
+/// The F of the distorted matches `pair` undistorted by `model` that minimises their Sampson
+/// error in the observed pixels (as [`sampson_errors`] measures it), started from `start` (a
+/// neighbouring lambda's F of the same pair) or else from the 8-point F. A warm start makes the
+/// profile continuous in lambda and cheap (EFNS refitted from scratch at each lambda jumped
+/// between solutions on short-baseline pairs); fitting in undistorted pixels instead would
+/// weight the matches unlike their noise, increasingly so with abs(lambda), and shrink the
+/// estimate towards 0 (random worlds: -0.218 estimated -0.192, +0.100 as +0.086).
+fn fitted(pair: &PairPixels, model: &Division, start: Option<&Matrix3<f64>>) -> Option<Matrix3<f64>> {
+    if pair.0.len() < 8 {
+        return None;
+    }
+    let u = undistorted(pair, model);
+    let jacobians = |points: &[[f64; 2]]| points.iter().map(|p| model.undistort_jacobian(*p)).collect::<Vec<_>>();
+    let (ji, jj) = (jacobians(&pair.0), jacobians(&pair.1));
+    let start = match start {
+        Some(f) => *f,
+        None => eight_point(&u.0, &u.1).ok()?,
+    };
+    sampson_fundamental(&u.0, &u.1, &start, Some((&ji, &jj))).ok()
 }
 
-/// The robust epipolar cost of the pairs undistorted by `lambda`: each pair's inliers found by a
-/// seeded LO-RANSAC, its F fitted to them, the squared Sampson errors capped at `tau^2`.
-/// Returns (cost, each pair's inliers as distorted matches).
-fn robust_profile(pairs: &[PairPixels], model: &Division, tau: f64) -> (f64, Vec<PairPixels>) {
-    let ransac = RansacOptions { threshold: tau, refine: false, ..Default::default() };
+/// The matches of `pair` where `mask` is set.
+fn pick(pair: &PairPixels, mask: &[bool]) -> PairPixels {
+    mask.iter().zip(pair.0.iter().zip(&pair.1)).filter(|(k, _)| **k).map(|(_, (x, y))| (*x, *y)).unzip()
+}
+
+/// One pair's state along the profile: its inliers and their F (None: it could not be fitted).
+#[derive(Clone)]
+struct PairFit {
+    inliers: Vec<bool>,
+    f: Option<Matrix3<f64>>,
+}
+
+/// The robust epipolar cost of the pairs undistorted by `lambda`: each pair's F fitted to the
+/// inliers of `start`, from its F, its inliers re-selected by their Sampson errors and the F
+/// refitted to them, the squared errors capped at `tau^2` (a pair that cannot be fitted costs
+/// `tau^2` a match). Returns (cost, each pair's fit). Starting from a neighbouring lambda's
+/// fits rather than a RANSAC per evaluation makes the cost a deterministic, nearly continuous
+/// function of lambda: the RANSACs' random shortfalls made it jump by up to 40 % between
+/// neighbouring lambdas.
+fn robust_profile(pairs: &[PairPixels], model: &Division, tau: f64, start: &[PairFit]) -> (f64, Vec<PairFit>) {
     let mut cost = 0.0;
-    let mut kept = Vec::with_capacity(pairs.len());
+    let mut fits = Vec::with_capacity(pairs.len());
+    for (pair, from) in pairs.iter().zip(start) {
+        let u = undistorted(pair, model);
+        let mut fit = from.clone();
+        let mut errors = None;
+        for _ in 0..2 {
+            let Some(f) = fitted(&pick(pair, &fit.inliers), model, fit.f.as_ref()) else {
+                (fit.f, errors) = (None, None);
+                break;
+            };
+            let e = sampson_errors(&f, pair, &u, model);
+            fit = PairFit { inliers: e.iter().map(|e| *e < tau).collect(), f: Some(f) };
+            errors = Some(e);
+        }
+        cost += errors.map_or(tau * tau * pair.0.len() as f64, |e| e.iter().map(|e| e.min(tau).powi(2)).sum::<f64>());
+        fits.push(fit);
+    }
+    (cost, fits)
+}
+
+/// Where the profile's robust phase starts at `model`: each pair's F by a seeded LO-RANSAC on
+/// its matches undistorted by `model` (threshold `least`), the outlier threshold `max(least, 3
+/// sigma)` with `sigma` the matches' noise (1.4826 times the median absolute Sampson error under
+/// those F's, robust to fewer than half outliers), and each pair's inliers re-selected by it.
+/// A threshold near the noise would truncate the inliers' errors, and the inliers selected at
+/// one lambda would pull the profile towards it (random worlds at 1.1-1.8 px of noise and the
+/// 1.5 px default: errors of 4-9 standard deviations). A pair RANSAC cannot fit starts with every
+/// match and no F.
+fn start_fits(pairs: &[PairPixels], model: &Division, least: f64) -> (Vec<PairFit>, f64) {
+    let ransac = RansacOptions { threshold: least, refine: false, ..Default::default() };
+    let mut fits = Vec::with_capacity(pairs.len());
+    let mut errors = Vec::with_capacity(pairs.len());
     for pair in pairs {
         let u = undistorted(pair, model);
-        let Ok(r) = find_fundamental(&u.0, &u.1, &ransac) else { continue };
-        let pick = |p: &PairPixels| -> PairPixels {
-            r.inliers.iter().zip(p.0.iter().zip(&p.1)).filter(|(k, _)| **k).map(|(_, (x, y))| (*x, *y)).unzip()
-        };
-        let Some(f) = fitted(&pick(&u)) else { continue };
-        let errors = sampson_errors(&f, &u);
-        cost += errors.iter().map(|e| e.min(tau).powi(2)).sum::<f64>();
-        let inliers: PairPixels =
-            errors.iter().zip(pair.0.iter().zip(&pair.1)).filter(|(e, _)| **e < tau).map(|(_, (x, y))| (*x, *y)).unzip();
-        kept.push(inliers);
+        match find_fundamental(&u.0, &u.1, &ransac) {
+            Ok(r) => {
+                errors.push(Some(sampson_errors(&r.f, pair, &u, model)));
+                fits.push(PairFit { inliers: r.inliers, f: Some(r.f) });
+            }
+            Err(_) => {
+                errors.push(None);
+                fits.push(PairFit { inliers: vec![true; pair.0.len()], f: None });
+            }
+        }
     }
-    (cost, kept)
+    let mut pooled: Vec<f64> = errors.iter().flatten().flatten().copied().filter(|e| e.is_finite()).collect();
+    if pooled.is_empty() {
+        return (fits, least);
+    }
+    let mid = pooled.len() / 2;
+    let median = *pooled.select_nth_unstable_by(mid, f64::total_cmp).1;
+    let tau = least.max(3.0 * 1.4826 * median);
+    for (fit, e) in fits.iter_mut().zip(errors) {
+        if let Some(e) = e {
+            fit.inliers = e.iter().map(|e| *e < tau).collect();
+        }
+    }
+    (fits, tau)
 }
 
-/// The epipolar cost of fixed inlier sets undistorted by `lambda`, each pair's F refitted:
-/// smooth in `lambda` (no match enters or leaves). Returns (sum of squared Sampson errors, matches).
-fn inlier_profile(inliers: &[PairPixels], model: &Division) -> (f64, usize) {
-    let (mut cost, mut n) = (0.0, 0);
-    for pair in inliers {
-        let u = undistorted(pair, model);
-        if u.0.len() < 8 {
-            continue;
-        }
-        let Some(f) = fitted(&u) else { continue };
-        cost += sampson_errors(&f, &u).iter().map(|e| e * e).sum::<f64>();
-        n += u.0.len();
-    }
-    (cost, n)
+/// The epipolar cost of fixed inlier sets undistorted by `lambda`, each pair's F refitted from
+/// its `start`: smooth in `lambda` (no match enters or leaves). Returns each pair's (sum of
+/// squared Sampson errors, matches), (0, 0) for a pair that cannot be fitted.
+fn inlier_profile(inliers: &[PairPixels], start: &[Option<Matrix3<f64>>], model: &Division) -> Vec<(f64, usize)> {
+    inliers
+        .iter()
+        .zip(start)
+        .map(|(pair, from)| {
+            match fitted(pair, model, from.as_ref()) {
+                Some(f) => (sampson_errors(&f, pair, &undistorted(pair, model), model).iter().map(|e| e * e).sum::<f64>(), pair.0.len()),
+                None => (0.0, 0),
+            }
+        })
+        .collect()
 }
+
+fn total(costs: &[(f64, usize)]) -> (f64, usize) {
+    costs.iter().fold((0.0, 0), |(c, n), (ck, nk)| (c + ck, n + nk))
+}
+
+/// The minimum and the variance of a least-squares cost from its values at `lambda + k h`, k = -2..2:
+/// the parabola through them (linear coefficient `sum k c_k / 10`, quadratic `sum (k^2 - 2) c_k / 14`),
+/// the variance `sigma^2 / J^T J` with `J^T J` half the curvature and `sigma^2 = c_0 / dof`.
+/// None where the parabola is not convex.
+fn parabola(costs: [f64; 5], lambda: f64, h: f64, dof: f64) -> Option<(f64, f64)> {
+    let ks = [-2.0, -1.0, 0.0, 1.0, 2.0];
+    let linear = ks.iter().zip(costs).map(|(k, c)| k * c).sum::<f64>() / 10.0;
+    let quadratic = ks.iter().zip(costs).map(|(k, c)| (k * k - 2.0) * c).sum::<f64>() / 14.0;
+    (quadratic > 0.0).then(|| (lambda - h * linear / (2.0 * quadratic), costs[2] / dof * h * h / quadratic))
+}
+
+/// Restarts of the robust search from its own answer, at most (each a RANSAC per pair and a
+/// golden section): each recovers 60-80 % of what is left (random worlds), so four leave a few
+/// per cent of it. More do not help where the robust cost has minima ~0.01 apart (forward
+/// motion: twelve restarts cycled between -0.235, -0.244 and -0.256 for a true -0.239).
+const MAX_RESTARTS: usize = 4;
 
 /// Golden-section minimum of `cost` in `[a, b]` to `tolerance`.
 fn golden(mut cost: impl FnMut(f64) -> f64, (mut a, mut b): (f64, f64), tolerance: f64) -> f64 {
@@ -283,42 +410,95 @@ pub fn estimate_division(
             format!("no pair has 16 matches (the most: {most})"),
         ));
     }
-    let tau = opts.inlier_px;
     let model = |lambda: f64| Division { lambda, centre, scale };
     let mut evaluations = 0;
-    // 1. Where the robust cost is least: a grid, then a golden section between the best's neighbours.
-    let step = (hi - lo) / (opts.grid - 1) as f64;
-    let mut robust = |lambda: f64| {
+    // 1. Where the robust cost is least: a grid swept outwards from lambda = 0 (each point
+    // starting from its inner neighbour's fits, so that a strong distortion's inliers grow in as
+    // the sweep nears it), then a golden section between the best's neighbours.
+    let (raw, mut tau) = start_fits(&used, &model(0.0), opts.inlier_px);
+    let grid: Vec<f64> = (0..opts.grid).map(|k| lo + (hi - lo) * k as f64 / (opts.grid - 1) as f64).collect();
+    let centre_k = (0..grid.len()).min_by(|&a, &b| grid[a].abs().total_cmp(&grid[b].abs())).unwrap_or(0);
+    let mut scan: Vec<Option<(f64, Vec<PairFit>)>> = vec![None; grid.len()];
+    let outwards = (centre_k..grid.len())
+        .map(|k| (k, k.checked_sub(1).filter(|_| k > centre_k)))
+        .chain((0..centre_k).rev().map(|k| (k, Some(k + 1))));
+    for (k, inner) in outwards {
+        let start = inner.and_then(|i| scan[i].as_ref()).map_or(&raw, |(_, fits)| fits);
+        scan[k] = Some(robust_profile(&used, &model(grid[k]), tau, start));
         evaluations += 1;
-        robust_profile(&used, &model(lambda), tau).0
-    };
-    let scan: Vec<(f64, f64)> = (0..opts.grid).map(|k| lo + step * k as f64).map(|l| (l, robust(l))).collect();
-    let best = scan.iter().min_by(|x, y| x.1.total_cmp(&y.1)).map_or(0.0, |b| b.0);
-    let coarse = golden(&mut robust, ((best - step).max(lo), (best + step).min(hi)), 10.0 * opts.tolerance);
+    }
+    let scan: Vec<(f64, Vec<PairFit>)> = scan.into_iter().flatten().collect();
+    let best = (0..grid.len()).min_by(|&a, &b| scan[a].0.total_cmp(&scan[b].0)).unwrap_or(centre_k);
+    let step = (hi - lo) / (opts.grid - 1) as f64;
+    let bracket = |l: f64| ((l - step).max(lo), (l + step).min(hi));
+    let mut best_fits = scan[best].1.clone();
+    let mut coarse = golden(
+        |l| {
+            evaluations += 1;
+            robust_profile(&used, &model(l), tau, &best_fits).0
+        },
+        bracket(grid[best]),
+        10.0 * opts.tolerance,
+    );
+    // The inliers a pair keeps depend on the lambda whose RANSAC chose them, and pull the minimum
+    // back towards it: from 0, random worlds with outliers gave 80-90 % of a strong distortion
+    // (-0.218 as -0.194). So the search restarts from its own answer, each RANSAC on the points
+    // undistorted by it, until the answer stays put.
+    let mut restart = 0.0;
+    for _ in 0..MAX_RESTARTS {
+        if (coarse - restart).abs() <= 10.0 * opts.tolerance {
+            break;
+        }
+        restart = coarse;
+        (best_fits, tau) = start_fits(&used, &model(restart), opts.inlier_px);
+        coarse = golden(
+            |l| {
+                evaluations += 1;
+                robust_profile(&used, &model(l), tau, &best_fits).0
+            },
+            bracket(restart),
+            10.0 * opts.tolerance,
+        );
+    }
     // 2. Its inliers held, the smooth least-squares cost gives lambda and, by its curvature, the
     // standard deviation (a capped cost's jumps as matches enter and leave would pass for curvature).
-    let (_, inliers) = robust_profile(&used, &model(coarse), tau);
+    let (_, fits) = robust_profile(&used, &model(coarse), tau, &best_fits);
+    let inliers: Vec<PairPixels> = used.iter().zip(&fits).map(|(pair, fit)| pick(pair, &fit.inliers)).collect();
+    let starts: Vec<Option<Matrix3<f64>>> = fits.iter().map(|fit| fit.f).collect();
     evaluations += 1;
     let mut fixed = |lambda: f64| {
         evaluations += 1;
-        inlier_profile(&inliers, &model(lambda))
+        inlier_profile(&inliers, &starts, &model(lambda))
     };
-    let lambda = golden(|l| fixed(l).0, (coarse - 100.0 * opts.tolerance, coarse + 100.0 * opts.tolerance), opts.tolerance);
-    let (c0, n) = fixed(lambda);
-    // A least-squares parabola through five points: for abscissae -2..2 its quadratic
-    // coefficient is sum (k^2 - 2) c_k / 14.
+    let lambda = golden(|l| total(&fixed(l)).0, (coarse - 100.0 * opts.tolerance, coarse + 100.0 * opts.tolerance), opts.tolerance);
     let h = 50.0 * opts.tolerance;
-    let quadratic = [-2.0f64, -1.0, 1.0, 2.0].iter().map(|&k| (k * k - 2.0) * fixed(lambda + k * h).0).sum::<f64>() - 2.0 * c0;
-    let curvature = 2.0 * quadratic / 14.0 / (h * h);
-    let (c_pinhole, _) = fixed(0.0);
-    let dof = n.saturating_sub(7 * inliers.len() + 1).max(1) as f64;
-    // Near the minimum, sum e^2 ~ c0 + J^T J (l - l0)^2, J^T J = curvature / 2: var = sigma^2 / J^T J.
-    let lambda_std = if curvature > 0.0 { (2.0 * (c0 / dof) / curvature).sqrt() } else { f64::INFINITY };
+    let stencil: Vec<Vec<(f64, usize)>> = (-2..=2).map(|k| fixed(lambda + k as f64 * h)).collect();
+    let (c0, n) = total(&stencil[2]);
+    let (c_pinhole, _) = total(&fixed(0.0));
+    let dof = |n: usize, pairs: usize| n.saturating_sub(7 * pairs + 1).max(1) as f64;
+    let joint = parabola(std::array::from_fn(|k| total(&stencil[k]).0), lambda, h, dof(n, inliers.len()));
+    // Each pair's own minimum and variance from the same evaluations: the pairs of one lens must
+    // agree on it. Their scatter about the joint lambda beyond their variances (the Birge ratio,
+    // sqrt(chi^2 / (P - 1))) is what the joint curvature cannot see (a bias that differs by pair:
+    // forward motion, few planes) and inflates the joint standard deviation.
+    let own: Vec<(f64, f64)> = (0..inliers.len())
+        .filter_map(|p| {
+            let (_, np) = stencil[2][p];
+            (np > 0).then(|| parabola(std::array::from_fn(|k| stencil[k][p].0), lambda, h, dof(np, 1))).flatten()
+        })
+        .collect();
+    let pair_dispersion = if own.len() >= 2 {
+        (own.iter().map(|(l, var)| (l - lambda).powi(2) / var).sum::<f64>() / (own.len() - 1) as f64).sqrt()
+    } else {
+        f64::NAN
+    };
+    let lambda_std = joint.map_or(f64::INFINITY, |(_, var)| var.sqrt() * pair_dispersion.max(1.0));
     let rms = |c: f64| if n > 0 { (c / n as f64).sqrt() } else { f64::NAN };
-    let inliers_pinhole = robust_profile(&used, &model(0.0), tau).1.iter().map(|p| p.0.len()).sum();
+    let inliers_pinhole = robust_profile(&used, &model(0.0), tau, &raw).1.iter().map(|fit| fit.inliers.iter().filter(|k| **k).count()).sum();
     Ok(DivisionEstimate {
         model: model(lambda),
         lambda_std,
+        pair_dispersion,
         rms_px: rms(c0),
         rms_px_pinhole: rms(c_pinhole),
         inliers: n,

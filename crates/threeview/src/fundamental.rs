@@ -310,7 +310,7 @@ pub fn optimal_fundamental(points_i: &[[f64; 2]], points_j: &[[f64; 2]], opts: &
         theta = vec9(&(ti_inv.transpose() * initial.transpose() * tj_inv)).normalize();
     }
     if !converged {
-        theta = sampson_lm(&xs, &xps, &theta).ok_or(Error::NotConverged {
+        theta = sampson_lm(&xs, &xps, &theta, None).ok_or(Error::NotConverged {
             stage: "EFNS fundamental matrix and its Levenberg-Marquardt fallback",
             iterations: efns_total,
         })?;
@@ -337,6 +337,61 @@ pub fn optimal_fundamental(points_i: &[[f64; 2]], points_j: &[[f64; 2]], opts: &
     })
 }
 
+/// Per match, the Jacobians (2x2, row-major) of image i's and image j's points with respect to
+/// the observed pixels they were computed from (an undistortion's), so that the Sampson error
+/// is measured where the noise is.
+pub type PointJacobians<'a> = (&'a [[[f64; 2]; 2]], &'a [[[f64; 2]; 2]]);
+
+/// The rank-2 F (OpenCV convention, unit norm) that minimises the Sampson error of the matches,
+/// by [`sampson_lm`]'s Levenberg-Marquardt started from `start` (a rank-2 F of the same
+/// matches): the fit of a family of nearby problems, each started from its neighbour's answer,
+/// that changes continuously with them (the lens profile of `distortion`). With `jacobians` the
+/// error is the observations' (the gradient taken through them). Errors: too few matches (8), a
+/// start that is not a finite nonzero matrix, or Jacobians not one per point.
+pub fn sampson_fundamental(
+    points_i: &[[f64; 2]],
+    points_j: &[[f64; 2]],
+    start: &Matrix3<f64>,
+    jacobians: Option<PointJacobians<'_>>,
+) -> Result<Matrix3<f64>> {
+    if points_i.len() != points_j.len() || points_i.len() < 8 {
+        return Err(Error::TooFewMatches { pair: (0, 1), got: points_i.len().min(points_j.len()), needed: 8 });
+    }
+    let n = points_i.len() as f64;
+    let centroid = |p: &[[f64; 2]]| p.iter().fold((0.0, 0.0), |(a, b), q| (a + q[0] / n, b + q[1] / n));
+    let (ci, cj) = (centroid(points_i), centroid(points_j));
+    let spread = points_i
+        .iter()
+        .map(|p| (p[0] - ci.0).powi(2) + (p[1] - ci.1).powi(2))
+        .chain(points_j.iter().map(|p| (p[0] - cj.0).powi(2) + (p[1] - cj.1).powi(2)))
+        .sum::<f64>()
+        / (2.0 * n);
+    let s = spread.sqrt().max(f64::MIN_POSITIVE);
+    // One common scale keeps the Sampson error's two images weighted alike.
+    let ti = Matrix3::new(1.0 / s, 0.0, -ci.0 / s, 0.0, 1.0 / s, -ci.1 / s, 0.0, 0.0, 1.0);
+    let tj = Matrix3::new(1.0 / s, 0.0, -cj.0 / s, 0.0, 1.0 / s, -cj.1 / s, 0.0, 0.0, 1.0);
+    let xs: Vec<Vector3<f64>> = points_i.iter().map(|p| ti * Vector3::new(p[0], p[1], 1.0)).collect();
+    let xps: Vec<Vector3<f64>> = points_j.iter().map(|p| tj * Vector3::new(p[0], p[1], 1.0)).collect();
+    let (ti_inv, tj_inv) = (Matrix3::new(s, 0.0, ci.0, 0.0, s, ci.1, 0.0, 0.0, 1.0), Matrix3::new(s, 0.0, cj.0, 0.0, s, cj.1, 0.0, 0.0, 1.0));
+    // The paper's orientation in the normalised frame, as optimal_fundamental's.
+    let start = ti_inv.transpose() * start.transpose() * tj_inv;
+    if !(start.iter().all(|v| v.is_finite()) && start.norm() > 0.0) {
+        return Err(Error::invalid("start", "is not a finite nonzero matrix"));
+    }
+    if jacobians.is_some_and(|(ji, jj)| ji.len() != points_i.len() || jj.len() != points_j.len()) {
+        return Err(Error::invalid("jacobians", "need one per point"));
+    }
+    let theta = sampson_lm(&xs, &xps, &vec9(&start).normalize(), jacobians)
+        .ok_or(Error::NotConverged { stage: "Sampson fundamental matrix", iterations: 0 })?;
+    let f = tj.transpose() * mat9(&theta).transpose() * ti;
+    Ok(f / f.norm())
+}
+
+/// `J^T g` of a 2x2 `J` (row-major) and a 2-vector.
+fn transposed_times(j: &[[f64; 2]; 2], g: [f64; 2]) -> [f64; 2] {
+    [j[0][0] * g[0] + j[1][0] * g[1], j[0][1] * g[0] + j[1][1] * g[1]]
+}
+
 /// A rank-2 F as `U diag(1, s, 0) V^T` (U, V rotations) and its Sampson residuals.
 #[derive(Clone)]
 struct RankTwo {
@@ -350,6 +405,8 @@ struct RankTwo {
 struct SampsonFit<'a> {
     xs: &'a [Vector3<f64>],
     xps: &'a [Vector3<f64>],
+    /// Each match's [`PointJacobians`], None: the points are the observations.
+    jacobians: Option<PointJacobians<'a>>,
 }
 
 impl SampsonFit<'_> {
@@ -362,7 +419,23 @@ impl SampsonFit<'_> {
         // Paper orientation `x^T F x' = 0`: the match (x', x) of `b^T F a`. A match where the
         // error is undefined (at both epipoles) has no residual: it neither pulls nor blocks a step.
         let f = Self::build(&u, &vt, s2);
-        let residuals = self.xs.iter().zip(self.xps).map(|(x, xp)| sampson(&f, xp, x).map_or(0.0, |s| s.error())).collect();
+        let residuals = self
+            .xs
+            .iter()
+            .zip(self.xps)
+            .enumerate()
+            .map(|(k, (x, xp))| match (sampson(&f, xp, x), self.jacobians) {
+                (None, _) => 0.0,
+                (Some(s), None) => s.error(),
+                (Some(s), Some((ji, jj))) => {
+                    // d/dx (x^T F x') = F x' (s.g), d/dx' = F^T x (s.h), then through each Jacobian.
+                    let (g, h) = s.gradients();
+                    let (a, b) = (transposed_times(&ji[k], [g.x, g.y]), transposed_times(&jj[k], [h.x, h.y]));
+                    let n2 = a[0] * a[0] + a[1] * a[1] + b[0] * b[0] + b[1] * b[1];
+                    if n2 > 0.0 { s.residual / n2.sqrt() } else { 0.0 }
+                }
+            })
+            .collect();
         RankTwo { u, vt, s2, residuals }
     }
 
@@ -418,7 +491,7 @@ impl lm::Problem<U7> for SampsonFit<'_> {
 /// Jacobian; Marquardt's damping `H_kk (1 + mu) + 1e-15` from 1e-3, times 0.3 after an
 /// accepted step, times 10 after a rejected one, 20 tries per iteration. The fallback of
 /// [`optimal_fundamental`].
-fn sampson_lm(xs: &[Vector3<f64>], xps: &[Vector3<f64>], start: &V9) -> Option<V9> {
+fn sampson_lm(xs: &[Vector3<f64>], xps: &[Vector3<f64>], start: &V9, jacobians: Option<PointJacobians<'_>>) -> Option<V9> {
     let svd = mat9(start).svd(true, true);
     let (mut u, mut vt) = (svd.u?, svd.v_t?);
     let sv = svd.singular_values;
@@ -432,7 +505,7 @@ fn sampson_lm(xs: &[Vector3<f64>], xps: &[Vector3<f64>], start: &V9) -> Option<V
     if vt.determinant() < 0.0 {
         vt = -vt;
     }
-    let problem = SampsonFit { xs, xps };
+    let problem = SampsonFit { xs, xps, jacobians };
     let schedule = lm::Schedule { initial: 1e-3, decrease: 0.3, min: 1e-12, increase: 10.0, max: f64::INFINITY, max_tries: 20 };
     let options = lm::Options { max_iterations: 200, method: lm::Method::Marquardt { damping: lm::Damping::Multiplied { epsilon: 1e-15 }, schedule } };
     let fit = lm::minimise(&problem, problem.rank_two(u, vt, sv[1] / sv[0]), &options).params;
@@ -448,7 +521,7 @@ mod tests {
     fn a_match_at_both_epipoles_has_no_residual_in_the_sampson_fallback() {
         // F = diag(1, 0.5, 0): both epipoles at (0, 0, 1).
         let (xs, xps) = ([Vector3::z(), Vector3::new(0.3, -0.2, 1.0)], [Vector3::z(), Vector3::new(-0.1, 0.4, 1.0)]);
-        let fit = SampsonFit { xs: &xs, xps: &xps };
+        let fit = SampsonFit { xs: &xs, xps: &xps, jacobians: None };
         let p = fit.rank_two(Matrix3::identity(), Matrix3::identity(), 0.5);
         assert_eq!(p.residuals[0], 0.0);
         assert!(p.residuals[1].abs() > 0.01, "{:?}", p.residuals);

@@ -37,6 +37,12 @@ impl Sampson {
         self.residual / self.gradient_sq.sqrt()
     }
 
+    /// `(F a, F^T b)`: the residual's gradients with respect to `b` and `a` (first two entries).
+    #[inline]
+    pub fn gradients(&self) -> (Vector3<f64>, Vector3<f64>) {
+        (self.g, self.h)
+    }
+
     /// The squared error, `residual^2 / gradient_sq` (RANSAC's scores and thresholds).
     #[inline]
     pub fn squared(&self) -> f64 {

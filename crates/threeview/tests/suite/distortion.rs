@@ -104,6 +104,36 @@ fn noisy_matches_with_outliers_give_lambda_within_its_uncertainty() {
 }
 
 #[test]
+fn noise_above_the_least_threshold_leaves_the_stated_uncertainty_honest() {
+    // At 1.5 px the default threshold (1.5 px) would cut the inliers' errors at one sigma.
+    let mut z2 = Vec::new();
+    for seed in 50..58 {
+        let lambda = -0.12 + 0.03 * (seed - 50) as f64;
+        let est = estimate(&distorted_pairs(seed, &lens(lambda), 1.5, 0.1), &DivisionOptions::default());
+        let z = (est.model.lambda - lambda) / est.lambda_std;
+        assert!(z.abs() < 4.0, "seed {seed}: lambda {} for {lambda}, {z:.1} sd ({est:?})", est.model.lambda);
+        z2.push(z * z);
+    }
+    // Honest, not merely loose: the mean z^2 of an honest sd is ~1.
+    let mean = z2.iter().sum::<f64>() / z2.len() as f64;
+    assert!(mean > 0.05 && mean < 4.0, "mean z^2 {mean}");
+}
+
+#[test]
+fn pairs_that_disagree_inflate_the_uncertainty() {
+    let mut pairs = distorted_pairs(60, &lens(-0.10), 0.3, 0.0);
+    let agreeing = estimate(&pairs, &DivisionOptions::default());
+    assert!(agreeing.pair_dispersion < 3.0, "{agreeing:?}");
+    // One pair from a pinhole camera among two of a strong barrel: no lens explains all three.
+    pairs[2] = distorted_pairs(61, &lens(0.0), 0.3, 0.0).swap_remove(2);
+    let mixed = estimate(&pairs, &DivisionOptions::default());
+    assert!(mixed.pair_dispersion > 5.0, "{mixed:?}");
+    // The standard deviation grows with the dispersion, as far as the truths' spread.
+    assert!(mixed.lambda_std > 3.0 * agreeing.lambda_std, "{agreeing:?} {mixed:?}");
+    assert!(mixed.lambda_std > 0.01, "{mixed:?}");
+}
+
+#[test]
 fn a_pinhole_camera_gives_no_distortion() {
     let est = estimate(
         &distorted_pairs(30, &lens(0.0), 0.5, 0.1),

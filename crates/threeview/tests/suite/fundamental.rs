@@ -3,7 +3,7 @@
 use crate::common::*;
 use nalgebra::Matrix3;
 use threeview::correction::correct_two_view;
-use threeview::fundamental::{eight_point, optimal_fundamental, OptimalOptions};
+use threeview::fundamental::{eight_point, optimal_fundamental, sampson_fundamental, OptimalOptions};
 
 /// Aligns sign and returns the Frobenius distance of two unit-norm matrices.
 fn dist(a: &Matrix3<f64>, b: &Matrix3<f64>) -> f64 {
@@ -80,4 +80,32 @@ fn the_levenberg_marquardt_fallback_takes_over_when_efns_is_cut_short() {
         // Sampson minimum vs reprojection minimum: equal to first order.
         assert!(cut.rms_px <= full.rms_px * 1.001, "fallback {} vs EFNS {}", cut.rms_px, full.rms_px);
     }
+}
+
+#[test]
+fn the_sampson_fit_reaches_the_exact_f_from_a_nearby_start_and_the_ml_one_on_noise() {
+    let mut r = rng(54);
+    for seed in 0..20 {
+        let scene = default_scene(seed);
+        let truth = scene.fundamental(0, 1);
+        let (a, b) = scene.matches(0, 1, 0.0, &mut r);
+        let start = eight_point(&a, &b).unwrap() + Matrix3::from_fn(|i, j| 1e-4 * ((3 * i + j) as f64 - 4.0)) * truth.norm();
+        let f = sampson_fundamental(&a, &b, &start, None).unwrap();
+        assert!(dist(&f, &truth) < 1e-9, "seed {seed}: {:.2e}", dist(&f, &truth));
+        assert!(f.determinant().abs() < 1e-12);
+        let (a, b) = scene.matches(0, 1, 1.0, &mut r);
+        let ml = optimal_fundamental(&a, &b, &OptimalOptions::default()).unwrap();
+        let fit = sampson_fundamental(&a, &b, &eight_point(&a, &b).unwrap(), None).unwrap();
+        // The Sampson minimum and the reprojection minimum agree to first order.
+        assert!(reprojection_rms(&fit, &a, &b) <= ml.rms_px * 1.001, "seed {seed}");
+    }
+}
+
+#[test]
+fn the_sampson_fit_refuses_few_matches_and_a_bad_start() {
+    let scene = default_scene(1);
+    let (a, b) = scene.matches(0, 1, 0.0, &mut rng(55));
+    assert!(matches!(sampson_fundamental(&a[..7], &b[..7], &scene.fundamental(0, 1), None), Err(threeview::Error::TooFewMatches { .. })));
+    assert!(matches!(sampson_fundamental(&a, &b, &Matrix3::zeros(), None), Err(threeview::Error::InvalidInput { .. })));
+    assert!(matches!(sampson_fundamental(&a, &b, &Matrix3::from_element(f64::NAN), None), Err(threeview::Error::InvalidInput { .. })));
 }

@@ -6,8 +6,8 @@ that the focal length does not change and map one camera. Writes docs/zoom_video
 The videos (``threeview.sfm.synthetic.zoom_video``: a camera walking through a textured room
 while its focal length ramps 700 -> 1400 px, holds, ramps back to 900 px; the fixed one at
 900 px) are rendered once and cached as lossless FFV1 AVIs under CACHE. Every run maps with
-SIMPLE_PINHOLE: the renderer has no lens distortion (and threeview's lens stage, left to it,
-finds a spurious one on a fixed-focal rendered video, whose removal biases every focal length).
+SIMPLE_PINHOLE: the renderer has no lens distortion (the lens stage still runs and reports
+what it finds).
 pycolmap: SIFT as its defaults, sequential matching of the next 8 frames (threeview's window),
 incremental mapping of one model.
 

@@ -109,13 +109,14 @@ def test_serial_batch_writes_each_job_and_records_the_typed_failure(serial_run):
         for name in ("reconstruction.json", "points.ply", "matches.png", "reconstruction.html", "colmap/refined/cameras.bin"):
             assert (folder / name).stat().st_size > 0, name
         assert len(r["focal_lengths"]) == 3 and r["refined"] and r["rms_px"] < 2
+        assert r["camera_model"] == "SIMPLE_PINHOLE" and r["distortion"] is None  # the three-image default
         assert json.loads((folder / "job.json").read_text()) | {"skipped": False} == r
     assert rows[2]["error"] == "TooFewMatchesError" and "pair (0, 1)" in rows[2]["message"]
     assert json.loads((out / "jobs" / "blank" / "job.json").read_text())["error"] == "TooFewMatchesError"
     summary = json.loads((out / "summary.json").read_text())
     assert summary == rows
     csv_rows = (out / "summary.csv").read_text().splitlines()
-    assert csv_rows[0].startswith("job,status,focal_lengths") and len(csv_rows) == 4
+    assert csv_rows[0].startswith("job,status,focal_lengths,camera_model,distortion") and len(csv_rows) == 4
     assert not list((out / "jobs").glob(".*"))
 
 

@@ -109,3 +109,13 @@ def test_lens_groups_split_sizes_and_exif_focal_lengths():
     sizes = [(100, 80)] * 3 + [(80, 100)]
     assert lens_groups(sizes) == [[0, 1, 2], [3]]
     assert lens_groups(sizes, [50.0, 50.0, 70.0, None]) == [[0, 1], [2], [3]]
+
+
+def test_distortion_terms_are_the_params_beyond_the_pinhole():
+    from threeview.lens import distortion_terms
+
+    assert distortion_terms("SIMPLE_PINHOLE", [500.0, 320.0, 240.0]) == {}
+    assert distortion_terms("SIMPLE_RADIAL", [500.0, 320.0, 240.0, -0.05]) == {"k": -0.05}
+    assert distortion_terms("OPENCV", [500, 501, 320, 240, 0.1, 0.2, 0.3, 0.4]) == {"k1": 0.1, "k2": 0.2, "p1": 0.3, "p2": 0.4}
+    with pytest.raises(InvalidInputError, match="camera_model"):
+        distortion_terms("FISHEYE9", [1.0])

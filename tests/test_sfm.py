@@ -93,6 +93,9 @@ def test_sfm_model_loads_in_pycolmap(run):
     assert model.num_points3D() > 100
     for name in ("points.ply", "reconstruction.html", "focal_estimates.png", "report.json"):
         assert (out / name).stat().st_size > 0
+    # Each camera is named with its mapped model and params (the lens's distortion).
+    cam = next(iter(model.cameras.values()))
+    assert f'"camera 0 ({cam.model.name} ' in (out / "reconstruction.html").read_text()
 
 
 def test_a_two_process_cluster_gives_the_serial_view_graph_triplets_and_calibrations(run, image_set, tmp_path):

@@ -36,8 +36,8 @@ from .options import ReconstructOptions
 
 JOB_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
 KNOWN_FIELDS = {"job", "image0", "image1", "image2", "images", "mask", "cx", "cy", "principal_point", "focal_prior", "known_focal"}
-SUMMARY_FIELDS = ("job", "status", "focal_lengths", "refined", "reliable", "reasons", "rms_px", "points", "error", "message",
-                  "seconds", "worker")
+SUMMARY_FIELDS = ("job", "status", "focal_lengths", "camera_model", "distortion", "refined", "reliable", "reasons", "rms_px",
+                  "points", "error", "message", "seconds", "worker")
 
 
 @dataclass(frozen=True)
@@ -187,11 +187,18 @@ def _reconstruct(job: Job, settings: Settings):
 
 
 def _result_fields(rec) -> dict:
+    from .lens import distortion_terms
+    from .report import initial_models
+
     cameras = rec.refinement.cameras if rec.refinement is not None else rec.points.cameras
+    models = rec.refinement.camera_models if rec.refinement is not None else initial_models(rec)
+    # Each camera's distortion terms as "name=value" (none for a pinhole model).
+    distortion = [", ".join(f"{n}={v:.6g}" for n, v in distortion_terms(m, p).items()) for m, p in models]
     reasons = list(rec.unreliable_reasons)
     if rec.refinement is not None:
         reasons += list(rec.refinement.warnings)
-    return {"focal_lengths": [float(c.focal_length) for c in cameras], "refined": rec.refinement is not None,
+    return {"focal_lengths": [float(c.focal_length) for c in cameras], "camera_model": rec.camera_model,
+            "distortion": distortion if any(distortion) else None, "refined": rec.refinement is not None,
             "reliable": bool(rec.initial_reliable), "reasons": reasons,
             "rms_px": None if rec.refinement is None else float(rec.refinement.final_rms_px),
             "points": int(rec.refinement.kept.sum() if rec.refinement is not None else rec.points.converged.sum())}

@@ -142,6 +142,13 @@ def estimate_lens(pairs, image_size, principal_point, inlier_px: float = 1.5) ->
     return _core.estimate_division_model(pairs, (cx, cy), 0.5 * float(np.hypot(w, h)), float(inlier_px))
 
 
+def distortion_terms(model: str, params) -> dict[str, float]:
+    """The distortion terms of a COLMAP camera of ``model`` among its ``params`` (COLMAP's
+    order), by their names in ``CAMERA_MODELS``: {} for a pinhole."""
+    names = CAMERA_MODELS[check_camera_model(model)]
+    return {n: float(v) for n, v in zip(names, params) if n not in ("f", "fx", "fy", "cx", "cy")}
+
+
 def colmap_params(model: str, focal_length: float, principal_point_colmap, k1: float = 0.0) -> list[float]:
     """The parameters of a COLMAP camera of ``model`` (COLMAP's order) from a focal length, a
     principal point in COLMAP's pixels and the first radial term where the model has one (a

@@ -159,7 +159,8 @@ def plot_zoom(path: Path, zoom, report: dict) -> Path:
 
 
 def write_model_outputs(out: Path, model, names, image_sizes) -> list[Path]:
-    """points.ply and reconstruction.html of a pycolmap.Reconstruction."""
+    """points.ply and reconstruction.html of a pycolmap.Reconstruction (each camera named with
+    its COLMAP model and params: the lens's distortion with the focal length)."""
     from ..cameras import Camera
     from ..plots import write_html
 
@@ -167,7 +168,7 @@ def write_model_outputs(out: Path, model, names, image_sizes) -> list[Path]:
     rgb = np.array([p.color for p in model.points3D.values()], np.uint8).reshape(-1, 3)
     files = [write_ply(out / "points.ply", xyz, rgb)]
     by_name = {im.name: im for im in model.images.values() if im.has_pose}
-    cams, sizes = [], []
+    cams, sizes, models = [], [], []
     for name, size in zip(names, image_sizes):
         if name in by_name:
             im = by_name[name]
@@ -176,8 +177,9 @@ def write_model_outputs(out: Path, model, names, image_sizes) -> list[Path]:
             pp = from_colmap_pixels([cam.principal_point_x, cam.principal_point_y])
             cams.append(Camera(float(cam.mean_focal_length()), pp, pose.rotation.matrix(), np.asarray(pose.translation)))
             sizes.append(size)
+            models.append((cam.model.name, [float(v) for v in cam.params]))
     if cams:
-        files.append(write_html(out / "reconstruction.html", xyz, rgb, cams, sizes, title="threeview sfm"))
+        files.append(write_html(out / "reconstruction.html", xyz, rgb, cams, sizes, title="threeview sfm", models=models))
     return files
 
 

@@ -172,6 +172,17 @@ fuzz_target!(|data: &[u8]| {
             if let Ok(r) = threeview::fundamental::optimal_fundamental(&pi, pj, &Default::default()) {
                 assert!(finite(r.f.iter().copied()) && r.rms_px.is_finite(), "{r:?}");
             }
+            let start = nalgebra::Matrix3::from_fn(|_, _| b.f64());
+            let jacobians: Vec<[[f64; 2]; 2]> = (0..pi.len()).map(|_| [[b.f64(), b.f64()], [b.f64(), b.f64()]]).collect();
+            let weighted = b.byte() % 2 == 0 && pj.len() == pi.len();
+            if let Ok(f) = threeview::fundamental::sampson_fundamental(&pi, pj, &start, weighted.then_some((&jacobians[..], &jacobians[..]))) {
+                assert!(finite(f.iter().copied()), "{f:?}");
+            }
+            let lens = threeview::distortion::DivisionOptions { grid: 3 + (b.byte() % 4) as usize, ..Default::default() };
+            let views = [threeview::PairMatches { points_i: &pi, points_j: pj }];
+            if let Ok(e) = threeview::distortion::estimate_division(&views, [b.f64(), b.f64()], b.f64(), &lens) {
+                assert!(e.model.lambda.is_finite() && !e.lambda_std.is_nan(), "{e:?}");
+            }
             let check = (b.byte() % 2 == 0).then(|| RealFocalCheck { principal_points: [Vector2::new(b.f64(), b.f64()), Vector2::new(b.f64(), b.f64())], f0: b.f64() });
             let opts = RansacOptions { threshold: b.f64(), confidence: b.f64(), max_iterations: (b.byte() as usize) * 4, seed: 0, real_focal_check: check, refine: b.byte() % 2 == 0 };
             if let Ok(r) = find_fundamental(&pi, pj, &opts) {

@@ -304,12 +304,14 @@ fn total(costs: &[(f64, usize)]) -> (f64, usize) {
 /// The minimum and the variance of a least-squares cost from its values at `lambda + k h`, k = -2..2:
 /// the parabola through them (linear coefficient `sum k c_k / 10`, quadratic `sum (k^2 - 2) c_k / 14`),
 /// the variance `sigma^2 / J^T J` with `J^T J` half the curvature and `sigma^2 = c_0 / dof`.
-/// None where the parabola is not convex.
+/// None where the parabola is not convex or a cost is not finite.
 fn parabola(costs: [f64; 5], lambda: f64, h: f64, dof: f64) -> Option<(f64, f64)> {
     let ks = [-2.0, -1.0, 0.0, 1.0, 2.0];
     let linear = ks.iter().zip(costs).map(|(k, c)| k * c).sum::<f64>() / 10.0;
     let quadratic = ks.iter().zip(costs).map(|(k, c)| (k * k - 2.0) * c).sum::<f64>() / 14.0;
-    (quadratic > 0.0).then(|| (lambda - h * linear / (2.0 * quadratic), costs[2] / dof * h * h / quadratic))
+    // An infinite cost (a match whose error is undefined at some lambda) would pass for curvature.
+    (costs.iter().all(|c| c.is_finite()) && quadratic > 0.0)
+        .then(|| (lambda - h * linear / (2.0 * quadratic), costs[2] / dof * h * h / quadratic))
 }
 
 /// Restarts of the robust search from its own answer, at most (each a RANSAC per pair and a

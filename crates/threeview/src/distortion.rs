@@ -132,8 +132,9 @@ impl Default for DivisionOptions {
 pub struct DivisionEstimate {
     pub model: Division,
     /// Standard deviation of `lambda` from the profile's curvature and the residuals' scale,
-    /// times `pair_dispersion` where that exceeds 1; infinite when the profile is flat (the pairs
-    /// do not determine it).
+    /// times `pair_dispersion` where that exceeds 1, and with the last move of a search that had
+    /// not settled when its restarts ran out added in quadrature; infinite when the profile is
+    /// flat (the pairs do not determine it).
     pub lambda_std: f64,
     /// How far the pairs' own lambdas scatter about the joint one, in their own standard
     /// deviations (the Birge ratio, sqrt(chi^2 / (P - 1))); NaN with fewer than two pairs.
@@ -446,9 +447,10 @@ pub fn estimate_division(
     // back towards it: from 0, random worlds with outliers gave 80-90 % of a strong distortion
     // (-0.218 as -0.194). So the search restarts from its own answer, each RANSAC on the points
     // undistorted by it, until the answer stays put.
+    let settle = 10.0 * opts.tolerance;
     let mut restart = 0.0;
     for _ in 0..MAX_RESTARTS {
-        if (coarse - restart).abs() <= 10.0 * opts.tolerance {
+        if (coarse - restart).abs() <= settle {
             break;
         }
         restart = coarse;
@@ -494,7 +496,11 @@ pub fn estimate_division(
     } else {
         f64::NAN
     };
-    let lambda_std = joint.map_or(f64::INFINITY, |(_, var)| var.sqrt() * pair_dispersion.max(1.0));
+    // A search that had not settled when its restarts ran out (its last move beyond the settling
+    // bracket) knows lambda no better than that move: on random worlds every such search but
+    // one ended more than 0.01 off, at 3-10 of the curvature's standard deviations.
+    let unsettled = if (coarse - restart).abs() > settle { (coarse - restart).abs() } else { 0.0 };
+    let lambda_std = joint.map_or(f64::INFINITY, |(_, var)| (var.sqrt() * pair_dispersion.max(1.0)).hypot(unsettled));
     let rms = |c: f64| if n > 0 { (c / n as f64).sqrt() } else { f64::NAN };
     let inliers_pinhole = robust_profile(&used, &model(0.0), tau, &raw).1.iter().map(|fit| fit.inliers.iter().filter(|k| **k).count()).sum();
     Ok(DivisionEstimate {

@@ -119,3 +119,19 @@ def test_distortion_terms_are_the_params_beyond_the_pinhole():
     assert distortion_terms("OPENCV", [500, 501, 320, 240, 0.1, 0.2, 0.3, 0.4]) == {"k1": 0.1, "k2": 0.2, "p1": 0.3, "p2": 0.4}
     with pytest.raises(InvalidInputError, match="camera_model"):
         distortion_terms("FISHEYE9", [1.0])
+
+
+def test_pairs_that_show_different_distortions_leave_each_camera_its_own_radial_term():
+    """A zoom lens without EXIF: one lambda per image in pixels, so the pairs disagree."""
+    from threeview.lens import DISAGREEING_PAIRS, mapped_model
+
+    # Two pairs through a strong barrel, one through a mild one: the joint lambda is neither.
+    pairs = pairs_through(lens(-0.12), seed=3)[:2] + pairs_through(lens(-0.01), seed=4)[2:]
+    est = estimate_lens(pairs, SIZE, CENTRE)
+    assert est.pair_dispersion > DISAGREEING_PAIRS and est.disagrees, est
+    radial = judge_lens(range(3), est, None, "SIMPLE_RADIAL")
+    assert not radial.applied and radial.doubt.startswith("uncertain: the pairs show distortions that differ")
+    assert mapped_model("SIMPLE_RADIAL", radial) == "SIMPLE_RADIAL"
+    # Agreeing pairs of an undistorted lens keep the pinhole counterpart.
+    agreeing = judge_lens(range(3), estimate_lens(pairs_through(lens(0.0), seed=7), SIZE, CENTRE), None, "SIMPLE_RADIAL")
+    assert not agreeing.estimate.disagrees and mapped_model("SIMPLE_RADIAL", agreeing) == "SIMPLE_PINHOLE"

@@ -50,6 +50,13 @@ NEGLIGIBLE_LAMBDA = 0.01
 #: undistorted points may still be called determined: lambda is about the relative scale error
 #: at the corners, so 0.005 spends half of the 1 % that "determined" promises.
 MAX_LAMBDA_STD = 0.005
+#: The pairs' dispersion (``DivisionEstimate.pair_dispersion``, the Birge ratio of their own
+#: lambdas about the joint one) beyond which they show distortions that differ between images:
+#: one lambda is then no image's lens (a zoom lens without EXIF, whose distortion in pixels
+#: scales with each image's focal length: the rendered zoom set through k1 = -0.15, 16 views at
+#: 0.8-1.8 x the width, gives 8.7; at +0.05, 4.6). One lens shared by every image stays below it:
+#: 80 random worlds (``lens_worlds``) gave 1.35 median, 3.39 at the 99th percentile, 4.0 at most.
+DISAGREEING_PAIRS = 4.0
 
 
 #: The pinhole model a lens of a perspective model is mapped with when the pairs show no
@@ -62,8 +69,11 @@ PINHOLE_OF = {"SIMPLE_RADIAL": "SIMPLE_PINHOLE", "RADIAL": "SIMPLE_PINHOLE", "OP
 def mapped_model(camera_model: str, lens) -> str:
     """The model a camera of ``camera_model`` is mapped with, given its ``LensCalibration`` (or
     None): its pinhole counterpart (``PINHOLE_OF``) when the lens's distortion was estimated and
-    not removed (negligible, or not determined), else ``camera_model``."""
-    if lens is not None and lens.estimate is not None and not lens.applied:
+    not removed (negligible, or not determined) and its pairs agree on it, else ``camera_model``:
+    where they disagree, the images' distortions differ, and each camera's radial term is
+    bundle adjustment's to find (the zoom set through k1 = -0.15 mapped as SIMPLE_PINHOLE: 9.9 %
+    median focal error)."""
+    if lens is not None and lens.estimate is not None and not lens.applied and not lens.estimate.disagrees:
         return PINHOLE_OF.get(camera_model, camera_model)
     return camera_model
 
@@ -109,6 +119,11 @@ class DivisionEstimate(NamedTuple):
     @property
     def determined(self) -> bool:
         return bool(np.isfinite(self.lambda_std) and self.lambda_std <= MAX_LAMBDA_STD)
+
+    @property
+    def disagrees(self) -> bool:
+        """The pairs show distortions that differ between images (``DISAGREEING_PAIRS``)."""
+        return bool(np.isfinite(self.pair_dispersion) and self.pair_dispersion > DISAGREEING_PAIRS)
 
     def undistort(self, pixels) -> np.ndarray:
         """The pinhole points of distorted pixels (N, 2)."""
@@ -209,16 +224,24 @@ class LensCalibration:
 def judge_lens(images, est: DivisionEstimate | None, error, camera_model: str, unconfirmed: str | None = None) -> LensCalibration:
     """The verdict of one lens's estimate (None: not estimated, ``error`` says why) for a camera
     of ``camera_model``: with a radial term, a visible distortion that the pairs determine is
-    removed before the initialisations, and the focal lengths beside a lambda the pairs do not pin down are
-    uncertain; with a pinhole model, a visible distortion biases them. ``unconfirmed``: why
+    removed before the initialisations, and the focal lengths beside a lambda the pairs do not pin down, or
+    that they disagree on (``DivisionEstimate.disagrees``: nothing is removed), are uncertain; with a pinhole
+    model, a visible distortion biases them. ``unconfirmed``: why
     the pairs taken one by one do not show the estimate's distortion (``confirms``); it is
     then not taken as visible, and not as determined either."""
     if est is None:
         return LensCalibration(list(images), None, error, False, None)
     visible = est.visible and unconfirmed is None
     if not has_distortion(camera_model):
+        # Pairs that disagree are not called biased here: three images' three pairs (reconstruct's
+        # default model) scatter too much for their dispersion alone to condemn a pinhole.
         doubt = (f"biased: the lens distorts ({est.corner_shift_px:+.1f} px at the corners), which the {camera_model} model "
                  "cannot explain; use a model of lens distortion, e.g. SIMPLE_RADIAL") if visible else None
+        return LensCalibration(list(images), est, None, False, doubt, unconfirmed)
+    if est.disagrees:
+        # One lambda is no image's lens: nothing is removed, and each camera's radial term is left to the mapper.
+        doubt = (f"uncertain: the pairs show distortions that differ between the images (dispersion {est.pair_dispersion:.1f}), "
+                 "e.g. a zoom lens without EXIF; each camera's distortion is left to bundle adjustment")
         return LensCalibration(list(images), est, None, False, doubt, unconfirmed)
     if unconfirmed is not None:
         doubt = f"uncertain: the pairs do not agree on the lens distortion ({unconfirmed}), which biases a focal length beside it"

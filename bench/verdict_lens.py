@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from threeview.lens import MAX_LAMBDA_STD, NEGLIGIBLE_LAMBDA
+from threeview.lens import DISAGREEING_PAIRS, MAX_LAMBDA_STD, NEGLIGIBLE_LAMBDA
 from threeview.lens_worlds import LAMBDA_RANGE, PAIRS, PINHOLE_SHARE, WRONG_LAMBDA, lens_trial
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -74,7 +74,8 @@ def report(trials, seeds, elapsed: float, jobs: int) -> str:
         f"(a share {PINHOLE_SHARE:.2f} of the worlds through none); each detected keypoint is its exact projection through "
         f"the lens plus the world's noise. The estimate uses the {PAIRS} pairs of most matches, outliers included, and "
         f"the verdict is `judge_lens` for SIMPLE_RADIAL: removed before the triplets when abs(lambda) > "
-        f"{NEGLIGIBLE_LAMBDA} and 3 sd, and the sd <= {MAX_LAMBDA_STD}. A removed distortion is wrong when it is more "
+        f"{NEGLIGIBLE_LAMBDA} and 3 sd, the sd <= {MAX_LAMBDA_STD} and the pairs agree (dispersion <= {DISAGREEING_PAIRS}). "
+        f"A removed distortion is wrong when it is more "
         f"than {WRONG_LAMBDA} off (what remains would itself count as visible).",
         "",
         *table(trials, "All worlds"),

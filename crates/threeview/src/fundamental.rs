@@ -68,6 +68,39 @@ pub fn eight_point(points_i: &[[f64; 2]], points_j: &[[f64; 2]]) -> Result<Matri
     Ok(f / norm)
 }
 
+/// Both images' points translated to their centroids and scaled by one common factor `s`, which
+/// keeps the noise isotropic and equal in both images (the ML and Sampson criteria are
+/// preserved), homogeneous, with the transforms and their inverses.
+struct CommonFrame {
+    ti: Matrix3<f64>,
+    tj: Matrix3<f64>,
+    ti_inv: Matrix3<f64>,
+    tj_inv: Matrix3<f64>,
+    s: f64,
+    xs: Vec<Vector3<f64>>,
+    xps: Vec<Vector3<f64>>,
+}
+
+fn common_frame(points_i: &[[f64; 2]], points_j: &[[f64; 2]]) -> CommonFrame {
+    let n = points_i.len();
+    let centroid = |p: &[[f64; 2]]| p.iter().fold((0.0, 0.0), |(a, b), q| (a + q[0] / n as f64, b + q[1] / n as f64));
+    let (ci, cj) = (centroid(points_i), centroid(points_j));
+    let spread = points_i
+        .iter()
+        .map(|p| (p[0] - ci.0).powi(2) + (p[1] - ci.1).powi(2))
+        .chain(points_j.iter().map(|p| (p[0] - cj.0).powi(2) + (p[1] - cj.1).powi(2)))
+        .sum::<f64>()
+        / (2 * n) as f64;
+    let s = spread.sqrt().max(f64::MIN_POSITIVE);
+    let ti = Matrix3::new(1.0 / s, 0.0, -ci.0 / s, 0.0, 1.0 / s, -ci.1 / s, 0.0, 0.0, 1.0);
+    let tj = Matrix3::new(1.0 / s, 0.0, -cj.0 / s, 0.0, 1.0 / s, -cj.1 / s, 0.0, 0.0, 1.0);
+    let xs = points_i.iter().map(|p| ti * Vector3::new(p[0], p[1], 1.0)).collect();
+    let xps = points_j.iter().map(|p| tj * Vector3::new(p[0], p[1], 1.0)).collect();
+    let ti_inv = ti.try_inverse().unwrap_or_else(Matrix3::identity);
+    let tj_inv = tj.try_inverse().unwrap_or_else(Matrix3::identity);
+    CommonFrame { ti, tj, ti_inv, tj_inv, s, xs, xps }
+}
+
 /// Options of [`optimal_fundamental`].
 #[derive(Debug, Clone, Copy)]
 pub struct OptimalOptions {
@@ -244,22 +277,8 @@ fn enforce_rank2(theta: &V9) -> V9 {
 pub fn optimal_fundamental(points_i: &[[f64; 2]], points_j: &[[f64; 2]], opts: &OptimalOptions) -> Result<OptimalFundamental> {
     let initial = eight_point(points_i, points_j)?;
     let n = points_i.len();
-    let centroid = |p: &[[f64; 2]]| p.iter().fold((0.0, 0.0), |(a, b), q| (a + q[0] / n as f64, b + q[1] / n as f64));
-    let (ci, cj) = (centroid(points_i), centroid(points_j));
-    let spread = points_i
-        .iter()
-        .map(|p| (p[0] - ci.0).powi(2) + (p[1] - ci.1).powi(2))
-        .chain(points_j.iter().map(|p| (p[0] - cj.0).powi(2) + (p[1] - cj.1).powi(2)))
-        .sum::<f64>()
-        / (2 * n) as f64;
-    let s = spread.sqrt().max(f64::MIN_POSITIVE);
-    let ti = Matrix3::new(1.0 / s, 0.0, -ci.0 / s, 0.0, 1.0 / s, -ci.1 / s, 0.0, 0.0, 1.0);
-    let tj = Matrix3::new(1.0 / s, 0.0, -cj.0 / s, 0.0, 1.0 / s, -cj.1 / s, 0.0, 0.0, 1.0);
-    let xs: Vec<Vector3<f64>> = points_i.iter().map(|p| ti * Vector3::new(p[0], p[1], 1.0)).collect();
-    let xps: Vec<Vector3<f64>> = points_j.iter().map(|p| tj * Vector3::new(p[0], p[1], 1.0)).collect();
+    let CommonFrame { ti, tj, ti_inv, tj_inv, s, xs, xps } = common_frame(points_i, points_j);
     // Paper orientation: (x_i, F x_j) = 0, i.e. F_paper = F_cv^T in the normalised frame.
-    let ti_inv = ti.try_inverse().unwrap_or_else(Matrix3::identity);
-    let tj_inv = tj.try_inverse().unwrap_or_else(Matrix3::identity);
     let mut theta = vec9(&(ti_inv.transpose() * initial.transpose() * tj_inv)).normalize();
 
     let mut xh = xs.clone();
@@ -346,8 +365,9 @@ pub type PointJacobians<'a> = (&'a [[[f64; 2]; 2]], &'a [[[f64; 2]; 2]]);
 /// by [`sampson_lm`]'s Levenberg-Marquardt started from `start` (a rank-2 F of the same
 /// matches): the fit of a family of nearby problems, each started from its neighbour's answer,
 /// that changes continuously with them (the lens profile of `distortion`). With `jacobians` the
-/// error is the observations' (the gradient taken through them). Errors: too few matches (8), a
-/// start that is not a finite nonzero matrix, or Jacobians not one per point.
+/// error is the observations' (the gradient taken through them). Errors: too few matches (8),
+/// points that are not finite, a start that is not a finite nonzero matrix, or Jacobians not one
+/// per point.
 pub fn sampson_fundamental(
     points_i: &[[f64; 2]],
     points_j: &[[f64; 2]],
@@ -357,22 +377,9 @@ pub fn sampson_fundamental(
     if points_i.len() != points_j.len() || points_i.len() < 8 {
         return Err(Error::TooFewMatches { pair: (0, 1), got: points_i.len().min(points_j.len()), needed: 8 });
     }
-    let n = points_i.len() as f64;
-    let centroid = |p: &[[f64; 2]]| p.iter().fold((0.0, 0.0), |(a, b), q| (a + q[0] / n, b + q[1] / n));
-    let (ci, cj) = (centroid(points_i), centroid(points_j));
-    let spread = points_i
-        .iter()
-        .map(|p| (p[0] - ci.0).powi(2) + (p[1] - ci.1).powi(2))
-        .chain(points_j.iter().map(|p| (p[0] - cj.0).powi(2) + (p[1] - cj.1).powi(2)))
-        .sum::<f64>()
-        / (2.0 * n);
-    let s = spread.sqrt().max(f64::MIN_POSITIVE);
-    // One common scale keeps the Sampson error's two images weighted alike.
-    let ti = Matrix3::new(1.0 / s, 0.0, -ci.0 / s, 0.0, 1.0 / s, -ci.1 / s, 0.0, 0.0, 1.0);
-    let tj = Matrix3::new(1.0 / s, 0.0, -cj.0 / s, 0.0, 1.0 / s, -cj.1 / s, 0.0, 0.0, 1.0);
-    let xs: Vec<Vector3<f64>> = points_i.iter().map(|p| ti * Vector3::new(p[0], p[1], 1.0)).collect();
-    let xps: Vec<Vector3<f64>> = points_j.iter().map(|p| tj * Vector3::new(p[0], p[1], 1.0)).collect();
-    let (ti_inv, tj_inv) = (Matrix3::new(s, 0.0, ci.0, 0.0, s, ci.1, 0.0, 0.0, 1.0), Matrix3::new(s, 0.0, cj.0, 0.0, s, cj.1, 0.0, 0.0, 1.0));
+    crate::frame::check_points(points_i, "points_i")?;
+    crate::frame::check_points(points_j, "points_j")?;
+    let CommonFrame { ti, tj, ti_inv, tj_inv, xs, xps, .. } = common_frame(points_i, points_j);
     // The paper's orientation in the normalised frame, as optimal_fundamental's.
     let start = ti_inv.transpose() * start.transpose() * tj_inv;
     if !(start.iter().all(|v| v.is_finite()) && start.norm() > 0.0) {

@@ -108,4 +108,7 @@ fn the_sampson_fit_refuses_few_matches_and_a_bad_start() {
     assert!(matches!(sampson_fundamental(&a[..7], &b[..7], &scene.fundamental(0, 1), None), Err(threeview::Error::TooFewMatches { .. })));
     assert!(matches!(sampson_fundamental(&a, &b, &Matrix3::zeros(), None), Err(threeview::Error::InvalidInput { .. })));
     assert!(matches!(sampson_fundamental(&a, &b, &Matrix3::from_element(f64::NAN), None), Err(threeview::Error::InvalidInput { .. })));
+    let mut bad = a.clone();
+    bad[3] = [f64::NAN, 1.0];
+    assert!(matches!(sampson_fundamental(&bad, &b, &scene.fundamental(0, 1), None), Err(threeview::Error::InvalidInput { .. })));
 }

@@ -41,6 +41,11 @@ def pycolmap_log_level(minimum: int):
         pycolmap.logging.minloglevel = level
 
 
+def sift_uint8(descriptors: np.ndarray) -> np.ndarray:
+    """OpenCV SIFT descriptors (float, 0-255 scale) as COLMAP stores them."""
+    return np.clip(np.round(descriptors), 0, 255).astype(np.uint8)
+
+
 def to_colmap_pixels(points) -> np.ndarray:
     """Pixel coordinates (keypoints (N, 2) or a principal point (2,)) in COLMAP's convention."""
     return np.asarray(points, np.float64) + COLMAP_PIXEL_OFFSET

@@ -12,16 +12,11 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InvalidInputError
-from ..export import from_colmap_pixels, fundamental_to_colmap, pycolmap_log_level, to_colmap_pixels
+from ..export import from_colmap_pixels, fundamental_to_colmap, pycolmap_log_level, sift_uint8, to_colmap_pixels
 from ..features import Features
 from ..fundamental import fundamental_optimal
 from ..lens import colmap_params
 from .viewgraph import MIN_INLIERS, Edge, ViewGraph
-
-def sift_uint8(descriptors: np.ndarray) -> np.ndarray:
-    """OpenCV SIFT descriptors (float, 0-255 scale) as COLMAP stores them."""
-    return np.clip(np.round(descriptors), 0, 255).astype(np.uint8)
-
 
 def write_database(path: Path, graph: ViewGraph, names, camera_groups, focal_priors, principal_points,
                    camera_model="SIMPLE_PINHOLE", radial=None) -> dict[int, int]:

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..export import pycolmap_log_level
+from ..export import pycolmap_log_level, sift_uint8
 from ..features import Features
 
 #: Images retrieved per image. On the rendered courtyard walks (docs/scale.md) the pairs
@@ -91,7 +91,6 @@ def _write_descriptors(path: Path, features: Sequence[Features]) -> None:
     keypoints and descriptors; image ``v`` has id ``v + 1``."""
     import pycolmap
 
-    from .colmap import sift_uint8  # noqa: PLC0415 (colmap imports the view graph, which imports this)
 
     path.unlink(missing_ok=True)
     rec = pycolmap.Reconstruction()

@@ -12,6 +12,10 @@
 //! epipolar geometry exactly and a distorted one does not, so `lambda` is the minimiser of the
 //! pairs' epipolar residuals with each pair's F refitted for it (the F's profiled out): one
 //! parameter shared by every pair of one lens, found by a grid scan and a golden-section search.
+//! The residuals are measured where the noise is, in the observed pixels, and each F is fitted
+//! to them; the search restarts from its own answer until its inliers stop pulling it back; the
+//! uncertainty is the least squares' curvature, widened by the pairs' disagreement and by a
+//! search that did not settle (docs/lens.md, docs/lens_verdict.md for how often it is right).
 //! Fitzgibbon solves the same problem linearly (a quadratic eigenvalue problem of 9 points);
 //! the profile is slower but uses every match, and its curvature gives `lambda`'s uncertainty.
 
@@ -344,7 +348,14 @@ fn golden(mut cost: impl FnMut(f64) -> f64, (mut a, mut b): (f64, f64), toleranc
 
 /// The division model shared by the `pairs` (each pair's matches, outliers allowed, in the
 /// pixels of images of one lens with distortion centre `centre` and scale `scale`) that
-/// minimises their robust epipolar cost with every F refitted (the profile of the F's).
+/// minimises their robust epipolar cost with every F refitted (the profile of the F's):
+/// 1. a grid over `opts.range` swept outwards from 0 and a golden section on the capped cost,
+///    the outlier threshold `max(inlier_px, 3 sigma)` of the matches' noise;
+/// 2. restarts from the answer, each pair's RANSAC on the points undistorted by it (at most
+///    four);
+/// 3. the inliers held, a golden section on their least squares; five more evaluations give
+///    the curvature and each pair's own minimum (`pair_dispersion`).
+///
 /// Errors: `InvalidInput` for bad options or points, or when no pair has 16 matches.
 pub fn estimate_division(
     pairs: &[PairMatches<'_>],

@@ -362,7 +362,7 @@ pub fn optimal_fundamental(points_i: &[[f64; 2]], points_j: &[[f64; 2]], opts: &
 pub type PointJacobians<'a> = (&'a [[[f64; 2]; 2]], &'a [[[f64; 2]; 2]]);
 
 /// The rank-2 F (OpenCV convention, unit norm) that minimises the Sampson error of the matches,
-/// by [`sampson_lm`]'s Levenberg-Marquardt started from `start` (a rank-2 F of the same
+/// by Levenberg-Marquardt (the fallback of [`optimal_fundamental`]) started from `start` (a rank-2 F of the same
 /// matches): the fit of a family of nearby problems, each started from its neighbour's answer,
 /// that changes continuously with them (the lens profile of `distortion`). With `jacobians` the
 /// error is the observations' (the gradient taken through them). Errors: too few matches (8),

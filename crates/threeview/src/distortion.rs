@@ -249,7 +249,8 @@ fn robust_profile(pairs: &[PairPixels], model: &Division, tau: f64, start: &[Pai
 /// Where the profile's robust phase starts at `model`: each pair's F by a seeded LO-RANSAC on
 /// its matches undistorted by `model` (threshold `least`), the outlier threshold `max(least, 3
 /// sigma)` with `sigma` the matches' noise (1.4826 times the median absolute Sampson error under
-/// those F's, robust to fewer than half outliers), and each pair's inliers re-selected by it.
+/// those F's, of the matches within three times that of all: robust to fewer than half
+/// outliers), and each pair's inliers re-selected by it.
 /// A threshold near the noise would truncate the inliers' errors, and the inliers selected at
 /// one lambda would pull the profile towards it (random worlds at 1.1-1.8 px of noise and the
 /// 1.5 px default: errors of 4-9 standard deviations). A pair RANSAC cannot fit starts with every
@@ -277,6 +278,12 @@ fn start_fits(pairs: &[PairPixels], model: &Division, least: f64) -> (Vec<PairFi
     }
     let mid = pooled.len() / 2;
     let median = *pooled.select_nth_unstable_by(mid, f64::total_cmp).1;
+    // The median of every match overstates the noise by the outliers' share (27 % of them: 1.5x,
+    // and the threshold then let in outliers that biased lambda); the median of the matches within
+    // three of those sigmas is nearly the inliers' alone.
+    let mut within: Vec<f64> = pooled.into_iter().filter(|e| *e < 3.0 * 1.4826 * median).collect();
+    let mid = within.len() / 2;
+    let median = if within.is_empty() { median } else { *within.select_nth_unstable_by(mid, f64::total_cmp).1 };
     let tau = least.max(3.0 * 1.4826 * median);
     for (fit, e) in fits.iter_mut().zip(errors) {
         if let Some(e) = e {

@@ -19,7 +19,7 @@ def trials() -> list[LensTrial]:
 def test_removed_distortions_are_wrong_no_more_often_than_measured(trials):
     # The target is none; docs/lens_verdict.md measures how often on fresh seeds (forward motion,
     # where the pairs barely see a radial distortion, most of all). One of these 24 seeds is
-    # (seed 17, forward motion: -0.239 as -0.228 +- 0.005, 2.5 sd); a second one fails the test.
+    # (seed 17, forward motion: -0.239 as -0.224 +- 0.003); a second one fails the test.
     wrong = [t for t in trials if t.wrong]
     assert len(wrong) <= 1, "\n".join(f"{t.world}: {t.lambda_true:+.4f} estimated {t.lambda_est:+.4f} +- {t.lambda_std:.4f}" for t in wrong)
 

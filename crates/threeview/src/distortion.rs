@@ -154,55 +154,63 @@ pub struct DivisionEstimate {
     pub evaluations: usize,
 }
 
-/// Each pair's matches undistorted by `model`.
-fn undistorted(pair: &PairPixels, model: &Division) -> PairPixels {
-    pair.0.iter().zip(&pair.1).map(|(p, q)| (model.undistort(*p), model.undistort(*q))).unzip()
+/// A pair's matches undistorted by a model, with each point's undistortion Jacobian: what the
+/// F fit and the errors in observed pixels both need, computed once per pair and lambda.
+struct Undistorted {
+    points: PairPixels,
+    jacobians: (Vec<[[f64; 2]; 2]>, Vec<[[f64; 2]; 2]>),
 }
 
-/// The Sampson errors of the distorted matches `pair` to `f`, the F of their points undistorted by
-/// `model` (`undistorted`), in the observed pixels: the epipolar residual's gradient is taken
-/// through the undistortion's Jacobian. Measured in undistorted pixels, errors would shrink
-/// wherever a lambda > 0 shrinks the image's edges, and the profile would prefer such a lambda
-/// on pinhole images (a rendered video: +0.079 +- 0.0004, its pairs alone 0.00-0.32).
-fn sampson_errors(f: &Matrix3<f64>, pair: &PairPixels, undistorted: &PairPixels, model: &Division) -> Vec<f64> {
-    let through = |j: [[f64; 2]; 2], g: [f64; 2]| [j[0][0] * g[0] + j[1][0] * g[1], j[0][1] * g[0] + j[1][1] * g[1]];
-    pair.0
-        .iter()
-        .zip(&pair.1)
-        .zip(undistorted.0.iter().zip(&undistorted.1))
-        .map(|((p, q), (up, uq))| {
-            let Some(s) = sampson(f, &Vector3::new(up[0], up[1], 1.0), &Vector3::new(uq[0], uq[1], 1.0)) else {
-                return f64::INFINITY;
-            };
-            // d(b^T F a)/da = F^T b (s.h), d/db = F a (s.g), then through each point's undistortion.
-            let (g, h) = s.gradients();
-            let ga = through(model.undistort_jacobian(*p), [h.x, h.y]);
-            let gb = through(model.undistort_jacobian(*q), [g.x, g.y]);
-            let norm = (ga[0] * ga[0] + ga[1] * ga[1] + gb[0] * gb[0] + gb[1] * gb[1]).sqrt();
-            if norm > 0.0 { (s.residual / norm).abs() } else { f64::INFINITY }
-        })
-        .collect()
-}
-
-/// The F of the distorted matches `pair` undistorted by `model` that minimises their Sampson
-/// error in the observed pixels (as [`sampson_errors`] measures it), started from `start` (a
-/// neighbouring lambda's F of the same pair) or else from the 8-point F. A warm start makes the
-/// profile continuous in lambda and cheap (EFNS refitted from scratch at each lambda jumped
-/// between solutions on short-baseline pairs); fitting in undistorted pixels instead would
-/// weight the matches unlike their noise, increasingly so with abs(lambda), and shrink the
-/// estimate towards 0 (random worlds: -0.218 estimated -0.192, +0.100 as +0.086).
-fn fitted(pair: &PairPixels, model: &Division, start: Option<&Matrix3<f64>>) -> Option<Matrix3<f64>> {
-    if pair.0.len() < 8 {
-        return None;
-    }
-    let u = undistorted(pair, model);
+fn undistorted(pair: &PairPixels, model: &Division) -> Undistorted {
     let jacobians = |points: &[[f64; 2]]| points.iter().map(|p| model.undistort_jacobian(*p)).collect::<Vec<_>>();
-    let (ji, jj) = (jacobians(&pair.0), jacobians(&pair.1));
-    let start = match start {
-        Some(f) => *f,
-        None => eight_point(&u.0, &u.1).ok()?,
-    };
-    sampson_fundamental(&u.0, &u.1, &start, Some((&ji, &jj))).ok()
+    Undistorted {
+        points: pair.0.iter().zip(&pair.1).map(|(p, q)| (model.undistort(*p), model.undistort(*q))).unzip(),
+        jacobians: (jacobians(&pair.0), jacobians(&pair.1)),
+    }
+}
+
+impl Undistorted {
+    /// The matches where `mask` is set.
+    fn pick(&self, mask: &[bool]) -> Undistorted {
+        let keep = |v: &[[[f64; 2]; 2]]| v.iter().zip(mask).filter(|(_, k)| **k).map(|(j, _)| *j).collect();
+        Undistorted { points: pick(&self.points, mask), jacobians: (keep(&self.jacobians.0), keep(&self.jacobians.1)) }
+    }
+
+    /// The Sampson errors (absolute) of the matches to `f`, the F of their undistorted points, in
+    /// the observed pixels: the epipolar residual's gradient is taken through the undistortion's
+    /// Jacobian. Measured in undistorted pixels, errors would shrink wherever a lambda > 0 shrinks
+    /// the image's edges, and the profile would prefer such a lambda on pinhole images (a rendered
+    /// video: +0.079 +- 0.0004, its pairs alone 0.00-0.32).
+    fn sampson_errors(&self, f: &Matrix3<f64>) -> Vec<f64> {
+        let ((a, b), (ja, jb)) = (&self.points, &self.jacobians);
+        a.iter()
+            .zip(b)
+            .zip(ja.iter().zip(jb))
+            .map(|((p, q), (jp, jq))| {
+                sampson(f, &Vector3::new(p[0], p[1], 1.0), &Vector3::new(q[0], q[1], 1.0))
+                    .and_then(|s| s.error_through(jp, jq))
+                    .map_or(f64::INFINITY, f64::abs)
+            })
+            .collect()
+    }
+
+    /// The F that minimises the errors of [`Undistorted::sampson_errors`], started from `start` (a
+    /// neighbouring lambda's F of the same pair) or else from the 8-point F. A warm start makes the
+    /// profile continuous in lambda and cheap (EFNS refitted from scratch at each lambda jumped
+    /// between solutions on short-baseline pairs); fitting in undistorted pixels instead would
+    /// weight the matches unlike their noise, increasingly so with abs(lambda), and shrink the
+    /// estimate towards 0 (random worlds: -0.218 estimated -0.192, +0.100 as +0.086).
+    fn fitted(&self, start: Option<&Matrix3<f64>>) -> Option<Matrix3<f64>> {
+        let (a, b) = &self.points;
+        if a.len() < 8 {
+            return None;
+        }
+        let start = match start {
+            Some(f) => *f,
+            None => eight_point(a, b).ok()?,
+        };
+        sampson_fundamental(a, b, &start, Some((&self.jacobians.0, &self.jacobians.1))).ok()
+    }
 }
 
 /// The matches of `pair` where `mask` is set.
@@ -232,11 +240,11 @@ fn robust_profile(pairs: &[PairPixels], model: &Division, tau: f64, start: &[Pai
         let mut fit = from.clone();
         let mut errors = None;
         for _ in 0..2 {
-            let Some(f) = fitted(&pick(pair, &fit.inliers), model, fit.f.as_ref()) else {
+            let Some(f) = u.pick(&fit.inliers).fitted(fit.f.as_ref()) else {
                 (fit.f, errors) = (None, None);
                 break;
             };
-            let e = sampson_errors(&f, pair, &u, model);
+            let e = u.sampson_errors(&f);
             fit = PairFit { inliers: e.iter().map(|e| *e < tau).collect(), f: Some(f) };
             errors = Some(e);
         }
@@ -261,9 +269,9 @@ fn start_fits(pairs: &[PairPixels], model: &Division, least: f64) -> (Vec<PairFi
     let mut errors = Vec::with_capacity(pairs.len());
     for pair in pairs {
         let u = undistorted(pair, model);
-        match find_fundamental(&u.0, &u.1, &ransac) {
+        match find_fundamental(&u.points.0, &u.points.1, &ransac) {
             Ok(r) => {
-                errors.push(Some(sampson_errors(&r.f, pair, &u, model)));
+                errors.push(Some(u.sampson_errors(&r.f)));
                 fits.push(PairFit { inliers: r.inliers, f: Some(r.f) });
             }
             Err(_) => {
@@ -301,8 +309,9 @@ fn inlier_profile(inliers: &[PairPixels], start: &[Option<Matrix3<f64>>], model:
         .iter()
         .zip(start)
         .map(|(pair, from)| {
-            match fitted(pair, model, from.as_ref()) {
-                Some(f) => (sampson_errors(&f, pair, &undistorted(pair, model), model).iter().map(|e| e * e).sum::<f64>(), pair.0.len()),
+            let u = undistorted(pair, model);
+            match u.fitted(from.as_ref()) {
+                Some(f) => (u.sampson_errors(&f).iter().map(|e| e * e).sum::<f64>(), pair.0.len()),
                 None => (0.0, 0),
             }
         })

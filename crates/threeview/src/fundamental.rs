@@ -394,11 +394,6 @@ pub fn sampson_fundamental(
     Ok(f / f.norm())
 }
 
-/// `J^T g` of a 2x2 `J` (row-major) and a 2-vector.
-fn transposed_times(j: &[[f64; 2]; 2], g: [f64; 2]) -> [f64; 2] {
-    [j[0][0] * g[0] + j[1][0] * g[1], j[0][1] * g[0] + j[1][1] * g[1]]
-}
-
 /// A rank-2 F as `U diag(1, s, 0) V^T` (U, V rotations) and its Sampson residuals.
 #[derive(Clone)]
 struct RankTwo {
@@ -434,13 +429,8 @@ impl SampsonFit<'_> {
             .map(|(k, (x, xp))| match (sampson(&f, xp, x), self.jacobians) {
                 (None, _) => 0.0,
                 (Some(s), None) => s.error(),
-                (Some(s), Some((ji, jj))) => {
-                    // d/dx (x^T F x') = F x' (s.g), d/dx' = F^T x (s.h), then through each Jacobian.
-                    let (g, h) = s.gradients();
-                    let (a, b) = (transposed_times(&ji[k], [g.x, g.y]), transposed_times(&jj[k], [h.x, h.y]));
-                    let n2 = a[0] * a[0] + a[1] * a[1] + b[0] * b[0] + b[1] * b[1];
-                    if n2 > 0.0 { s.residual / n2.sqrt() } else { 0.0 }
-                }
+                // The match (x', x) of image j, then image i.
+                (Some(s), Some((ji, jj))) => s.error_through(&jj[k], &ji[k]).unwrap_or(0.0),
             })
             .collect();
         RankTwo { u, vt, s2, residuals }

@@ -37,10 +37,16 @@ impl Sampson {
         self.residual / self.gradient_sq.sqrt()
     }
 
-    /// `(F a, F^T b)`: the residual's gradients with respect to `b` and `a` (first two entries).
+    /// The signed error with the residual's gradients taken through `ja` and `jb`, the Jacobians
+    /// (2x2, row-major) of `a` and `b` with respect to the observations they were computed from
+    /// (an undistortion's): the Sampson error in the observed pixels. None where that gradient vanishes.
     #[inline]
-    pub fn gradients(&self) -> (Vector3<f64>, Vector3<f64>) {
-        (self.g, self.h)
+    pub fn error_through(&self, ja: &[[f64; 2]; 2], jb: &[[f64; 2]; 2]) -> Option<f64> {
+        // d(b^T F a)/da = F^T b (h), d/db = F a (g); J^T of each.
+        let t = |j: &[[f64; 2]; 2], v: &Vector3<f64>| [j[0][0] * v.x + j[1][0] * v.y, j[0][1] * v.x + j[1][1] * v.y];
+        let (ga, gb) = (t(ja, &self.h), t(jb, &self.g));
+        let n2 = ga[0] * ga[0] + ga[1] * ga[1] + gb[0] * gb[0] + gb[1] * gb[1];
+        (n2 > 0.0).then(|| self.residual / n2.sqrt())
     }
 
     /// The squared error, `residual^2 / gradient_sq` (RANSAC's scores and thresholds).
